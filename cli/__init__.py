@@ -1,0 +1,1 @@
+"""The ``lbl`` command line: thin click commands over the library."""

@@ -1,0 +1,67 @@
+"""The ``lbl`` click group with its central error handler.
+
+An :class:`~lbl.errors.LblError` is printed as one line on stderr and exits with status 1; click
+usage errors exit with 2. Anything else escaping is a bug and shows its traceback.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from typing import Any
+
+import click
+
+from lbl import __version__
+from lbl.errors import LblError
+
+log = logging.getLogger("lbl")
+
+
+class LblGroup(click.Group):
+    """A click group that turns :class:`LblError` into one line and exit status 1."""
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except LblError as exc:
+            click.echo(f"lbl: error: {exc.one_line()}", err=True)
+            ctx.exit(1)
+        except KeyboardInterrupt:
+            click.echo("lbl: interrupted", err=True)
+            ctx.exit(130)
+
+
+@click.group(cls=LblGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, "--version", prog_name="lbl")
+@click.option("-v", "--verbose", count=True, help="More log output (-vv for debug).")
+@click.option("-q", "--quiet", is_flag=True, help="Only errors; no progress bars or summaries.")
+@click.pass_context
+def lbl(ctx: click.Context, verbose: int, quiet: bool) -> None:
+    """lbl — landmark-based mapping and localisation from series sensors.
+
+    Turns drive logs (ROS bags or CSV/Parquet folders) into a sparse WGS84 landmark map and
+    localises later drives in it from GNSS and odometry. Every command writes files the next one
+    reads; most can also write a PDF report.
+    """
+    level = (
+        logging.ERROR if quiet else (logging.WARNING, logging.INFO, logging.DEBUG)[min(verbose, 2)]
+    )
+    logging.basicConfig(level=level, format="lbl: %(levelname)s: %(message)s", stream=sys.stderr)
+    ctx.ensure_object(dict)
+    ctx.obj["quiet"] = quiet
+    ctx.obj["verbose"] = verbose
+
+
+def _register() -> None:
+    from cli import config_cmd
+
+    lbl.add_command(config_cmd.config)
+
+
+_register()
+
+
+def main() -> None:
+    """Console-script entry point."""
+    lbl(prog_name="lbl")

@@ -1,0 +1,1 @@
+"""Simulation of drives from an HD map: routes, motion sources, sensors, procedural worlds."""

@@ -1,0 +1,1 @@
+"""PDF reports (matplotlib) over lbl's result objects."""
