@@ -37,3 +37,48 @@ def echo(text: str = "") -> None:
 def echo_json(data: Any) -> None:
     """Print machine-readable output (always, even when quiet)."""
     click.echo(json.dumps(data, indent=2, sort_keys=True, default=str))
+
+
+def load_config(path: str | None, *, seed: int | None = None, sensors: str | None = None) -> Any:
+    """The vehicle config of ``--config`` (default: the bundled test vehicle), with ``--seed``
+    and ``--sensors`` (comma-separated names to enable; all others disabled) applied."""
+    import dataclasses
+
+    from formats.vehicle_config import default_vehicle_config, load_vehicle_config
+    from lbl.errors import ConfigError
+
+    cfg = load_vehicle_config(path) if path else default_vehicle_config()
+    if seed is not None:
+        cfg = dataclasses.replace(cfg, seed=seed)
+    if sensors:
+        wanted = [s.strip() for s in sensors.split(",") if s.strip()]
+        unknown = sorted(set(wanted) - set(cfg.sensor_names))
+        if unknown:
+            raise ConfigError(
+                f"--sensors names unknown sensor(s) {unknown}",
+                hint=f"known: {', '.join(cfg.sensor_names)}",
+            )
+        cfg = dataclasses.replace(
+            cfg,
+            sensors=tuple(dataclasses.replace(s, enabled=s.name in wanted) for s in cfg.sensors),
+        )
+    return cfg
+
+
+class DriveTimeBar:
+    """A progress bar over drive seconds (tqdm), fed with (done, total) callbacks."""
+
+    def __init__(self, desc: str) -> None:
+        show = sys.stderr.isatty() and not is_quiet()
+        self._bar = tqdm(total=None, desc=desc, unit="s", disable=not show, leave=False)
+        self._last = 0.0
+
+    def __call__(self, done: float, total: float) -> None:
+        if self._bar.total is None:
+            self._bar.total = round(total, 1)
+        self._bar.update(max(done - self._last, 0.0))
+        self._last = done
+
+    def close(self) -> None:
+        """Remove the bar."""
+        self._bar.close()

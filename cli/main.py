@@ -57,6 +57,22 @@ def _register() -> None:
     from cli import config_cmd
 
     lbl.add_command(config_cmd.config)
+    from cli import ingest_cmd
+
+    lbl.add_command(ingest_cmd.ingest)
+    from cli import map_cmd
+
+    lbl.add_command(map_cmd.map_)
+    from cli import noise_cmd
+
+    lbl.add_command(noise_cmd.noise)
+    from cli import convert_cmd, info_cmd
+
+    lbl.add_command(convert_cmd.convert)
+    lbl.add_command(info_cmd.info)
+    from cli import compare_cmd
+
+    lbl.add_command(compare_cmd.compare)
 
 
 _register()

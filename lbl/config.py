@@ -10,14 +10,19 @@ from __future__ import annotations
 import enum
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
+from types import MappingProxyType
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy import stats
 
 from lbl.errors import ConfigError
 from lbl.frames import FloatArray, Mounting
 from lbl.landmarks import Kind
+
+#: The error models a sensor can have (spec §4.2).
+ERROR_MODELS = ("lidar", "camera")
 
 __all__ = [
     "AssociationConfig",
@@ -34,6 +39,8 @@ __all__ = [
     "StaticLimits",
     "TfmConfig",
     "VehicleConfig",
+    "check_fov",
+    "polygon_signed_area",
 ]
 
 
@@ -91,9 +98,65 @@ class SprtParams:
                 raise ConfigError(f"SPRT {name} = {v} must lie in (0, 1]")
         nb = len(self.distance_bins_m)
         for name in ("p_d_bins", "beta_nt_bins", "beta_fa_bins"):
-            m = len(getattr(self, name))
+            values = getattr(self, name)
+            m = len(values)
             if m and m != nb - 1:
                 raise ConfigError(f"SPRT {name} has {m} values for {max(nb - 1, 0)} bins")
+            if any(not 0.0 < v <= 1.0 for v in values):
+                raise ConfigError(f"SPRT {name} = {list(values)}: every value must lie in (0, 1]")
+        if nb:
+            edges = np.asarray(self.distance_bins_m, dtype=np.float64)
+            if nb < 2 or not np.all(np.isfinite(edges)) or np.any(np.diff(edges) <= 0.0):
+                raise ConfigError(
+                    f"SPRT bin edges {list(self.distance_bins_m)} must be at least two finite, "
+                    "strictly increasing distances"
+                )
+            if not self.has_bins:
+                raise ConfigError("SPRT bin edges are given without per-bin values")
+
+    @property
+    def has_bins(self) -> bool:
+        """Whether any distance-dependent per-bin rate is given."""
+        return bool(self.p_d_bins or self.beta_nt_bins or self.beta_fa_bins)
+
+    @property
+    def l0(self) -> float:
+        """The initial likelihood ratio from the rates, L0 = β_NT / β_FA (spec §6.4)."""
+        return self.beta_nt / self.beta_fa
+
+    def rates_at(self, x_vrf: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Distance-dependent rates (P_D, β_NT, β_FA) at VRF x positions (spec §10 beyond).
+
+        A rate without per-bin values is the constant; positions before the first or after the
+        last bin edge take the nearest bin's value.
+
+        Args:
+            x_vrf: (N,) longitudinal positions in VRF, metres.
+
+        Returns:
+            Three (N,) arrays: P_D, β_NT, β_FA.
+
+        >>> p = SprtParams(0.7, 0.6, 0.3, distance_bins_m=(0, 10, 20), p_d_bins=(0.9, 0.5))
+        >>> [float(v) for v in p.rates_at([5.0, 15.0, 99.0])[0]]
+        [0.9, 0.5, 0.5]
+        """
+        x = np.atleast_1d(np.asarray(x_vrf, dtype=np.float64))
+        if self.distance_bins_m:
+            edges = np.asarray(self.distance_bins_m, dtype=np.float64)
+            idx = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, len(edges) - 2)
+        else:
+            idx = np.zeros(x.shape, dtype=np.intp)
+
+        def pick(bins: tuple[float, ...], constant: float) -> FloatArray:
+            if bins:
+                return np.asarray(bins, dtype=np.float64)[idx]
+            return np.full(x.shape, constant)
+
+        return (
+            pick(self.p_d_bins, self.p_d),
+            pick(self.beta_nt_bins, self.beta_nt),
+            pick(self.beta_fa_bins, self.beta_fa),
+        )
 
 
 @dataclass(frozen=True)
@@ -109,6 +172,22 @@ class StaticLimits:
     pl_min_length: float = 0.0
     pl_min_width: float = 0.0
     pl_max_width: float = math.inf
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if math.isnan(v) or v < 0.0 or (f.name.split("_")[1] == "min" and math.isinf(v)):
+                raise ConfigError(f"static limit {f.name} = {v} must be a length ≥ 0")
+        for lo, hi in (
+            ("po_min_diameter", "po_max_diameter"),
+            ("dl_min_length", "dl_max_length"),
+            ("dl_min_width", "dl_max_width"),
+            ("pl_min_width", "pl_max_width"),
+        ):
+            if getattr(self, lo) > getattr(self, hi):
+                raise ConfigError(
+                    f"static limits: {lo} = {getattr(self, lo)} exceeds {hi} = {getattr(self, hi)}"
+                )
 
 
 @dataclass(frozen=True)
@@ -132,13 +211,18 @@ class ErrorModel:
     sigma_px: float = 1.0
 
     def __post_init__(self) -> None:
-        if self.model not in ("lidar", "camera"):
+        if self.model not in ERROR_MODELS:
             raise ConfigError(f"unknown error model {self.model!r}", hint="use lidar or camera")
+        for name in ("sigma_d_m", "sigma_alpha_deg", "focal_px", "sigma_px", "height_m"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and v > 0.0):
+                raise ConfigError(f"error model {name} = {v} must be a finite number > 0")
 
 
 @dataclass(frozen=True)
 class KindConfig:
-    """What one sensor does with one landmark kind."""
+    """What one sensor does with one landmark kind (its static limits are in
+    :attr:`SensorConfig.limits`)."""
 
     kind: Kind
     sprt: SprtParams
@@ -174,17 +258,48 @@ class SensorConfig:
 
     def __post_init__(self) -> None:
         fov = np.array(self.fov_vrf, dtype=np.float64).reshape(-1, 2)
-        if fov.shape[0] < 3:
-            raise ConfigError(f"sensor {self.name!r}: FOV needs at least 3 points")
-        if polygon_signed_area(fov) <= 0.0:
-            raise ConfigError(
-                f"sensor {self.name!r}: FOV polygon is not counter-clockwise",
-                hint="list its points counter-clockwise in VRF (x forward, y left)",
-            )
+        check_fov(self.name, fov)
         fov.setflags(write=False)
         object.__setattr__(self, "fov_vrf", fov)
-        if self.rate_hz <= 0 or self.latency_s < 0:
+        if not (self.rate_hz > 0 and math.isfinite(self.rate_hz)) or not (
+            0 <= self.latency_s < math.inf
+        ):
             raise ConfigError(f"sensor {self.name!r}: rate must be > 0 and latency ≥ 0")
+        kinds = dict(self.kinds)
+        if not kinds:
+            raise ConfigError(f"sensor {self.name!r} observes no landmark kind")
+        for key, kc in kinds.items():
+            if kc.kind is not key:
+                raise ConfigError(f"sensor {self.name!r}: kinds[{key}] holds {kc.kind}")
+        object.__setattr__(self, "kinds", MappingProxyType(kinds))
+        if self.error_model.model == "camera" and self.camera_height_m <= 0.0:
+            raise ConfigError(
+                f"sensor {self.name!r}: camera height {self.camera_height_m} m must be > 0",
+                hint="give errorModel height or a mounting z above the road",
+            )
+
+    @property
+    def camera_height_m(self) -> float:
+        """Camera height above the road: the error model's, else the mounting's z, metres."""
+        h = self.error_model.height_m
+        return self.mounting.z if h is None else h
+
+    @property
+    def fov_area_m2(self) -> float:
+        """Area of the field of view, m²."""
+        return polygon_signed_area(self.fov_vrf)
+
+    def equivalent(self, other: SensorConfig) -> bool:
+        """Field-by-field equality (the FOV compared as an array)."""
+        return (
+            (self.id, self.name, self.latency_s, self.rate_hz, self.enabled)
+            == (other.id, other.name, other.latency_s, other.rate_hz, other.enabled)
+            and self.mounting == other.mounting
+            and self.error_model == other.error_model
+            and self.limits == other.limits
+            and list(self.kinds.items()) == list(other.kinds.items())
+            and np.array_equal(self.fov_vrf, other.fov_vrf)
+        )
 
     @property
     def latency_ns(self) -> int:
@@ -197,9 +312,44 @@ class SensorConfig:
 
 
 def polygon_signed_area(xy: FloatArray) -> float:
-    """Shoelace signed area of a closed polygon (N, 2): positive if counter-clockwise."""
+    """Shoelace signed area of a closed polygon (N, 2): positive if counter-clockwise.
+
+    >>> polygon_signed_area(np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [0.0, 1.0]]))
+    2.0
+    """
     x, y = xy[:, 0], xy[:, 1]
     return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
+def check_fov(name: str, fov: FloatArray) -> None:
+    """Check that a FOV is a convex polygon with counter-clockwise vertices (spec §6.5).
+
+    Args:
+        name: the sensor's name, for the message.
+        fov: (K, 2) polygon vertices in VRF, metres, not closed.
+
+    Raises:
+        ConfigError: fewer than 3 points, non-finite, clockwise, not convex or self-crossing.
+    """
+    if fov.shape[0] < 3:
+        raise ConfigError(f"sensor {name!r}: FOV needs at least 3 points")
+    if not np.all(np.isfinite(fov)):
+        raise ConfigError(f"sensor {name!r}: FOV points must be finite")
+    area = polygon_signed_area(fov)
+    hint = "list its points counter-clockwise in VRF (x forward, y left)"
+    if area <= 0.0:
+        raise ConfigError(f"sensor {name!r}: FOV polygon is not counter-clockwise", hint=hint)
+    edges = np.roll(fov, -1, axis=0) - fov
+    turn = edges[:, 0] * np.roll(edges[:, 1], -1) - edges[:, 1] * np.roll(edges[:, 0], -1)
+    lengths = np.hypot(edges[:, 0], edges[:, 1])
+    tol = 1e-9 * float(np.max(lengths)) ** 2
+    heading = np.arctan2(edges[:, 1], edges[:, 0])
+    winding = float(np.sum(np.mod(np.roll(heading, -1) - heading + np.pi, 2 * np.pi) - np.pi))
+    if np.any(lengths == 0.0) or np.any(turn < -tol) or abs(winding - 2 * np.pi) > 1e-6:
+        raise ConfigError(
+            f"sensor {name!r}: FOV polygon is not convex (or repeats a point)",
+            hint="a field of view must be a convex polygon (spec §6.5)",
+        )
 
 
 @dataclass(frozen=True)
@@ -215,6 +365,16 @@ class SprtConfig:
     def __post_init__(self) -> None:
         if not (0 < self.alpha < 0.5 and 0 < self.beta < 0.5):
             raise ConfigError("SPRT alpha and beta must lie in (0, 0.5)")
+        if not (self.llr_max_factor > 0 and math.isfinite(self.llr_max_factor)):
+            raise ConfigError(f"SPRT llr_max_factor = {self.llr_max_factor} must be > 0")
+
+    def l0(self, params: SprtParams) -> float:
+        """Initial likelihood ratio of a new track: β_NT/β_FA, or 1 (spec §6.4)."""
+        return params.l0 if self.l0_from_rates else 1.0
+
+    def initial_llr(self, params: SprtParams) -> float:
+        """Initial belief of a new track, ln L0."""
+        return math.log(self.l0(params))
 
     @property
     def threshold_a(self) -> float:
@@ -244,6 +404,14 @@ class AssociationConfig:
     optimal: bool = False
     pl_gate_m: float = 0.75
 
+    def __post_init__(self) -> None:
+        if not 0.0 < self.p_g < 1.0:
+            raise ConfigError(f"association P_G = {self.p_g} must lie in (0, 1)")
+        for name in ("rect_lx_m", "rect_ly_m", "pl_gate_m"):
+            v = getattr(self, name)
+            if not (v > 0 and math.isfinite(v)):
+                raise ConfigError(f"association {name} = {v} must be a finite length > 0")
+
     @property
     def gamma(self) -> float:
         """γ = χ²₂⁻¹(P_G), the squared-distance gate."""
@@ -262,6 +430,16 @@ class TfmConfig:
     exponential_alpha: float = 0.5
     q_sigma_m_per_m: float = 0.02
     q_deg_per_deg: float = 0.1
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.exponential_alpha < 1.0:
+            raise ConfigError(f"TFM exponential alpha = {self.exponential_alpha} not in (0, 1)")
+        for name in ("rdp_tolerance_m", "q_sigma_m_per_m", "q_deg_per_deg"):
+            v = getattr(self, name)
+            if not (v >= 0 and math.isfinite(v)):
+                raise ConfigError(f"TFM {name} = {v} must be finite and ≥ 0")
+        if not math.isfinite(self.horizon_x_m):
+            raise ConfigError(f"TFM horizon = {self.horizon_x_m} must be finite")
 
     def update_for(self, kind: Kind) -> PositionUpdate:
         """The position-update method for a kind."""
@@ -291,9 +469,30 @@ class PlmConfig:
 
     def __post_init__(self) -> None:
         if not 1 <= self.f_min <= self.f_max:
-            raise ConfigError(f"PLM particle counts need 1 ≤ F_min ≤ F_max, got {self}")
+            raise ConfigError(
+                f"PLM particle counts need 1 ≤ F_min ≤ F_max, got {self.f_min}, {self.f_max}"
+            )
         if self.sampler not in ("halton", "gaussian"):
             raise ConfigError(f"unknown sampler {self.sampler!r}", hint="use halton or gaussian")
+        if not 0.0 < self.eps_min_m <= self.eps_max_m < math.inf:
+            raise ConfigError(
+                f"PLM needs 0 < eps_min ≤ eps_max, got {self.eps_min_m}, {self.eps_max_m}"
+            )
+        checks = (
+            ("kappa", 0.0 <= self.kappa < 1.0),
+            ("smoothing_alpha", 0.0 < self.smoothing_alpha <= 1.0),
+            ("nu", 0.0 < self.nu < 1.0),
+            ("init_heading_sigma_deg", 0.0 < self.init_heading_sigma_deg < math.inf),
+            ("map_radius_m", 0.0 < self.map_radius_m < math.inf),
+            ("rate_hz", 0.0 < self.rate_hz < math.inf),
+        )
+        for name, ok in checks:
+            if not ok:
+                raise ConfigError(f"PLM {name} = {getattr(self, name)} out of range")
+        for name in ("s0_m", "k_s", "psi0_deg", "k_psi"):
+            v = getattr(self, name)
+            if not (v >= 0 and math.isfinite(v)):
+                raise ConfigError(f"PLM {name} = {v} must be finite and ≥ 0")
 
 
 @dataclass(frozen=True, eq=False)
@@ -320,10 +519,26 @@ class VehicleConfig:
     sha256: str = ""
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "sensors", tuple(self.sensors))
         names = [s.name for s in self.sensors]
         dup = {n for n in names if names.count(n) > 1}
         if dup:
             raise ConfigError(f"duplicate sensor name(s) {sorted(dup)}")
+        ids = [s.id for s in self.sensors]
+        dup_ids = {i for i in ids if ids.count(i) > 1}
+        if dup_ids:
+            raise ConfigError(f"duplicate sensor id(s) {sorted(dup_ids)}")
+        if self.seed < 0:
+            raise ConfigError(f"seed {self.seed} must be ≥ 0")
+
+    def equivalent(self, other: VehicleConfig) -> bool:
+        """Equality of every setting, ignoring where the config came from (source, sha256)."""
+        return (
+            (self.name, self.seed, self.sprt, self.association, self.tfm, self.plm)
+            == (other.name, other.seed, other.sprt, other.association, other.tfm, other.plm)
+            and len(self.sensors) == len(other.sensors)
+            and all(a.equivalent(b) for a, b in zip(self.sensors, other.sensors, strict=True))
+        )
 
     def sensor(self, name: str) -> SensorConfig:
         """The sensor of that name (a :class:`ConfigError` if there is none)."""

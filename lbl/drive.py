@@ -3,21 +3,34 @@
 ``formats.drive`` reads and writes it as the canonical ``NAME.drive/`` dataset; ``lbl ingest``
 builds it from bags or plain files; the simulator produces it. Positions stay in WGS84 here (as
 logged); algorithms move them into a :class:`~lbl.frames.LocalFrame` themselves.
+
+Besides the records, this module holds the pure checks every drive reader applies (stamps,
+non-finite values, coordinate ranges, sensors and kinds against the vehicle config). They find
+the first offending row and let the reader name it (``file:line`` or ``topic, stamp``) through a
+``where`` callback, so that every reader reports bad input the same way.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
 
 import numpy as np
-from numpy.typing import NDArray
+import pyproj
+from numpy.typing import ArrayLike, NDArray
 
+from lbl.config import VehicleConfig
 from lbl.errors import InputError
 from lbl.frames import FloatArray
 from lbl.landmarks import IntArray, Kind, LandmarkTable, Level
 
 WEATHER = ("dry", "wet", "rain")
+
+BoolArray = NDArray[np.bool_]
+#: Names a row of a stream for an error message, e.g. ``gnss.csv:17`` or ``x.bag: /egomotion, …``.
+Where = Callable[[int], str]
+
+_GEOD = pyproj.Geod(ellps="WGS84")
 
 
 def _check_lengths(stream: str, n: int, **cols: NDArray[np.generic]) -> None:
@@ -33,6 +46,150 @@ def _check_monotonic(stream: str, t_ns: IntArray) -> None:
         raise InputError(
             f"{stream}: stamps not strictly increasing at row {i} (t_ns {t_ns[i - 1]} → {t_ns[i]})"
         )
+
+
+# --------------------------------------------------------------------------------------------
+# Checks shared by the readers
+
+
+def duplicate_stamps(t_ns: ArrayLike) -> BoolArray:
+    """Mark stamps equal to their predecessor (exact duplicates, to be dropped).
+
+    >>> duplicate_stamps([1, 2, 2, 3, 3, 3]).tolist()
+    [False, False, True, False, True, True]
+    """
+    t = np.asarray(t_ns)
+    out = np.zeros(t.shape[0], dtype=bool)
+    if t.shape[0] > 1:
+        out[1:] = t[1:] == t[:-1]
+    return out
+
+
+def first_decrease(t_ns: ArrayLike) -> int | None:
+    """Index of the first stamp smaller than its predecessor, None if the stamps never go back.
+
+    >>> first_decrease([1, 2, 2, 5, 4]), first_decrease([1, 1, 2])
+    (4, None)
+    """
+    t = np.asarray(t_ns)
+    bad = np.flatnonzero(t[1:] < t[:-1]) if t.shape[0] > 1 else np.zeros(0, dtype=np.int64)
+    return int(bad[0]) + 1 if bad.size else None
+
+
+def check_stamps(t_ns: ArrayLike, where: Where) -> BoolArray:
+    """Reject stamps that go back in time; return the mask of the rows to keep.
+
+    Exact duplicate stamps (equal to the previous row's) are not an error: they are dropped,
+    and the caller counts them (``(~keep).sum()``).
+
+    Args:
+        t_ns: (N,) int64 stamps in the order they were logged.
+        where: names row i for the error message.
+
+    Raises:
+        InputError: a stamp is smaller than the one before it.
+    """
+    t = np.asarray(t_ns, dtype=np.int64)
+    i = first_decrease(t)
+    if i is not None:
+        raise InputError(
+            f"stamp {t[i]} is earlier than the previous one ({t[i - 1]}): stamps must not go back",
+            where=where(i),
+            hint="sort the log by time",
+        )
+    keep: BoolArray = ~duplicate_stamps(t)
+    return keep
+
+
+def check_finite(name: str, values: ArrayLike, where: Where, *, allow_nan: bool = False) -> None:
+    """Reject NaN (unless ``allow_nan``, where NaN means "unknown") and infinite values.
+
+    Args:
+        name: column or field name for the message.
+        values: (N,) or (N, k) values, one row per record.
+        where: names row i for the error message.
+        allow_nan: accept NaN, reject only ±inf.
+    """
+    v = np.asarray(values, dtype=np.float64)
+    if v.size == 0:
+        return
+    bad = np.asarray(np.isinf(v) if allow_nan else ~np.isfinite(v))
+    rows = np.flatnonzero(bad.reshape(v.shape[0], -1).any(axis=1))
+    if rows.size:
+        i = int(rows[0])
+        raise InputError(f"{name} is {v[i].tolist()}, not a finite number", where=where(i))
+
+
+def check_lonlat(lonlat_wgs84: ArrayLike, where: Where) -> None:
+    """Reject non-finite coordinates and latitudes/longitudes outside ±90°/±180°.
+
+    Args:
+        lonlat_wgs84: (N, 2) degrees.
+        where: names row i for the error message.
+    """
+    ll = np.asarray(lonlat_wgs84, dtype=np.float64).reshape(-1, 2)
+    check_finite("lon/lat", ll, where)
+    for col, name, lim in ((1, "latitude", 90.0), (0, "longitude", 180.0)):
+        rows = np.flatnonzero(np.abs(ll[:, col]) > lim)
+        if rows.size:
+            i = int(rows[0])
+            raise InputError(f"{name} {float(ll[i, col])!r} is outside ±{lim:g}°", where=where(i))
+
+
+def check_sensor_kinds(
+    config: VehicleConfig, sensor: ArrayLike, kind: ArrayLike, where: Where
+) -> None:
+    """Reject detections of sensors the vehicle config does not know, or of kinds they cannot see.
+
+    Args:
+        config: the vehicle config.
+        sensor: (N,) sensor names.
+        kind: (N,) kind codes ``PO``/``DL``/``PL``; "" marks a sensor cycle without detections
+            (only the sensor is checked).
+        where: names row i for the error message.
+    """
+    s = np.asarray(sensor, dtype=np.str_)
+    k = np.asarray(kind, dtype=np.str_)
+    known = np.array(config.sensor_names, dtype=np.str_)
+    rows = np.flatnonzero(~np.isin(s, known))
+    if rows.size:
+        i = int(rows[0])
+        raise InputError(
+            f"unknown sensor frame {str(s[i])!r}: not in vehicle config {config.name!r}",
+            where=where(i),
+            hint=f"known sensors: {', '.join(config.sensor_names) or 'none'}",
+        )
+    for sc in config.sensors:
+        for kd in Kind:
+            if sc.observes(kd):
+                continue
+            rows = np.flatnonzero((s == sc.name) & (k == kd.value))
+            if rows.size:
+                seen = ", ".join(x.value for x in sc.kinds) or "nothing"
+                raise InputError(
+                    f"sensor {sc.name!r} cannot observe {kd.value} landmarks (it observes {seen})",
+                    where=where(int(rows[0])),
+                    hint="fix the vehicle config or the log",
+                )
+
+
+def gaps(t_ns: ArrayLike, min_gap_ns: int) -> list[tuple[int, int]]:
+    """Gaps between consecutive stamps longer than ``min_gap_ns``.
+
+    Returns:
+        ``[(stamp before the gap, gap length), …]`` in nanoseconds.
+
+    >>> gaps([0, 10, 50, 55], 20)
+    [(10, 40)]
+    """
+    t = np.asarray(t_ns, dtype=np.int64)
+    d = np.diff(t)
+    idx = np.flatnonzero(d > min_gap_ns)
+    return [(int(t[i]), int(d[i])) for i in idx]
+
+
+# --------------------------------------------------------------------------------------------
+# Records
 
 
 @dataclass(frozen=True, eq=False)
@@ -97,6 +254,36 @@ class GnssTrack:
             sigma_m=opt(sigma_m),
         )
 
+    def length_m(self) -> float:
+        """Geodesic length of the track on the WGS84 ellipsoid, metres (0 for < 2 fixes)."""
+        if len(self) < 2:
+            return 0.0
+        ll = self.lonlat_wgs84
+        return float(_GEOD.line_length(ll[:, 0], ll[:, 1]))
+
+    def course_over_ground(self, min_speed_mps: float = 1.0) -> FloatArray:
+        """Compass bearing of travel from consecutive fixes (spec §5: GNSS without heading).
+
+        The bearing at fix i is the geodesic azimuth from fix i−1 to fix i+1 (forward and
+        backward differences at the ends); it is NaN where the car moves slower than
+        ``min_speed_mps`` over that interval, since the direction of noise is not a heading.
+
+        Returns:
+            (N,) bearings in degrees in [0, 360), NaN where standing.
+        """
+        n = len(self)
+        out = np.full(n, np.nan)
+        if n < 2:
+            return out
+        i0 = np.clip(np.arange(n) - 1, 0, n - 1)
+        i1 = np.clip(np.arange(n) + 1, 0, n - 1)
+        ll = self.lonlat_wgs84
+        az, _back, dist = _GEOD.inv(ll[i0, 0], ll[i0, 1], ll[i1, 0], ll[i1, 1])
+        dt_s = (self.t_ns[i1] - self.t_ns[i0]) / 1e9
+        moving = np.asarray(dist) > min_speed_mps * dt_s
+        out[moving] = np.mod(np.asarray(az)[moving], 360.0)
+        return out
+
 
 @dataclass(frozen=True, eq=False)
 class EgoMotion:
@@ -127,6 +314,36 @@ class EgoMotion:
 
     def __len__(self) -> int:
         return int(self.t_ns.shape[0])
+
+    @classmethod
+    def build(
+        cls,
+        t_ns: ArrayLike,
+        pose_occs: ArrayLike,
+        *,
+        speed_mps: ArrayLike | None = None,
+        yaw_rate_rps: ArrayLike | None = None,
+    ) -> EgoMotion:
+        """Build with the optional columns filled with NaN.
+
+        Args:
+            t_ns: (N,) stamps, nanoseconds.
+            pose_occs: (N, 3) x, y metres, yaw radians.
+            speed_mps: (N,) m/s or None.
+            yaw_rate_rps: (N,) rad/s or None.
+        """
+        t = np.asarray(t_ns, dtype=np.int64).reshape(-1)
+        n = t.shape[0]
+
+        def opt(a: ArrayLike | None) -> FloatArray:
+            return np.full(n, np.nan) if a is None else np.asarray(a, dtype=np.float64)
+
+        return cls(
+            t_ns=t,
+            pose_occs=np.asarray(pose_occs, dtype=np.float64).reshape(n, 3),
+            speed_mps=opt(speed_mps),
+            yaw_rate_rps=opt(yaw_rate_rps),
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -168,6 +385,54 @@ class Detections:
                 out.setdefault(str(name), {})[kind.value] = int(c)
         return out
 
+    def counts_by_kind(self) -> dict[str, int]:
+        """``{"PO": n, "DL": n, "PL": n}``."""
+        return {k.value: len(t) for k, t in self.tables.items()}
+
+    def cycles_by_sensor(self) -> dict[str, int]:
+        """``{sensor: number of cycles}``, empty cycles included."""
+        names, counts = np.unique(self.cycle_sensor, return_counts=True)
+        return {str(n): int(c) for n, c in zip(names, counts, strict=True)}
+
+    def canonical(self) -> Detections:
+        """The same detections in the canonical order every reader produces.
+
+        Table rows are sorted stably by (stamp, sensor); cycles by (stamp, sensor) without
+        repeats, and every (stamp, sensor) that has detections is a cycle.
+        """
+        tables = {}
+        for k, t in self.tables.items():
+            tables[k] = t.take(np.lexsort((t.sensor, t.timestamp_ns))) if len(t) else t
+        ct = np.concatenate([self.cycle_t_ns, *(t.timestamp_ns for t in tables.values())])
+        cs = np.concatenate([self.cycle_sensor, *(t.sensor for t in tables.values())])
+        cs = cs.astype(np.str_)
+        order = np.lexsort((cs, ct))
+        ct, cs = ct[order], cs[order]
+        first = np.ones(ct.shape[0], dtype=bool)
+        first[1:] = (ct[1:] != ct[:-1]) | (cs[1:] != cs[:-1])
+        return Detections(tables, ct[first].astype(np.int64), cs[first])
+
+
+@dataclass(frozen=True)
+class StreamInput:
+    """How one stream of a drive was read: from where, how many records, what was dropped.
+
+    Attributes:
+        stream: ``gnss``, ``egomotion``, ``reference``, ``detections``, ``gnss_heading``, …
+        origin: the file or the bag topic(s) it came from.
+        records: rows or messages read (before dropping).
+        duplicates: records dropped as exact duplicate stamps.
+        dropped: records skipped for another reason (e.g. a NavSatFix without a fix).
+        note: the reason for ``dropped``, or other remarks.
+    """
+
+    stream: str
+    origin: str
+    records: int
+    duplicates: int = 0
+    dropped: int = 0
+    note: str = ""
+
 
 @dataclass(frozen=True, eq=False)
 class Drive:
@@ -182,7 +447,8 @@ class Drive:
         weather: ``dry``, ``wet`` or ``rain``.
         config_name: vehicle config file name the drive was logged with.
         notes: free text.
-        extra: further manifest entries (provenance, seed, …).
+        extra: further manifest entries (provenance, seed, …); JSON-serialisable values.
+        config_sha256: hash of that vehicle config file ("" if unknown).
     """
 
     drive_id: str
@@ -194,6 +460,7 @@ class Drive:
     config_name: str = ""
     notes: str = ""
     extra: Mapping[str, object] = field(default_factory=dict)
+    config_sha256: str = ""
 
     def __post_init__(self) -> None:
         if self.weather not in WEATHER:
@@ -208,3 +475,22 @@ class Drive:
         if not nonempty:
             return (0, 0)
         return (int(min(s[0] for s in nonempty)), int(max(s[-1] for s in nonempty)))
+
+    def duration_s(self) -> float:
+        """Seconds from the earliest to the latest stamp over all streams."""
+        t0, t1 = self.time_span_ns()
+        return (t1 - t0) / 1e9
+
+    def distance_m(self) -> tuple[float, str]:
+        """Distance driven, metres, and the stream it was measured on.
+
+        Geodesic along the reference if the drive has one (it is the better track), else
+        along the GNSS fixes.
+        """
+        if self.reference is not None and len(self.reference) > 1:
+            return self.reference.length_m(), "reference"
+        return self.gnss.length_m(), "gnss"
+
+    def with_(self, **changes: object) -> Drive:
+        """A copy with some fields replaced."""
+        return replace(self, **changes)  # type: ignore[arg-type]

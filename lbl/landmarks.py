@@ -274,6 +274,21 @@ class LandmarkTable:
             return np.asarray(sums / self.counts[:, None], dtype=np.float64)
         return np.asarray(self.ends.mean(axis=1), dtype=np.float64)
 
+    @property
+    def row_of_vertex(self) -> IntArray:
+        """(P,) the row each vertex belongs to."""
+        return np.repeat(np.arange(len(self), dtype=np.int64), self.counts)
+
+    def geometric_length(self) -> FloatArray:
+        """(N,) length of every row's polyline, metres (0 for PO)."""
+        n = len(self)
+        if self.xy.shape[0] < 2:
+            return np.zeros(n)
+        row = self.row_of_vertex
+        seg = np.hypot(*np.diff(self.xy, axis=0).T)
+        same = row[:-1] == row[1:]
+        return np.bincount(row[:-1][same], weights=seg[same], minlength=n).astype(np.float64)
+
     def vertices(self, i: int) -> FloatArray:
         """(n, 2) vertices of row i."""
         return self.xy[self.offsets[i] : self.offsets[i + 1]]

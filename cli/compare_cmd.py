@@ -1,0 +1,324 @@
+"""``lbl compare``: compare two landmark maps in windows along a trajectory (spec §9)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import click
+import numpy as np
+
+from cli.common import echo, echo_json
+from lbl.errors import ConfigError, InputError
+from lbl.landmarks import Kind, LandmarkMap
+
+if TYPE_CHECKING:
+    from lbl.compare import CompareResult
+
+TABLE_SUFFIXES = (".csv", ".parquet")
+_METRICS = ("n_a", "n_b", "rp", "fp", "fn", "precision", "recall", "f1", "count_diff")
+
+
+# --------------------------------------------------------------------------------------------
+# Option parsing
+
+
+def parse_kinds(text: str) -> tuple[Kind, ...]:
+    """``PO,DL,PL`` → kinds in the given order (no duplicates)."""
+    kinds = tuple(Kind.parse(t) for t in text.split(",") if t.strip())
+    if not kinds:
+        raise ConfigError("--kinds names no kind", hint="e.g. --kinds PO,DL,PL")
+    if len(set(kinds)) != len(kinds):
+        raise ConfigError(f"--kinds {text!r} names a kind twice")
+    return kinds
+
+
+def parse_sigma(text: str) -> dict[Kind, float]:
+    """``PO=0.1,DL=0.1,PL=0.1`` (or one number for all kinds) → σ per kind, metres."""
+    out = {k: 0.1 for k in Kind}
+    text = text.strip()
+    try:
+        if "=" not in text:
+            return {k: float(text) for k in Kind}
+        for item in text.split(","):
+            if not item.strip():
+                continue
+            name, _, value = item.partition("=")
+            out[Kind.parse(name)] = float(value)
+    except ValueError:
+        raise ConfigError(
+            f"--default-sigma {text!r} is not KIND=METRES,…", hint="e.g. PO=0.1,DL=0.1,PL=0.1"
+        ) from None
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Trajectory
+
+
+def read_trajectory(path: Path, lmap: LandmarkMap) -> np.ndarray:
+    """(N, 2) ENU positions in ``lmap``'s frame from a drive folder (its reference, else its
+    GNSS) or a pose-track CSV (spec §13.1)."""
+    from lbl.frames import LocalFrame
+
+    if path.is_dir():
+        from formats.drive import read_drive
+
+        drive = read_drive(path)
+        track = drive.reference if drive.reference is not None else drive.gnss
+        lonlat = track.lonlat_wgs84
+    elif path.suffix.lower() == ".csv":
+        from formats.posetrack import read_posetrack
+
+        lonlat = read_posetrack(path).lonlat_wgs84
+    else:
+        raise InputError(
+            "a trajectory is a drive folder (NAME.drive/) or a pose-track .csv", where=str(path)
+        )
+    if lonlat.shape[0] == 0:
+        raise InputError("trajectory has no positions", where=str(path))
+    frame = LocalFrame(lmap.metadata.lon0_deg, lmap.metadata.lat0_deg)
+    return frame.to_enu(lonlat)
+
+
+# --------------------------------------------------------------------------------------------
+# Tables
+
+
+def window_columns(result: CompareResult) -> dict[str, np.ndarray]:
+    """The per-window table as columns: window, piece, s_m, lat, lon, then per kind and ``all``
+    the counts, scores and count difference (``po_precision``, ``all_f1``, …)."""
+    from lbl.frames import LocalFrame
+
+    md = result.metadata
+    lonlat = LocalFrame(md.lon0_deg, md.lat0_deg).to_wgs84(result.centres_xy_enu)
+    cols: dict[str, np.ndarray] = {
+        "window": np.arange(result.n_windows),
+        "piece": result.piece,
+        "s_m": result.s_m,
+        "lat": lonlat[:, 1],
+        "lon": lonlat[:, 0],
+    }
+    for key, m in result.windows.items():
+        for name in _METRICS:
+            cols[f"{key.lower()}_{name}"] = np.asarray(getattr(m, name))
+    return cols
+
+
+def write_window_table(result: CompareResult, path: Path) -> None:
+    """Write the per-window table as CSV or Parquet (by extension), atomically."""
+    import pandas as pd
+
+    from formats.io import atomic_path
+
+    df = pd.DataFrame(window_columns(result))
+    with atomic_path(path) as tmp:
+        if path.suffix.lower() == ".csv":
+            df.to_csv(tmp, index=False, float_format="%.10g")
+        else:
+            df.to_parquet(tmp, index=False)
+
+
+def write_window_gpkg(result: CompareResult, path: Path) -> None:
+    """A GeoPackage with layer ``windows`` (circle polygons, EPSG:4326, the table's columns as
+    attributes) and layer ``trajectory`` (the path the windows follow)."""
+    import geopandas as gpd
+    import shapely
+
+    from formats.io import atomic_path
+    from lbl.frames import LocalFrame
+
+    md = result.metadata
+    frame = LocalFrame(md.lon0_deg, md.lat0_deg)
+    theta = np.linspace(0.0, 2.0 * np.pi, 73)[:-1]
+    ring = np.column_stack([np.cos(theta), np.sin(theta)]) * result.config.radius_m
+    polys = [shapely.Polygon(frame.to_wgs84(ring + c)) for c in result.centres_xy_enu]
+    windows = gpd.GeoDataFrame(window_columns(result), geometry=polys, crs="EPSG:4326")
+    lines = [shapely.LineString(frame.to_wgs84(p)) for p in result.paths_xy_enu if len(p) > 1]
+    with atomic_path(path) as tmp:
+        windows.to_file(tmp, layer="windows", driver="GPKG")
+        if lines:
+            traj = gpd.GeoDataFrame(
+                {"piece": np.arange(len(lines))}, geometry=lines, crs="EPSG:4326"
+            )
+            traj.to_file(tmp, layer="trajectory", driver="GPKG", mode="a")
+
+
+# --------------------------------------------------------------------------------------------
+# Command
+
+
+@click.command("compare")
+@click.argument("map_a", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument("map_b", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option(
+    "--trajectory",
+    type=click.Path(exists=True, path_type=Path),
+    help="Drive folder (NAME.drive/: its reference, else its GNSS) or pose-track CSV "
+    "(t_ns, lat, lon, heading_deg) the windows follow. Default: a path through both maps' "
+    "landmarks (see below).",
+)
+@click.option(
+    "--step",
+    type=click.FloatRange(min=0.1),
+    default=50.0,
+    show_default=True,
+    help="Window spacing, metres of travelled distance.",
+)
+@click.option(
+    "--radius",
+    type=click.FloatRange(min=0.1),
+    default=75.0,
+    show_default=True,
+    help="Window radius, metres.",
+)
+@click.option(
+    "--kinds",
+    default="PO,DL,PL",
+    show_default=True,
+    help="Kinds to compare (the combined figures sum over these).",
+)
+@click.option(
+    "--default-sigma",
+    default="PO=0.1,DL=0.1,PL=0.1",
+    show_default=True,
+    help="σ in metres per kind for vertices without covariance (ground-truth maps).",
+)
+@click.option(
+    "--p-g",
+    type=click.FloatRange(0.5, 1.0, max_open=True),
+    default=0.99,
+    show_default=True,
+    help="Gate probability P_G (γ = χ²₂⁻¹(P_G) on d²).",
+)
+@click.option(
+    "--covariance",
+    type=click.Choice(["innovation", "track"]),
+    default="innovation",
+    show_default=True,
+    help="S = Σ_A + Σ_B (innovation) or Σ_A alone (track).",
+)
+@click.option(
+    "--pl-gate",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=0.75,
+    show_default=True,
+    help="Polyline gate on d_PL, metres.",
+)
+@click.option("--optimal", is_flag=True, help="Optimal (Hungarian) matching instead of greedy.")
+@click.option(
+    "-o",
+    "--output",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Per-window table, .csv or .parquet; a GeoPackage of the windows (.gpkg) is "
+    "written next to it.",
+)
+@click.option("--report", type=click.Path(path_type=Path), help="Write a PDF report.")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+def compare(
+    *,
+    map_a: Path,
+    map_b: Path,
+    trajectory: Path | None,
+    step: float,
+    radius: float,
+    kinds: str,
+    default_sigma: str,
+    p_g: float,
+    covariance: str,
+    pl_gate: float,
+    optimal: bool,
+    output: Path,
+    report: Path | None,
+    as_json: bool,
+) -> None:
+    """Compare map MAP_B with the reference map MAP_A (spec §9).
+
+    Every STEP metres along the trajectory a circle of RADIUS metres is cut from both maps;
+    inside it A's landmarks are matched one-to-one to B's with the distances and gates of the
+    tracking model (points: Mahalanobis; lines: DQVS; polylines, clipped to the circle: area
+    between them per length). Per window and kind, and for all kinds combined: precision,
+    recall, F1 (all 0 where neither map has a landmark) and the count difference |A| − |B|.
+    Global figures match A to B once over the whole examined area, so every landmark counts
+    once; a second score is the Chamfer-distance AP at 0.5/1.0/1.5 m (MapTR/HDMapNet).
+
+    Without --trajectory the windows follow a path through the landmarks of both maps: their
+    anchors are binned into STEP-sized grid cells, the cell means are chained by greedy
+    nearest neighbour from the outermost one, and the chain is split wherever a hop exceeds
+    2·RADIUS.
+
+    Maps in different frames are compared in A's frame. Formats follow the extension
+    (.gml .nds .csv .gpkg .geojson .osm).
+
+    \b
+    Example:
+      lbl compare ground_truth.osm out/map.gpkg --trajectory out/drive.drive \\
+          -o out/compare.csv --report out/compare.pdf
+    """
+    from formats.maps import read_map
+    from lbl.compare import ALL, CompareConfig, compare_maps, reproject_map
+    from lbl.config import AssociationConfig, CovarianceMode
+
+    if output.suffix.lower() not in TABLE_SUFFIXES:
+        raise InputError("the window table is .csv or .parquet", where=str(output))
+    if report is not None and report.suffix.lower() != ".pdf":
+        raise InputError("the report is a .pdf", where=str(report))
+    assoc = dataclasses.replace(
+        AssociationConfig(),
+        p_g=p_g,
+        covariance=CovarianceMode(covariance),
+        pl_gate_m=pl_gate,
+        optimal=optimal,
+    )
+    cfg = CompareConfig(
+        step_m=step,
+        radius_m=radius,
+        kinds=parse_kinds(kinds),
+        default_sigma_m=parse_sigma(default_sigma),
+        association=assoc,
+    )
+    a = read_map(map_a)
+    b = read_map(map_b)
+    b = reproject_map(b, a.metadata.lon0_deg, a.metadata.lat0_deg)
+    traj = read_trajectory(trajectory, a) if trajectory is not None else None
+    result = compare_maps(a, b, cfg, traj)
+    gpkg = output.with_suffix(".gpkg")
+    write_window_table(result, output)
+    write_window_gpkg(result, gpkg)
+    if report is not None:
+        from reports.compare_report import write_compare_report
+
+        write_compare_report(
+            result,
+            a,
+            b,
+            report,
+            names=(map_a.name, map_b.name),
+            title=f"lbl compare {map_a.name} vs {map_b.name}",
+        )
+    summary = {
+        "map_a": str(map_a),
+        "map_b": str(map_b),
+        "table": str(output),
+        "gpkg": str(gpkg),
+        "report": str(report) if report else None,
+        "trajectory": str(trajectory) if trajectory else None,
+        **result.summary(),
+    }
+    if as_json:
+        echo_json(summary)
+        return
+    echo(f"compare: {result.n_windows} windows (step {step:g} m, radius {radius:g} m) → {output}")
+    for key in [*(k.value for k in cfg.kinds), ALL]:
+        c = result.confusion[key]
+        w = result.windows[key]
+        extra = ""
+        if key != ALL:
+            extra = f", Chamfer mAP {result.chamfer[Kind(key)].mean_ap:.2f}"
+        echo(
+            f"  {key:>3}: A {c.n_a}, B {c.n_b}, rp {c.rp}, fp {c.fp}, fn {c.fn} → P "
+            f"{c.precision:.2f} R {c.recall:.2f} F1 {c.f1:.2f}; mean window F1 "
+            f"{float(np.mean(w.f1)):.2f}{extra}"
+        )

@@ -1,0 +1,129 @@
+"""``lbl map``: the Tracking & Fusion Model over a drive → a landmark map."""
+
+from __future__ import annotations
+
+import contextlib
+from pathlib import Path
+
+import click
+
+from cli.common import DriveTimeBar, echo, echo_json, load_config
+
+
+@click.command("map")
+@click.argument("drive", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.option(
+    "-o",
+    "--output",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Map file to write; the format follows the extension: .gml .nds .csv .gpkg .geojson.",
+)
+@click.option(
+    "--config",
+    "config_path",
+    type=click.Path(exists=True, dir_okay=False),
+    help="Vehicle config XML (default: the bundled test vehicle).",
+)
+@click.option(
+    "--motion",
+    type=click.Choice(["reference", "gnss"]),
+    default="reference",
+    show_default=True,
+    help="What moves the tracks and places the map: the reference (mapping phase) or "
+    "ego-motion with GNSS (much less precise).",
+)
+@click.option(
+    "--sensors", help="Comma-separated sensors to use (default: those enabled in the config)."
+)
+@click.option(
+    "--tracks",
+    type=click.Path(path_type=Path),
+    help="Also write the level-2 track stream (Parquet).",
+)
+@click.option(
+    "--tracks-rate",
+    type=click.FloatRange(min=0.1),
+    default=10.0,
+    show_default=True,
+    help="Rate of the track stream, Hz.",
+)
+@click.option("--report", type=click.Path(path_type=Path), help="Write a PDF report.")
+@click.option("--seed", type=int, help="Seed recorded in the outputs (default: the config's).")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+def map_(
+    *,
+    drive: Path,
+    output: Path,
+    config_path: str | None,
+    motion: str,
+    sensors: str | None,
+    tracks: Path | None,
+    tracks_rate: float,
+    report: Path | None,
+    seed: int | None,
+    as_json: bool,
+) -> None:
+    """Build a landmark map from DRIVE (an ingested NAME.drive folder).
+
+    Runs the Tracking & Fusion Model (spec §6): every sensor cycle is moved into the vehicle
+    frame, associated with the tracks, and the SPRT decides which tracks are real. Confirmed
+    tracks are written with the values of their highest belief, placed on the earth with the
+    reference pose (or GNSS with --motion gnss).
+
+    \b
+    Example:
+      lbl map out/karlsruhe.drive -o out/karlsruhe-map.gpkg --report out/map.pdf
+    """
+    from formats.drive import read_drive
+    from formats.maps import map_format, write_map
+    from formats.tracks import TrackStreamWriter
+    from lbl.mapping import MotionSource, build_map
+    from lbl.sprt import SprtThresholds
+    from reports.map_report import write_map_report
+
+    map_format(output, writing=True)  # fail on a bad extension before the work
+    cfg = load_config(config_path, seed=seed, sensors=sensors)
+    data = read_drive(drive)
+    bar = DriveTimeBar("mapping")
+    with contextlib.ExitStack() as stack:
+        writer = None
+        if tracks is not None:
+            meta = {"drive": data.drive_id, "config_sha256": cfg.sha256, "seed": str(cfg.seed)}
+            writer = stack.enter_context(TrackStreamWriter(tracks, metadata=meta))
+        try:
+            result = build_map(
+                data,
+                cfg,
+                source=MotionSource(motion),
+                progress=bar,
+                on_tracks=writer.add if writer else None,
+                output_rate_hz=tracks_rate,
+            )
+        finally:
+            bar.close()
+    write_map(result.map, output)
+    if report is not None:
+        write_map_report(
+            result, report, thresholds=SprtThresholds.from_config(cfg.sprt), title=data.drive_id
+        )
+    s = result.stats
+    summary = {
+        "drive": data.drive_id,
+        "map": str(output),
+        "landmarks": result.map.counts(),
+        "created": s.created,
+        "confirmed": s.confirmed,
+        "deleted_tentative": s.deleted_tentative,
+        "deleted_confirmed": s.deleted_confirmed,
+        "cycles": s.cycles,
+        "seed": cfg.seed,
+    }
+    if as_json:
+        echo_json(summary)
+        return
+    counts = ", ".join(f"{k} {v}" for k, v in result.map.counts().items())
+    echo(f"map: {output} ({counts}) from {s.cycles} sensor cycles of {data.drive_id}")
+    created = sum(s.created.values())
+    confirmed, deleted = sum(s.confirmed.values()), sum(s.deleted_tentative.values())
+    echo(f"tracks: {created} created, {confirmed} confirmed, {deleted} deleted unconfirmed")

@@ -1,0 +1,91 @@
+"""The motion buffer of the TFM (spec §6): poses over time, answered by SE(2) interpolation.
+
+One buffer holds the *odometry-like* motion the tracks are kept in (ego-motion in OCCS, or the
+reference in ENU when mapping), another the *global* pose (reference or GNSS in ENU) used to place
+landmarks on the earth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from lbl.errors import InputError
+from lbl.frames import FloatArray, se2_interpolate, se2_relative, wrap_angle
+from lbl.landmarks import IntArray
+
+
+@dataclass(frozen=True, eq=False)
+class MotionBuffer:
+    """Poses at stamps, interpolated on demand.
+
+    Attributes:
+        t_ns: (N,) int64 strictly increasing stamps.
+        poses: (N, 3) x, y metres and yaw radians in the buffer's frame.
+        frame: name of that frame (``occs`` or ``enu``), for messages.
+    """
+
+    t_ns: IntArray
+    poses: FloatArray
+    frame: str = "occs"
+    _t: FloatArray = field(init=False, repr=False)
+    _s: FloatArray = field(init=False, repr=False)
+    _turn: FloatArray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.t_ns.shape[0] == 0:
+            raise InputError(f"motion buffer ({self.frame}) is empty")
+        if self.poses.shape != (self.t_ns.shape[0], 3):
+            raise InputError(f"motion buffer ({self.frame}): poses must be (N, 3)")
+        if np.any(np.diff(self.t_ns) <= 0):
+            raise InputError(f"motion buffer ({self.frame}): stamps not strictly increasing")
+        # cumulative path length and absolute turn, for the motion-step noise Q
+        step = np.hypot(*np.diff(self.poses[:, :2], axis=0).T)
+        turn = np.abs(wrap_angle(np.diff(self.poses[:, 2])))
+        object.__setattr__(self, "_s", np.concatenate([[0.0], np.cumsum(step)]))
+        object.__setattr__(self, "_turn", np.concatenate([[0.0], np.cumsum(turn)]))
+        object.__setattr__(self, "_t", self.t_ns.astype(np.float64))
+
+    @property
+    def start_ns(self) -> int:
+        """First stamp."""
+        return int(self.t_ns[0])
+
+    @property
+    def end_ns(self) -> int:
+        """Last stamp."""
+        return int(self.t_ns[-1])
+
+    def covers(self, t_ns: ArrayLike) -> NDArray[np.bool_]:
+        """Whether each stamp lies within the buffer's time span."""
+        t = np.asarray(t_ns)
+        return np.asarray((t >= self.t_ns[0]) & (t <= self.t_ns[-1]))
+
+    def pose_at(self, t_ns: ArrayLike) -> FloatArray:
+        """Interpolated poses (…, 3) at stamps (…,); clamped at the ends."""
+        return se2_interpolate(np.asarray(t_ns, dtype=np.float64), self._t, self.poses)
+
+    def relative(self, t_from_ns: int, t_to_ns: int) -> FloatArray:
+        """The motion (3,) from the pose at ``t_from`` to the pose at ``t_to``, in the earlier
+        vehicle frame (so that ``T_to⁻¹ · T_from`` moves points, spec §2)."""
+        a, b = self.pose_at(np.array([t_from_ns, t_to_ns]))
+        return se2_relative(a, b)
+
+    def path_length(self, t_ns: ArrayLike) -> FloatArray:
+        """Cumulative distance travelled (metres) at each stamp, linearly interpolated."""
+        return np.asarray(np.interp(np.asarray(t_ns, dtype=np.float64), self._t, self._s))
+
+    def turn_angle(self, t_ns: ArrayLike) -> FloatArray:
+        """Cumulative absolute heading change (radians) at each stamp."""
+        return np.asarray(np.interp(np.asarray(t_ns, dtype=np.float64), self._t, self._turn))
+
+    def speed_at(self, t_ns: ArrayLike, window_ns: int = 200_000_000) -> FloatArray:
+        """Speed (m/s) at stamps from the path length over a centred window."""
+        t = np.asarray(t_ns, dtype=np.float64)
+        half = window_ns / 2.0
+        lo, hi = np.maximum(t - half, self._t[0]), np.minimum(t + half, self._t[-1])
+        ds = self.path_length(hi) - self.path_length(lo)
+        dt = np.maximum(hi - lo, 1.0) * 1e-9
+        return np.asarray(ds / dt, dtype=np.float64)

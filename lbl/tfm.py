@@ -1,0 +1,652 @@
+"""The Tracking & Fusion Model (spec §6): SML → TML → MML over one drive.
+
+Tracks are kept in the fixed frame F of the motion buffer (OCCS when the motion comes from
+ego-motion, ENU when mapping with the reference). Expressing a track in F and projecting it into
+the current vehicle frame VRF_τ whenever it is needed is the same as moving every track by every
+motion step (spec §2: p_τ = T_τ⁻¹ · T_{τ−1} · p_{τ−1}); the motion-step noise Q is added to every
+track for the path travelled between the cycles.
+
+Cycles are processed in measurement-time order (reception stamp − latency). For each cycle and
+each kind its sensor observes: gating, the distance of the kind, greedy nearest-neighbour (or
+optimal) association, the SPRT update of the tracks inside the sensor's FOV, the innovation of
+the associated tracks, new tracks from unassociated measurements. Confirmed tracks go to the
+MML when they leave the tracking horizon, are deleted, or the drive ends — with the values they
+had at their highest LLR.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+
+from lbl.association import greedy_assignment, optimal_assignment
+from lbl.config import GateType, SensorConfig, SprtParams, VehicleConfig
+from lbl.distances import dl_distance_sq, pl_distances, po_distance_sq
+from lbl.frames import FloatArray, rotate_cov, se2_apply, se2_apply_inverse
+from lbl.geometry import points_in_convex_polygon
+from lbl.innovation import UpdateRule, fuse_covariance, fuse_polylines
+from lbl.landmarks import IntArray, Kind, LandmarkTable, Level
+from lbl.motion import MotionBuffer
+from lbl.sml import MeasurementCycles
+from lbl.sprt import SprtThresholds, hit_increment, initial_llr, miss_increment, rate_at
+
+BoolArray = NDArray[np.bool_]
+
+#: Polyline tracks are compared on the part of them near a measurement: this margin, metres.
+PL_WINDOW_MARGIN_M = 5.0
+
+
+@dataclass
+class Track:
+    """One level-2 track (mutable: the TFM's working state).
+
+    Positions are in the frame F of the motion buffer. ``peak_*`` hold the values at the highest
+    LLR so far (ties: the later one, which has fused more measurements).
+    """
+
+    id: int
+    kind: Kind
+    subtype: str
+    xy: FloatArray
+    cov: FloatArray
+    llr: float
+    t_ns: int
+    sensor: int
+    hits: int = 1
+    confirmed: bool = False
+    sensors_seen: set[int] = field(default_factory=set)
+    width: float = float("nan")
+    diameter: float = float("nan")
+    height: float = float("nan")
+    peak_llr: float = -math.inf
+    peak_xy: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
+    peak_cov: FloatArray = field(default_factory=lambda: np.zeros((0, 2, 2)))
+    peak_t_ns: int = 0
+
+    def remember_peak(self) -> None:
+        """Keep the current values if the LLR is at its highest so far."""
+        if self.llr >= self.peak_llr:
+            self.peak_llr = self.llr
+            self.peak_xy = self.xy.copy()
+            self.peak_cov = self.cov.copy()
+            self.peak_t_ns = self.t_ns
+
+
+@dataclass(frozen=True, eq=False)
+class FinishedTrack:
+    """A confirmed track handed to the MML: its values at the highest LLR, in frame F."""
+
+    id: int
+    kind: Kind
+    subtype: str
+    xy_f: FloatArray
+    cov_f: FloatArray
+    belief: float
+    t_ns: int
+    sensors: tuple[str, ...]
+    hits: int
+    width: float
+    diameter: float
+    height: float
+
+
+@dataclass
+class TfmStats:
+    """Counts of what happened to the tracks, per kind (and per creating sensor)."""
+
+    created: dict[str, int] = field(default_factory=dict)
+    confirmed: dict[str, int] = field(default_factory=dict)
+    deleted_tentative: dict[str, int] = field(default_factory=dict)
+    deleted_confirmed: dict[str, int] = field(default_factory=dict)
+    tentative_at_end: dict[str, int] = field(default_factory=dict)
+    created_by_sensor: dict[str, int] = field(default_factory=dict)
+    hits: dict[str, int] = field(default_factory=dict)
+    misses: dict[str, int] = field(default_factory=dict)
+    cycles: int = 0
+    llr_capped: int = 0
+
+    @staticmethod
+    def bump(d: dict[str, int], key: str, n: int = 1) -> None:
+        """Add ``n`` to ``d[key]``."""
+        d[key] = d.get(key, 0) + n
+
+
+@dataclass(frozen=True, eq=False)
+class LlrHistory:
+    """The LLR of a sample of tracks over time (for the dissertation's Fig. 4.5).
+
+    Attributes:
+        t_ns, track_id, llr: (K,) one row per change.
+        kind: (K,) kind of the track.
+    """
+
+    t_ns: IntArray
+    track_id: IntArray
+    llr: FloatArray
+    kind: NDArray[np.str_]
+
+
+class TrackingModel:
+    """The TFM working through a drive's measurement cycles.
+
+    Args:
+        config: vehicle and algorithm configuration.
+        cycles: SML output of the whole drive (:func:`lbl.sml.prepare_cycles`).
+        motion: poses of the vehicle in the tracking frame F at every stamp.
+        llr_sample_every: record the LLR history of every n-th track id (0: none).
+    """
+
+    def __init__(
+        self,
+        config: VehicleConfig,
+        cycles: MeasurementCycles,
+        motion: MotionBuffer,
+        *,
+        llr_sample_every: int = 25,
+    ) -> None:
+        self.config = config
+        self.cycles = cycles
+        self.motion = motion
+        self.thresholds = SprtThresholds.from_config(config.sprt)
+        self.gamma = config.association.gamma
+        self.tracks: dict[Kind, list[Track]] = {k: [] for k in Kind}
+        self.finished: list[FinishedTrack] = []
+        self.stats = TfmStats()
+        self._next_id = 1
+        self._cursor = 0
+        self._t_ns = cycles.t_meas_ns[0] if len(cycles) else motion.start_ns
+        self._s = float(motion.path_length(self._t_ns))
+        self._turn = float(motion.turn_angle(self._t_ns))
+        self._llr_every = llr_sample_every
+        self._hist: list[tuple[int, int, float, str]] = []
+        self._rules = {
+            k: UpdateRule(config.tfm.update_for(k), config.tfm.exponential_alpha) for k in Kind
+        }
+        self._fov_polys = [shapely.Polygon(s.fov_vrf) for s in cycles.sensors]
+
+    # ---- driving --------------------------------------------------------------------------
+
+    @property
+    def done(self) -> bool:
+        """Whether every cycle has been processed."""
+        return self._cursor >= len(self.cycles)
+
+    @property
+    def time_ns(self) -> int:
+        """Stamp of the last processed cycle (or of the start)."""
+        return int(self._t_ns)
+
+    def run_until(self, t_ns: int, progress: Callable[[int], None] | None = None) -> None:
+        """Process every cycle with measurement time ≤ ``t_ns``."""
+        c = self.cycles
+        while self._cursor < len(c) and c.t_meas_ns[self._cursor] <= t_ns:
+            self.process_cycle(self._cursor)
+            self._cursor += 1
+            if progress is not None:
+                progress(self._cursor)
+
+    def run(self, progress: Callable[[int], None] | None = None) -> list[FinishedTrack]:
+        """Process the whole drive and flush the MML; returns every finished track."""
+        self.run_until(np.iinfo(np.int64).max, progress)
+        return self.finish()
+
+    def finish(self) -> list[FinishedTrack]:
+        """Hand every remaining confirmed track to the MML (the drive ended)."""
+        for kind, tracks in self.tracks.items():
+            for tr in tracks:
+                if tr.confirmed:
+                    self._to_map(tr)
+                else:
+                    TfmStats.bump(self.stats.tentative_at_end, kind.value)
+            self.tracks[kind] = []
+        return self.finished
+
+    # ---- one cycle ------------------------------------------------------------------------
+
+    def process_cycle(self, c: int) -> None:
+        """Gating → distances → association → SPRT → innovation for cycle ``c``."""
+        t = int(self.cycles.t_meas_ns[c])
+        si = int(self.cycles.sensor[c])
+        sensor = self.cycles.sensors[si]
+        pose = self.motion.pose_at(np.array([t]))[0]
+        self._advance(t, pose)
+        self.stats.cycles += 1
+        for kind, kind_cfg in sensor.kinds.items():
+            lo, hi = self.cycles.rows(kind, c)
+            meas = self.cycles.tables[kind]
+            xy_vrf = meas.xy[meas.offsets[lo] : meas.offsets[hi]]
+            cov_vrf = meas.cov[meas.offsets[lo] : meas.offsets[hi]]
+            rows = _Meas(
+                xy=se2_apply(pose, xy_vrf),
+                cov=rotate_cov(cov_vrf, pose[2]),
+                offsets=meas.offsets[lo : hi + 1] - meas.offsets[lo],
+                subtype=meas.subtype[lo:hi],
+                width=meas.width[lo:hi],
+                diameter=meas.diameter[lo:hi],
+                height=meas.height[lo:hi],
+            )
+            self._cycle_kind(
+                kind, params=kind_cfg.sprt, sensor=sensor, si=si, meas=rows, pose=pose, t=t
+            )
+
+    def _advance(self, t: int, pose: FloatArray) -> None:
+        """Add the motion-step noise Q for the path since the last cycle; apply the horizon."""
+        s, turn = float(self.motion.path_length(t)), float(self.motion.turn_angle(t))
+        ds, dpsi = max(s - self._s, 0.0), max(turn - self._turn, 0.0)
+        self._t_ns, self._s, self._turn = t, s, turn
+        q = self.config.tfm
+        var_pos = q.q_sigma_m_per_m**2 * ds
+        var_ang = (math.radians(q.q_deg_per_deg) ** 2) * math.degrees(dpsi)
+        horizon = q.horizon_x_m
+        for kind, tracks in self.tracks.items():
+            keep: list[Track] = []
+            for tr in tracks:
+                if var_pos > 0.0 or var_ang > 0.0:
+                    rel = tr.xy - pose[:2]
+                    perp = np.stack([-rel[:, 1], rel[:, 0]], axis=-1)
+                    tr.cov = (
+                        tr.cov + var_pos * np.eye(2) + var_ang * perp[:, :, None] * perp[:, None, :]
+                    )
+                x_vrf = se2_apply_inverse(pose, tr.xy)[:, 0]
+                if np.all(x_vrf < horizon):
+                    if tr.confirmed:
+                        self._to_map(tr)
+                    else:
+                        TfmStats.bump(self.stats.deleted_tentative, kind.value)
+                else:
+                    keep.append(tr)
+            self.tracks[kind] = keep
+
+    def _cycle_kind(
+        self,
+        kind: Kind,
+        *,
+        params: SprtParams,
+        sensor: SensorConfig,
+        si: int,
+        meas: _Meas,
+        pose: FloatArray,
+        t: int,
+    ) -> None:
+        tracks = self.tracks[kind]
+        n_meas = meas.n
+        pairs_t, pairs_m, resid = self._associate(kind, tracks, meas)
+        swapped = resid.swapped
+        inside = self._inside_fov(kind, tracks, si, pose)
+        hit = np.zeros(len(tracks), dtype=bool)
+        hit[pairs_t] = True
+        # SPRT: only tracks inside the processing sensor's FOV change their LLR
+        x_anchor = (
+            np.array([se2_apply_inverse(pose, tr.xy).mean(axis=0)[0] for tr in tracks])
+            if tracks
+            else np.zeros(0)
+        )
+        p_d = rate_at(params.p_d_bins, params.distance_bins_m, params.p_d, x_anchor)
+        b_fa = rate_at(params.beta_fa_bins, params.distance_bins_m, params.beta_fa, x_anchor)
+        if not self.config.sprt.distance_dependent:
+            p_d = np.full(len(tracks), params.p_d)
+            b_fa = np.full(len(tracks), params.beta_fa)
+        inc = np.zeros(len(tracks))
+        if pairs_t.size:
+            inc[pairs_t] = hit_increment(resid.r, p_d[pairs_t], b_fa[pairs_t], self.gamma)
+        miss = inside & ~hit
+        inc[miss] = miss_increment(p_d[miss], params.p_g)
+        change = inside & (hit | miss)
+        TfmStats.bump(self.stats.hits, kind.value, int(np.sum(hit & inside)))
+        TfmStats.bump(self.stats.misses, kind.value, int(np.sum(miss)))
+        # innovation of the associated tracks
+        for k in range(pairs_t.size):
+            tr = tracks[int(pairs_t[k])]
+            self._innovate(tr, meas, int(pairs_m[k]), bool(swapped[k]) if swapped.size else False)
+            tr.t_ns = t
+            tr.sensors_seen.add(si)
+        # LLR update, confirmation, deletion
+        survivors: list[Track] = []
+        for i, tr in enumerate(tracks):
+            if change[i]:
+                self._set_llr(tr, tr.llr + float(inc[i]), t)
+            if tr.llr <= self.thresholds.delete:
+                if tr.confirmed:
+                    self._to_map(tr)
+                    TfmStats.bump(self.stats.deleted_confirmed, kind.value)
+                else:
+                    TfmStats.bump(self.stats.deleted_tentative, kind.value)
+                continue
+            survivors.append(tr)
+        # new tracks from unassociated measurements
+        used = np.zeros(n_meas, dtype=bool)
+        used[pairs_m] = True
+        l0 = initial_llr(params, self.config.sprt)
+        for j in np.flatnonzero(~used):
+            survivors.append(self._new_track(kind, meas, int(j), l0=l0, si=si, sensor=sensor, t=t))
+        self.tracks[kind] = survivors
+
+    # ---- pieces ---------------------------------------------------------------------------
+
+    def _set_llr(self, tr: Track, llr: float, t: int) -> None:
+        cap = self.thresholds.cap
+        if llr > cap:
+            llr = cap
+            self.stats.llr_capped += 1
+        tr.llr = llr
+        tr.t_ns = t
+        if not tr.confirmed and llr >= self.thresholds.confirm:
+            tr.confirmed = True
+            TfmStats.bump(self.stats.confirmed, tr.kind.value)
+        tr.remember_peak()
+        if self._llr_every and tr.id % self._llr_every == 0:
+            self._hist.append((t, tr.id, llr, tr.kind.value))
+
+    def _new_track(
+        self, kind: Kind, meas: _Meas, j: int, *, l0: float, si: int, sensor: SensorConfig, t: int
+    ) -> Track:
+        lo, hi = int(meas.offsets[j]), int(meas.offsets[j + 1])
+        tr = Track(
+            id=self._next_id,
+            kind=kind,
+            subtype=str(meas.subtype[j]),
+            xy=meas.xy[lo:hi].copy(),
+            cov=meas.cov[lo:hi].copy(),
+            llr=-math.inf,
+            t_ns=t,
+            sensor=si,
+            sensors_seen={si},
+            width=float(meas.width[j]),
+            diameter=float(meas.diameter[j]),
+            height=float(meas.height[j]),
+        )
+        self._next_id += 1
+        TfmStats.bump(self.stats.created, kind.value)
+        TfmStats.bump(self.stats.created_by_sensor, sensor.name)
+        self._set_llr(tr, l0, t)
+        return tr
+
+    def _innovate(self, tr: Track, meas: _Meas, j: int, swapped: bool) -> None:
+        lo, hi = int(meas.offsets[j]), int(meas.offsets[j + 1])
+        b_xy, b_cov = meas.xy[lo:hi], meas.cov[lo:hi]
+        tr.hits += 1
+        rule = self._rules[tr.kind]
+        if tr.kind is Kind.PL:
+            fused = fuse_polylines(
+                tr.xy,
+                tr.cov,
+                b_xy,
+                b_cov,
+                rule,
+                sightings=tr.hits,
+                rdp_tolerance_m=self.config.tfm.rdp_tolerance_m,
+            )
+            tr.xy, tr.cov = fused.xy, fused.cov
+        else:
+            if swapped:
+                b_xy, b_cov = b_xy[::-1], b_cov[::-1]
+            ratio = 1.0
+            if tr.kind is Kind.DL:
+                lt = float(np.hypot(*(tr.xy[1] - tr.xy[0])))
+                ratio = float(np.hypot(*(b_xy[1] - b_xy[0]))) / max(lt, 1e-9)
+            tr.xy = rule.fuse(
+                tr.xy, b_xy, sightings=tr.hits, track_cov=tr.cov, meas_cov=b_cov, length_ratio=ratio
+            )
+            tr.cov = fuse_covariance(tr.cov, b_cov)
+        for name in ("width", "diameter", "height"):
+            new = float(getattr(meas, name)[j])
+            old = getattr(tr, name)
+            if math.isfinite(new):
+                setattr(tr, name, new if not math.isfinite(old) else old + (new - old) / tr.hits)
+
+    def _inside_fov(self, kind: Kind, tracks: list[Track], si: int, pose: FloatArray) -> BoolArray:
+        """Whether each track is inside sensor ``si``'s FOV (spec §6.5): a vertex inside (PO, DL)
+        or, for polylines that may be longer than the FOV, any part of the line inside."""
+        if not tracks:
+            return np.zeros(0, dtype=bool)
+        fov = self.cycles.sensors[si].fov_vrf
+        if kind is Kind.PL:
+            lines = [shapely.LineString(se2_apply_inverse(pose, tr.xy)) for tr in tracks]
+            return np.asarray(shapely.intersects(np.array(lines), self._fov_polys[si]))
+        pts = np.stack([tr.xy for tr in tracks])  # (T, n, 2)
+        n = pts.shape[1]
+        inside = points_in_convex_polygon(se2_apply_inverse(pose, pts.reshape(-1, 2)), fov)
+        return np.asarray(inside.reshape(-1, n).any(axis=1))
+
+    def _associate(
+        self, kind: Kind, tracks: list[Track], meas: _Meas
+    ) -> tuple[IntArray, IntArray, _Residuals]:
+        empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), _Residuals.empty())
+        if not tracks or meas.n == 0:
+            return empty
+        assoc = self.config.association
+        if kind is Kind.PL:
+            cost, resid, sw = self._pl_costs(tracks, meas)
+        else:
+            cost, resid, sw = self._point_costs(kind, tracks, meas)
+            if assoc.gate is GateType.ELLIPTIC:
+                cost = np.where(cost <= self.gamma, cost, np.inf)
+        rows, cols = (optimal_assignment if assoc.optimal else greedy_assignment)(cost)
+        r = resid[rows, cols]
+        swapped = sw[rows, cols] if sw is not None else np.zeros(rows.size, dtype=bool)
+        return rows.astype(np.int64), cols.astype(np.int64), _Residuals(r, swapped)
+
+    def _point_costs(
+        self, kind: Kind, tracks: list[Track], meas: _Meas
+    ) -> tuple[FloatArray, FloatArray, BoolArray | None]:
+        mode = self.config.association.covariance
+        t_xy = np.stack([tr.xy for tr in tracks])  # (T, n, 2)
+        t_cov = np.stack([tr.cov for tr in tracks])
+        n = t_xy.shape[1]
+        m_xy = meas.xy.reshape(meas.n, n, 2)
+        m_cov = meas.cov.reshape(meas.n, n, 2, 2)
+        nt, nm = t_xy.shape[0], m_xy.shape[0]
+        ti, mi = np.repeat(np.arange(nt), nm), np.tile(np.arange(nm), nt)
+        sw: BoolArray | None = None
+        if kind is Kind.PO:
+            d2 = po_distance_sq(t_xy[ti, 0], m_xy[mi, 0], t_cov[ti, 0], m_cov[mi, 0], mode)
+        else:
+            d2, swf = dl_distance_sq(t_xy[ti], m_xy[mi], t_cov[ti], m_cov[mi], mode)
+            sw = swf.reshape(nt, nm)
+        d2 = d2.reshape(nt, nm)
+        if self.config.association.gate is GateType.RECTANGULAR:
+            a = self.config.association
+            dxy = np.abs(t_xy.mean(axis=1)[:, None, :] - m_xy.mean(axis=1)[None, :, :])
+            ok = (dxy[..., 0] < a.rect_lx_m) & (dxy[..., 1] < a.rect_ly_m)
+            d2 = np.where(ok, d2, np.inf)
+        return d2, np.sqrt(d2), sw
+
+    def _pl_costs(
+        self, tracks: list[Track], meas: _Meas
+    ) -> tuple[FloatArray, FloatArray, BoolArray | None]:
+        assoc = self.config.association
+        nt, nm = len(tracks), meas.n
+        cost = np.full((nt, nm), np.inf)
+        resid = np.full((nt, nm), np.inf)
+        # candidate pairs: bounding boxes closer than the gate
+        m_boxes = [_bbox(meas.xy[meas.offsets[j] : meas.offsets[j + 1]]) for j in range(nm)]
+        pieces: list[FloatArray] = []
+        piece_cov: list[FloatArray] = []
+        pair_t: list[int] = []
+        pair_m: list[int] = []
+        for i, tr in enumerate(tracks):
+            tb = _bbox(tr.xy)
+            for j, mb in enumerate(m_boxes):
+                if _boxes_near(tb, mb, assoc.pl_gate_m):
+                    lo, hi = _window(tr.xy, mb, PL_WINDOW_MARGIN_M)
+                    pieces.append(tr.xy[lo:hi])
+                    piece_cov.append(tr.cov[lo:hi])
+                    pair_t.append(i)
+                    pair_m.append(j)
+        if not pair_t:
+            return cost, resid, None
+        t_table = _pl_table(pieces, piece_cov)
+        m_table = _pl_table(
+            [meas.xy[meas.offsets[j] : meas.offsets[j + 1]] for j in range(nm)],
+            [meas.cov[meas.offsets[j] : meas.offsets[j + 1]] for j in range(nm)],
+        )
+        res = pl_distances(
+            t_table, m_table, np.arange(len(pair_t)), np.array(pair_m), assoc.covariance
+        )
+        d = res.distance_m
+        ok = d <= assoc.pl_gate_m
+        pt, pm = np.array(pair_t)[ok], np.array(pair_m)[ok]
+        cost[pt, pm] = d[ok]
+        r = res.residual[ok]
+        resid[pt, pm] = np.where(np.isfinite(r), r, d[ok] / 0.1)
+        return cost, resid, None
+
+    def _to_map(self, tr: Track) -> None:
+        names = tuple(sorted(self.cycles.sensors[i].name for i in tr.sensors_seen))
+        self.finished.append(
+            FinishedTrack(
+                id=tr.id,
+                kind=tr.kind,
+                subtype=tr.subtype,
+                xy_f=tr.peak_xy,
+                cov_f=tr.peak_cov,
+                belief=tr.peak_llr,
+                t_ns=tr.peak_t_ns,
+                sensors=names,
+                hits=tr.hits,
+                width=tr.width,
+                diameter=tr.diameter,
+                height=tr.height,
+            )
+        )
+
+    # ---- outputs --------------------------------------------------------------------------
+
+    def tracks_vrf(self, t_ns: int | None = None) -> dict[Kind, LandmarkTable]:
+        """The environment model (level 2) in the vehicle frame at ``t_ns`` (default: the time
+        of the last processed cycle): one table per kind with belief = LLR."""
+        t = self.time_ns if t_ns is None else t_ns
+        pose = self.motion.pose_at(np.array([t]))[0]
+        out: dict[Kind, LandmarkTable] = {}
+        for kind, tracks in self.tracks.items():
+            if not tracks:
+                out[kind] = LandmarkTable.empty(kind, Level.TRACK)
+                continue
+            xy = np.concatenate([tr.xy for tr in tracks])
+            cov = np.concatenate([tr.cov for tr in tracks])
+            counts = np.array([tr.xy.shape[0] for tr in tracks])
+            out[kind] = LandmarkTable(
+                kind=kind,
+                xy=se2_apply_inverse(pose, xy),
+                cov=rotate_cov(cov, -pose[2]),
+                offsets=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+                ids=np.array([tr.id for tr in tracks], dtype=np.int64),
+                subtype=np.array([tr.subtype for tr in tracks], dtype=np.str_),
+                timestamp_ns=np.array([tr.t_ns for tr in tracks], dtype=np.int64),
+                sensor=np.array([""] * len(tracks), dtype=np.str_),
+                belief=np.array([tr.llr for tr in tracks]),
+                length=np.full(len(tracks), np.nan),
+                width=np.array([tr.width for tr in tracks]),
+                diameter=np.array([tr.diameter for tr in tracks]),
+                height=np.array([tr.height for tr in tracks]),
+                level=Level.TRACK,
+            )
+        return out
+
+    def llr_history(self) -> LlrHistory:
+        """The recorded LLR history of the sampled tracks."""
+        if not self._hist:
+            z = np.zeros(0, dtype=np.int64)
+            return LlrHistory(z, z.copy(), np.zeros(0), np.zeros(0, dtype=np.str_))
+        t, i, v, k = zip(*self._hist, strict=True)
+        return LlrHistory(
+            np.array(t, dtype=np.int64),
+            np.array(i, dtype=np.int64),
+            np.array(v, dtype=np.float64),
+            np.array(k, dtype=np.str_),
+        )
+
+
+# ---- small helpers ----------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class _Meas:
+    """The measurements of one kind of one cycle, in frame F."""
+
+    xy: FloatArray
+    cov: FloatArray
+    offsets: IntArray
+    subtype: NDArray[np.str_]
+    width: FloatArray
+    diameter: FloatArray
+    height: FloatArray
+
+    @property
+    def n(self) -> int:
+        return int(self.offsets.shape[0] - 1)
+
+
+@dataclass(frozen=True, eq=False)
+class _Residuals:
+    r: FloatArray
+    swapped: BoolArray
+
+    @classmethod
+    def empty(cls) -> _Residuals:
+        return cls(np.zeros(0), np.zeros(0, dtype=bool))
+
+
+def _bbox(xy: FloatArray) -> FloatArray:
+    return np.concatenate([xy.min(axis=0), xy.max(axis=0)])
+
+
+def _boxes_near(a: FloatArray, b: FloatArray, margin: float) -> bool:
+    return bool(
+        a[0] - margin <= b[2]
+        and b[0] - margin <= a[2]
+        and a[1] - margin <= b[3]
+        and b[1] - margin <= a[3]
+    )
+
+
+def _window(xy: FloatArray, box: FloatArray, margin: float) -> tuple[int, int]:
+    """Vertex range [lo, hi) of a polyline covering its part near a bounding box (plus one
+    vertex either side, so that segments crossing the box are kept)."""
+    near = (
+        (xy[:, 0] >= box[0] - margin)
+        & (xy[:, 0] <= box[2] + margin)
+        & (xy[:, 1] >= box[1] - margin)
+        & (xy[:, 1] <= box[3] + margin)
+    )
+    idx = np.flatnonzero(near)
+    if idx.size == 0:
+        return 0, xy.shape[0]
+    lo, hi = max(int(idx[0]) - 1, 0), min(int(idx[-1]) + 2, xy.shape[0])
+    if hi - lo < 2:
+        lo, hi = max(hi - 2, 0), max(hi, 2)
+    return lo, hi
+
+
+def _pl_table(xys: list[FloatArray], covs: list[FloatArray]) -> LandmarkTable:
+    counts = np.array([x.shape[0] for x in xys], dtype=np.int64)
+    n = len(xys)
+    return LandmarkTable(
+        kind=Kind.PL,
+        xy=np.concatenate(xys),
+        cov=np.concatenate(covs),
+        offsets=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+        ids=np.arange(n, dtype=np.int64),
+        subtype=np.full(n, "solid", dtype=np.str_),
+        timestamp_ns=np.zeros(n, dtype=np.int64),
+        sensor=np.full(n, "", dtype=np.str_),
+        belief=np.zeros(n),
+        length=np.full(n, np.nan),
+        width=np.full(n, np.nan),
+        diameter=np.full(n, np.nan),
+        height=np.full(n, np.nan),
+    )
+
+
+__all__ = [
+    "FinishedTrack",
+    "LlrHistory",
+    "TfmStats",
+    "Track",
+    "TrackingModel",
+]

@@ -1,0 +1,108 @@
+"""The Tracking & Fusion Model (spec §6) on hand-made drives."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lbl.frames import se2_apply, se2_apply_inverse, se2_compose, se2_inverse
+from lbl.landmarks import Kind, Landmark
+from lbl.mapping import MotionSource, build_map, motion_buffers
+from lbl.sml import prepare_cycles
+from lbl.tfm import TrackingModel
+from tests.lbl import tfm_scenarios as sc
+
+POLE = Landmark(Kind.PO, "pole", [[50.0, 2.0]])
+DASH = Landmark(Kind.DL, "dashed", [[60.0, -1.5], [63.0, -1.5]])
+SOLID = Landmark(Kind.PL, "solid", [[30.0, 3.0], [90.0, 3.0]])
+
+
+def _map(scenario: sc.Scenario, cfg: object) -> object:
+    return build_map(scenario.drive(cfg), cfg, frame=sc.FRAME)  # type: ignore[arg-type]
+
+
+def test_static_world_is_mapped_once_per_landmark() -> None:
+    cfg = sc.config(sc.sensor("lidar", [Kind.PO, Kind.DL, Kind.PL]))
+    res = build_map(sc.Scenario([POLE, DASH, SOLID], noise_m=0.02).drive(cfg), cfg, frame=sc.FRAME)
+    m = res.map
+    assert m.counts() == {"PO": 1, "DL": 1, "PL": 1}
+    assert np.allclose(m[Kind.PO].xy[0], [50.0, 2.0], atol=0.05)
+    ends = m[Kind.DL].ends[0]
+    assert np.allclose(np.sort(ends[:, 0]), [60.0, 63.0], atol=0.1)
+    assert m[Kind.PO].belief[0] >= 4.59
+
+
+def test_polyline_track_keeps_overhangs_and_covers_the_line() -> None:
+    cfg = sc.config(sc.sensor("lidar", [Kind.PL]))
+    res = build_map(sc.Scenario([SOLID], noise_m=0.01).drive(cfg), cfg, frame=sc.FRAME)
+    pl = res.map[Kind.PL]
+    assert len(pl) == 1
+    xs = pl.vertices(0)[:, 0]
+    # the car reaches x = 80 at t = 8 s; the FOV reaches 20 m further: the whole line is seen
+    assert xs.min() == pytest.approx(30.0, abs=0.3)
+    assert xs.max() == pytest.approx(90.0, abs=0.3)
+    assert np.allclose(pl.vertices(0)[:, 1], 3.0, atol=0.05)
+
+
+def test_landmark_seen_by_two_sensors_becomes_one_track() -> None:
+    a = sc.sensor("a", [Kind.PO], sensor_id=0)
+    b = sc.sensor("b", [Kind.PO], sensor_id=1, rate_hz=30.0)
+    cfg = sc.config(a, b)
+    res = build_map(sc.Scenario([POLE], noise_m=0.02).drive(cfg), cfg, frame=sc.FRAME)
+    assert res.map.counts()["PO"] == 1
+    assert res.map[Kind.PO].sensor[0] == "a+b"
+    assert res.stats.created["PO"] == 1
+
+
+def test_clutter_that_never_repeats_is_deleted_and_never_mapped() -> None:
+    cfg = sc.config(sc.sensor("lidar", [Kind.PO]))
+    ghost = np.array([[8.0, -2.0]])  # in VRF: 8 m ahead at t = 2 s
+    scen = sc.Scenario([POLE], clutter=[("lidar", 2.0, ghost)])
+    res = build_map(scen.drive(cfg), cfg, frame=sc.FRAME)
+    assert res.stats.created["PO"] == 2
+    assert res.stats.deleted_tentative.get("PO", 0) == 1
+    assert res.map.counts()["PO"] == 1
+    assert np.allclose(res.map[Kind.PO].xy[0], [50.0, 2.0], atol=0.05)
+
+
+def test_confirmed_track_whose_llr_falls_reaches_the_map_with_peak_values() -> None:
+    cfg = sc.config(sc.sensor("lidar", [Kind.PO]))
+    # the pole is reported until t = 3.4 s (car at 34 m, pole 16 m ahead), then no more
+    scen = sc.Scenario([POLE], noise_m=0.02, visible=lambda s, i, t: t < 3.4)
+    drive = scen.drive(cfg)
+    res = build_map(drive, cfg, frame=sc.FRAME)
+    assert res.stats.deleted_confirmed.get("PO", 0) == 1
+    assert res.map.counts()["PO"] == 1
+    ft = res.finished[0]
+    assert ft.belief == pytest.approx(cfg.sprt.llr_max)  # the peak, not the final LLR
+    assert ft.t_ns < 3.4e9 + 1e9
+    assert res.map[Kind.PO].belief[0] == pytest.approx(cfg.sprt.llr_max)
+
+
+def test_outputs_in_vrf_follow_the_motion_step() -> None:
+    """p_τ = T_τ⁻¹ · T_{τ−1} · p_{τ−1} (spec §2): tracks seen from two vehicle poses."""
+    cfg = sc.config(sc.sensor("lidar", [Kind.PO]))
+    drive = sc.Scenario([POLE], speed=5.0).drive(cfg)
+    tracking, _ = motion_buffers(drive, MotionSource.REFERENCE, sc.FRAME)
+    tfm = TrackingModel(cfg, prepare_cycles(drive.detections, cfg), tracking)
+    t1, t2 = int(1e9) + int(6.2e9), int(1e9) + int(6.9e9)
+    tfm.run_until(t1)
+    p1 = tfm.tracks_vrf(t1)[Kind.PO].xy[0]
+    tfm.run_until(t2)
+    p2 = tfm.tracks_vrf(t2)[Kind.PO].xy[0]
+    a, b = tracking.pose_at(np.array([t1, t2]))
+    moved = se2_apply(se2_compose(se2_inverse(b), a), p1)
+    assert np.allclose(moved, p2, atol=0.05)
+    assert np.allclose(se2_apply_inverse(b, se2_apply(a, p1)), moved)
+
+
+def test_horizon_removes_tracks_behind_the_car() -> None:
+    cfg = sc.config(sc.sensor("lidar", [Kind.PO]))
+    drive = sc.Scenario([POLE], duration=8.0).drive(cfg)
+    tracking, _ = motion_buffers(drive, MotionSource.REFERENCE, sc.FRAME)
+    tfm = TrackingModel(cfg, prepare_cycles(drive.detections, cfg), tracking)
+    tfm.run_until(int(1e9) + int(5.0e9))
+    assert len(tfm.tracks[Kind.PO]) == 1
+    tfm.run_until(int(1e9) + int(7.9e9))  # car at 79 m: the pole is 29 m behind
+    assert tfm.tracks[Kind.PO] == []
+    assert len(tfm.finished) == 1
