@@ -60,7 +60,15 @@ def synthetic_road_map(rng: np.random.Generator, road_km: float = 5.0) -> Landma
             [np.stack([sx * sx, rho * sx * sy], -1), np.stack([rho * sx * sy, sy * sy], -1)], -2
         )
 
-    def add(kind: Kind, subtype: str, xy: np.ndarray, **attrs: float) -> None:
+    def add(
+        kind: Kind,
+        subtype: str,
+        xy: np.ndarray,
+        *,
+        width: float = np.nan,
+        diameter: float = np.nan,
+        height: float = np.nan,
+    ) -> None:
         xy = xy + rng.normal(0.0, 0.02, xy.shape)
         stamp = t0 + int(xy[0, 0] / 10.0 * 1e9) + int(rng.integers(0, 10**8))
         rows.append(
@@ -73,7 +81,9 @@ def synthetic_road_map(rng: np.random.Generator, road_km: float = 5.0) -> Landma
                 belief=float(rng.uniform(4.6, 9.2)),
                 id=len(rows) + 1,
                 level=Level.MAP,
-                **attrs,
+                width=width,
+                diameter=diameter,
+                height=height,
             )
         )
 

@@ -66,11 +66,11 @@ def load_config(path: str | None, *, seed: int | None = None, sensors: str | Non
 
 
 class DriveTimeBar:
-    """A progress bar over drive seconds (tqdm), fed with (done, total) callbacks."""
+    """A progress bar (tqdm, drive seconds by default) fed with (done, total) callbacks."""
 
-    def __init__(self, desc: str) -> None:
+    def __init__(self, desc: str, unit: str = "s") -> None:
         show = sys.stderr.isatty() and not is_quiet()
-        self._bar = tqdm(total=None, desc=desc, unit="s", disable=not show, leave=False)
+        self._bar = tqdm(total=None, desc=desc, unit=unit, disable=not show, leave=False)
         self._last = 0.0
 
     def __call__(self, done: float, total: float) -> None:

@@ -157,7 +157,7 @@ def write_window_gpkg(result: CompareResult, path: Path) -> None:
     type=click.Path(exists=True, path_type=Path),
     help="Drive folder (NAME.drive/: its reference, else its GNSS) or pose-track CSV "
     "(t_ns, lat, lon, heading_deg) the windows follow. Default: a path through both maps' "
-    "landmarks (see below).",
+    "landmarks (see above).",
 )
 @click.option(
     "--step",
@@ -208,6 +208,12 @@ def write_window_gpkg(result: CompareResult, path: Path) -> None:
 )
 @click.option("--optimal", is_flag=True, help="Optimal (Hungarian) matching instead of greedy.")
 @click.option(
+    "--chamfer/--no-chamfer",
+    default=True,
+    show_default=True,
+    help="Also score the Chamfer-distance AP (MapTR/HDMapNet) at 0.5/1.0/1.5 m.",
+)
+@click.option(
     "-o",
     "--output",
     required=True,
@@ -230,6 +236,7 @@ def compare(
     covariance: str,
     pl_gate: float,
     optimal: bool,
+    chamfer: bool,
     output: Path,
     report: Path | None,
     as_json: bool,
@@ -265,6 +272,9 @@ def compare(
         raise InputError("the window table is .csv or .parquet", where=str(output))
     if report is not None and report.suffix.lower() != ".pdf":
         raise InputError("the report is a .pdf", where=str(report))
+    for out in (output, report):
+        if out is not None and not out.resolve().parent.is_dir():
+            raise InputError("output folder does not exist", where=str(out.parent))
     assoc = dataclasses.replace(
         AssociationConfig(),
         p_g=p_g,
@@ -278,6 +288,7 @@ def compare(
         kinds=parse_kinds(kinds),
         default_sigma_m=parse_sigma(default_sigma),
         association=assoc,
+        chamfer=chamfer,
     )
     a = read_map(map_a)
     b = read_map(map_b)
@@ -314,9 +325,8 @@ def compare(
     for key in [*(k.value for k in cfg.kinds), ALL]:
         c = result.confusion[key]
         w = result.windows[key]
-        extra = ""
-        if key != ALL:
-            extra = f", Chamfer mAP {result.chamfer[Kind(key)].mean_ap:.2f}"
+        ap = result.chamfer.get(Kind(key)) if key != ALL else None
+        extra = f", Chamfer mAP {ap.mean_ap:.2f}" if ap is not None else ""
         echo(
             f"  {key:>3}: A {c.n_a}, B {c.n_b}, rp {c.rp}, fp {c.fp}, fn {c.fn} → P "
             f"{c.precision:.2f} R {c.recall:.2f} F1 {c.f1:.2f}; mean window F1 "

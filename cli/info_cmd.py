@@ -9,7 +9,6 @@ from typing import Any
 import click
 
 from cli.common import echo, echo_json
-from lbl.errors import LblError
 
 _FORMAT_NAMES = {
     "gml": "GML 2.0",
@@ -51,8 +50,11 @@ def describe(path: Path) -> dict[str, Any]:
 
 
 def _drive_info(path: Path) -> dict[str, Any]:
-    """Figures of an ingested drive folder — to be written by the drive engineer."""
-    raise LblError("drive info not available yet", where=str(path))
+    """Figures of an ingested drive folder: counts by stream, kind and sensor, time span,
+    distance, size per km (see :func:`formats.drive.describe_drive`)."""
+    from formats.drive import describe_drive
+
+    return describe_drive(path)
 
 
 def _map_info(path: Path) -> dict[str, Any]:

@@ -73,6 +73,19 @@ def _register() -> None:
     from cli import compare_cmd
 
     lbl.add_command(compare_cmd.compare)
+    from cli import fovopt_cmd
+
+    lbl.add_command(fovopt_cmd.fov_opt)
+    from cli import simulate_cmd
+
+    lbl.add_command(simulate_cmd.simulate)
+    from cli import evaluate_cmd, localise_cmd
+
+    lbl.add_command(localise_cmd.localise)
+    lbl.add_command(evaluate_cmd.evaluate)
+    from cli import sprtfit_cmd
+
+    lbl.add_command(sprtfit_cmd.sprt_fit)
 
 
 _register()

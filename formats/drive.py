@@ -21,7 +21,6 @@ layout for other tools.
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Iterable, Mapping
 from datetime import UTC, datetime
 from pathlib import Path
@@ -53,6 +52,7 @@ __all__ = [
     "FORMAT",
     "SCHEMA_VERSION",
     "SUFFIX",
+    "describe_drive",
     "drive_summary",
     "is_drive_dataset",
     "read_drive",
@@ -508,11 +508,39 @@ def read_drive(path: Path | str) -> Drive:
         raise FormatError(f"damaged dataset: {exc}", where=current) from None
 
 
-def size_on_disk(path: Path | str) -> int:
-    """Bytes of all files of a dataset folder."""
-    return sum(f.stat().st_size for f in Path(path).rglob("*") if f.is_file())
+def describe_drive(path: Path | str) -> dict[str, Any]:
+    """What ``lbl info NAME.drive`` shows: metadata, counts by stream/kind/sensor, time span,
+    distance, and the size on disk in total and per km driven. Reads (and so checks) the
+    whole dataset.
 
-
-def per_km(value: float, distance_m: float) -> float:
-    """``value`` per kilometre driven (NaN for a drive that did not move)."""
-    return value / (distance_m / 1000.0) if distance_m > 0 else math.nan
+    Raises:
+        FormatError: a missing or damaged dataset.
+    """
+    root = Path(path)
+    drive = read_drive(root)
+    manifest = read_manifest(root)
+    summary = drive_summary(drive)
+    size = sum(f.stat().st_size for f in root.iterdir() if f.is_file())
+    km = summary["distance_m"] / 1000.0
+    counts = summary["counts"]
+    return {
+        "file": str(root),
+        "drive_id": drive.drive_id,
+        "weather": drive.weather,
+        "notes": drive.notes,
+        "vehicle_config": manifest.get("vehicle_config", {}),
+        "schema_version": manifest["schema_version"],
+        "created_utc": manifest.get("created_utc", ""),
+        "time_span_ns": summary["time_span_ns"],
+        "duration_s": summary["duration_s"],
+        "distance_m": summary["distance_m"],
+        "distance_from": summary["distance_from"],
+        "streams": {k: counts[k] for k in ("gnss", "egomotion", "reference", "detections")},
+        "cycles": counts["cycles"],
+        "by_kind": counts["by_kind"],
+        "by_sensor": counts["by_sensor"],
+        "size_bytes": size,
+        "bytes_per_km": size / km if km > 0 else None,
+        "sources": len(manifest.get("sources", [])),
+        "extra": dict(drive.extra),
+    }

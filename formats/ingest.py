@@ -287,16 +287,12 @@ def _stream_report(info: StreamInput, drive: Drive) -> StreamReport:
 def _sensor_reports(drive: Drive) -> tuple[SensorReport, ...]:
     det = drive.detections
     counts = det.counts_by_sensor()
-    with_det = {
-        (int(t), str(s))
-        for table in det.tables.values()
-        for t, s in zip(table.timestamp_ns.tolist(), table.sensor.tolist(), strict=True)
-    }
     out = []
     for sensor, n in det.cycles_by_sensor().items():
         stamps = det.cycle_t_ns[det.cycle_sensor == sensor]
+        seen = [t.timestamp_ns[t.sensor == sensor] for t in det.tables.values()]
+        empty = int((~np.isin(stamps, np.concatenate(seen))).sum())
         _span, rate, found = _timing(stamps)
-        empty = n - sum(1 for t in stamps.tolist() if (t, sensor) in with_det)
         kinds = {k: counts.get(sensor, {}).get(k, 0) for k in ("PO", "DL", "PL")}
         out.append(SensorReport(sensor, n, empty, kinds, rate, found))
     return tuple(out)

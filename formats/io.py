@@ -41,6 +41,8 @@ def atomic_path(path: Path | str, *, directory: bool = False) -> Iterator[Path]:
         raise FormatError(f"cannot write here: {exc.strerror}", where=str(parent)) from None
     try:
         yield tmp
+        if tmp.exists():  # mkstemp/mkdtemp create owner-only entries: honour the umask
+            os.chmod(tmp, (0o777 if tmp.is_dir() else 0o666) & ~_umask())
         if directory and target.is_dir():
             shutil.rmtree(target)
         os.replace(tmp, target)
@@ -49,6 +51,12 @@ def atomic_path(path: Path | str, *, directory: bool = False) -> Iterator[Path]:
             shutil.rmtree(tmp, ignore_errors=True)
         elif tmp.exists():
             tmp.unlink()
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def sha256_file(path: Path | str, chunk: int = 1 << 20) -> str:

@@ -10,10 +10,13 @@ lanelet with ``one_way=no``), as plain arrays in a :class:`lbl.simulation.lanes.
   ends; the lane then runs along the left bound, reversed as a whole if the left bound would lie
   on the right of that direction (Lanelet2's convention: left is left in driving direction).
 * **Centreline**: both bounds resampled to the same number of points (≤ 1 m apart) by
-  relative arc length and averaged; half width = half the distance between the two points.
+  relative arc length and averaged; half width = half the distance between the two points. A
+  bound whose end lies more than three lane widths from its partner's (a road border that runs
+  on far beyond the marking it pairs with — the Karlsruhe map has such lanelets) is first cut
+  at the foot point of the partner's end.
 * **Successors**: lane j follows lane i where i's end nodes (left, right) are j's start nodes
-  (shared nodes, Lanelet2's topology); where only one of the two nodes is shared, or none but the
-  centreline ends meet within 0.5 m, j still follows i if their directions differ by < 30°.
+  (shared nodes, Lanelet2's topology); in a map that does not share nodes, where both bound
+  ends lie within 0.3 m of j's bound starts and the directions differ by < 30°.
 * **Lane changes**: lane j is a neighbour of lane i when i's left (right) bound is j's right (left)
   bound and the marking may be crossed from i's side (dashed, virtual, or the dashed side of
   solid_dashed / dashed_solid).
@@ -32,12 +35,13 @@ from pathlib import Path
 import numpy as np
 from lxml import etree
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 from formats.xmlsafe import parse_xml
 from lbl.errors import FormatError
 from lbl.frames import LocalFrame
 from lbl.geometry import project_onto_polyline
-from lbl.markings import arc_length, as_polyline, points_at
+from lbl.markings import arc_length, as_polyline, points_at, sub_polyline
 from lbl.simulation.lanes import LaneGraph
 
 __all__ = ["DRIVABLE_SUBTYPES", "read_lanelet2_lanes"]
@@ -46,9 +50,9 @@ FloatArray = NDArray[np.float64]
 
 DRIVABLE_SUBTYPES = ("road", "highway", "play_street", "bus_lane", "emergency_lane")
 _CENTRE_STEP_M = 1.0
-_JOIN_M = 0.5
+_JOIN_M = 0.3
 _JOIN_DEG = 30.0
-_LENGTH_RATIO = 1.5
+_LENGTH_RATIO = 3.0  # bound ends this many lane widths apart: trim
 _CROSSABLE = {  # marking subtype -> may be crossed from (way-left side, way-right side)
     "dashed": (True, True),
     "solid": (False, False),
@@ -146,6 +150,8 @@ class _Lane:
     reverse: bool = False
     centre: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
     half_width: FloatArray = field(default_factory=lambda: np.zeros(0))
+    left_xy: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
+    right_xy: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
 
 
 def _drivable(tags: dict[str, str]) -> bool:
@@ -243,25 +249,42 @@ def _lane(
     return lane
 
 
+def _trim(lxy: FloatArray, rxy: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Cut a bound that runs on far beyond its partner (a real map's quirk: a road border 100 m
+    long beside a 25 m marking) back to the foot point of the partner's end."""
+    width = float(np.hypot(*(lxy[0] - rxy[0])))
+    for end in (-1, 0):
+        gap = float(np.hypot(*(lxy[end] - rxy[end])))
+        if gap <= _LENGTH_RATIO * max(width, 3.0):
+            continue
+        len_l, len_r = arc_length(lxy)[-1], arc_length(rxy)[-1]
+        longer, shorter = (lxy, rxy) if len_l > len_r else (rxy, lxy)
+        s, _f, _d = project_onto_polyline(
+            shorter[end : end + 1] if end == 0 else shorter[-1:], longer
+        )
+        cut = (
+            sub_polyline(longer, 0.0, float(s[0]))
+            if end == -1
+            else sub_polyline(longer, float(s[0]), float(arc_length(longer)[-1]))
+        )
+        lxy, rxy = (cut, rxy) if longer is lxy else (lxy, cut)
+    return lxy, rxy
+
+
 def _centre(lane: _Lane, lxy: FloatArray, rxy: FloatArray) -> None:
     ll, rl = as_polyline(lxy), as_polyline(rxy)
     if ll.shape[0] < 2 or rl.shape[0] < 2:
         ll = ll if ll.shape[0] > 1 else np.repeat(ll, 2, axis=0)
         rl = rl if rl.shape[0] > 1 else np.repeat(rl, 2, axis=0)
+    else:
+        ll, rl = _trim(ll, rl)
     len_l, len_r = float(arc_length(ll)[-1]), float(arc_length(rl)[-1])
     n = max(2, int(np.ceil(max(len_l, len_r) / _CENTRE_STEP_M)) + 1)
     u = np.linspace(0.0, 1.0, n)
-    if max(len_l, len_r) > _LENGTH_RATIO * max(min(len_l, len_r), 1e-6):
-        # one bound runs on far beyond the other (a real map's quirk): pair each point of the
-        # shorter bound with its foot point on the longer one instead of by relative arc length
-        short, long_ = (ll, rl) if len_l <= len_r else (rl, ll)
-        sp = points_at(short, u * min(len_l, len_r))
-        _s, lp_, _d = project_onto_polyline(sp, long_)
-        lp, rp = (sp, lp_) if len_l <= len_r else (lp_, sp)
-    else:
-        lp, rp = points_at(ll, u * len_l), points_at(rl, u * len_r)
+    lp, rp = points_at(ll, u * len_l), points_at(rl, u * len_r)
     lane.centre = (lp + rp) / 2.0
     lane.half_width = np.hypot(*(lp - rp).T) / 2.0
+    lane.left_xy, lane.right_xy = ll, rl
 
 
 def _reversed(lane: _Lane) -> _Lane:
@@ -279,6 +302,7 @@ def _reversed(lane: _Lane) -> _Lane:
     )
     out.centre = lane.centre[::-1].copy()
     out.half_width = lane.half_width[::-1].copy()
+    out.left_xy, out.right_xy = lane.right_xy[::-1].copy(), lane.left_xy[::-1].copy()
     return out
 
 
@@ -287,26 +311,29 @@ def _heading(xy: FloatArray, end: bool) -> float:
     return float(np.arctan2(d[1], d[0]))
 
 
-def _successors(lanes: list[_Lane]) -> NDArray[np.int64]:
-    starts: dict[int, list[int]] = defaultdict(list)
+def _successors(
+    lanes: list[_Lane], bounds: list[tuple[FloatArray, FloatArray]]
+) -> NDArray[np.int64]:
+    """Lane j follows lane i if i ends where j starts: both bound nodes shared, or (a map that
+    does not share its nodes) both bound ends within 0.3 m and directions within 30°."""
+    starts: dict[tuple[int, int], list[int]] = defaultdict(list)
     for j, b in enumerate(lanes):
-        starts[b.left[0]].append(j)
-        starts[b.right[0]].append(j)
-    heads = [(_heading(ln.centre, True), _heading(ln.centre, False)) for ln in lanes]
-    ends = np.array([ln.centre[-1] for ln in lanes])
-    begins = np.array([ln.centre[0] for ln in lanes])
+        starts[(b.left[0], b.right[0])].append(j)
+    first = np.array([[lb[0], rb[0]] for lb, rb in bounds])  # (n, 2 bounds, 2)
+    tree = cKDTree(first[:, 0])
     edges: set[tuple[int, int]] = set()
     for i, a in enumerate(lanes):
-        cands = set(starts[a.left[-1]]) | set(starts[a.right[-1]])
-        near = np.flatnonzero(np.hypot(*(begins - ends[i]).T) < _JOIN_M)
-        for j in cands | {int(k) for k in near}:
-            if j == i or (lanes[j].rel_id == a.rel_id):
-                continue
-            b = lanes[j]
-            both = a.left[-1] == b.left[0] and a.right[-1] == b.right[0]
-            turn = abs((heads[j][1] - heads[i][0] + np.pi) % (2 * np.pi) - np.pi)
-            if both or turn < np.radians(_JOIN_DEG):
-                edges.add((i, j))
+        cands = set(starts[(a.left[-1], a.right[-1])])
+        lb, rb = bounds[i]
+        for j in tree.query_ball_point(lb[-1], _JOIN_M):
+            near_r = np.hypot(*(first[j, 1] - rb[-1])) < _JOIN_M
+            turn = abs(
+                (_heading(lanes[j].centre, False) - _heading(a.centre, True) + np.pi) % (2 * np.pi)
+                - np.pi
+            )
+            if near_r and turn < np.radians(_JOIN_DEG):
+                cands.add(int(j))
+        edges |= {(i, j) for j in cands if j != i and lanes[j].rel_id != a.rel_id}
     return np.array(sorted(edges), dtype=np.int64).reshape(-1, 2)
 
 
@@ -381,6 +408,6 @@ def read_lanelet2_lanes(path: Path | str, *, frame: LocalFrame | None = None) ->
         urban=np.array([ln.urban for ln in lanes], dtype=bool),
         source_id=np.array([ln.rel_id for ln in lanes], dtype=np.int64),
         reverse=np.array([ln.reverse for ln in lanes], dtype=bool),
-        successors=_successors(lanes),
+        successors=_successors(lanes, [(ln.left_xy, ln.right_xy) for ln in lanes]),
         neighbours=_neighbours(osm, lanes),
     )

@@ -80,6 +80,10 @@ def map_format(path: Path | str, fmt: str | None = None, *, writing: bool = Fals
     'gml'
     """
     known = WRITE_FORMATS if writing else READ_FORMATS
+    if not writing and str(path) == STDOUT:
+        raise FormatError(
+            "maps cannot be read from standard input", where=STDOUT, hint="give a file name"
+        )
     if fmt is not None:
         name = fmt.strip().lower().lstrip(".")
         if name not in known:

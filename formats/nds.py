@@ -460,7 +460,9 @@ def read_nds(path: Path | str) -> LandmarkMap:
         level, subtypes, sensors, metadata, counts = _parse_meta(meta, where)
         builder = MapBuilder()
         try:
-            rows = con.execute("SELECT tile_id, level, blob FROM tiles ORDER BY tile_id").fetchall()
+            rows = con.execute(
+                "SELECT tile_id, level, CAST(blob AS BLOB) FROM tiles ORDER BY tile_id"
+            ).fetchall()
         except sqlite3.Error as exc:
             raise FormatError(f"cannot read the tiles table: {exc}", where=where) from None
         for tid, lvl, blob in rows:

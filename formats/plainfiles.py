@@ -143,7 +143,10 @@ class _Table:
             raise InputError(
                 f"column {name!r} must be integer, not {col.dtype}", where=str(self.path)
             )
-        return np.asarray(col.to_numpy(), dtype=np.int64)
+        missing = col.isna().to_numpy()
+        if default is None:
+            self.missing(missing, name)
+        return np.asarray(col.fillna(default or 0).to_numpy(), dtype=np.int64)
 
     def floats(self, name: str, *, required: bool) -> NDArray[np.float64] | None:
         """A float column; empty cells are NaN (an error in a required column)."""

@@ -1,8 +1,9 @@
 """ROS 1 and ROS 2 bags (spec §5, §5.1), read and written with ``rosbags`` — no ROS installation.
 
-Reading streams the bag in stamp order and packs the values into numpy arrays in chunks, so a
-bag of millions of messages never lives in memory as message objects: memory grows with the
-drive's arrays (tens of bytes per message), not with the bag. The ``lbl_msgs`` types are
+Reading streams the bag in record order and appends each message's values to typed growable
+buffers (8 bytes per value, see :class:`_Rows`), dropping the message at once: a bag of
+millions of messages never lives in memory as message objects, and memory grows with the
+drive's arrays (a few hundred bytes per message), not with the bag. The ``lbl_msgs`` types are
 registered from the ``.msg`` text shipped in ``formats/msg/lbl_msgs/msg``.
 
 Topics (defaults of spec §5.1, each configurable as ``STREAM=TOPIC``):
@@ -25,10 +26,11 @@ always for the header-less Float64 headings, which are matched to the fix logged
 
 from __future__ import annotations
 
+import array
 import fnmatch
 import json
 import math
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cache
 from importlib import resources
@@ -101,7 +103,7 @@ _TYPES: Mapping[str, tuple[str, ...]] = {
 }
 _KINDS = (Kind.PO, Kind.DL, Kind.PL)  # Landmark.kind: POINT=0, LINE=1, POLYLINE=2
 _PROGRESS_EVERY = 4096
-_CHUNK = 1 << 16
+_NAN4 = np.full(4, np.nan).tobytes()  # one unknown 2×2 covariance
 
 ProgressFn = Callable[[int, int], None]
 
@@ -168,65 +170,30 @@ def _bag_paths(path: Path) -> list[Path]:
 
 
 # --------------------------------------------------------------------------------------------
-# Chunked buffers: rows are packed into numpy every _CHUNK rows
+# Typed growable buffers: 8 bytes per value, no Python object kept per message
 
 
 class _Rows:
-    """Rows (tuples of numbers) collected into an (N, k) array, packed chunk by chunk."""
+    """Rows of ``width`` numbers appended to one growable C buffer (:class:`array.array`).
 
-    def __init__(self, width: int, dtype: type = np.float64) -> None:
-        self.width, self.dtype = width, dtype
-        self.rows: list[tuple[Any, ...]] = []
-        self.done: list[NDArray[Any]] = []
-        self.n = 0
+    A row costs its 8-byte values and nothing else: no tuple, float or message object is kept,
+    so memory stays that of the final (N, width) array, and the garbage collector has nothing
+    to scan. ``add(row)`` appends a tuple; ``add_bytes`` appends packed float64 values.
+    """
 
-    def append(self, row: tuple[Any, ...]) -> None:
-        self.rows.append(row)
-        if len(self.rows) >= _CHUNK:
-            self._pack()
+    def __init__(self, width: int, typecode: Literal["d", "q"] = "d") -> None:
+        self.width = width
+        self.buf: array.array[Any] = array.array(typecode)
+        self.add: Callable[[Iterable[Any]], None] = self.buf.extend
+        self.add_bytes: Callable[[bytes], None] = self.buf.frombytes
 
-    def extend(self, rows: list[tuple[Any, ...]]) -> None:
-        self.rows.extend(rows)
-        if len(self.rows) >= _CHUNK:
-            self._pack()
-
-    def _pack(self) -> None:
-        if self.rows:
-            self.done.append(np.array(self.rows, dtype=self.dtype).reshape(-1, self.width))
-            self.n += len(self.rows)
-            self.rows = []
-
-    def array(self) -> NDArray[Any]:
-        self._pack()
-        if not self.done:
-            return np.zeros((0, self.width), dtype=self.dtype)
-        out = np.concatenate(self.done)
-        self.done = [out]
-        return out
-
-
-class _Values:
-    """1-D float arrays (covariances) concatenated chunk by chunk."""
-
-    def __init__(self) -> None:
-        self.parts: list[NDArray[np.float64]] = []
-        self.pending = 0
-        self.done: list[NDArray[np.float64]] = []
-
-    def append(self, values: NDArray[np.float64]) -> None:
-        self.parts.append(values)
-        self.pending += values.shape[0]
-        if self.pending >= _CHUNK:
-            self._pack()
-
-    def _pack(self) -> None:
-        if self.parts:
-            self.done.append(np.concatenate(self.parts).astype(np.float64, copy=False))
-            self.parts, self.pending = [], 0
-
-    def array(self) -> NDArray[np.float64]:
-        self._pack()
-        return np.concatenate(self.done) if self.done else np.zeros(0)
+    def take(self) -> NDArray[Any]:
+        """The (N, width) array, a view of the buffer, which this object then lets go of (so
+        the memory is freed as soon as the caller drops the array)."""
+        buf, self.buf = self.buf, array.array(self.buf.typecode)
+        self.add, self.add_bytes = self.buf.extend, self.buf.frombytes
+        dtype = np.float64 if buf.typecode == "d" else np.int64
+        return np.frombuffer(buf, dtype=dtype).reshape(-1, self.width)
 
 
 class _Names:
@@ -271,12 +238,12 @@ class _Topic:
         # fix: (t, bag t, index), (lon, lat, alt, sigma); odometry: (t, index), (x, y, yaw,
         # speed, yaw rate); heading: (bag t, index), (value)
         widths = {NAVSATFIX: (3, 4), ODOMETRY: (2, 5), FLOAT64: (2, 1)}.get(self.msgtype, (1, 1))
-        self.ints = _Rows(widths[0], np.int64)
+        self.ints = _Rows(widths[0], "q")
         self.floats = _Rows(widths[1])
 
 
 class _Collector:
-    """Turns deserialised messages into chunked rows, one handler per stream."""
+    """Turns deserialised messages into rows of typed buffers, one handler per stream."""
 
     def __init__(self, bag: str) -> None:
         self.bag = bag
@@ -284,12 +251,12 @@ class _Collector:
         self.subtypes = _Names()
         self.topics = _Names()
         # landmarks: per cycle (t, sensor, topic, message index in topic, landmark count)
-        self.cycles = _Rows(5, np.int64)
+        self.cycles = _Rows(5, "q")
         # per landmark (kind code, subtype code, point count, covariance count)
-        self.lm_int = _Rows(4, np.int64)
+        self.lm_int = _Rows(4, "q")
         self.lm_attr = _Rows(4)  # length, width, diameter, height
         self.points = _Rows(2)  # x, y in SRF
-        self.cov = _Values()
+        self.cov = _Rows(4)  # per point, row-major 2×2
         self.metadata: dict[str, Any] | None = None
 
     def handle(self, topic: _Topic, msg: Any, bag_t: int) -> None:
@@ -306,17 +273,17 @@ class _Collector:
                 if msg.position_covariance_type
                 else math.nan
             )
-            topic.ints.append((_stamp(msg.header, bag_t), bag_t, i))
-            topic.floats.append((msg.longitude, msg.latitude, msg.altitude, sigma))
+            topic.ints.add((_stamp(msg.header, bag_t), bag_t, i))
+            topic.floats.add((msg.longitude, msg.latitude, msg.altitude, sigma))
         elif s in ("egomotion", "reference"):
             p, q = msg.pose.pose.position, msg.pose.pose.orientation
             yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
             tw = msg.twist.twist
-            topic.ints.append((_stamp(msg.header, bag_t), i))
-            topic.floats.append((p.x, p.y, yaw, tw.linear.x, tw.angular.z))
+            topic.ints.add((_stamp(msg.header, bag_t), i))
+            topic.floats.add((p.x, p.y, yaw, tw.linear.x, tw.angular.z))
         elif s in ("gnss_heading", "reference_heading"):
-            topic.ints.append((bag_t, i))
-            topic.floats.append((msg.data,))
+            topic.ints.add((bag_t, i))
+            topic.floats.add((msg.data,))
         elif s == "landmarks":
             self._landmarks(topic, msg, bag_t, i)
         elif s == "metadata":
@@ -325,16 +292,19 @@ class _Collector:
     def _landmarks(self, topic: _Topic, msg: Any, bag_t: int, i: int) -> None:
         sensor = msg.header.frame_id or topic.name.rsplit("/", 1)[-1]
         lms = msg.landmarks
-        self.cycles.append(
+        self.cycles.add(
             (_stamp(msg.header, bag_t), self.sensors(sensor), self.topics(topic.name), i, len(lms))
         )
         for lm in lms:
             pts = lm.points
             cov = lm.covariance
-            self.lm_int.append((lm.kind, self.subtypes(lm.subtype), len(pts), len(cov)))
-            self.lm_attr.append((lm.length, lm.width, lm.diameter, lm.height))
-            self.points.extend([(p.x, p.y) for p in pts])
-            self.cov.append(cov if len(cov) else np.full(4 * len(pts), np.nan))
+            self.lm_int.add((lm.kind, self.subtypes(lm.subtype), len(pts), len(cov)))
+            self.lm_attr.add((lm.length, lm.width, lm.diameter, lm.height))
+            self.points.add([c for p in pts for c in (p.x, p.y)])
+            if len(cov) == 4 * len(pts):
+                self.cov.add_bytes(np.asarray(cov, dtype=np.float64).tobytes())
+            else:  # empty (= use the error model) or a wrong count, which is checked later
+                self.cov.add_bytes(_NAN4 * len(pts))
 
     def _metadata(self, topic: _Topic, text: str, i: int) -> None:
         try:
@@ -404,8 +374,8 @@ def _headings(
     """Headings matched to the fixes by bag record time (nearest within half a fix period)."""
     if heading is None or not heading.messages:
         return None
-    ints = heading.ints.array()
-    ht, hv = ints[:, 0], heading.floats.array()[:, 0]
+    ints = heading.ints.take()
+    ht, hv = ints[:, 0], heading.floats.take()[:, 0]
     check_finite("heading", hv, _where(bag, heading.name, ints[:, 1], ht), allow_nan=True)
     order = np.argsort(ht, kind="stable")
     ht, hv = ht[order], hv[order]
@@ -419,7 +389,7 @@ def _headings(
 
 
 def _fix_track(topic: _Topic, heading: _Topic | None, bag: str) -> tuple[GnssTrack, StreamInput]:
-    ints, rows = topic.ints.array(), topic.floats.array()
+    ints, rows = topic.ints.take(), topic.floats.take()
     t, bag_t, idx = ints[:, 0], ints[:, 1], ints[:, 2]
     where = _where(bag, topic.name, idx, t)
     lonlat = rows[:, 0:2]
@@ -445,7 +415,7 @@ def _fix_track(topic: _Topic, heading: _Topic | None, bag: str) -> tuple[GnssTra
 def _odometry(
     topic: _Topic, bag: str
 ) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.bool_], StreamInput]:
-    ints, rows = topic.ints.array(), topic.floats.array()
+    ints, rows = topic.ints.take(), topic.floats.take()
     t, idx = ints[:, 0], ints[:, 1]
     where = _where(bag, topic.name, idx, t)
     check_finite("pose (x, y, yaw)", rows[:, 0:3], where)
@@ -485,104 +455,131 @@ def _enu_reference(
 
 @dataclass
 class _Landmarks:
-    """The landmark arrays of a bag after streaming, one row per landmark or point."""
+    """The landmark arrays of a bag after streaming (codes, not strings, to stay small)."""
 
-    kinds: NDArray[np.str_]  # (L,) PO/DL/PL
-    cycle: NDArray[np.int64]  # (L,) index of the cycle (message) the landmark came in
-    subtype: NDArray[np.str_]  # (L,)
+    cycle: NDArray[np.int64]  # (L,) the cycle (message) each landmark came in
+    kind: NDArray[np.int64]  # (L,) 0 PO, 1 DL, 2 PL
+    subtype: NDArray[np.int64]  # (L,) subtype codes
     npts: NDArray[np.int64]  # (L,)
     attrs: NDArray[np.float64]  # (L, 4) length, width, diameter, height
     xy: NDArray[np.float64]  # (P, 2)
-    cov: NDArray[np.float64]  # (P, 2, 2)
+    cov: NDArray[np.float64]  # (P, 4)
+
+
+def _check_config(
+    config: VehicleConfig,
+    col: _Collector,
+    sensor: NDArray[np.int64],
+    kind: NDArray[np.int64],
+    where: Callable[[int], str],
+) -> None:
+    """Check each distinct (sensor, kind) once, reporting its first occurrence; kind −1 checks
+    only the sensor."""
+    pairs = sensor * 4 + (kind + 1)
+    uniq, first = np.unique(pairs, return_index=True)
+    order = np.argsort(first)
+    uniq, first = uniq[order], first[order]
+    names = col.sensors.lookup(uniq // 4)
+    kinds = np.array(["", *(k.value for k in _KINDS)], dtype=np.str_)[uniq % 4]
+    check_sensor_kinds(config, names, kinds, lambda i: where(int(first[i])))
 
 
 def _check_landmarks(
     col: _Collector,
     n_lm: NDArray[np.int64],
-    where_cycle: Callable[[int], str],
-    sensors: NDArray[np.str_],
+    sensor: NDArray[np.int64],
     config: VehicleConfig | None,
+    where_cycle: Callable[[int], str],
 ) -> _Landmarks:
     """Validate the landmark arrays: kinds (also against the config), point and covariance
     counts, finite values."""
-    lm_cycle = np.repeat(np.arange(n_lm.shape[0]), n_lm)
-    lm, attrs, xy, cov = (
-        col.lm_int.array(),
-        col.lm_attr.array(),
-        col.points.array(),
-        col.cov.array(),
+    lm = col.lm_int.take()
+    lms = _Landmarks(
+        np.repeat(np.arange(n_lm.shape[0]), n_lm),
+        lm[:, 0],
+        lm[:, 1],
+        lm[:, 2],
+        col.lm_attr.take(),
+        col.points.take(),
+        col.cov.take(),
     )
-    kind_c, sub_c, npts, ncov = (lm[:, k] for k in range(4))
+    ncov = lm[:, 3]
+    starts = np.concatenate([[0], np.cumsum(n_lm)])
 
     def where_lm(j: int) -> str:
-        first = int(np.searchsorted(lm_cycle, lm_cycle[j]))
-        return f"{where_cycle(int(lm_cycle[j]))}, landmark {j - first + 1}"
+        c = int(lms.cycle[j])
+        return f"{where_cycle(c)}, landmark {j - starts[c] + 1}"
 
-    bad = np.flatnonzero(kind_c > 2)
+    bad = np.flatnonzero(lms.kind > 2)
     if bad.size:
         raise InputError(
-            f"unknown landmark kind {kind_c[bad[0]]}",
+            f"unknown landmark kind {lms.kind[bad[0]]}",
             where=where_lm(int(bad[0])),
             hint="0 = POINT, 1 = LINE, 2 = POLYLINE",
         )
-    kinds = np.array([k.value for k in _KINDS], dtype=np.str_)[kind_c]
     if config is not None:
-        check_sensor_kinds(config, sensors[lm_cycle], kinds, where_lm)
-    lo = np.where(kind_c == 0, 1, 2)
-    hi = np.where(kind_c == 2, np.iinfo(np.int64).max, lo)
-    bad = np.flatnonzero((npts < lo) | (npts > hi))
-    if bad.size:
-        j = int(bad[0])
-        raise InputError(f"a {kinds[j]} landmark cannot have {npts[j]} points", where=where_lm(j))
-    bad = np.flatnonzero((ncov != 0) & (ncov != 4 * npts))
+        _check_config(config, col, sensor[lms.cycle], lms.kind, where_lm)
+    lo = np.where(lms.kind == 0, 1, 2)
+    hi = np.where(lms.kind == 2, np.iinfo(np.int64).max, lo)
+    bad = np.flatnonzero((lms.npts < lo) | (lms.npts > hi))
     if bad.size:
         j = int(bad[0])
         raise InputError(
-            f"covariance has {ncov[j]} values for {npts[j]} points (4 per point)", where=where_lm(j)
+            f"a {_KINDS[lms.kind[j]].value} landmark cannot have {lms.npts[j]} points",
+            where=where_lm(j),
         )
-    pt_lm = np.repeat(np.arange(npts.shape[0]), npts)
+    bad = np.flatnonzero((ncov != 0) & (ncov != 4 * lms.npts))
+    if bad.size:
+        j = int(bad[0])
+        raise InputError(
+            f"covariance has {ncov[j]} values for {lms.npts[j]} points (4 per point)",
+            where=where_lm(j),
+        )
+    pt_starts = np.concatenate([[0], np.cumsum(lms.npts)])
 
     def where_pt(p: int) -> str:
-        return where_lm(int(pt_lm[p]))
+        return where_lm(int(np.searchsorted(pt_starts, p, side="right")) - 1)
 
-    check_finite("point", xy, where_pt)
-    check_finite("covariance", cov.reshape(-1, 4), where_pt, allow_nan=True)
-    check_finite("length/width/diameter/height", attrs, where_lm, allow_nan=True)
-    return _Landmarks(
-        kinds, lm_cycle, col.subtypes.lookup(sub_c), npts, attrs, xy, cov.reshape(-1, 2, 2)
-    )
+    check_finite("point", lms.xy, where_pt)
+    check_finite("covariance", lms.cov, where_pt, allow_nan=True)
+    check_finite("length/width/diameter/height", lms.attrs, where_lm, allow_nan=True)
+    return lms
 
 
 def _tables(
-    lms: _Landmarks, keep: NDArray[np.bool_], t: NDArray[np.int64], sensor: NDArray[np.str_]
+    col: _Collector,
+    lms: _Landmarks,
+    keep: NDArray[np.bool_],
+    t: NDArray[np.int64],
+    sensor: NDArray[np.int64],
 ) -> dict[Kind, LandmarkTable]:
     """One table per kind of the landmarks of the kept cycles, in canonical order."""
-    keep_lm = keep[lms.cycle]
-    keep_pt = np.repeat(keep_lm, lms.npts)
-    lm_t, lm_s = t[lms.cycle][keep_lm], sensor[lms.cycle][keep_lm]
-    kinds, npts, attrs = lms.kinds[keep_lm], lms.npts[keep_lm], lms.attrs[keep_lm]
-    subtypes = lms.subtype[keep_lm]
-    xy, cov = lms.xy[keep_pt], lms.cov[keep_pt]
-    starts = np.cumsum(npts) - npts
-    order = np.lexsort((lm_s, lm_t))
+    starts = np.cumsum(lms.npts) - lms.npts
+    lm_t, lm_s = t[lms.cycle], sensor[lms.cycle]
+    kept = keep[lms.cycle]
+    # canonical order: stamp, then sensor name (codes are in order of first appearance)
+    rank = np.argsort(np.argsort(col.sensors.lookup(np.arange(len(col.sensors.codes)))))
+    order = np.lexsort((rank[lm_s], lm_t))
+    order = order[kept[order]]
     tables = {}
-    for k in Kind:
-        rows = order[kinds[order] == k.value]
-        vert = _ranges(starts[rows], npts[rows])
+    for code, k in enumerate(_KINDS):
+        rows = order[lms.kind[order] == code]
+        vert = _ranges(starts[rows], lms.npts[rows])
+        attrs = lms.attrs[rows]
         tables[k] = LandmarkTable(
             kind=k,
-            xy=xy[vert].reshape(-1, 2),
-            cov=cov[vert].reshape(-1, 2, 2),
-            offsets=np.concatenate([[0], np.cumsum(npts[rows])]).astype(np.int64),
+            xy=lms.xy[vert],
+            cov=lms.cov[vert].reshape(-1, 2, 2),
+            offsets=np.concatenate([[0], np.cumsum(lms.npts[rows])]).astype(np.int64),
             ids=np.full(rows.shape[0], -1, dtype=np.int64),
-            subtype=subtypes[rows],
+            subtype=col.subtypes.lookup(lms.subtype[rows]),
             timestamp_ns=lm_t[rows],
-            sensor=lm_s[rows],
+            sensor=col.sensors.lookup(lm_s[rows]),
             belief=np.zeros(rows.shape[0]),
-            length=attrs[rows, 0].copy(),
-            width=attrs[rows, 1].copy(),
-            diameter=attrs[rows, 2].copy(),
-            height=attrs[rows, 3].copy(),
+            length=attrs[:, 0].copy(),
+            width=attrs[:, 1].copy(),
+            diameter=attrs[:, 2].copy(),
+            height=attrs[:, 3].copy(),
         )
     return tables
 
@@ -590,20 +587,19 @@ def _tables(
 def _detections(
     col: _Collector, bag: str, config: VehicleConfig | None
 ) -> tuple[Detections, list[StreamInput]]:
-    cyc = col.cycles.array()
+    cyc = col.cycles.take()
     if cyc.shape[0] == 0:
         return Detections.empty(), []
-    ct, sensor_c, topic_c, msg_i, n_lm = (cyc[:, k] for k in range(5))
-    topic_names = col.topics.lookup(topic_c)
-    sensors = col.sensors.lookup(sensor_c)
+    ct, sensor, topic, msg_i, n_lm = (np.ascontiguousarray(cyc[:, k]) for k in range(5))
+    topic_names = col.topics.lookup(np.arange(len(col.topics.codes)))
 
     def where_cycle(c: int) -> str:
-        return f"{bag}: topic {topic_names[c]}, message {msg_i[c] + 1}, stamp {ct[c]}"
+        return f"{bag}: topic {topic_names[topic[c]]}, message {msg_i[c] + 1}, stamp {ct[c]}"
 
     keep = np.ones(ct.shape[0], dtype=bool)
     infos = []
-    for name in np.unique(topic_names):
-        rows = np.flatnonzero(topic_names == name)
+    for code, name in enumerate(topic_names.tolist()):
+        rows = np.flatnonzero(topic == code)
 
         def where(i: int, rows: NDArray[np.int64] = rows) -> str:
             return where_cycle(int(rows[i]))
@@ -612,15 +608,17 @@ def _detections(
         dups = int((~keep[rows]).sum())
         infos.append(StreamInput("detections", f"{bag}: {name}", rows.shape[0], dups))
     if config is not None:
-        check_sensor_kinds(config, sensors, np.full(ct.shape[0], "", dtype=np.str_), where_cycle)
-    lms = _check_landmarks(col, n_lm, where_cycle, sensors, config)
-    tables = _tables(lms, keep, ct, sensors)
-    ct, sensors = ct[keep], sensors[keep]
-    order = np.lexsort((sensors, ct))
-    ct, sensors = ct[order], sensors[order]
+        _check_config(config, col, sensor, np.full(ct.shape[0], -1), where_cycle)
+    tables = _tables(
+        col, _check_landmarks(col, n_lm, sensor, config, where_cycle), keep, ct, sensor
+    )
+    names = col.sensors.lookup(sensor[keep])
+    ct = ct[keep]
+    order = np.lexsort((names, ct))
+    ct, names = ct[order], names[order]
     first = np.ones(ct.shape[0], dtype=bool)
-    first[1:] = (ct[1:] != ct[:-1]) | (sensors[1:] != sensors[:-1])
-    return Detections(tables, ct[first].astype(np.int64), sensors[first]), infos
+    first[1:] = (ct[1:] != ct[:-1]) | (names[1:] != names[:-1])
+    return Detections(tables, ct[first], names[first]), infos
 
 
 def _ranges(starts: NDArray[np.int64], counts: NDArray[np.int64]) -> NDArray[np.int64]:
@@ -637,8 +635,8 @@ def _ranges(starts: NDArray[np.int64], counts: NDArray[np.int64]) -> NDArray[np.
 
 
 def _read_errors() -> tuple[type[BaseException], ...]:
-    import sqlite3
-
+    """What a damaged bag can raise while being read (rosbags' sqlite3 storage uses apsw)."""
+    import apsw
     from rosbags.rosbag1 import ReaderError as ReaderError1
     from rosbags.rosbag2 import ReaderError as ReaderError2
     from rosbags.serde import SerdeError
@@ -651,7 +649,7 @@ def _read_errors() -> tuple[type[BaseException], ...]:
         SerdeError,
         TypesysError,
         OSError,
-        sqlite3.Error,
+        apsw.Error,
         UnicodeDecodeError,
     )
 
@@ -742,9 +740,8 @@ def _assemble(
             heading = _one(chosen, f"{stream}_heading")
             tracks[stream], info = _fix_track(topic, heading, bag)
             if heading is not None:
-                inputs.append(
-                    StreamInput(heading.stream, f"{bag}: {heading.name}", heading.messages)
-                )
+                inputs.append(info)
+                info = StreamInput(heading.stream, f"{bag}: {heading.name}", heading.messages)
         inputs.append(info)
     ego_topic = _one(chosen, "egomotion")
     assert ego_topic is not None

@@ -34,6 +34,7 @@ from lbl.config import (
     AssociationConfig,
     CovarianceMode,
     ErrorModel,
+    FovRule,
     GateType,
     KindConfig,
     PlmConfig,
@@ -122,11 +123,16 @@ _POSITION = (
     _Attr("yaw", "yaw_deg"),
 )
 _ERROR_MODEL = {
-    "lidar": (_Attr("sigma_d", "sigma_d_m"), _Attr("sigma_alpha_deg", "sigma_alpha_deg")),
+    "lidar": (
+        _Attr("sigma_d", "sigma_d_m"),
+        _Attr("sigma_alpha_deg", "sigma_alpha_deg"),
+        _Attr("sigma_extra", "sigma_extra_m"),
+    ),
     "camera": (
         _Attr("focal_px", "focal_px"),
         _Attr("height", "height_m"),
         _Attr("sigma_px", "sigma_px"),
+        _Attr("sigma_extra", "sigma_extra_m"),
     ),
 }
 _LIMITS = {
@@ -177,7 +183,11 @@ _ASSOCIATION = (
     _bool_attr("optimal", "optimal"),
     _Attr("plGate", "pl_gate_m"),
 )
-_TFM = (_Attr("horizon", "horizon_x_m"), _Attr("rdpTolerance", "rdp_tolerance_m"))
+_TFM = (
+    _Attr("horizon", "horizon_x_m"),
+    _Attr("rdpTolerance", "rdp_tolerance_m"),
+    _enum_attr("missRule", "miss_rule", FovRule),
+)
 _TFM_UPDATE = (
     _enum_attr("PO", "update_po", PositionUpdate),
     _enum_attr("DL", "update_dl", PositionUpdate),

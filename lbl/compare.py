@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import shapely
@@ -111,6 +111,7 @@ class CompareConfig:
         association: gates, covariance mode and matcher (``optimal``) of spec §6.3.
         chamfer_thresholds_m: Chamfer-AP thresholds τ, metres.
         chamfer_samples: points per line element for the Chamfer distance.
+        chamfer: compute the Chamfer AP at all (it costs more than the windows).
     """
 
     step_m: float = 50.0
@@ -120,6 +121,7 @@ class CompareConfig:
     association: AssociationConfig = field(default_factory=AssociationConfig)
     chamfer_thresholds_m: tuple[float, ...] = (0.5, 1.0, 1.5)
     chamfer_samples: int = 100
+    chamfer: bool = True
 
     def __post_init__(self) -> None:
         if not (self.step_m > 0 and self.radius_m > 0):
@@ -141,8 +143,8 @@ class CompareConfig:
 def prf(rp: ArrayLike, fp: ArrayLike, fn: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Precision, recall and F1 with 0 wherever a denominator is 0.
 
-    >>> [float(x) for x in prf(3, 1, 2)]
-    [0.75, 0.6, 0.6666666666666666]
+    >>> [round(float(x), 4) for x in prf(3, 1, 2)]
+    [0.75, 0.6, 0.6667]
     >>> [float(x) for x in prf(0, 0, 0)]
     [0.0, 0.0, 0.0]
     """
@@ -265,7 +267,7 @@ class CompareResult:
         windows: per kind value (``"PO"``, ``"DL"``, ``"PL"``) and :data:`ALL`.
         confusion: global figures per kind value and :data:`ALL`.
         subtypes: subtype confusion of the global matches per kind.
-        chamfer: Chamfer AP per kind.
+        chamfer: Chamfer AP per kind (empty if ``config.chamfer`` is off).
         map_counts: total landmarks per map and kind, ``{"A": {...}, "B": {...}}``.
     """
 
@@ -291,10 +293,12 @@ class CompareResult:
         cfg = self.config
         win: dict[str, object] = {}
         for key, m in self.windows.items():
+            full = ~m.empty
             win[key] = {
                 "mean_precision": float(np.mean(m.precision)) if len(m) else 0.0,
                 "mean_recall": float(np.mean(m.recall)) if len(m) else 0.0,
                 "mean_f1": float(np.mean(m.f1)) if len(m) else 0.0,
+                "mean_f1_nonempty": float(np.mean(m.f1[full])) if full.any() else 0.0,
                 "empty_windows": int(m.empty.sum()),
                 "mean_count_diff": float(np.mean(m.count_diff)) if len(m) else 0.0,
             }
@@ -344,8 +348,7 @@ def reproject_map(m: LandmarkMap, lon0_deg: float, lat0_deg: float) -> LandmarkM
         return m
     src, dst = LocalFrame(md.lon0_deg, md.lat0_deg), LocalFrame(lon0_deg, lat0_deg)
     tables = {k: t.with_vertices(dst.to_enu(src.to_wgs84(t.xy))) for k, t in m.tables.items()}
-    meta = MapMetadata(**{**md.__dict__, "lon0_deg": lon0_deg, "lat0_deg": lat0_deg})
-    return LandmarkMap(tables, meta)
+    return LandmarkMap(tables, replace(md, lon0_deg=lon0_deg, lat0_deg=lat0_deg))
 
 
 # --------------------------------------------------------------------------------------------
@@ -429,7 +432,6 @@ def landmark_path(
     order = [start]
     visited = np.zeros(n, dtype=bool)
     visited[start] = True
-    d = np.full(n, np.inf)
     for _ in range(n - 1):
         d = np.hypot(*(centres - centres[order[-1]]).T)
         d[visited] = np.inf
@@ -682,19 +684,41 @@ def _resample(table: LandmarkTable, n: int) -> FloatArray:
         return np.zeros((0, n, 2))
     if table.kind is Kind.PO:
         return np.repeat(table.xy[:, None, :], n, axis=1)
-    geoms = polyline_geoms(table)
-    frac = np.tile(np.linspace(0.0, 1.0, n), len(table))
-    pts = shapely.line_interpolate_point(np.repeat(geoms, n), frac, normalized=True)
-    return np.asarray(shapely.get_coordinates(pts), dtype=np.float64).reshape(len(table), n, 2)
+    rows = np.repeat(np.arange(len(table)), n)
+    length = np.add.reduceat(
+        np.hypot(*np.diff(table.xy, axis=0, append=table.xy[-1:]).T) * _not_last(table),
+        table.offsets[:-1],
+    )
+    s = np.tile(np.linspace(0.0, 1.0, n), len(table)) * length[rows]
+    xy, _ = point_at_arclength(table, rows, s)
+    return xy.reshape(len(table), n, 2)
+
+
+def _not_last(table: LandmarkTable) -> FloatArray:
+    """(P,) 1 for vertices that start a segment of their own line, 0 for each line's last."""
+    w = np.ones(table.xy.shape[0])
+    w[table.offsets[1:] - 1] = 0.0
+    return w
 
 
 def _chamfer_pairs(pred: FloatArray, gt: FloatArray, ip: IntArray, ig: IntArray) -> FloatArray:
+    """CD of the pairs (pred[ip[k]], gt[ig[k]]) of sampled elements (N, n, 2), metres."""
     out = np.empty(ip.size)
-    chunk = max(1, 2_000_000 // max(pred.shape[1] * gt.shape[1], 1))
+    n_p, n_g = pred.shape[1], gt.shape[1]
+    chunk = max(1, 4_000_000 // max(n_p * n_g, 1))
     for s in range(0, ip.size, chunk):
-        p, g = pred[ip[s : s + chunk]], gt[ig[s : s + chunk]]
-        d = np.sqrt(((p[:, :, None, :] - g[:, None, :, :]) ** 2).sum(-1))
-        out[s : s + chunk] = 0.5 * (d.min(axis=2).mean(axis=1) + d.min(axis=1).mean(axis=1))
+        a, b = ip[s : s + chunk], ig[s : s + chunk]
+        # squared distances |p|² + |g|² − 2 p·g by batched matrix products; relative to the
+        # first point of the ground truth to keep the cancellation small
+        ref = gt[b, :1, :]
+        p, g = pred[a] - ref, gt[b] - ref
+        d2 = (
+            (p**2).sum(-1)[:, :, None] + (g**2).sum(-1)[:, None, :] - 2.0 * p @ g.transpose(0, 2, 1)
+        )
+        np.maximum(d2, 0.0, out=d2)
+        out[s : s + chunk] = 0.5 * (
+            np.sqrt(d2.min(axis=2)).mean(axis=1) + np.sqrt(d2.min(axis=1)).mean(axis=1)
+        )
     return out
 
 
@@ -830,12 +854,13 @@ def compare_maps(
         windows[kind.value] = kr.windows
         confusion[kind.value] = kr.confusion
         subtypes[kind] = kr.subtypes
-        chamfer[kind] = chamfer_ap(
-            a.take(kr.in_area_a),
-            b.take(kr.in_area_b),
-            cfg.chamfer_thresholds_m,
-            cfg.chamfer_samples,
-        )
+        if cfg.chamfer:
+            chamfer[kind] = chamfer_ap(
+                a.take(kr.in_area_a),
+                b.take(kr.in_area_b),
+                cfg.chamfer_thresholds_m,
+                cfg.chamfer_samples,
+            )
     windows[ALL] = WindowMetrics.from_counts(
         sum(windows[k.value].n_a for k in cfg.kinds),  # type: ignore[arg-type]
         sum(windows[k.value].n_b for k in cfg.kinds),  # type: ignore[arg-type]

@@ -41,6 +41,8 @@ __all__ = [
     "dl_distance",
     "dl_distance_sq",
     "fill_missing_cov",
+    "in_elliptic_gate",
+    "in_rectangular_gate",
     "innovation_cov",
     "largest_eigenvalue",
     "length_weights",
@@ -144,6 +146,25 @@ def chi2_gate(p_g: float) -> float:
     if not 0.0 < p_g < 1.0:
         raise ValueError(f"gate probability P_G = {p_g} must lie in (0, 1)")
     return -2.0 * math.log1p(-p_g)
+
+
+def in_elliptic_gate(d2: ArrayLike, gamma: float) -> BoolArray:
+    """The elliptic gate on squared distances: d² ≤ γ (NaN is outside).
+
+    >>> in_elliptic_gate([1.0, 9.21, 9.3, np.nan], chi2_gate(0.99)).tolist()
+    [True, True, False, False]
+    """
+    return np.asarray(_f(d2) <= gamma, dtype=np.bool_)
+
+
+def in_rectangular_gate(v: ArrayLike, lx_m: float, ly_m: float) -> BoolArray:
+    """The rectangular gate |Δx| < l_x ∧ |Δy| < l_y on residuals (..., 2) in the frame's axes.
+
+    >>> in_rectangular_gate([[0.5, 0.9], [0.5, 1.0]], 1.0, 1.0).tolist()
+    [True, False]
+    """
+    r = _f(v)
+    return np.asarray((np.abs(r[..., 0]) < lx_m) & (np.abs(r[..., 1]) < ly_m), dtype=np.bool_)
 
 
 # --------------------------------------------------------------------------------------------
@@ -824,10 +845,7 @@ class CostResult:
 
 
 def _rect_ok(v: FloatArray, assoc: AssociationConfig) -> BoolArray:
-    return np.asarray(
-        (np.abs(v[..., 0]) < assoc.rect_lx_m) & (np.abs(v[..., 1]) < assoc.rect_ly_m),
-        dtype=np.bool_,
-    )
+    return in_rectangular_gate(v, assoc.rect_lx_m, assoc.rect_ly_m)
 
 
 def pair_costs(
@@ -858,14 +876,18 @@ def pair_costs(
         pt, pm = tracks.xy[tracks.offsets[ti]], meas.xy[meas.offsets[mi]]
         ct, cm = tracks.cov[tracks.offsets[ti]], meas.cov[meas.offsets[mi]]
         d2 = po_distance_sq(pt, pm, ct, cm, mode)
-        ok = d2 <= assoc.gamma if assoc.gate is GateType.ELLIPTIC else _rect_ok(pt - pm, assoc)
+        ok = (
+            in_elliptic_gate(d2, assoc.gamma)
+            if assoc.gate is GateType.ELLIPTIC
+            else _rect_ok(pt - pm, assoc)
+        )
         dist = np.sqrt(d2)
         res = dist
     elif kind is Kind.DL:
         et, em = tracks.ends[ti], meas.ends[mi]
         d2, swapped = dl_distance_sq(et, em, tracks.ends_cov[ti], meas.ends_cov[mi], mode)
         if assoc.gate is GateType.ELLIPTIC:
-            ok = d2 <= assoc.gamma
+            ok = in_elliptic_gate(d2, assoc.gamma)
         else:
             em_paired = np.where(swapped[:, None, None], em[:, ::-1], em)
             ok = np.asarray(_rect_ok(et - em_paired, assoc).all(axis=1), dtype=np.bool_)

@@ -141,11 +141,13 @@ def sensor_covariance(sensor: SensorConfig, xy_srf: ArrayLike) -> FloatArray:
         xy_srf: (N, 2) points in the sensor's frame, metres.
 
     Returns:
-        (N, 2, 2) covariances in SRF, m².
+        (N, 2, 2) covariances in SRF, m², including the isotropic ``sigma_extra_m``.
     """
     em = sensor.error_model
     if em.model == "lidar":
-        return lidar_covariance(xy_srf, em.sigma_d_m, math.radians(em.sigma_alpha_deg))
-    if em.model == "camera":
-        return camera_covariance(xy_srf, em.focal_px, sensor.camera_height_m, em.sigma_px)
-    raise ConfigError(f"sensor {sensor.name!r}: unknown error model {em.model!r}")
+        cov = lidar_covariance(xy_srf, em.sigma_d_m, math.radians(em.sigma_alpha_deg))
+    elif em.model == "camera":
+        cov = camera_covariance(xy_srf, em.focal_px, sensor.camera_height_m, em.sigma_px)
+    else:
+        raise ConfigError(f"sensor {sensor.name!r}: unknown error model {em.model!r}")
+    return np.asarray(cov + em.sigma_extra_m**2 * np.eye(2), dtype=np.float64)

@@ -8,6 +8,7 @@ clockwise from north, in degrees: ``bearing = 90° − yaw``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -197,11 +198,22 @@ def yaw_to_bearing(yaw_rad: ArrayLike) -> FloatArray:
     return np.mod(90.0 - np.degrees(_as_float(yaw_rad)), 360.0)
 
 
+def _last_axis(*cols: FloatArray) -> FloatArray:
+    """Stack equally shaped arrays along a new last axis (a faster ``np.stack(…, axis=-1)``)."""
+    shape = np.broadcast_shapes(*(c.shape for c in cols))
+    out = np.empty((*shape, len(cols)))
+    for i, c in enumerate(cols):
+        out[..., i] = c
+    return out
+
+
 def rotation(yaw_rad: ArrayLike) -> FloatArray:
     """Rotation matrices R(ψ) = [[cos, −sin], [sin, cos]]: (..., 2, 2) for yaw of shape (...)."""
     y = _as_float(yaw_rad)
     c, s = np.cos(y), np.sin(y)
-    return np.stack([np.stack([c, -s], axis=-1), np.stack([s, c], axis=-1)], axis=-2)
+    out = np.empty((*y.shape, 2, 2))
+    out[..., 0, 0], out[..., 0, 1], out[..., 1, 0], out[..., 1, 1] = c, -s, s, c
+    return out
 
 
 def rotate_cov(cov: ArrayLike, yaw_rad: ArrayLike) -> FloatArray:
@@ -225,7 +237,7 @@ def se2_compose(a: ArrayLike, b: ArrayLike) -> FloatArray:
     c, s = np.cos(pa[..., 2]), np.sin(pa[..., 2])
     x = pa[..., 0] + c * pb[..., 0] - s * pb[..., 1]
     y = pa[..., 1] + s * pb[..., 0] + c * pb[..., 1]
-    return np.stack([x, y, wrap_angle(pa[..., 2] + pb[..., 2])], axis=-1)
+    return _last_axis(x, y, wrap_angle(pa[..., 2] + pb[..., 2]))
 
 
 def se2_inverse(p: ArrayLike) -> FloatArray:
@@ -234,7 +246,7 @@ def se2_inverse(p: ArrayLike) -> FloatArray:
     c, s = np.cos(q[..., 2]), np.sin(q[..., 2])
     x = -c * q[..., 0] - s * q[..., 1]
     y = s * q[..., 0] - c * q[..., 1]
-    return np.stack([x, y, wrap_angle(-q[..., 2])], axis=-1)
+    return _last_axis(x, y, wrap_angle(-q[..., 2]))
 
 
 def se2_relative(a: ArrayLike, b: ArrayLike) -> FloatArray:
@@ -253,18 +265,24 @@ def se2_apply(pose: ArrayLike, xy: ArrayLike) -> FloatArray:
         Points in the parent frame, broadcast shape (N, 2).
     """
     q, p = _as_float(pose), _as_float(xy)
+    if q.ndim == 1:  # one pose: a single matrix product
+        co, si = math.cos(q[2]), math.sin(q[2])
+        return np.asarray(p @ np.array([[co, si], [-si, co]]) + q[:2], dtype=np.float64)
     c, s = np.cos(q[..., 2]), np.sin(q[..., 2])
     x = q[..., 0] + c * p[..., 0] - s * p[..., 1]
     y = q[..., 1] + s * p[..., 0] + c * p[..., 1]
-    return np.stack([x, y], axis=-1)
+    return _last_axis(x, y)
 
 
 def se2_apply_inverse(pose: ArrayLike, xy: ArrayLike) -> FloatArray:
     """Map points from the parent frame into a pose's local frame: p = Rᵀ(p' − t)."""
     q, p = _as_float(pose), _as_float(xy)
+    if q.ndim == 1:  # one pose: a single matrix product
+        co, si = math.cos(q[2]), math.sin(q[2])
+        return np.asarray((p - q[:2]) @ np.array([[co, -si], [si, co]]), dtype=np.float64)
     c, s = np.cos(q[..., 2]), np.sin(q[..., 2])
     dx, dy = p[..., 0] - q[..., 0], p[..., 1] - q[..., 1]
-    return np.stack([c * dx + s * dy, -s * dx + c * dy], axis=-1)
+    return _last_axis(c * dx + s * dy, -s * dx + c * dy)
 
 
 def se2_interpolate(t_query: ArrayLike, t: ArrayLike, poses: ArrayLike) -> FloatArray:

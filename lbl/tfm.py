@@ -25,10 +25,9 @@ import shapely
 from numpy.typing import NDArray
 
 from lbl.association import greedy_assignment, optimal_assignment
-from lbl.config import GateType, SensorConfig, SprtParams, VehicleConfig
+from lbl.config import FovRule, GateType, SensorConfig, SprtParams, VehicleConfig
 from lbl.distances import dl_distance_sq, pl_distances, po_distance_sq
 from lbl.frames import FloatArray, rotate_cov, se2_apply, se2_apply_inverse
-from lbl.geometry import points_in_convex_polygon
 from lbl.innovation import UpdateRule, fuse_covariance, fuse_polylines
 from lbl.landmarks import IntArray, Kind, LandmarkTable, Level
 from lbl.motion import MotionBuffer
@@ -39,6 +38,18 @@ BoolArray = NDArray[np.bool_]
 
 #: Polyline tracks are compared on the part of them near a measurement: this margin, metres.
 PL_WINDOW_MARGIN_M = 5.0
+#: Tracks whose bounding box is farther than this from a sensor's FOV skip its cycle, metres.
+NEAR_MARGIN_M = 3.0
+#: A PO/DL track closer than this to a FOV border is not counted as missed, metres.
+FOV_MISS_MARGIN_M = 0.3
+#: A PL track counts as missed only with this much of it well inside the FOV, metres.
+PL_MISS_MIN_M = 2.0
+#: The tracking horizon is checked every time the car has moved this far, metres.
+HORIZON_CHECK_M = 1.0
+#: Q is added to a track once it has been carried this far (or turned this much) since it last
+#: got Q; Q is a random walk in variance, so the result does not depend on these steps.
+Q_STEP_M = 0.25
+Q_STEP_RAD = math.radians(0.5)
 
 
 @dataclass
@@ -67,6 +78,13 @@ class Track:
     peak_xy: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
     peak_cov: FloatArray = field(default_factory=lambda: np.zeros((0, 2, 2)))
     peak_t_ns: int = 0
+    box: FloatArray = field(default_factory=lambda: np.zeros(4))
+    q_s: float = 0.0
+    q_turn: float = 0.0
+
+    def refresh(self) -> None:
+        """Recompute the bounding box after the vertices changed."""
+        self.box = np.concatenate([self.xy.min(axis=0), self.xy.max(axis=0)])
 
     def remember_peak(self) -> None:
         """Keep the current values if the LLR is at its highest so far."""
@@ -162,12 +180,28 @@ class TrackingModel:
         self._t_ns = cycles.t_meas_ns[0] if len(cycles) else motion.start_ns
         self._s = float(motion.path_length(self._t_ns))
         self._turn = float(motion.turn_angle(self._t_ns))
+        self._s_pruned = self._s
         self._llr_every = llr_sample_every
         self._hist: list[tuple[int, int, float, str]] = []
         self._rules = {
             k: UpdateRule(config.tfm.update_for(k), config.tfm.exponential_alpha) for k in Kind
         }
         self._fov_polys = [shapely.Polygon(s.fov_vrf) for s in cycles.sensors]
+        self._fov_edges = [_edges(s.fov_vrf) for s in cycles.sensors]
+        self._fov_inner = [p.buffer(-FOV_MISS_MARGIN_M) for p in self._fov_polys]
+        self._fov_box = [_bbox(s.fov_vrf) for s in cycles.sensors]
+        # everything that does not depend on the tracks, for all cycles at once
+        t_all = cycles.t_meas_ns
+        self._pose = motion.pose_at(t_all) if len(cycles) else np.zeros((0, 3))
+        self._path_s = motion.path_length(t_all)
+        self._path_turn = motion.turn_angle(t_all)
+        self._xy_f: dict[Kind, FloatArray] = {}
+        self._cov_f: dict[Kind, FloatArray] = {}
+        for kind, table in cycles.tables.items():
+            rows = np.repeat(np.arange(len(cycles)), np.diff(cycles.row_offsets[kind]))
+            vert_pose = self._pose[np.repeat(rows, table.counts)]
+            self._xy_f[kind] = se2_apply(vert_pose, table.xy)
+            self._cov_f[kind] = rotate_cov(table.cov, vert_pose[:, 2])
 
     # ---- driving --------------------------------------------------------------------------
 
@@ -213,17 +247,16 @@ class TrackingModel:
         t = int(self.cycles.t_meas_ns[c])
         si = int(self.cycles.sensor[c])
         sensor = self.cycles.sensors[si]
-        pose = self.motion.pose_at(np.array([t]))[0]
-        self._advance(t, pose)
+        pose = self._pose[c]
+        self._advance(t, pose, float(self._path_s[c]), float(self._path_turn[c]))
         self.stats.cycles += 1
         for kind, kind_cfg in sensor.kinds.items():
             lo, hi = self.cycles.rows(kind, c)
             meas = self.cycles.tables[kind]
-            xy_vrf = meas.xy[meas.offsets[lo] : meas.offsets[hi]]
-            cov_vrf = meas.cov[meas.offsets[lo] : meas.offsets[hi]]
+            v0, v1 = meas.offsets[lo], meas.offsets[hi]
             rows = _Meas(
-                xy=se2_apply(pose, xy_vrf),
-                cov=rotate_cov(cov_vrf, pose[2]),
+                xy=self._xy_f[kind][v0:v1],
+                cov=self._cov_f[kind][v0:v1],
                 offsets=meas.offsets[lo : hi + 1] - meas.offsets[lo],
                 subtype=meas.subtype[lo:hi],
                 width=meas.width[lo:hi],
@@ -234,33 +267,63 @@ class TrackingModel:
                 kind, params=kind_cfg.sprt, sensor=sensor, si=si, meas=rows, pose=pose, t=t
             )
 
-    def _advance(self, t: int, pose: FloatArray) -> None:
-        """Add the motion-step noise Q for the path since the last cycle; apply the horizon."""
-        s, turn = float(self.motion.path_length(t)), float(self.motion.turn_angle(t))
-        ds, dpsi = max(s - self._s, 0.0), max(turn - self._turn, 0.0)
+    def _advance(self, t: int, pose: FloatArray, s: float, turn: float) -> None:
+        """Move the clock; every metre travelled, drop the tracks behind the horizon."""
         self._t_ns, self._s, self._turn = t, s, turn
-        q = self.config.tfm
-        var_pos = q.q_sigma_m_per_m**2 * ds
-        var_ang = (math.radians(q.q_deg_per_deg) ** 2) * math.degrees(dpsi)
-        horizon = q.horizon_x_m
+        if self._s - self._s_pruned < HORIZON_CHECK_M:
+            return
+        self._s_pruned = self._s
+        horizon = self.config.tfm.horizon_x_m
         for kind, tracks in self.tracks.items():
-            keep: list[Track] = []
-            for tr in tracks:
-                if var_pos > 0.0 or var_ang > 0.0:
-                    rel = tr.xy - pose[:2]
-                    perp = np.stack([-rel[:, 1], rel[:, 0]], axis=-1)
-                    tr.cov = (
-                        tr.cov + var_pos * np.eye(2) + var_ang * perp[:, :, None] * perp[:, None, :]
-                    )
-                x_vrf = se2_apply_inverse(pose, tr.xy)[:, 0]
-                if np.all(x_vrf < horizon):
-                    if tr.confirmed:
-                        self._to_map(tr)
-                    else:
-                        TfmStats.bump(self.stats.deleted_tentative, kind.value)
+            if not tracks:
+                continue
+            boxes = np.array([tr.box for tr in tracks])
+            corners = boxes[:, [[0, 1], [0, 3], [2, 1], [2, 3]]]  # (T, 4, 2)
+            x_vrf = se2_apply_inverse(pose, corners.reshape(-1, 2))[:, 0].reshape(-1, 4)
+            behind = np.all(x_vrf < horizon, axis=1)
+            if not behind.any():
+                continue
+            for i in np.flatnonzero(behind):
+                tr = tracks[int(i)]
+                if tr.confirmed:
+                    self._to_map(tr)
                 else:
-                    keep.append(tr)
-            self.tracks[kind] = keep
+                    TfmStats.bump(self.stats.deleted_tentative, kind.value)
+            self.tracks[kind] = [tr for tr, b in zip(tracks, behind, strict=True) if not b]
+
+    def _apply_q(self, tracks: list[Track], pose: FloatArray) -> None:
+        """Add the motion-step noise Q for the path travelled since each track last got it.
+
+        Q grows linearly in variance (a random walk, so it does not depend on how often it is
+        applied): σ² = q_s² per metre travelled on both axes, and (q_ψ·1°)² per degree turned
+        as a rotation about the vehicle (spec §15: 0.02 m per metre, 0.1° per degree).
+        """
+        q = self.config.tfm
+        for tr in tracks:
+            ds, dpsi = self._s - tr.q_s, self._turn - tr.q_turn
+            if ds < Q_STEP_M and dpsi < Q_STEP_RAD:
+                continue  # variance-additive: what is not applied now is applied later
+            tr.q_s, tr.q_turn = self._s, self._turn
+            var_pos = q.q_sigma_m_per_m**2 * max(ds, 0.0)
+            var_ang = math.radians(q.q_deg_per_deg) ** 2 * math.degrees(max(dpsi, 0.0))
+            rel = tr.xy - pose[:2]
+            perp = np.stack([-rel[:, 1], rel[:, 0]], axis=-1)
+            tr.cov = tr.cov + var_pos * np.eye(2) + var_ang * perp[:, :, None] * perp[:, None, :]
+
+    def _near(self, tracks: list[Track], si: int, pose: FloatArray) -> BoolArray:
+        """Tracks whose bounding box comes within the association margin of sensor ``si``'s FOV
+        (a cheap pre-selection; the exact FOV test follows)."""
+        if not tracks:
+            return np.zeros(0, dtype=bool)
+        fov_f = se2_apply(pose, self.cycles.sensors[si].fov_vrf)
+        lo, hi = fov_f.min(axis=0) - NEAR_MARGIN_M, fov_f.max(axis=0) + NEAR_MARGIN_M
+        boxes = np.array([tr.box for tr in tracks])
+        return np.asarray(
+            (boxes[:, 0] <= hi[0])
+            & (boxes[:, 2] >= lo[0])
+            & (boxes[:, 1] <= hi[1])
+            & (boxes[:, 3] >= lo[1])
+        )
 
     def _cycle_kind(
         self,
@@ -273,30 +336,34 @@ class TrackingModel:
         pose: FloatArray,
         t: int,
     ) -> None:
-        tracks = self.tracks[kind]
+        every = self.tracks[kind]
+        near = self._near(every, si, pose)
+        if meas.n == 0 and not near.any():
+            return
+        tracks = [tr for tr, n in zip(every, near, strict=True) if n]
+        others = [tr for tr, n in zip(every, near, strict=True) if not n]
+        self._apply_q(tracks, pose)
         n_meas = meas.n
         pairs_t, pairs_m, resid = self._associate(kind, tracks, meas)
         swapped = resid.swapped
-        inside = self._inside_fov(kind, tracks, si, pose)
+        inside, inside_miss = self._inside_fov(kind, tracks, si, pose)
         hit = np.zeros(len(tracks), dtype=bool)
         hit[pairs_t] = True
         # SPRT: only tracks inside the processing sensor's FOV change their LLR
-        x_anchor = (
-            np.array([se2_apply_inverse(pose, tr.xy).mean(axis=0)[0] for tr in tracks])
-            if tracks
-            else np.zeros(0)
-        )
-        p_d = rate_at(params.p_d_bins, params.distance_bins_m, params.p_d, x_anchor)
-        b_fa = rate_at(params.beta_fa_bins, params.distance_bins_m, params.beta_fa, x_anchor)
-        if not self.config.sprt.distance_dependent:
+        if self.config.sprt.distance_dependent and params.p_d_bins and tracks:
+            # the rates at each track's distance ahead (its VRF anchor x)
+            x_anchor = np.array([se2_apply_inverse(pose, tr.xy).mean(axis=0)[0] for tr in tracks])
+            p_d = rate_at(params.p_d_bins, params.distance_bins_m, params.p_d, x_anchor)
+            b_fa = rate_at(params.beta_fa_bins, params.distance_bins_m, params.beta_fa, x_anchor)
+        else:
             p_d = np.full(len(tracks), params.p_d)
             b_fa = np.full(len(tracks), params.beta_fa)
         inc = np.zeros(len(tracks))
         if pairs_t.size:
             inc[pairs_t] = hit_increment(resid.r, p_d[pairs_t], b_fa[pairs_t], self.gamma)
-        miss = inside & ~hit
+        miss = inside_miss & ~hit
         inc[miss] = miss_increment(p_d[miss], params.p_g)
-        change = inside & (hit | miss)
+        change = (inside & hit) | miss
         TfmStats.bump(self.stats.hits, kind.value, int(np.sum(hit & inside)))
         TfmStats.bump(self.stats.misses, kind.value, int(np.sum(miss)))
         # innovation of the associated tracks
@@ -306,7 +373,7 @@ class TrackingModel:
             tr.t_ns = t
             tr.sensors_seen.add(si)
         # LLR update, confirmation, deletion
-        survivors: list[Track] = []
+        survivors: list[Track] = others
         for i, tr in enumerate(tracks):
             if change[i]:
                 self._set_llr(tr, tr.llr + float(inc[i]), t)
@@ -360,6 +427,8 @@ class TrackingModel:
             diameter=float(meas.diameter[j]),
             height=float(meas.height[j]),
         )
+        tr.q_s, tr.q_turn = self._s, self._turn
+        tr.refresh()
         self._next_id += 1
         TfmStats.bump(self.stats.created, kind.value)
         TfmStats.bump(self.stats.created_by_sensor, sensor.name)
@@ -372,16 +441,19 @@ class TrackingModel:
         tr.hits += 1
         rule = self._rules[tr.kind]
         if tr.kind is Kind.PL:
+            # fuse on the part of the track near the measurement, then splice it back in
+            lo, hi = _window(tr.xy, _bbox(b_xy), PL_WINDOW_MARGIN_M)
             fused = fuse_polylines(
-                tr.xy,
-                tr.cov,
+                tr.xy[lo:hi],
+                tr.cov[lo:hi],
                 b_xy,
                 b_cov,
                 rule,
                 sightings=tr.hits,
                 rdp_tolerance_m=self.config.tfm.rdp_tolerance_m,
             )
-            tr.xy, tr.cov = fused.xy, fused.cov
+            tr.xy = np.concatenate([tr.xy[:lo], fused.xy, tr.xy[hi:]])
+            tr.cov = np.concatenate([tr.cov[:lo], fused.cov, tr.cov[hi:]])
         else:
             if swapped:
                 b_xy, b_cov = b_xy[::-1], b_cov[::-1]
@@ -393,25 +465,52 @@ class TrackingModel:
                 tr.xy, b_xy, sightings=tr.hits, track_cov=tr.cov, meas_cov=b_cov, length_ratio=ratio
             )
             tr.cov = fuse_covariance(tr.cov, b_cov)
+        tr.refresh()
         for name in ("width", "diameter", "height"):
             new = float(getattr(meas, name)[j])
             old = getattr(tr, name)
             if math.isfinite(new):
                 setattr(tr, name, new if not math.isfinite(old) else old + (new - old) / tr.hits)
 
-    def _inside_fov(self, kind: Kind, tracks: list[Track], si: int, pose: FloatArray) -> BoolArray:
-        """Whether each track is inside sensor ``si``'s FOV (spec §6.5): a vertex inside (PO, DL)
-        or, for polylines that may be longer than the FOV, any part of the line inside."""
+    def _inside_fov(
+        self, kind: Kind, tracks: list[Track], si: int, pose: FloatArray
+    ) -> tuple[BoolArray, BoolArray]:
+        """Which tracks are inside sensor ``si``'s FOV (spec §6.5): ``(any, for_miss)``.
+
+        ``any``: a vertex inside (PO, DL) or any part of the line inside (PL, which may be
+        longer than the FOV). ``for_miss``: for PO/DL with ``tfm.miss_rule = all`` every vertex
+        inside by at least :data:`FOV_MISS_MARGIN_M` (a landmark on the border, which a
+        sensor reporting whole landmarks may or may not report, is not counted as missed — at
+        a standstill it would be missed every cycle), with ``any`` the spec's rule; for PL at
+        least :data:`PL_MISS_MIN_M` of the line inside the FOV shrunk by that margin.
+        """
         if not tracks:
-            return np.zeros(0, dtype=bool)
-        fov = self.cycles.sensors[si].fov_vrf
+            empty = np.zeros(0, dtype=bool)
+            return empty, empty
         if kind is Kind.PL:
-            lines = [shapely.LineString(se2_apply_inverse(pose, tr.xy)) for tr in tracks]
-            return np.asarray(shapely.intersects(np.array(lines), self._fov_polys[si]))
+            box = self._fov_box[si]
+            lines = np.array(
+                [
+                    shapely.LineString(_near_part(se2_apply_inverse(pose, tr.xy), box))
+                    for tr in tracks
+                ]
+            )
+            hit = np.asarray(shapely.intersects(lines, self._fov_polys[si]))
+            seen = shapely.length(shapely.intersection(lines, self._fov_inner[si]))
+            return hit, np.asarray(hit & (seen >= PL_MISS_MIN_M))
         pts = np.stack([tr.xy for tr in tracks])  # (T, n, 2)
         n = pts.shape[1]
-        inside = points_in_convex_polygon(se2_apply_inverse(pose, pts.reshape(-1, 2)), fov)
-        return np.asarray(inside.reshape(-1, n).any(axis=1))
+        q = se2_apply_inverse(pose, pts.reshape(-1, 2))
+        start, unit = self._fov_edges[si]
+        rel = q[:, None, :] - start[None, :, :]
+        # signed distance to every edge, positive inside (= points_in_convex_polygon when ≥ 0)
+        dist = unit[None, :, 0] * rel[..., 1] - unit[None, :, 1] * rel[..., 0]
+        inside = np.all(dist >= -1e-9, axis=1).reshape(-1, n)
+        any_ = np.asarray(inside.any(axis=1))
+        if self.config.tfm.miss_rule is FovRule.ANY:
+            return any_, any_
+        deep = np.all(dist >= FOV_MISS_MARGIN_M, axis=1).reshape(-1, n)
+        return any_, np.asarray(deep.all(axis=1))
 
     def _associate(
         self, kind: Kind, tracks: list[Track], meas: _Meas
@@ -527,6 +626,7 @@ class TrackingModel:
             if not tracks:
                 out[kind] = LandmarkTable.empty(kind, Level.TRACK)
                 continue
+            self._apply_q(tracks, pose)
             xy = np.concatenate([tr.xy for tr in tracks])
             cov = np.concatenate([tr.cov for tr in tracks])
             counts = np.array([tr.xy.shape[0] for tr in tracks])
@@ -590,6 +690,26 @@ class _Residuals:
     @classmethod
     def empty(cls) -> _Residuals:
         return cls(np.zeros(0), np.zeros(0, dtype=bool))
+
+
+def _edges(polygon: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Start points and unit directions of a polygon's edges (p_{i−1} → p_i)."""
+    start = np.roll(polygon, 1, axis=0)
+    d = polygon - start
+    return start, d / np.hypot(d[:, 0], d[:, 1])[:, None]
+
+
+def _near_part(xy: FloatArray, box: FloatArray) -> FloatArray:
+    """The vertex range of a polyline around a bounding box (the whole line if no vertex is
+    inside, since a long segment may still cross it)."""
+    inside = (
+        (xy[:, 0] >= box[0]) & (xy[:, 0] <= box[2]) & (xy[:, 1] >= box[1]) & (xy[:, 1] <= box[3])
+    )
+    idx = np.flatnonzero(inside)
+    if idx.size == 0:
+        return xy
+    lo, hi = max(int(idx[0]) - 1, 0), min(int(idx[-1]) + 2, xy.shape[0])
+    return xy[lo:hi] if hi - lo >= 2 else xy
 
 
 def _bbox(xy: FloatArray) -> FloatArray:

@@ -100,9 +100,26 @@ def _coloured(
     cmap: str,
     norm: colors.Normalize,
     label: str,
+    ticks: np.ndarray | None = None,
+    empty: np.ndarray | None = None,
 ) -> None:
+    """Window centres coloured by ``values``; windows flagged ``empty`` (no landmark in either
+    map, scored 0 by definition) drawn as grey crosses instead."""
     _paths(ax, result)
     c = result.centres_xy_enu
+    hollow = np.zeros(c.shape[0], dtype=bool) if empty is None else empty
+    if hollow.any():
+        ax.plot(
+            c[hollow, 0],
+            c[hollow, 1],
+            "x",
+            color="0.45",
+            ms=4,
+            zorder=2,
+            label=f"empty window, scored 0 ({int(hollow.sum())})",
+        )
+        ax.legend(loc="best", fontsize=7)
+    c, values = c[~hollow], values[~hollow]
     sc = ax.scatter(
         c[:, 0],
         c[:, 1],
@@ -114,7 +131,7 @@ def _coloured(
         linewidths=0.2,
         zorder=3,
     )
-    fig.colorbar(sc, ax=ax, label=label, shrink=0.85)
+    fig.colorbar(sc, ax=ax, label=label, shrink=0.85, ticks=ticks)
     ax.set_title(title, fontsize=10)
     _equal(ax)
 
@@ -139,20 +156,24 @@ def _kind_page(pdf: PdfPages, result: CompareResult, key: str) -> None:
             cmap="RdYlGn",
             norm=unit,
             label=f"{name} [0–1]",
+            empty=m.empty,
         )
     diff = m.count_diff
     lim = max(1, int(np.max(np.abs(diff))) if diff.size else 1)
+    width = max(1, int(np.ceil(lim / 10)))  # integer bins, at most ~21 colours
+    edges = np.arange(-lim - 0.5, lim + 0.5 + width, width, dtype=float)
     _coloured(
         fig,
         axes[1, 1],
         result,
         diff,
-        title="landmark count difference |A| − |B|",
+        title=f"landmark count difference |A| − |B| (mean {np.mean(diff):+.2f})",
         cmap="coolwarm",
-        norm=colors.TwoSlopeNorm(0.0, -lim, lim),
+        norm=colors.BoundaryNorm(edges, 256),
         label="|A| − |B| [landmarks]",
+        ticks=(edges[:-1] + 0.5 * width).round(),
     )
-    fig.tight_layout(rect=(0, 0, 1, 0.95))
+    fig.subplots_adjust(left=0.07, right=0.95, bottom=0.07, top=0.9, wspace=0.25, hspace=0.3)
     save_page(pdf, fig)
 
 
@@ -182,11 +203,26 @@ def _hist_page(pdf: PdfPages, result: CompareResult, key: str) -> None:
     ax.set_xlabel("|A| − |B| [landmarks]")
     ax.set_ylabel("windows")
     ax.set_title("landmark count difference per window", fontsize=10)
-    fig.tight_layout(rect=(0, 0, 1, 0.95))
+    fig.subplots_adjust(left=0.07, right=0.95, bottom=0.07, top=0.9, wspace=0.25, hspace=0.3)
     save_page(pdf, fig)
 
 
-def _tables(pdf: PdfPages, result: CompareResult) -> None:
+def _table(ax: Axes, title: str, header: Sequence[str], rows: Sequence[Sequence[object]]) -> None:
+    ax.axis("off")
+    ax.set_title(title, fontsize=10, loc="left")
+    if not rows:
+        ax.text(0.5, 0.5, "(no data)", ha="center", va="center")
+        return
+    cells = [[f"{v:.3f}" if isinstance(v, float) else str(v) for v in r] for r in rows]
+    tab = ax.table(cellText=cells, colLabels=list(header), loc="upper center", cellLoc="center")
+    tab.auto_set_font_size(False)
+    tab.set_fontsize(8)
+    tab.scale(1.0, 1.25)
+
+
+def _summary_page(pdf: PdfPages, result: CompareResult) -> None:
+    fig = new_page("Global figures")
+    ax1, ax2, ax3 = fig.subplots(3, 1, gridspec_kw={"height_ratios": [1.2, 1.0, 1.0]})
     keys = [*(k.value for k in result.config.kinds), ALL]
     rows: list[list[object]] = []
     for key in keys:
@@ -200,57 +236,33 @@ def _tables(pdf: PdfPages, result: CompareResult) -> None:
                 c.rp,
                 c.fp,
                 c.fn,
-                round(c.precision, 3),
-                round(c.recall, 3),
-                round(c.f1, 3),
-                round(float(np.mean(w.f1)), 3),
+                c.precision,
+                c.recall,
+                c.f1,
+                float(np.mean(w.f1)),
             ]
         )
-    table_page(
-        pdf,
-        "Global confusion (each landmark of the examined area counted once, one "
-        "matching over the whole area)",
+    _table(
+        ax1,
+        "Confusion: each landmark of the examined area counted once (one matching "
+        "over the whole area; A* / B* = landmarks in some window)",
         ["kind", "|A*|", "|B*|", "rp", "fp", "fn", "precision", "recall", "F1", "mean window F1"],
         rows,
     )
-    ap_rows: list[list[object]] = []
-    for kind, ap in result.chamfer.items():
-        ap_rows.append(
-            [
-                kind.value,
-                ap.n_gt,
-                ap.n_pred,
-                *(round(float(v), 3) for v in ap.ap),
-                round(ap.mean_ap, 3),
-            ]
-        )
     thr = result.config.chamfer_thresholds_m
-    table_page(
-        pdf,
-        "Chamfer-distance AP (MapTR / HDMapNet; A = ground truth, B = prediction, "
-        "confidence = belief)",
+    ap_rows = [
+        [k.value, ap.n_gt, ap.n_pred, *(float(v) for v in ap.ap), ap.mean_ap]
+        for k, ap in result.chamfer.items()
+    ]
+    _table(
+        ax2,
+        "Chamfer-distance AP (MapTR / HDMapNet): A = ground truth, B = prediction, "
+        "confidence = belief",
         ["kind", "GT", "pred", *(f"AP@{t:g} m" for t in thr), "mAP"],
         ap_rows,
     )
-    sub_rows: list[list[object]] = []
-    for kind, st in result.subtypes.items():
-        for i, la in enumerate(st.labels_a):
-            for j, lb in enumerate(st.labels_b):
-                if st.counts[i, j]:
-                    sub_rows.append([kind.value, la, lb, int(st.counts[i, j])])
-            if st.unmatched_a[i]:
-                sub_rows.append([kind.value, la, "(none: fn)", int(st.unmatched_a[i])])
-        for j, lb in enumerate(st.labels_b):
-            if st.unmatched_b[j]:
-                sub_rows.append([kind.value, "(none: fp)", lb, int(st.unmatched_b[j])])
-    table_page(
-        pdf,
-        "Subtype confusion of the global matching",
-        ["kind", "subtype in A", "subtype in B", "landmarks"],
-        sub_rows[:40],
-    )
     s = result.summary()
-    cfg_rows: Sequence[Sequence[object]] = [
+    cfg_rows = [
         [k, str(s[k])]
         for k in (
             "step_m",
@@ -261,12 +273,27 @@ def _tables(pdf: PdfPages, result: CompareResult) -> None:
             "p_g",
             "covariance",
             "matcher",
-            "origin",
             "n_windows",
             "map_counts",
         )
     ]
-    table_page(pdf, "Settings", ["setting", "value"], cfg_rows)
+    _table(ax3, "Settings", ["setting", "value"], cfg_rows)
+    save_page(pdf, fig)
+
+
+def _subtype_rows(result: CompareResult) -> list[list[object]]:
+    rows: list[list[object]] = []
+    for kind, st in result.subtypes.items():
+        for i, la in enumerate(st.labels_a):
+            for j, lb in enumerate(st.labels_b):
+                if st.counts[i, j]:
+                    rows.append([kind.value, la, lb, int(st.counts[i, j])])
+            if st.unmatched_a[i]:
+                rows.append([kind.value, la, "(none: fn)", int(st.unmatched_a[i])])
+        for j, lb in enumerate(st.labels_b):
+            if st.unmatched_b[j]:
+                rows.append([kind.value, "(none: fp)", lb, int(st.unmatched_b[j])])
+    return rows
 
 
 def write_compare_report(
@@ -294,4 +321,12 @@ def write_compare_report(
             _kind_page(pdf, result, key)
         for key in keys:
             _hist_page(pdf, result, key)
-        _tables(pdf, result)
+        _summary_page(pdf, result)
+        rows = _subtype_rows(result)
+        for start in range(0, max(len(rows), 1), 30):
+            table_page(
+                pdf,
+                "Subtype confusion of the global matching (pairs; fn/fp unmatched)",
+                ["kind", "subtype in A", "subtype in B", "landmarks"],
+                rows[start : start + 30],
+            )

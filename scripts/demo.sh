@@ -4,11 +4,38 @@ set -euo pipefail
 BIN=${BIN:-.venv/bin}
 OUT=${OUT:-out/demo}
 LBL="$BIN/lbl"
+KA=fixtures/karlsruhe-lanelet2/mapping_example.osm
 mkdir -p "$OUT"
+SECONDS=0
 
 step() { printf '\n== %s\n' "$*"; }
 
 step "vehicle configuration"
 "$LBL" config check fixtures/vehicle/test-vehicle.xml
 
-printf '\nDemo outputs are in %s\n' "$OUT"
+step "the real Karlsruhe Lanelet2 HD map as ground truth (GPKG for QGIS, GML 2.0, NDS-like)"
+"$LBL" info "$KA"
+"$LBL" convert "$KA" "$OUT/karlsruhe-gt.gpkg"
+"$LBL" convert "$KA" "$OUT/karlsruhe-gt.gml"
+"$LBL" convert "$OUT/karlsruhe-gt.gml" "$OUT/karlsruhe-gt.nds"
+"$LBL" info "$OUT/karlsruhe-gt.nds"
+
+step "a real drive: comma2k19 (GNSS, odometry, reference; no landmarks)"
+"$LBL" ingest fixtures/comma2k19-example-1 -o "$OUT/comma2k19.drive"
+
+step "two simulated drives through the Karlsruhe map (different seeds), ingested"
+"$LBL" simulate --map "$KA" --seed 1 -o "$OUT/ka-1"
+"$LBL" simulate --map "$KA" --seed 2 -o "$OUT/ka-2"
+"$LBL" ingest "$OUT/ka-1" -o "$OUT/ka-1.drive"
+"$LBL" ingest "$OUT/ka-2" -o "$OUT/ka-2.drive"
+
+step "map from the first drive (reference motion), compared with the ground truth"
+"$LBL" map "$OUT/ka-1.drive" -o "$OUT/ka-map.gpkg" --report "$OUT/map-report.pdf"
+"$LBL" compare "$KA" "$OUT/ka-map.gpkg" --trajectory "$OUT/ka-1.drive" \
+    -o "$OUT/compare-windows.csv" --report "$OUT/compare-report.pdf"
+
+step "localise the second drive in that map (GNSS + odometry + landmarks)"
+"$LBL" localise "$OUT/ka-2.drive" --map "$OUT/ka-map.gpkg" -o "$OUT/ka-2-poses.csv" \
+    --report "$OUT/localise-report.pdf"
+
+printf '\nDemo outputs are in %s (%d s)\n' "$OUT" "$SECONDS"

@@ -111,16 +111,27 @@ class LaneGraph:
         first[1:] = (rows[1:] != rows[:-1]) | (cols[1:] != cols[:-1])
         return csr_matrix((cost[first], (rows[first], cols[first])), shape=(n, n))
 
-    def nearest_lane(self, xy_enu: FloatArray) -> tuple[int, float, float]:
-        """The lane whose centreline passes nearest a point.
+    def nearest_lane(
+        self, xy_enu: FloatArray, heading_rad: float | None = None
+    ) -> tuple[int, float, float]:
+        """The lane whose centreline passes nearest a point (optionally: among the lanes that
+        run within 60° of a heading there).
 
         Returns:
-            ``(lane, s, distance)``: lane index, arc length of the foot point along it, metres,
-            and the distance, metres.
+            ``(lane, s, distance)``: lane index (−1 if none qualifies), arc length of the foot
+            point along it, metres, and the distance, metres.
         """
         best = (-1, 0.0, np.inf)
         for i in range(len(self)):
-            s, _foot, d = project_onto_polyline(xy_enu.reshape(1, 2), self.centreline(i))
+            c = self.centreline(i)
+            s, _foot, d = project_onto_polyline(xy_enu.reshape(1, 2), c)
+            if heading_rad is not None:
+                acc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(c, axis=0).T))])
+                k = min(int(np.searchsorted(acc, s[0])), c.shape[0] - 1)
+                k = max(k, 1)
+                h = np.arctan2(*(c[k] - c[k - 1])[::-1])
+                if np.cos(h - heading_rad) < 0.5:
+                    continue
             if abs(float(d[0])) < best[2]:
                 best = (i, float(s[0]), abs(float(d[0])))
         return best
@@ -184,7 +195,7 @@ def route_all_patches(graph: LaneGraph) -> list[LaneRoute]:
     n = len(graph)
     succ = graph.adjacency(None)
     _nc, label = connected_components(graph.adjacency(0.0), directed=True, connection="weak")
-    patch_len = np.bincount(label, weights=graph.lengths_m)
+    patch_len = np.asarray(np.bincount(label, weights=graph.lengths_m), dtype=np.float64)
     has_pred = np.zeros(n, dtype=bool)
     has_pred[graph.successors[:, 1]] = True
     covered = np.zeros(n, dtype=bool)
@@ -193,13 +204,21 @@ def route_all_patches(graph: LaneGraph) -> list[LaneRoute]:
     cur: int | None = None
     while not covered.all():
         if cur is None:
-            lane = _next_start(graph, starts, covered, has_pred, label, patch_len, seqs)
+            lane = _next_start(
+                graph,
+                starts,
+                covered,
+                has_pred=has_pred,
+                label=label,
+                patch_len=patch_len,
+                seqs=seqs,
+            )
         else:
-            lane = _extend(graph, succ, cur, covered)
-            if lane is None:
-                seqs[-1] = LaneRoute(seqs[-1].lanes)
+            nxt = _extend(graph, succ, cur, covered)
+            if nxt is None:
                 cur = None
                 continue
+            lane = nxt
         if cur is None:
             seqs.append(LaneRoute((lane,)))
             covered[lane] = True
@@ -216,6 +235,7 @@ def _next_start(
     graph: LaneGraph,
     starts: FloatArray,
     covered: BoolArray,
+    *,
     has_pred: BoolArray,
     label: IntArray,
     patch_len: FloatArray,
@@ -260,6 +280,7 @@ def route_waypoints(
     waypoints_enu: FloatArray,
     lane_change_cost_m: float = 100.0,
     max_snap_m: float = 30.0,
+    headings_rad: FloatArray | None = None,
 ) -> LaneRoute:
     """The shortest lane route through waypoints, in order.
 
@@ -271,6 +292,8 @@ def route_waypoints(
         waypoints_enu: (W, 2) waypoints, W ≥ 2, metres ENU.
         lane_change_cost_m: routing penalty of a lane change, metres.
         max_snap_m: a waypoint farther than this from every lane is an error.
+        headings_rad: (W,) wanted driving directions (ENU yaw): a waypoint snaps only to lanes
+            running within 60° of it.
 
     Raises:
         LblError: a waypoint off the map, or two waypoints not connected by lanes.
@@ -278,7 +301,8 @@ def route_waypoints(
     wp = np.asarray(waypoints_enu, dtype=np.float64).reshape(-1, 2)
     if wp.shape[0] < 2:
         raise LblError("a waypoint route needs at least two waypoints")
-    snaps = [graph.nearest_lane(p) for p in wp]
+    hs = [None] * wp.shape[0] if headings_rad is None else [float(h) for h in headings_rad]
+    snaps = [graph.nearest_lane(p, h) for p, h in zip(wp, hs, strict=True)]
     for k, (_lane, _s, d) in enumerate(snaps):
         if d > max_snap_m:
             raise LblError(

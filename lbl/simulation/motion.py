@@ -42,7 +42,7 @@ __all__ = [
 
 
 def gauss_markov(
-    n: int, dt_s: float, sigma: float, tau_s: float, rng: np.random.Generator, dims: int = 1
+    n: int, dt_s: float, sigma: float, tau_s: float, rng: np.random.Generator, *, dims: int = 1
 ) -> FloatArray:
     """A stationary first-order Gauss–Markov process (discrete AR(1)) sampled every ``dt_s``.
 
@@ -149,20 +149,24 @@ def _multipath(
     grid = (traj.t_ns - traj.t_ns[0]) / 1e9
     rate = np.where(traj.urban, p.multipath_per_h_urban, p.multipath_per_h_rural)
     starts = _poisson_events(float(grid[-1]), rate, grid, rng)
-    dur = rng.uniform(*p.multipath_duration_s, starts.shape[0])
-    mag = rng.uniform(*p.multipath_jump_m, starts.shape[0])
+    dur = rng.uniform(p.multipath_duration_s[0], p.multipath_duration_s[1], starts.shape[0])
+    mag = rng.uniform(p.multipath_jump_m[0], p.multipath_jump_m[1], starts.shape[0])
     ang = rng.uniform(-np.pi, np.pi, starts.shape[0])
     events = np.column_stack([starts, dur, mag * np.cos(ang), mag * np.sin(ang)])
     off = np.zeros((rel_s.shape[0], 2))
-    for s0, d, ex, ey in events:
-        on = (rel_s >= s0) & (rel_s < s0 + d)
-        off[on] += (ex, ey)
+    lo = np.searchsorted(rel_s, events[:, 0], side="left")
+    hi = np.searchsorted(rel_s, events[:, 0] + events[:, 1], side="left")
+    for a, b, ex, ey in zip(lo, hi, events[:, 2], events[:, 3], strict=True):
+        off[a:b] += (ex, ey)
     return off, events
 
 
 def _outages(t_end_s: float, p: GnssParams, rng: np.random.Generator) -> FloatArray:
-    starts = _poisson_events(t_end_s, p.outages_per_h, np.array([0.0, t_end_s]), rng)
-    dur = rng.uniform(*p.outage_duration_s, starts.shape[0])
+    starts: FloatArray = _poisson_events(t_end_s, p.outages_per_h, np.array([0.0, t_end_s]), rng)
+    dur = np.asarray(
+        rng.uniform(p.outage_duration_s[0], p.outage_duration_s[1], starts.shape[0]),
+        dtype=np.float64,
+    )
     keep = starts >= 10.0  # the receiver has a fix when the drive starts
     return np.column_stack([starts[keep], dur[keep]]).reshape(-1, 2)
 
@@ -191,8 +195,10 @@ def simulate_gnss(traj: Trajectory, p: GnssParams, rng: np.random.Generator) -> 
     yaw = np.where(v >= p.heading_min_speed_mps, yaw, np.nan)
     outages = _outages(float(rel[-1]) if n else 0.0, p, rng)
     keep = np.ones(n, dtype=bool)
-    for s0, d in outages:
-        keep &= ~((rel >= s0) & (rel < s0 + d))
+    lo = np.searchsorted(rel, outages[:, 0], side="left")
+    hi = np.searchsorted(rel, outages[:, 0] + outages[:, 1], side="left")
+    for a, b in zip(lo, hi, strict=True):
+        keep[a:b] = False
     order = np.argsort(stamp[keep], kind="stable")
     truth_at_stamp = traj.at(stamp)[:, :2]
     sel = np.flatnonzero(keep)[order]

@@ -51,7 +51,9 @@ class ParkedCars:
         lx, ly = self.half_length_m, self.half_width_m
         signs = np.array([[1, -1], [1, 1], [-1, 1], [-1, -1]], dtype=np.float64)
         return np.asarray(
-            c[:, None, :] + signs[None, :, :1] * lx * u[:, None, :] + signs[None, :, 1:] * ly * v[:, None, :],
+            c[:, None, :]
+            + signs[None, :, :1] * lx * u[:, None, :]
+            + signs[None, :, 1:] * ly * v[:, None, :],
             dtype=np.float64,
         )
 
@@ -149,7 +151,9 @@ def segments_hit_cars(
     return np.asarray(ok & (tmin <= tmax), dtype=bool)
 
 
-def shadow_polygons(sensor_enu: FloatArray, car: IntArray, cars: ParkedCars, reach_m: float) -> NDArray[np.object_]:
+def shadow_polygons(
+    sensor_enu: FloatArray, car: IntArray, cars: ParkedCars, reach_m: float
+) -> NDArray[np.object_]:
     """The road area each car hides from a sensor: the hull of the car and its corners pushed
     out to ``reach_m`` from the sensor.
 

@@ -48,7 +48,8 @@ def _check_range(owner: str, name: str, value: float, lo: float, hi: float) -> N
 def _check_interval(owner: str, name: str, value: tuple[float, float]) -> None:
     if len(value) != 2 or not 0.0 <= value[0] <= value[1]:
         raise ConfigError(
-            f"simulation parameter {owner}.{name} = {list(value)} must be [low, high], 0 ≤ low ≤ high"
+            f"simulation parameter {owner}.{name} = {list(value)} must be [low, high], "
+            "0 ≤ low ≤ high"
         )
 
 
@@ -241,11 +242,14 @@ class SensorSimParams:
         range_curve: knots (u, f) of the distance factor, u = r / r_max in [0, 1].
         worn_share: share of landmarks that are worn.
         worn_factor: detection factor of worn landmarks.
-        clutter_per_cycle: mean false detections per sensor cycle by kind (Poisson), for every
-            sensor that observes the kind.
+        clutter_per_cycle: mean transient false detections per sensor cycle by kind (Poisson,
+            one cycle each), for every sensor that observes the kind.
         clutter_override: ``{"sensor/KIND": rate}`` replacing that.
-        ghost_share: share of the clutter that is a persistent ghost: a false landmark fixed in
-            the world (a reflection, a tar seam) re-detected by the same sensor while it lives.
+        ghosts_per_min: mean births per minute of persistent ghosts by kind, per sensor: false
+            landmarks fixed in the world (a reflection, a tar seam, a shadow) that the same
+            sensor reports again while they live — unlike transient clutter these survive the
+            SPRT and reach a map, so they are rare.
+        ghost_override: ``{"sensor/KIND": rate}`` replacing that.
         ghost_lifetime_s: mean (exponential) lifetime of a ghost, seconds.
         ghost_p_d: per-cycle probability that a living ghost in the FOV is reported again.
         noise_scale: factor on the error-model σ (1 = exactly the spec §4.2 model).
@@ -278,7 +282,10 @@ class SensorSimParams:
         default_factory=lambda: {"PO": 0.03, "DL": 0.06, "PL": 0.03}
     )
     clutter_override: dict[str, float] = field(default_factory=dict)
-    ghost_share: float = 0.3
+    ghosts_per_min: dict[str, float] = field(
+        default_factory=lambda: {"PO": 0.2, "DL": 0.4, "PL": 0.2}
+    )
+    ghost_override: dict[str, float] = field(default_factory=dict)
     ghost_lifetime_s: float = 1.0
     ghost_p_d: float = 0.7
     noise_scale: float = 1.0
@@ -301,13 +308,13 @@ class SensorSimParams:
                 f"simulation parameter sensors.partial_dash = {self.partial_dash!r}",
                 hint="use drop or clip",
             )
-        for key in (*self.p_d_override, *self.clutter_override):
+        for key in (*self.p_d_override, *self.clutter_override, *self.ghost_override):
             if key.count("/") != 1 or key.split("/")[1] not in ("PO", "DL", "PL"):
                 raise ConfigError(
                     f"simulation parameter key {key!r} is not 'sensor/KIND'",
                     hint="e.g. lidar/PO",
                 )
-        for name in ("worn_share", "worn_factor", "ghost_share", "ghost_p_d", "p_d_scale"):
+        for name in ("worn_share", "worn_factor", "ghost_p_d", "p_d_scale"):
             _check_range(
                 "sensors", name, getattr(self, name), 0.0, 1.0 if name != "p_d_scale" else 2.0
             )
@@ -402,9 +409,10 @@ class WeatherPresets:
 class WorldParams:
     """The procedural German road (``lbl simulate world``).
 
-    A single route alternating rural stretches and towns (and villages whose high street has
-    no markings at all), with junctions, side-road stubs, and roadside furniture. Markings by
-    the usual German rules: centre Leitlinie 6 m / 12 m outside towns and 3 m / 6 m inside,
+    A single route that starts in a city and alternates rural stretches and settlements (the
+    first a village whose high street has no markings at all, later ones towns or villages),
+    with junctions, side-road stubs and roadside furniture. Markings by the usual German
+    rules: centre Leitlinie 6 m / 12 m outside towns and 3 m / 6 m inside,
     solid edge lines (not in town), solid centre lines before rural junctions, stop lines and
     arrows at signalised junctions, stop lines on side roads; lamp posts every 30–40 m in town,
     delineator posts (Leitpfosten) every 50 m on both sides outside towns, sign posts and
@@ -461,10 +469,10 @@ class WorldParams:
     signalised_share: float = 0.4
     side_road_length_m: float = 40.0
     lamp_spacing_m: tuple[float, float] = (30.0, 40.0)
-    lamp_both_sides_share: float = 0.4
+    lamp_both_sides_share: float = 0.3
     delineator_spacing_m: float = 50.0
-    signs_per_km_rural: float = 3.0
-    signs_per_km_urban: float = 10.0
+    signs_per_km_rural: float = 2.0
+    signs_per_km_urban: float = 6.0
     pillars_per_km_urban: float = 1.0
     marking_width_m: float = 0.12
     stop_line_width_m: float = 0.5
@@ -580,50 +588,46 @@ def _build(cls: Any, data: Any, where: str, path: str) -> Any:
     }
     try:
         return cls(**kwargs)
+    except ConfigError as exc:
+        if exc.where or not where:
+            raise
+        raise ConfigError(exc.message, where=where, hint=exc.hint) from None
     except TypeError as exc:
         raise ConfigError(
             f"bad simulation parameters at {path or 'root'}: {exc}", where=where
         ) from None
 
 
-def _convert(tp: Any, value: Any, where: str, path: str) -> Any:  # noqa: PLR0911
-    origin = typing.get_origin(tp)
+_SCALARS: dict[type, tuple[type, ...]] = {
+    bool: (bool,),
+    int: (int,),
+    float: (int, float),
+    str: (str,),
+}
+
+
+def _convert(tp: Any, value: Any, where: str, path: str) -> Any:
     if dataclasses.is_dataclass(tp):
         return _build(tp, value, where, path)
     bad = ConfigError(
         f"simulation parameter {path} = {value!r} has the wrong type", where=where or None
     )
-    if tp is bool:
-        if not isinstance(value, bool):
+    if tp in _SCALARS:
+        if not isinstance(value, _SCALARS[tp]) or (tp is not bool and isinstance(value, bool)):
             raise bad
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise bad
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise bad
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise bad
-        return value
-    if origin is tuple:
-        if not isinstance(value, list | tuple):
-            raise bad
+        return float(typing.cast(float, value)) if tp is float else value
+    origin = typing.get_origin(tp)
+    if origin is tuple and isinstance(value, list | tuple):
         args = typing.get_args(tp)
         if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_convert(args[0], v, where, f"{path}[{i}]") for i, v in enumerate(value))
+            args = (args[0],) * len(value)
         if len(value) != len(args):
             raise bad
         return tuple(
             _convert(a, v, where, f"{path}[{i}]")
             for i, (a, v) in enumerate(zip(args, value, strict=True))
         )
-    if origin is dict:
-        if not isinstance(value, Mapping):
-            raise bad
+    if origin is dict and isinstance(value, Mapping):
         _k, vt = typing.get_args(tp)
         return {str(k): _convert(vt, v, where, f"{path}.{k}") for k, v in value.items()}
-    raise bad  # pragma: no cover - every field type is handled above
+    raise bad

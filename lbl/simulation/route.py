@@ -14,8 +14,9 @@ whatever the map holds there — usually nothing, since connectors run where the
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import shapely
@@ -141,36 +142,37 @@ def _normals(xy: FloatArray) -> FloatArray:
     return np.column_stack([-d[:, 1], d[:, 0]]) / norm[:, None]
 
 
+_FIELDS = ("xy_enu", "speed_limit_mps", "urban", "half_width_m", "mapped", "opposite_offset_m")
+
+
 def concat_paths(paths: Sequence[RoutePath]) -> RoutePath:
     """Concatenate paths whose ends meet (a repeated joint vertex is dropped)."""
     if not paths:
         raise LblError("no route to concatenate")
-    parts: list[RoutePath] = [paths[0]]
-    for p in paths[1:]:
-        same = np.hypot(*(p.xy_enu[0] - parts[-1].xy_enu[-1])) < 1e-6
-        parts.append(_slice(p, 1 if same else 0))
-    fields = ("xy_enu", "speed_limit_mps", "urban", "half_width_m", "mapped", "opposite_offset_m")
-    cat = {f: np.concatenate([getattr(p, f) for p in parts]) for f in fields}
+    cols: dict[str, list[NDArray[np.generic]]] = {f: [getattr(paths[0], f)] for f in _FIELDS}
+    for prev, p in itertools.pairwise(paths):
+        start = 1 if np.hypot(*(p.xy_enu[0] - prev.xy_enu[-1])) < 1e-6 else 0
+        for f in _FIELDS:
+            cols[f].append(getattr(p, f)[start:])
+    cat = {f: np.concatenate(v) for f, v in cols.items()}
     xy = cat["xy_enu"]
     keep = np.concatenate([[True], np.hypot(*np.diff(xy, axis=0).T) > 1e-6])
     return RoutePath(**{f: v[keep] for f, v in cat.items()})
 
 
-def _slice(p: RoutePath, start: int) -> RoutePath:
-    return RoutePath(
-        xy_enu=p.xy_enu[start:],
-        speed_limit_mps=p.speed_limit_mps[start:],
-        urban=p.urban[start:],
-        half_width_m=p.half_width_m[start:],
-        mapped=p.mapped[start:],
-        opposite_offset_m=p.opposite_offset_m[start:],
-    )
-
-
-def connector(a: FloatArray, b: FloatArray, limit_mps: float, spacing_m: float = 1.0) -> RoutePath:
-    """An unmapped cubic Hermite curve from pose ``a`` to pose ``b`` ((3,) x, y, yaw)."""
+def connector(
+    a: FloatArray,
+    b: FloatArray,
+    limit_mps: float,
+    spacing_m: float = 1.0,
+    *,
+    mapped: bool = False,
+    tangent_m: float = _CONNECTOR_TANGENT_M,
+) -> RoutePath:
+    """A cubic Hermite curve from pose ``a`` to pose ``b`` ((3,) x, y, yaw); unmapped unless
+    ``mapped`` (a short bridge between two lanes of the map that do not quite meet)."""
     gap = float(np.hypot(*(b[:2] - a[:2])))
-    m = max(gap, _CONNECTOR_TANGENT_M)
+    m = max(gap, tangent_m)
     n = max(3, int(np.ceil(2.0 * max(gap, m) / spacing_m)))
     t = np.linspace(0.0, 1.0, n)[:, None]
     h00, h10 = 2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t
@@ -178,7 +180,7 @@ def connector(a: FloatArray, b: FloatArray, limit_mps: float, spacing_m: float =
     ta = m * np.array([np.cos(a[2]), np.sin(a[2])])
     tb = m * np.array([np.cos(b[2]), np.sin(b[2])])
     xy = h00 * a[:2] + h10 * ta + h01 * b[:2] + h11 * tb
-    return RoutePath.build(as_polyline(xy), speed_limit_mps=limit_mps, urban=False, mapped=False)
+    return RoutePath.build(as_polyline(xy), speed_limit_mps=limit_mps, urban=False, mapped=mapped)
 
 
 def join_paths(paths: Sequence[RoutePath], limit_mps: float, join_m: float = 0.5) -> RoutePath:
@@ -212,7 +214,7 @@ def _lane_piece(graph: LaneGraph, lane: int, s0: float, s1: float) -> RoutePath:
     )
 
 
-def _blend(graph: LaneGraph, a: int, b: int, s1: float, s2: float, step: float) -> RoutePath:
+def _blend(graph: LaneGraph, a: int, b: int, s1: float, s2: float, *, step: float) -> RoutePath:
     """The lane change from lane a (between arc lengths s1 and s2 of a) to lane b."""
     ca, cb = graph.centreline(a), graph.centreline(b)
     u = np.linspace(s1, s2, max(3, int(np.ceil((s2 - s1) / step)) + 1))
@@ -237,9 +239,10 @@ def path_from_lanes(
 ) -> RoutePath:
     """The centre path of a lane route.
 
-    Successive lanes are concatenated; a lane change (lane j a neighbour, not a successor, of
-    lane i) blends from i's centre to j's with a smoothstep over ``lane_change_m`` around the
-    middle of what is left of lane i.
+    Successive lanes are concatenated (where a successor's centreline does not start where its
+    predecessor's ends, a short Hermite curve bridges the two); a lane change (lane j a
+    neighbour, not a successor, of lane i) blends from i's centre to j's with a smoothstep over
+    ``lane_change_m`` around the middle of what is left of lane i.
 
     Args:
         graph: the lanes.
@@ -253,7 +256,7 @@ def path_from_lanes(
     lengths = graph.lengths_m
     pieces: list[RoutePath] = []
     s_in = route.s_start_m or 0.0
-    for a, b in zip(lanes[:-1], lanes[1:], strict=True):
+    for a, b in itertools.pairwise(lanes):
         if graph.is_successor(a, b):
             pieces.append(_lane_piece(graph, a, s_in, float(lengths[a])))
             s_in = 0.0
@@ -263,13 +266,31 @@ def path_from_lanes(
         s2 = min(float(lengths[a]), s_mid + lane_change_m / 2.0)
         if s1 > s_in:
             pieces.append(_lane_piece(graph, a, s_in, s1))
-        pieces.append(_blend(graph, a, b, s1, s2, step_m))
+        pieces.append(_blend(graph, a, b, s1, s2, step=step_m))
         s_in = float(project_onto_polyline(pieces[-1].xy_enu[-1:], graph.centreline(b))[0][0])
     s_end = route.s_end_m if route.s_end_m is not None else float(lengths[lanes[-1]])
     if len(lanes) == 1 and s_end <= s_in:
         raise LblError("the route ends before it starts on its only lane")
     pieces.append(_lane_piece(graph, lanes[-1], s_in, s_end))
-    return concat_paths([p for p in pieces if p.xy_enu.shape[0] >= 2])
+    out: list[RoutePath] = []
+    for p in pieces:
+        if p.xy_enu.shape[0] < 2 or arc_length(p.xy_enu)[-1] < 1e-3:
+            continue
+        if out and np.hypot(*(p.xy_enu[0] - out[-1].xy_enu[-1])) > 0.5:
+            # lanes that the map joins but whose centrelines do not meet (a bound that runs
+            # on beyond its partner): bridge them smoothly
+            out.append(
+                connector(
+                    out[-1].end_pose(),
+                    p.start_pose(),
+                    float(p.speed_limit_mps[0]),
+                    mapped=True,
+                    tangent_m=0.0,
+                )
+            )
+            out[-1] = replace(out[-1], urban=np.full(out[-1].urban.shape, bool(p.urban[0])))
+        out.append(p)
+    return concat_paths(out)
 
 
 # --------------------------------------------------------------------------------------------
@@ -302,7 +323,9 @@ def path_from_track(
     n = xy.shape[0]
 
     def col(v: NDArray[np.generic] | None, default: object, dtype: type) -> NDArray[np.generic]:
-        arr = np.full(n, default, dtype=dtype) if v is None else np.asarray(v, dtype=dtype)
+        arr: NDArray[np.generic] = (
+            np.full(n, default, dtype=dtype) if v is None else np.asarray(v, dtype=dtype)
+        )
         return arr[keep]
 
     return RoutePath(
@@ -319,7 +342,9 @@ def path_from_track(
 # Stop lines
 
 
-def stop_line_positions(path: RoutePath, lmap: LandmarkMap, min_angle_deg: float = 45.0) -> FloatArray:
+def stop_line_positions(
+    path: RoutePath, lmap: LandmarkMap, min_angle_deg: float = 45.0
+) -> FloatArray:
     """Arc lengths where the path crosses one of the map's stop lines (DL subtype ``stop``).
 
     A crossing counts only if the path crosses the line at ``min_angle_deg`` or steeper (a stop

@@ -108,9 +108,7 @@ def prepare_world(
     po = lmap[Kind.PO].xy.copy()
     dl = lmap[Kind.DL].ends.copy()
     pl_xy, pl_line = _resample_lines(lmap, p.pl_sample_m)
-    wear = {
-        k: np.where(rng.random(len(lmap[k])) < p.worn_share, p.worn_factor, 1.0) for k in Kind
-    }
+    wear = {k: np.where(rng.random(len(lmap[k])) < p.worn_share, p.worn_factor, 1.0) for k in Kind}
     reach = float(np.max(np.hypot(*(dl[:, 1] - dl[:, 0]).T)) / 2.0) if dl.shape[0] else 0.0
     trees = {
         "PO": cKDTree(po) if po.shape[0] else cKDTree(np.zeros((0, 2))),
@@ -161,8 +159,18 @@ class KindRows:
         """Stack row sets."""
         if not parts:
             return KindRows.empty()
-        names = ("cycle", "counts", "xy_srf", "subtype", "length", "width", "diameter",
-                 "height", "truth", "ghost")  # fmt: skip
+        names = (
+            "cycle",
+            "counts",
+            "xy_srf",
+            "subtype",
+            "length",
+            "width",
+            "diameter",
+            "height",
+            "truth",
+            "ghost",
+        )
         return KindRows(**{n: np.concatenate([getattr(p, n) for p in parts]) for n in names})
 
     def __len__(self) -> int:
@@ -178,18 +186,19 @@ class SensorRun:
         meas_t_ns: (C,) measurement times of the cycles.
         cycle_t_ns: (C,) reception stamps of the cycles.
         rows: detections per kind.
-        bias_srf: (2,) the constant offset added to every point, metres.
-        mount_yaw_error_rad: the yaw calibration error of the real mounting.
+        frame: the sensor's real mounting: its yaw calibration error and constant offset.
         opportunities: per kind, the number of (cycle, landmark) pairs in view and not hidden.
+        seen: per kind, (map rows,) in how many cycles each map landmark was in view and not
+            hidden (for PL: any piece of it).
     """
 
     sensor: SensorConfig
     meas_t_ns: IntArray
     cycle_t_ns: IntArray
     rows: dict[Kind, KindRows]
-    bias_srf: FloatArray
-    mount_yaw_error_rad: float
+    frame: SensorFrame
     opportunities: dict[Kind, int]
+    seen: dict[Kind, IntArray]
 
 
 # --------------------------------------------------------------------------------------------
@@ -270,7 +279,9 @@ def _p_d(sensor: SensorConfig, kind: Kind, sp: SensorSimParams) -> float:
     return float(base) * sp.p_d_scale
 
 
-def range_factor(r_m: FloatArray, r_max_m: float, curve: tuple[tuple[float, float], ...]) -> FloatArray:
+def range_factor(
+    r_m: FloatArray, r_max_m: float, curve: tuple[tuple[float, float], ...]
+) -> FloatArray:
     """The distance factor f(r / r_max) of the detection probability (linear between knots)."""
     knots = np.array(curve, dtype=np.float64).reshape(-1, 2)
     order = np.argsort(knots[:, 0])
@@ -360,6 +371,14 @@ class _Sim:
         self.radius = float(np.max(np.hypot(*(fov - self.centre_vrf).T)))
         self.r_max = float(np.max(np.hypot(*(fov - frame.origin_vrf).T)))
         self.opportunities: dict[Kind, int] = {k: 0 for k in Kind}
+        self.seen: dict[Kind, IntArray] = {
+            k: np.zeros(len(world.lmap[k]), dtype=np.int64) for k in Kind
+        }
+
+    def _count(self, kind: Kind, rows: IntArray) -> None:
+        """Book (cycle, landmark) pairs in view and not hidden (``rows``: map rows)."""
+        self.opportunities[kind] += int(rows.shape[0])
+        self.seen[kind] += np.bincount(rows, minlength=self.seen[kind].shape[0])
 
     def prob(self, kind: Kind, r: FloatArray, wear: FloatArray) -> FloatArray:
         p = _p_d(self.frame.sensor, kind, self.sp) * self.effect.p_d_factor
@@ -384,18 +403,29 @@ class _Sim:
         cyc, j, pts, vrf = cyc[ok], j[ok], pts[ok], vrf[ok]
         ok = ~_hidden(b, cyc, pts, self.world.cars)
         cyc, j, vrf = cyc[ok], j[ok], vrf[ok]
-        self.opportunities[Kind.PO] += int(cyc.shape[0])
+        self._count(Kind.PO, j)
         r = np.hypot(*(vrf - self.frame.origin_vrf).T)
         hit = self.rng.random(cyc.shape[0]) < self.prob(Kind.PO, r, self.world.wear[Kind.PO][j])
         cyc, j, vrf = cyc[hit], j[hit], vrf[hit]
-        xy = noisy_readings(self.frame, vrf, self.sp.noise_scale * self.effect.noise_factor, self.rng)
+        xy = noisy_readings(
+            self.frame, vrf, self.sp.noise_scale * self.effect.noise_factor, self.rng
+        )
         t = self.world.lmap[Kind.PO]
         dia = np.nan_to_num(t.diameter[j], nan=_DEFAULT_DIAMETER_M)
         dia = np.maximum(dia + self.rng.standard_normal(j.shape[0]) * self.sp.size_sigma_m, 0.01)
         n = j.shape[0]
-        return KindRows(b.first + cyc, np.ones(n, dtype=np.int64), xy, t.subtype[j].astype(np.str_),
-                        np.full(n, np.nan), np.full(n, np.nan), dia, np.full(n, np.nan), j,
-                        np.full(n, -1, dtype=np.int64))  # fmt: skip
+        return KindRows(
+            b.first + cyc,
+            np.ones(n, dtype=np.int64),
+            xy,
+            t.subtype[j].astype(np.str_),
+            np.full(n, np.nan),
+            np.full(n, np.nan),
+            dia,
+            np.full(n, np.nan),
+            j,
+            np.full(n, -1, dtype=np.int64),
+        )
 
     # ---- DL ----------------------------------------------------------------------------
 
@@ -416,24 +446,37 @@ class _Sim:
         for q in (a, e, mid):
             hidden |= _hidden(b, cyc, se2_apply(pose, q), self.world.cars)
         cyc, j, a, e, mid = cyc[~hidden], j[~hidden], a[~hidden], e[~hidden], mid[~hidden]
-        self.opportunities[Kind.DL] += int(cyc.shape[0])
+        self._count(Kind.DL, j)
         r = np.hypot(*(mid - self.frame.origin_vrf).T)
         hit = self.rng.random(cyc.shape[0]) < self.prob(Kind.DL, r, self.world.wear[Kind.DL][j])
         cyc, j, a, e = cyc[hit], j[hit], a[hit], e[hit]
-        near_first = np.hypot(*(a - self.frame.origin_vrf).T) <= np.hypot(*(e - self.frame.origin_vrf).T)
+        near_first = np.hypot(*(a - self.frame.origin_vrf).T) <= np.hypot(
+            *(e - self.frame.origin_vrf).T
+        )
         p1 = np.where(near_first[:, None], a, e)
         p2 = np.where(near_first[:, None], e, a)
         pts = np.stack([p1, p2], axis=1).reshape(-1, 2)
-        xy = noisy_readings(self.frame, pts, self.sp.noise_scale * self.effect.noise_factor, self.rng)
+        xy = noisy_readings(
+            self.frame, pts, self.sp.noise_scale * self.effect.noise_factor, self.rng
+        )
         n = j.shape[0]
         t = self.world.lmap[Kind.DL]
         width = np.nan_to_num(t.width[j], nan=_DEFAULT_WIDTH_M)
         width = np.maximum(width + self.rng.standard_normal(n) * self.sp.size_sigma_m, 0.02)
         ends_xy = xy.reshape(n, 2, 2)
         length = np.hypot(*(ends_xy[:, 1] - ends_xy[:, 0]).T)
-        return KindRows(b.first + cyc, np.full(n, 2, dtype=np.int64), xy,
-                        t.subtype[j].astype(np.str_), length, width, np.full(n, np.nan),
-                        np.full(n, np.nan), j, np.full(n, -1, dtype=np.int64))  # fmt: skip
+        return KindRows(
+            b.first + cyc,
+            np.full(n, 2, dtype=np.int64),
+            xy,
+            t.subtype[j].astype(np.str_),
+            length,
+            width,
+            np.full(n, np.nan),
+            np.full(n, np.nan),
+            j,
+            np.full(n, -1, dtype=np.int64),
+        )
 
     # ---- PL ----------------------------------------------------------------------------
 
@@ -463,19 +506,26 @@ class _Sim:
         line = w.pl_line[j]
         new = np.ones(cyc.shape[0], dtype=bool)
         new[1:] = (cyc[1:] != cyc[:-1]) | (j[1:] != j[:-1] + 1) | (line[1:] != line[:-1])
-        run = np.cumsum(new) - 1
         first = np.flatnonzero(new)
         last = np.concatenate([first[1:], [cyc.shape[0]]]) - 1
         # extend every run by one sample at each end (same line) so clipping is exact
-        lo = np.where((j[first] > 0) & (w.pl_line[np.maximum(j[first] - 1, 0)] == line[first]), j[first] - 1, j[first])
-        hi_ok = (j[last] + 1 < w.pl_line.shape[0]) & (w.pl_line[np.minimum(j[last] + 1, w.pl_line.shape[0] - 1)] == line[last])
+        lo = np.where(
+            (j[first] > 0) & (w.pl_line[np.maximum(j[first] - 1, 0)] == line[first]),
+            j[first] - 1,
+            j[first],
+        )
+        hi_ok = (j[last] + 1 < w.pl_line.shape[0]) & (
+            w.pl_line[np.minimum(j[last] + 1, w.pl_line.shape[0] - 1)] == line[last]
+        )
         hi = np.where(hi_ok, j[last] + 1, j[last])
         counts = hi - lo + 1
         keep = counts >= 2
         lo, counts, run_cyc, run_line = lo[keep], counts[keep], cyc[first][keep], line[first][keep]
         if lo.size == 0:
             return KindRows.empty()
-        idx = np.repeat(lo - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts) + np.arange(counts.sum())
+        idx = np.repeat(lo - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts) + np.arange(
+            counts.sum()
+        )
         geoms = shapely.linestrings(w.pl_xy[idx], indices=np.repeat(np.arange(lo.shape[0]), counts))
         vis = self._visible(b)
         clipped = shapely.line_merge(shapely.intersection(geoms, vis[run_cyc]))
@@ -484,7 +534,7 @@ class _Sim:
         ok = (shapely.get_type_id(parts) == 1) & (lengths >= self.sp.pl_min_length_m)
         parts, src, lengths = parts[ok], src[ok], lengths[ok]
         pcyc, pline = run_cyc[src], run_line[src]
-        self.opportunities[Kind.PL] += int(parts.shape[0])
+        self._count(Kind.PL, np.unique(np.column_stack([pcyc, pline]), axis=0)[:, 1])
         mids = shapely.get_coordinates(shapely.line_interpolate_point(parts, 0.5, normalized=True))
         r = np.hypot(*(se2_apply_inverse(b.pose[pcyc], mids) - self.frame.origin_vrf).T)
         hit = self.rng.random(parts.shape[0]) < self.prob(Kind.PL, r, w.wear[Kind.PL][pline])
@@ -492,19 +542,32 @@ class _Sim:
         nv = np.maximum(2, np.ceil(lengths / self.sp.pl_vertex_spacing_m).astype(np.int64) + 1)
         rep = np.repeat(np.arange(parts.shape[0]), nv)
         frac = (np.arange(nv.sum()) - np.repeat(np.cumsum(nv) - nv, nv)) / np.repeat(nv - 1, nv)
-        pts_enu = shapely.get_coordinates(shapely.line_interpolate_point(parts[rep], frac, normalized=True))
+        pts_enu = shapely.get_coordinates(
+            shapely.line_interpolate_point(parts[rep], frac, normalized=True)
+        )
         vrf = se2_apply_inverse(b.pose[pcyc][rep], pts_enu)
-        xy = noisy_readings(self.frame, vrf, self.sp.noise_scale * self.effect.noise_factor, self.rng)
+        xy = noisy_readings(
+            self.frame, vrf, self.sp.noise_scale * self.effect.noise_factor, self.rng
+        )
         n = parts.shape[0]
         t = w.lmap[Kind.PL]
         width = np.nan_to_num(t.width[pline], nan=_DEFAULT_WIDTH_M)
         width = np.maximum(width + self.rng.standard_normal(n) * self.sp.size_sigma_m, 0.02)
-        length = np.bincount(rep[1:][rep[1:] == rep[:-1]],
-                             weights=np.hypot(*np.diff(xy, axis=0).T)[rep[1:] == rep[:-1]],
-                             minlength=n)  # fmt: skip
-        return KindRows(b.first + pcyc, nv, xy, t.subtype[pline].astype(np.str_), length, width,
-                        np.full(n, np.nan), np.full(n, np.nan), pline,
-                        np.full(n, -1, dtype=np.int64))  # fmt: skip
+        same = rep[1:] == rep[:-1]
+        seg = np.hypot(*np.diff(xy, axis=0).T)[same]
+        length = np.asarray(np.bincount(rep[1:][same], weights=seg, minlength=n), dtype=np.float64)
+        return KindRows(
+            b.first + pcyc,
+            nv,
+            xy,
+            t.subtype[pline].astype(np.str_),
+            length,
+            width,
+            np.full(n, np.nan),
+            np.full(n, np.nan),
+            pline,
+            np.full(n, -1, dtype=np.int64),
+        )
 
 
 def cycle_times(
@@ -530,6 +593,7 @@ def simulate_sensor(
     traj: Trajectory,
     sp: SensorSimParams,
     effect: WeatherEffect,
+    *,
     rng: np.random.Generator,
     progress: Callable[[int], None] | None = None,
 ) -> SensorRun:
@@ -560,7 +624,7 @@ def simulate_sensor(
         if progress is not None:
             progress(b.pose.shape[0])
     rows = {k: KindRows.concat(v) for k, v in parts.items()}
-    return SensorRun(sensor, meas, stamps, rows, bias, yaw_err, dict(sim.opportunities))
+    return SensorRun(sensor, meas, stamps, rows, frame, dict(sim.opportunities), sim.seen)
 
 
 def sensor_pose_enu(pose_enu: FloatArray, sensor: SensorConfig) -> FloatArray:

@@ -7,11 +7,12 @@ From a :class:`~lbl.simulation.route.RoutePath`:
    ``lateral_sigma_m``, correlation length ``lateral_length_m``), drawn at knots a sixth of the
    correlation length apart and joined by a cubic spline so that the heading stays smooth;
    softly limited (tanh) to ``lateral_max_m`` and to the room the lane leaves beside the car;
-3. speed cap = min(speed factor × limit, √(a_lat/|κ|)), zero at the start, the end and the
-   chosen stop lines (the front bumper ``stop_setback_m`` before the line);
+3. speed cap = min(speed factor × limit, √(a_lat/|κ|)), zero at the start, the end (the front
+   bumper at the route's end) and the chosen stop lines (the front bumper ``stop_setback_m``
+   before the line);
 4. forward pass with the acceleration limit, backward pass with the braking limit;
-5. time from speed, standstills inserted at the zeros (start, stops, end), arc length over
-   time by a monotone cubic (PCHIP) interpolation, sampled at the reference rate.
+5. time from speed (constant acceleration between grid points), standstills inserted at the
+   zeros (start, stops, end), sampled exactly at the reference rate.
 
 The result is the ground truth every motion source and sensor of the simulator derives from.
 """
@@ -22,8 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.interpolate import CubicSpline, PchipInterpolator
-from scipy.ndimage import gaussian_filter1d
+from scipy.interpolate import CubicSpline
+from scipy.ndimage import gaussian_filter1d, maximum_filter1d
 
 from lbl.errors import LblError
 from lbl.frames import FloatArray
@@ -108,6 +109,20 @@ def _grid(path: RoutePath, p: RouteParams) -> _Grid:
     return _Grid(s, centre, normal, limit, path.urban[idx], path.mapped[idx], hw)
 
 
+def _trim(grid: _Grid, front_m: float) -> _Grid:
+    """Drop the last ``front_m`` of the grid: the car stops with its front bumper, not its rear
+    axle, at the end of the route (a route ends at the map's border)."""
+    if grid.s[-1] < 3.0 * front_m:
+        return grid
+    k = int(np.searchsorted(grid.s, grid.s[-1] - front_m, side="right"))
+    return _Grid(
+        *(
+            getattr(grid, f)[:k]
+            for f in ("s", "centre", "normal", "limit", "urban", "mapped", "half_width")
+        )
+    )
+
+
 def _wander(grid: _Grid, p: RouteParams, rng: np.random.Generator) -> FloatArray:
     """Lateral offset d(s), metres, along the grid."""
     length = float(grid.s[-1])
@@ -162,6 +177,44 @@ def _stops(
     return out
 
 
+def _knots(
+    s: FloatArray, v: FloatArray, dwell: dict[int, float]
+) -> tuple[FloatArray, FloatArray, FloatArray, list[tuple[float, float]]]:
+    """Times, distances and speeds of the grid points, with standstills inserted.
+
+    Between two grid points the acceleration is constant (v² is linear in s), so the time of a
+    cell is 2·Δs/(v_i + v_{i+1}); a standstill of ``dwell[i]`` seconds at point i duplicates
+    the point (same distance, zero speed) ``dwell[i]`` later.
+    """
+    dt = 2.0 * np.diff(s) / np.maximum(v[:-1] + v[1:], 1e-9)
+    t = np.concatenate([[0.0], np.cumsum(dt)])
+    t_list, s_list, v_list, stops = [], [], [], []
+    shift = 0.0
+    for i in range(t.shape[0]):
+        t_list.append(t[i] + shift)
+        s_list.append(s[i])
+        v_list.append(v[i])
+        if dwell.get(i, 0.0) > 0.0:
+            stops.append((t[i] + shift, dwell[i]))
+            shift += dwell[i]
+            t_list.append(t[i] + shift)
+            s_list.append(s[i])
+            v_list.append(v[i])
+    return np.array(t_list), np.array(s_list), np.array(v_list), stops
+
+
+def _sample(
+    tk: FloatArray, sk: FloatArray, vk: FloatArray, t: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Distance and speed at times ``t`` under constant acceleration between knots."""
+    i = np.clip(np.searchsorted(tk, t, side="right") - 1, 0, tk.shape[0] - 2)
+    span = np.maximum(tk[i + 1] - tk[i], 1e-12)
+    acc = (vk[i + 1] - vk[i]) / span
+    tau = np.clip(t - tk[i], 0.0, span)
+    dist = sk[i] + vk[i] * tau + 0.5 * acc * tau * tau
+    return np.minimum(dist, sk[i + 1]), np.maximum(vk[i] + acc * tau, 0.0)
+
+
 def plan_trajectory(
     path: RoutePath,
     stop_s: FloatArray,
@@ -186,41 +239,28 @@ def plan_trajectory(
     """
     if path.length_m < 5.0:
         raise LblError(f"the route is only {path.length_m:.1f} m long; nothing to drive")
-    grid = _grid(path, params)
+    grid = _trim(_grid(path, params), params.front_overhang_m)
     lateral = _wander(grid, params, rng)
     pos = grid.centre + grid.normal * lateral[:, None]
     d = np.gradient(pos, axis=0)
     big_s = arc_length(pos)
     ds = np.maximum(np.diff(big_s), 1e-9)
     yaw = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
-    kappa = gaussian_filter1d(np.gradient(yaw) / np.maximum(np.gradient(big_s), 1e-9), 4.0)
-    cap = _speed_cap(kappa, grid, params)
+    kappa = np.gradient(yaw) / np.maximum(np.gradient(big_s), 1e-9)
+    # the curve limit uses the largest curvature within ±2 m, so no sample exceeds a_lat
+    reach = max(1, round(2.0 / params.spacing_m))
+    cap = _speed_cap(maximum_filter1d(np.abs(kappa), 2 * reach + 1), grid, params)
     stops = _stops(stop_s, grid, params, rng)
     zero = [(0, params.start_standstill_s), *stops, (cap.shape[0] - 1, params.end_standstill_s)]
     for i, _dwell in zero:
         cap[i] = 0.0
     v = _passes(cap, ds, params)
-    dt = 2.0 * ds / np.maximum(v[:-1] + v[1:], 1e-9)
-    t_knot = np.concatenate([[0.0], np.cumsum(dt)])
-    # standstills: duplicate the knot and shift everything after it
-    t_list, s_list, stop_rows = [], [], []
-    shift = 0.0
-    dwell_at = dict(zero)
-    for i in range(t_knot.shape[0]):
-        t_list.append(t_knot[i] + shift)
-        s_list.append(big_s[i])
-        if i in dwell_at and dwell_at[i] > 0.0:
-            stop_rows.append((t_knot[i] + shift, dwell_at[i]))
-            shift += dwell_at[i]
-            t_list.append(t_knot[i] + shift)
-            s_list.append(big_s[i])
-    tk, sk = np.array(t_list), np.array(s_list)
-    s_of_t = PchipInterpolator(tk, sk)
+    tk, sk, vk, stop_rows = _knots(big_s, np.asarray(v, dtype=np.float64), dict(zero))
     period_ns = round(1e9 / rate_hz)
     n = int(np.floor(tk[-1] * 1e9 / period_ns)) + 1
-    t_s = np.arange(n) * (period_ns / 1e9)
-    s_t = np.clip(s_of_t(t_s), 0.0, big_s[-1])
-    speed = np.maximum(s_of_t(t_s, 1), 0.0)
+    t_s = np.asarray(np.arange(n) * (period_ns / 1e9), dtype=np.float64)
+    s_t, speed = _sample(tk, sk, vk, t_s)
+    s_t = np.clip(s_t, 0.0, big_s[-1])
     idx = np.clip(np.searchsorted(big_s, s_t, side="right") - 1, 0, big_s.shape[0] - 1)
     xy = np.column_stack([np.interp(s_t, big_s, pos[:, 0]), np.interp(s_t, big_s, pos[:, 1])])
     yaw_t = np.interp(s_t, big_s, yaw)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pyarrow.parquet as pq
 import pytest
 from click.testing import CliRunner
@@ -22,9 +23,9 @@ def drive_and_config(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Pa
     d = tmp_path_factory.mktemp("map")
     cfg = sc.config(sc.sensor("lidar", [Kind.PO, Kind.DL, Kind.PL]))
     lms = [
-        Landmark(Kind.PO, "pole", [[50.0, 2.0]]),
-        Landmark(Kind.DL, "dashed", [[60.0, -1.5], [63.0, -1.5]]),
-        Landmark(Kind.PL, "solid", [[30.0, 3.0], [90.0, 3.0]]),
+        Landmark(Kind.PO, "pole", np.array([[50.0, 2.0]], dtype=float)),
+        Landmark(Kind.DL, "dashed", np.array([[60.0, -1.5], [63.0, -1.5]], dtype=float)),
+        Landmark(Kind.PL, "solid", np.array([[30.0, 3.0], [90.0, 3.0]], dtype=float)),
     ]
     drive = sc.Scenario(lms, noise_m=0.02).drive(cfg)
     write_drive(drive, d / "s.drive", config=cfg)

@@ -43,7 +43,9 @@ def test_round_trip_is_exact(tmp_path: Path) -> None:
 
 @settings(max_examples=8, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.booleans())
-def test_round_trip_property(tmp_path_factory: pytest.TempPathFactory, seed: int, ref: bool) -> None:
+def test_round_trip_property(
+    tmp_path_factory: pytest.TempPathFactory, seed: int, ref: bool
+) -> None:
     drive = _drive(seed)
     if not ref:
         drive = drive.with_(reference=None)
@@ -166,7 +168,7 @@ def test_not_a_dataset(tmp_path: Path) -> None:
 
 def test_write_is_atomic_and_checks_suffix(tmp_path: Path) -> None:
     drive = _drive()
-    with pytest.raises(FormatError, match="must end in .drive"):
+    with pytest.raises(FormatError, match=r"must end in \.drive"):
         write_drive(drive, tmp_path / "x")
     target = write_drive(drive, tmp_path / "keep.drive")
     before = (target / "manifest.json").read_text()
@@ -175,3 +177,22 @@ def test_write_is_atomic_and_checks_suffix(tmp_path: Path) -> None:
         write_drive(bad, target)
     assert (target / "manifest.json").read_text() == before  # the old dataset is intact
     assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.drive"]  # no temporaries left
+
+
+def test_ingest_of_a_dataset_rechecks_the_sensors(tmp_path: Path) -> None:
+    from dataclasses import replace
+
+    from formats.ingest import ingest
+    from lbl.errors import InputError
+
+    drive = _drive()
+    path = write_drive(drive, tmp_path / "i.drive")
+    back, report = ingest(path, config=vehicle_config())
+    assert_drives_equal(drive, back)
+    assert report.kind == "drive" and report.sources[0].endswith("cycles.parquet")
+    config = vehicle_config()
+    lidar_only = replace(config, sensors=config.sensors[:1])
+    with pytest.raises(InputError) as exc:
+        ingest(path, config=lidar_only)
+    text = exc.value.one_line()
+    assert "cycles.parquet: row 2, stamp" in text and "unknown sensor frame 'front_camera'" in text

@@ -85,7 +85,7 @@ def test_output_is_gml2_and_validates_with_the_shipped_schema_offline(tmp_path: 
     assert {g.get("srsName") for g in geoms} == {"EPSG:4326"}
     first = root.find(f".//{{{GML_NS}}}Point/{{{GML_NS}}}coordinates")
     assert first is not None and first.text is not None
-    lon, lat = first.text.split(",")
+    lon, _lat = first.text.split(",")
     assert len(lon.split(".")[1]) == 9 and abs(float(lon) - 8.43) < 0.1
 
 
@@ -206,7 +206,8 @@ def test_coordinates_with_other_separators(tmp_path: Path) -> None:
     a = text.index("<gml:coordinates>", start)
     b = text.index("</gml:coordinates>", a)
     lon, lat = text[a + len("<gml:coordinates>") : b].split(",")
-    repl = f'<gml:coordinates decimal="," cs=";" ts="|">{lon.replace(".", ",")};{lat.replace(".", ",")}'
+    lon, lat = lon.replace(".", ","), lat.replace(".", ",")
+    repl = f'<gml:coordinates decimal="," cs=";" ts="|">{lon};{lat}'
     path = tmp_path / "c.gml"
     path.write_text(text[:a] + repl + text[b:])
     plain = tmp_path / "ok.gml"
@@ -244,10 +245,9 @@ def test_external_entity_is_not_read(tmp_path: Path) -> None:
     secret = tmp_path / "secret.txt"
     secret.write_text("TOP-SECRET-CONTENT")
     text = _valid_text(tmp_path)
-    text = text.replace(
-        "<?xml version='1.0' encoding='UTF-8'?>",
-        f"<?xml version='1.0' encoding='UTF-8'?>\n<!DOCTYPE m [<!ENTITY xxe SYSTEM \"{secret.as_uri()}\">]>",
-    )
+    head = "<?xml version='1.0' encoding='UTF-8'?>"
+    doctype = f'<!DOCTYPE m [<!ENTITY xxe SYSTEM "{secret.as_uri()}">]>'
+    text = text.replace(head, f"{head}\n{doctype}")
     text = text.replace("<lbl:source>", "<lbl:source>&xxe;", 1)
     path = tmp_path / "xxe.gml"
     path.write_text(text)

@@ -135,7 +135,7 @@ def test_round_trip_large_extent_many_tiles(tmp_path: Path) -> None:
 def test_coordinates_round_trip_within_1_cm_anywhere(
     tmp_path_factory: pytest.TempPathFactory, lon: float, lat: float, east_m: float
 ) -> None:
-    lm = Landmark(Kind.PO, "pole", [[east_m, -east_m / 2]], id=1, level=Level.MAP)
+    lm = Landmark(Kind.PO, "pole", np.array([[east_m, -east_m / 2]]), id=1, level=Level.MAP)
     m = LandmarkMap({Kind.PO: LandmarkTable.from_landmarks(Kind.PO, [lm])}, MapMetadata(lon, lat))
     path = tmp_path_factory.mktemp("nds") / "p.nds"
     write_nds(m, path)
@@ -177,11 +177,23 @@ def test_meta_table(tmp_path: Path) -> None:
 def test_golden_blob_matches_the_documented_layout(tmp_path: Path) -> None:
     # One PO at the origin and one DL, so the NDS integers are known exactly.
     lon0, lat0 = 8.4, 49.0
-    po = Landmark(Kind.PO, "pole", [[0.0, 0.0]], id=7, timestamp_ns=1000, belief=2.5,
-                  diameter=0.2, level=Level.MAP)  # fmt: skip
+    origin = np.zeros((1, 2))
+    po = Landmark(
+        Kind.PO, "pole", origin, id=7, timestamp_ns=1000, belief=2.5, diameter=0.2, level=Level.MAP
+    )
     cov = np.array([[[0.04, 0.006], [0.006, 0.01]], [[np.nan] * 2] * 2])
-    dl = Landmark(Kind.DL, "dashed", [[0.0, 0.0], [0.0, 0.0]], cov=cov, id=9, timestamp_ns=400,
-                  belief=float("nan"), sensor="lidar", length=3.0, level=Level.MAP)  # fmt: skip
+    dl = Landmark(
+        Kind.DL,
+        "dashed",
+        np.zeros((2, 2)),
+        cov=cov,
+        id=9,
+        timestamp_ns=400,
+        belief=float("nan"),
+        sensor="lidar",
+        length=3.0,
+        level=Level.MAP,
+    )
     tables = {
         k: LandmarkTable.from_landmarks(k, [x for x in (po, dl) if x.kind is k]) for k in Kind
     }

@@ -288,7 +288,7 @@ def test_minimal_contract_folder(tmp_path: Path) -> None:
     (f / "egomotion.csv").write_text("t_ns,x,y,yaw_rad\n5,0,0,0\n15,1,0,0.01\n")
     (f / "detections.csv").write_text(
         "t_ns,sensor,kind,subtype,wkt,cov\n"
-        '12,lidar,PO,pole,POINT (5 1),0.01 0 0 0.02\n'
+        "12,lidar,PO,pole,POINT (5 1),0.01 0 0 0.02\n"
         '12,lidar,DL,dashed,"LINESTRING (6 0, 9 0.1)",\n'
         "16,lidar,,,,\n"
         '17,front_camera,PL,solid,"LINESTRING Z (5 2 0, 8 2 0, 12 2.1 0)",\n'

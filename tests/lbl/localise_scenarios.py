@@ -193,6 +193,8 @@ class DriveSpec:
         gnss_offset_enu: constant offset added to every fix, metres.
         gnss_jumps: (start s, duration s, east m, north m) offsets of multipath jumps.
         gnss_heading: whether fixes carry a heading (σ 0.3°).
+        gnss_report_sigma_m: the σ the fixes report (None: ``gnss_sigma_m``).
+        gnss_latency_s: fix stamp minus the time the fix is valid for, seconds.
         noise_scale: sensor noise as a multiple of the error model (0 = perfect positions).
         p_detect: detection probability (None: the config's P_D).
         clutter_per_cycle: mean number of false detections per sensor cycle.
@@ -213,6 +215,8 @@ class DriveSpec:
     gnss_offset_enu: tuple[float, float] = (0.0, 0.0)
     gnss_jumps: tuple[tuple[float, float, float, float], ...] = ()
     gnss_heading: bool = True
+    gnss_report_sigma_m: float | None = None
+    gnss_latency_s: float = 0.0
     noise_scale: float = 1.0
     p_detect: float | None = None
     clutter_per_cycle: float = 0.02
@@ -258,7 +262,9 @@ def _truth(world: World, spec: DriveSpec) -> tuple[FloatArray, FloatArray, Float
     return t, np.column_stack([xy, wrap_angle(yaw)]), v, np.gradient(yaw, t)
 
 
-def _egomotion(spec: DriveSpec, t: FloatArray, v: FloatArray, yr: FloatArray, rng: np.random.Generator) -> EgoMotion:
+def _egomotion(
+    spec: DriveSpec, t: FloatArray, v: FloatArray, yr: FloatArray, rng: np.random.Generator
+) -> EgoMotion:
     moving = v > 0.05
     n = t.shape[0]
     v_o = np.where(moving, v * (1.0 + spec.odo_scale) + rng.normal(0, spec.speed_sigma_mps, n), 0.0)
@@ -274,10 +280,17 @@ def _egomotion(spec: DriveSpec, t: FloatArray, v: FloatArray, yr: FloatArray, rn
     return EgoMotion(ns, np.column_stack([x, y, wrap_angle(yaw)]), v_o, yr_o)
 
 
-def _gnss(spec: DriveSpec, truth: MotionBuffer, v_true: FloatArray, t: FloatArray, rng: np.random.Generator) -> GnssTrack:
-    tg = np.arange(0.05, t[-1], 0.1)
-    ns = T0_NS + np.round(tg * 1e9).astype(np.int64)
-    pose = truth.pose_at(ns)
+def _gnss(
+    spec: DriveSpec,
+    truth: MotionBuffer,
+    v_true: FloatArray,
+    t: FloatArray,
+    rng: np.random.Generator,
+) -> GnssTrack:
+    tg = np.arange(0.05, t[-1] - spec.gnss_latency_s, 0.1)
+    valid_ns = T0_NS + np.round(tg * 1e9).astype(np.int64)
+    ns = valid_ns + round(spec.gnss_latency_s * 1e9)
+    pose = truth.pose_at(valid_ns)
     sig = spec.gnss_sigma_m / np.sqrt(2.0)
     phi = np.exp(-0.1 / spec.gnss_tau_s)
     err = np.zeros((tg.shape[0], 2))
@@ -297,7 +310,10 @@ def _gnss(spec: DriveSpec, truth: MotionBuffer, v_true: FloatArray, t: FloatArra
         FRAME.to_wgs84(xy),
         heading_deg=heading if spec.gnss_heading else None,
         speed_mps=speed + rng.normal(0.0, 0.05, tg.shape[0]),
-        sigma_m=np.full(tg.shape[0], spec.gnss_sigma_m),
+        sigma_m=np.full(
+            tg.shape[0],
+            spec.gnss_sigma_m if spec.gnss_report_sigma_m is None else spec.gnss_report_sigma_m,
+        ),
     )
 
 
@@ -344,7 +360,9 @@ class _Rows:
         return table.take(np.argsort(table.timestamp_ns, kind="stable"))
 
 
-def _noisy(sensor: SensorConfig, xy_srf: FloatArray, scale: float, rng: np.random.Generator) -> FloatArray:
+def _noisy(
+    sensor: SensorConfig, xy_srf: FloatArray, scale: float, rng: np.random.Generator
+) -> FloatArray:
     if scale == 0.0 or xy_srf.shape[0] == 0:
         return xy_srf
     cov = sensor_covariance(sensor, xy_srf)
@@ -357,6 +375,7 @@ def _detect_points(
     world: World,
     kind: Kind,
     sensor: SensorConfig,
+    *,
     poses: FloatArray,
     stamps: IntArray,
     spec: DriveSpec,
@@ -392,8 +411,8 @@ def _detect_points(
             fake = np.stack([a, b], axis=1)
         else:
             fake = a[:, None, :]
-        keep = points_in_convex_polygon(fake.reshape(-1, 2), sensor.fov_vrf).reshape(-1, npts)
-        keep = keep.all(axis=1)
+        inside_fake = points_in_convex_polygon(fake.reshape(-1, 2), sensor.fov_vrf)
+        keep = inside_fake.reshape(-1, npts).all(axis=1)
         vrf = np.concatenate([vrf, fake[keep]])
         cyc = np.concatenate([cyc, ccyc[keep]])
     order = np.argsort(cyc, kind="stable")
@@ -406,6 +425,7 @@ def _detect_points(
 def _detect_lines(
     world: World,
     sensor: SensorConfig,
+    *,
     poses: FloatArray,
     stamps: IntArray,
     spec: DriveSpec,
@@ -441,11 +461,11 @@ def _detect_lines(
     parts, part_of = shapely.get_parts(clipped, return_index=True)
     lengths = shapely.length(parts)
     is_line = shapely.get_type_id(parts) == 1
-    best = {}
+    best: dict[int, int] = {}
     for k in np.flatnonzero(is_line & (lengths >= 1.5)):
         j = int(part_of[k])
         if j not in best or lengths[k] > lengths[best[j]]:
-            best[j] = k
+            best[j] = int(k)
     if not best:
         return
     sel = np.array(sorted(best), dtype=np.int64)
@@ -458,7 +478,9 @@ def _detect_lines(
     rows.add(srf, cnt, stamps[cyc[sel]], sensor.name)
 
 
-def make_drive(world: World, config: VehicleConfig, spec: DriveSpec | None = None) -> SyntheticDrive:
+def make_drive(
+    world: World, config: VehicleConfig, spec: DriveSpec | None = None
+) -> SyntheticDrive:
     """A drive along ``world`` with the enabled sensors of ``config``."""
     spec = spec or DriveSpec()
     rng = np.random.default_rng(spec.seed)
@@ -484,12 +506,27 @@ def make_drive(world: World, config: VehicleConfig, spec: DriveSpec | None = Non
         cyc_n.append(int(stamps.size))
         for kind in sensor.kinds:
             if kind is Kind.PL:
-                _detect_lines(world, sensor, pc, stamps, spec, rng, rows[kind])
+                _detect_lines(
+                    world, sensor, poses=pc, stamps=stamps, spec=spec, rng=rng, rows=rows[kind]
+                )
             else:
-                _detect_points(world, kind, sensor, pc, stamps, spec, rng, rows[kind])
+                _detect_points(
+                    world,
+                    kind,
+                    sensor,
+                    poses=pc,
+                    stamps=stamps,
+                    spec=spec,
+                    rng=rng,
+                    rows=rows[kind],
+                )
     tables = {k: r.table(k) for k, r in rows.items()}
     ct = np.concatenate(cyc_t) if cyc_t else np.zeros(0, dtype=np.int64)
-    cs = np.concatenate([np.full(n, s) for s, n in zip(cyc_s, cyc_n, strict=True)]) if cyc_s else np.zeros(0, dtype=np.str_)
+    cs = (
+        np.concatenate([np.full(n, s) for s, n in zip(cyc_s, cyc_n, strict=True)])
+        if cyc_s
+        else np.zeros(0, dtype=np.str_)
+    )
     det = Detections(tables, ct.astype(np.int64), cs.astype(np.str_)).canonical()
     drive = Drive(f"synthetic-{spec.seed}", gnss, ego, ref, det, extra={"seed": spec.seed})
     return SyntheticDrive(drive, truth)

@@ -145,6 +145,26 @@ def test_windows_equal_naive_reference(seed: int, optimal: bool) -> None:
     np.testing.assert_array_equal(total.rp, sum(r[2] for r in ref.values()))
 
 
+def test_one_removed_and_one_far_dash_per_window() -> None:
+    # dashes every 18 m on a straight road; B lacks dash 20 and has dash 40 moved 2 m sideways
+    dashes = [[[18.0 * i, 0.0], [18.0 * i + 6.0, 0.0]] for i in range(60)]
+    a = one_kind_map(Kind.DL, dashes)
+    moved = [d if i != 40 else [[p[0], p[1] + 2.0] for p in d] for i, d in enumerate(dashes)]
+    b = one_kind_map(Kind.DL, [d for i, d in enumerate(moved) if i != 20])
+    path = np.array([[0.0, 0.0], [1100.0, 0.0]])
+    res = compare_maps(a, b, CompareConfig(kinds=(Kind.DL,)), path)
+    w = res.windows["DL"]
+    mid = res.centres_xy_enu[:, 0]
+    has_20 = np.abs(mid - (18.0 * 20 + 3.0)) <= 75.0
+    has_40 = np.abs(mid - (18.0 * 40 + 3.0)) <= np.sqrt(75.0**2 - 2.0**2)
+    np.testing.assert_array_equal(w.fn, has_20.astype(int) + has_40)
+    np.testing.assert_array_equal(w.fp, has_40.astype(int))
+    np.testing.assert_array_equal(w.rp, w.n_a - w.fn)
+    assert (w.f1[~(has_20 | has_40) & ~w.empty] == 1.0).all()
+    c = res.confusion["DL"]
+    assert (c.rp, c.fp, c.fn) == (58, 1, 2)
+
+
 def test_window_matching_is_one_to_one() -> None:
     # two A points and one B point within the gate of both: one match, one fn
     a = one_kind_map(Kind.PO, [[[0, 0]], [[0.2, 0]]])

@@ -16,6 +16,8 @@ from lbl.distances import (
     dl_distance,
     dl_distance_sq,
     fill_missing_cov,
+    in_elliptic_gate,
+    in_rectangular_gate,
     innovation_cov,
     length_weights,
     mahalanobis_sq,
@@ -77,6 +79,13 @@ def test_chi2_gate_matches_scipy() -> None:
     assert AssociationConfig(p_g=0.99).gamma == pytest.approx(chi2_gate(0.99))
     with pytest.raises(ValueError):
         chi2_gate(1.0)
+
+
+def test_gates() -> None:
+    g = chi2_gate(0.99)
+    assert in_elliptic_gate([g, np.nextafter(g, 10.0)], g).tolist() == [True, False]
+    v = np.array([[0.99, -0.49], [1.0, 0.0], [0.0, -0.5]])
+    assert in_rectangular_gate(v, 1.0, 0.5).tolist() == [True, False, False]
 
 
 def test_innovation_cov_modes() -> None:

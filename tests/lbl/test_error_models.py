@@ -198,16 +198,23 @@ def test_vectorised_equals_one_by_one(n: int, seed: int) -> None:
 def test_sensor_covariance_uses_the_configured_model() -> None:
     cfg = default_vehicle_config()
     xy = np.array([[10.0, 1.0], [4.0, -2.0]])
+    extra = 0.05**2 * np.eye(2)  # the default sigma_extra, added in quadrature
     lidar = cfg.sensor("lidar")
-    np.testing.assert_array_equal(
-        sensor_covariance(lidar, xy), lidar_covariance(xy, 0.10, SIGMA_ALPHA)
+    np.testing.assert_allclose(
+        sensor_covariance(lidar, xy), lidar_covariance(xy, 0.10, SIGMA_ALPHA) + extra
     )
     left = cfg.sensor("fisheye_left")  # height from the mounting: 0.97 m
-    np.testing.assert_array_equal(sensor_covariance(left, xy), camera_covariance(xy, 370.0, 0.97))
-    own = dataclasses.replace(left, error_model=ErrorModel("camera", focal_px=370.0, height_m=1.5))
+    np.testing.assert_allclose(
+        sensor_covariance(left, xy), camera_covariance(xy, 370.0, 0.97) + extra
+    )
+    own = dataclasses.replace(
+        left, error_model=ErrorModel("camera", focal_px=370.0, height_m=1.5, sigma_extra_m=0.0)
+    )
     np.testing.assert_array_equal(sensor_covariance(own, xy), camera_covariance(xy, 370.0, 1.5))
     front = cfg.sensor("front_camera")
-    np.testing.assert_array_equal(sensor_covariance(front, xy), camera_covariance(xy, 1484.0, 1.3))
+    np.testing.assert_allclose(
+        sensor_covariance(front, xy), camera_covariance(xy, 1484.0, 1.3) + extra
+    )
 
 
 @pytest.mark.parametrize("bad", [[[np.nan, 0.0]], [[1.0, np.inf]], [[1.0, 2.0, 3.0]], [1.0]])

@@ -16,12 +16,12 @@ def _pl(i: int, n: int) -> Landmark:
 
 def test_landmark_validation() -> None:
     with pytest.raises(LblError):
-        Landmark(Kind.DL, "dashed", [[0, 0]])
+        Landmark(Kind.DL, "dashed", np.array([[0, 0]], dtype=float))
     with pytest.raises(LblError):
-        Landmark(Kind.PO, "pole", [[0, 0], [1, 1]])
+        Landmark(Kind.PO, "pole", np.array([[0, 0], [1, 1]], dtype=float))
     with pytest.raises(LblError):
-        Landmark(Kind.PO, "pole", [[np.nan, 0]])
-    dl = Landmark(Kind.DL, "dashed", [[0, 0], [3, 4]])
+        Landmark(Kind.PO, "pole", np.array([[np.nan, 0]], dtype=float))
+    dl = Landmark(Kind.DL, "dashed", np.array([[0, 0], [3, 4]], dtype=float))
     assert dl.length == 5.0
     assert dl.covariance.shape == (2, 2, 2) and np.isnan(dl.covariance).all()
     with pytest.raises(ValueError):
@@ -61,7 +61,9 @@ def test_table_rejects_mixed_kinds_and_bad_offsets() -> None:
 
 
 def test_dl_table_ends_are_a_reshape() -> None:
-    rows = [Landmark(Kind.DL, "dashed", [[i, 0], [i, 3]], id=i) for i in range(4)]
+    rows = [
+        Landmark(Kind.DL, "dashed", np.array([[i, 0], [i, 3]], dtype=float), id=i) for i in range(4)
+    ]
     t = LandmarkTable.from_landmarks(Kind.DL, rows)
     assert np.array_equal(t.ends, t.xy.reshape(4, 2, 2))
     assert np.allclose(t.anchor[:, 1], 1.5)

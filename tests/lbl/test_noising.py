@@ -68,6 +68,7 @@ def test_smoothstep_and_seeds() -> None:
 def test_noise_drive_replaces_gnss_and_egomotion() -> None:
     cfg = sc.config(sc.sensor("lidar", [Kind.PO]))
     drive = sc.Scenario([], duration=30.0).drive(cfg)
+    assert drive.reference is not None
     out = noise_drive(drive, NoiseParams(interval=500), np.random.default_rng(0), frame=sc.FRAME)
     assert out.reference is drive.reference and out.detections is drive.detections
     assert len(out.gnss) == pytest.approx(len(drive.reference) / 10, abs=2)

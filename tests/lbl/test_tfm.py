@@ -12,9 +12,9 @@ from lbl.sml import prepare_cycles
 from lbl.tfm import TrackingModel
 from tests.lbl import tfm_scenarios as sc
 
-POLE = Landmark(Kind.PO, "pole", [[50.0, 2.0]])
-DASH = Landmark(Kind.DL, "dashed", [[60.0, -1.5], [63.0, -1.5]])
-SOLID = Landmark(Kind.PL, "solid", [[30.0, 3.0], [90.0, 3.0]])
+POLE = Landmark(Kind.PO, "pole", np.array([[50.0, 2.0]], dtype=float))
+DASH = Landmark(Kind.DL, "dashed", np.array([[60.0, -1.5], [63.0, -1.5]], dtype=float))
+SOLID = Landmark(Kind.PL, "solid", np.array([[30.0, 3.0], [90.0, 3.0]], dtype=float))
 
 
 def _map(scenario: sc.Scenario, cfg: object) -> object:

@@ -86,9 +86,10 @@ class Scenario:
                     xy = se2_apply_inverse(pose, lm.xy)
                     inside = points_in_convex_polygon(xy, s.fov_vrf)
                     if lm.kind is Kind.PL:
-                        xy = _clip_x(xy, s.fov_vrf)
-                        if xy is None:
+                        clipped = _clip_x(xy, s.fov_vrf)
+                        if clipped is None:
                             continue
+                        xy = clipped
                     elif not inside.any():
                         continue
                     xy = xy + rng.normal(0.0, self.noise_m, xy.shape) if self.noise_m else xy

@@ -1,0 +1,366 @@
+"""``lbl localise``: the localisation phase — TFM on ego-motion, particle filter in a map."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import click
+import numpy as np
+
+from cli.common import DriveTimeBar, echo, echo_json, load_config
+
+#: Pose outputs by extension.
+POSE_SUFFIXES = (".csv", ".parquet")
+
+
+@click.command("localise")
+@click.argument("drive", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.option(
+    "--map",
+    "map_path",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Landmark map to localise in (.gml .nds .csv .gpkg .geojson .osm). Without it the "
+    "output is GNSS + odometry only.",
+)
+@click.option(
+    "-o",
+    "--output",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Pose track to write: .csv (spec §13.1, with a .csv.meta.json sidecar) or .parquet; "
+    "a GeoPackage track (.gpkg) is written beside it.",
+)
+@click.option(
+    "--config",
+    "config_path",
+    type=click.Path(exists=True, dir_okay=False),
+    help="Vehicle config XML (default: the bundled test vehicle).",
+)
+@click.option(
+    "--sensors", help="Comma-separated sensors to use (default: those enabled in the config)."
+)
+@click.option(
+    "--particles",
+    type=click.IntRange(min=1),
+    help="Largest particle count F_max (F_min becomes min(F_min, N)).",
+)
+@click.option("--seed", type=int, help="Seed of every random draw (default: the config's).")
+@click.option(
+    "--rate",
+    type=click.FloatRange(min=0.1, max=1000.0),
+    help="Output rate, Hz (default: the config's PLM rate, 10 Hz).",
+)
+@click.option(
+    "--gnss-latency",
+    type=click.FloatRange(min=0.0, max=1.0),
+    default=0.0,
+    show_default=True,
+    help="How late the GNSS stamps are, seconds: a fix stamped t is valid at t − latency "
+    "(a receiver's output delay; the comma2k19 u-blox shows about 0.08 s).",
+)
+@click.option(
+    "--map-out",
+    type=click.Path(path_type=Path),
+    help="Also write the map the TFM builds on the way, placed with the localised poses.",
+)
+@click.option(
+    "--report",
+    type=click.Path(path_type=Path),
+    help="Write the evaluation report (PDF); needs a drive with a reference.",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+def localise(
+    *,
+    drive: Path,
+    map_path: Path | None,
+    output: Path,
+    config_path: str | None,
+    sensors: str | None,
+    particles: int | None,
+    seed: int | None,
+    rate: float | None,
+    gnss_latency: float,
+    map_out: Path | None,
+    report: Path | None,
+    as_json: bool,
+) -> None:
+    """Localise DRIVE in a landmark map from GNSS, odometry and the landmark sensors.
+
+    DRIVE is an ingested NAME.drive folder or a plain-file drive folder (spec §5.1). The
+    Tracking & Fusion Model builds the environment model from the detections, moved by the
+    odometry; the particle filter registers it in the map and outputs a WGS84 pose with its
+    covariance at every step (spec §7). If the drive has a reference, the evaluation of spec §8
+    is printed (LbL beside raw GNSS).
+
+    \b
+    Example:
+      lbl localise out/sim-2 --map out/map-1.gpkg -o out/poses-2.csv --report out/loc-2.pdf
+    """
+    from formats.maps import map_format, write_map
+    from lbl.errors import InputError
+    from lbl.localisation import localise as run_localise
+    from lbl.plm import PlmOptions
+    from reports.localisation_report import write_localisation_report
+
+    if output.suffix.lower() not in POSE_SUFFIXES:
+        raise InputError(
+            f"unknown pose-track extension {output.suffix!r}",
+            where=str(output),
+            hint="use .csv or .parquet",
+        )
+    if map_out is not None:
+        map_format(map_out, writing=True)
+    cfg = load_config(config_path, seed=seed, sensors=sensors)
+    if particles is not None:
+        plm = dataclasses.replace(cfg.plm, f_max=particles, f_min=min(cfg.plm.f_min, particles))
+        cfg = dataclasses.replace(cfg, plm=plm)
+    data = read_any_drive(drive, cfg)
+    if report is not None and data.reference is None:
+        raise InputError(
+            "--report needs a drive with a reference (the evaluation compares with it)",
+            where=str(drive),
+        )
+    lmap = load_map(map_path, data)
+    bar = DriveTimeBar("localising")
+    try:
+        result = run_localise(
+            data,
+            lmap,
+            cfg,
+            rng=np.random.default_rng(cfg.seed),
+            rate_hz=rate,
+            build_map=map_out is not None,
+            progress=bar,
+            options=PlmOptions(gnss_latency_s=gnss_latency),
+        )
+    finally:
+        bar.close()
+    meta = output_metadata(result, data.drive_id, map_path, cfg)
+    write_poses(result, output, meta)
+    gpkg = output.with_suffix(".gpkg")
+    write_track_gpkg(result, gpkg, meta)
+    if map_out is not None and result.map is not None:
+        write_map(result.map, map_out)
+    evaluation = evaluate_result(result, data) if data.reference is not None else None
+    if report is not None and evaluation is not None:
+        write_localisation_report(
+            evaluation,
+            report,
+            lmap=lmap,
+            diagnostics=diagnostics_of(result),
+            settings=meta,
+            title=data.drive_id,
+        )
+    summary = {
+        "drive": data.drive_id,
+        "poses": str(output),
+        "track_gpkg": str(gpkg),
+        "outputs": len(result),
+        "seed": cfg.seed,
+        "particles": {"f_min": cfg.plm.f_min, "f_max": cfg.plm.f_max},
+        "rate_hz": result.rate_hz,
+        "drive_s": round(result.duration_s, 3),
+        "wall_s": {k: round(v, 3) for k, v in result.timing_s.items()},
+        "real_time_factor": _num(result.real_time_factor),
+        "map_out": str(map_out) if map_out else None,
+        "evaluation": evaluation.as_dict() if evaluation is not None else None,
+    }
+    if as_json:
+        echo_json(summary)
+        return
+    echo(
+        f"localise: {output} ({len(result)} poses over {result.duration_s:.1f} s of "
+        f"{data.drive_id}, {result.real_time_factor:.1f}× real time, seed {cfg.seed})"
+    )
+    if evaluation is not None:
+        for line in summary_lines(evaluation):
+            echo(line)
+    else:
+        echo("no reference in the drive: no evaluation")
+
+
+def _num(v: float) -> float | None:
+    return round(v, 3) if math.isfinite(v) else None
+
+
+# --------------------------------------------------------------------------------------------
+# Helpers shared with ``lbl evaluate``
+
+
+def read_any_drive(path: Path, cfg: Any) -> Any:
+    """A drive from an ingested ``NAME.drive`` dataset or a plain-file folder."""
+    from formats.drive import is_drive_dataset, read_drive
+    from formats.plainfiles import is_plainfiles, read_plainfiles
+    from lbl.errors import InputError
+
+    if is_drive_dataset(path):
+        return read_drive(path)
+    if is_plainfiles(path):
+        return read_plainfiles(path, config=cfg)
+    raise InputError(
+        "not a drive: expected a NAME.drive dataset (lbl ingest) or a plain-file drive folder",
+        where=str(path),
+    )
+
+
+def load_map(path: Path | None, drive: Any) -> Any:
+    """The map of ``--map``, or an empty map in a frame at the drive's centre."""
+    from formats.maps import read_map
+    from lbl.landmarks import LandmarkMap, MapMetadata
+    from lbl.mapping import frame_for
+
+    if path is not None:
+        return read_map(path)
+    frame = frame_for(drive)
+    return LandmarkMap({}, MapMetadata(frame.lon0_deg, frame.lat0_deg, source="no map"))
+
+
+def output_metadata(result: Any, drive_id: str, map_path: Path | None, cfg: Any) -> dict[str, Any]:
+    """What every output of ``lbl localise`` records about how it was made."""
+    from lbl import __version__
+
+    return {
+        "tool": f"lbl {__version__} localise",
+        "drive": drive_id,
+        "map": str(map_path) if map_path else "",
+        "seed": cfg.seed,
+        "config": cfg.source or "(bundled test vehicle)",
+        "config_sha256": cfg.sha256,
+        "f_min": cfg.plm.f_min,
+        "f_max": cfg.plm.f_max,
+        "rate_hz": result.rate_hz,
+        "gnss_latency_s": result.gnss_latency_s,
+        "origin_lon_deg": result.frame.lon0_deg,
+        "origin_lat_deg": result.frame.lat0_deg,
+    }
+
+
+def pose_columns(result: Any) -> dict[str, Any]:
+    """The pose-track columns (spec §13.1) plus the filter's diagnostics."""
+    from lbl.frames import yaw_to_bearing
+
+    cov = result.cov
+    ll = result.lonlat_wgs84
+    pl = result.pred_lonlat_wgs84
+    return {
+        "t_ns": result.t_ns,
+        "lat": ll[:, 1],
+        "lon": ll[:, 0],
+        "heading_deg": result.heading_deg,
+        "cov_xx": cov[:, 0, 0],
+        "cov_xy": cov[:, 0, 1],
+        "cov_yy": cov[:, 1, 1],
+        "cov_hh": cov[:, 2, 2] * (180.0 / math.pi) ** 2,
+        "particles": result.particles,
+        "ess": result.ess,
+        "observations": result.observations,
+        "gnss_used": result.gnss_used.astype(np.int8),
+        "pred_t_ns": result.pred_t_ns,
+        "pred_lat": pl[:, 1],
+        "pred_lon": pl[:, 0],
+        "pred_heading_deg": yaw_to_bearing(result.pred_pose_enu[:, 2]),
+    }
+
+
+def write_poses(result: Any, path: Path, meta: dict[str, Any]) -> None:
+    """The pose track as CSV (+ ``.csv.meta.json``) or Parquet (metadata in the schema)."""
+    import pandas as pd
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from formats.io import atomic_path
+
+    df = pd.DataFrame(pose_columns(result))
+    if path.suffix.lower() == ".parquet":
+        table = pa.Table.from_pandas(df, preserve_index=False)
+        table = table.replace_schema_metadata({"lbl": json.dumps(meta, sort_keys=True)})
+        with atomic_path(path) as tmp:
+            pq.write_table(table, tmp)
+        return
+    with atomic_path(path) as tmp:
+        df.to_csv(tmp, index=False, float_format="%.17g")
+    side = path.with_name(path.name + ".meta.json")
+    with atomic_path(side) as tmp:
+        tmp.write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+
+
+def write_track_gpkg(result: Any, path: Path, meta: dict[str, Any]) -> None:
+    """A GeoPackage with the track as one LineString (layer ``track``), every pose as a point
+    with its attributes (layer ``poses``) and the metadata (table ``lbl_metadata``)."""
+    import geopandas as gpd
+    import pandas as pd
+    import pyogrio
+    import shapely
+
+    from formats.io import atomic_path
+    from lbl.errors import FormatError
+
+    ll = result.lonlat_wgs84
+    cols = pose_columns(result)
+    points = gpd.GeoDataFrame(
+        {k: v for k, v in cols.items() if k not in ("lat", "lon")},
+        geometry=shapely.points(ll),
+        crs="EPSG:4326",
+    )
+    line = shapely.linestrings(ll) if ll.shape[0] >= 2 else shapely.points(ll[:1])
+    track = gpd.GeoDataFrame(
+        {"drive": [meta["drive"]], "poses": [len(result)], "seed": [meta["seed"]]},
+        geometry=[line],
+        crs="EPSG:4326",
+    )
+    md = pd.DataFrame({"key": list(meta), "value": [str(v) for v in meta.values()]})
+    with atomic_path(path) as tmp:
+        try:
+            pyogrio.write_dataframe(track, tmp, layer="track", driver="GPKG")
+            pyogrio.write_dataframe(points, tmp, layer="poses", driver="GPKG")
+            pyogrio.write_dataframe(md, tmp, layer="lbl_metadata", driver="GPKG")
+        except (pyogrio.errors.DataSourceError, pyogrio.errors.DataLayerError, OSError) as exc:
+            raise FormatError(f"cannot write the GeoPackage: {exc}", where=str(path)) from None
+
+
+def evaluate_result(result: Any, drive: Any) -> Any:
+    """Spec §8 for a localisation result against the drive's reference, GNSS beside it."""
+    from lbl.evaluation import PoseSeries, evaluate, gnss_series
+    from lbl.mapping import pose_track_buffer
+
+    ref = pose_track_buffer(drive.reference, result.frame, "reference")
+    lbl_series = PoseSeries.build("LbL", result.t_ns, result.pose_enu, result.cov)
+    g = drive.gnss
+    gnss = gnss_series(
+        result.frame,
+        t_ns=g.t_ns,
+        lonlat_wgs84=g.lonlat_wgs84,
+        heading_deg=g.heading_deg,
+        sigma_m=g.sigma_m,
+    )
+    return evaluate(lbl_series, ref, gnss)
+
+
+def diagnostics_of(result: Any) -> Any:
+    """The particle-filter internals of a result for the report."""
+    from reports.localisation_report import Diagnostics
+
+    return Diagnostics(
+        t_ns=result.t_ns,
+        particles=result.particles.astype(np.float64),
+        ess=result.ess,
+        observations=result.observations.astype(np.float64),
+    )
+
+
+def summary_lines(evaluation: Any) -> list[str]:
+    """The summary table as text lines (figure, localiser, GNSS)."""
+    name_g = evaluation.gnss.name if evaluation.gnss is not None else "GNSS"
+    lines = [f"{'':<30} {evaluation.lbl.name:>10} {name_g:>10}"]
+    for name, a, b in evaluation.summary_rows():
+        lines.append(f"{name:<30} {_cell(a):>10} {_cell(b):>10}")
+    lines.append(f"{'mean improvement over GNSS':<30} {_cell(evaluation.improvement):>10}")
+    return lines
+
+
+def _cell(v: float) -> str:
+    return f"{v:.3f}" if math.isfinite(v) else "–"

@@ -1,0 +1,224 @@
+"""``lbl sprt-fit``: SPRT parameters per sensor and kind from drives against a ground-truth map."""
+
+from __future__ import annotations
+
+import logging
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import click
+from tqdm import tqdm
+
+from cli.common import echo, echo_json, is_quiet, load_config
+
+log = logging.getLogger("lbl")
+
+
+class CycleBar:
+    """A tqdm bar over sensor cycles of all drives; each drive adds its cycles when it starts."""
+
+    def __init__(self) -> None:
+        show = sys.stderr.isatty() and not is_quiet()
+        self._bar = tqdm(total=0, desc="sprt-fit", unit="cycle", disable=not show, leave=False)
+        self._done = 0
+        self._total = 0
+
+    def start(self, label: str) -> None:
+        """A new drive begins."""
+        self._bar.set_postfix_str(label)
+        self._done = 0
+        self._total = 0
+
+    def __call__(self, done: int, total: int) -> None:
+        if total != self._total:
+            self._bar.total = (self._bar.total or 0) + total - self._total
+            self._total = total
+        self._bar.update(done - self._done)
+        self._done = done
+
+    def close(self) -> None:
+        """Remove the bar."""
+        self._bar.close()
+
+
+def _summary(fit: Any, output: Path, fitted: Any) -> dict[str, Any]:
+    from lbl.sprtfit import fitted_rates
+
+    def num(v: float) -> float | None:
+        return round(float(v), 6) if math.isfinite(v) else None  # NaN → null
+
+    entries = []
+    for (sensor, kind), counts in fit.counts.items():
+        r = fitted_rates(counts, fit.config.smoothing)
+        s = r.summary
+        entries.append(
+            {
+                "sensor": sensor,
+                "kind": kind.value,
+                "p_d": num(r.p_d),
+                "beta_nt": num(r.beta_nt),
+                "beta_fa": num(r.beta_fa),
+                "cycles": counts.cycles,
+                "bin_edges_m": [round(float(e), 6) for e in s.edges_m],
+                "bins": {
+                    name: [num(v) for v in getattr(r, f"{name}_bins")]
+                    for name in ("p_d", "beta_nt", "beta_fa")
+                },
+                "spline": {
+                    name: [num(v) for v in getattr(r, f"{name}_spline")]
+                    for name in ("p_d", "beta_nt", "beta_fa")
+                },
+                "counts": {
+                    name: [int(v) for v in getattr(s, name)]
+                    for name in (
+                        "pd_cycles",
+                        "detections",
+                        "real",
+                        "nt_cycles",
+                        "new",
+                        "new_real",
+                        "fa_cycles",
+                        "redetections",
+                        "redetections_false",
+                    )
+                },
+            }
+        )
+    return {
+        "output": str(output),
+        "drives": list(fit.drives),
+        "bins": fit.config.bins,
+        "horizon": fit.config.horizon,
+        "distance_dependent": fitted.sprt.distance_dependent,
+        "skipped_cycles": dict(fit.skipped_cycles),
+        "rates": entries,
+    }
+
+
+def _print_table(fit: Any) -> None:
+    from reports.sprtfit_report import SUMMARY_HEADER, summary_rows
+
+    rows = [[str(c) for c in r] for r in summary_rows(fit)]
+    header = list(SUMMARY_HEADER)
+    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(header)]
+    echo("  ".join(h.ljust(w) for h, w in zip(header, widths, strict=True)))
+    for r in rows:
+        echo("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)))
+
+
+@click.command("sprt-fit")
+@click.argument(
+    "drives", nargs=-1, required=True, type=click.Path(exists=True, file_okay=False, path_type=Path)
+)
+@click.option(
+    "--ground-truth",
+    "truth_path",
+    required=True,
+    type=click.Path(exists=True, path_type=Path),
+    help="Ground-truth map (.gml .nds .csv .gpkg .geojson .osm).",
+)
+@click.option(
+    "--config",
+    "config_path",
+    type=click.Path(exists=True, dir_okay=False),
+    help="Vehicle config XML the drives were recorded with (default: the bundled test vehicle).",
+)
+@click.option(
+    "-o",
+    "--output",
+    required=True,
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Vehicle config XML to write: a copy of --config with the fitted rates.",
+)
+@click.option(
+    "--bins", type=click.IntRange(1, 1000), default=10, show_default=True, help="Distance bins."
+)
+@click.option(
+    "--horizon",
+    type=click.IntRange(min=2),
+    default=5,
+    show_default=True,
+    help="k: a detection matching one of the previous k−1 cycles is a re-detection.",
+)
+@click.option(
+    "--distance-dependent",
+    is_flag=True,
+    help="Switch the written config to the per-bin rates (sprt distanceDependent = true).",
+)
+@click.option(
+    "--default-sigma",
+    default="0.1",
+    show_default=True,
+    help="σ of truth vertices without covariance, metres: one number or PO=…,DL=…,PL=….",
+)
+@click.option(
+    "--sensors", help="Comma-separated sensors to fit (default: those enabled in the config)."
+)
+@click.option("--report", type=click.Path(path_type=Path), help="Write a PDF report.")
+@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
+def sprt_fit(
+    *,
+    drives: tuple[Path, ...],
+    truth_path: Path,
+    config_path: str | None,
+    output: Path,
+    bins: int,
+    horizon: int,
+    distance_dependent: bool,
+    default_sigma: str,
+    sensors: str | None,
+    report: Path | None,
+    as_json: bool,
+) -> None:
+    """Estimate SPRT parameters from DRIVE… (ingested NAME.drive folders with a reference).
+
+    For every sensor cycle the detections are matched with the ground-truth map moved into the
+    vehicle frame with the reference pose (spec §10). Per sensor, kind and distance bin: P_D =
+    share of detections that are real, β_NT = share of new detections that are real, β_FA =
+    share of re-detections that are false. Several drives pool their counts. Writes a copy of
+    the vehicle config with the fitted constants and per-bin values, so that
+    `lbl map --config FITTED.xml` uses them.
+
+    \b
+    Example:
+      lbl sprt-fit out/a.drive out/b.drive --ground-truth truth.gpkg \\
+          --config vehicle.xml -o fitted.xml --distance-dependent --report out/sprt.pdf
+    """
+    from cli.compare_cmd import parse_sigma
+    from formats.drive import read_drive
+    from formats.maps import read_map
+    from formats.vehicle_config import write_vehicle_config
+    from lbl.sprtfit import SprtFitConfig, apply_fit, fit_drive, pool
+    from reports.sprtfit_report import write_sprtfit_report
+
+    base = load_config(config_path)  # what is written back: --sensors only selects the fit
+    cfg = load_config(config_path, sensors=sensors)
+    fit_cfg = SprtFitConfig(bins=bins, horizon=horizon, default_sigma_m=parse_sigma(default_sigma))
+    truth = read_map(truth_path)
+    bar = CycleBar()
+    fits = []
+    try:
+        for path in drives:
+            drive = read_drive(path)
+            if drive.config_sha256 and cfg.sha256 and drive.config_sha256 != cfg.sha256:
+                log.warning("%s was recorded with another vehicle config than %s", path, cfg.source)
+            bar.start(drive.drive_id)
+            fits.append(fit_drive(drive, truth, cfg, fit_cfg, progress=bar))
+    finally:
+        bar.close()
+    fit = pool(fits)
+    fitted = apply_fit(base, fit, distance_dependent=True if distance_dependent else None)
+    write_vehicle_config(fitted, output)
+    if report is not None:
+        write_sprtfit_report(fit, report, title=f"SPRT fit of {len(drives)} drive(s)")
+    if as_json:
+        echo_json(_summary(fit, output, fitted))
+        return
+    _print_table(fit)
+    skipped = sum(fit.skipped_cycles.values())
+    if skipped:
+        echo(f"skipped {skipped} cycles outside the reference's time span")
+    mode = "distance-dependent" if fitted.sprt.distance_dependent else "constant"
+    echo(f"fitted config: {output} ({mode} rates; per-bin values written for every fit)")

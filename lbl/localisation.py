@@ -1,0 +1,482 @@
+"""The localisation phase (spec §1, §6, §7): TFM on ego-motion → PLM in a map → poses.
+
+The drive is replayed on a clock at ``rate_hz``. At every clock tick t the data a car would have
+received by then are used: the TFM has processed every sensor cycle whose measurement time is at
+most τ = t − (largest sensor latency), so the environment model (level 2) is complete up to τ;
+the PLM moves its particles by the ego-motion since the previous τ, weighs them with the tracks
+in VRF_τ and the latest GNSS fix (moved to τ with the odometry), and outputs Υ_τ with the TFM
+stamp τ. The pose is also predicted to "now" — the newest ego-motion stamp ≤ t — with the
+odometry since τ (spec §7 step 7, beyond).
+
+Ego-motion is corrected for its speed error with the GNSS speed (spec §4.1, diss. §3.1.3): a
+causal scale factor over a trailing window of driven distance. GNSS without a heading gets one
+from the course over ground, aligned with the odometry over the last ≥ 15 m.
+
+Optionally the TFM's confirmed tracks are written into a map on the way, placed with the PLM
+poses as the global pose (the basis of future map updates).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+
+import numpy as np
+from numpy.typing import NDArray
+
+from lbl import __version__
+from lbl.config import VehicleConfig
+from lbl.drive import Drive, EgoMotion, GnssTrack
+from lbl.errors import LocalisationError
+from lbl.frames import (
+    FloatArray,
+    LocalFrame,
+    bearing_to_yaw,
+    se2_compose,
+    wrap_angle,
+    yaw_to_bearing,
+)
+from lbl.landmarks import IntArray, LandmarkMap, MapMetadata
+from lbl.mapindex import MapIndex
+from lbl.mapping import egomotion_buffer, place_tracks
+from lbl.motion import MotionBuffer
+from lbl.plm import GnssFix, Observations, ParticleFilter, PlmOptions, PlmStep
+from lbl.sml import prepare_cycles
+from lbl.sprt import SprtThresholds
+from lbl.tfm import TfmStats, TrackingModel
+
+__all__ = [
+    "LocalisationResult",
+    "corrected_egomotion",
+    "gnss_headings",
+    "localise",
+    "odometry_scale",
+]
+
+BoolArray = NDArray[np.bool_]
+
+#: Ratios of GNSS to odometry distance outside this range are not believed.
+SCALE_LIMITS = (0.8, 1.25)
+#: The speed scale needs this much driven distance in its window, metres.
+SCALE_MIN_DISTANCE_M = 20.0
+#: Course over ground: chord length and longest time span, metres and seconds.
+COG_CHORD_M = 15.0
+COG_MAX_SPAN_S = 10.0
+
+
+# --------------------------------------------------------------------------------------------
+# Motion inputs
+
+
+def odometry_scale(
+    ego: MotionBuffer,
+    gnss: GnssTrack,
+    gnss_xy_enu: FloatArray,
+    *,
+    window_s: float,
+    min_speed_mps: float = 2.0,
+) -> FloatArray:
+    """Causal speed-scale factor of the odometry from GNSS (spec §4.1, diss. §3.1.3).
+
+    Over a trailing window, the distance the GNSS says was driven (its speed × time, or the
+    distance between fixes where it reports no speed) divided by the odometry's path length
+    over the same intervals, counting only intervals driven faster than ``min_speed_mps``.
+
+    Args:
+        ego: the raw odometry poses.
+        gnss: the fixes.
+        gnss_xy_enu: (N, 2) the fixes in ENU, metres.
+        window_s: length of the trailing window, seconds.
+        min_speed_mps: intervals slower than this are ignored.
+
+    Returns:
+        (M,) the factor at every ego-motion stamp (1 until enough distance was driven).
+    """
+    out = np.ones(ego.t_ns.shape[0])
+    n = len(gnss)
+    if n < 2:
+        return out
+    t = gnss.t_ns
+    dt = np.diff(t) * 1e-9
+    odo = np.diff(ego.path_length(t))
+    speed = gnss.speed_mps[1:]
+    has_speed = np.isfinite(speed)
+    g = np.where(has_speed, speed * dt, np.hypot(*np.diff(gnss_xy_enu, axis=0).T))
+    moving = (odo / np.maximum(dt, 1e-9) > min_speed_mps) & np.isfinite(g) & (dt > 0)
+    cg = np.concatenate([[0.0], np.cumsum(np.where(moving, g, 0.0))])
+    co = np.concatenate([[0.0], np.cumsum(np.where(moving, odo, 0.0))])
+    start = np.searchsorted(t, t - int(window_s * 1e9), side="left")
+    dist_o = co - co[start]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = (cg - cg[start]) / dist_o
+    valid = (dist_o >= SCALE_MIN_DISTANCE_M) & np.isfinite(ratio)
+    scale = np.where(valid, np.clip(ratio, *SCALE_LIMITS), np.nan)
+    # hold the last valid value; 1 before the first
+    idx = np.where(valid, np.arange(n), 0)
+    idx = np.maximum.accumulate(idx)
+    held = np.where(valid[idx], scale[idx], 1.0)
+    at = np.searchsorted(t, ego.t_ns, side="right") - 1
+    out = np.where(at >= 0, held[np.clip(at, 0, n - 1)], 1.0)
+    return np.asarray(out, dtype=np.float64)
+
+
+def corrected_egomotion(ego: MotionBuffer, scale: FloatArray) -> MotionBuffer:
+    """The odometry with every position increment multiplied by ``scale`` (M,) at its end."""
+    d = np.diff(ego.poses[:, :2], axis=0) * scale[1:, None]
+    xy = ego.poses[0, :2] + np.concatenate([[[0.0, 0.0]], np.cumsum(d, axis=0)])
+    return MotionBuffer(ego.t_ns.copy(), np.column_stack([xy, ego.poses[:, 2]]), frame=ego.frame)
+
+
+def gnss_headings(
+    gnss: GnssTrack, xy_enu: FloatArray, ego: MotionBuffer
+) -> tuple[FloatArray, BoolArray]:
+    """ENU yaw of every fix: the GNSS heading where it has one, else the course over ground.
+
+    The course over ground at fix i is the direction of the chord from the latest fix j at
+    least :data:`COG_CHORD_M` back along the GNSS path (within :data:`COG_MAX_SPAN_S`), turned
+    by the odometry's heading change between the chord's direction and fix i.
+
+    Args:
+        gnss: the fixes.
+        xy_enu: (N, 2) fixes in ENU, metres.
+        ego: odometry poses (for the heading change).
+
+    Returns:
+        ``(yaw, from_course)``: (N,) yaw in radians (NaN where neither is known) and (N,) bool,
+        True where the yaw is a course over ground.
+    """
+    yaw = np.asarray(bearing_to_yaw(gnss.heading_deg), dtype=np.float64)
+    missing = ~np.isfinite(yaw)
+    if not missing.any() or len(gnss) < 2:
+        return yaw, np.zeros(len(gnss), dtype=bool)
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy_enu, axis=0).T))])
+    j = np.searchsorted(s, s - COG_CHORD_M, side="right") - 1
+    ok = (j >= 0) & (s - s[np.maximum(j, 0)] >= COG_CHORD_M)
+    j = np.maximum(j, 0)
+    ok &= (gnss.t_ns - gnss.t_ns[j]) <= int(COG_MAX_SPAN_S * 1e9)
+    chord_g = xy_enu - xy_enu[j]
+    po = ego.pose_at(gnss.t_ns)
+    pj = ego.pose_at(gnss.t_ns[j])
+    chord_o = po[:, :2] - pj[:, :2]
+    ok &= np.hypot(*chord_o.T) >= 0.5 * COG_CHORD_M
+    offset = np.arctan2(chord_g[:, 1], chord_g[:, 0]) - np.arctan2(chord_o[:, 1], chord_o[:, 0])
+    cog = wrap_angle(po[:, 2] + offset)
+    use = missing & ok
+    out = np.where(use, cog, yaw)
+    return np.asarray(out, dtype=np.float64), np.asarray(use, dtype=bool)
+
+
+# --------------------------------------------------------------------------------------------
+# Result
+
+
+@dataclass(frozen=True, eq=False)
+class LocalisationResult:
+    """Every PLM output of one drive (spec §7 step 7), in ENU of ``frame``.
+
+    Attributes:
+        t_ns: (K,) TFM stamps τ of the outputs.
+        pose_enu: (K, 3) x, y metres, yaw radians.
+        cov: (K, 3, 3) covariance of (x, y, ψ): m², m·rad, rad².
+        particles: (K,) particles behind each output.
+        ess: (K,) effective sample size.
+        observations: (K,) landmark observations with map candidates.
+        gnss_used: (K,) whether a GNSS fix weighed the particles.
+        resampled: (K,) whether the cloud was resampled.
+        section: (K,) map landmarks within the map radius.
+        pred_t_ns: (K,) the newest ego-motion stamp at the clock tick ("now").
+        pred_pose_enu: (K, 3) the pose predicted to ``pred_t_ns``.
+        frame: the map's ENU frame.
+        drive_id: the drive.
+        seed: the config's seed (the generator is the caller's).
+        map: the map the TFM built on the way (None unless asked).
+        tfm: the TFM's track counts.
+        timing_s: wall seconds spent in ``tfm``, ``plm`` and ``total``.
+        speed_scale: (M,) odometry speed factor at every ego-motion stamp.
+        rate_hz: the output rate.
+        gnss_bias: (K, 2) GNSS offset compensated at each output, metres ENU.
+        gnss_latency_s: the GNSS latency compensated, seconds.
+    """
+
+    t_ns: IntArray
+    pose_enu: FloatArray
+    cov: FloatArray
+    particles: IntArray
+    ess: FloatArray
+    observations: IntArray
+    gnss_used: BoolArray
+    resampled: BoolArray
+    section: IntArray
+    pred_t_ns: IntArray
+    pred_pose_enu: FloatArray
+    frame: LocalFrame
+    drive_id: str
+    seed: int
+    map: LandmarkMap | None = None
+    tfm: TfmStats = field(default_factory=TfmStats)
+    timing_s: dict[str, float] = field(default_factory=dict)
+    speed_scale: FloatArray = field(default_factory=lambda: np.ones(0))
+    rate_hz: float = 10.0
+    gnss_bias: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
+    gnss_latency_s: float = 0.0
+
+    def __len__(self) -> int:
+        return int(self.t_ns.shape[0])
+
+    @property
+    def lonlat_wgs84(self) -> FloatArray:
+        """(K, 2) output positions, degrees."""
+        return self.frame.to_wgs84(self.pose_enu[:, :2])
+
+    @property
+    def heading_deg(self) -> FloatArray:
+        """(K,) compass bearing of the outputs, degrees."""
+        return yaw_to_bearing(self.pose_enu[:, 2])
+
+    @property
+    def pred_lonlat_wgs84(self) -> FloatArray:
+        """(K, 2) predicted positions, degrees."""
+        return self.frame.to_wgs84(self.pred_pose_enu[:, :2])
+
+    @property
+    def pred_heading_deg(self) -> FloatArray:
+        """(K,) compass bearing of the predicted poses, degrees."""
+        return yaw_to_bearing(self.pred_pose_enu[:, 2])
+
+    @property
+    def duration_s(self) -> float:
+        """Drive seconds covered by the outputs."""
+        return float((self.t_ns[-1] - self.t_ns[0]) * 1e-9) if len(self) > 1 else 0.0
+
+    @property
+    def real_time_factor(self) -> float:
+        """Drive seconds per wall second (NaN if not timed)."""
+        total = self.timing_s.get("total", math.nan)
+        return self.duration_s / total if total and total > 0 else math.nan
+
+
+# --------------------------------------------------------------------------------------------
+# The loop
+
+
+@dataclass
+class _Gnss:
+    t_ns: IntArray
+    xy: FloatArray
+    yaw: FloatArray
+    sigma: FloatArray
+    yaw_sigma: FloatArray
+    latency_ns: int = 0
+
+    def fix_at(self, t_clock: int, tau: int, ego: MotionBuffer, max_age_ns: int) -> GnssFix | None:
+        i = int(np.searchsorted(self.t_ns, t_clock, side="right")) - 1
+        if i < 0 or t_clock - int(self.t_ns[i]) > max_age_ns:
+            return None
+        pose = np.array([self.xy[i, 0], self.xy[i, 1], self.yaw[i]])
+        rel = ego.relative(int(self.t_ns[i]) - self.latency_ns, tau)
+        if np.isfinite(pose[2]):
+            moved = se2_compose(pose, rel)
+        else:  # no heading: move the position along the odometry's direction is unknown
+            moved = np.array([pose[0], pose[1], np.nan])
+        return GnssFix(moved, float(self.sigma[i]), float(self.yaw_sigma[i]))
+
+
+def _prepare_gnss(
+    drive: Drive, frame: LocalFrame, ego: MotionBuffer, config: VehicleConfig, opt: PlmOptions
+) -> _Gnss:
+    g = drive.gnss
+    if len(g) == 0:
+        raise LocalisationError(f"drive {drive.drive_id!r} has no GNSS fixes: nothing to start")
+    xy = frame.to_enu(g.lonlat_wgs84)
+    yaw, from_cog = gnss_headings(g, xy, ego)
+    sigma = np.where(np.isfinite(g.sigma_m) & (g.sigma_m > 0), g.sigma_m, opt.gnss_sigma_m)
+    ysig = np.where(
+        from_cog,
+        math.radians(opt.cog_heading_sigma_deg),
+        math.radians(config.plm.init_heading_sigma_deg),
+    )
+    return _Gnss(g.t_ns, xy, yaw, np.asarray(sigma, dtype=np.float64), ysig)
+
+
+def _ego_buffer(drive: Drive, gnss: _Gnss, opt: PlmOptions) -> tuple[MotionBuffer, FloatArray]:
+    raw = egomotion_buffer(drive.egomotion)
+    if not opt.speed_correction:
+        return raw, np.ones(raw.t_ns.shape[0])
+    scale = odometry_scale(raw, drive.gnss, gnss.xy, window_s=opt.speed_window_s)
+    return corrected_egomotion(raw, scale), scale
+
+
+def _check_inputs(drive: Drive, ego: EgoMotion) -> None:
+    if len(ego) < 2:
+        raise LocalisationError(
+            f"drive {drive.drive_id!r} has {len(ego)} ego-motion state(s); at least 2 are needed"
+        )
+
+
+class _Replay:
+    """The clock loop of :func:`localise`: TFM up to τ, then one PLM step."""
+
+    def __init__(
+        self,
+        drive: Drive,
+        lmap: LandmarkMap,
+        config: VehicleConfig,
+        rng: np.random.Generator,
+        opt: PlmOptions,
+    ) -> None:
+        self.drive, self.config, self.opt = drive, config, opt
+        _check_inputs(drive, drive.egomotion)
+        self.frame = LocalFrame(lmap.metadata.lon0_deg, lmap.metadata.lat0_deg)
+        raw_ego = egomotion_buffer(drive.egomotion)
+        self.gnss = _prepare_gnss(drive, self.frame, raw_ego, config, opt)
+        self.ego, self.scale = _ego_buffer(drive, self.gnss, opt)
+        self.gnss.latency_ns = round(opt.gnss_latency_s * 1e9)
+        self.tfm = TrackingModel(config, prepare_cycles(drive.detections, config), self.ego)
+        index = MapIndex(lmap, default_sigma_m=opt.map_default_sigma_m)
+        self.pf = ParticleFilter(index, config.plm, rng, opt)
+        thresholds = SprtThresholds.from_config(config.sprt)
+        self.min_llr = thresholds.confirm if opt.min_llr is None else opt.min_llr
+        self.latency_ns = max((s.latency_ns for s in config.enabled_sensors), default=0)
+        self.steps: list[PlmStep] = []
+        self.preds: list[tuple[int, FloatArray]] = []
+        self.tfm_s = self.plm_s = 0.0
+        self._tau_prev: int | None = None
+
+    def clock(self, rate_hz: float) -> IntArray:
+        """The clock ticks t (stamps at which the car computes a pose)."""
+        step_ns = max(round(1e9 / rate_hz), 1)
+        t0 = max(self.ego.start_ns, int(self.gnss.t_ns[0])) + self.latency_ns
+        if t0 > self.ego.end_ns:
+            raise LocalisationError(
+                f"drive {self.drive.drive_id!r}: GNSS and ego-motion do not overlap in time",
+                hint="check the stamps of both streams",
+            )
+        return np.arange(t0, self.ego.end_ns + 1, step_ns, dtype=np.int64)
+
+    def tick(self, t: int) -> None:
+        """Everything the car does at clock time ``t``."""
+        tau = t - self.latency_ns
+        a = time.perf_counter()
+        self.tfm.run_until(tau)
+        obs = Observations.from_tracks(
+            self.tfm.tracks_vrf(tau),
+            min_llr=self.min_llr,
+            belief_weighting=self.config.plm.belief_weighting,
+        )
+        b = time.perf_counter()
+        self.tfm_s += b - a
+        fix = self.gnss.fix_at(t, tau, self.ego, int(self.opt.gnss_max_age_s * 1e9))
+        speed = float(self.ego.speed_at(np.array([tau]))[0])
+        if not self.pf.initialised:
+            if fix is None or not fix.has_heading:
+                return
+            self.pf.initialise(fix)
+        else:
+            assert self._tau_prev is not None
+            delta = self.ego.relative(self._tau_prev, tau)
+            self.pf.predict(delta, moving=speed >= self.opt.standstill_mps)
+        step = self.pf.update(tau, obs, fix, speed)
+        self._tau_prev = tau
+        self.steps.append(step)
+        i = max(int(np.searchsorted(self.ego.t_ns, t, side="right")) - 1, 0)
+        now = int(self.ego.t_ns[i])
+        self.preds.append((now, se2_compose(step.pose_enu, self.ego.relative(tau, now))))
+        self.plm_s += time.perf_counter() - b
+
+    def result(self, *, build_map: bool, rate_hz: float, wall_s: float) -> LocalisationResult:
+        """The outputs collected so far."""
+        steps, preds = self.steps, self.preds
+        if not steps:
+            raise LocalisationError(
+                f"drive {self.drive.drive_id!r}: no GNSS fix with a heading to start from",
+                hint="the car must move (course over ground) or the GNSS must report a heading",
+            )
+        built = self._built_map() if build_map else None
+        return LocalisationResult(
+            t_ns=np.array([s.t_ns for s in steps], dtype=np.int64),
+            pose_enu=np.array([s.pose_enu for s in steps]),
+            cov=np.array([s.cov for s in steps]),
+            particles=np.array([s.particles for s in steps], dtype=np.int64),
+            ess=np.array([s.ess for s in steps]),
+            observations=np.array([s.observations for s in steps], dtype=np.int64),
+            gnss_used=np.array([s.gnss_used for s in steps], dtype=bool),
+            resampled=np.array([s.resampled for s in steps], dtype=bool),
+            section=np.array([s.section for s in steps], dtype=np.int64),
+            pred_t_ns=np.array([p[0] for p in preds], dtype=np.int64),
+            pred_pose_enu=np.array([p[1] for p in preds]),
+            frame=self.frame,
+            drive_id=self.drive.drive_id,
+            seed=self.config.seed,
+            map=built,
+            tfm=self.tfm.stats,
+            timing_s={"tfm": self.tfm_s, "plm": self.plm_s, "total": wall_s},
+            speed_scale=self.scale,
+            rate_hz=rate_hz,
+            gnss_bias=np.array([s.gnss_bias for s in steps]).reshape(-1, 2),
+            gnss_latency_s=self.opt.gnss_latency_s,
+        )
+
+    def _built_map(self) -> LandmarkMap:
+        """The MML of the localisation phase: confirmed tracks placed with the PLM poses."""
+        finished = self.tfm.finish()
+        t = np.array([s.t_ns for s in self.steps], dtype=np.int64)
+        poses = np.array([s.pose_enu for s in self.steps])
+        keep = np.concatenate([[True], np.diff(t) > 0])
+        global_ = MotionBuffer(t[keep], poses[keep], frame="enu")
+        meta = MapMetadata(
+            lon0_deg=self.frame.lon0_deg,
+            lat0_deg=self.frame.lat0_deg,
+            source=f"lbl localise of drive {self.drive.drive_id} (placed with the PLM poses)",
+            created_utc=datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+            lbl_version=__version__,
+            config_hash=self.config.sha256,
+            seed=self.config.seed,
+        )
+        return LandmarkMap(place_tracks(finished, self.ego, global_), meta)
+
+
+def localise(
+    drive: Drive,
+    map: LandmarkMap,
+    config: VehicleConfig,
+    *,
+    rng: np.random.Generator,
+    rate_hz: float | None = None,
+    build_map: bool = False,
+    progress: Callable[[float, float], None] | None = None,
+    options: PlmOptions | None = None,
+) -> LocalisationResult:
+    """Localise a drive in a map (spec §7).
+
+    Args:
+        drive: the drive (GNSS, ego-motion, detections; a reference is not used).
+        map: the landmark map; localisation happens in its ENU frame. May be empty: the output
+            is then GNSS + odometry.
+        config: vehicle and algorithm configuration (PLM settings in ``config.plm``).
+        rng: the generator of every random draw.
+        rate_hz: output rate (default ``config.plm.rate_hz``, 10 Hz).
+        build_map: also write the TFM's confirmed tracks into a map, placed with the PLM poses.
+        progress: called with (drive seconds done, drive seconds in all).
+        options: PLM settings beyond the config.
+
+    Returns:
+        Every output of the PLM.
+
+    Raises:
+        LocalisationError: no GNSS, too little ego-motion, or no fix to start from.
+    """
+    wall0 = time.perf_counter()
+    rate = float(rate_hz if rate_hz is not None else config.plm.rate_hz)
+    if not (math.isfinite(rate) and rate > 0):
+        raise LocalisationError(f"output rate {rate} Hz must be > 0")
+    replay = _Replay(drive, map, config, rng, options or PlmOptions())
+    clock = replay.clock(rate)
+    total_s = (int(clock[-1]) - int(clock[0])) * 1e-9
+    for k, t in enumerate(clock):
+        replay.tick(int(t))
+        if progress is not None and (k % 10 == 0 or k == clock.size - 1):
+            progress((int(t) - int(clock[0])) * 1e-9, total_s)
+    return replay.result(build_map=build_map, rate_hz=rate, wall_s=time.perf_counter() - wall0)

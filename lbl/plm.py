@@ -1,0 +1,1060 @@
+"""The Particle-filter Localisation Model, PLM (spec §7, diss. §4.3).
+
+Particles are arrays: ``poses`` (F, 3) = (x, y, ψ) in ENU of the map's origin and ``log_weight``
+(F,), normalised. One step (:meth:`ParticleFilter.update`) takes the level-2 environment model of
+the TFM (:class:`Observations`, in the vehicle frame of the step), the GNSS fix and the speed:
+
+1. one query of the map index for the section within ``map_radius`` of the current estimate;
+2. the sum-of-Gaussians sensor model (:func:`sog_log_likelihood`) in the closed form
+   P_i = 1 − Π_j (1 − p_ij), p_ij = exp(−r_ij²/2), computed in log space (``log1p``/``expm1``),
+   floored at ν: ln ω_f = Σ_i ln max(ν, P_i);
+3. regularised, normalised weights, smoothed with the previous ones (α);
+4. weighted mean (circular mean of ψ) and weighted covariance;
+5. the next particle count from eq. 4.63, low-variance resampling (skipped at standstill or when
+   nothing informed the weights) with a share κ of recovery particles around GNSS.
+
+Cost. The sensor model never compares every particle with every map landmark. Under the current
+estimate it finds, per observation (per vertex for polylines), the map candidates within a radius
+that covers the whole particle cloud (largest position offset + largest heading offset × range)
+plus the distance beyond which a pair's p_ij is below ``cutoff_ratio · ν``; only those k pairs are
+evaluated per particle: O(F · N · k). Map candidates are moved into each particle's vehicle
+frame (rather than the observations into ENU) so that the observation covariances need no
+per-particle rotation.
+
+**[beyond]** (all switchable in :class:`PlmOptions`): the GNSS fix as one more SoG term with the
+same ν floor (so that the filter is a GNSS + odometry filter where the map has nothing, and
+robust to multipath jumps), compensated by the offset GNSS − estimate learnt while landmarks fix
+the pose and decaying with the GNSS error's correlation time (so that a landmark gap does not
+pull a good estimate towards the GNSS bias); belief weighting (each ln P_i multiplied by the
+track's P_T); the innovation covariance Σ_i + Σ_m instead of Σ_i alone.
+
+**[deviation]** At standstill no motion noise is added (the car does not move, and resampling
+is suspended, so a diffusing cloud would only be wrong). The PL distance is the length-weighted
+mean of min(d², r_cut²) over the vertices on the map line: identical to
+:func:`lbl.distances.pl_observation_distance_sq` whenever every such vertex lies within the
+cut-off, and more tolerant only for particles whose likelihood is near the ν floor anyway.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import special
+from scipy.spatial import cKDTree
+from scipy.stats import qmc
+
+from lbl.config import CovarianceMode, PlmConfig
+from lbl.distances import largest_eigenvalue, point_polyline_mahalanobis_sq
+from lbl.errors import ConfigError, LocalisationError
+from lbl.frames import FloatArray, rotate_cov, se2_apply, se2_compose, wrap_angle
+from lbl.landmarks import IntArray, Kind, LandmarkTable
+from lbl.mapindex import MapIndex, MapSection, segment_distance
+
+BoolArray = NDArray[np.bool_]
+
+__all__ = [
+    "GnssFix",
+    "Observations",
+    "ParticleFilter",
+    "PlmOptions",
+    "PlmStep",
+    "effective_sample_size",
+    "gnss_log_likelihood",
+    "low_variance_resample",
+    "motion_update",
+    "particle_count",
+    "sample_poses",
+    "sog_log_likelihood",
+    "union_probability",
+    "union_probability_sum",
+    "weighted_covariance",
+    "weighted_mean_pose",
+]
+
+
+# --------------------------------------------------------------------------------------------
+# Options and inputs
+
+
+@dataclass(frozen=True)
+class PlmOptions:
+    """PLM settings beyond :class:`lbl.config.PlmConfig` (not yet in the vehicle XML).
+
+    Attributes:
+        gnss_sigma_m: position σ per axis of a fix that reports none (``sigma_m`` NaN), metres.
+        min_llr: tracks with belief (LLR) ≥ this are observations; None = the SPRT's
+            confirmation threshold A (tracks the TFM currently holds as real).
+        gnss_weighting: add the GNSS fix as one more SoG term (beyond the dissertation).
+        gnss_sigma_scale: factor on the GNSS σ in that term (> 1 weakens it).
+        covariance: ``TRACK`` = the observation's Σ_i alone (spec §7); ``INNOVATION`` = Σ_i + Σ_m.
+        cutoff_ratio: pairs whose p_ij is below ``cutoff_ratio · ν`` everywhere in the cloud are
+            not evaluated (they change P_i by less than that).
+        standstill_mps: below this speed the cloud is neither diffused nor resampled.
+        cog_heading_sigma_deg: heading σ of a start pose whose heading is the course over
+            ground (no GNSS heading), degrees.
+        map_default_sigma_m: σ of map vertices without covariance, metres.
+        gnss_max_age_s: a fix older than this (at the step) is not used, seconds.
+        speed_correction: scale the odometry speed by the GNSS speed (spec §4.1, diss. §3.1.3).
+        speed_window_s: trailing window of that scale estimate, seconds.
+        gnss_bias_tau_s: correlation time of the GNSS error, seconds: the offset GNSS − estimate
+            learnt while landmarks fix the pose decays with it (0: no bias compensation).
+        gnss_bias_learn_s: time constant of learning that offset, seconds.
+        gnss_bias_min_obs: landmark observations a step needs to teach the offset.
+        gnss_bias_max_sigma_m: the estimate's √λ_max must be below this to teach it, metres.
+        gnss_latency_s: how late the GNSS stamps are: a fix stamped t is valid at t − latency,
+            seconds (a receiver's output delay; the comma2k19 u-blox shows ≈0.08 s).
+    """
+
+    gnss_sigma_m: float = 1.5
+    min_llr: float | None = None
+    gnss_weighting: bool = True
+    gnss_sigma_scale: float = 1.0
+    covariance: CovarianceMode = CovarianceMode.TRACK
+    cutoff_ratio: float = 1e-2
+    standstill_mps: float = 0.1
+    cog_heading_sigma_deg: float = 5.0
+    map_default_sigma_m: float = 0.1
+    gnss_max_age_s: float = 1.0
+    speed_correction: bool = True
+    speed_window_s: float = 30.0
+    gnss_bias_tau_s: float = 30.0
+    gnss_bias_learn_s: float = 5.0
+    gnss_bias_min_obs: int = 2
+    gnss_bias_max_sigma_m: float = 0.5
+    gnss_latency_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        positive = (
+            "gnss_sigma_m",
+            "gnss_sigma_scale",
+            "cog_heading_sigma_deg",
+            "map_default_sigma_m",
+            "gnss_max_age_s",
+            "speed_window_s",
+            "gnss_bias_learn_s",
+            "gnss_bias_max_sigma_m",
+        )
+        for name in positive:
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ConfigError(f"PLM option {name} = {v} must be a finite number > 0")
+        if not 0.0 < self.cutoff_ratio <= 1.0:
+            raise ConfigError(f"PLM option cutoff_ratio = {self.cutoff_ratio} not in (0, 1]")
+        if not (math.isfinite(self.standstill_mps) and self.standstill_mps >= 0.0):
+            raise ConfigError(f"PLM option standstill_mps = {self.standstill_mps} must be ≥ 0")
+        if not (math.isfinite(self.gnss_bias_tau_s) and self.gnss_bias_tau_s >= 0.0):
+            raise ConfigError(f"PLM option gnss_bias_tau_s = {self.gnss_bias_tau_s} must be ≥ 0")
+        if self.gnss_bias_min_obs < 1:
+            raise ConfigError(
+                f"PLM option gnss_bias_min_obs = {self.gnss_bias_min_obs} must be ≥ 1"
+            )
+        lat = self.gnss_latency_s
+        if not (math.isfinite(lat) and 0.0 <= lat <= 1.0):
+            raise ConfigError(f"PLM option gnss_latency_s = {lat} must lie in [0, 1] s")
+        if self.min_llr is not None and not math.isfinite(self.min_llr):
+            raise ConfigError(f"PLM option min_llr = {self.min_llr} must be finite")
+
+    def r_cut_sq(self, nu: float) -> float:
+        """The squared normalised distance beyond which p_ij < cutoff_ratio · ν.
+
+        >>> round(PlmOptions().r_cut_sq(1e-3), 3)
+        23.026
+        """
+        return -2.0 * math.log(self.cutoff_ratio * nu)
+
+
+@dataclass(frozen=True)
+class GnssFix:
+    """A GNSS pose at the step's stamp.
+
+    Attributes:
+        pose_enu: (3,) x, y metres and yaw radians (NaN yaw: no heading known).
+        sigma_m: position σ per axis, metres.
+        heading_sigma_rad: σ of the yaw, radians.
+    """
+
+    pose_enu: FloatArray
+    sigma_m: float
+    heading_sigma_rad: float
+
+    @property
+    def has_heading(self) -> bool:
+        """Whether the fix carries a usable yaw."""
+        return bool(np.isfinite(self.pose_enu[2]))
+
+
+def _empty_obs_arrays(nvert: int) -> tuple[FloatArray, FloatArray]:
+    return np.zeros((0, nvert, 2)), np.zeros((0, nvert, 2, 2))
+
+
+@dataclass(frozen=True, eq=False)
+class Observations:
+    """The observations of one step: level-2 tracks in the vehicle frame VRF of the step.
+
+    Attributes:
+        po_xy: (N_PO, 2) points, metres; ``po_cov`` (N_PO, 2, 2) m²; ``po_weight`` (N_PO,).
+        dl_ends: (N_DL, 2, 2) line ends; ``dl_cov`` (N_DL, 2, 2, 2); ``dl_weight`` (N_DL,).
+        pl_xy: (V, 2) polyline vertices; ``pl_cov`` (V, 2, 2); ``pl_offsets`` (N_PL + 1,);
+            ``pl_weight`` (N_PL,).
+        weights are 1, or the tracks' P_T with belief weighting.
+    """
+
+    po_xy: FloatArray
+    po_cov: FloatArray
+    po_weight: FloatArray
+    dl_ends: FloatArray
+    dl_cov: FloatArray
+    dl_weight: FloatArray
+    pl_xy: FloatArray
+    pl_cov: FloatArray
+    pl_offsets: IntArray
+    pl_weight: FloatArray
+
+    @property
+    def n(self) -> int:
+        """Number of observations of all kinds."""
+        return int(self.po_weight.size + self.dl_weight.size + self.pl_weight.size)
+
+    @classmethod
+    def empty(cls) -> Observations:
+        """No observations."""
+        return cls.from_tracks({}, min_llr=0.0)
+
+    @classmethod
+    def from_tracks(
+        cls,
+        tracks: Mapping[Kind, LandmarkTable],
+        *,
+        min_llr: float,
+        belief_weighting: bool = False,
+    ) -> Observations:
+        """Select the tracks with belief ≥ ``min_llr`` (and finite, positive-definite
+        covariances) from the TFM's environment model.
+
+        Args:
+            tracks: per kind, the level-2 tracks in VRF (``TrackingModel.tracks_vrf``).
+            min_llr: the belief threshold.
+            belief_weighting: weight each observation by P_T = 1 / (1 + e^−LLR).
+        """
+
+        def select(kind: Kind) -> LandmarkTable | None:
+            t = tracks.get(kind)
+            if t is None or len(t) == 0:
+                return None
+            c = t.cov
+            det = c[:, 0, 0] * c[:, 1, 1] - c[:, 0, 1] * c[:, 1, 0]
+            good_v = np.isfinite(c).all(axis=(1, 2)) & (det > 0) & (c[:, 0, 0] > 0)
+            good_v &= np.isfinite(t.xy).all(axis=1)
+            good = np.logical_and.reduceat(good_v, t.offsets[:-1]) if t.xy.shape[0] else good_v
+            keep = good & (t.belief >= min_llr)
+            return t.take(keep) if keep.any() else None
+
+        def weight(t: LandmarkTable) -> FloatArray:
+            if belief_weighting:
+                return np.asarray(special.expit(t.belief), dtype=np.float64)
+            return np.ones(len(t))
+
+        po, dl, pl = select(Kind.PO), select(Kind.DL), select(Kind.PL)
+        po_xy, po_cov = (po.xy, po.cov) if po else (np.zeros((0, 2)), np.zeros((0, 2, 2)))
+        dl_ends, dl_cov = (dl.ends, dl.ends_cov) if dl else _empty_obs_arrays(2)
+        return cls(
+            po_xy=np.asarray(po_xy, dtype=np.float64),
+            po_cov=np.asarray(po_cov, dtype=np.float64),
+            po_weight=weight(po) if po else np.zeros(0),
+            dl_ends=np.asarray(dl_ends, dtype=np.float64),
+            dl_cov=np.asarray(dl_cov, dtype=np.float64),
+            dl_weight=weight(dl) if dl else np.zeros(0),
+            pl_xy=np.asarray(pl.xy if pl else np.zeros((0, 2)), dtype=np.float64),
+            pl_cov=np.asarray(pl.cov if pl else np.zeros((0, 2, 2)), dtype=np.float64),
+            pl_offsets=np.asarray(pl.offsets if pl else np.zeros(1), dtype=np.int64),
+            pl_weight=weight(pl) if pl else np.zeros(0),
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# Small pure pieces
+
+
+def union_probability(p: ArrayLike) -> FloatArray:
+    """P = 1 − Π_j (1 − p_j) over the last axis, in log space (spec §7 step 4, eq. 4.52).
+
+    >>> float(union_probability([0.5, 0.5]))
+    0.75
+    """
+    q = np.asarray(p, dtype=np.float64)
+    with np.errstate(divide="ignore"):
+        return np.asarray(-np.expm1(np.sum(np.log1p(-q), axis=-1)), dtype=np.float64)
+
+
+def union_probability_sum(p: ArrayLike) -> FloatArray:
+    """P = Σ_j p_j Π_{k>j} (1 − p_k) over the last axis: eq. 4.52 as the dissertation writes it
+    (the reference the closed form :func:`union_probability` is tested against).
+
+    >>> float(union_probability_sum([0.5, 0.5]))
+    0.75
+    """
+    q = np.asarray(p, dtype=np.float64)
+    tail = np.flip(np.cumprod(np.flip(1.0 - q, axis=-1), axis=-1), axis=-1)  # Π_{k≥j}
+    after = np.concatenate([tail[..., 1:], np.ones((*q.shape[:-1], 1))], axis=-1)  # Π_{k>j}
+    return np.asarray(np.sum(q * after, axis=-1), dtype=np.float64)
+
+
+def effective_sample_size(weights: ArrayLike) -> float:
+    """ESS = 1 / Σ w² of normalised weights.
+
+    >>> effective_sample_size(np.full(4, 0.25))
+    4.0
+    """
+    w = np.asarray(weights, dtype=np.float64)
+    w = w / w.sum()
+    return float(1.0 / np.sum(w * w))
+
+
+def low_variance_resample(weights: ArrayLike, n: int, rng: np.random.Generator) -> IntArray:
+    """Low-variance (systematic) resampling: indices of ``n`` new particles.
+
+    One uniform draw u ∈ [0, 1/n); the k-th pointer sits at u + k/n on the cumulative weights,
+    so particle f is copied ⌊n w_f⌋ or ⌈n w_f⌉ times (unbiased: E[copies] = n w_f).
+
+    Args:
+        weights: (F,) non-negative weights (need not be normalised).
+        n: number of particles to draw (≥ 0).
+        rng: the generator of the one uniform draw.
+
+    Returns:
+        (n,) int64 indices into the old particles, non-decreasing.
+    """
+    w = np.asarray(weights, dtype=np.float64)
+    total = float(w.sum())
+    if n < 0 or w.size == 0 or not total > 0.0 or not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise LocalisationError("cannot resample: weights must be finite, ≥ 0, not all zero")
+    c = np.cumsum(w / total)
+    c[-1] = 1.0
+    u = (rng.random() + np.arange(n)) / n
+    idx = np.searchsorted(c, u, side="right")
+    return np.minimum(idx, w.size - 1).astype(np.int64)
+
+
+def weighted_mean_pose(poses: FloatArray, weights: FloatArray) -> FloatArray:
+    """Weighted mean pose: mean position and circular mean of yaw (atan2 of mean sin, cos).
+
+    Args:
+        poses: (F, 3) x, y, yaw.
+        weights: (F,) normalised weights.
+
+    Returns:
+        (3,) the mean pose.
+    """
+    w = weights / weights.sum()
+    xy = w @ poses[:, :2]
+    yaw = math.atan2(float(w @ np.sin(poses[:, 2])), float(w @ np.cos(poses[:, 2])))
+    return np.array([xy[0], xy[1], yaw])
+
+
+def weighted_covariance(poses: FloatArray, weights: FloatArray, mean: FloatArray) -> FloatArray:
+    """Weighted covariance of (x, y, ψ) about ``mean`` (yaw residuals wrapped): (3, 3)."""
+    w = weights / weights.sum()
+    r = poses - mean
+    r[:, 2] = wrap_angle(r[:, 2])
+    return np.asarray((r * w[:, None]).T @ r, dtype=np.float64)
+
+
+def particle_count(cov_xy: ArrayLike, config: PlmConfig) -> int:
+    """The next particle count from the position uncertainty (eq. 4.63).
+
+    a = √λ_max(Σ_xy): F_max if a ≥ ε_max, F_min if a ≤ ε_min, linear in between.
+
+    >>> particle_count(np.eye(2) * 1.1**2, PlmConfig())
+    600
+    """
+    a = math.sqrt(max(float(largest_eigenvalue(np.asarray(cov_xy, dtype=np.float64))), 0.0))
+    c = config
+    if a >= c.eps_max_m:
+        return c.f_max
+    if a <= c.eps_min_m:
+        return c.f_min
+    f = (c.f_max - c.f_min) / (c.eps_max_m - c.eps_min_m) * (a - c.eps_min_m) + c.f_min
+    return round(f)
+
+
+def sample_poses(
+    center: ArrayLike,
+    sigma_xy_m: float,
+    sigma_yaw_rad: float,
+    n: int,
+    *,
+    rng: np.random.Generator,
+    halton: qmc.Halton | None = None,
+) -> FloatArray:
+    """``n`` poses around ``center`` (spec §7 step 1).
+
+    With a Halton engine: its next low-discrepancy points, mapped through the normal inverse
+    CDF (deterministic given the engine's seed); else Gaussian pseudo-random draws from ``rng``.
+
+    Args:
+        center: (3,) x, y metres and yaw radians.
+        sigma_xy_m: σ per position axis, metres.
+        sigma_yaw_rad: σ of yaw, radians.
+        n: number of poses.
+        rng: the generator (Gaussian sampler).
+        halton: a 3-D Halton engine, or None.
+
+    Returns:
+        (n, 3) poses, yaw wrapped to (−π, π].
+    """
+    c = np.asarray(center, dtype=np.float64)
+    if n <= 0:
+        return np.zeros((0, 3))
+    if halton is not None:
+        u = np.clip(halton.random(n), 1e-9, 1.0 - 1e-9)
+        z = special.ndtri(u)
+    else:
+        z = rng.standard_normal((n, 3))
+    out = c + z * np.array([sigma_xy_m, sigma_xy_m, sigma_yaw_rad])
+    out[:, 2] = wrap_angle(out[:, 2])
+    return np.asarray(out, dtype=np.float64)
+
+
+def motion_update(
+    poses: FloatArray,
+    delta: ArrayLike,
+    config: PlmConfig,
+    rng: np.random.Generator,
+    *,
+    moving: bool = True,
+) -> FloatArray:
+    """Apply an ego-motion increment to every particle (spec §7 step 2).
+
+    Noise only on the longitudinal axis and on ψ: σ_s = max(s0, k_s |Δs|),
+    σ_ψ = max(ψ0, k_ψ |Δψ|). At standstill (``moving`` False) the increment is applied without
+    noise.
+
+    Args:
+        poses: (F, 3) particles, ENU.
+        delta: (3,) the motion in the earlier vehicle frame (dx, dy metres, dψ radians).
+        config: s0, k_s, ψ0, k_ψ.
+        rng: the generator of the noise.
+        moving: whether the car moves.
+
+    Returns:
+        (F, 3) moved particles.
+    """
+    d = np.asarray(delta, dtype=np.float64)
+    f = poses.shape[0]
+    step = np.broadcast_to(d, (f, 3)).copy()
+    if moving and f:
+        ds = math.hypot(d[0], d[1])
+        sig_s = max(config.s0_m, config.k_s * ds)
+        sig_psi = max(math.radians(config.psi0_deg), config.k_psi * abs(float(d[2])))
+        z = rng.standard_normal((f, 2))
+        step[:, 0] += sig_s * z[:, 0]
+        step[:, 2] += sig_psi * z[:, 1]
+    return se2_compose(poses, step)
+
+
+# --------------------------------------------------------------------------------------------
+# The sensor model
+
+
+def _inv2(cov: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Entries (a, b, c) of S⁻¹ = [[a, b], [b, c]] for (K, 2, 2) covariances, each (K, 1)."""
+    sa, sb, sc = cov[:, 0, 0], 0.5 * (cov[:, 0, 1] + cov[:, 1, 0]), cov[:, 1, 1]
+    det = sa * sc - sb * sb
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = (sc / det, -sb / det, sa / det)
+    return out[0][:, None], out[1][:, None], out[2][:, None]
+
+
+def _maha(
+    vx: FloatArray, vy: FloatArray, w: tuple[FloatArray, FloatArray, FloatArray]
+) -> FloatArray:
+    wa, wb, wc = w
+    return np.asarray(vx * (wa * vx + wb * vy) + vy * (wb * vx + wc * vy))
+
+
+def _frames(poses: FloatArray, xy: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """ENU points (U, 2) in the vehicle frame of every particle: x, y each (U, F)."""
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    dx = xy[:, 0, None] - poses[None, :, 0]
+    dy = xy[:, 1, None] - poses[None, :, 1]
+    return c * dx + s * dy, c * dy - s * dx
+
+
+def _pairs(
+    q: FloatArray, radius: FloatArray, a: FloatArray, b: FloatArray
+) -> tuple[IntArray, IntArray]:
+    """Pairs (query i, segment j) with distance(q_i, segment a_j–b_j) ≤ radius_i, sorted."""
+    none = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
+    if q.shape[0] == 0 or a.shape[0] == 0:
+        return none
+    ext = 0.5 * np.hypot(*(b - a).T)
+    tree = cKDTree(0.5 * (a + b))
+    lists = tree.query_ball_point(q, radius + float(ext.max()))
+    counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
+    if counts.sum() == 0:
+        return none
+    qi = np.repeat(np.arange(q.shape[0], dtype=np.int64), counts)
+    mj = np.concatenate([np.asarray(x, dtype=np.int64) for x in lists if x])
+    keep = segment_distance(q[qi], a[mj], b[mj]) <= radius[qi]
+    qi, mj = qi[keep], mj[keep]
+    order = np.lexsort((mj, qi))
+    return qi[order], mj[order]
+
+
+@dataclass(frozen=True)
+class _Ctx:
+    """What every kind's kernel needs at one step."""
+
+    poses: FloatArray
+    center: FloatArray
+    spread_xy: float
+    spread_yaw: float
+    r_cut_sq: float
+    innovation: bool
+
+    def radius(self, xy_vrf: FloatArray, lam: FloatArray) -> FloatArray:
+        """Search radius of observation points (N, 2) with largest covariance eigenvalue λ."""
+        rng = np.hypot(xy_vrf[:, 0], xy_vrf[:, 1])
+        return np.asarray(
+            self.spread_xy + self.spread_yaw * rng + np.sqrt(self.r_cut_sq * lam) + 1e-6
+        )
+
+    def map_cov_vrf(self, cov_enu: FloatArray) -> FloatArray:
+        """Map covariances rotated into the vehicle frame of the mean pose."""
+        return rotate_cov(cov_enu, -float(self.center[2]))
+
+
+def _lam(cov: FloatArray, extra: FloatArray | None, innovation: bool) -> FloatArray:
+    lam = largest_eigenvalue(cov)
+    if innovation and extra is not None and extra.size:
+        lam = lam + float(np.max(largest_eigenvalue(extra)))
+    return np.asarray(lam, dtype=np.float64)
+
+
+def _po_pairs(ctx: _Ctx, obs: Observations, sec: MapSection) -> tuple[IntArray, FloatArray]:
+    if obs.po_xy.shape[0] == 0 or sec.po_xy.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, ctx.poses.shape[0]))
+    radius = ctx.radius(obs.po_xy, _lam(obs.po_cov, sec.po_cov, ctx.innovation))
+    qi, mj = _pairs(se2_apply(ctx.center, obs.po_xy), radius, sec.po_xy, sec.po_xy)
+    if qi.size == 0:
+        return qi, np.zeros((0, ctx.poses.shape[0]))
+    u, inv = np.unique(mj, return_inverse=True)
+    mx, my = _frames(ctx.poses, sec.po_xy[u])
+    s = obs.po_cov[qi]
+    if ctx.innovation:
+        s = s + ctx.map_cov_vrf(sec.po_cov[mj])
+    r2 = _maha(mx[inv] - obs.po_xy[qi, 0, None], my[inv] - obs.po_xy[qi, 1, None], _inv2(s))
+    return qi, r2
+
+
+def _dl_pairs(ctx: _Ctx, obs: Observations, sec: MapSection) -> tuple[IntArray, FloatArray]:
+    f = ctx.poses.shape[0]
+    if obs.dl_ends.shape[0] == 0 or sec.dl_ends.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, f))
+    pts = obs.dl_ends.reshape(-1, 2)
+    lam = _lam(obs.dl_cov.reshape(-1, 2, 2), sec.dl_cov.reshape(-1, 2, 2), ctx.innovation)
+    radius = ctx.radius(pts, lam)
+    ends_enu = se2_apply(ctx.center, pts)
+    qv, mj = _pairs(ends_enu, radius, sec.dl_ends[:, 0], sec.dl_ends[:, 1])
+    if qv.size == 0:
+        return qv, np.zeros((0, f))
+    key = np.unique((qv // 2) * (sec.dl_ends.shape[0] + 1) + mj)
+    qi, mj = key // (sec.dl_ends.shape[0] + 1), key % (sec.dl_ends.shape[0] + 1)
+    u, inv = np.unique(mj, return_inverse=True)
+    x0, y0 = _frames(ctx.poses, sec.dl_ends[u, 0])
+    x1, y1 = _frames(ctx.poses, sec.dl_ends[u, 1])
+    mx, my = (x0[inv], x1[inv]), (y0[inv], y1[inv])
+    z = obs.dl_ends[qi]
+    zc = obs.dl_cov[qi]
+    mc = ctx.map_cov_vrf(sec.dl_cov[mj].reshape(-1, 2, 2)).reshape(-1, 2, 2, 2)
+
+    def k2(a: int, b: int) -> FloatArray:
+        s = zc[:, b] + mc[:, a] if ctx.innovation else zc[:, b]
+        return _maha(mx[a] - z[:, b, 0, None], my[a] - z[:, b, 1, None], _inv2(s))
+
+    straight = 0.5 * (k2(0, 0) + k2(1, 1))
+    crossed = 0.5 * (k2(1, 0) + k2(0, 1))
+    return qi.astype(np.int64), np.minimum(straight, crossed)
+
+
+def _length_weights(xy: FloatArray, offsets: IntArray) -> FloatArray:
+    """Half the length of each vertex's neighbour segments, per polyline (ragged)."""
+    v = xy.shape[0]
+    w = np.zeros(v)
+    if v < 2:
+        return w
+    seg = np.hypot(*np.diff(xy, axis=0).T)
+    inner = np.ones(v - 1, dtype=bool)
+    ends = offsets[1:-1] - 1
+    inner[ends[(ends >= 0) & (ends < v - 1)]] = False
+    seg = np.where(inner, seg, 0.0)
+    w[:-1] += 0.5 * seg
+    w[1:] += 0.5 * seg
+    return w
+
+
+def _group_starts(*keys: IntArray) -> IntArray:
+    """Start indices of runs of equal key tuples in sorted arrays."""
+    n = keys[0].size
+    change = np.zeros(n, dtype=bool)
+    change[0] = True
+    for k in keys:
+        change[1:] |= k[1:] != k[:-1]
+    return np.flatnonzero(change).astype(np.int64)
+
+
+@dataclass(frozen=True)
+class _PlCandidates:
+    """Candidate (vertex, segment) pairs of the polyline observations, sorted by (observation,
+    map line, vertex, segment), with the run starts of (observation, line, vertex) groups."""
+
+    pv: IntArray  # (K,) observation vertex
+    ps: IntArray  # (K,) section segment
+    po: IntArray  # (K,) observation
+    pj: IntArray  # (K,) map line (index into the section's PL rows)
+    starts: IntArray  # (G,) first pair of every (observation, line, vertex) group
+    group: IntArray  # (K,) group of every pair
+
+
+def _pl_candidates(ctx: _Ctx, obs: Observations, sec: MapSection) -> _PlCandidates | None:
+    radius = ctx.radius(obs.pl_xy, _lam(obs.pl_cov, sec.seg_cov, ctx.innovation))
+    pv, ps = _pairs(se2_apply(ctx.center, obs.pl_xy), radius, sec.seg_a, sec.seg_b)
+    if pv.size == 0:
+        return None
+    counts = np.diff(obs.pl_offsets)
+    vert_obs = np.repeat(np.arange(counts.size, dtype=np.int64), counts)
+    po, pj = vert_obs[pv], sec.seg_line[ps]
+    order = np.lexsort((ps, pv, pj, po))
+    pv, ps, po, pj = pv[order], ps[order], po[order], pj[order]
+    starts = _group_starts(po, pj, pv)
+    first = np.zeros(pv.size, dtype=np.int64)
+    first[starts] = 1
+    return _PlCandidates(pv, ps, po, pj, starts, np.cumsum(first) - 1)
+
+
+def _pl_vertex_d2(
+    ctx: _Ctx, obs: Observations, sec: MapSection, c: _PlCandidates
+) -> tuple[FloatArray, BoolArray]:
+    """Per (observation, line, vertex) group and particle: the squared Mahalanobis distance of
+    the vertex to the nearest candidate segment, and whether it falls on the line there."""
+    pv, ps = c.pv, c.ps
+    u, inv = np.unique(ps, return_inverse=True)
+    ax, ay = _frames(ctx.poses, sec.seg_a[u])
+    bx, by = _frames(ctx.poses, sec.seg_b[u])
+    ax, ay, bx, by = ax[inv], ay[inv], bx[inv], by[inv]
+    s = obs.pl_cov[pv]
+    if ctx.innovation:
+        s = s + ctx.map_cov_vrf(sec.seg_cov[ps])
+    wa, wb, wc = _inv2(s)
+    ux, uy = obs.pl_xy[pv, 0, None] - ax, obs.pl_xy[pv, 1, None] - ay
+    dx, dy = bx - ax, by - ay
+    wdx, wdy = wa * dx + wb * dy, wb * dx + wc * dy
+    udw, dwd = ux * wdx + uy * wdy, dx * wdx + dy * wdy
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_raw = np.where(dwd > 0, udw / np.where(dwd > 0, dwd, 1.0), 0.0)
+    t = np.clip(t_raw, 0.0, 1.0)
+    rx, ry = ux - t * dx, uy - t * dy
+    d2 = rx * (wa * rx + wb * ry) + ry * (wb * rx + wc * ry)
+    clamped = (sec.seg_first[ps][:, None] & (t_raw < 0.0)) | (
+        sec.seg_last[ps][:, None] & (t_raw > 1.0)
+    )
+    gmin = np.minimum.reduceat(d2, c.starts, axis=0)
+    ok = (d2 <= gmin[c.group]) & ~clamped
+    return gmin, np.logical_or.reduceat(ok, c.starts, axis=0)
+
+
+def _pl_pairs(
+    ctx: _Ctx, obs: Observations, sec: MapSection, index: MapIndex | None
+) -> tuple[IntArray, FloatArray]:
+    """(observation, map line) pairs of polylines and their r² per particle: the
+    length-weighted mean of min(d², r_cut²) over the vertices that fall on the line."""
+    f = ctx.poses.shape[0]
+    empty = (np.zeros(0, dtype=np.int64), np.zeros((0, f)))
+    if obs.pl_xy.shape[0] == 0 or sec.seg_a.shape[0] == 0:
+        return empty
+    c = _pl_candidates(ctx, obs, sec)
+    if c is None:
+        return empty
+    gmin, on = _pl_vertex_d2(ctx, obs, sec, c)
+    g_v, g_o, g_j = c.pv[c.starts], c.po[c.starts], c.pj[c.starts]
+    wlen = _length_weights(obs.pl_xy, obs.pl_offsets)
+    wv = wlen[g_v][:, None]
+    num = np.where(on, wv * np.minimum(gmin, ctx.r_cut_sq), 0.0)
+    den = np.where(on, wv, 0.0)
+    starts2 = _group_starts(g_o, g_j)  # (observation, line) among the vertex groups
+    num2 = np.add.reduceat(num, starts2, axis=0)
+    den2 = np.add.reduceat(den, starts2, axis=0)
+    o2, j2 = g_o[starts2], g_j[starts2]
+    ends2 = np.append(starts2[1:], g_v.size)
+    counts = np.diff(obs.pl_offsets)
+    if index is not None:
+        q = se2_apply(ctx.center, obs.pl_xy)
+        for k in np.flatnonzero((ends2 - starts2) < counts[o2]):
+            # vertices far from this map line for every particle count with the cut-off if they
+            # fall on the line (judged under the mean pose)
+            lo, hi = int(obs.pl_offsets[o2[k]]), int(obs.pl_offsets[o2[k] + 1])
+            far = np.setdiff1d(np.arange(lo, hi), g_v[starts2[k] : ends2[k]])
+            line = index.polyline(int(sec.rows[Kind.PL][j2[k]]))
+            _d2, on_far = point_polyline_mahalanobis_sq(q[far], np.eye(2), line)
+            wf = float(np.sum(wlen[far][on_far]))
+            num2[k] += wf * ctx.r_cut_sq
+            den2[k] += wf
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r2 = np.where(den2 > 0, num2 / np.where(den2 > 0, den2, 1.0), np.inf)
+    return o2.astype(np.int64), np.asarray(r2, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class SensorModelResult:
+    """What the sensor model found at one step.
+
+    Attributes:
+        log_likelihood: (F,) ln ω_f = Σ_i b_i ln max(ν, P_i) over all observations (those
+            without a map candidate have P_i = ν).
+        used: number of observations that had at least one map candidate.
+        pairs: number of (observation, map landmark) pairs evaluated per particle.
+    """
+
+    log_likelihood: FloatArray
+    used: int
+    pairs: int
+
+
+#: Particles evaluated together: keeps the (pairs × particles) arrays cache-sized.
+PARTICLE_BLOCK = 512
+
+
+def _sog_block(
+    ctx: _Ctx, obs: Observations, section: MapSection, index: MapIndex | None, nu: float
+) -> tuple[FloatArray, int, int]:
+    """ln ω of the particles in ``ctx`` (one block), observations used, pairs evaluated."""
+    parts = [
+        (_po_pairs(ctx, obs, section), obs.po_weight),
+        (_dl_pairs(ctx, obs, section), obs.dl_weight),
+        (_pl_pairs(ctx, obs, section, index), obs.pl_weight),
+    ]
+    ll = np.zeros(ctx.poses.shape[0])
+    used = pairs = 0
+    log_nu = math.log(nu)
+    unexplained = float(obs.po_weight.sum() + obs.dl_weight.sum() + obs.pl_weight.sum())
+    for (qi, r2), weight in parts:
+        if qi.size == 0:
+            continue
+        starts = _group_starts(qi)
+        with np.errstate(divide="ignore"):
+            lq = np.log1p(-np.exp(-0.5 * r2))
+        s = np.add.reduceat(lq, starts, axis=0)
+        with np.errstate(divide="ignore"):
+            log_p = np.log(-np.expm1(s))
+        log_p = np.maximum(log_p, log_nu)
+        ll += weight[qi[starts]] @ log_p
+        unexplained -= float(weight[qi[starts]].sum())
+        used += int(starts.size)
+        pairs += int(qi.size)
+    # observations without any candidate: P_i = ν for every particle
+    return ll + unexplained * log_nu, used, pairs
+
+
+def sog_log_likelihood(
+    poses: FloatArray,
+    obs: Observations,
+    section: MapSection,
+    *,
+    nu: float,
+    options: PlmOptions,
+    center: FloatArray | None = None,
+    index: MapIndex | None = None,
+) -> SensorModelResult:
+    """The sum-of-Gaussians sensor model (spec §7 step 4) for every particle.
+
+    Args:
+        poses: (F, 3) particles, ENU.
+        obs: the observations in the vehicle frame.
+        section: the map section of this step.
+        nu: the floor ν.
+        options: covariance mode, cut-off, belief weighting is carried by ``obs`` weights.
+        center: (3,) pose the candidate search is centred on (default: the plain mean).
+        index: the map index (for polylines that leave the search radius); optional.
+
+    Returns:
+        The per-particle log likelihood and counts.
+    """
+    f = poses.shape[0]
+    if center is None:
+        center = weighted_mean_pose(poses, np.ones(f))
+    c = np.asarray(center, dtype=np.float64)
+    dist = np.hypot(poses[:, 0] - c[0], poses[:, 1] - c[1])
+    dyaw = np.abs(wrap_angle(poses[:, 2] - c[2]))
+    ll = np.zeros(f)
+    used = 0
+    pairs = 0.0
+    for group in _particle_groups(dist, dyaw, obs):
+        ctx = _Ctx(
+            poses=poses[group],
+            center=c,
+            spread_xy=float(dist[group].max()),
+            spread_yaw=float(dyaw[group].max()),
+            r_cut_sq=options.r_cut_sq(nu),
+            innovation=options.covariance is CovarianceMode.INNOVATION,
+        )
+        for lo in range(0, group.size, PARTICLE_BLOCK):
+            rows = group[lo : lo + PARTICLE_BLOCK]
+            ll_b, used_b, pairs_b = _sog_block(
+                replace(ctx, poses=poses[rows]), obs, section, index, nu
+            )
+            ll[rows] = ll_b
+            used = max(used, used_b)
+            pairs += pairs_b * rows.size / max(f, 1)
+    return SensorModelResult(ll, used, round(pairs))
+
+
+def _particle_groups(dist: FloatArray, dyaw: FloatArray, obs: Observations) -> list[IntArray]:
+    """The particles split into a core (90 %) and the outliers (far recovery particles, say),
+    so that the core's candidate search radius is not widened by the outliers'."""
+    f = dist.size
+    if f < 50:
+        return [np.arange(f, dtype=np.int64)]
+    reach = 30.0
+    if obs.n:
+        pts = np.concatenate([obs.po_xy, obs.dl_ends.reshape(-1, 2), obs.pl_xy])
+        reach = float(np.max(np.hypot(pts[:, 0], pts[:, 1])))
+    metric = dist + dyaw * reach
+    core = metric <= np.quantile(metric, 0.9)
+    return [g for g in (np.flatnonzero(core), np.flatnonzero(~core)) if g.size]
+
+
+def gnss_log_likelihood(poses: FloatArray, fix: GnssFix, nu: float, scale: float) -> FloatArray:
+    """The GNSS fix as one SoG term: ln max(ν, exp(−r²/2)), r² = |p_f − g|² / (scale·σ)².
+
+    Args:
+        poses: (F, 3) particles.
+        fix: the fix (σ per axis).
+        nu: the floor.
+        scale: factor on σ.
+
+    Returns:
+        (F,) log likelihood.
+    """
+    d = poses[:, :2] - fix.pose_enu[:2]
+    r2 = np.sum(d * d, axis=1) / (scale * fix.sigma_m) ** 2
+    return np.asarray(np.maximum(-0.5 * r2, math.log(nu)), dtype=np.float64)
+
+
+# --------------------------------------------------------------------------------------------
+# The filter
+
+
+@dataclass(frozen=True)
+class PlmStep:
+    """The output of one PLM step Υ_τ (spec §7 step 7), in ENU.
+
+    Attributes:
+        t_ns: the TFM stamp of the step.
+        pose_enu: (3,) weighted mean x, y (metres) and circular-mean yaw (radians).
+        cov: (3, 3) weighted covariance of (x, y, ψ): m², m·rad, rad².
+        particles: particles behind this estimate.
+        ess: effective sample size of the weights.
+        observations: landmark observations that had map candidates.
+        gnss_used: whether a GNSS fix weighted the particles.
+        resampled: whether the cloud was resampled after this step.
+        section: map landmarks in the section.
+        pairs: (observation, map) pairs evaluated per particle.
+        gnss_bias: (2,) the GNSS offset compensated at this step, metres ENU.
+    """
+
+    t_ns: int
+    pose_enu: FloatArray
+    cov: FloatArray
+    particles: int
+    ess: float
+    observations: int
+    gnss_used: bool
+    resampled: bool
+    section: int
+    pairs: int
+    gnss_bias: FloatArray = field(default_factory=lambda: np.zeros(2))
+
+
+class ParticleFilter:
+    """The PLM's particle cloud and its step.
+
+    Args:
+        index: the map's spatial index.
+        config: the PLM settings (spec §15).
+        rng: the generator of every random draw (sampling, motion noise, resampling).
+        options: settings beyond the config.
+    """
+
+    def __init__(
+        self,
+        index: MapIndex,
+        config: PlmConfig,
+        rng: np.random.Generator,
+        options: PlmOptions | None = None,
+    ) -> None:
+        self.index = index
+        self.config = config
+        self.options = options or PlmOptions()
+        self.rng = rng
+        self.poses: FloatArray = np.zeros((0, 3))
+        self.log_weight: FloatArray = np.zeros(0)
+        self._halton = (
+            qmc.Halton(d=3, scramble=True, rng=rng) if config.sampler == "halton" else None
+        )
+        self._bias: FloatArray = np.zeros(2)
+        self._bias_t: int | None = None
+
+    @property
+    def initialised(self) -> bool:
+        """Whether the cloud has been sampled."""
+        return bool(self.poses.shape[0] > 0)
+
+    @property
+    def weights(self) -> FloatArray:
+        """(F,) normalised weights."""
+        return np.asarray(np.exp(self.log_weight))
+
+    def sample(self, fix: GnssFix, n: int, yaw: float | None = None) -> FloatArray:
+        """``n`` particles around a GNSS pose (its yaw, or ``yaw`` where it has none)."""
+        center = np.array(fix.pose_enu, dtype=np.float64)
+        sigma_yaw = fix.heading_sigma_rad
+        if not fix.has_heading:
+            if yaw is None:
+                raise LocalisationError("cannot sample particles: no heading known")
+            center[2] = yaw
+        return sample_poses(center, fix.sigma_m, sigma_yaw, n, rng=self.rng, halton=self._halton)
+
+    def initialise(self, fix: GnssFix) -> None:
+        """Sample F_max particles around the fix with uniform weights (spec §7 step 1)."""
+        self.poses = self.sample(fix, self.config.f_max)
+        self.log_weight = np.full(self.config.f_max, -math.log(self.config.f_max))
+
+    def predict(self, delta: ArrayLike, *, moving: bool = True) -> None:
+        """Move every particle by an ego-motion increment (spec §7 step 2)."""
+        self._require()
+        self.poses = motion_update(self.poses, delta, self.config, self.rng, moving=moving)
+
+    def estimate(self) -> tuple[FloatArray, FloatArray]:
+        """(mean pose (3,), covariance (3, 3)) of the current cloud."""
+        self._require()
+        w = self.weights
+        mean = weighted_mean_pose(self.poses, w)
+        return mean, weighted_covariance(self.poses, w, mean)
+
+    def _require(self) -> None:
+        if not self.initialised:
+            raise LocalisationError("the particle filter has not been initialised")
+
+    def update(
+        self, t_ns: int, obs: Observations, fix: GnssFix | None, speed_mps: float
+    ) -> PlmStep:
+        """Weigh, estimate and resample (spec §7 steps 3–10).
+
+        Args:
+            t_ns: the step's stamp.
+            obs: the observations in the vehicle frame of ``t_ns``.
+            fix: the GNSS pose at ``t_ns`` (None: no recent fix).
+            speed_mps: the vehicle's speed (standstill suspends resampling).
+
+        Returns:
+            The step's estimate.
+        """
+        self._require()
+        cfg, opt = self.config, self.options
+        w_prev = self.weights
+        center = weighted_mean_pose(self.poses, w_prev)
+        section = self.index.section(center[:2], cfg.map_radius_m)  # the one query per step
+        ll = np.zeros(self.poses.shape[0])
+        used = pairs = 0
+        if obs.n and not section.empty:
+            sm = sog_log_likelihood(
+                self.poses, obs, section, nu=cfg.nu, options=opt, center=center, index=self.index
+            )
+            used, pairs = sm.used, sm.pairs
+            if used:
+                ll += sm.log_likelihood
+        bias = self._decayed_bias(t_ns)
+        gnss_used = fix is not None and opt.gnss_weighting
+        if gnss_used:
+            assert fix is not None
+            ll += gnss_log_likelihood(
+                self.poses, _shifted(fix, -bias), cfg.nu, opt.gnss_sigma_scale
+            )
+        informative = used > 0 or gnss_used
+        w = w_prev
+        if informative:
+            w_new = np.exp(ll - ll.max())
+            w_new /= w_new.sum()
+            w = cfg.smoothing_alpha * w_new + (1.0 - cfg.smoothing_alpha) * w_prev
+        w = w / w.sum()
+        mean = weighted_mean_pose(self.poses, w)
+        cov = weighted_covariance(self.poses, w, mean)
+        n_now = self.poses.shape[0]
+        ess = effective_sample_size(w)
+        if fix is not None and used >= opt.gnss_bias_min_obs:
+            self._learn_bias(fix, mean, cov, t_ns)
+        resample = informative and speed_mps >= opt.standstill_mps
+        if resample:
+            self._resample(w, particle_count(cov[:2, :2], cfg), fix, float(mean[2]))
+        else:
+            with np.errstate(divide="ignore"):
+                self.log_weight = np.log(w)
+        return PlmStep(
+            t_ns=int(t_ns),
+            pose_enu=mean,
+            cov=cov,
+            particles=n_now,
+            ess=ess,
+            observations=used,
+            gnss_used=gnss_used,
+            resampled=resample,
+            section=len(section),
+            pairs=pairs,
+            gnss_bias=bias.copy(),
+        )
+
+    def _decayed_bias(self, t_ns: int) -> FloatArray:
+        """The learnt GNSS offset, decayed with the GNSS correlation time since it was last
+        taught (spec §7 beyond: in landmark gaps the GNSS keeps the offset it had)."""
+        tau = self.options.gnss_bias_tau_s
+        if tau <= 0.0 or self._bias_t is None:
+            return np.zeros(2)
+        dt = max((t_ns - self._bias_t) * 1e-9, 0.0)
+        return np.asarray(self._bias * math.exp(-dt / tau), dtype=np.float64)
+
+    def _learn_bias(self, fix: GnssFix, mean: FloatArray, cov: FloatArray, t_ns: int) -> None:
+        opt = self.options
+        if opt.gnss_bias_tau_s <= 0.0:
+            return
+        if math.sqrt(max(float(largest_eigenvalue(cov[:2, :2])), 0.0)) > opt.gnss_bias_max_sigma_m:
+            return
+        current = self._decayed_bias(t_ns)
+        dt = 0.1 if self._bias_t is None else max((t_ns - self._bias_t) * 1e-9, 0.0)
+        gain = 1.0 - math.exp(-dt / opt.gnss_bias_learn_s)
+        bias = current + gain * ((fix.pose_enu[:2] - mean[:2]) - current)
+        limit = 3.0 * fix.sigma_m
+        norm = float(np.hypot(*bias))
+        if norm > limit:
+            bias *= limit / norm
+        self._bias, self._bias_t = bias, t_ns
+
+    def _resample(self, w: FloatArray, n: int, fix: GnssFix | None, yaw: float) -> None:
+        n_rec = round(self.config.kappa * n) if fix is not None else 0
+        idx = low_variance_resample(w, n - n_rec, self.rng)
+        parts = [self.poses[idx]]
+        if n_rec:
+            assert fix is not None
+            parts.append(self.sample(fix, n_rec, yaw=yaw))
+        self.poses = np.concatenate(parts)
+        self.log_weight = np.full(n, -math.log(n))
+
+
+def _shifted(fix: GnssFix, offset: FloatArray) -> GnssFix:
+    """The fix moved by ``offset`` (2,) metres ENU."""
+    pose = np.array(fix.pose_enu, dtype=np.float64)
+    pose[:2] += offset
+    return replace(fix, pose_enu=pose)

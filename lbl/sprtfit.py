@@ -1,0 +1,1196 @@
+"""SPRT parameter estimation against a ground-truth map (spec §10, diss. §4.4.1, §5.1).
+
+For every sensor n, landmark kind k and sensor cycle τ the level-1 measurement set B_τ of the
+SML (:func:`lbl.sml.prepare_cycles`, in the VRF of its measurement time) is compared with the
+ground-truth map G moved into the same VRF with the reference pose at that time:
+
+* G's landmarks inside the sensor's FOV are kept by the rule of spec §6.5 (a point inside; a
+  line with its start or end inside); polylines are clipped to the FOV.
+* The FOV is split into I distance bins of equal length along VRF x, from the FOV's smallest to
+  its largest x (default 10). Detections are binned by their anchor's x (PO: the point, DL: the
+  midpoint of the ends); detections beyond the outer edges fall into the outer bins. Polylines
+  — detections and truth — are cut at the bin borders first, so each piece lies in one bin;
+  pieces shorter than ``min_piece_m`` are dropped.
+* B_τ is matched one-to-one with G (greedy nearest neighbour, or optimal if the association
+  config says so) with the distances and gates of spec §6.3 (:func:`lbl.distances.pair_costs`,
+  the truth in the role of the tracks). Truth without covariances gets σ²·I with a default σ per
+  kind. PO and DL are matched over the whole FOV (a detection may match a truth landmark across
+  a bin border; it counts in its own bin); polyline pieces only within their bin.
+* A detection is a *re-detection* if it passes the gate (spec §6.3) of some detection of the
+  same sensor and kind in one of the previous k − 1 cycles of that sensor (default k = 5),
+  moved into the current VRF with the reference poses (motion compensation, spec §2, with the
+  motion-step noise Q of the TFM config added to the earlier detection's covariance); otherwise
+  it is *new*. For polylines the whole current detection is compared with the earlier whole
+  ones (PL gate on d_PL over their mutual overlap); a piece is a re-detection if its middle
+  lies in the overlap of a gated pair — the part of a line that has just come into view is
+  new. Cycles with fewer than k − 1 earlier cycles of their sensor have no complete history
+  and do not count for β_NT and β_FA.
+
+Per cycle τ and bin the counts give P_D,τ = rp/(rp + fp) over all detections, β_NT,τ = rp/(rp +
+fp) over the new ones and β_FA,τ = (false re-detections)/(all re-detections) (spec §10
+deviation). Per bin each rate is the mean over the cycles that had data for it (bins without
+data are skipped, never counted as 0); each constant is the mean over the bins that have a value
+(diss. eq. 4.69). The counts behind every value are kept, one row per (drive, cycle, bin) with
+at least one detection (:class:`CycleBinCounts`); several drives pool by concatenating those
+rows, so that a pooled bin value is the mean over the cycles of all drives.
+
+**[beyond]** Distance-dependent rates: the per-bin values and a smoothing spline over the bin
+centres (:func:`scipy.interpolate.make_smoothing_spline`, weights = number of cycles behind each
+bin, smoothing chosen by generalised cross-validation; fewer than 5 bins with data → a weighted
+straight line, 1 bin → a constant). The vehicle config stores the spline evaluated at the bin
+centres as the per-bin values (``<bins>`` of the XSD), since the TFM interpolates linearly
+between bin centres (:func:`lbl.sprt.rate_at`); the raw per-bin values stay in the fit result.
+Values written into a config are clipped to [``rate_floor``, 1], since the config's rates lie in
+(0, 1] (a perfect sensor's β_FA = 0 is written as the floor).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+from scipy.interpolate import make_smoothing_spline
+from scipy.spatial import cKDTree
+
+from lbl.association import greedy_pairs, optimal_pairs
+from lbl.config import (
+    AssociationConfig,
+    GateType,
+    KindConfig,
+    SensorConfig,
+    SprtParams,
+    VehicleConfig,
+)
+from lbl.distances import (
+    fill_missing_cov,
+    largest_eigenvalue,
+    pair_costs,
+    pl_distances,
+    polyline_geoms,
+    ragged_arange,
+)
+from lbl.drive import Drive
+from lbl.errors import ConfigError, InputError, MapError
+from lbl.frames import FloatArray, LocalFrame, rotate_cov, se2_apply, se2_apply_inverse
+from lbl.geometry import points_in_convex_polygon
+from lbl.landmarks import IntArray, Kind, LandmarkMap, LandmarkTable
+from lbl.mapping import pose_track_buffer
+from lbl.motion import MotionBuffer
+from lbl.sml import MeasurementCycles, prepare_cycles
+
+__all__ = [
+    "BinSummary",
+    "CycleBinCounts",
+    "FittedRates",
+    "SensorKindCounts",
+    "SprtFit",
+    "SprtFitConfig",
+    "apply_fit",
+    "bin_edges",
+    "fit_cycles",
+    "fit_drive",
+    "fit_drives",
+    "fitted_rates",
+    "pool",
+    "smooth_over_distance",
+]
+
+BoolArray = NDArray[np.bool_]
+#: Called with (cycles done, cycles in all) while a drive is fitted.
+Progress = Callable[[int, int], None]
+
+#: Cycles processed at once (bounds the memory of the vectorised pair searches).
+CHUNK_CYCLES = 2048
+
+
+def _default_sigma() -> dict[Kind, float]:
+    return {Kind.PO: 0.1, Kind.DL: 0.1, Kind.PL: 0.1}
+
+
+@dataclass(frozen=True)
+class SprtFitConfig:
+    """Settings of the SPRT-parameter fit (spec §10, §15).
+
+    Attributes:
+        bins: number I of distance bins along VRF x.
+        horizon: k: a detection is a re-detection if it matches one of the previous k − 1
+            cycles of its sensor.
+        default_sigma_m: σ per kind, metres, for truth vertices without covariance.
+        min_piece_m: polyline pieces (after cutting at bin borders) shorter than this are
+            dropped, metres.
+        rate_floor: smallest rate written into a vehicle config (rates there lie in (0, 1]).
+        smoothing: λ of the smoothing spline; None = chosen by generalised cross-validation.
+    """
+
+    bins: int = 10
+    horizon: int = 5
+    default_sigma_m: Mapping[Kind, float] = field(default_factory=_default_sigma)
+    min_piece_m: float = 0.1
+    rate_floor: float = 1e-3
+    smoothing: float | None = None
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.bins <= 1000:
+            raise ConfigError(f"sprt-fit: {self.bins} distance bins; use 1 to 1000")
+        if self.horizon < 2:
+            raise ConfigError(
+                f"sprt-fit: horizon k = {self.horizon} leaves no earlier cycle to re-detect in",
+                hint="use k ≥ 2 (default 5)",
+            )
+        for k in Kind:
+            s = self.default_sigma_m.get(k)
+            if s is None or not (s > 0 and math.isfinite(s)):
+                raise ConfigError(f"sprt-fit: default σ for {k.value} must be > 0, got {s}")
+        if not (self.min_piece_m >= 0 and math.isfinite(self.min_piece_m)):
+            raise ConfigError(f"sprt-fit: min_piece_m = {self.min_piece_m} must be ≥ 0")
+        if not 0.0 < self.rate_floor < 0.5:
+            raise ConfigError(f"sprt-fit: rate_floor = {self.rate_floor} must lie in (0, 0.5)")
+        if self.smoothing is not None and not self.smoothing >= 0:
+            raise ConfigError(f"sprt-fit: smoothing λ = {self.smoothing} must be ≥ 0")
+
+
+def bin_edges(fov_vrf: FloatArray, bins: int) -> FloatArray:
+    """(I + 1,) equal-length distance bins along VRF x over a FOV's x range, metres.
+
+    >>> bin_edges(np.array([[4.0, -1.0], [24.0, -1.0], [24.0, 1.0], [4.0, 1.0]]), 4).tolist()
+    [4.0, 9.0, 14.0, 19.0, 24.0]
+    """
+    x = np.asarray(fov_vrf, dtype=np.float64)[:, 0]
+    return np.linspace(float(x.min()), float(x.max()), bins + 1)
+
+
+# --------------------------------------------------------------------------------------------
+# Counts and the rates derived from them
+
+
+@dataclass(frozen=True, eq=False)
+class CycleBinCounts:
+    """The counts of one sensor and kind: one row per (drive, cycle, bin) with a detection.
+
+    Attributes:
+        drive: (R,) index of the drive (into :attr:`SprtFit.drives`).
+        cycle: (R,) ordinal of the cycle among its sensor's cycles in that drive.
+        bin: (R,) distance bin.
+        detections: (R,) detections (polyline pieces) in the cell.
+        real: (R,) of which matched the ground truth (rp; fp = detections − real).
+        history: (R,) whether the cycle had k − 1 earlier cycles (only those count for β_NT
+            and β_FA).
+        new: (R,) detections matching no detection of the previous k − 1 cycles.
+        new_real: (R,) of which real.
+        redetections: (R,) detections matching one of the previous k − 1 cycles.
+        redetections_false: (R,) of which false.
+    """
+
+    drive: IntArray
+    cycle: IntArray
+    bin: IntArray
+    detections: IntArray
+    real: IntArray
+    history: BoolArray
+    new: IntArray
+    new_real: IntArray
+    redetections: IntArray
+    redetections_false: IntArray
+
+    def __len__(self) -> int:
+        return int(self.drive.shape[0])
+
+    @classmethod
+    def empty(cls) -> CycleBinCounts:
+        """No rows."""
+        z = np.zeros(0, dtype=np.int64)
+        return cls(z, z, z, z, z, np.zeros(0, dtype=bool), z, z, z, z)
+
+    @staticmethod
+    def concat(parts: Sequence[CycleBinCounts]) -> CycleBinCounts:
+        """Rows of several count tables one after the other."""
+        if not parts:
+            return CycleBinCounts.empty()
+        return CycleBinCounts(
+            **{
+                f.name: np.concatenate([getattr(p, f.name) for p in parts])
+                for f in dataclasses.fields(CycleBinCounts)
+            }
+        )
+
+    def with_drive(self, drive: int) -> CycleBinCounts:
+        """The same rows attributed to drive index ``drive``."""
+        return dataclasses.replace(self, drive=np.full(len(self), drive, dtype=np.int64))
+
+
+@dataclass(frozen=True, eq=False)
+class BinSummary:
+    """Per-bin sums behind the rates of one sensor and kind; every array is (I,).
+
+    ``*_cycles`` count the cycles that had data for a rate in the bin, ``*_sum`` the sum of
+    their per-cycle ratios; the rate of a bin is their quotient (NaN without data).
+    """
+
+    edges_m: FloatArray
+    pd_cycles: IntArray
+    pd_sum: FloatArray
+    detections: IntArray
+    real: IntArray
+    nt_cycles: IntArray
+    nt_sum: FloatArray
+    new: IntArray
+    new_real: IntArray
+    fa_cycles: IntArray
+    fa_sum: FloatArray
+    redetections: IntArray
+    redetections_false: IntArray
+
+    @property
+    def centres_m(self) -> FloatArray:
+        """(I,) bin centres along VRF x, metres."""
+        return np.asarray(0.5 * (self.edges_m[:-1] + self.edges_m[1:]), dtype=np.float64)
+
+    @staticmethod
+    def _mean(total: FloatArray, n: IntArray) -> FloatArray:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.asarray(np.where(n > 0, total / np.maximum(n, 1), np.nan), dtype=np.float64)
+
+    @property
+    def p_d(self) -> FloatArray:
+        """(I,) P_D per bin: mean over cycles of rp/(rp + fp); NaN where no cycle had data."""
+        return self._mean(self.pd_sum, self.pd_cycles)
+
+    @property
+    def beta_nt(self) -> FloatArray:
+        """(I,) β_NT per bin: mean over cycles of rp/(rp + fp) among new detections."""
+        return self._mean(self.nt_sum, self.nt_cycles)
+
+    @property
+    def beta_fa(self) -> FloatArray:
+        """(I,) β_FA per bin: mean over cycles of false/all among re-detections."""
+        return self._mean(self.fa_sum, self.fa_cycles)
+
+
+def _ratio_sums(
+    num: IntArray, den: IntArray, b: IntArray, bins: int, use: BoolArray
+) -> tuple[IntArray, FloatArray]:
+    ok = use & (den > 0)
+    ratio = num[ok] / den[ok]
+    cycles = np.bincount(b[ok], minlength=bins).astype(np.int64)
+    return cycles, np.bincount(b[ok], weights=ratio, minlength=bins).astype(np.float64)
+
+
+def summarise(cells: CycleBinCounts, edges_m: FloatArray) -> BinSummary:
+    """The per-bin sums of a count table (the basis of every rate).
+
+    Args:
+        cells: counts per (drive, cycle, bin).
+        edges_m: (I + 1,) bin edges, metres.
+    """
+    n = edges_m.shape[0] - 1
+    b = cells.bin
+    every = np.ones(len(cells), dtype=bool)
+    pd_c, pd_s = _ratio_sums(cells.real, cells.detections, b, n, every)
+    nt_c, nt_s = _ratio_sums(cells.new_real, cells.new, b, n, cells.history)
+    fa_c, fa_s = _ratio_sums(cells.redetections_false, cells.redetections, b, n, cells.history)
+
+    def total(a: IntArray, use: BoolArray = every) -> IntArray:
+        return np.bincount(b[use], weights=a[use], minlength=n).astype(np.int64)
+
+    h = cells.history
+    return BinSummary(
+        edges_m=np.asarray(edges_m, dtype=np.float64),
+        pd_cycles=pd_c,
+        pd_sum=pd_s,
+        detections=total(cells.detections),
+        real=total(cells.real),
+        nt_cycles=nt_c,
+        nt_sum=nt_s,
+        new=total(cells.new, h),
+        new_real=total(cells.new_real, h),
+        fa_cycles=fa_c,
+        fa_sum=fa_s,
+        redetections=total(cells.redetections, h),
+        redetections_false=total(cells.redetections_false, h),
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class SensorKindCounts:
+    """Everything counted for one sensor and kind.
+
+    Attributes:
+        sensor: sensor name.
+        kind: landmark kind.
+        edges_m: (I + 1,) distance-bin edges along VRF x, metres.
+        cycles: cycles of the sensor examined (all drives).
+        cells: the counts per (drive, cycle, bin).
+    """
+
+    sensor: str
+    kind: Kind
+    edges_m: FloatArray
+    cycles: int
+    cells: CycleBinCounts
+
+    def summary(self) -> BinSummary:
+        """The per-bin sums."""
+        return summarise(self.cells, self.edges_m)
+
+
+@dataclass(frozen=True, eq=False)
+class SprtFit:
+    """The result of fitting one or several drives.
+
+    Attributes:
+        config: the fit settings.
+        drives: drive ids, in the order their counts were added.
+        counts: per (sensor name, kind) the counts, in config order.
+        skipped_cycles: per sensor, cycles without a reference pose (outside its time span).
+    """
+
+    config: SprtFitConfig
+    drives: tuple[str, ...]
+    counts: Mapping[tuple[str, Kind], SensorKindCounts]
+    skipped_cycles: Mapping[str, int]
+
+
+@dataclass(frozen=True, eq=False)
+class FittedRates:
+    """The fitted rates of one sensor and kind.
+
+    Attributes:
+        p_d, beta_nt, beta_fa: constants = mean over the bins that have a value (NaN: no data).
+        centres_m: (I,) bin centres, metres.
+        p_d_bins, beta_nt_bins, beta_fa_bins: (I,) raw per-bin values (NaN: no data).
+        p_d_spline, beta_nt_spline, beta_fa_spline: (I,) smoothing spline at the bin centres
+            (NaN everywhere when the rate has no data at all).
+        summary: the per-bin sums behind the values.
+    """
+
+    p_d: float
+    beta_nt: float
+    beta_fa: float
+    centres_m: FloatArray
+    p_d_bins: FloatArray
+    beta_nt_bins: FloatArray
+    beta_fa_bins: FloatArray
+    p_d_spline: FloatArray
+    beta_nt_spline: FloatArray
+    beta_fa_spline: FloatArray
+    summary: BinSummary
+
+
+def _bin_mean(values: FloatArray) -> float:
+    ok = np.isfinite(values)
+    return float(np.mean(values[ok])) if ok.any() else math.nan
+
+
+def smooth_over_distance(
+    centres_m: FloatArray, values: FloatArray, weights: FloatArray, lam: float | None = None
+) -> FloatArray:
+    """A smoothing spline through per-bin values, evaluated at every bin centre.
+
+    Bins with NaN values (no data) or zero weight are left out of the fit; before the first and
+    after the last bin with data the spline's end values are held. With 5 or more bins the
+    spline is :func:`scipy.interpolate.make_smoothing_spline` (λ by generalised
+    cross-validation unless given); with 2–4 a weighted least-squares line; with 1 a constant.
+
+    Args:
+        centres_m: (I,) bin centres, metres, increasing.
+        values: (I,) per-bin values.
+        weights: (I,) weights ≥ 0 (e.g. the number of cycles behind each value).
+        lam: smoothing parameter λ, None for GCV.
+
+    Returns:
+        (I,) smoothed values (all NaN if no bin has data).
+
+    >>> y = smooth_over_distance(np.arange(3.0), np.array([1.0, np.nan, 3.0]), np.ones(3))
+    >>> np.round(y, 9).tolist()
+    [1.0, 2.0, 3.0]
+    """
+    x, y, w = (np.asarray(a, dtype=np.float64) for a in (centres_m, values, weights))
+    ok = np.isfinite(y) & (w > 0)
+    if not ok.any():
+        return np.full(x.shape, np.nan)
+    xs, ys, ws = x[ok], y[ok], w[ok] / w[ok].mean()
+    if xs.size == 1:
+        return np.full(x.shape, ys[0])
+    xq = np.clip(x, xs[0], xs[-1])
+    if xs.size < 5:
+        slope, icpt = np.polyfit(xs, ys, 1, w=np.sqrt(ws))
+        return np.asarray(slope * xq + icpt, dtype=np.float64)
+    spline = make_smoothing_spline(xs, ys, w=ws, lam=lam)
+    return np.asarray(spline(xq), dtype=np.float64)
+
+
+def fitted_rates(counts: SensorKindCounts, lam: float | None = None) -> FittedRates:
+    """Per-bin values, constants (eq. 4.69) and splines of one sensor and kind."""
+    s = counts.summary()
+    c = s.centres_m
+    pd, nt, fa = s.p_d, s.beta_nt, s.beta_fa
+    return FittedRates(
+        p_d=_bin_mean(pd),
+        beta_nt=_bin_mean(nt),
+        beta_fa=_bin_mean(fa),
+        centres_m=c,
+        p_d_bins=pd,
+        beta_nt_bins=nt,
+        beta_fa_bins=fa,
+        p_d_spline=smooth_over_distance(c, pd, s.pd_cycles.astype(float), lam),
+        beta_nt_spline=smooth_over_distance(c, nt, s.nt_cycles.astype(float), lam),
+        beta_fa_spline=smooth_over_distance(c, fa, s.fa_cycles.astype(float), lam),
+        summary=s,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Pooling and writing back
+
+
+def pool(fits: Sequence[SprtFit]) -> SprtFit:
+    """Pool the counts of several fits (drives) made with the same settings and bins.
+
+    Raises:
+        ConfigError: no fits, different settings, or different bins for a sensor.
+    """
+    if not fits:
+        raise ConfigError("sprt-fit: nothing to pool")
+    cfg = fits[0].config
+    if any(f.config != cfg for f in fits):
+        raise ConfigError("sprt-fit: cannot pool fits made with different settings")
+    drives: list[str] = []
+    parts: dict[tuple[str, Kind], list[SensorKindCounts]] = {}
+    skipped: dict[str, int] = {}
+    for f in fits:
+        base = len(drives)
+        drives.extend(f.drives)
+        for key, c in f.counts.items():
+            cells = dataclasses.replace(c.cells, drive=c.cells.drive + base)
+            parts.setdefault(key, []).append(dataclasses.replace(c, cells=cells))
+        for name, n in f.skipped_cycles.items():
+            skipped[name] = skipped.get(name, 0) + n
+    counts: dict[tuple[str, Kind], SensorKindCounts] = {}
+    for key, items in parts.items():
+        edges = items[0].edges_m
+        if any(not np.allclose(i.edges_m, edges, rtol=0, atol=1e-9) for i in items):
+            raise ConfigError(
+                f"sprt-fit: sensor {key[0]!r} has different FOV bins in the drives to pool",
+                hint="fit drives with the same vehicle config together",
+            )
+        counts[key] = SensorKindCounts(
+            key[0],
+            key[1],
+            edges,
+            sum(i.cycles for i in items),
+            CycleBinCounts.concat([i.cells for i in items]),
+        )
+    return SprtFit(cfg, tuple(drives), counts, skipped)
+
+
+def _clipped(value: float, floor: float) -> float:
+    return float(min(max(value, floor), 1.0))
+
+
+def _fitted_params(old: SprtParams, rates: FittedRates, floor: float) -> SprtParams:
+    """New SPRT parameters: constants where there was data, the spline at the bin centres as
+    per-bin values (old values where a rate had no data)."""
+
+    def const(v: float, fallback: float) -> float:
+        return _clipped(v, floor) if math.isfinite(v) else fallback
+
+    def per_bin(spline: FloatArray) -> tuple[float, ...]:
+        if not np.all(np.isfinite(spline)):
+            return ()
+        return tuple(_clipped(float(v), floor) for v in spline)
+
+    bins = (
+        per_bin(rates.p_d_spline),
+        per_bin(rates.beta_nt_spline),
+        per_bin(rates.beta_fa_spline),
+    )
+    edges = tuple(float(e) for e in rates.summary.edges_m) if any(bins) else ()
+    return SprtParams(
+        p_d=const(rates.p_d, old.p_d),
+        beta_nt=const(rates.beta_nt, old.beta_nt),
+        beta_fa=const(rates.beta_fa, old.beta_fa),
+        p_g=old.p_g,
+        distance_bins_m=edges,
+        p_d_bins=bins[0],
+        beta_nt_bins=bins[1],
+        beta_fa_bins=bins[2],
+    )
+
+
+def apply_fit(
+    config: VehicleConfig, fit: SprtFit, *, distance_dependent: bool | None = None
+) -> VehicleConfig:
+    """A copy of the vehicle config with the fitted SPRT parameters.
+
+    Every (sensor, kind) with data gets the fitted constants and the per-bin values (the
+    spline at the bin centres); rates without data keep their old values. Values are clipped
+    to [``rate_floor``, 1].
+
+    Args:
+        config: the vehicle config the fit was made with.
+        fit: the (pooled) fit.
+        distance_dependent: set ``sprt.distance_dependent`` (None: keep the config's).
+
+    Returns:
+        The new config (``source`` and ``sha256`` cleared: it has no file yet).
+    """
+    floor = fit.config.rate_floor
+    sensors: list[SensorConfig] = []
+    for s in config.sensors:
+        kinds: dict[Kind, KindConfig] = {}
+        for kind, kc in s.kinds.items():
+            counts = fit.counts.get((s.name, kind))
+            params = kc.sprt
+            if counts is not None and len(counts.cells):
+                rates = fitted_rates(counts, fit.config.smoothing)
+                params = _fitted_params(kc.sprt, rates, floor)
+            kinds[kind] = KindConfig(kind, params)
+        sensors.append(dataclasses.replace(s, kinds=kinds))
+    sprt = config.sprt
+    if distance_dependent is not None:
+        sprt = dataclasses.replace(sprt, distance_dependent=distance_dependent)
+    return dataclasses.replace(config, sensors=tuple(sensors), sprt=sprt, source="", sha256="")
+
+
+# --------------------------------------------------------------------------------------------
+# Entry points
+
+
+def fit_drive(
+    drive: Drive,
+    truth: LandmarkMap,
+    config: VehicleConfig,
+    fit: SprtFitConfig | None = None,
+    *,
+    progress: Progress | None = None,
+) -> SprtFit:
+    """Count the SPRT rates of every enabled sensor and kind over one drive.
+
+    Args:
+        drive: a drive with reference poses and detections.
+        truth: the ground-truth map (its ENU frame is used throughout).
+        config: the vehicle config (sensors, FOVs, error models, association, Q).
+        fit: fit settings (defaults of spec §15).
+        progress: called with (cycles done, cycles in all).
+
+    Raises:
+        InputError: the drive has no reference poses.
+        MapError: the ground-truth map is empty.
+    """
+    fit = fit or SprtFitConfig()
+    if drive.reference is None or len(drive.reference) == 0:
+        raise InputError(
+            f"drive {drive.drive_id!r} has no reference poses",
+            hint="sprt-fit needs the reference to place the ground truth in the vehicle frame",
+        )
+    frame = LocalFrame(truth.metadata.lon0_deg, truth.metadata.lat0_deg)
+    motion = pose_track_buffer(drive.reference, frame, f"{drive.drive_id}: reference")
+    cycles = prepare_cycles(drive.detections, config)
+    return fit_cycles(
+        cycles, motion, truth, config, fit, drive_id=drive.drive_id, progress=progress
+    )
+
+
+def fit_drives(
+    drives: Iterable[Drive],
+    truth: LandmarkMap,
+    config: VehicleConfig,
+    fit: SprtFitConfig | None = None,
+    *,
+    progress: Progress | None = None,
+) -> SprtFit:
+    """Fit several drives and pool their counts (see :func:`fit_drive`, :func:`pool`)."""
+    return pool([fit_drive(d, truth, config, fit, progress=progress) for d in drives])
+
+
+def fit_cycles(
+    cycles: MeasurementCycles,
+    motion: MotionBuffer,
+    truth: LandmarkMap,
+    config: VehicleConfig,
+    fit: SprtFitConfig,
+    *,
+    drive_id: str = "",
+    progress: Progress | None = None,
+) -> SprtFit:
+    """The fit on SML output (the core of :func:`fit_drive`).
+
+    Args:
+        cycles: level-1 measurement sets of the drive.
+        motion: reference poses in the ENU frame of ``truth``.
+        truth: the ground-truth map.
+        config: the vehicle config.
+        fit: fit settings.
+        drive_id: the drive's id, for the result.
+        progress: called with (cycles done, cycles in all).
+    """
+    if len(truth) == 0:
+        raise MapError("the ground-truth map is empty", hint="sprt-fit needs a map to match")
+    truth_index = {
+        k: _TruthIndex.of(
+            fill_missing_cov(truth[k], fit.default_sigma_m[k]) if len(truth[k]) else truth[k]
+        )
+        for k in Kind
+    }
+    covered = motion.covers(cycles.t_meas_ns)
+    total = int(np.sum(covered))
+    done = 0
+    counts: dict[tuple[str, Kind], SensorKindCounts] = {}
+    skipped: dict[str, int] = {}
+    for si, sensor in enumerate(cycles.sensors):
+        mine = cycles.sensor == si
+        skipped[sensor.name] = int(np.sum(mine & ~covered))
+        idx = np.flatnonzero(mine & covered)
+        ctx = _SensorContext.of(sensor, idx, cycles, motion, config=config, fit=fit)
+        rows = {kind: _sensor_rows(cycles, kind, idx) for kind in sensor.kinds}
+        parts: dict[Kind, list[CycleBinCounts]] = {kind: [] for kind in sensor.kinds}
+        for c0 in range(0, ctx.n_cycles, CHUNK_CYCLES):
+            c1 = min(c0 + CHUNK_CYCLES, ctx.n_cycles)
+            for kind in sensor.kinds:
+                parts[kind].append(_count_span(ctx, kind, rows[kind], truth_index[kind], (c0, c1)))
+            done += c1 - c0
+            if progress is not None:
+                progress(done, total)
+        for kind in sensor.kinds:
+            counts[(sensor.name, kind)] = SensorKindCounts(
+                sensor.name, kind, ctx.edges, int(idx.size), CycleBinCounts.concat(parts[kind])
+            )
+    return SprtFit(fit, (drive_id,), counts, skipped)
+
+
+# --------------------------------------------------------------------------------------------
+# The counting
+
+
+@dataclass(frozen=True, eq=False)
+class _SensorContext:
+    """One sensor's cycles and what every kind needs of them."""
+
+    sensor: SensorConfig
+    poses: FloatArray  # (C, 3) reference poses (ENU) at the cycles' measurement times
+    path_m: FloatArray  # (C,) distance travelled at those times, metres
+    edges: FloatArray  # (I + 1,)
+    assoc: AssociationConfig
+    q_var_per_m: float  # m² per metre travelled
+    q_var_ang_per_rad: float  # rad² per radian turned
+    turn: FloatArray  # (C,) cumulative turn, radians
+    fit: SprtFitConfig
+
+    @classmethod
+    def of(
+        cls,
+        sensor: SensorConfig,
+        idx: IntArray,
+        cycles: MeasurementCycles,
+        motion: MotionBuffer,
+        *,
+        config: VehicleConfig,
+        fit: SprtFitConfig,
+    ) -> _SensorContext:
+        t = cycles.t_meas_ns[idx]
+        q = config.tfm
+        return cls(
+            sensor=sensor,
+            poses=motion.pose_at(t).reshape(-1, 3),
+            path_m=np.asarray(motion.path_length(t), dtype=np.float64).reshape(-1),
+            edges=bin_edges(sensor.fov_vrf, fit.bins),
+            assoc=config.association,
+            q_var_per_m=q.q_sigma_m_per_m**2,
+            q_var_ang_per_rad=math.radians(q.q_deg_per_deg) ** 2 * math.degrees(1.0),
+            turn=np.asarray(motion.turn_angle(t), dtype=np.float64).reshape(-1),
+            fit=fit,
+        )
+
+    @property
+    def n_cycles(self) -> int:
+        return int(self.poses.shape[0])
+
+    def enu(self, rows: _Rows) -> LandmarkTable:
+        """Rows in the VRF of their cycle moved into ENU with the reference pose."""
+        t = rows.table
+        vr = t.row_of_vertex
+        pose = self.poses[rows.cycle]
+        return t.with_vertices(se2_apply(pose[vr], t.xy), rotate_cov(t.cov, pose[vr, 2]))
+
+    def bin_of(self, x: FloatArray) -> IntArray:
+        """Bin of VRF x positions; beyond the outer edges the outer bins."""
+        n = self.edges.shape[0] - 1
+        return np.clip(np.searchsorted(self.edges, x, side="right") - 1, 0, n - 1).astype(np.int64)
+
+
+@dataclass(frozen=True, eq=False)
+class _Rows:
+    """Landmarks of one kind in the VRF of their cycle (detections: sorted by cycle)."""
+
+    table: LandmarkTable
+    cycle: IntArray  # (N,) cycle ordinal of every row
+    bin: IntArray | None = None  # (N,) distance bin of every row, where known
+
+
+def _sensor_rows(cycles: MeasurementCycles, kind: Kind, idx: IntArray) -> _Rows:
+    """The measurements of one kind in the cycles ``idx`` (global cycle indices) of a sensor."""
+    off = cycles.row_offsets[kind]
+    lo, hi = off[idx], off[idx + 1]
+    cnt = hi - lo
+    rows = ragged_arange(lo, cnt)
+    cyc = np.repeat(np.arange(idx.size, dtype=np.int64), cnt)
+    return _Rows(_take(cycles.tables[kind], rows), cyc)
+
+
+def _take(table: LandmarkTable, rows: IntArray) -> LandmarkTable:
+    """``table.take(rows)`` without a Python loop over the rows."""
+    r = np.asarray(rows, dtype=np.int64)
+    cnt = table.counts[r]
+    vert = ragged_arange(table.offsets[r], cnt)
+    return LandmarkTable(
+        kind=table.kind,
+        xy=table.xy[vert],
+        cov=table.cov[vert],
+        offsets=np.concatenate([[0], np.cumsum(cnt)]).astype(np.int64),
+        ids=table.ids[r],
+        subtype=table.subtype[r],
+        timestamp_ns=table.timestamp_ns[r],
+        sensor=table.sensor[r],
+        belief=table.belief[r],
+        length=table.length[r],
+        width=table.width[r],
+        diameter=table.diameter[r],
+        height=table.height[r],
+        level=table.level,
+    )
+
+
+def _moved(
+    table: LandmarkTable,
+    rows: IntArray,
+    pose_from: FloatArray | None,
+    pose_to: FloatArray,
+    *,
+    extra_var: FloatArray | None = None,
+    extra_var_ang: FloatArray | None = None,
+) -> LandmarkTable:
+    """Rows of a table, each moved from the frame of its ``pose_from`` (None: the table's frame is
+    the parent frame, ENU) into the frame of its ``pose_to``; optional isotropic position noise
+    (m²) and heading noise (rad², applied around the target frame's origin) per row."""
+    t = _take(table, rows)
+    vr = t.row_of_vertex
+    xy, yaw = t.xy, np.zeros(len(t))
+    if pose_from is not None:
+        xy = se2_apply(pose_from[vr], xy)
+        yaw = pose_from[:, 2]
+    xy = se2_apply_inverse(pose_to[vr], xy)
+    cov = rotate_cov(t.cov, (yaw - pose_to[:, 2])[vr])
+    if extra_var is not None:
+        cov = cov + extra_var[vr, None, None] * np.eye(2)
+    if extra_var_ang is not None:
+        perp = np.stack([-xy[:, 1], xy[:, 0]], axis=-1)
+        cov = cov + extra_var_ang[vr, None, None] * perp[:, :, None] * perp[:, None, :]
+    return t.with_vertices(xy, cov)
+
+
+def _count_span(
+    ctx: _SensorContext, kind: Kind, det: _Rows, truth: _TruthIndex, span: tuple[int, int]
+) -> CycleBinCounts:
+    """The counts of the cycles ``span`` = [c0, c1) of one sensor and kind."""
+    c0, c1 = span
+    lo, hi = (int(i) for i in np.searchsorted(det.cycle, [c0, c1]))
+    h0 = int(np.searchsorted(det.cycle, max(c0 - (ctx.fit.horizon - 1), 0)))
+    if hi == lo:
+        return CycleBinCounts.empty()
+    current = _Rows(_take(det.table, np.arange(lo, hi)), det.cycle[lo:hi])
+    # earlier cycles' whole detections (and the current ones, never compared with themselves)
+    history = _Rows(_take(det.table, np.arange(h0, hi)), det.cycle[h0:hi])
+    if kind is Kind.PL:
+        cut = _cut_at_bins(current.table, ctx.edges, ctx.fit.min_piece_m)
+        dets = _Rows(cut.table, current.cycle[cut.parent], cut.bin)
+        real = _match_truth(ctx, kind, dets, truth, span)
+        again = _redetected_pieces(ctx, current, history, cut)
+    else:
+        dets = _Rows(current.table, current.cycle, ctx.bin_of(current.table.anchor[:, 0]))
+        real = _match_truth(ctx, kind, dets, truth, span)
+        again = _redetected(ctx, dets, history)
+    return _cells(dets, real, again, ctx.fit.horizon, ctx.edges.shape[0] - 1)
+
+
+def _cells(
+    dets: _Rows, real: BoolArray, again: BoolArray, horizon: int, bins: int
+) -> CycleBinCounts:
+    """Per-detection flags → counts per (cycle, bin)."""
+    cycle = dets.cycle
+    if cycle.size == 0 or dets.bin is None:
+        return CycleBinCounts.empty()
+    history = cycle >= horizon - 1
+    key = cycle * bins + dets.bin
+    uk, inv = np.unique(key, return_inverse=True)
+    inv = inv.reshape(-1)
+
+    def count(mask: BoolArray) -> IntArray:
+        return np.bincount(inv, weights=mask.astype(np.float64), minlength=uk.size).astype(np.int64)
+
+    every = np.ones(cycle.size, dtype=bool)
+    return CycleBinCounts(
+        drive=np.zeros(uk.size, dtype=np.int64),
+        cycle=(uk // bins).astype(np.int64),
+        bin=(uk % bins).astype(np.int64),
+        detections=count(every),
+        real=count(real),
+        history=np.asarray(count(history) > 0, dtype=np.bool_),
+        new=count(~again),
+        new_real=count(~again & real),
+        redetections=count(again),
+        redetections_false=count(again & ~real),
+    )
+
+
+# ---- polylines cut at bin borders -----------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class _Pieces:
+    """Polylines cut at the bin borders (and, for the truth, clipped to the FOV).
+
+    Attributes:
+        table: one row per piece, vertices in the parent's frame.
+        parent: (N,) row of the cut table each piece comes from.
+        bin: (N,) the piece's distance bin.
+        s_m: (N, 2) arc-length interval of the piece along its parent, metres.
+    """
+
+    table: LandmarkTable
+    parent: IntArray
+    bin: IntArray
+    s_m: FloatArray
+
+    @classmethod
+    def empty(cls, kind: Kind) -> _Pieces:
+        z = np.zeros(0, dtype=np.int64)
+        return cls(LandmarkTable.empty(kind), z, z, np.zeros((0, 2)))
+
+
+def _split_params(
+    a: FloatArray, d: FloatArray, x_cuts: FloatArray, fov: FloatArray | None
+) -> tuple[IntArray, FloatArray]:
+    """Where segments a → a + d cross the vertical lines x = ``x_cuts`` and (if given) the
+    lines of the FOV's edges: (segment, t) with 0 < t < 1, plus t = 0 and 1 of every segment."""
+    n = a.shape[0]
+    segs = [np.arange(n), np.arange(n)]
+    ts = [np.zeros(n), np.ones(n)]
+    lines: list[tuple[FloatArray, FloatArray]] = [
+        (np.array([x, 0.0]), np.array([0.0, 1.0])) for x in x_cuts
+    ]
+    if fov is not None:
+        lines += [(p, q - p) for p, q in zip(fov, np.roll(fov, -1, axis=0), strict=True)]
+    for p, e in lines:
+        normal = np.array([-e[1], e[0]])
+        den = d @ normal
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = ((p - a) @ normal) / den
+        ok = np.flatnonzero((den != 0.0) & (t > 0.0) & (t < 1.0))
+        segs.append(ok)
+        ts.append(t[ok])
+    return np.concatenate(segs).astype(np.int64), np.concatenate(ts)
+
+
+def _cut_at_bins(
+    table: LandmarkTable, edges: FloatArray, min_piece_m: float, fov: FloatArray | None = None
+) -> _Pieces:
+    """Cut every polyline at the inner bin borders x = edges[1:-1]; with ``fov`` also drop what
+    lies outside that convex polygon (the truth is clipped to the FOV), without it the parts
+    beyond the outer edges belong to the outer bins. Covariances of new vertices are
+    interpolated along the segment. Pieces shorter than ``min_piece_m`` are dropped."""
+    if len(table) == 0:
+        return _Pieces.empty(table.kind)
+    row = table.row_of_vertex
+    seg = np.flatnonzero(row[:-1] == row[1:])
+    a, d = table.xy[seg], table.xy[seg + 1] - table.xy[seg]
+    s_seg, t = _split_params(a, d, edges[1:-1], fov)
+    order = np.lexsort((t, s_seg))
+    s_seg, t = s_seg[order], t[order]
+    same = np.flatnonzero((s_seg[1:] == s_seg[:-1]) & (t[1:] - t[:-1] > 1e-12))
+    sub, t0, t1 = s_seg[same], t[same], t[same + 1]
+    mid = a[sub] + (0.5 * (t0 + t1))[:, None] * d[sub]
+    n_bins = edges.shape[0] - 1
+    label = np.clip(np.searchsorted(edges, mid[:, 0], side="right") - 1, 0, n_bins - 1)
+    if fov is not None:
+        label = np.where(points_in_convex_polygon(mid, fov), label, -1)
+    sub_row = row[seg[sub]]
+    start = np.ones(sub.size, dtype=bool)
+    start[1:] = (sub_row[1:] != sub_row[:-1]) | (label[1:] != label[:-1])
+    piece = np.cumsum(start) - 1
+    seg_len = np.hypot(d[:, 0], d[:, 1])
+    # arc length of every segment's start along its polyline
+    cum = np.concatenate([[0.0], np.cumsum(seg_len)])
+    first_seg = np.searchsorted(row[seg], np.arange(len(table)))
+    s_start = cum[:-1] - cum[first_seg[row[seg]]]
+    s_lo, s_hi = s_start[sub] + t0 * seg_len[sub], s_start[sub] + t1 * seg_len[sub]
+    n_p = int(piece[-1]) + 1 if piece.size else 0
+    length = np.bincount(piece, weights=s_hi - s_lo, minlength=n_p).astype(np.float64)
+    p_row = sub_row[start]
+    p_bin = label[start]
+    last = np.concatenate([np.flatnonzero(start)[1:] - 1, [sub.size - 1]]) if n_p else sub[:0]
+    keep = (p_bin >= 0) & (length >= max(min_piece_m, 1e-9))
+    # vertices: the start of each sub-segment, plus the end of each piece's last one
+    v_sub = np.concatenate([np.arange(sub.size), last])
+    v_t = np.concatenate([t0, t1[last]])
+    v_piece = np.concatenate([piece, np.arange(n_p)])
+    v_order = np.lexsort((np.concatenate([np.zeros(sub.size), np.ones(n_p)]), v_sub, v_piece))
+    v_sub, v_t, v_piece = v_sub[v_order], v_t[v_order], v_piece[v_order]
+    v_keep = keep[v_piece]
+    v_sub, v_t, v_piece = v_sub[v_keep], v_t[v_keep], v_piece[v_keep]
+    g = seg[sub[v_sub]]
+    xy = table.xy[g] + v_t[:, None] * (table.xy[g + 1] - table.xy[g])
+    cov = table.cov[g] + v_t[:, None, None] * (table.cov[g + 1] - table.cov[g])
+    kept = np.flatnonzero(keep)
+    counts = np.bincount(np.searchsorted(kept, v_piece), minlength=kept.size)
+    base = _take(table, p_row[kept])
+    pieces = dataclasses.replace(
+        base,
+        xy=xy,
+        cov=cov,
+        offsets=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+        length=length[kept],
+    )
+    s_m = np.column_stack([s_lo[start][kept], s_hi[last][kept]]) if kept.size else np.zeros((0, 2))
+    return _Pieces(pieces, p_row[kept].astype(np.int64), p_bin[kept].astype(np.int64), s_m)
+
+
+# ---- matching against the ground truth ------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class _TruthIndex:
+    """A truth table (ENU, with covariances) and its spatial index."""
+
+    table: LandmarkTable
+    tree: cKDTree | None
+    strtree: shapely.STRtree | None
+    reach_m: float  # largest distance of a vertex from the anchor
+
+    @classmethod
+    def of(cls, table: LandmarkTable) -> _TruthIndex:
+        if len(table) == 0:
+            return cls(table, None, None, 0.0)
+        reach = float(np.max(np.hypot(*(table.xy - table.anchor[table.row_of_vertex]).T)))
+        if table.kind is Kind.PL:
+            return cls(table, None, shapely.STRtree(polyline_geoms(table)), reach)
+        return cls(table, cKDTree(table.anchor), None, reach)
+
+
+def _truth_in_fov(
+    ctx: _SensorContext, kind: Kind, truth: _TruthIndex, span: tuple[int, int]
+) -> tuple[LandmarkTable, IntArray, IntArray]:
+    """Truth instances in the FOV of each cycle of ``span``, in that cycle's VRF.
+
+    Returns:
+        (table, cycle, bin): for PO/DL one row per (cycle, landmark) inside by the §6.5 rule
+        (bin −1: not used); for PL one row per piece clipped to the FOV's bins.
+    """
+    none = (LandmarkTable.empty(kind), np.zeros(0, np.int64), np.zeros(0, np.int64))
+    if len(truth.table) == 0:
+        return none
+    poses = ctx.poses[span[0] : span[1]]
+    fov = ctx.sensor.fov_vrf
+    if kind is Kind.PL:
+        assert truth.strtree is not None
+        polys = shapely.polygons(se2_apply(poses[:, None, :], fov[None, :, :]))
+        ic, ig = truth.strtree.query(polys, predicate="intersects")
+        inst = _moved(truth.table, ig, None, poses[ic])
+        cut = _cut_at_bins(inst, ctx.edges, ctx.fit.min_piece_m, fov)
+        return cut.table, span[0] + ic[cut.parent].astype(np.int64), cut.bin
+    assert truth.tree is not None
+    centre = fov.mean(axis=0)
+    radius = float(np.max(np.hypot(*(fov - centre).T))) + truth.reach_m + 1e-6
+    sdm = cKDTree(se2_apply(poses, centre)).sparse_distance_matrix(
+        truth.tree, radius, output_type="ndarray"
+    )
+    ic, ig = np.asarray(sdm["i"], np.int64), np.asarray(sdm["j"], np.int64)
+    order = np.lexsort((ig, ic))
+    ic, ig = ic[order], ig[order]
+    inst = _moved(truth.table, ig, None, poses[ic])
+    inside = points_in_convex_polygon(inst.ends.reshape(-1, 2), fov).reshape(-1, 2).any(axis=1)
+    keep = np.flatnonzero(inside)
+    return _take(inst, keep), span[0] + ic[keep], np.full(keep.size, -1, dtype=np.int64)
+
+
+def _same_key_pairs(key_a: IntArray, key_b: IntArray) -> tuple[IntArray, IntArray]:
+    """All pairs (a, b) with key_a[a] == key_b[b]."""
+    order = np.argsort(key_a, kind="stable")
+    ks = key_a[order]
+    lo = np.searchsorted(ks, key_b, side="left")
+    hi = np.searchsorted(ks, key_b, side="right")
+    cnt = (hi - lo).astype(np.int64)
+    ia = order[ragged_arange(lo.astype(np.int64), cnt)]
+    ib = np.repeat(np.arange(key_b.size, dtype=np.int64), cnt)
+    return ia.astype(np.int64), ib
+
+
+def _row_lambda(table: LandmarkTable) -> FloatArray:
+    """(N,) largest covariance eigenvalue over each row's vertices, m²."""
+    if len(table) == 0:
+        return np.zeros(0)
+    return np.asarray(
+        np.maximum.reduceat(largest_eigenvalue(table.cov), table.offsets[:-1]), dtype=np.float64
+    )
+
+
+def _gate_radius(lam: FloatArray, assoc: AssociationConfig) -> FloatArray:
+    """A distance of anchors beyond which no pair passes the PO/DL gate (see
+    :func:`lbl.distances.cost_matrix`): √(γ·(λ_a + λ_b)) elliptic, the rectangle's diagonal."""
+    if assoc.gate is GateType.ELLIPTIC:
+        return np.asarray(np.sqrt(assoc.gamma * lam) * (1 + 1e-9) + 1e-9, dtype=np.float64)
+    return np.full(lam.shape, math.hypot(assoc.rect_lx_m, assoc.rect_ly_m) + 1e-9)
+
+
+def _near(
+    a: LandmarkTable, b: LandmarkTable, ia: IntArray, ib: IntArray, r: FloatArray
+) -> BoolArray:
+    """Which pairs have anchors at most ``r`` apart (both tables in the same frame per pair)."""
+    d = np.hypot(*(a.anchor[ia] - b.anchor[ib]).T) if ia.size else np.zeros(0)
+    return np.asarray(d <= r, dtype=np.bool_)
+
+
+def _match_truth(
+    ctx: _SensorContext, kind: Kind, dets: _Rows, truth: _TruthIndex, span: tuple[int, int]
+) -> BoolArray:
+    """Which detections (pieces) match the ground truth one-to-one within their cycle."""
+    real = np.zeros(len(dets.table), dtype=bool)
+    gt, gt_cycle, gt_bin = _truth_in_fov(ctx, kind, truth, span)
+    if len(gt) == 0 or len(dets.table) == 0:
+        return real
+    n_bins = ctx.edges.shape[0] - 1
+    if kind is Kind.PL:
+        assert dets.bin is not None
+        ig, idet = _same_key_pairs(gt_cycle * n_bins + gt_bin, dets.cycle * n_bins + dets.bin)
+    else:
+        ig, idet = _same_key_pairs(gt_cycle, dets.cycle)
+        lam = _row_lambda(gt)[ig] + _row_lambda(dets.table)[idet]
+        ok = _near(gt, dets.table, ig, idet, _gate_radius(lam, ctx.assoc))
+        ig, idet = ig[ok], idet[ok]
+    cost = pair_costs(gt, dets.table, ig, idet, ctx.assoc)
+    solve = optimal_pairs if ctx.assoc.optimal else greedy_pairs
+    _r, matched = solve(cost.rows, cost.cols, cost.pair_distance)
+    real[matched] = True
+    return real
+
+
+# ---- re-detections ----------------------------------------------------------------------------
+
+
+def _bboxes(table: LandmarkTable) -> FloatArray:
+    """(N, 4) xmin, ymin, xmax, ymax of every row."""
+    if len(table) == 0:
+        return np.zeros((0, 4))
+    lo = np.minimum.reduceat(table.xy, table.offsets[:-1], axis=0)
+    hi = np.maximum.reduceat(table.xy, table.offsets[:-1], axis=0)
+    return np.concatenate([lo, hi], axis=1)
+
+
+def _box_gap(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Distance between axis-aligned boxes (K, 4) pairwise (0 where they overlap)."""
+    dx = np.maximum(0.0, np.maximum(a[:, 0] - b[:, 2], b[:, 0] - a[:, 2]))
+    dy = np.maximum(0.0, np.maximum(a[:, 1] - b[:, 3], b[:, 1] - a[:, 3]))
+    return np.asarray(np.hypot(dx, dy), dtype=np.float64)
+
+
+def _history_pairs(
+    ctx: _SensorContext, dets: _Enu, earlier: _Enu, lag: int, todo: IntArray
+) -> tuple[IntArray, IntArray]:
+    """Candidate pairs (earlier row, detection) of the detections ``todo`` with the rows of the
+    cycle ``lag`` cycles before theirs, close in ENU (a bound that loses no gated pair)."""
+    want = dets.rows.cycle[todo] - lag
+    lo = np.searchsorted(earlier.rows.cycle, want, side="left")
+    hi = np.searchsorted(earlier.rows.cycle, want, side="right")
+    cnt = (hi - lo).astype(np.int64)
+    ie = ragged_arange(lo.astype(np.int64), cnt)
+    idet = np.repeat(todo, cnt)
+    if ie.size == 0:
+        return ie, idet
+    if dets.rows.table.kind is Kind.PL:
+        ok = _box_gap(earlier.bbox[ie], dets.bbox[idet]) <= 2.0 * ctx.assoc.pl_gate_m
+    else:
+        ds = np.abs(ctx.path_m[dets.rows.cycle[idet]] - ctx.path_m[earlier.rows.cycle[ie]])
+        lam = earlier.lam[ie] + dets.lam[idet] + ctx.q_var_per_m * ds
+        d = np.hypot(*(earlier.anchor[ie] - dets.anchor[idet]).T)
+        ok = d <= 2.0 * _gate_radius(lam, ctx.assoc)
+    return ie[ok], idet[ok]
+
+
+@dataclass(frozen=True, eq=False)
+class _Enu:
+    """Rows with what the candidate search needs of them in ENU."""
+
+    rows: _Rows
+    anchor: FloatArray  # (N, 2) anchors, ENU
+    bbox: FloatArray  # (N, 4) bounding boxes, ENU
+    lam: FloatArray  # (N,) largest covariance eigenvalue, m²
+
+    @classmethod
+    def of(cls, ctx: _SensorContext, rows: _Rows) -> _Enu:
+        t = ctx.enu(rows)
+        return cls(rows, t.anchor, _bboxes(t), _row_lambda(t))
+
+
+def _redetected(ctx: _SensorContext, dets: _Rows, earlier: _Rows) -> BoolArray:
+    """Which detections pass the gate of a detection of the previous k − 1 cycles, moved into
+    their VRF with the reference (motion compensation, with the motion-step noise Q).
+
+    The earlier cycles are tried from the most recent back, each only for the detections not
+    yet found again (the result is the same as trying all at once, with fewer pairs)."""
+    again = np.zeros(len(dets.table), dtype=bool)
+    if len(dets.table) == 0 or len(earlier.table) == 0:
+        return again
+    d_enu, e_enu = _Enu.of(ctx, dets), _Enu.of(ctx, earlier)
+    for lag in range(1, ctx.fit.horizon):
+        todo = np.flatnonzero(~again)
+        ie, idet = _history_pairs(ctx, d_enu, e_enu, lag, todo)
+        if ie.size == 0:
+            continue
+        ce, cd = earlier.cycle[ie], dets.cycle[idet]
+        ds = np.abs(ctx.path_m[cd] - ctx.path_m[ce])
+        dpsi = np.abs(ctx.turn[cd] - ctx.turn[ce])
+        prev = _moved(
+            earlier.table,
+            ie,
+            ctx.poses[ce],
+            ctx.poses[cd],
+            extra_var=ctx.q_var_per_m * ds,
+            extra_var_ang=ctx.q_var_ang_per_rad * dpsi,
+        )
+        cost = pair_costs(prev, dets.table, np.arange(ie.size), idet, ctx.assoc)
+        again[cost.cols] = True
+    return again
+
+
+def _redetected_pieces(
+    ctx: _SensorContext, whole: _Rows, earlier: _Rows, cut: _Pieces
+) -> BoolArray:
+    """Which polyline pieces are re-detections: their whole detection passes the PL gate of a
+    whole detection of one of the previous k − 1 cycles (moved into its VRF), and the piece's
+    middle lies in the stretch the two overlap (the rest of the line is new)."""
+    again = np.zeros(len(cut.table), dtype=bool)
+    if len(cut.table) == 0 or len(earlier.table) == 0:
+        return again
+    first = np.searchsorted(cut.parent, np.arange(len(whole.table) + 1))
+    mid = cut.s_m.mean(axis=1)
+    w_enu, e_enu = _Enu.of(ctx, whole), _Enu.of(ctx, earlier)
+    for lag in range(1, ctx.fit.horizon):
+        todo = np.unique(cut.parent[~again])
+        ie, iw = _history_pairs(ctx, w_enu, e_enu, lag, todo)
+        if ie.size == 0:
+            continue
+        ce, cw = earlier.cycle[ie], whole.cycle[iw]
+        prev = _moved(earlier.table, ie, ctx.poses[ce], ctx.poses[cw])
+        res = pl_distances(prev, whole.table, np.arange(ie.size), iw, ctx.assoc.covariance)
+        ok = np.flatnonzero(res.distance_m <= ctx.assoc.pl_gate_m)
+        line = iw[ok]
+        cnt = first[line + 1] - first[line]
+        q = ragged_arange(first[line], cnt)
+        pair = np.repeat(ok, cnt)
+        lo, hi = res.s_meas_m[pair, 0], res.s_meas_m[pair, 1]
+        again[q[(mid[q] >= lo - 1e-6) & (mid[q] <= hi + 1e-6)]] = True
+    return again

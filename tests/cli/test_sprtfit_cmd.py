@@ -1,0 +1,150 @@
+"""``lbl sprt-fit`` end to end on simulated drives written as datasets."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from cli.main import lbl
+from formats.drive import write_drive
+from formats.maps import write_map
+from formats.vehicle_config import load_vehicle_config, write_vehicle_config
+from lbl.landmarks import Kind
+from tests.lbl import sprtfit_scenarios as ss
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    d = tmp_path_factory.mktemp("sprtfit")
+    rates = {Kind.PO: ss.Rates(0.8, 0.2, 10.0), Kind.DL: ss.Rates(0.7, 0.2, 10.0)}
+    kinds = (Kind.PO, Kind.DL, Kind.PL)
+    params = ss.sim_params({**rates, Kind.PL: ss.Rates(0.9)})
+    res_a, truth, cfg = ss.run(300.0, 10.0, params, 1, kinds)
+    res_b, _, _ = ss.run(300.0, 10.0, params, 2, kinds)
+    write_vehicle_config(cfg, d / "vehicle.xml")
+    write_drive(res_a.drive, d / "a.drive", config=cfg)
+    write_drive(res_b.drive, d / "b.drive", config=cfg)
+    write_drive(res_a.drive.with_(reference=None), d / "noref.drive", config=cfg)
+    write_map(truth, d / "truth.geojson")
+    return {
+        "dir": d,
+        "a": d / "a.drive",
+        "b": d / "b.drive",
+        "noref": d / "noref.drive",
+        "truth": d / "truth.geojson",
+        "config": d / "vehicle.xml",
+    }
+
+
+def _args(files: dict[str, Path], out: Path, *drives: str) -> list[str]:
+    return [
+        "sprt-fit",
+        *(str(files[d]) for d in drives),
+        "--ground-truth",
+        str(files["truth"]),
+        "--config",
+        str(files["config"]),
+        "-o",
+        str(out),
+    ]
+
+
+def test_fit_writes_a_valid_config_with_the_fitted_rates(
+    files: dict[str, Path], tmp_path: Path
+) -> None:
+    out, report = tmp_path / "fitted.xml", tmp_path / "sprt.pdf"
+    args = [*_args(files, out, "a", "b"), "--distance-dependent", "--report", str(report)]
+    r = CliRunner().invoke(lbl, [*args, "--json", "--bins", "8", "--horizon", "4"])
+    assert r.exit_code == 0, r.output
+    summary = json.loads(r.output)
+    assert summary["drives"] == ["straight-1", "straight-2"]
+    assert summary["bins"] == 8 and summary["horizon"] == 4 and summary["distance_dependent"]
+    fitted = load_vehicle_config(out)  # validated by the XSD on the way in
+    assert fitted.sprt.distance_dependent
+    entries = {(e["sensor"], e["kind"]): e for e in summary["rates"]}
+    assert set(entries) == {("lidar", "PO"), ("lidar", "DL"), ("lidar", "PL")}
+    for kind in (Kind.PO, Kind.DL, Kind.PL):
+        e = entries[("lidar", kind.value)]
+        sprt = fitted.sensor("lidar").kinds[kind].sprt
+        assert sprt.p_d == pytest.approx(e["p_d"], abs=1e-6)
+        assert sprt.beta_nt == pytest.approx(e["beta_nt"], abs=1e-6)
+        assert sprt.beta_fa == pytest.approx(max(e["beta_fa"], 1e-3), abs=1e-6)
+        assert len(sprt.distance_bins_m) == 9 and len(sprt.p_d_bins) == 8
+        np.testing.assert_allclose(sprt.p_d_bins, np.clip(e["spline"]["p_d"], 1e-3, 1), atol=1e-6)
+        assert sum(e["counts"]["detections"]) > 100
+    # PO and DL have clutter, so their P_D is below 1; PL has none
+    assert entries[("lidar", "PO")]["p_d"] < 0.99 and entries[("lidar", "PL")]["p_d"] == 1.0
+    assert report.read_bytes()[:4] == b"%PDF"
+    # the fitted config drives the mapping
+    m = tmp_path / "map.geojson"
+    r = CliRunner().invoke(lbl, ["map", str(files["a"]), "--config", str(out), "-o", str(m)])
+    assert r.exit_code == 0, r.output
+    assert m.exists()
+
+
+def test_fit_prints_a_table(files: dict[str, Path], tmp_path: Path) -> None:
+    out = tmp_path / "fitted.xml"
+    r = CliRunner().invoke(lbl, _args(files, out, "a"))
+    assert r.exit_code == 0, r.output
+    lines = r.output.splitlines()
+    assert lines[0].split()[:5] == ["sensor", "kind", "P_D", "β_NT", "β_FA"]
+    assert sum(line.startswith("lidar") for line in lines) == 3
+    assert "fitted config" in lines[-1]
+    assert not load_vehicle_config(out).sprt.distance_dependent  # kept from --config
+
+
+def test_sensors_selects_what_is_fitted_not_what_is_written(
+    files: dict[str, Path], tmp_path: Path
+) -> None:
+    out = tmp_path / "fitted.xml"
+    cfg = load_vehicle_config(files["config"])
+    lidar = cfg.sensors[0]
+    spare = dataclasses.replace(lidar, id=2, name="spare", enabled=True)
+    with_spare = tmp_path / "two-sensors.xml"
+    write_vehicle_config(dataclasses.replace(cfg, sensors=(lidar, spare)), with_spare)
+    args = _args(files, out, "a")
+    args[args.index("--config") + 1] = str(with_spare)
+    r = CliRunner().invoke(lbl, [*args, "--sensors", "lidar", "--json"])
+    assert r.exit_code == 0, r.output
+    assert {e["sensor"] for e in json.loads(r.output)["rates"]} == {"lidar"}
+    fitted = load_vehicle_config(out)
+    assert fitted.sensor("lidar").enabled and fitted.sensor("spare").enabled  # as in --config
+    assert fitted.sensor("spare").kinds[Kind.PO].sprt == lidar.kinds[Kind.PO].sprt  # not fitted
+    assert fitted.sensor("lidar").kinds[Kind.PO].sprt != lidar.kinds[Kind.PO].sprt
+
+
+def test_errors_are_one_line_and_write_nothing(files: dict[str, Path], tmp_path: Path) -> None:
+    out = tmp_path / "fitted.xml"
+    r = CliRunner().invoke(lbl, _args(files, out, "noref"))
+    assert r.exit_code == 1 and r.output.count("\n") == 1 and "no reference" in r.output
+    assert not out.exists()
+    bad = [*_args(files, out, "a")]
+    bad[bad.index("--ground-truth") + 1] = str(files["config"])  # an .xml is not a map
+    r = CliRunner().invoke(lbl, bad)
+    assert r.exit_code == 1 and "lbl: error" in r.output and not out.exists()
+    r = CliRunner().invoke(lbl, [*_args(files, out, "a"), "--sensors", "nope"])
+    assert r.exit_code == 1 and "unknown sensor" in r.output
+    r = CliRunner().invoke(lbl, [*_args(files, out, "a"), "--horizon", "1"])
+    assert r.exit_code == 2  # a usage error
+
+
+def test_installed_command_runs(files: dict[str, Path], tmp_path: Path) -> None:
+    out = tmp_path / "fitted.xml"
+    exe = Path(sys.executable).with_name("lbl")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "cli.main"]
+    p = subprocess.run(
+        [*cmd, "-q", *_args(files, out, "a"), "--json"],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=120,
+    )
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout)["output"] == str(out) and out.exists()

@@ -1,0 +1,90 @@
+"""The pose-track CSV of spec §13.1: write → read round trip and clear errors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from formats.posetrack import PoseTrack, read_posetrack, write_posetrack
+from lbl.errors import FormatError, InputError
+
+
+def track(n: int = 5, cov: bool = True) -> PoseTrack:
+    rng = np.random.default_rng(0)
+    ll = np.column_stack([8.4 + rng.uniform(0, 1e-3, n), 49.0 + rng.uniform(0, 1e-3, n)])
+    c = np.column_stack([np.full(n, 0.04), np.full(n, 0.001), np.full(n, 0.09), np.full(n, 1.5)])
+    return PoseTrack.build(
+        np.arange(n, dtype=np.int64) * 100_000_000 + 1_700_000_000_000_000_000,
+        ll,
+        rng.uniform(0, 360, n),
+        c if cov else None,
+    )
+
+
+@pytest.mark.parametrize("cov", [True, False])
+def test_round_trip(tmp_path: Path, cov: bool) -> None:
+    t = track(cov=cov)
+    write_posetrack(t, tmp_path / "p.csv")
+    r = read_posetrack(tmp_path / "p.csv")
+    np.testing.assert_array_equal(r.t_ns, t.t_ns)
+    np.testing.assert_array_equal(r.lonlat_wgs84, t.lonlat_wgs84)
+    np.testing.assert_array_equal(r.heading_deg, t.heading_deg)
+    np.testing.assert_array_equal(r.cov, t.cov)
+    header = (tmp_path / "p.csv").read_text().splitlines()[0]
+    assert header.startswith("t_ns,lat,lon,heading_deg")
+    assert ("cov_xx" in header) is cov
+
+
+def test_optional_columns_and_extras(tmp_path: Path) -> None:
+    p = tmp_path / "p.csv"
+    p.write_text("t_ns, lat ,lon,heading_deg,cov_yy,extra\n1,49.0,8.4,90,0.25,x\n2,49.0,8.41,,,y\n")
+    with pytest.raises(InputError, match=r"p.csv:3: missing value in column 'heading_deg'"):
+        read_posetrack(p)
+    p.write_text("t_ns,lat,lon,heading_deg,cov_yy\n1,49.0,8.4,90,0.25\n2,49.0,8.41,91,\n")
+    r = read_posetrack(p)
+    assert len(r) == 2
+    assert r.cov[0, 2] == 0.25 and np.isnan(r.cov[1, 2]) and np.isnan(r.cov[:, 0]).all()
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("t_ns,lat,lon\n1,2,3\n", "missing column"),
+        ("t_ns,lat,lon,heading_deg\n", "no rows"),
+        ("t_ns,lat,lon,heading_deg\n1.5,49,8,0\n", r"p.csv:2: t_ns '1.5' is not an integer"),
+        ("t_ns,lat,lon,heading_deg\n1,49,8,0\n1,49,8,0\n", r"p.csv:3: stamps not strictly"),
+        ("t_ns,lat,lon,heading_deg\n1,abc,8,0\n", r"p.csv:2: lat 'abc' is not a finite"),
+        ("t_ns,lat,lon,heading_deg\n1,49,8,0\n2,95,8,0\n", r"p.csv:3: lat/lon .* out of range"),
+        ("t_ns,lat,lon,heading_deg,cov_xx\n1,49,8,0,-1\n", r"p.csv:2: negative variance"),
+        ("", "empty file"),
+    ],
+)
+def test_errors_name_file_and_line(tmp_path: Path, text: str, message: str) -> None:
+    p = tmp_path / "p.csv"
+    p.write_text(text)
+    with pytest.raises(InputError, match=message):
+        read_posetrack(p)
+
+
+def test_missing_and_binary_file(tmp_path: Path) -> None:
+    with pytest.raises(InputError, match="no such pose-track file"):
+        read_posetrack(tmp_path / "nope.csv")
+    p = tmp_path / "b.csv"
+    p.write_bytes(b"\xff\xfe\x00\x81garbage")
+    with pytest.raises((InputError, FormatError)):
+        read_posetrack(p)
+
+
+def test_record_validation() -> None:
+    with pytest.raises(InputError, match="strictly increasing"):
+        PoseTrack.build(np.array([2, 1]), np.zeros((2, 2)), np.zeros(2))
+    with pytest.raises(InputError):
+        PoseTrack(np.array([1]), np.zeros((1, 2)), np.zeros(1), np.zeros((1, 3)))
+
+
+def test_write_is_atomic(tmp_path: Path) -> None:
+    with pytest.raises(FormatError):
+        write_posetrack(track(), tmp_path / "missing-folder" / "p.csv")
+    assert not list(tmp_path.iterdir())

@@ -1,0 +1,216 @@
+"""The localisation phase end to end on synthetic drives (spec §1, §7)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from formats.vehicle_config import default_vehicle_config
+from lbl.config import VehicleConfig
+from lbl.drive import Detections, EgoMotion, GnssTrack
+from lbl.errors import LocalisationError
+from lbl.frames import bearing_to_yaw, wrap_angle
+from lbl.landmarks import Kind, LandmarkMap, MapMetadata
+from lbl.localisation import (
+    LocalisationResult,
+    corrected_egomotion,
+    gnss_headings,
+    localise,
+    odometry_scale,
+)
+from lbl.mapping import egomotion_buffer
+from lbl.motion import MotionBuffer
+from lbl.plm import PlmOptions
+from tests.lbl import localise_scenarios as ls
+
+PERFECT = {
+    "noise_scale": 0.0,
+    "p_detect": 1.0,
+    "clutter_per_cycle": 0.0,
+    "odo_scale": 0.0,
+    "yaw_rate_bias_dps": 0.0,
+    "yaw_rate_sigma_dps": 0.0,
+    "speed_sigma_mps": 0.0,
+    "gnss_white_m": 0.0,
+}
+
+
+@pytest.fixture(scope="module")
+def cfg() -> VehicleConfig:
+    return default_vehicle_config()
+
+
+@pytest.fixture(scope="module")
+def world() -> ls.World:
+    return ls.make_world(130.0, seed=2)
+
+
+def _errors(sd: ls.SyntheticDrive, res: LocalisationResult) -> np.ndarray:
+    return ls.truth_error(sd.truth, res.t_ns, res.pose_enu[:, :2])
+
+
+def test_a_car_with_perfect_sensors_converges_from_a_2_m_offset(
+    cfg: VehicleConfig, world: ls.World
+) -> None:
+    spec = ls.DriveSpec(
+        seed=3,
+        gnss_sigma_m=0.0,
+        gnss_report_sigma_m=1.5,
+        gnss_offset_enu=(1.6, -1.2),  # 2 m, for the whole drive
+        sensors=("lidar", "fisheye_right"),
+        **PERFECT,  # type: ignore[arg-type]
+    )
+    sd = ls.make_drive(world, cfg, spec)
+    res = localise(sd.drive, world.ground_truth_map(), cfg, rng=np.random.default_rng(0))
+    err = _errors(sd, res)
+    assert err[0] == pytest.approx(2.0, abs=0.1)
+    converged = (res.t_ns - res.t_ns[0]) > 2e9
+    assert np.max(err[converged]) < 0.15
+    assert np.mean(err[converged]) < 0.06
+    # lateral and heading too
+    truth = sd.truth.pose_at(res.t_ns[converged])
+    dyaw = np.degrees(np.abs(wrap_angle(res.pose_enu[converged, 2] - truth[:, 2])))
+    assert np.max(dyaw) < 0.5
+    assert np.all(res.observations[converged] > 0)
+    assert res.particles[0] == cfg.plm.f_max
+    assert np.median(res.particles[converged]) < 0.5 * cfg.plm.f_max  # the cloud shrank
+
+
+def test_equal_seeds_give_identical_output(cfg: VehicleConfig, world: ls.World) -> None:
+    spec = ls.DriveSpec(seed=4, duration_s=4.0, sensors=("lidar",))
+    sd = ls.make_drive(world, cfg, spec)
+    gt = world.ground_truth_map()
+    a = localise(sd.drive, gt, cfg, rng=np.random.default_rng(7))
+    b = localise(sd.drive, gt, cfg, rng=np.random.default_rng(7))
+    c = localise(sd.drive, gt, cfg, rng=np.random.default_rng(8))
+    for name in ("t_ns", "pose_enu", "cov", "particles", "ess", "pred_pose_enu"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert not np.array_equal(a.pose_enu, c.pose_enu)
+
+
+def test_outputs_are_consistent(cfg: VehicleConfig, world: ls.World) -> None:
+    spec = ls.DriveSpec(seed=5, duration_s=5.0, sensors=("lidar",))
+    sd = ls.make_drive(world, cfg, spec)
+    res = localise(sd.drive, world.ground_truth_map(), cfg, rng=np.random.default_rng(1), rate_hz=5)
+    assert np.all(np.diff(res.t_ns) == 200_000_000)
+    latency = max(s.latency_ns for s in cfg.enabled_sensors)
+    # the prediction is at the newest ego-motion stamp of the clock tick t = τ + latency
+    ego = sd.drive.egomotion.t_ns
+    expect = ego[np.searchsorted(ego, res.t_ns + latency, side="right") - 1]
+    assert np.array_equal(res.pred_t_ns, expect)
+    assert np.all(res.pred_t_ns >= res.t_ns)
+    # WGS84 round trip and compass bearing
+    back = res.frame.to_enu(res.lonlat_wgs84)
+    assert np.allclose(back, res.pose_enu[:, :2], atol=1e-6)
+    assert np.allclose(
+        np.radians(90.0 - res.heading_deg) % (2 * math.pi), res.pose_enu[:, 2] % (2 * math.pi)
+    )
+    assert res.cov.shape == (len(res), 3, 3)
+    assert np.all(np.linalg.eigvalsh(res.cov) > -1e-12)
+    assert np.all(res.ess <= res.particles + 1e-9)
+    assert res.timing_s["total"] > 0
+    assert res.seed == cfg.seed
+
+
+def test_without_a_map_the_output_is_gnss_plus_odometry(
+    cfg: VehicleConfig, world: ls.World
+) -> None:
+    spec = ls.DriveSpec(seed=6, gnss_tau_s=5.0, gnss_white_m=0.3, sensors=("lidar",))
+    sd = ls.make_drive(world, cfg, spec)
+    drive = sd.drive.with_(detections=Detections.empty())
+    empty = LandmarkMap({}, MapMetadata(ls.FRAME.lon0_deg, ls.FRAME.lat0_deg))
+    res = localise(drive, empty, cfg, rng=np.random.default_rng(2))
+    err = _errors(sd, res)
+    g = drive.gnss
+    g_err = ls.truth_error(sd.truth, g.t_ns, ls.FRAME.to_enu(g.lonlat_wgs84))
+    assert np.all(res.observations == 0)
+    assert np.all(res.gnss_used)
+    assert np.mean(err) < np.mean(g_err)  # the odometry smooths the GNSS noise
+    assert np.std(err) < np.std(g_err)
+
+
+def test_a_known_gnss_latency_is_compensated(cfg: VehicleConfig, world: ls.World) -> None:
+    spec = ls.DriveSpec(seed=10, gnss_latency_s=0.2, gnss_sigma_m=0.3, sensors=("lidar",))
+    sd = ls.make_drive(world, cfg, spec)
+    drive = sd.drive.with_(detections=Detections.empty())
+    empty = LandmarkMap({}, MapMetadata(ls.FRAME.lon0_deg, ls.FRAME.lat0_deg))
+    late = localise(drive, empty, cfg, rng=np.random.default_rng(4))
+    known = localise(
+        drive, empty, cfg, rng=np.random.default_rng(4), options=PlmOptions(gnss_latency_s=0.2)
+    )
+    assert known.gnss_latency_s == 0.2
+    lag = np.mean(_errors(sd, late)[20:])
+    assert lag > 1.5  # 0.2 s at 12 m/s
+    assert np.mean(_errors(sd, known)[20:]) < 0.5 * lag
+
+
+def test_the_map_built_on_the_way_holds_the_landmarks(cfg: VehicleConfig, world: ls.World) -> None:
+    spec = ls.DriveSpec(seed=7, sensors=("lidar",), **PERFECT)  # type: ignore[arg-type]
+    sd = ls.make_drive(world, cfg, spec)
+    res = localise(
+        sd.drive, world.ground_truth_map(), cfg, rng=np.random.default_rng(3), build_map=True
+    )
+    assert res.map is not None
+    built = res.map[Kind.PO]
+    truth = world.tables[Kind.PO].xy
+    assert len(built) >= 2
+    d = np.min(np.hypot(*(built.xy[:, None, :] - truth[None, :, :]).transpose(2, 0, 1)), axis=1)
+    assert np.median(d) < 0.2
+    assert res.map.metadata.seed == cfg.seed
+    assert "PLM" in res.map.metadata.source
+
+
+def test_odometry_scale_from_gnss_speed() -> None:
+    t = np.arange(0, 60_000_000_000, 10_000_000)
+    v = 10.0
+    x = 0.99 * v * t * 1e-9  # odometry 1 % too slow
+    ego = MotionBuffer(t, np.column_stack([x, np.zeros_like(x), np.zeros_like(x)]))
+    tg = t[::10]
+    xy = np.column_stack([v * tg * 1e-9, np.zeros(tg.size)])
+    gnss = GnssTrack.build(tg, ls.FRAME.to_wgs84(xy), speed_mps=np.full(tg.size, v))
+    scale = odometry_scale(ego, gnss, xy, window_s=30.0)
+    assert scale[0] == 1.0
+    assert scale[-1] == pytest.approx(1 / 0.99, rel=1e-3)
+    fixed = corrected_egomotion(ego, scale)
+    assert fixed.path_length(np.array([t[-1]]))[0] > ego.path_length(np.array([t[-1]]))[0]
+    # without reported speeds the distance between fixes is used
+    no_speed = GnssTrack.build(tg, ls.FRAME.to_wgs84(xy))
+    assert odometry_scale(ego, no_speed, xy, window_s=30.0)[-1] == pytest.approx(1 / 0.99, rel=2e-3)
+
+
+def test_gnss_without_heading_gets_the_course_over_ground(
+    cfg: VehicleConfig, world: ls.World
+) -> None:
+    spec = ls.DriveSpec(seed=8, gnss_heading=False, sensors=("lidar",))
+    sd = ls.make_drive(world, cfg, spec)
+    g = sd.drive.gnss
+    xy = ls.FRAME.to_enu(g.lonlat_wgs84)
+    yaw, cog = gnss_headings(g, xy, egomotion_buffer(sd.drive.egomotion))
+    truth = sd.truth.pose_at(g.t_ns)[:, 2]
+    ok = np.isfinite(yaw)
+    assert cog[ok].all() and ok.mean() > 0.8
+    assert np.degrees(np.abs(wrap_angle(yaw[ok] - truth[ok]))).max() < 6.0
+    # with a heading the heading is used as it is
+    spec2 = replace(spec, gnss_heading=True)
+    g2 = ls.make_drive(world, cfg, spec2).drive.gnss
+    yaw2, cog2 = gnss_headings(
+        g2, ls.FRAME.to_enu(g2.lonlat_wgs84), egomotion_buffer(sd.drive.egomotion)
+    )
+    assert not cog2.any()
+    assert np.allclose(yaw2, bearing_to_yaw(g2.heading_deg), equal_nan=True)
+
+
+def test_bad_inputs_raise_localisation_errors(cfg: VehicleConfig, world: ls.World) -> None:
+    sd = ls.make_drive(world, cfg, ls.DriveSpec(seed=9, duration_s=2.0, sensors=("lidar",)))
+    gt = world.ground_truth_map()
+    no_gnss = sd.drive.with_(gnss=GnssTrack.build(np.zeros(0, np.int64), np.zeros((0, 2))))
+    with pytest.raises(LocalisationError, match="no GNSS"):
+        localise(no_gnss, gt, cfg, rng=np.random.default_rng(0))
+    one = EgoMotion.build([1], [[0.0, 0.0, 0.0]])
+    with pytest.raises(LocalisationError, match="ego-motion"):
+        localise(sd.drive.with_(egomotion=one), gt, cfg, rng=np.random.default_rng(0))
+    with pytest.raises(LocalisationError, match="rate"):
+        localise(sd.drive, gt, cfg, rng=np.random.default_rng(0), rate_hz=0.0)

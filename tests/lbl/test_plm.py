@@ -1,0 +1,490 @@
+"""The particle filter (spec §7): resampling, the SoG sensor model, weights, estimates."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from lbl.config import CovarianceMode, PlmConfig
+from lbl.distances import dl_distance_sq, pl_observation_distance_sq, po_distance_sq
+from lbl.frames import rotate_cov, se2_apply, se2_apply_inverse, wrap_angle
+from lbl.landmarks import Kind, Landmark, LandmarkMap, LandmarkTable, Level, MapMetadata
+from lbl.mapindex import MapIndex
+from lbl.plm import (
+    GnssFix,
+    Observations,
+    ParticleFilter,
+    PlmOptions,
+    _Ctx,
+    _dl_pairs,
+    _pl_pairs,
+    _po_pairs,
+    effective_sample_size,
+    low_variance_resample,
+    motion_update,
+    particle_count,
+    sample_poses,
+    sog_log_likelihood,
+    union_probability,
+    union_probability_sum,
+    weighted_covariance,
+    weighted_mean_pose,
+)
+
+# --------------------------------------------------------------------------------------------
+# helpers
+
+
+def _cov(rng: np.random.Generator, n: int, scale: float = 0.2) -> np.ndarray:
+    a = rng.normal(0.0, scale, (n, 2, 2))
+    return np.asarray(a @ a.transpose(0, 2, 1) + 0.01 * np.eye(2))
+
+
+def _random_map(rng: np.random.Generator, m: int = 8, extent: float = 10.0) -> LandmarkMap:
+    po = [
+        Landmark(
+            Kind.PO, "pole", rng.uniform(-extent, extent, (1, 2)), _cov(rng, 1), level=Level.MAP
+        )
+        for _ in range(m)
+    ]
+    dl = [
+        Landmark(
+            Kind.DL, "dashed", rng.uniform(-extent, extent, (2, 2)), _cov(rng, 2), level=Level.MAP
+        )
+        for _ in range(m)
+    ]
+    pl = []
+    for _ in range(3):
+        x = np.sort(rng.uniform(-1.5 * extent, 1.5 * extent, 6))
+        y = rng.uniform(-extent / 2, extent / 2) + np.cumsum(rng.normal(0.0, 0.3, 6))
+        pl.append(
+            Landmark(Kind.PL, "solid", np.column_stack([x, y]), _cov(rng, 6), level=Level.MAP)
+        )
+    tables = {
+        Kind.PO: LandmarkTable.from_landmarks(Kind.PO, po),
+        Kind.DL: LandmarkTable.from_landmarks(Kind.DL, dl),
+        Kind.PL: LandmarkTable.from_landmarks(Kind.PL, pl),
+    }
+    return LandmarkMap(tables, MapMetadata(8.4, 49.0))
+
+
+def _observed(lmap: LandmarkMap, pose: np.ndarray, rng: np.random.Generator) -> Observations:
+    """Map landmarks seen from ``pose`` (VRF, small noise), DL ends partly swapped."""
+    po = lmap[Kind.PO]
+    dl = lmap[Kind.DL]
+    pl = lmap[Kind.PL]
+    obs_po = [
+        Landmark(Kind.PO, "pole", se2_apply_inverse(pose, po.vertices(i)), _cov(rng, 1), belief=9)
+        for i in range(4)
+    ]
+    obs_dl = []
+    for i in range(4):
+        ends = dl.vertices(i)[::-1] if i % 2 else dl.vertices(i)
+        xy = se2_apply_inverse(pose, ends) + rng.normal(0.0, 0.1, (2, 2))
+        obs_dl.append(Landmark(Kind.DL, "dashed", xy, _cov(rng, 2), belief=9))
+    obs_pl = []
+    for i in range(len(pl)):
+        xy = se2_apply_inverse(pose, pl.vertices(i)[1:4]) + rng.normal(0.0, 0.05, (3, 2))
+        obs_pl.append(Landmark(Kind.PL, "solid", xy, _cov(rng, 3), belief=9))
+    tracks = {
+        Kind.PO: LandmarkTable.from_landmarks(Kind.PO, obs_po),
+        Kind.DL: LandmarkTable.from_landmarks(Kind.DL, obs_dl),
+        Kind.PL: LandmarkTable.from_landmarks(Kind.PL, obs_pl),
+    }
+    return Observations.from_tracks(tracks, min_llr=0.0)
+
+
+# --------------------------------------------------------------------------------------------
+# resampling
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    w=hnp.arrays(np.float64, st.integers(1, 60), elements=st.floats(0.0, 10.0)),
+    n=st.integers(0, 300),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_low_variance_resampling_keeps_the_count_and_is_unbiased(
+    w: np.ndarray, n: int, seed: int
+) -> None:
+    if not w.sum() > 0:
+        w = w + 1.0
+    idx = low_variance_resample(w, n, np.random.default_rng(seed))
+    assert idx.shape == (n,)
+    assert np.all((idx >= 0) & (idx < w.size))
+    assert np.all(np.diff(idx) >= 0)
+    copies = np.bincount(idx, minlength=w.size)
+    expected = n * w / w.sum()
+    assert np.all(np.abs(copies - expected) < 1.0 + 1e-9)
+    assert np.all(copies[w == 0] == 0)
+
+
+def test_low_variance_resampling_is_unbiased_on_average() -> None:
+    w = np.array([0.05, 0.3, 0.15, 0.5])
+    rng = np.random.default_rng(0)
+    counts = np.mean(
+        [np.bincount(low_variance_resample(w, 7, rng), minlength=4) for _ in range(4000)], axis=0
+    )
+    assert np.allclose(counts, 7 * w, atol=0.05)
+
+
+def test_low_variance_resampling_rejects_bad_weights() -> None:
+    from lbl.errors import LocalisationError
+
+    with pytest.raises(LocalisationError):
+        low_variance_resample(np.zeros(3), 3, np.random.default_rng(0))
+    with pytest.raises(LocalisationError):
+        low_variance_resample(np.array([1.0, np.nan]), 3, np.random.default_rng(0))
+
+
+# --------------------------------------------------------------------------------------------
+# the closed form of eq. 4.52
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    p=hnp.arrays(
+        np.float64, st.tuples(st.integers(1, 5), st.integers(1, 12)), elements=st.floats(0.0, 1.0)
+    )
+)
+def test_closed_form_equals_the_sum_formula(p: np.ndarray) -> None:
+    closed = union_probability(p)
+    summed = union_probability_sum(p)
+    assert np.allclose(closed, summed, atol=1e-12)
+    assert np.all((closed >= -1e-15) & (closed <= 1.0 + 1e-15))
+
+
+def test_closed_form_is_stable_for_many_tiny_terms() -> None:
+    p = np.full(10_000, 1e-9)
+    exact = 1e-5 - 0.5e-10 + 1e-15 / 6  # 1 − exp(−1e-5) to third order, (1 − 1e-9)^1e4 ≈ exp(−1e-5)
+    assert union_probability(p) == pytest.approx(exact, rel=1e-9)
+    assert union_probability([1.0, 0.3]) == 1.0
+    assert union_probability([0.0, 0.0]) == 0.0
+
+
+# --------------------------------------------------------------------------------------------
+# weights, estimates, particle count
+
+
+def test_circular_mean_across_plus_minus_180() -> None:
+    poses = np.array([[0.0, 0.0, math.radians(179.0)], [2.0, 0.0, math.radians(-179.0)]])
+    mean = weighted_mean_pose(poses, np.array([0.5, 0.5]))
+    assert abs(wrap_angle(mean[2] - math.pi)) < 1e-9
+    assert mean[:2] == pytest.approx([1.0, 0.0])
+    cov = weighted_covariance(poses, np.array([0.5, 0.5]), mean)
+    assert cov[2, 2] == pytest.approx(math.radians(1.0) ** 2)
+    assert cov[0, 0] == pytest.approx(1.0)
+
+
+def test_particle_count_follows_eq_4_63() -> None:
+    cfg = PlmConfig()
+    assert particle_count(np.eye(2) * 0.1**2, cfg) == cfg.f_min
+    assert particle_count(np.eye(2) * 3.0**2, cfg) == cfg.f_max
+    assert particle_count(np.diag([1.1**2, 0.01]), cfg) == 600
+    assert particle_count(np.diag([0.01, 2.0**2]), cfg) == cfg.f_max
+
+
+def test_effective_sample_size() -> None:
+    assert effective_sample_size(np.ones(10)) == pytest.approx(10.0)
+    assert effective_sample_size(np.array([1.0, 0.0, 0.0])) == pytest.approx(1.0)
+
+
+def _filter(lmap: LandmarkMap, seed: int = 0, **plm: object) -> ParticleFilter:
+    cfg = dataclasses.replace(PlmConfig(), **plm)  # type: ignore[arg-type]
+    return ParticleFilter(MapIndex(lmap), cfg, np.random.default_rng(seed))
+
+
+def test_weights_normalise_and_the_estimate_moves_to_the_truth() -> None:
+    rng = np.random.default_rng(3)
+    lmap = _random_map(rng)
+    truth = np.array([0.4, -0.3, 0.02])
+    obs = _observed(lmap, truth, rng)
+    pf = _filter(lmap)
+    fix = GnssFix(np.array([0.0, 0.0, 0.0]), 1.0, math.radians(2.0))
+    pf.initialise(fix)
+    for _ in range(8):
+        step = pf.update(0, obs, fix, speed_mps=5.0)
+        assert np.exp(pf.log_weight).sum() == pytest.approx(1.0)
+        assert np.all(np.isfinite(pf.log_weight))
+        pf.predict(np.zeros(3))
+    assert step.resampled
+    assert step.observations == obs.n
+    assert np.hypot(*(step.pose_enu[:2] - truth[:2])) < 0.15
+
+
+def test_no_resampling_at_standstill() -> None:
+    rng = np.random.default_rng(4)
+    lmap = _random_map(rng)
+    obs = _observed(lmap, np.zeros(3), rng)
+    pf = _filter(lmap)
+    fix = GnssFix(np.zeros(3), 1.0, math.radians(2.0))
+    pf.initialise(fix)
+    before = pf.poses.copy()
+    step = pf.update(0, obs, fix, speed_mps=0.05)
+    assert not step.resampled
+    assert np.array_equal(pf.poses, before)
+    assert not np.allclose(pf.weights, pf.weights[0])  # weighted, but the cloud is kept
+    pf.predict(np.zeros(3), moving=False)
+    assert np.array_equal(pf.poses, before)  # no diffusion while standing
+    moving = pf.update(0, obs, fix, speed_mps=5.0)
+    assert moving.resampled
+
+
+def test_no_resampling_without_observations_or_gnss() -> None:
+    rng = np.random.default_rng(5)
+    lmap = _random_map(rng)
+    pf = _filter(lmap)
+    pf.initialise(GnssFix(np.zeros(3), 1.0, 0.03))
+    w = pf.weights.copy()
+    step = pf.update(0, Observations.empty(), None, speed_mps=10.0)
+    assert not step.resampled and not step.gnss_used
+    assert np.array_equal(pf.weights, w)
+
+
+def test_empty_map_section_leaves_only_gnss() -> None:
+    rng = np.random.default_rng(6)
+    lmap = _random_map(rng)
+    obs = _observed(lmap, np.zeros(3), rng)
+    pf = _filter(lmap)
+    far = GnssFix(np.array([5000.0, 0.0, 0.0]), 1.0, 0.03)
+    pf.initialise(far)
+    step = pf.update(0, obs, far, speed_mps=10.0)
+    assert step.section == 0 and step.observations == 0
+    assert step.gnss_used and step.resampled
+
+
+def test_recovery_particles_are_drawn_around_gnss() -> None:
+    rng = np.random.default_rng(7)
+    lmap = _random_map(rng)
+    obs = _observed(lmap, np.zeros(3), rng)
+    pf = _filter(lmap, f_min=400, f_max=400, kappa=0.25)
+    pf.initialise(GnssFix(np.zeros(3), 0.5, 0.03))
+    gnss = GnssFix(np.array([30.0, 0.0, 0.0]), 0.5, 0.03)
+    pf.update(0, obs, gnss, speed_mps=10.0)
+    assert pf.poses.shape == (400, 3)
+    near_gnss = np.hypot(pf.poses[:, 0] - 30.0, pf.poses[:, 1]) < 3.0
+    assert int(near_gnss.sum()) == 100
+
+
+def test_identical_output_for_equal_seeds() -> None:
+    rng = np.random.default_rng(8)
+    lmap = _random_map(rng)
+    obs = _observed(lmap, np.array([0.3, 0.1, 0.0]), rng)
+
+    def run(seed: int) -> np.ndarray:
+        pf = _filter(lmap, seed=seed)
+        fix = GnssFix(np.zeros(3), 1.0, 0.03)
+        pf.initialise(fix)
+        out = []
+        for _ in range(5):
+            pf.predict(np.array([1.0, 0.0, 0.01]))
+            out.append(pf.update(0, obs, fix, 10.0).pose_enu)
+        return np.array(out)
+
+    assert np.array_equal(run(1), run(1))
+    assert not np.array_equal(run(1), run(2))
+
+
+# --------------------------------------------------------------------------------------------
+# sampling and motion
+
+
+@pytest.mark.parametrize("sampler", ["halton", "gaussian"])
+def test_sampling_around_a_pose(sampler: str) -> None:
+    from scipy.stats import qmc
+
+    def draw(seed: int) -> np.ndarray:
+        rng = np.random.default_rng(seed)
+        halton = qmc.Halton(d=3, scramble=True, rng=rng) if sampler == "halton" else None
+        return sample_poses([10.0, 20.0, 3.1], 1.5, 0.05, 4000, rng=rng, halton=halton)
+
+    p = draw(1)
+    assert np.array_equal(p, draw(1))
+    assert p[:, :2].mean(axis=0) == pytest.approx([10.0, 20.0], abs=0.1)
+    assert p[:, :2].std(axis=0) == pytest.approx([1.5, 1.5], rel=0.05)
+    assert np.all(np.abs(p[:, 2]) <= math.pi)
+    assert np.std(wrap_angle(p[:, 2] - 3.1)) == pytest.approx(0.05, rel=0.05)
+
+
+def test_motion_noise_only_along_the_car_and_on_heading() -> None:
+    cfg = PlmConfig()
+    rng = np.random.default_rng(0)
+    poses = np.tile([5.0, 5.0, math.pi / 2], (20000, 1))
+    moved = motion_update(poses, [2.0, 0.0, 0.0], cfg, rng)
+    # heading north: longitudinal noise along y; lateral (x) untouched by the first step
+    assert np.allclose(moved[:, 0], 5.0, atol=1e-9)
+    assert np.std(moved[:, 1]) == pytest.approx(max(cfg.s0_m, cfg.k_s * 2.0), rel=0.05)
+    assert np.mean(moved[:, 1]) == pytest.approx(7.0, abs=0.01)
+    assert np.std(moved[:, 2]) == pytest.approx(math.radians(cfg.psi0_deg), rel=0.05)
+    turned = motion_update(poses, [2.0, 0.0, 0.2], cfg, rng)
+    assert np.std(turned[:, 2]) == pytest.approx(cfg.k_psi * 0.2, rel=0.05)
+    still = motion_update(poses, [0.0, 0.0, 0.0], cfg, rng, moving=False)
+    assert np.array_equal(still, poses)
+
+
+# --------------------------------------------------------------------------------------------
+# the sensor model
+
+
+@pytest.mark.parametrize("mode", [CovarianceMode.TRACK, CovarianceMode.INNOVATION])
+def test_point_and_line_distances_equal_the_reference_functions(mode: CovarianceMode) -> None:
+    rng = np.random.default_rng(11)
+    lmap = _random_map(rng)
+    sec = MapIndex(lmap).section([0.0, 0.0], 100.0)
+    poses = np.column_stack([rng.normal(0, 0.5, 6), rng.normal(0, 0.5, 6), rng.normal(0, 0.05, 6)])
+    center = np.zeros(3)
+    obs = _observed(lmap, poses[0], rng)
+    ctx = _Ctx(poses, center, 100.0, 1.0, 1e9, mode is CovarianceMode.INNOVATION)
+    qi, r2 = _po_pairs(ctx, obs, sec)
+    assert qi.size == obs.po_xy.shape[0] * sec.po_xy.shape[0]
+    for k in range(qi.size):
+        j = k % sec.po_xy.shape[0]  # pairs sorted by observation, then map landmark
+        for f in range(poses.shape[0]):
+            m = se2_apply_inverse(poses[f], sec.po_xy[j])[None]
+            mc = rotate_cov(sec.po_cov[j], -center[2])[None]
+            ref = po_distance_sq(obs.po_xy[qi[k]][None], m, obs.po_cov[qi[k]][None], mc, mode)
+            assert r2[k, f] == pytest.approx(ref[0], rel=1e-9)
+    qi, r2 = _dl_pairs(ctx, obs, sec)
+    m_dl = sec.dl_ends.shape[0]
+    assert qi.size == obs.dl_ends.shape[0] * m_dl
+    for k in range(qi.size):
+        j = k % m_dl
+        for f in range(poses.shape[0]):
+            m = se2_apply_inverse(poses[f], sec.dl_ends[j])[None]
+            mc = rotate_cov(sec.dl_cov[j], -center[2])[None]
+            ref, _ = dl_distance_sq(obs.dl_ends[qi[k]][None], m, obs.dl_cov[qi[k]][None], mc, mode)
+            assert r2[k, f] == pytest.approx(ref[0], rel=1e-9)
+
+
+def test_polyline_distance_equals_pl_observation_distance_sq() -> None:
+    rng = np.random.default_rng(12)
+    lmap = _random_map(rng)
+    index = MapIndex(lmap)
+    sec = index.section([0.0, 0.0], 100.0)
+    poses = np.column_stack([rng.normal(0, 0.5, 5), rng.normal(0, 0.5, 5), rng.normal(0, 0.05, 5)])
+    obs = _observed(lmap, poses[0], rng)
+    ctx = _Ctx(poses, np.zeros(3), 100.0, 1.0, 1e9, False)
+    oi, r2 = _pl_pairs(ctx, obs, sec, index)
+    pl = lmap[Kind.PL]
+    n_pl = len(obs.pl_weight)
+    assert oi.size == n_pl * len(pl)
+    for k in range(oi.size):
+        o, j = int(oi[k]), k % len(pl)
+        lo, hi = obs.pl_offsets[o], obs.pl_offsets[o + 1]
+        for f in range(poses.shape[0]):
+            xy = se2_apply(poses[f], obs.pl_xy[lo:hi])
+            cov = rotate_cov(obs.pl_cov[lo:hi], poses[f, 2])
+            ref = pl_observation_distance_sq(xy, cov, pl.vertices(j))
+            if np.isfinite(ref):
+                assert r2[k, f] == pytest.approx(ref, rel=1e-9)
+            else:
+                assert not np.isfinite(r2[k, f])
+
+
+def _naive_log_likelihood(
+    poses: np.ndarray, obs: Observations, lmap: LandmarkMap, nu: float
+) -> np.ndarray:
+    """ln ω_f = Σ_i ln max(ν, 1 − Π_j (1 − exp(−r²/2))) over *every* map landmark."""
+    out = np.zeros(poses.shape[0])
+    for f, pose in enumerate(poses):
+        terms = []
+        po = lmap[Kind.PO]
+        for i in range(obs.po_xy.shape[0]):
+            m = se2_apply_inverse(pose, po.xy)
+            r2 = po_distance_sq(
+                np.broadcast_to(obs.po_xy[i], m.shape),
+                m,
+                np.broadcast_to(obs.po_cov[i], (m.shape[0], 2, 2)),
+                po.cov,
+                CovarianceMode.TRACK,
+            )
+            terms.append(np.exp(-0.5 * r2))
+        dl = lmap[Kind.DL]
+        for i in range(obs.dl_ends.shape[0]):
+            m = se2_apply_inverse(pose, dl.ends)
+            n = m.shape[0]
+            r2, _ = dl_distance_sq(
+                np.broadcast_to(obs.dl_ends[i], (n, 2, 2)),
+                m,
+                np.broadcast_to(obs.dl_cov[i], (n, 2, 2, 2)),
+                dl.ends_cov,
+                CovarianceMode.TRACK,
+            )
+            terms.append(np.exp(-0.5 * r2))
+        pl = lmap[Kind.PL]
+        for o in range(len(obs.pl_weight)):
+            lo, hi = obs.pl_offsets[o], obs.pl_offsets[o + 1]
+            xy = se2_apply(pose, obs.pl_xy[lo:hi])
+            cov = rotate_cov(obs.pl_cov[lo:hi], pose[2])
+            r2 = np.array(
+                [pl_observation_distance_sq(xy, cov, pl.vertices(j)) for j in range(len(pl))]
+            )
+            terms.append(np.exp(-0.5 * r2))
+        out[f] = sum(math.log(max(nu, float(union_probability(p)))) for p in terms)
+    return out
+
+
+def test_sensor_model_equals_the_naive_sum_over_all_map_landmarks() -> None:
+    rng = np.random.default_rng(13)
+    lmap = _random_map(rng, m=30, extent=40.0)
+    index = MapIndex(lmap)
+    poses = np.column_stack(
+        [rng.normal(0, 0.6, 40), rng.normal(0, 0.6, 40), rng.normal(0, 0.02, 40)]
+    )
+    obs = _observed(lmap, np.array([0.2, -0.1, 0.01]), rng)
+    nu = 1e-3
+    opt = PlmOptions(cutoff_ratio=1e-6)
+    fast = sog_log_likelihood(
+        poses, obs, index.section([0.0, 0.0], 200.0), nu=nu, options=opt, index=index
+    )
+    naive = _naive_log_likelihood(poses, obs, lmap, nu)
+    assert np.allclose(fast.log_likelihood, naive, atol=1e-3 * obs.n)
+    # only a few map landmarks per observation were evaluated, not all of them
+    assert fast.pairs < 0.25 * obs.n * len(lmap)
+
+
+def test_belief_weighting_scales_each_term() -> None:
+    rng = np.random.default_rng(14)
+    lmap = _random_map(rng)
+    truth = np.zeros(3)
+    obs = _observed(lmap, truth, rng)
+    poses = np.column_stack([rng.normal(0, 0.5, 20), rng.normal(0, 0.5, 20), np.zeros(20)])
+    sec = MapIndex(lmap).section([0, 0], 100)
+    plain = sog_log_likelihood(poses, obs, sec, nu=1e-3, options=PlmOptions())
+    half = dataclasses.replace(
+        obs,
+        po_weight=obs.po_weight * 0.5,
+        dl_weight=obs.dl_weight * 0.5,
+        pl_weight=obs.pl_weight * 0.5,
+    )
+    weighted = sog_log_likelihood(poses, half, sec, nu=1e-3, options=PlmOptions())
+    assert np.allclose(weighted.log_likelihood, 0.5 * plain.log_likelihood)
+
+
+def test_observations_keep_tracks_above_the_belief_threshold() -> None:
+    tracks = {
+        Kind.PO: LandmarkTable.from_landmarks(
+            Kind.PO,
+            [
+                Landmark(
+                    Kind.PO, "pole", np.array([[1.0, 2.0]]), np.eye(2)[None] * 0.01, belief=5.0
+                ),
+                Landmark(
+                    Kind.PO, "pole", np.array([[3.0, 2.0]]), np.eye(2)[None] * 0.01, belief=1.0
+                ),
+                Landmark(
+                    Kind.PO, "pole", np.array([[4.0, 2.0]]), np.full((1, 2, 2), np.nan), belief=9.0
+                ),
+            ],
+        )
+    }
+    obs = Observations.from_tracks(tracks, min_llr=4.6, belief_weighting=True)
+    assert obs.n == 1
+    assert obs.po_xy.tolist() == [[1.0, 2.0]]
+    assert obs.po_weight[0] == pytest.approx(1.0 / (1.0 + math.exp(-5.0)))
