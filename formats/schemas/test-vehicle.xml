@@ -146,12 +146,18 @@
   </sensor>
 
   <!-- Algorithm settings: the defaults of spec §15, written out so that this file documents
-       them. -->
+       them, except the position update of PO and DL: covariance_weighted (method 6, spec §6.6
+       [beyond]) instead of the arithmetic mean. This car mixes a lidar whose lateral error grows
+       to about 1 m at 20 m with fisheyes that see the same dash to a few centimetres; the
+       arithmetic mean weights both alike while the least-squares covariance trusts the
+       fisheyes, so the track becomes overconfident, the next fisheye measurement falls outside
+       the gate and the dash is mapped twice. Measured on a 3 km procedural drive: DL precision
+       0.69 (arithmetic mean) vs 0.95 (covariance-weighted), recall 0.99 vs 0.98. -->
   <sprt alpha="0.01" beta="0.01" l0="rates" llrMaxFactor="2" distanceDependent="false"/>
   <association gate="elliptic" P_G="0.99" rectX="1" rectY="1" covariance="innovation"
                optimal="false" plGate="0.75"/>
   <tfm horizon="-10" rdpTolerance="0.05">
-    <positionUpdate PO="arithmetic_mean" DL="arithmetic_mean" PL="exponential"
+    <positionUpdate PO="covariance_weighted" DL="covariance_weighted" PL="exponential"
                     exponentialAlpha="0.5"/>
     <motionNoise sigmaPerMetre="0.02" degPerDegree="0.1"/>
   </tfm>

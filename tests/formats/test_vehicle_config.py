@@ -119,10 +119,15 @@ def test_bundled_vehicle_has_the_spec_values() -> None:
             assert (lim.dl_min_width, lim.dl_max_width) == (0.05, 0.8)
         if Kind.PL in kinds:
             assert (lim.pl_min_length, lim.pl_min_width, lim.pl_max_width) == (1.0, 0.05, 0.8)
-    # the global sections spell out the spec §15 defaults
+    # the global sections spell out the spec §15 defaults, but for the PO/DL position update
+    # (covariance-weighted for this lidar + fisheye car; see the comment in the file)
     assert cfg.sprt == SprtConfig()
     assert cfg.association == AssociationConfig()
-    assert cfg.tfm == TfmConfig()
+    assert cfg.tfm == dataclasses.replace(
+        TfmConfig(),
+        update_po=PositionUpdate.COVARIANCE_WEIGHTED,
+        update_dl=PositionUpdate.COVARIANCE_WEIGHTED,
+    )
     assert cfg.plm == PlmConfig()
     assert cfg.seed == 0
     assert cfg.sprt.threshold_a == pytest.approx(4.595, abs=1e-3)
