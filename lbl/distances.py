@@ -519,7 +519,7 @@ def _pl_core(
         polys = shapely.polygons(rings)
         bad = ~shapely.is_valid(polys)
         if np.any(bad):
-            polys[bad] = shapely.make_valid(polys[bad])
+            polys[bad] = shapely.make_valid(polys[bad], method="structure", keep_collapsed=False)
         area = np.asarray(shapely.area(polys), dtype=np.float64)
     mean_len = 0.5 * (len_t + len_m)
     with np.errstate(invalid="ignore", divide="ignore"):

@@ -186,6 +186,7 @@ class LocalisationResult:
         observations: (K,) landmark observations with map candidates.
         gnss_used: (K,) whether a GNSS fix weighed the particles.
         resampled: (K,) whether the cloud was resampled.
+        gnss_rejected: (K,) whether the fix was rejected as a jump (multipath).
         section: (K,) map landmarks within the map radius.
         pred_t_ns: (K,) the newest ego-motion stamp at the clock tick ("now").
         pred_pose_enu: (K, 3) the pose predicted to ``pred_t_ns``.
@@ -222,6 +223,7 @@ class LocalisationResult:
     rate_hz: float = 10.0
     gnss_bias: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
     gnss_latency_s: float = 0.0
+    gnss_rejected: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
     def __len__(self) -> int:
         return int(self.t_ns.shape[0])
@@ -417,6 +419,7 @@ class _Replay:
             rate_hz=rate_hz,
             gnss_bias=np.array([s.gnss_bias for s in steps]).reshape(-1, 2),
             gnss_latency_s=self.opt.gnss_latency_s,
+            gnss_rejected=np.array([s.gnss_rejected for s in steps], dtype=bool),
         )
 
     def _built_map(self) -> LandmarkMap:

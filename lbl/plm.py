@@ -107,6 +107,12 @@ class PlmOptions:
         gnss_bias_max_sigma_m: the estimate's √λ_max must be below this to teach it, metres.
         gnss_latency_s: how late the GNSS stamps are: a fix stamped t is valid at t − latency,
             seconds (a receiver's output delay; the comma2k19 u-blox shows ≈0.08 s).
+        gnss_gate_m: once the GNSS offset has been learnt, a fix whose compensated position is
+            farther than max(this, 3σ) from the estimate (σ: the estimate's spread and how much
+            the offset may have changed since) is a jump (multipath) and neither weighs nor
+            seeds particles; metres, 0 = no gate.
+        gnss_gate_max_s: fixes are rejected for at most this long in a row, seconds (then the
+            GNSS is believed again, so that a wrong estimate can still recover).
     """
 
     gnss_sigma_m: float = 1.5
@@ -126,6 +132,8 @@ class PlmOptions:
     gnss_bias_min_obs: int = 2
     gnss_bias_max_sigma_m: float = 0.5
     gnss_latency_s: float = 0.0
+    gnss_gate_m: float = 2.0
+    gnss_gate_max_s: float = 15.0
 
     def __post_init__(self) -> None:
         positive = (
@@ -137,6 +145,7 @@ class PlmOptions:
             "speed_window_s",
             "gnss_bias_learn_s",
             "gnss_bias_max_sigma_m",
+            "gnss_gate_max_s",
         )
         for name in positive:
             v = getattr(self, name)
@@ -152,6 +161,8 @@ class PlmOptions:
             raise ConfigError(
                 f"PLM option gnss_bias_min_obs = {self.gnss_bias_min_obs} must be ≥ 1"
             )
+        if not (math.isfinite(self.gnss_gate_m) and self.gnss_gate_m >= 0.0):
+            raise ConfigError(f"PLM option gnss_gate_m = {self.gnss_gate_m} must be ≥ 0")
         lat = self.gnss_latency_s
         if not (math.isfinite(lat) and 0.0 <= lat <= 1.0):
             raise ConfigError(f"PLM option gnss_latency_s = {lat} must lie in [0, 1] s")
@@ -864,6 +875,7 @@ class PlmStep:
         section: map landmarks in the section.
         pairs: (observation, map) pairs evaluated per particle.
         gnss_bias: (2,) the GNSS offset compensated at this step, metres ENU.
+        gnss_rejected: whether the fix was rejected as a jump.
     """
 
     t_ns: int
@@ -877,6 +889,7 @@ class PlmStep:
     section: int
     pairs: int
     gnss_bias: FloatArray = field(default_factory=lambda: np.zeros(2))
+    gnss_rejected: bool = False
 
 
 class ParticleFilter:
@@ -907,6 +920,7 @@ class ParticleFilter:
         )
         self._bias: FloatArray = np.zeros(2)
         self._bias_t: int | None = None
+        self._rejected_since: int | None = None
 
     @property
     def initialised(self) -> bool:
@@ -978,6 +992,9 @@ class ParticleFilter:
             if used:
                 ll += sm.log_likelihood
         bias = self._decayed_bias(t_ns)
+        rejected = fix is not None and self._gnss_jumped(fix, bias, center, w_prev, t_ns)
+        if rejected:
+            fix = None
         gnss_used = fix is not None and opt.gnss_weighting
         if gnss_used:
             assert fix is not None
@@ -1015,7 +1032,28 @@ class ParticleFilter:
             section=len(section),
             pairs=pairs,
             gnss_bias=bias.copy(),
+            gnss_rejected=rejected,
         )
+
+    def _gnss_jumped(
+        self, fix: GnssFix, bias: FloatArray, center: FloatArray, w: FloatArray, t_ns: int
+    ) -> bool:
+        """Whether the (offset-compensated) fix is too far from the estimate to be believed."""
+        opt = self.options
+        if opt.gnss_gate_m <= 0.0 or self._bias_t is None or opt.gnss_bias_tau_s <= 0.0:
+            return False
+        d = self.poses[:, :2] - center[:2]
+        var_est = float(w @ np.sum(d * d, axis=1))
+        dt = max((t_ns - self._bias_t) * 1e-9, 0.0)
+        var_bias = fix.sigma_m**2 * (1.0 - math.exp(-2.0 * dt / opt.gnss_bias_tau_s))
+        gate = max(opt.gnss_gate_m, 3.0 * math.sqrt(var_est + var_bias))
+        innovation = float(np.hypot(*(fix.pose_enu[:2] - bias - center[:2])))
+        if innovation <= gate:
+            self._rejected_since = None
+            return False
+        if self._rejected_since is None:
+            self._rejected_since = t_ns
+        return (t_ns - self._rejected_since) * 1e-9 < opt.gnss_gate_max_s
 
     def _decayed_bias(self, t_ns: int) -> FloatArray:
         """The learnt GNSS offset, decayed with the GNSS correlation time since it was last

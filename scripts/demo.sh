@@ -34,6 +34,10 @@ step "map from the first drive (reference motion), compared with the ground trut
 "$LBL" compare "$KA" "$OUT/ka-map.gpkg" --trajectory "$OUT/ka-1.drive" \
     -o "$OUT/compare-windows.csv" --report "$OUT/compare-report.pdf"
 
+step "SPRT rates of every sensor estimated against the ground truth (spec §10)"
+"$LBL" sprt-fit "$OUT/ka-1.drive" --ground-truth "$KA" -o "$OUT/fitted-vehicle.xml" \
+    --report "$OUT/sprt-fit-report.pdf"
+
 step "localise the second drive in that map (GNSS + odometry + landmarks)"
 "$LBL" localise "$OUT/ka-2.drive" --map "$OUT/ka-map.gpkg" -o "$OUT/ka-2-poses.csv" \
     --report "$OUT/localise-report.pdf"
