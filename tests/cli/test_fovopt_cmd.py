@@ -320,6 +320,18 @@ def test_interrupted_run_resumes_without_redoing_finished_points(
     assert third.calls == []
 
 
+def test_a_resumed_run_with_nothing_left_starts_no_cluster(data: Data, tmp_path: Path) -> None:
+    from cli.fovopt_engine import LazyClient
+
+    exp = _experiment(data, hold_out=0)
+    tasks = exp.grid_tasks()
+    path = tmp_path / "c.jsonl"
+    run_tasks(tasks, exp.ctx, _checkpoint(exp, path), task_fn=Counter(tmp_path / "1.log"))
+    with LazyClient("tcp://127.0.0.1:9", 1) as lazy:  # nothing listens there
+        done = run_tasks(tasks, exp.ctx, _checkpoint(exp, path), client=lazy, task_fn=_fake_task)
+    assert len(done) == len(tasks)
+
+
 def test_a_changed_input_is_run_again(data: Data, tmp_path: Path) -> None:
     exp = _experiment(data, hold_out=0)
     tasks = exp.grid_tasks()

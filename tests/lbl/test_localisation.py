@@ -79,6 +79,29 @@ def test_a_car_with_perfect_sensors_converges_from_a_2_m_offset(
     assert np.median(res.particles[converged]) < 0.5 * cfg.plm.f_max  # the cloud shrank
 
 
+def test_gnss_jumps_are_rejected_once_the_offset_is_known(
+    cfg: VehicleConfig, world: ls.World
+) -> None:
+    spec = ls.DriveSpec(
+        seed=11,
+        gnss_sigma_m=0.5,
+        gnss_jumps=((5.0, 4.0, 0.0, 4.0),),  # 4 m north for 4 s
+        sensors=("lidar", "fisheye_right"),
+    )
+    sd = ls.make_drive(world, cfg, spec)
+    gt = world.ground_truth_map()
+    res = localise(sd.drive, gt, cfg, rng=np.random.default_rng(5))
+    t = (res.t_ns - ls.T0_NS) * 1e-9
+    during = (t > 5.5) & (t < 9.0)
+    assert res.gnss_rejected[during].mean() > 0.9
+    assert not res.gnss_rejected[t < 4.5].any()
+    assert np.max(_errors(sd, res)[t > 2.0]) < 0.4
+    no_gate = localise(
+        sd.drive, gt, cfg, rng=np.random.default_rng(5), options=PlmOptions(gnss_gate_m=0.0)
+    )
+    assert not no_gate.gnss_rejected.any()
+
+
 def test_equal_seeds_give_identical_output(cfg: VehicleConfig, world: ls.World) -> None:
     spec = ls.DriveSpec(seed=4, duration_s=4.0, sensors=("lidar",))
     sd = ls.make_drive(world, cfg, spec)
