@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from cli.fovopt_engine import (
+    TIMING_FIELDS,
     Checkpoint,
     DriveInput,
     Experiment,
@@ -105,17 +106,22 @@ def run() -> list[str]:
         t2, s2, r2 = _timed(exp, 2, root)
 
     def strip(r: dict[str, Any]) -> dict[str, Any]:
-        return {k: {f: v for f, v in rec.items() if f != "seconds"} for k, rec in r.items()}
+        return {k: {f: v for f, v in rec.items() if f not in TIMING_FIELDS} for k, rec in r.items()}
+
+    def busy(r: dict[str, Any], wall: float) -> float:
+        """Cores busy with the runs on average: CPU seconds of all runs per wall second."""
+        return sum(float(rec["cpu_seconds"] or 0.0) for rec in r.values()) / wall
 
     same = strip(r1) == strip(r2)
     ratio = t1 / t2 if t2 > 0 else float("nan")
-    cpu = sum(float(rec["seconds"]) for rec in r1.values())
     ok = "PASS" if ratio >= TARGET else "FAIL"
     return [
         f"{n} localisation runs (2 simulated drives × {n // 2} trapezoids, grid {GRID}); "
         f"{cores} cores, load average {load:.1f} at the start",
-        f"1 worker:  {t1:6.1f} s (cluster start {s1:.1f} s; {cpu / n:.2f} s per run)",
-        f"2 workers: {t2:6.1f} s (cluster start {s2:.1f} s)",
+        f"1 worker:  {t1:6.1f} s (cluster start {s1:.1f} s; {t1 / n:.2f} s per run; "
+        f"{busy(r1, t1):.2f} cores busy with runs)",
+        f"2 workers: {t2:6.1f} s (cluster start {s2:.1f} s; {busy(r2, t2):.2f} cores busy "
+        "with runs — below 2 when other processes share the cores)",
         f"speed-up {ratio:.2f}× (target ≥ {TARGET}×): {ok}",
         f"records of both runs identical: {'yes' if same else 'NO'}",
     ]

@@ -163,7 +163,7 @@ def _sections(lines: list[str]) -> None:
         fix = GnssFix(truth, 1.5, math.radians(2.0))
         dt, pairs = _step_time(pf, obs, fix, reps=5)
         sec = pf.index.section(truth[:2], 60.0)
-        opt = PlmOptions()
+        opt = PlmOptions(covariance=CovarianceMode.TRACK)  # the naive model's covariance
         t0 = time.perf_counter()
         fast = sog_log_likelihood(
             pf.poses, obs, sec, nu=1e-3, options=opt, center=truth, index=pf.index

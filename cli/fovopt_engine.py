@@ -67,6 +67,7 @@ CHECKPOINT_VERSION = 1
 STAGES = {"grid": STAGE_GRID, "eval": STAGE_EVAL}
 
 __all__ = [
+    "TIMING_FIELDS",
     "Checkpoint",
     "DriveInput",
     "Experiment",
@@ -77,8 +78,13 @@ __all__ = [
     "dask_client",
     "execute_task",
     "load_drive",
+    "record_of",
+    "result_document",
     "run_experiment",
+    "run_header",
     "run_tasks",
+    "score_of",
+    "write_result",
 ]
 
 
@@ -188,8 +194,15 @@ def _round(v: float) -> float | None:
     return None if not math.isfinite(v) else float(v)
 
 
-def record_of(task: Task, score: RunScore, seconds: float) -> dict[str, Any]:
-    """A finished task as a JSON-ready checkpoint record."""
+#: Record fields that say how long a run took, not what it computed.
+TIMING_FIELDS = ("seconds", "cpu_seconds")
+
+
+def record_of(
+    task: Task, score: RunScore, seconds: float, cpu_seconds: float = math.nan
+) -> dict[str, Any]:
+    """A finished task as a JSON-ready checkpoint record (``seconds`` = wall time of the run,
+    ``cpu_seconds`` = CPU time of the thread that ran it)."""
     return {
         "key": task.key,
         "stage": task.stage,
@@ -209,6 +222,7 @@ def record_of(task: Task, score: RunScore, seconds: float) -> dict[str, Any]:
         "bin_means_m": [_round(v) for v in score.bin_means_m],
         "failure": score.failure,
         "seconds": round(seconds, 3),
+        "cpu_seconds": _round(round(cpu_seconds, 3)),
     }
 
 
@@ -262,13 +276,13 @@ def execute_task(task: Task, ctx: RunContext) -> dict[str, Any]:
     record without μ that names the reason; it is never kept. Unreadable inputs raise (and stop
     the run with that one-line error).
     """
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.thread_time()
     drive = load_drive(task.drive, ctx.seed)
     lmap = _read_map(ctx.map_path, ctx.map_sha256)
     rng = task_rng(ctx.seed, *task.stream)
     fov = np.asarray(task.fov_vrf, dtype=np.float64)
     score = score_run(drive, lmap, ctx.config, fov, rng=rng, camera=ctx.camera, n_bins=ctx.n_bins)
-    return record_of(task, score, time.perf_counter() - start)
+    return record_of(task, score, time.perf_counter() - start, time.thread_time() - cpu)
 
 
 # --------------------------------------------------------------------------------------------
@@ -501,6 +515,8 @@ def dask_client(
     quiet = max(logging.getLogger().getEffectiveLevel(), logging.WARNING)
     for name in ("distributed", "dask", "bokeh", "tornado"):
         logging.getLogger(name).setLevel(quiet)
+    # "worker process still alive after 4 s, killing" at shutdown is routine, not a warning
+    logging.getLogger("distributed.nanny").setLevel(max(quiet, logging.ERROR))
     if scheduler:
         try:
             client = Client(scheduler, timeout="20s")  # type: ignore[no-untyped-call]

@@ -318,6 +318,52 @@ def _check_inputs(drive: Drive, ego: EgoMotion) -> None:
         )
 
 
+@dataclass
+class YawDrift:
+    """Online estimate of the odometry's heading drift (a yaw-rate bias), rad/s.
+
+    While landmarks fix the pose, the difference d = ψ_PLM − ψ_odometry is recorded; an
+    exponentially weighted least-squares line through d(t) over a trailing window gives its
+    slope, the rate the odometry under-turns at. The PLM's motion increments are corrected by it,
+    so that the heading holds in landmark gaps (spec §4.1: the ego-motion drifts).
+
+    Attributes:
+        window_s: time constant of the weighting, seconds.
+        min_samples: samples before a slope is believed.
+    """
+
+    window_s: float = 60.0
+    min_samples: int = 100
+    _sums: FloatArray = field(default_factory=lambda: np.zeros(5))
+    _t0: int | None = None
+    _last_t: int | None = None
+    _offset: float = 0.0
+    _n: int = 0
+
+    def add(self, t_ns: int, yaw_plm: float, yaw_odo: float) -> None:
+        """One sample: the PLM heading and the odometry heading at ``t_ns``."""
+        if self._t0 is None:
+            self._t0 = t_ns
+            self._offset = float(wrap_angle(yaw_plm - yaw_odo))
+        assert self._t0 is not None
+        if self._last_t is not None:
+            self._sums *= math.exp(-max(t_ns - self._last_t, 0) * 1e-9 / self.window_s)
+        self._last_t = t_ns
+        x = (t_ns - self._t0) * 1e-9
+        y = self._offset + float(wrap_angle(yaw_plm - yaw_odo - self._offset))
+        self._sums += np.array([1.0, x, y, x * x, x * y])
+        self._n += 1
+
+    @property
+    def rate(self) -> float:
+        """The heading drift to add to the odometry, rad/s (0 until it is known)."""
+        w, sx, sy, sxx, sxy = self._sums
+        den = w * sxx - sx * sx
+        if self._n < self.min_samples or not den > 1e-9 * max(w * sxx, 1e-300):
+            return 0.0
+        return float((w * sxy - sx * sy) / den)
+
+
 class _Replay:
     """The clock loop of :func:`localise`: TFM up to τ, then one PLM step."""
 
@@ -342,6 +388,7 @@ class _Replay:
         thresholds = SprtThresholds.from_config(config.sprt)
         self.min_llr = thresholds.confirm if opt.min_llr is None else opt.min_llr
         self.latency_ns = max((s.latency_ns for s in config.enabled_sensors), default=0)
+        self.yaw_drift = YawDrift(window_s=opt.yaw_drift_window_s) if opt.yaw_drift else None
         self.steps: list[PlmStep] = []
         self.preds: list[tuple[int, FloatArray]] = []
         self.tfm_s = self.plm_s = 0.0
@@ -379,8 +426,14 @@ class _Replay:
         else:
             assert self._tau_prev is not None
             delta = self.ego.relative(self._tau_prev, tau)
+            if self.yaw_drift is not None and speed >= self.opt.standstill_mps:
+                delta[2] += self.yaw_drift.rate * (tau - self._tau_prev) * 1e-9
             self.pf.predict(delta, moving=speed >= self.opt.standstill_mps)
         step = self.pf.update(tau, obs, fix, speed)
+        if self.yaw_drift is not None and step.observations >= self.opt.gnss_bias_min_obs:
+            yaw_odo = float(self.ego.pose_at(np.array([tau]))[0, 2])
+            if math.sqrt(step.cov[2, 2]) < math.radians(0.5):
+                self.yaw_drift.add(tau, float(step.pose_enu[2]), yaw_odo)
         self._tau_prev = tau
         self.steps.append(step)
         i = max(int(np.searchsorted(self.ego.t_ns, t, side="right")) - 1, 0)

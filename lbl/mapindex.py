@@ -14,6 +14,7 @@ inside the window, each marked with whether it is the first or the last segment 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -25,7 +26,7 @@ from lbl.landmarks import IntArray, Kind, LandmarkMap, LandmarkTable
 
 BoolArray = NDArray[np.bool_]
 
-__all__ = ["MapIndex", "MapSection", "segment_distance"]
+__all__ = ["MapIndex", "MapSection", "SegmentTree", "segment_distance"]
 
 #: Covariance used where a map gives none (ground-truth maps often do not), σ in metres.
 DEFAULT_MAP_SIGMA_M = 0.1
@@ -52,6 +53,52 @@ def segment_distance(q: ArrayLike, a: ArrayLike, b: ArrayLike) -> FloatArray:
     t = np.clip(t, 0.0, 1.0)
     foot = aa + t[..., None] * d
     return np.asarray(np.hypot(*np.moveaxis(qq - foot, -1, 0)), dtype=np.float64)
+
+
+@dataclass(frozen=True, eq=False)
+class SegmentTree:
+    """Segments a–b (points where a == b) with a k-d tree over their midpoints, for "which come
+    within r of these points" queries.
+
+    Attributes:
+        a, b: (M, 2) segment ends, metres.
+        tree: the k-d tree over the midpoints (None without segments).
+        max_extent: half the longest segment, metres.
+    """
+
+    a: FloatArray
+    b: FloatArray
+    tree: cKDTree | None
+    max_extent: float
+
+    @classmethod
+    def of(cls, a: FloatArray, b: FloatArray) -> SegmentTree:
+        """The tree of segments a–b, (M, 2) each."""
+        if a.shape[0] == 0:
+            return cls(a, b, None, 0.0)
+        ext = 0.5 * np.hypot(*(b - a).T)
+        return cls(a, b, cKDTree(0.5 * (a + b)), float(ext.max()))
+
+    def pairs(self, q: FloatArray, radius: FloatArray) -> tuple[IntArray, IntArray]:
+        """Pairs (i, j) with distance(q_i, segment j) ≤ radius_i, sorted by (i, j).
+
+        Args:
+            q: (N, 2) query points, metres.
+            radius: (N,) radii, metres.
+        """
+        none = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
+        if self.tree is None or q.shape[0] == 0:
+            return none
+        lists = self.tree.query_ball_point(q, radius + self.max_extent)
+        counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
+        if counts.sum() == 0:
+            return none
+        qi = np.repeat(np.arange(q.shape[0], dtype=np.int64), counts)
+        mj = np.concatenate([np.asarray(x, dtype=np.int64) for x in lists if x])
+        keep = segment_distance(q[qi], self.a[mj], self.b[mj]) <= radius[qi]
+        qi, mj = qi[keep], mj[keep]
+        order = np.lexsort((mj, qi))
+        return qi[order], mj[order]
 
 
 @dataclass(frozen=True, eq=False)
@@ -87,6 +134,21 @@ class MapSection:
     def empty(self) -> bool:
         """Whether the window holds no landmark at all."""
         return len(self) == 0
+
+    @cached_property
+    def po_tree(self) -> SegmentTree:
+        """The poles as a :class:`SegmentTree` (built once, on first use)."""
+        return SegmentTree.of(self.po_xy, self.po_xy)
+
+    @cached_property
+    def dl_tree(self) -> SegmentTree:
+        """The dashes as segments between their ends."""
+        return SegmentTree.of(self.dl_ends[:, 0], self.dl_ends[:, 1])
+
+    @cached_property
+    def pl_tree(self) -> SegmentTree:
+        """The polyline segments of the window."""
+        return SegmentTree.of(self.seg_a, self.seg_b)
 
     def counts(self) -> dict[str, int]:
         """Landmarks per kind in the window."""

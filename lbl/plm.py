@@ -44,7 +44,6 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import special
-from scipy.spatial import cKDTree
 from scipy.stats import qmc
 
 from lbl.config import CovarianceMode, PlmConfig
@@ -52,7 +51,7 @@ from lbl.distances import largest_eigenvalue, point_polyline_mahalanobis_sq
 from lbl.errors import ConfigError, LocalisationError
 from lbl.frames import FloatArray, rotate_cov, se2_apply, se2_compose, wrap_angle
 from lbl.landmarks import IntArray, Kind, LandmarkTable
-from lbl.mapindex import MapIndex, MapSection, segment_distance
+from lbl.mapindex import MapIndex, MapSection
 
 BoolArray = NDArray[np.bool_]
 
@@ -90,7 +89,9 @@ class PlmOptions:
             confirmation threshold A (tracks the TFM currently holds as real).
         gnss_weighting: add the GNSS fix as one more SoG term (beyond the dissertation).
         gnss_sigma_scale: factor on the GNSS σ in that term (> 1 weakens it).
-        covariance: ``TRACK`` = the observation's Σ_i alone (spec §7); ``INNOVATION`` = Σ_i + Σ_m.
+        covariance: ``INNOVATION`` = Σ_i + Σ_m (default, **[deviation]**, for the reason of spec
+            §6.3: fused tracks and map landmarks are over-confident, Σ_i alone makes the weights
+            collapse onto a few particles), ``TRACK`` = the observation's Σ_i alone (spec §7).
         cutoff_ratio: pairs whose p_ij is below ``cutoff_ratio · ν`` everywhere in the cloud are
             not evaluated (they change P_i by less than that).
         standstill_mps: below this speed the cloud is neither diffused nor resampled.
@@ -113,13 +114,16 @@ class PlmOptions:
             seeds particles; metres, 0 = no gate.
         gnss_gate_max_s: fixes are rejected for at most this long in a row, seconds (then the
             GNSS is believed again, so that a wrong estimate can still recover).
+        yaw_drift: correct the odometry's heading drift, learnt while landmarks fix the heading
+            (:class:`lbl.localisation.YawDrift`).
+        yaw_drift_window_s: time constant of that estimate, seconds.
     """
 
     gnss_sigma_m: float = 1.5
     min_llr: float | None = None
     gnss_weighting: bool = True
     gnss_sigma_scale: float = 1.0
-    covariance: CovarianceMode = CovarianceMode.TRACK
+    covariance: CovarianceMode = CovarianceMode.INNOVATION
     cutoff_ratio: float = 1e-2
     standstill_mps: float = 0.1
     cog_heading_sigma_deg: float = 5.0
@@ -134,6 +138,8 @@ class PlmOptions:
     gnss_latency_s: float = 0.0
     gnss_gate_m: float = 2.0
     gnss_gate_max_s: float = 15.0
+    yaw_drift: bool = True
+    yaw_drift_window_s: float = 60.0
 
     def __post_init__(self) -> None:
         positive = (
@@ -146,6 +152,7 @@ class PlmOptions:
             "gnss_bias_learn_s",
             "gnss_bias_max_sigma_m",
             "gnss_gate_max_s",
+            "yaw_drift_window_s",
         )
         for name in positive:
             v = getattr(self, name)
@@ -471,49 +478,52 @@ def motion_update(
 # The sensor model
 
 
-def _inv2(cov: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+#: The (pairs × particles) arithmetic runs in single precision: twice as fast, and the points are
+#: relative to each particle (within the map radius) by then, so 4 µm resolution or better.
+KERNEL_DTYPE = np.float32
+
+
+def _col(v: FloatArray) -> NDArray[np.float32]:
+    """(K,) per-pair constants as a (K, 1) column in the kernel precision."""
+    return np.asarray(v, dtype=KERNEL_DTYPE)[:, None]
+
+
+def _inv2(cov: FloatArray) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]]:
     """Entries (a, b, c) of S⁻¹ = [[a, b], [b, c]] for (K, 2, 2) covariances, each (K, 1)."""
     sa, sb, sc = cov[:, 0, 0], 0.5 * (cov[:, 0, 1] + cov[:, 1, 0]), cov[:, 1, 1]
     det = sa * sc - sb * sb
     with np.errstate(divide="ignore", invalid="ignore"):
         out = (sc / det, -sb / det, sa / det)
-    return out[0][:, None], out[1][:, None], out[2][:, None]
+    return _col(out[0]), _col(out[1]), _col(out[2])
 
 
 def _maha(
-    vx: FloatArray, vy: FloatArray, w: tuple[FloatArray, FloatArray, FloatArray]
-) -> FloatArray:
+    vx: NDArray[np.float32],
+    vy: NDArray[np.float32],
+    w: tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]],
+) -> NDArray[np.float32]:
     wa, wb, wc = w
     return np.asarray(vx * (wa * vx + wb * vy) + vy * (wb * vx + wc * vy))
 
 
-def _frames(poses: FloatArray, xy: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """ENU points (U, 2) in the vehicle frame of every particle: x, y each (U, F)."""
-    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-    dx = xy[:, 0, None] - poses[None, :, 0]
-    dy = xy[:, 1, None] - poses[None, :, 1]
+def _frames(poses: FloatArray, xy: FloatArray) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """ENU points (U, 2) in the vehicle frame of every particle: x, y each (U, F), in the kernel
+    precision (the offsets are taken in double precision first)."""
+    c = np.cos(poses[:, 2]).astype(KERNEL_DTYPE)
+    s = np.sin(poses[:, 2]).astype(KERNEL_DTYPE)
+    dx = (xy[:, 0, None] - poses[None, :, 0]).astype(KERNEL_DTYPE)
+    dy = (xy[:, 1, None] - poses[None, :, 1]).astype(KERNEL_DTYPE)
     return c * dx + s * dy, c * dy - s * dx
 
 
-def _pairs(
-    q: FloatArray, radius: FloatArray, a: FloatArray, b: FloatArray
-) -> tuple[IntArray, IntArray]:
-    """Pairs (query i, segment j) with distance(q_i, segment a_j–b_j) ≤ radius_i, sorted."""
-    none = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
-    if q.shape[0] == 0 or a.shape[0] == 0:
-        return none
-    ext = 0.5 * np.hypot(*(b - a).T)
-    tree = cKDTree(0.5 * (a + b))
-    lists = tree.query_ball_point(q, radius + float(ext.max()))
-    counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
-    if counts.sum() == 0:
-        return none
-    qi = np.repeat(np.arange(q.shape[0], dtype=np.int64), counts)
-    mj = np.concatenate([np.asarray(x, dtype=np.int64) for x in lists if x])
-    keep = segment_distance(q[qi], a[mj], b[mj]) <= radius[qi]
-    qi, mj = qi[keep], mj[keep]
-    order = np.lexsort((mj, qi))
-    return qi[order], mj[order]
+@dataclass
+class _Cache:
+    """Candidate pairs of one particle group, computed by the first block that needs them."""
+
+    po: tuple[IntArray, IntArray] | None = None
+    dl: tuple[IntArray, IntArray] | None = None
+    pl: _PlPlan | None = None
+    pl_done: bool = False
 
 
 @dataclass(frozen=True)
@@ -526,6 +536,9 @@ class _Ctx:
     spread_yaw: float
     r_cut_sq: float
     innovation: bool
+    #: candidate pairs, shared by the particle blocks of one group (they depend on the center
+    #: and the spreads only)
+    cache: _Cache = field(default_factory=_Cache, compare=False)
 
     def radius(self, xy_vrf: FloatArray, lam: FloatArray) -> FloatArray:
         """Search radius of observation points (N, 2) with largest covariance eigenvalue λ."""
@@ -549,8 +562,10 @@ def _lam(cov: FloatArray, extra: FloatArray | None, innovation: bool) -> FloatAr
 def _po_pairs(ctx: _Ctx, obs: Observations, sec: MapSection) -> tuple[IntArray, FloatArray]:
     if obs.po_xy.shape[0] == 0 or sec.po_xy.shape[0] == 0:
         return np.zeros(0, dtype=np.int64), np.zeros((0, ctx.poses.shape[0]))
-    radius = ctx.radius(obs.po_xy, _lam(obs.po_cov, sec.po_cov, ctx.innovation))
-    qi, mj = _pairs(se2_apply(ctx.center, obs.po_xy), radius, sec.po_xy, sec.po_xy)
+    if ctx.cache.po is None:
+        radius = ctx.radius(obs.po_xy, _lam(obs.po_cov, sec.po_cov, ctx.innovation))
+        ctx.cache.po = sec.po_tree.pairs(se2_apply(ctx.center, obs.po_xy), radius)
+    qi, mj = ctx.cache.po
     if qi.size == 0:
         return qi, np.zeros((0, ctx.poses.shape[0]))
     u, inv = np.unique(mj, return_inverse=True)
@@ -558,23 +573,19 @@ def _po_pairs(ctx: _Ctx, obs: Observations, sec: MapSection) -> tuple[IntArray, 
     s = obs.po_cov[qi]
     if ctx.innovation:
         s = s + ctx.map_cov_vrf(sec.po_cov[mj])
-    r2 = _maha(mx[inv] - obs.po_xy[qi, 0, None], my[inv] - obs.po_xy[qi, 1, None], _inv2(s))
-    return qi, r2
+    r2 = _maha(mx[inv] - _col(obs.po_xy[qi, 0]), my[inv] - _col(obs.po_xy[qi, 1]), _inv2(s))
+    return qi, r2.astype(np.float64)
 
 
 def _dl_pairs(ctx: _Ctx, obs: Observations, sec: MapSection) -> tuple[IntArray, FloatArray]:
     f = ctx.poses.shape[0]
     if obs.dl_ends.shape[0] == 0 or sec.dl_ends.shape[0] == 0:
         return np.zeros(0, dtype=np.int64), np.zeros((0, f))
-    pts = obs.dl_ends.reshape(-1, 2)
-    lam = _lam(obs.dl_cov.reshape(-1, 2, 2), sec.dl_cov.reshape(-1, 2, 2), ctx.innovation)
-    radius = ctx.radius(pts, lam)
-    ends_enu = se2_apply(ctx.center, pts)
-    qv, mj = _pairs(ends_enu, radius, sec.dl_ends[:, 0], sec.dl_ends[:, 1])
-    if qv.size == 0:
-        return qv, np.zeros((0, f))
-    key = np.unique((qv // 2) * (sec.dl_ends.shape[0] + 1) + mj)
-    qi, mj = key // (sec.dl_ends.shape[0] + 1), key % (sec.dl_ends.shape[0] + 1)
+    if ctx.cache.dl is None:
+        ctx.cache.dl = _dl_candidates(ctx, obs, sec)
+    qi, mj = ctx.cache.dl
+    if qi.size == 0:
+        return qi, np.zeros((0, f))
     u, inv = np.unique(mj, return_inverse=True)
     x0, y0 = _frames(ctx.poses, sec.dl_ends[u, 0])
     x1, y1 = _frames(ctx.poses, sec.dl_ends[u, 1])
@@ -583,13 +594,24 @@ def _dl_pairs(ctx: _Ctx, obs: Observations, sec: MapSection) -> tuple[IntArray, 
     zc = obs.dl_cov[qi]
     mc = ctx.map_cov_vrf(sec.dl_cov[mj].reshape(-1, 2, 2)).reshape(-1, 2, 2, 2)
 
-    def k2(a: int, b: int) -> FloatArray:
+    def k2(a: int, b: int) -> NDArray[np.float32]:
         s = zc[:, b] + mc[:, a] if ctx.innovation else zc[:, b]
-        return _maha(mx[a] - z[:, b, 0, None], my[a] - z[:, b, 1, None], _inv2(s))
+        return _maha(mx[a] - _col(z[:, b, 0]), my[a] - _col(z[:, b, 1]), _inv2(s))
 
     straight = 0.5 * (k2(0, 0) + k2(1, 1))
     crossed = 0.5 * (k2(1, 0) + k2(0, 1))
-    return qi.astype(np.int64), np.minimum(straight, crossed)
+    return qi.astype(np.int64), np.minimum(straight, crossed).astype(np.float64)
+
+
+def _dl_candidates(ctx: _Ctx, obs: Observations, sec: MapSection) -> tuple[IntArray, IntArray]:
+    """(observation, dash) pairs where some observed end comes near the dash."""
+    pts = obs.dl_ends.reshape(-1, 2)
+    lam = _lam(obs.dl_cov.reshape(-1, 2, 2), sec.dl_cov.reshape(-1, 2, 2), ctx.innovation)
+    radius = ctx.radius(pts, lam)
+    qv, mj = sec.dl_tree.pairs(se2_apply(ctx.center, pts), radius)
+    m = sec.dl_ends.shape[0] + 1
+    key = np.unique((qv // 2) * m + mj)
+    return (key // m).astype(np.int64), (key % m).astype(np.int64)
 
 
 def _length_weights(xy: FloatArray, offsets: IntArray) -> FloatArray:
@@ -633,7 +655,7 @@ class _PlCandidates:
 
 def _pl_candidates(ctx: _Ctx, obs: Observations, sec: MapSection) -> _PlCandidates | None:
     radius = ctx.radius(obs.pl_xy, _lam(obs.pl_cov, sec.seg_cov, ctx.innovation))
-    pv, ps = _pairs(se2_apply(ctx.center, obs.pl_xy), radius, sec.seg_a, sec.seg_b)
+    pv, ps = sec.pl_tree.pairs(se2_apply(ctx.center, obs.pl_xy), radius)
     if pv.size == 0:
         return None
     counts = np.diff(obs.pl_offsets)
@@ -661,7 +683,7 @@ def _pl_vertex_d2(
     if ctx.innovation:
         s = s + ctx.map_cov_vrf(sec.seg_cov[ps])
     wa, wb, wc = _inv2(s)
-    ux, uy = obs.pl_xy[pv, 0, None] - ax, obs.pl_xy[pv, 1, None] - ay
+    ux, uy = _col(obs.pl_xy[pv, 0]) - ax, _col(obs.pl_xy[pv, 1]) - ay
     dx, dy = bx - ax, by - ay
     wdx, wdy = wa * dx + wb * dy, wb * dx + wc * dy
     udw, dwd = ux * wdx + uy * wdy, dx * wdx + dy * wdy
@@ -678,30 +700,33 @@ def _pl_vertex_d2(
     return gmin, np.logical_or.reduceat(ok, c.starts, axis=0)
 
 
-def _pl_pairs(
+@dataclass(frozen=True)
+class _PlPlan:
+    """What the polyline kernel needs besides the particles: candidates, the (observation,
+    line) groups, the vertex length weights and the constant contributions of far vertices."""
+
+    cand: _PlCandidates
+    starts2: IntArray  # (H,) first vertex group of every (observation, line) pair
+    obs: IntArray  # (H,) observation of each pair
+    far_num: FloatArray  # (H,) Σ w r_cut² over the far vertices on the line
+    far_den: FloatArray  # (H,) Σ w over them
+    wlen: FloatArray  # (V,) length weight of every observed vertex
+
+
+def _pl_plan(
     ctx: _Ctx, obs: Observations, sec: MapSection, index: MapIndex | None
-) -> tuple[IntArray, FloatArray]:
-    """(observation, map line) pairs of polylines and their r² per particle: the
-    length-weighted mean of min(d², r_cut²) over the vertices that fall on the line."""
-    f = ctx.poses.shape[0]
-    empty = (np.zeros(0, dtype=np.int64), np.zeros((0, f)))
-    if obs.pl_xy.shape[0] == 0 or sec.seg_a.shape[0] == 0:
-        return empty
+) -> _PlPlan | None:
     c = _pl_candidates(ctx, obs, sec)
     if c is None:
-        return empty
-    gmin, on = _pl_vertex_d2(ctx, obs, sec, c)
+        return None
     g_v, g_o, g_j = c.pv[c.starts], c.po[c.starts], c.pj[c.starts]
     wlen = _length_weights(obs.pl_xy, obs.pl_offsets)
-    wv = wlen[g_v][:, None]
-    num = np.where(on, wv * np.minimum(gmin, ctx.r_cut_sq), 0.0)
-    den = np.where(on, wv, 0.0)
-    starts2 = _group_starts(g_o, g_j)  # (observation, line) among the vertex groups
-    num2 = np.add.reduceat(num, starts2, axis=0)
-    den2 = np.add.reduceat(den, starts2, axis=0)
+    starts2 = _group_starts(g_o, g_j)
     o2, j2 = g_o[starts2], g_j[starts2]
     ends2 = np.append(starts2[1:], g_v.size)
     counts = np.diff(obs.pl_offsets)
+    far_num = np.zeros(starts2.size)
+    far_den = np.zeros(starts2.size)
     if index is not None:
         q = se2_apply(ctx.center, obs.pl_xy)
         for k in np.flatnonzero((ends2 - starts2) < counts[o2]):
@@ -712,11 +737,35 @@ def _pl_pairs(
             line = index.polyline(int(sec.rows[Kind.PL][j2[k]]))
             _d2, on_far = point_polyline_mahalanobis_sq(q[far], np.eye(2), line)
             wf = float(np.sum(wlen[far][on_far]))
-            num2[k] += wf * ctx.r_cut_sq
-            den2[k] += wf
+            far_num[k] = wf * ctx.r_cut_sq
+            far_den[k] = wf
+    return _PlPlan(c, starts2, o2.astype(np.int64), far_num, far_den, wlen)
+
+
+def _pl_pairs(
+    ctx: _Ctx, obs: Observations, sec: MapSection, index: MapIndex | None
+) -> tuple[IntArray, FloatArray]:
+    """(observation, map line) pairs of polylines and their r² per particle: the
+    length-weighted mean of min(d², r_cut²) over the vertices that fall on the line."""
+    f = ctx.poses.shape[0]
+    empty = (np.zeros(0, dtype=np.int64), np.zeros((0, f)))
+    if obs.pl_xy.shape[0] == 0 or sec.seg_a.shape[0] == 0:
+        return empty
+    if not ctx.cache.pl_done:
+        ctx.cache.pl, ctx.cache.pl_done = _pl_plan(ctx, obs, sec, index), True
+    plan = ctx.cache.pl
+    if plan is None:
+        return empty
+    c = plan.cand
+    gmin, on = _pl_vertex_d2(ctx, obs, sec, c)
+    wv = _col(plan.wlen[c.pv[c.starts]])
+    num = np.where(on, wv * np.minimum(gmin, ctx.r_cut_sq), 0.0)
+    den = np.where(on, wv, 0.0)
+    num2 = np.add.reduceat(num, plan.starts2, axis=0) + plan.far_num[:, None]
+    den2 = np.add.reduceat(den, plan.starts2, axis=0) + plan.far_den[:, None]
     with np.errstate(divide="ignore", invalid="ignore"):
         r2 = np.where(den2 > 0, num2 / np.where(den2 > 0, den2, 1.0), np.inf)
-    return o2.astype(np.int64), np.asarray(r2, dtype=np.float64)
+    return plan.obs, np.asarray(r2, dtype=np.float64)
 
 
 @dataclass(frozen=True)
@@ -736,7 +785,7 @@ class SensorModelResult:
 
 
 #: Particles evaluated together: keeps the (pairs × particles) arrays cache-sized.
-PARTICLE_BLOCK = 512
+PARTICLE_BLOCK = 1024
 
 
 def _sog_block(

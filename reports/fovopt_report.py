@@ -79,6 +79,7 @@ def _surface_page(
     pdf: PdfPages, result: FovOptResult, surfaces: Sequence[DriveSurface], title: str
 ) -> None:
     fig = new_page(f"{title}: localisation error over the FOV parameters (Fig. 5.36)")
+    fig.subplots_adjust(wspace=0.35)
     for k, s in enumerate(surfaces):
         ax = fig.add_subplot(1, SURFACES_PER_PAGE, k + 1)
         hs, ws, mu, _ = surface_grid(result, s)

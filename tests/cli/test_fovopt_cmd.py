@@ -13,6 +13,7 @@ import pytest
 from click.testing import CliRunner
 
 from cli.fovopt_engine import (
+    TIMING_FIELDS,
     Checkpoint,
     DriveInput,
     Experiment,
@@ -128,7 +129,7 @@ def _checkpoint(exp: Experiment, path: Path, *, restart: bool = False) -> Checkp
 
 def _strip(records: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
     """Records without their wall time (the only field that may differ between runs)."""
-    return {k: {f: v for f, v in r.items() if f != "seconds"} for k, r in records.items()}
+    return {k: {f: v for f, v in r.items() if f not in TIMING_FIELDS} for k, r in records.items()}
 
 
 # --------------------------------------------------------------------------------------------

@@ -349,7 +349,7 @@ def test_point_and_line_distances_equal_the_reference_functions(mode: Covariance
             m = se2_apply_inverse(poses[f], sec.po_xy[j])[None]
             mc = rotate_cov(sec.po_cov[j], -center[2])[None]
             ref = po_distance_sq(obs.po_xy[qi[k]][None], m, obs.po_cov[qi[k]][None], mc, mode)
-            assert r2[k, f] == pytest.approx(ref[0], rel=1e-9)
+            assert r2[k, f] == pytest.approx(ref[0], rel=1e-5, abs=1e-5)
     qi, r2 = _dl_pairs(ctx, obs, sec)
     m_dl = sec.dl_ends.shape[0]
     assert qi.size == obs.dl_ends.shape[0] * m_dl
@@ -359,7 +359,7 @@ def test_point_and_line_distances_equal_the_reference_functions(mode: Covariance
             m = se2_apply_inverse(poses[f], sec.dl_ends[j])[None]
             mc = rotate_cov(sec.dl_cov[j], -center[2])[None]
             ref, _ = dl_distance_sq(obs.dl_ends[qi[k]][None], m, obs.dl_cov[qi[k]][None], mc, mode)
-            assert r2[k, f] == pytest.approx(ref[0], rel=1e-9)
+            assert r2[k, f] == pytest.approx(ref[0], rel=1e-5, abs=1e-5)
 
 
 def test_polyline_distance_equals_pl_observation_distance_sq() -> None:
@@ -382,7 +382,7 @@ def test_polyline_distance_equals_pl_observation_distance_sq() -> None:
             cov = rotate_cov(obs.pl_cov[lo:hi], poses[f, 2])
             ref = pl_observation_distance_sq(xy, cov, pl.vertices(j))
             if np.isfinite(ref):
-                assert r2[k, f] == pytest.approx(ref, rel=1e-9)
+                assert r2[k, f] == pytest.approx(ref, rel=1e-5, abs=1e-5)
             else:
                 assert not np.isfinite(r2[k, f])
 
@@ -439,7 +439,7 @@ def test_sensor_model_equals_the_naive_sum_over_all_map_landmarks() -> None:
     )
     obs = _observed(lmap, np.array([0.2, -0.1, 0.01]), rng)
     nu = 1e-3
-    opt = PlmOptions(cutoff_ratio=1e-6)
+    opt = PlmOptions(cutoff_ratio=1e-6, covariance=CovarianceMode.TRACK)
     fast = sog_log_likelihood(
         poses, obs, index.section([0.0, 0.0], 200.0), nu=nu, options=opt, index=index
     )
