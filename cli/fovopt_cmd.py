@@ -70,6 +70,14 @@ if TYPE_CHECKING:
     help="Per weather, the last N drives are not optimised on but score every FOV (the table).",
 )
 @click.option(
+    "--eval-seeds",
+    type=click.IntRange(min=1),
+    default=3,
+    show_default=True,
+    help="Seeds per held-out drive: every FOV is run with each (the same seeds for every FOV) "
+    "and the table averages μ over them, so it compares FOVs rather than one run's luck.",
+)
+@click.option(
     "--scheduler",
     help="Address of a running Dask scheduler (tcp://host:8786); default: a local cluster.",
 )
@@ -96,6 +104,7 @@ def fov_opt(
     output: Path,
     grid: str,
     hold_out: int,
+    eval_seeds: int,
     scheduler: str | None,
     workers: int | None,
     seed: int | None,
@@ -111,7 +120,9 @@ def fov_opt(
     motion input (drives not yet noised are noised here, spec §12) and μ = mean absolute error
     against the reference. Per drive the sets with μ ≤ μ_min + 2σ are kept and averaged with
     weights 1/μ; per weather the drives' optima are averaged. Held-out drives then score every
-    weather's FOV and the standard one.
+    weather's FOV and the standard one, each FOV with the same --eval-seeds seeds (the table
+    averages over them). All grid points of a drive use the same random numbers (common random
+    numbers), so the surface compares FOVs, not particle-filter luck.
 
     The runs go to a Dask cluster (local cores by default, --scheduler for a running one); each
     finished run is appended to RESULT.checkpoint.jsonl, so an interrupted run resumes.
@@ -121,6 +132,8 @@ def fov_opt(
       lbl fov-opt out/sim/*.drive --map out/sim/world.gml --hold-out 2 \\
           -o out/fovopt.json --grid h=10:60:5,w=-20:2:2 --report out/fovopt.pdf
     """
+    import dataclasses
+
     from formats.vehicle_config import vehicle_config_to_xml
     from lbl.fovopt import parse_grid
 
@@ -139,6 +152,7 @@ def fov_opt(
     exp, inputs = _experiment(
         drives, map_path, cfg, camera=camera, grid=grid_spec, hold_out=hold_out, weathers=weathers
     )
+    exp = dataclasses.replace(exp, eval_seeds=eval_seeds)
     from cli.fovopt_engine import Checkpoint, checkpoint_path, run_experiment, run_header
 
     header = run_header(exp.ctx, vehicle_config_to_xml(exp.ctx.config), _noise())
@@ -324,10 +338,12 @@ def _write_outputs(
     if as_json:
         echo_json(result_document(result, exp, inputs=inputs, config_files=files, runs=False))
         return
-    _print_summary(result, files, output)
+    _print_summary(result, files, output, exp.eval_seeds)
 
 
-def _print_summary(result: FovOptResult, files: dict[str, str], output: Path) -> None:
+def _print_summary(
+    result: FovOptResult, files: dict[str, str], output: Path, eval_seeds: int
+) -> None:
     g = result.geometry
     n_runs = sum(s.mu_m.size for s in result.surfaces) + len(result.held_out)
     echo(f"fov-opt: {output} ({n_runs} localisation runs, grid {result.grid.spec()})")
@@ -354,7 +370,10 @@ def _print_summary(result: FovOptResult, files: dict[str, str], output: Path) ->
     if t is None:
         echo("no held-out drives (--hold-out N): no table of mean errors")
         return
-    echo("mean error on held-out drives [m] (rows: weather of the drives, columns: FOV used)")
+    echo(
+        f"mean error on held-out drives [m], mean over {eval_seeds} seed(s) per drive "
+        "(rows: weather of the drives, columns: FOV used)"
+    )
     echo("          " + "".join(f"{f:>10}" for f in t.fovs))
     for i, cat in enumerate(t.categories):
         cells = "".join(f"{v:10.3f}" for v in t.mean_m[i])

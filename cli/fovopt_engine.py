@@ -6,10 +6,13 @@ a small per-process cache), so the data must be readable by the workers under th
 A drive that has not been noised is noised on the worker, deterministically from the run's seed
 and the drive's index, so every worker makes the same noised drive.
 
-Each task's generator derives from (seed, stage, drive index, grid index) alone
+Each task's generator derives from (seed, stage, drive index, stream index) alone
 (:func:`lbl.fovopt.task_rng`), so a serial run, a run on any number of Dask workers and a
-resumed run give identical results. Finished runs are appended to a JSON-lines checkpoint next
-to the result as they complete; a later run with the same inputs skips them.
+resumed run give identical results. The streams are common random numbers: every grid point of
+one drive uses the same stream, and every FOV of one held-out drive uses the same stream per
+evaluation seed, so differences between FOVs are the FOVs', not the random numbers'. Finished
+runs are appended to a JSON-lines checkpoint next to the result as they complete; a later run
+with the same inputs skips them.
 """
 
 from __future__ import annotations
@@ -68,6 +71,7 @@ STAGES = {"grid": STAGE_GRID, "eval": STAGE_EVAL}
 
 __all__ = [
     "TIMING_FIELDS",
+    "WORKER_ENV",
     "Checkpoint",
     "DriveInput",
     "Experiment",
@@ -146,6 +150,7 @@ class Task:
         label: the FOV's name (eval) or "" (grid).
         params: the trapezoid's parameter set.
         fov_vrf: its polygon, ((x, y), …) in VRF, metres.
+        repeat: the evaluation seed (eval; 0 … eval_seeds − 1); always 0 for grid runs.
     """
 
     stage: str
@@ -154,21 +159,26 @@ class Task:
     label: str
     params: FovParams
     fov_vrf: tuple[tuple[float, float], ...]
+    repeat: int = 0
 
     @property
     def key(self) -> str:
-        """Unique name of the task within a run: ``stage/drive index/index``."""
-        return f"{self.stage}/{self.drive.index}/{self.index}"
+        """Unique name of the task within a run: ``stage/drive index/index`` (and
+        ``/repeat`` for the evaluation seeds after the first)."""
+        base = f"{self.stage}/{self.drive.index}/{self.index}"
+        return f"{base}/{self.repeat}" if self.repeat else base
 
     @property
     def stream(self) -> tuple[int, int, int]:
-        """(stage, drive index, index) of the task's random numbers (:func:`task_rng`).
+        """(stage, drive index, stream index) of the task's random numbers (:func:`task_rng`).
 
-        A grid run has a stream of its own per grid point. The held-out runs of one drive share
-        one stream (index 0) whatever the FOV: they are a paired comparison, so the FOVs meet
-        the same random numbers, as the dissertation re-seeds every run alike (App. D.6).
+        Common random numbers: every grid point of one drive uses the same stream (index 0), so
+        the μ surface of a drive compares FOVs under the same particle-filter draws rather than
+        the luck of a stream per point. The held-out runs of one drive share one stream per
+        evaluation seed (index = the seed's number) whatever the FOV: a paired comparison, as
+        the dissertation re-seeds every run alike (App. D.6).
         """
-        return (STAGES[self.stage], self.drive.index, self.index if self.stage == "grid" else 0)
+        return (STAGES[self.stage], self.drive.index, self.repeat if self.stage == "eval" else 0)
 
     def matches(self, record: Mapping[str, Any]) -> bool:
         """Whether a checkpoint record is the result of exactly this task."""
@@ -211,6 +221,7 @@ def record_of(
         "drive_fingerprint": task.drive.fingerprint,
         "weather": task.drive.weather,
         "index": task.index,
+        "repeat": task.repeat,
         "stream": list(task.stream),
         "label": task.label,
         "h_trap_m": task.params.h_trap_m,
@@ -494,6 +505,17 @@ def _on_dask(
 # The cluster
 
 
+#: Environment of local worker processes: one thread each and no BLAS/OpenMP thread pools, so
+#: N workers use N cores, not N × the BLAS threads (set before the worker starts).
+WORKER_ENV = {
+    "OMP_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+    "NUMEXPR_NUM_THREADS": "1",
+    "VECLIB_MAXIMUM_THREADS": "1",
+}
+
+
 @contextlib.contextmanager
 def dask_client(
     scheduler: str | None, workers: int | None, *, processes: bool = True
@@ -503,8 +525,9 @@ def dask_client(
     Args:
         scheduler: address of a running ``dask scheduler`` (``tcp://host:8786``); None starts a
             ``LocalCluster``.
-        workers: local worker processes (default: the machine's cores; one thread each); with
-            ``scheduler``, wait until that many workers have joined.
+        workers: local worker processes (default: the machine's cores; one thread each, BLAS
+            and OpenMP pools limited to one thread by :data:`WORKER_ENV`); with ``scheduler``,
+            wait until that many workers have joined.
         processes: local workers as processes (True) or threads in this process.
 
     Raises:
@@ -538,6 +561,7 @@ def dask_client(
             client.close()  # type: ignore[no-untyped-call]
         return
     n = workers or os.cpu_count() or 1
+    extra: dict[str, Any] = {"env": dict(WORKER_ENV)} if processes else {}
     with (
         LocalCluster(  # type: ignore[no-untyped-call]
             n_workers=n,
@@ -545,6 +569,7 @@ def dask_client(
             processes=processes,
             dashboard_address=":0",  # a free port: never clash with another cluster
             silence_logs=quiet,
+            **extra,
         ) as cluster,
         Client(cluster) as client,  # type: ignore[no-untyped-call]
     ):
@@ -567,6 +592,7 @@ class Experiment:
         grid: the search grid.
         geometry: the fixed part of the trapezoid.
         standard_fov_vrf: (4, 2) the configured FOV.
+        eval_seeds: evaluation seeds per held-out drive and FOV (the table averages over them).
     """
 
     drives: tuple[DriveInput, ...]
@@ -576,6 +602,11 @@ class Experiment:
     grid: FovGrid
     geometry: TrapezoidGeometry
     standard_fov_vrf: FloatArray
+    eval_seeds: int = 1
+
+    def __post_init__(self) -> None:
+        if self.eval_seeds < 1:
+            raise ConfigError(f"--eval-seeds {self.eval_seeds} must be ≥ 1")
 
     @property
     def standard(self) -> FovParams:
@@ -594,13 +625,15 @@ class Experiment:
         return out
 
     def eval_tasks(self, categories: Sequence[CategoryFov]) -> list[Task]:
-        """One task per (held-out drive, FOV): each category's, then the standard one."""
+        """One task per (held-out drive, evaluation seed, FOV): each category's FOV, then the
+        standard one; seed-major within a drive."""
         fovs = [(c.weather, c.params, c.fov_vrf) for c in categories]
         fovs.append((STANDARD, self.standard, self.standard_fov_vrf))
         out = []
         for i in self.held_out:
-            for col, (name, params, poly) in enumerate(fovs):
-                out.append(Task("eval", self.drives[i], col, name, params, _poly(poly)))
+            for r in range(self.eval_seeds):
+                for col, (name, params, poly) in enumerate(fovs):
+                    out.append(Task("eval", self.drives[i], col, name, params, _poly(poly), r))
         return out
 
 
@@ -663,7 +696,7 @@ def run_experiment(
         erec = run_tasks(etasks, exp.ctx, checkpoint, client=client, on_done=bar, task_fn=task_fn)
         records.update(erec)
         held = [
-            HeldOutRun(t.drive.drive_id, t.drive.weather, t.label, score_of(erec[t.key]))
+            HeldOutRun(t.drive.drive_id, t.drive.weather, t.label, score_of(erec[t.key]), t.repeat)
             for t in etasks
         ]
         rows = [c.weather for c in categories]
@@ -762,6 +795,16 @@ def result_document(
         "camera": result.camera,
         "grid": result.grid.spec(),
         "n_bins": exp.ctx.n_bins,
+        "eval_seeds": exp.eval_seeds,
+        "random_numbers": {
+            "generator": "numpy SeedSequence(seed, spawn_key=(stage, drive index, stream index))",
+            "grid": "common random numbers: every grid point of a drive uses stream "
+            "(0, drive index, 0), so differences between grid points are the FOV's",
+            "held_out": f"stream (1, drive index, k) for the {exp.eval_seeds} evaluation seed(s) "
+            "k, shared by every FOV of the drive; a table cell is the mean over its drives of "
+            "the mean μ over the seeds",
+            "noise": "stream (2, drive index, 0) for drives noised by fov-opt",
+        },
         "geometry": {
             "h_fix_m": g.h_fix_m,
             "near_width_m": 2.0 * g.near_half_width_m,
@@ -801,6 +844,7 @@ def result_document(
                 "drive_id": r.drive_id,
                 "weather": r.weather,
                 "fov": r.fov,
+                "repeat": r.repeat,
                 "mu_m": _num(r.score.mu_m),
                 "sigma_m": _num(r.score.sigma_m),
                 "n_outputs": r.score.n_outputs,
@@ -854,6 +898,7 @@ def write_result(
             "mu_m", "sigma_m", "n_outputs", "failure", "seconds",
         )
     }  # fmt: skip
+    cols["repeat"] = [int(r.get("repeat", 0)) for r in rows]  # absent in older checkpoints
     cols["kept"] = [
         kept.get((r["drive_id"], r["index"])) if r["stage"] == "grid" else None for r in rows
     ]

@@ -695,8 +695,10 @@ def task_rng(seed: int, stage: int, drive_index: int, index: int = 0) -> np.rand
         seed: the run's seed (≥ 0).
         stage: :data:`STAGE_GRID`, :data:`STAGE_EVAL` or :data:`STAGE_NOISE`.
         drive_index: position of the drive among the inputs.
-        index: grid index (grid stage); the evaluation stage uses 0 for every FOV of a drive
-            (a paired comparison, see ``cli.fovopt_engine.Task.stream``).
+        index: the grid stage uses 0 for every grid point of a drive (common random numbers:
+            differences between grid points are the FOV's, not the dice's); the evaluation
+            stage uses the evaluation seed's number, shared by every FOV of a drive (a paired
+            comparison, see ``cli.fovopt_engine.Task.stream``).
 
     >>> a = task_rng(7, STAGE_GRID, 1, 42).random()
     >>> a == task_rng(7, STAGE_GRID, 1, 42).random() != task_rng(7, STAGE_GRID, 1, 43).random()
@@ -784,19 +786,22 @@ def category_fovs(
 
 @dataclass(frozen=True)
 class HeldOutRun:
-    """One held-out drive localised with one FOV.
+    """One held-out drive localised with one FOV and one evaluation seed.
 
     Attributes:
         drive_id: the drive.
         weather: its category (the table's row).
         fov: the FOV used: a category or :data:`STANDARD` (the table's column).
         score: the run's score.
+        repeat: which of the evaluation seeds (0 … eval_seeds − 1) the run used; every FOV of
+            a drive is run with the same seeds.
     """
 
     drive_id: str
     weather: str
     fov: str
     score: RunScore
+    repeat: int = 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -836,8 +841,27 @@ class FovOptResult:
 
 
 def held_out_table(runs: Sequence[HeldOutRun], categories: Sequence[str]) -> CrossTable:
-    """The cross table of held-out runs (rows: the drives' categories; columns: FOV used)."""
-    return cross_table(((r.weather, r.fov, r.score.mu_m) for r in runs), categories)
+    """The cross table of held-out runs (rows: the drives' categories; columns: FOV used).
+
+    A drive run with several evaluation seeds enters its cell once, with the mean μ over its
+    seeds (failed runs left out), so every drive weighs the same and a cell's count is a count
+    of drives: cell = mean over the row's held-out drives of (mean over seeds of μ).
+
+    >>> s = lambda mu: RunScore(mu, 0.0, 1)
+    >>> runs = [HeldOutRun("a", "dry", "dry", s(0.4), 0), HeldOutRun("a", "dry", "dry", s(0.6), 1),
+    ...         HeldOutRun("b", "dry", "dry", s(0.2), 0)]
+    >>> t = held_out_table(runs, ["dry"])
+    >>> round(t.cell("dry", "dry"), 6), t.counts.tolist()
+    (0.35, [[2, 0]])
+    """
+    groups: dict[tuple[str, str, str], list[float]] = {}
+    for r in runs:
+        groups.setdefault((r.drive_id, r.weather, r.fov), []).append(r.score.mu_m)
+    per_drive = []
+    for (_, weather, fov), mus in groups.items():
+        ok = [m for m in mus if math.isfinite(m)]
+        per_drive.append((weather, fov, float(np.mean(ok)) if ok else math.nan))
+    return cross_table(per_drive, categories)
 
 
 # --------------------------------------------------------------------------------------------

@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lbl import __version__
+from lbl.compare import reproject_map
 from lbl.config import VehicleConfig
 from lbl.drive import Drive, EgoMotion, GnssTrack
 from lbl.errors import LocalisationError
@@ -36,6 +37,7 @@ from lbl.frames import (
     LocalFrame,
     bearing_to_yaw,
     se2_compose,
+    wgs84_to_ecef,
     wrap_angle,
     yaw_to_bearing,
 )
@@ -65,6 +67,10 @@ SCALE_MIN_DISTANCE_M = 20.0
 #: Course over ground: chord length and longest time span, metres and seconds.
 COG_CHORD_M = 15.0
 COG_MAX_SPAN_S = 10.0
+#: A map whose ENU origin lies farther than this from the drive is re-projected into a frame at
+#: the drive: a tangent plane thousands of kilometres away distorts (and past ~10,000 km folds)
+#: the drive's coordinates, metres.
+FAR_ORIGIN_M = 50_000.0
 
 
 # --------------------------------------------------------------------------------------------
@@ -311,6 +317,22 @@ def _ego_buffer(drive: Drive, gnss: _Gnss, opt: PlmOptions) -> tuple[MotionBuffe
     return corrected_egomotion(raw, scale), scale
 
 
+def map_near_drive(lmap: LandmarkMap, drive: Drive) -> LandmarkMap:
+    """The map in its own frame, or re-projected into a frame at the drive's GNSS track when
+    its origin lies more than :data:`FAR_ORIGIN_M` away (the map's landmarks near the drive are
+    placed exactly either way; only the working plane changes)."""
+    g = drive.gnss.lonlat_wgs84
+    if g.shape[0] == 0:
+        return lmap
+    md = lmap.metadata
+    origin = wgs84_to_ecef([[md.lon0_deg, md.lat0_deg]])[0]
+    d_m = float(np.linalg.norm(wgs84_to_ecef(g[:1])[0] - origin))
+    if d_m <= FAR_ORIGIN_M:
+        return lmap
+    here = LocalFrame.around(g)
+    return reproject_map(lmap, here.lon0_deg, here.lat0_deg)
+
+
 def _check_inputs(drive: Drive, ego: EgoMotion) -> None:
     if len(ego) < 2:
         raise LocalisationError(
@@ -377,6 +399,7 @@ class _Replay:
     ) -> None:
         self.drive, self.config, self.opt = drive, config, opt
         _check_inputs(drive, drive.egomotion)
+        lmap = map_near_drive(lmap, drive)
         self.frame = LocalFrame(lmap.metadata.lon0_deg, lmap.metadata.lat0_deg)
         raw_ego = egomotion_buffer(drive.egomotion)
         self.gnss = _prepare_gnss(drive, self.frame, raw_ego, config, opt)

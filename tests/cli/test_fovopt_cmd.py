@@ -102,6 +102,9 @@ def _args(data: Data, out: Path, *extra: str) -> list[str]:
     ]
 
 
+EVAL_SEEDS = 2
+
+
 def _experiment(data: Data, hold_out: int = 1) -> Experiment:
     """The experiment the command builds, made directly (for the engine tests)."""
     from formats.io import sha256_file
@@ -118,7 +121,14 @@ def _experiment(data: Data, hold_out: int = 1) -> Experiment:
     )
     fov = cfg.sensor("front_camera").fov_vrf
     return Experiment(
-        drives, train, held, ctx, parse_grid(GRID), TrapezoidGeometry.from_fov(fov), fov.copy()
+        drives,
+        train,
+        held,
+        ctx,
+        parse_grid(GRID),
+        TrapezoidGeometry.from_fov(fov),
+        fov.copy(),
+        eval_seeds=EVAL_SEEDS,
     )
 
 
@@ -140,7 +150,9 @@ def _strip(records: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
 def serial_run(data: Data) -> tuple[Path, str]:
     out = data.root / "serial" / "result.json"
     out.parent.mkdir()
-    res = CliRunner().invoke(lbl, _args(data, out, "--hold-out", "1", "--workers", "0"))
+    res = CliRunner().invoke(
+        lbl, _args(data, out, "--hold-out", "1", "--workers", "0", "--eval-seeds", str(EVAL_SEEDS))
+    )
     assert res.exit_code == 0, res.output
     return out, res.output
 
@@ -158,7 +170,10 @@ def test_command_writes_result_configs_and_table(data: Data, serial_run: tuple[P
     assert roles == {"dry-0": "train", "dry-1": "held_out", "wet-2": "train", "wet-3": "held_out"}
     assert set(doc["categories"]) == {"dry", "wet"}
     assert doc["table"]["columns"] == ["dry", "wet", "standard"]
-    assert len(doc["held_out"]) == 2 * 3
+    assert doc["eval_seeds"] == EVAL_SEEDS
+    assert len(doc["held_out"]) == 2 * EVAL_SEEDS * 3  # drives × seeds × FOVs
+    assert sorted({r["repeat"] for r in doc["held_out"]}) == list(range(EVAL_SEEDS))
+    assert doc["table"]["counts"] == [[1, 1, 1], [1, 1, 1]]  # a cell counts drives, not runs
     assert "mean error on held-out drives" in text and "standard" in text
     # one vehicle config per weather, valid against the XSD, with the optimised FOV
     for weather, cat in doc["categories"].items():
@@ -177,8 +192,11 @@ def test_rerun_resumes_everything_from_the_checkpoint(
     out, _ = serial_run
     before = json.loads(out.read_text())
     lines = checkpoint_path(out).read_text().splitlines()
-    assert len(lines) == 1 + 2 * 4 + 2 * 3  # header, grid runs, held-out runs
-    res = CliRunner().invoke(lbl, _args(data, out, "--hold-out", "1", "--workers", "0", "--json"))
+    assert len(lines) == 1 + 2 * 4 + 2 * EVAL_SEEDS * 3  # header, grid runs, held-out runs
+    res = CliRunner().invoke(
+        lbl,
+        _args(data, out, "--hold-out", "1", "--workers", "0", "--eval-seeds", "2", "--json"),
+    )
     assert res.exit_code == 0, res.output
     assert checkpoint_path(out).read_text().splitlines() == lines  # nothing was run again
     after = json.loads(out.read_text())
@@ -195,10 +213,13 @@ def test_parquet_result(data: Data, serial_run: tuple[Path, str]) -> None:
     pq_out = out.with_name("result.parquet")
     # same run, other result file: reuse the JSON run's checkpoint
     checkpoint_path(pq_out).write_bytes(checkpoint_path(out).read_bytes())
-    res = CliRunner().invoke(lbl, _args(data, pq_out, "--hold-out", "1", "--workers", "0"))
+    res = CliRunner().invoke(
+        lbl, _args(data, pq_out, "--hold-out", "1", "--workers", "0", "--eval-seeds", "2")
+    )
     assert res.exit_code == 0, res.output
     table = pq.read_table(pq_out)
-    assert table.num_rows == 2 * 4 + 2 * 3
+    assert table.num_rows == 2 * 4 + 2 * EVAL_SEEDS * 3
+    assert sorted(set(table.column("repeat").to_pylist())) == [0, 1]
     assert set(table.column("stage").to_pylist()) == {"grid", "eval"}
     meta = json.loads(table.schema.metadata[b"lbl.fovopt"])
     assert meta["table"]["columns"] == ["dry", "wet", "standard"]
@@ -227,8 +248,9 @@ def test_dask_run_gives_the_serial_results(data: Data, serial_run: tuple[Path, s
 
 
 def test_held_out_runs_of_a_drive_share_their_random_numbers(data: Data) -> None:
-    """The FOVs of the table meet the same random numbers: an FOV equal to the standard one
-    scores exactly like it (a paired comparison), while grid points have streams of their own."""
+    """Common random numbers: the FOVs of the table meet the same random numbers per evaluation
+    seed, so an FOV equal to the standard one scores exactly like it (a paired comparison); the
+    seeds differ from each other; every grid point of a drive uses that drive's one stream."""
     from lbl.fovopt import CategoryFov
 
     exp = _experiment(data)
@@ -236,12 +258,20 @@ def test_held_out_runs_of_a_drive_share_their_random_numbers(data: Data) -> None
         "dry", ("dry-0",), np.zeros((1, 2)), exp.standard, exp.standard_fov_vrf.copy()
     )
     tasks = [t for t in exp.eval_tasks([same]) if t.drive.index == 1]
-    assert [t.label for t in tasks] == ["dry", "standard"]
+    assert [(t.label, t.repeat) for t in tasks] == [
+        ("dry", 0), ("standard", 0), ("dry", 1), ("standard", 1)
+    ]  # fmt: skip
     assert tasks[0].stream == tasks[1].stream and tasks[0].key != tasks[1].key
-    a, b = (execute_task(t, exp.ctx) for t in tasks)
+    assert tasks[2].stream == tasks[3].stream != tasks[0].stream
+    assert len({t.key for t in tasks}) == len(tasks)
+    a, b = (execute_task(t, exp.ctx) for t in tasks[:2])
     assert a["mu_m"] == b["mu_m"] and a["bin_means_m"] == b["bin_means_m"]
+    c = execute_task(tasks[2], exp.ctx)
+    assert c["mu_m"] != a["mu_m"]  # another seed: other particle-filter draws
     grid = exp.grid_tasks()
-    assert len({t.stream for t in grid}) == len(grid)
+    per_drive = {t.drive.index: t.stream for t in grid}
+    assert all(t.stream == per_drive[t.drive.index] for t in grid)
+    assert len(set(per_drive.values())) == len(exp.train) == 2
 
 
 # --------------------------------------------------------------------------------------------

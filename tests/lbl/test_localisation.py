@@ -155,6 +155,27 @@ def test_without_a_map_the_output_is_gnss_plus_odometry(
     assert np.std(err) < np.std(g_err)
 
 
+def test_a_map_far_from_the_drive_is_reprojected_not_folded(
+    cfg: VehicleConfig, world: ls.World
+) -> None:
+    """A map whose origin is 9,000 km away (Karlsruhe map, San Francisco drive) must not bend the
+    drive's coordinates: the output matches the one in a frame at the drive (up to the particle
+    filter's chaos under a slightly different working plane)."""
+    spec = ls.DriveSpec(seed=6, sensors=("lidar",))
+    sd = ls.make_drive(world, cfg, spec)
+    drive = sd.drive.with_(detections=Detections.empty())
+    near = LandmarkMap({}, MapMetadata(ls.FRAME.lon0_deg, ls.FRAME.lat0_deg))
+    far = LandmarkMap({}, MapMetadata(ls.FRAME.lon0_deg - 130.0, ls.FRAME.lat0_deg - 11.0))
+    a = localise(drive, near, cfg, rng=np.random.default_rng(2))
+    b = localise(drive, far, cfg, rng=np.random.default_rng(2))
+    assert abs(b.frame.lon0_deg - ls.FRAME.lon0_deg) < 0.1
+    shift = ls.FRAME.to_enu(b.lonlat_wgs84) - ls.FRAME.to_enu(a.lonlat_wgs84)
+    assert np.max(np.hypot(*shift.T)) < 0.3
+    err_a = ls.truth_error(sd.truth, a.t_ns, ls.FRAME.to_enu(a.lonlat_wgs84))
+    err_b = ls.truth_error(sd.truth, b.t_ns, ls.FRAME.to_enu(b.lonlat_wgs84))
+    assert abs(np.mean(err_b) - np.mean(err_a)) < 0.05
+
+
 def test_a_known_gnss_latency_is_compensated(cfg: VehicleConfig, world: ls.World) -> None:
     spec = ls.DriveSpec(seed=10, gnss_latency_s=0.2, gnss_sigma_m=0.3, sensors=("lidar",))
     sd = ls.make_drive(world, cfg, spec)
