@@ -214,6 +214,13 @@ def write_window_gpkg(result: CompareResult, path: Path) -> None:
     help="Also score the Chamfer-distance AP (MapTR/HDMapNet) at 0.5/1.0/1.5 m.",
 )
 @click.option(
+    "--pl-join/--pl-pieces",
+    default=True,
+    show_default=True,
+    help="Join the pieces of one solid line in both maps before comparing PL (where a map "
+    "cuts its lines is arbitrary), or compare the pieces as stored.",
+)
+@click.option(
     "-o",
     "--output",
     required=True,
@@ -237,6 +244,7 @@ def compare(
     pl_gate: float,
     optimal: bool,
     chamfer: bool,
+    pl_join: bool,
     output: Path,
     report: Path | None,
     as_json: bool,
@@ -250,6 +258,8 @@ def compare(
     recall, F1 (all 0 where neither map has a landmark) and the count difference |A| − |B|.
     Global figures match A to B once over the whole examined area, so every landmark counts
     once; a second score is the Chamfer-distance AP at 0.5/1.0/1.5 m (MapTR/HDMapNet).
+    Before PL are compared, pieces that continue one another (same subtype, a gap ≤ 3 m, the
+    same direction, ≤ 0.1 m sideways) are joined in both maps (--pl-pieces: as stored).
 
     Without --trajectory the windows follow a path through the landmarks of both maps: their
     anchors are binned into STEP-sized grid cells, the cell means are chained by greedy
@@ -266,7 +276,7 @@ def compare(
     """
     from formats.maps import read_map
     from lbl.compare import ALL, CompareConfig, compare_maps, reproject_map
-    from lbl.config import AssociationConfig, CovarianceMode
+    from lbl.config import AssociationConfig, CovarianceMode, PlMergeConfig
 
     if output.suffix.lower() not in TABLE_SUFFIXES:
         raise InputError("the window table is .csv or .parquet", where=str(output))
@@ -289,6 +299,7 @@ def compare(
         default_sigma_m=parse_sigma(default_sigma),
         association=assoc,
         chamfer=chamfer,
+        pl_join=PlMergeConfig() if pl_join else None,
     )
     a = read_map(map_a)
     b = read_map(map_b)

@@ -38,6 +38,7 @@ from lbl.config import (
     GateType,
     KindConfig,
     PlmConfig,
+    PlMergeConfig,
     PositionUpdate,
     SensorConfig,
     SprtConfig,
@@ -197,6 +198,15 @@ _TFM_UPDATE = (
 _TFM_NOISE = (
     _Attr("sigmaPerMetre", "q_sigma_m_per_m"),
     _Attr("degPerDegree", "q_deg_per_deg"),
+)
+_TFM_PL_MERGE = (
+    _bool_attr("enabled", "enabled"),
+    _Attr("maxGap", "max_gap_m"),
+    _Attr("maxAngleDeg", "max_angle_deg"),
+    _Attr("maxLateral", "max_lateral_m"),
+    _Attr("maxOffset", "max_offset_m"),
+    _Attr("tangent", "tangent_m"),
+    _Attr("minLength", "min_length_m"),
 )
 _PLM = (
     _int_attr("fMin", "f_min"),
@@ -402,6 +412,11 @@ class _Reader:
         if tfm_el is not None:
             tfm_kw |= self.values(tfm_el.find("positionUpdate"), _TFM_UPDATE)
             tfm_kw |= self.values(tfm_el.find("motionNoise"), _TFM_NOISE)
+            merge_el = tfm_el.find("plMerge")
+            if merge_el is not None:
+                tfm_kw["pl_merge"] = self.build(
+                    merge_el, PlMergeConfig, **self.values(merge_el, _TFM_PL_MERGE)
+                )
         plm_kw = self.values(root.find("plm"), _PLM)
         self.check_order(root.find("plm"), _PLM, PlmConfig(), plm_kw)
         sections: dict[str, Any] = {}
@@ -686,6 +701,7 @@ def vehicle_config_to_xml(config: VehicleConfig) -> bytes:
     tfm = _set(etree.SubElement(root, "tfm"), config.tfm, _TFM)
     _set(etree.SubElement(tfm, "positionUpdate"), config.tfm, _TFM_UPDATE)
     _set(etree.SubElement(tfm, "motionNoise"), config.tfm, _TFM_NOISE)
+    _set(etree.SubElement(tfm, "plMerge"), config.tfm.pl_merge, _TFM_PL_MERGE)
     _set(etree.SubElement(root, "plm"), config.plm, _PLM)
     etree.SubElement(root, "seed").text = str(config.seed)
     etree.indent(root, space="  ")

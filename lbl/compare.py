@@ -50,7 +50,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from lbl.association import greedy_pairs, optimal_pairs
-from lbl.config import AssociationConfig
+from lbl.config import AssociationConfig, PlMergeConfig
 from lbl.distances import (
     CostResult,
     cost_matrix,
@@ -112,6 +112,12 @@ class CompareConfig:
         chamfer_thresholds_m: Chamfer-AP thresholds τ, metres.
         chamfer_samples: points per line element for the Chamfer distance.
         chamfer: compute the Chamfer AP at all (it costs more than the windows).
+        pl_join: before PL are compared, join the pieces of one solid line in *both* maps
+            (:func:`lbl.mapping.merge_polylines` with these settings; None: compare the pieces
+            as stored). Where a map cuts a line into pieces is arbitrary (a Lanelet2 map per
+            lanelet, the simulated world every 50 m, a track where an occlusion ended it), and
+            the one-to-one global counts would otherwise score the cutting, not the mapping.
+        pl_join_rdp_m: RDP tolerance of the joined lines, metres.
     """
 
     step_m: float = 50.0
@@ -122,6 +128,8 @@ class CompareConfig:
     chamfer_thresholds_m: tuple[float, ...] = (0.5, 1.0, 1.5)
     chamfer_samples: int = 100
     chamfer: bool = True
+    pl_join: PlMergeConfig | None = field(default_factory=PlMergeConfig)
+    pl_join_rdp_m: float = 0.02
 
     def __post_init__(self) -> None:
         if not (self.step_m > 0 and self.radius_m > 0):
@@ -791,8 +799,13 @@ def chamfer_ap(
 # Entry point
 
 
-def _prepared(m: LandmarkMap, kind: Kind, sigma: float) -> LandmarkTable:
-    return fill_missing_cov(m[kind], sigma)
+def _prepared(m: LandmarkMap, kind: Kind, cfg: CompareConfig) -> LandmarkTable:
+    table = fill_missing_cov(m[kind], cfg.default_sigma_m[kind])
+    if kind is Kind.PL and cfg.pl_join is not None and len(table) > 1:
+        from lbl.mapping import merge_polylines  # the MML's merge; mapping imports the TFM
+
+        table = merge_polylines(table, cfg.pl_join, cfg.pl_join_rdp_m)
+    return table
 
 
 def compare_maps(
@@ -848,8 +861,7 @@ def compare_maps(
     subtypes: dict[Kind, SubtypeConfusion] = {}
     chamfer: dict[Kind, ChamferAP] = {}
     for kind in cfg.kinds:
-        sigma = cfg.default_sigma_m[kind]
-        a, b = _prepared(map_a, kind, sigma), _prepared(map_b, kind, sigma)
+        a, b = _prepared(map_a, kind, cfg), _prepared(map_b, kind, cfg)
         kr = _compare_kind(a, b, centres, circles, cfg)
         windows[kind.value] = kr.windows
         confusion[kind.value] = kr.confusion

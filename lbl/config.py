@@ -32,6 +32,7 @@ __all__ = [
     "GateType",
     "KindConfig",
     "Mounting",
+    "PlMergeConfig",
     "PlmConfig",
     "PositionUpdate",
     "SensorConfig",
@@ -440,8 +441,55 @@ class AssociationConfig:
 
 
 @dataclass(frozen=True)
+class PlMergeConfig:
+    """Map-level merge of polyline fragments in the MML (``lbl.mapping``, docs/tfm.md).
+
+    Occlusion and FOV cuts end a PL track; a later piece of the same solid line starts a new
+    one. Two confirmed PL landmarks are joined into one when they overlap with a small d_PL, or
+    when one's end meets the other's start: a short gap, the same direction and a small lateral
+    offset. The lateral tolerances stay below the 0.15 m spacing of double lines.
+
+    Attributes:
+        enabled: merge at all.
+        max_gap_m: largest end-to-end gap bridged, metres (a solid line that really ends
+            further away from the next stays two landmarks).
+        max_angle_deg: largest angle between the two end directions, degrees.
+        max_lateral_m: largest lateral offset of the two ends, each line extended to the middle
+            of the gap, metres.
+        max_offset_m: largest d_PL (mean distance) over the overlap of overlapping lines, metres.
+        tangent_m: the length at each end over which its direction is measured, metres.
+        min_length_m: after the merge, the map keeps no PL landmark shorter than this that
+            only one sensor saw, metres (0 keeps all): a "solid line" of a few metres from one
+            sensor is its clutter or a misread dash (dashes are 3–6 m and are DL); a real short
+            line beside the car is seen by several sensors. Map comparison joins pieces with
+            the same settings but never drops any.
+    """
+
+    enabled: bool = True
+    max_gap_m: float = 3.0
+    max_angle_deg: float = 10.0
+    max_lateral_m: float = 0.10
+    max_offset_m: float = 0.10
+    tangent_m: float = 2.0
+    min_length_m: float = 5.0
+
+    def __post_init__(self) -> None:
+        names = ("max_gap_m", "max_angle_deg", "max_lateral_m", "max_offset_m", "tangent_m")
+        for name in (*names, "min_length_m"):
+            v = getattr(self, name)
+            if not (v >= 0 and math.isfinite(v)):
+                raise ConfigError(f"PL merge {name} = {v} must be finite and ≥ 0")
+        if self.tangent_m <= 0 or self.max_angle_deg > 90.0:
+            raise ConfigError(
+                f"PL merge needs tangent_m > 0 and max_angle_deg ≤ 90, got {self.tangent_m}, "
+                f"{self.max_angle_deg}"
+            )
+
+
+@dataclass(frozen=True)
 class TfmConfig:
-    """Tracking & Fusion Model settings (spec §6, §15)."""
+    """Tracking & Fusion Model settings (spec §6, §15); ``pl_merge`` is the MML's merge of
+    polyline fragments."""
 
     horizon_x_m: float = -10.0
     rdp_tolerance_m: float = 0.05
@@ -452,6 +500,7 @@ class TfmConfig:
     q_sigma_m_per_m: float = 0.02
     q_deg_per_deg: float = 0.1
     miss_rule: FovRule = FovRule.ALL
+    pl_merge: PlMergeConfig = field(default_factory=PlMergeConfig)
 
     def __post_init__(self) -> None:
         if not 0.0 < self.exponential_alpha < 1.0:

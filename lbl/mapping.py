@@ -1,7 +1,9 @@
 """The mapping phase: TFM over a drive, then the Map Management Layer (spec §6.7).
 
 The MML receives confirmed tracks with the values of their highest LLR and places them on the
-earth with the global pose of that moment: VRF→ENU→(WGS84 at the I/O edge).
+earth with the global pose of that moment: VRF→ENU→(WGS84 at the I/O edge). In ENU it then joins
+the PL landmarks that are fragments of one solid line (:func:`merge_polylines`): occlusion and
+FOV cuts end a polyline track, and the next piece of the same line starts a new one.
 """
 
 from __future__ import annotations
@@ -12,13 +14,16 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 
 import numpy as np
+import shapely
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 from lbl import __version__
-from lbl.config import VehicleConfig
+from lbl.config import PlMergeConfig, PositionUpdate, VehicleConfig
+from lbl.distances import pl_distances, point_at_arclength, polyline_geoms
 from lbl.drive import Drive, EgoMotion, GnssTrack
 from lbl.errors import InputError
 from lbl.frames import (
-    FloatArray,
     LocalFrame,
     bearing_to_yaw,
     rotate_cov,
@@ -26,10 +31,24 @@ from lbl.frames import (
     se2_apply_inverse,
     wrap_angle,
 )
-from lbl.landmarks import Kind, Landmark, LandmarkMap, LandmarkTable, Level, MapMetadata
+from lbl.geometry import rdp_indices
+from lbl.innovation import UpdateRule, fuse_polylines
+from lbl.landmarks import (
+    FloatArray,
+    IntArray,
+    Kind,
+    Landmark,
+    LandmarkMap,
+    LandmarkTable,
+    Level,
+    MapMetadata,
+    polyline_length,
+)
 from lbl.motion import MotionBuffer
 from lbl.sml import prepare_cycles
 from lbl.tfm import FinishedTrack, LlrHistory, TfmStats, TrackingModel
+
+BoolArray = NDArray[np.bool_]
 
 #: Below this speed (m/s) GNSS course over ground is meaningless and is held.
 COURSE_MIN_SPEED = 0.5
@@ -105,7 +124,8 @@ class MappingResult:
         frame: the map's local frame.
         stats: track-management counts.
         llr: LLR history of a sample of tracks.
-        finished: the confirmed tracks behind the map.
+        finished: the confirmed tracks behind the map (one per map landmark, except that
+            merged PL fragments share one map row: the row keeps the smallest track id).
         motion: the motion buffer used for tracking (frame F).
         global_motion: the global ENU poses the map was placed with.
         dropped: measurements dropped by the static filter per sensor.
@@ -180,6 +200,8 @@ def build_map(
             progress(min((t - start) * 1e-9, total_s), total_s)
     finished = tfm.finish()
     tables = place_tracks(finished, tracking, global_)
+    merged = merge_polylines(tables[Kind.PL], config.tfm.pl_merge, config.tfm.rdp_tolerance_m)
+    tables[Kind.PL] = drop_short_polylines(merged, config.tfm.pl_merge.min_length_m)
     meta = MapMetadata(
         lon0_deg=frame.lon0_deg,
         lat0_deg=frame.lat0_deg,
@@ -232,3 +254,361 @@ def place_tracks(
         k: LandmarkTable.from_landmarks(k, sorted(v, key=lambda lm: lm.id), level=Level.MAP)
         for k, v in rows.items()
     }
+
+
+# --------------------------------------------------------------------------------------------
+# MML: merge of polyline fragments
+
+#: Overlaps shorter than this (metres, on either line) are ends that touch, not overlaps: they
+#: are judged by the end-to-end rule.
+MERGE_MIN_OVERLAP_M = 0.5
+
+
+@dataclass(frozen=True, eq=False)
+class _Piece:
+    """A polyline being merged: vertices, covariances and the input rows it is made of."""
+
+    xy: FloatArray
+    cov: FloatArray
+    rows: tuple[int, ...]
+
+
+def _geometry_table(pieces: list[_Piece]) -> LandmarkTable:
+    """A bare PL table of the pieces' geometry (for the vectorised distance functions)."""
+    n = len(pieces)
+    counts = np.array([p.xy.shape[0] for p in pieces], dtype=np.int64)
+    nan = np.full(n, np.nan)
+    return LandmarkTable(
+        kind=Kind.PL,
+        xy=np.concatenate([p.xy for p in pieces]) if n else np.zeros((0, 2)),
+        cov=np.concatenate([p.cov for p in pieces]) if n else np.zeros((0, 2, 2)),
+        offsets=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+        ids=np.arange(n, dtype=np.int64),
+        subtype=np.full(n, "solid"),
+        timestamp_ns=np.zeros(n, dtype=np.int64),
+        sensor=np.full(n, ""),
+        belief=np.zeros(n),
+        length=nan,
+        width=nan.copy(),
+        diameter=nan.copy(),
+        height=nan.copy(),
+        level=Level.MAP,
+    )
+
+
+def _unit(v: FloatArray) -> FloatArray:
+    """Rows of (K, 2) scaled to length 1 (zero rows stay zero)."""
+    norm = np.hypot(v[:, 0], v[:, 1])
+    return np.asarray(v / np.where(norm > 0, norm, 1.0)[:, None], dtype=np.float64)
+
+
+def _outward_tangents(geo: LandmarkTable, tangent_m: float) -> FloatArray:
+    """(2N, 2) unit direction pointing out of every line at its start (row 2i) and end (2i+1).
+
+    The direction is the chord over the last ``tangent_m`` metres (the whole line if shorter).
+    """
+    n = len(geo)
+    length = geo.geometric_length()
+    rows = np.arange(n)
+    inner_start, _ = point_at_arclength(geo, rows, np.minimum(tangent_m, length))
+    inner_end, _ = point_at_arclength(geo, rows, np.maximum(length - tangent_m, 0.0))
+    ends = geo.ends
+    out = np.empty((2 * n, 2))
+    out[0::2] = _unit(ends[:, 0] - inner_start)
+    out[1::2] = _unit(ends[:, 1] - inner_end)
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class _Joins:
+    """Valid merges of one round: pairs of pieces, how to join them and a score (lower first).
+
+    ``end_a``/``end_b`` are the touching ends (0 start, 1 end) for end-to-end joins and −1 for
+    overlaps.
+    """
+
+    a: IntArray
+    b: IntArray
+    end_a: IntArray
+    end_b: IntArray
+    score: FloatArray
+
+
+def _no_joins() -> _Joins:
+    empty = np.zeros(0, dtype=np.int64)
+    return _Joins(empty, empty, empty, empty, np.zeros(0))
+
+
+def _overlap_joins(
+    geo: LandmarkTable, pairs: IntArray, cfg: PlMergeConfig
+) -> tuple[_Joins, BoolArray]:
+    """Overlapping pairs with a small d_PL over the overlap and the same direction there.
+
+    Returns:
+        The valid joins and, per pair, whether the two lines overlap at all (by at least
+        :data:`MERGE_MIN_OVERLAP_M`).
+    """
+    pd = pl_distances(geo, geo, pairs[:, 0], pairs[:, 1])
+    overlap_len = np.minimum(pd.length_track_m, pd.length_meas_m)
+    overlapping = pd.overlap & (overlap_len >= MERGE_MIN_OVERLAP_M)
+    pa, _ = point_at_arclength(geo, np.repeat(pairs[:, 0], 2), pd.s_track_m.reshape(-1))
+    pb, _ = point_at_arclength(geo, np.repeat(pairs[:, 1], 2), pd.s_meas_m.reshape(-1))
+    cos_dir = np.abs(np.einsum("ki,ki->k", _unit(pa[1::2] - pa[0::2]), _unit(pb[1::2] - pb[0::2])))
+    ok = (
+        overlapping
+        & (cos_dir >= np.cos(np.radians(cfg.max_angle_deg)))
+        & (pd.distance_m <= cfg.max_offset_m)
+    )
+    none = np.full(int(ok.sum()), -1, dtype=np.int64)
+    score = pd.distance_m[ok] / max(cfg.max_offset_m, 1e-9)
+    return _Joins(pairs[ok, 0], pairs[ok, 1], none, none, score), overlapping
+
+
+def _end_joins(geo: LandmarkTable, ep: IntArray, cfg: PlMergeConfig) -> _Joins:
+    """End-to-end pairs: short gap, the same direction, small lateral offset mid-gap.
+
+    Args:
+        geo: the pieces.
+        ep: (K, 2) pairs of end indices (2i = start of i, 2i + 1 = its end), lower piece first.
+        cfg: the thresholds.
+    """
+    ends = geo.ends.reshape(-1, 2)
+    tan = _outward_tangents(geo, cfg.tangent_m)
+    e1, e2 = ep[:, 0], ep[:, 1]
+    o1, o2 = tan[e1], tan[e2]
+    p1, p2 = ends[e1], ends[e2]
+    gap = np.hypot(*(p2 - p1).T)
+    aligned = np.einsum("ki,ki->k", o1, -o2) >= np.cos(np.radians(cfg.max_angle_deg))
+    t = _unit(o1 - o2)
+    along = np.einsum("ki,ki->k", p2 - p1, t)
+    d = (p2 + o2 * (0.5 * along)[:, None]) - (p1 + o1 * (0.5 * along)[:, None])
+    lateral = np.abs(t[:, 0] * d[:, 1] - t[:, 1] * d[:, 0])
+    ok = (
+        aligned
+        & (gap <= cfg.max_gap_m)
+        & (along >= -MERGE_MIN_OVERLAP_M)
+        & (lateral <= cfg.max_lateral_m)
+    )
+    score = gap[ok] / max(cfg.max_gap_m, 1e-9) + lateral[ok] / max(cfg.max_lateral_m, 1e-9)
+    return _Joins(e1[ok] // 2, e2[ok] // 2, e1[ok] % 2, e2[ok] % 2, score)
+
+
+def _find_joins(pieces: list[_Piece], subtype: list[str], cfg: PlMergeConfig) -> _Joins:
+    """All pairs of pieces that may be merged, end-to-end or overlapping (spatially indexed)."""
+    geo = _geometry_table(pieces)
+    n = len(geo)
+    sub = np.array(subtype)
+    # candidates: ends within the gap (k-d tree) and lines within the offset (STR-tree)
+    ends = geo.ends.reshape(-1, 2)
+    ep = cKDTree(ends).query_pairs(cfg.max_gap_m, output_type="ndarray").astype(np.int64)
+    ep = np.sort(ep, axis=1)  # the lower end index belongs to the lower piece
+    ep = ep[(ep[:, 0] // 2 != ep[:, 1] // 2) & (sub[ep[:, 0] // 2] == sub[ep[:, 1] // 2])]
+    geoms = polyline_geoms(geo)
+    qa, qb = shapely.STRtree(geoms).query(geoms, predicate="dwithin", distance=cfg.max_offset_m)
+    qa, qb = np.asarray(qa, dtype=np.int64), np.asarray(qb, dtype=np.int64)
+    keep = (qa < qb) & (sub[qa] == sub[qb])
+    lo = np.concatenate([ep[:, 0] // 2, qa[keep]])
+    hi = np.concatenate([ep[:, 1] // 2, qb[keep]])
+    if lo.size == 0:
+        return _no_joins()
+    pairs = np.unique(np.column_stack([lo, hi]), axis=0)
+    ov, overlapping = _overlap_joins(geo, pairs, cfg)
+    # pairs that overlap are judged by the overlap rule alone
+    at = np.searchsorted(pairs[:, 0] * n + pairs[:, 1], (ep[:, 0] // 2) * n + ep[:, 1] // 2)
+    end = _end_joins(geo, ep[~overlapping[at]], cfg) if ep.size else _no_joins()
+    return _Joins(
+        np.concatenate([ov.a, end.a]),
+        np.concatenate([ov.b, end.b]),
+        np.concatenate([ov.end_a, end.end_a]),
+        np.concatenate([ov.end_b, end.end_b]),
+        np.concatenate([ov.score, end.score]),
+    )
+
+
+def _drop_repeats(xy: FloatArray, cov: FloatArray) -> tuple[FloatArray, FloatArray]:
+    step = np.hypot(*np.diff(xy, axis=0).T)
+    keep = np.concatenate([[True], step > 1e-9])
+    return xy[keep], cov[keep]
+
+
+def _join_ends(a: _Piece, b: _Piece, end_a: int, end_b: int, rdp_tolerance_m: float) -> _Piece:
+    """Join b after a where a's end ``end_a`` touches b's end ``end_b`` (0 start, 1 end).
+
+    The result runs in a's direction. Where the ends overlap a little, the vertices of either
+    line beyond the middle of the junction are dropped.
+    """
+    axy, acov = (a.xy, a.cov) if end_a == 1 else (a.xy[::-1], a.cov[::-1])
+    bxy, bcov = (b.xy, b.cov) if end_b == 0 else (b.xy[::-1], b.cov[::-1])
+    mid = 0.5 * (axy[-1] + bxy[0])
+    t = _unit((bxy[min(1, bxy.shape[0] - 1)] - axy[max(-2, -axy.shape[0])])[None])[0]
+    na = axy.shape[0]
+    while na > 1 and float((axy[na - 1] - mid) @ t) > 0.0:
+        na -= 1
+    nb = 0
+    while nb < bxy.shape[0] - 1 and float((bxy[nb] - mid) @ t) < 0.0:
+        nb += 1
+    xy, cov = _drop_repeats(
+        np.concatenate([axy[:na], bxy[nb:]]), np.concatenate([acov[:na], bcov[nb:]])
+    )
+    idx = rdp_indices(xy, rdp_tolerance_m)
+    rows = tuple(sorted(a.rows + b.rows))
+    return _Piece(np.asarray(xy[idx]), np.asarray(cov[idx]), rows)
+
+
+def _fuse_overlap(a: _Piece, b: _Piece, rdp_tolerance_m: float) -> _Piece:
+    """Fuse two overlapping pieces (spec §6.6's polyline update, a piece as the measurement).
+
+    The longer piece plays the track and keeps its direction; positions are covariance
+    weighted where both covariances are known and averaged otherwise; covariances follow the
+    least-squares update.
+    """
+    if polyline_length(b.xy) > polyline_length(a.xy):
+        a, b = b, a
+    known = bool(np.all(np.isfinite(a.cov)) and np.all(np.isfinite(b.cov)))
+    rule = UpdateRule(
+        PositionUpdate.COVARIANCE_WEIGHTED if known else PositionUpdate.ARITHMETIC_MEAN
+    )
+    fused = fuse_polylines(
+        a.xy, a.cov, b.xy, b.cov, rule, sightings=2, rdp_tolerance_m=rdp_tolerance_m
+    )
+    return _Piece(fused.xy, fused.cov, tuple(sorted(a.rows + b.rows)))
+
+
+def _merged_table(table: LandmarkTable, pieces: list[_Piece]) -> LandmarkTable:
+    """The output table: one row per piece, metadata combined from its input rows."""
+    reps: list[int] = []
+    ids: list[int] = []
+    belief: list[float] = []
+    sensor: list[str] = []
+    width: list[float] = []
+    length: list[float] = []
+    lengths = table.geometric_length()
+    for p in pieces:
+        r = np.asarray(p.rows, dtype=np.int64)
+        # the representative: the highest LLR (then the lowest id); its time and extras
+        rep = int(r[np.lexsort((table.ids[r], -table.belief[r]))[0]])
+        reps.append(rep)
+        ids.append(int(table.ids[r].min()))
+        belief.append(float(table.belief[r].max()))
+        names: list[str] = []
+        for k in r[np.argsort(table.ids[r], kind="stable")]:
+            names.extend(x for x in str(table.sensor[k]).split("+") if x and x not in names)
+        sensor.append("+".join(names))
+        w, lw = table.width[r], lengths[r]
+        ok = np.isfinite(w)
+        if not ok.any():
+            width.append(float("nan"))
+        elif lw[ok].sum() > 0:
+            width.append(float(np.average(w[ok], weights=lw[ok])))
+        else:
+            width.append(float(np.mean(w[ok])))
+        length.append(polyline_length(p.xy))
+    order = np.argsort(np.array(ids, dtype=np.int64), kind="stable")
+    pieces = [pieces[int(i)] for i in order]
+    rep_rows = np.asarray(reps, dtype=np.int64)[order]
+    counts = np.array([p.xy.shape[0] for p in pieces], dtype=np.int64)
+    return LandmarkTable(
+        kind=Kind.PL,
+        xy=np.concatenate([p.xy for p in pieces]).astype(np.float64),
+        cov=np.concatenate([p.cov for p in pieces]).astype(np.float64),
+        offsets=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+        ids=np.asarray(ids, dtype=np.int64)[order],
+        subtype=table.subtype[rep_rows].copy(),
+        timestamp_ns=table.timestamp_ns[rep_rows].copy(),
+        sensor=np.asarray(sensor, dtype=np.str_)[order],
+        belief=np.asarray(belief, dtype=np.float64)[order],
+        length=np.asarray(length, dtype=np.float64)[order],
+        width=np.asarray(width, dtype=np.float64)[order],
+        diameter=table.diameter[rep_rows].copy(),
+        height=table.height[rep_rows].copy(),
+        level=table.level,
+        extra={k: v[rep_rows].copy() for k, v in table.extra.items()},
+    )
+
+
+def drop_short_polylines(table: LandmarkTable, min_length_m: float) -> LandmarkTable:
+    """The PL landmarks without those shorter than ``min_length_m`` (metres along the line; 0
+    keeps all) that only one sensor saw: a short "solid line" of one sensor is the signature of
+    its clutter or a misread dash, while a real short line beside the car is seen by several
+    (the front, side and rear fisheyes as the car passes). ``sensor`` names are joined by "+"."""
+    if min_length_m <= 0 or len(table) == 0:
+        return table
+    seg = np.hypot(*np.diff(table.xy, axis=0).T)
+    within = np.ones(seg.size, dtype=bool)
+    within[table.offsets[1:-1] - 1] = False  # no segment from one line's end to the next start
+    csum = np.concatenate([[0.0], np.cumsum(np.where(within, seg, 0.0))])
+    length = csum[table.offsets[1:] - 1] - csum[table.offsets[:-1]]
+    several = np.array(["+" in str(s) for s in table.sensor], dtype=bool)
+    return table.take((length >= min_length_m) | several)
+
+
+def merge_polylines(
+    table: LandmarkTable, config: PlMergeConfig, rdp_tolerance_m: float
+) -> LandmarkTable:
+    """MML: join fragments of the same solid line into one PL landmark (docs/tfm.md).
+
+    Two polylines of the same subtype are joined when (a) an end of one meets an end of the
+    other: the ends are at most ``max_gap_m`` apart, the directions out of the two lines (chords
+    over ``tangent_m``) differ by at most ``max_angle_deg`` from opposite, and, each line
+    extended to the middle of the gap, the two lateral positions differ by at most
+    ``max_lateral_m``; or (b) they overlap by at least :data:`MERGE_MIN_OVERLAP_M`, run in the
+    same direction (within ``max_angle_deg``, either orientation) and d_PL over the overlap is
+    at most ``max_offset_m``. End-to-end pieces are concatenated (reversed where needed);
+    overlapping pieces are fused with the polyline update of spec §6.6 (covariance weighted,
+    least-squares covariances); both are simplified with RDP at ``rdp_tolerance_m``.
+
+    Candidates come from a k-d tree on the end points and an STR-tree on the lines. Each round
+    performs the best-scoring disjoint merges; rounds repeat until no pair qualifies, so a line
+    cut into k pieces is whole after about log₂ k rounds, and merging a merged table again
+    changes nothing.
+
+    The merged row keeps the smallest id, the highest belief, the timestamp (and ``extra``
+    columns) of the piece with the highest belief, the union of the sensors, the length-weighted
+    mean width and the length of the new geometry. Rows are ordered by id.
+
+    Args:
+        table: PL landmarks in a metric frame (ENU), metres.
+        config: the merge settings; ``enabled=False`` returns ``table`` unchanged.
+        rdp_tolerance_m: RDP tolerance for the merged lines, metres.
+
+    Returns:
+        The PL table with fragments merged (the input itself if nothing was merged).
+    """
+    if table.kind is not Kind.PL:
+        raise InputError(f"polyline merge needs a PL table, got {table.kind.value}")
+    if not config.enabled or len(table) < 2:
+        return table
+    pieces = [
+        _Piece(table.vertices(i).copy(), table.vertex_cov(i).copy(), (i,))
+        for i in range(len(table))
+    ]
+    merged_any = False
+    while len(pieces) > 1:
+        subtype = [str(table.subtype[p.rows[0]]) for p in pieces]
+        joins = _find_joins(pieces, subtype, config)
+        if joins.score.size == 0:
+            break
+        used = np.zeros(len(pieces), dtype=bool)
+        new: list[_Piece] = []
+        for k in np.argsort(joins.score, kind="stable"):
+            i, j = int(joins.a[k]), int(joins.b[k])
+            if used[i] or used[j]:
+                continue
+            used[i] = used[j] = True
+            if joins.end_a[k] < 0:
+                new.append(_fuse_overlap(pieces[i], pieces[j], rdp_tolerance_m))
+            else:
+                new.append(
+                    _join_ends(
+                        pieces[i],
+                        pieces[j],
+                        int(joins.end_a[k]),
+                        int(joins.end_b[k]),
+                        rdp_tolerance_m,
+                    )
+                )
+        pieces = [p for p, u in zip(pieces, used, strict=True) if not u] + new
+        merged_any = True
+    if not merged_any:
+        return table
+    return _merged_table(table, pieces)

@@ -28,6 +28,7 @@ from lbl.config import (
     GateType,
     KindConfig,
     PlmConfig,
+    PlMergeConfig,
     PositionUpdate,
     SensorConfig,
     SprtConfig,
@@ -228,6 +229,23 @@ def test_write_read_round_trip_is_exact(make: object, tmp_path: Path) -> None:
     assert sorted(p.name for p in tmp_path.iterdir()) == ["car.xml"]
 
 
+def test_pl_merge_settings_round_trip(tmp_path: Path) -> None:
+    base = default_vehicle_config()
+    merge = PlMergeConfig(False, 2.5, 7.5, 0.08, 0.0625, 1.25, 7.5)
+    cfg = dataclasses.replace(base, tfm=dataclasses.replace(base.tfm, pl_merge=merge))
+    out = tmp_path / "merge.xml"
+    write_vehicle_config(cfg, out)
+    text = out.read_text()
+    assert '<plMerge enabled="false" maxGap="2.5" maxAngleDeg="7.5"' in text
+    assert 'minLength="7.5"' in text
+    back = load_vehicle_config(out)
+    assert back.tfm.pl_merge == merge
+    assert back.equivalent(cfg)
+    assert not back.equivalent(base)
+    # a file without <plMerge> takes the defaults
+    assert load_vehicle_config(FIXTURE).tfm.pl_merge == PlMergeConfig()
+
+
 def test_equivalent_notices_a_change() -> None:
     cfg = _rich_config()
     other = dataclasses.replace(cfg, sensors=(cfg.sensors[0], *cfg.sensors[1:-1]))
@@ -316,7 +334,8 @@ def test_xsd_defaults_agree_with_the_dataclass_defaults(tmp_path: Path) -> None:
     """Filling in the XSD's default="..." values must not change the loaded config."""
     xml = MINIMAL.replace(
         "</vehicle>",
-        "<sprt/><association/><tfm><positionUpdate/><motionNoise/></tfm><plm/><seed/></vehicle>",
+        "<sprt/><association/><tfm><positionUpdate/><motionNoise/><plMerge/></tfm><plm/><seed/>"
+        "</vehicle>",
     )
     bare = tmp_path / "bare.xml"
     bare.write_text(xml)
@@ -443,6 +462,11 @@ BROKEN: dict[str, tuple[str, str, str]] = {
     "invalid-sensor-name": (
         *_edit('name="lidar"', 'name="my lidar"'),
         "element sensor: attribute name 'my lidar' is not a valid name",
+    ),
+    "pl-merge-angle-range": (
+        _edit("  </tfm>", '    <plMerge maxAngleDeg="120"/>\n  </tfm>')[0],
+        '<plMerge maxAngleDeg="120"/>',
+        "element plMerge: attribute maxAngleDeg 120 not in [0, 90]",
     ),
     "future-version": (*_edit('version="1"', 'version="2"'), "only format version 1"),
     "entity-bomb": (_BOMB, " <!ENTITY lol ", "refused for safety"),

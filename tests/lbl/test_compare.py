@@ -335,3 +335,32 @@ def test_result_is_frozen() -> None:
     res = compare_maps(m, m, CompareConfig(), path)
     with pytest.raises(dataclasses.FrozenInstanceError):
         res.config = CompareConfig()  # type: ignore[misc]
+
+
+def test_pl_pieces_of_one_line_are_joined_in_both_maps_before_counting() -> None:
+    """A reference that stores a solid line in 50 m pieces and a map that has it whole (or in
+    other pieces) agree: the cutting is not scored; --pl-pieces counts the pieces as stored."""
+    xs = np.arange(0.0, 150.1, 5.0)
+    whole = [[[x, 0.0] for x in xs]]
+    cut_a = [[[x, 0.0] for x in xs if a <= x <= a + 50.0] for a in (0.0, 50.0, 100.0)]
+    cut_b = [[[x, 0.02] for x in xs if a <= x <= a + 75.0] for a in (0.0, 75.0)]
+    parallel = [[[x, 0.15] for x in xs]]  # the other line of a double line: stays apart
+    traj = np.column_stack([xs, np.full(xs.size, 1.0)])
+    joined = CompareConfig(kinds=(Kind.PL,), chamfer=False)
+    for b_geoms in (whole, cut_b):
+        res = compare_maps(
+            one_kind_map(Kind.PL, cut_a), one_kind_map(Kind.PL, b_geoms), joined, traj
+        )
+        c = res.confusion["PL"]
+        assert (c.n_a, c.n_b, c.rp) == (1, 1, 1)
+    pieces = CompareConfig(kinds=(Kind.PL,), chamfer=False, pl_join=None)
+    res = compare_maps(one_kind_map(Kind.PL, cut_a), one_kind_map(Kind.PL, whole), pieces, traj)
+    c = res.confusion["PL"]
+    assert (c.n_a, c.n_b, c.rp) == (3, 1, 1)
+    two = compare_maps(
+        one_kind_map(Kind.PL, cut_a + parallel),
+        one_kind_map(Kind.PL, whole),
+        CompareConfig(kinds=(Kind.PL,), chamfer=False),
+        traj,
+    )
+    assert (two.confusion["PL"].n_a, two.confusion["PL"].rp) == (2, 1)

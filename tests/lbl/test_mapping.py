@@ -1,0 +1,281 @@
+"""The MML's merge of polyline fragments (``lbl.mapping.merge_polylines``, docs/tfm.md)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from lbl.config import PlMergeConfig
+from lbl.landmarks import Kind, Landmark, LandmarkTable, Level
+from lbl.mapping import drop_short_polylines, merge_polylines
+
+CFG = PlMergeConfig()
+RDP = 0.05
+SIGMA = 0.05
+
+
+def _pl(
+    xy: object, lid: int, *, belief: float = 5.0, sensor: str = "lidar", sigma: float = SIGMA
+) -> Landmark:
+    pts = np.asarray(xy, dtype=np.float64)
+    cov = np.tile(np.eye(2) * sigma**2, (pts.shape[0], 1, 1))
+    return Landmark(
+        Kind.PL,
+        "solid",
+        pts,
+        cov,
+        timestamp_ns=1000 * lid,
+        sensor=sensor,
+        belief=belief,
+        id=lid,
+        level=Level.MAP,
+        width=0.12,
+    )
+
+
+def _line(x0: float, x1: float, y: float = 0.0, n: int = 6) -> np.ndarray:
+    x = np.linspace(x0, x1, n)
+    return np.column_stack([x, np.full(n, y)])
+
+
+def _table(*lms: Landmark) -> LandmarkTable:
+    return LandmarkTable.from_landmarks(Kind.PL, lms, level=Level.MAP)
+
+
+def _rotated(xy: np.ndarray, yaw: float, shift: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.asarray(xy @ np.array([[c, s], [-s, c]]) + np.asarray(shift))
+
+
+def _max_distance_to_x_axis(table: LandmarkTable) -> float:
+    return float(np.abs(table.xy[:, 1]).max())
+
+
+def test_collinear_pieces_with_a_1m_gap_merge_into_one() -> None:
+    t = _table(
+        _pl(_line(0, 10), 7, belief=3.0, sensor="lidar"),
+        _pl(_line(11, 25), 4, belief=9.0, sensor="fisheye_front"),
+    )
+    out = merge_polylines(t, CFG, RDP)
+    assert len(out) == 1
+    xy = out.vertices(0)
+    assert np.allclose(sorted([xy[0, 0], xy[-1, 0]]), [0.0, 25.0])
+    assert _max_distance_to_x_axis(out) < 1e-9
+    assert out.length[0] == pytest.approx(25.0)
+    # metadata: smallest id, highest LLR and its timestamp, union of sensors
+    assert out.ids[0] == 4
+    assert out.belief[0] == 9.0
+    assert out.timestamp_ns[0] == 4000
+    assert set(str(out.sensor[0]).split("+")) == {"lidar", "fisheye_front"}
+    assert out.level is Level.MAP
+    # collinear vertices are simplified away by RDP
+    assert out.counts[0] == 2
+    assert out.cov.shape == (2, 2, 2) and np.all(np.isfinite(out.cov))
+
+
+@pytest.mark.parametrize("flip", ["first", "second", "both"])
+def test_pieces_in_opposite_directions_merge(flip: str) -> None:
+    a, b = _line(0, 10), _line(11.5, 30)
+    if flip in ("first", "both"):
+        a = a[::-1]
+    if flip in ("second", "both"):
+        b = b[::-1]
+    yaw = 0.7
+    t = _table(_pl(_rotated(a, yaw, (100, -50)), 1), _pl(_rotated(b, yaw, (100, -50)), 2))
+    out = merge_polylines(t, CFG, RDP)
+    assert len(out) == 1
+    ends = _rotated(out.ends[0] - np.array([100.0, -50.0]), -yaw)
+    assert np.allclose(sorted(ends[:, 0]), [0.0, 30.0], atol=1e-9)
+    assert np.allclose(ends[:, 1], 0.0, atol=1e-9)
+    # the merged line is monotone along its direction (no zig-zag from a wrong orientation)
+    along = _rotated(out.vertices(0) - np.array([100.0, -50.0]), -yaw)[:, 0]
+    d = np.diff(along)
+    assert np.all(d > 0) or np.all(d < 0)
+
+
+def test_a_parallel_line_015m_away_does_not_merge() -> None:
+    """The two lines of a double line, overlapping and staggered."""
+    t = _table(
+        _pl(_line(0, 40), 1),
+        _pl(_line(0, 40, 0.15), 2),
+        _pl(_line(41, 60, 0.15), 3),  # continues line 2 after a gap, but 0.15 m beside line 1
+    )
+    out = merge_polylines(t, CFG, RDP)
+    assert len(out) == 2
+    ys = sorted(float(np.mean(out.vertices(i)[:, 1])) for i in range(len(out)))
+    assert ys == pytest.approx([0.0, 0.15])
+    # the left line is the merge of 2 and 3; the right line is untouched
+    assert sorted(out.ids.tolist()) == [1, 2]
+    assert out.length[out.ids == 2][0] == pytest.approx(60.0)
+
+
+def test_a_5m_gap_does_not_merge() -> None:
+    t = _table(_pl(_line(0, 10), 1), _pl(_line(15, 25), 2))
+    out = merge_polylines(t, CFG, RDP)
+    assert len(out) == 2
+    np.testing.assert_array_equal(out.xy, t.xy)
+
+
+def test_a_lateral_step_at_the_gap_does_not_merge() -> None:
+    t = _table(_pl(_line(0, 10), 1), _pl(_line(11, 20, 0.2), 2))
+    assert len(merge_polylines(t, CFG, RDP)) == 2
+
+
+def test_overlapping_pieces_fuse() -> None:
+    # two views of one line, 4 cm apart, overlapping over 10 m (d_PL = 0.04 m), the longer one
+    # reversed; a fine RDP tolerance keeps the fused vertices visible
+    a = _pl(_line(0, 20, 0.0, n=11), 1, sigma=0.05)
+    b = _pl(_line(10, 35, 0.04, n=11)[::-1], 2, sigma=0.05)
+    out = merge_polylines(_table(a, b), CFG, 0.001)
+    assert len(out) == 1
+    xy, cov = out.vertices(0), out.vertex_cov(0)
+    assert np.allclose(sorted([xy[0, 0], xy[-1, 0]]), [0.0, 35.0], atol=1e-6)
+    assert np.all(np.diff(xy[:, 0]) < 0)  # the longer piece's direction
+    on = (xy[:, 0] >= 10.0) & (xy[:, 0] <= 20.0)
+    assert on.sum() >= 2
+    # equal covariances: the fused line is in the middle, with half the variance
+    np.testing.assert_allclose(xy[on, 1], 0.02, atol=1e-9)
+    np.testing.assert_allclose(cov[on, 1, 1], 0.5 * SIGMA**2)
+    # the overhangs keep their own line and covariance
+    np.testing.assert_allclose(xy[xy[:, 0] > 21.0, 1], 0.04)
+    np.testing.assert_allclose(xy[xy[:, 0] < 9.0, 1], 0.0)
+    np.testing.assert_allclose(cov[~on, 1, 1], SIGMA**2)
+    assert out.length[0] == pytest.approx(35.0, abs=0.01)
+
+
+def test_a_contained_piece_is_absorbed() -> None:
+    t = _table(_pl(_line(0, 50), 1), _pl(_line(20, 30, 0.03), 2))
+    out = merge_polylines(t, CFG, RDP)
+    assert len(out) == 1
+    assert out.length[0] == pytest.approx(50.0, abs=0.01)
+
+
+def test_overlapping_lines_at_an_angle_do_not_fuse() -> None:
+    a = _line(0, 20)
+    b = _rotated(_line(-10, 10), np.radians(20), (10.0, 0.0))
+    assert len(merge_polylines(_table(_pl(a, 1), _pl(b, 2)), CFG, RDP)) == 2
+
+
+@pytest.mark.parametrize("gap", [0.0, 1.0])
+def test_a_90_degree_corner_does_not_merge(gap: float) -> None:
+    a = _line(0, 10)
+    b = np.column_stack([np.full(6, 10.0 + gap), np.linspace(gap, 10, 6)])
+    assert len(merge_polylines(_table(_pl(a, 1), _pl(b, 2)), CFG, RDP)) == 2
+
+
+def test_a_15_degree_kink_does_not_merge_but_5_degrees_does() -> None:
+    a = _line(0, 10)
+    for deg, expected in ((15.0, 2), (5.0, 1)):
+        b = _rotated(_line(0, 10), np.radians(deg), (10.0, 0.0))
+        assert len(merge_polylines(_table(_pl(a, 1), _pl(b, 2)), CFG, RDP)) == expected
+
+
+def test_a_chain_of_fragments_becomes_one_line() -> None:
+    # a curved line cut into 9 pieces with 0.5–2 m gaps, some reversed, shuffled ids
+    rng = np.random.default_rng(3)
+    s = np.linspace(0.0, 200.0, 801)
+    radius = 300.0
+    curve = np.column_stack([radius * np.sin(s / radius), radius * (1 - np.cos(s / radius))])
+    cuts = np.cumsum(rng.uniform(15.0, 30.0, size=8))
+    pieces, start = [], 0.0
+    for c in [*cuts.tolist(), 200.0]:
+        keep = (s >= start) & (s <= c)
+        pieces.append(curve[keep])
+        start = c + rng.uniform(0.5, 2.0)
+    lms = [
+        _pl(p[::-1] if i % 3 == 1 else p, int(lid))
+        for i, (p, lid) in enumerate(zip(pieces, rng.permutation(len(pieces)), strict=True))
+    ]
+    out = merge_polylines(_table(*lms), CFG, RDP)
+    assert len(out) == 1
+    assert out.length[0] == pytest.approx(200.0, abs=1.0)
+    # it still follows the curve
+    d = np.min(np.hypot(*(out.vertices(0)[:, None, :] - curve[None]).transpose(2, 0, 1)), axis=1)
+    assert d.max() < 0.06
+
+
+def test_different_subtypes_do_not_merge() -> None:
+    a = _pl(_line(0, 10), 1)
+    b = dataclasses.replace(_pl(_line(11, 20), 2), subtype="curb")
+    assert len(merge_polylines(_table(a, b), CFG, RDP)) == 2
+
+
+def test_disabled_config_leaves_the_table_unchanged() -> None:
+    t = _table(_pl(_line(0, 10), 1), _pl(_line(11, 20), 2))
+    out = merge_polylines(t, dataclasses.replace(CFG, enabled=False), RDP)
+    assert out is t
+
+
+def test_other_kinds_are_refused() -> None:
+    from lbl.errors import LblError
+
+    with pytest.raises(LblError):
+        merge_polylines(LandmarkTable.empty(Kind.DL, Level.MAP), CFG, RDP)
+
+
+def _random_fragments(rng: np.random.Generator) -> LandmarkTable:
+    """Several lines (some double, some parallel lanes 3.5 m apart), each cut into pieces."""
+    lms: list[Landmark] = []
+    lid = 0
+    for k in range(int(rng.integers(1, 4))):
+        y0 = 3.5 * k
+        offsets = [y0, y0 + 0.15] if rng.random() < 0.5 else [y0]
+        for y in offsets:
+            x = 0.0
+            while x < 80.0:
+                seg = float(rng.uniform(5.0, 25.0))
+                xy = _line(x, x + seg, y, n=int(rng.integers(2, 8)))
+                xy = xy + rng.normal(0.0, 0.005, xy.shape)
+                lms.append(_pl(xy[::-1] if rng.random() < 0.5 else xy, lid))
+                lid += 1
+                x += seg + float(rng.uniform(0.2, 6.0))
+    return _table(*lms)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**32 - 1))
+def test_merge_is_idempotent_and_keeps_lines_apart(seed: int) -> None:
+    t = _random_fragments(np.random.default_rng(seed))
+    once = merge_polylines(t, CFG, RDP)
+    twice = merge_polylines(once, CFG, RDP)
+    assert len(twice) == len(once)
+    np.testing.assert_array_equal(twice.xy, once.xy)
+    np.testing.assert_array_equal(twice.offsets, once.offsets)
+    np.testing.assert_array_equal(twice.ids, once.ids)
+    assert len(once) <= len(t)
+    # no merged line mixes lines that are 0.15 m or more apart: each stays near one y
+    for i in range(len(once)):
+        y = once.vertices(i)[:, 1]
+        assert y.max() - y.min() < 0.1
+    # ids stay unique and come from the input
+    assert len(set(once.ids.tolist())) == len(once)
+    assert set(once.ids.tolist()) <= set(t.ids.tolist())
+
+
+def test_empty_and_single_tables_pass_through() -> None:
+    e = LandmarkTable.empty(Kind.PL, Level.MAP)
+    assert merge_polylines(e, CFG, RDP) is e
+    one = _table(_pl(_line(0, 10), 1))
+    assert merge_polylines(one, CFG, RDP) is one
+
+
+def test_short_lines_are_dropped_by_length_along_the_line() -> None:
+    """A 3 m "solid line" of one sensor (clutter or a misread dash) does not reach the map; a
+    5.5 m line of two segments does, so does a bent line whose chord is shorter than its
+    length, and so does a short line that several sensors saw."""
+    bent = np.array([[0.0, 50.0], [2.6, 50.0], [2.6, 52.6]])  # 5.2 m along, 3.7 m chord
+    t = _table(
+        _pl(_line(0, 3, n=2), 1),
+        _pl(_line(10, 15.5, n=3), 2),
+        _pl(bent, 3),
+        _pl(_line(20, 24.9, y=5.0, n=4), 4),
+        _pl(_line(30, 33, n=2), 5, sensor="fisheye_front+fisheye_left"),
+    )
+    kept = drop_short_polylines(t, 5.0)
+    assert kept.ids.tolist() == [2, 3, 5]
+    assert drop_short_polylines(t, 0.0) is t
+    assert drop_short_polylines(t, 100.0).ids.tolist() == [5]
