@@ -338,8 +338,9 @@ def compare(
         w = result.windows[key]
         ap = result.chamfer.get(Kind(key)) if key != ALL else None
         extra = f", Chamfer mAP {ap.mean_ap:.2f}" if ap is not None else ""
+        err = f", matched error {c.position_error_m:.3f} m" if c.rp else ""
         echo(
             f"  {key:>3}: A {c.n_a}, B {c.n_b}, rp {c.rp}, fp {c.fp}, fn {c.fn} → P "
             f"{c.precision:.2f} R {c.recall:.2f} F1 {c.f1:.2f}; mean window F1 "
-            f"{float(np.mean(w.f1)):.2f}{extra}"
+            f"{float(np.mean(w.f1)):.2f}{err}{extra}"
         )

@@ -216,12 +216,16 @@ class Confusion:
     precision: float
     recall: float
     f1: float
+    position_error_m: float = math.nan
 
     @classmethod
-    def from_counts(cls, n_a: int, n_b: int, rp: int) -> Confusion:
-        """Derive fp, fn and the scores from the counts."""
+    def from_counts(
+        cls, n_a: int, n_b: int, rp: int, position_error_m: float = math.nan
+    ) -> Confusion:
+        """Derive fp, fn and the scores from the counts; ``position_error_m`` is the mean
+        position error of the matched pairs, metres (:func:`match_errors`)."""
         p, r, f = prf(rp, n_b - rp, n_a - rp)
-        return cls(n_a, n_b, rp, n_b - rp, n_a - rp, float(p), float(r), float(f))
+        return cls(n_a, n_b, rp, n_b - rp, n_a - rp, float(p), float(r), float(f), position_error_m)
 
     def as_dict(self) -> dict[str, float | int]:
         """Plain dict for JSON."""
@@ -606,6 +610,32 @@ class _KindResult:
     in_area_b: BoolArray
 
 
+def _pair_values(cost: CostResult, rows: IntArray, cols: IntArray) -> FloatArray:
+    """(K,) the cost matrix's pair distance of the pairs (rows[k], cols[k]) it holds."""
+    n = max(int(cost.shape[1]), 1)
+    keys = cost.rows.astype(np.int64) * n + cost.cols
+    order = np.argsort(keys)
+    pos = order[np.searchsorted(keys[order], rows.astype(np.int64) * n + cols)]
+    return np.asarray(cost.pair_distance[pos], dtype=np.float64)
+
+
+def match_errors(
+    a: LandmarkTable, b: LandmarkTable, ia: IntArray, ib: IntArray, d_pl_m: FloatArray
+) -> FloatArray:
+    """(K,) position error of matched pairs (a[ia[k]], b[ib[k]]), metres: PO the distance of
+    the points; DL the mean distance of the end points (either orientation, the smaller); PL
+    d_PL, the mean distance between the lines over their overlap (``d_pl_m``, from the gate)."""
+    if a.kind is Kind.PL:
+        return np.asarray(d_pl_m, dtype=np.float64)
+    va = a.xy[a.offsets[ia][:, None] + np.arange(a.kind.min_points)]
+    vb = b.xy[b.offsets[ib][:, None] + np.arange(b.kind.min_points)]
+    if a.kind is Kind.PO:
+        return np.asarray(np.hypot(*(va[:, 0] - vb[:, 0]).T), dtype=np.float64)
+    same = np.hypot(*(va - vb).transpose(2, 0, 1)).mean(axis=1)
+    swapped = np.hypot(*(va - vb[:, ::-1]).transpose(2, 0, 1)).mean(axis=1)
+    return np.asarray(np.minimum(same, swapped), dtype=np.float64)
+
+
 def _subtype_confusion(
     a: LandmarkTable,
     b: LandmarkTable,
@@ -676,8 +706,11 @@ def _compare_kind(
     ga, gb = (optimal_pairs if assoc.optimal else greedy_pairs)(
         area.rows, area.cols, area.pair_distance
     )
-    conf = Confusion.from_counts(int(in_a.sum()), int(in_b.sum()), int(ga.size))
     idx_a, idx_b = np.flatnonzero(in_a), np.flatnonzero(in_b)
+    err = match_errors(a, b, idx_a[ga], idx_b[gb], _pair_values(area, ga, gb))
+    conf = Confusion.from_counts(
+        int(in_a.sum()), int(in_b.sum()), int(ga.size), float(err.mean()) if err.size else math.nan
+    )
     subtypes = _subtype_confusion(a, b, (idx_a[ga], idx_b[gb]), (in_a, in_b))
     return _KindResult(windows, conf, subtypes, in_a, in_b)
 
@@ -878,10 +911,13 @@ def compare_maps(
         sum(windows[k.value].n_b for k in cfg.kinds),  # type: ignore[arg-type]
         sum(windows[k.value].rp for k in cfg.kinds),  # type: ignore[arg-type]
     )
+    matched = [confusion[k.value] for k in cfg.kinds if confusion[k.value].rp > 0]
+    rp_all = sum(c.rp for c in matched)
     confusion[ALL] = Confusion.from_counts(
         sum(confusion[k.value].n_a for k in cfg.kinds),
         sum(confusion[k.value].n_b for k in cfg.kinds),
         sum(confusion[k.value].rp for k in cfg.kinds),
+        sum(c.position_error_m * c.rp for c in matched) / rp_all if rp_all else math.nan,
     )
     return CompareResult(
         config=cfg,

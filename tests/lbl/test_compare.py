@@ -364,3 +364,38 @@ def test_pl_pieces_of_one_line_are_joined_in_both_maps_before_counting() -> None
         traj,
     )
     assert (two.confusion["PL"].n_a, two.confusion["PL"].rp) == (2, 1)
+
+
+def test_position_error_of_matched_landmarks() -> None:
+    """PO: point distance; DL: mean end-point distance in either orientation; PL: d_PL; the
+    combined figure weighs the kinds by their matches."""
+    po_a = [[[0.0, 0.0]], [[20.0, 0.0]]]
+    po_b = [[[0.03, 0.04]], [[20.0, 0.1]]]  # errors 0.05 and 0.10
+    dl_a = [[[0.0, 2.0], [3.0, 2.0]]]
+    dl_b = [[[3.0, 2.06], [0.0, 2.02]]]  # reversed: end errors 0.02 and 0.06
+    pl_a = [[[x, 5.0] for x in range(0, 41, 5)]]
+    pl_b = [[[x, 5.03] for x in range(0, 41, 5)]]
+    tables_a = {
+        Kind.PO: one_kind_map(Kind.PO, po_a)[Kind.PO],
+        Kind.DL: one_kind_map(Kind.DL, dl_a)[Kind.DL],
+        Kind.PL: one_kind_map(Kind.PL, pl_a)[Kind.PL],
+    }
+    tables_b = {
+        Kind.PO: one_kind_map(Kind.PO, po_b)[Kind.PO],
+        Kind.DL: one_kind_map(Kind.DL, dl_b)[Kind.DL],
+        Kind.PL: one_kind_map(Kind.PL, pl_b)[Kind.PL],
+    }
+    meta = MapMetadata(*ORIGIN)
+    res = compare_maps(
+        LandmarkMap(tables_a, meta),
+        LandmarkMap(tables_b, meta),
+        CompareConfig(chamfer=False),
+        np.array([[0.0, 0.0], [40.0, 0.0]]),
+    )
+    c = res.confusion
+    assert (c["PO"].rp, c["DL"].rp, c["PL"].rp) == (2, 1, 1)
+    assert c["PO"].position_error_m == pytest.approx(0.075)
+    assert c["DL"].position_error_m == pytest.approx(0.04)
+    assert c["PL"].position_error_m == pytest.approx(0.03, abs=1e-6)
+    assert c[ALL].position_error_m == pytest.approx((0.15 + 0.04 + 0.03) / 4)
+    assert res.summary()["global"]["PO"]["position_error_m"] == pytest.approx(0.075)  # type: ignore[index]
