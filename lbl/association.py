@@ -67,7 +67,12 @@ def _is_first(keys: IntArray, size: int) -> BoolArray:
 
 
 def greedy_pairs(
-    rows: ArrayLike, cols: ArrayLike, cost: ArrayLike, *, max_rounds: int = 64
+    rows: ArrayLike,
+    cols: ArrayLike,
+    cost: ArrayLike,
+    *,
+    max_rounds: int = 64,
+    sequential_max: int | None = None,
 ) -> tuple[IntArray, IntArray]:
     """Greedy nearest-neighbour matching on sparse candidate entries.
 
@@ -77,6 +82,9 @@ def greedy_pairs(
         cost: (K,) costs; non-finite entries are ignored. Duplicated (row, col) entries are
             allowed (the cheaper one counts).
         max_rounds: vectorised rounds before the rest is finished sequentially.
+        sequential_max: with at most this many finite entries the matching is done
+            sequentially from the start (default :data:`SEQUENTIAL_MAX`; the result is the
+            same, it is only faster on small problems).
 
     Returns:
         ``(r, c)``: matched row and column indices, sorted by row; no row or column twice.
@@ -89,6 +97,8 @@ def greedy_pairs(
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     order = np.lexsort((c, r, v))
     r, c = r[order], c[order]
+    if r.size <= (SEQUENTIAL_MAX if sequential_max is None else sequential_max):
+        return _sorted_out(*_sequential(r, c))
     nr, nc = int(r.max()) + 1, int(c.max()) + 1
     out_r: list[IntArray] = []
     out_c: list[IntArray] = []
@@ -105,18 +115,31 @@ def greedy_pairs(
         alive = ~(used_r[r] | used_c[c])
         r, c = r[alive], c[alive]
     if r.size:
-        used_r = np.zeros(nr, dtype=bool)
-        used_c = np.zeros(nc, dtype=bool)
-        tail_r: list[int] = []
-        tail_c: list[int] = []
-        for i, j in zip(r.tolist(), c.tolist(), strict=True):
-            if not (used_r[i] or used_c[j]):
-                used_r[i] = used_c[j] = True
-                tail_r.append(i)
-                tail_c.append(j)
-        out_r.append(np.asarray(tail_r, dtype=np.int64))
-        out_c.append(np.asarray(tail_c, dtype=np.int64))
+        tail_r, tail_c = _sequential(r, c)
+        out_r.append(tail_r)
+        out_c.append(tail_c)
     return _sorted_out(np.concatenate(out_r), np.concatenate(out_c))
+
+
+#: Up to this many candidate entries greedy matching walks them sequentially (cheaper than the
+#: vectorised rounds on small problems; the result is the same).
+SEQUENTIAL_MAX = 256
+
+
+def _sequential(r: IntArray, c: IntArray) -> tuple[IntArray, IntArray]:
+    """Sequential greedy over entries already in rank order: take every entry whose row and
+    column are both still free."""
+    used_r: set[int] = set()
+    used_c: set[int] = set()
+    out_r: list[int] = []
+    out_c: list[int] = []
+    for i, j in zip(r.tolist(), c.tolist(), strict=True):
+        if i not in used_r and j not in used_c:
+            used_r.add(i)
+            used_c.add(j)
+            out_r.append(i)
+            out_c.append(j)
+    return np.asarray(out_r, dtype=np.int64), np.asarray(out_c, dtype=np.int64)
 
 
 def greedy_assignment(cost: ArrayLike) -> tuple[IntArray, IntArray]:

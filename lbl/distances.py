@@ -36,6 +36,7 @@ from lbl.landmarks import FloatArray, IntArray, Kind, LandmarkTable
 __all__ = [
     "CostResult",
     "PlDistances",
+    "PolylineSet",
     "chi2_gate",
     "cost_matrix",
     "dl_distance",
@@ -49,6 +50,7 @@ __all__ = [
     "mahalanobis_sq",
     "pair_costs",
     "pl_distances",
+    "pl_distances_sets",
     "pl_observation_distance_sq",
     "pl_pair_distance",
     "po_distance",
@@ -228,6 +230,9 @@ def dl_distance_sq(
         cov_meas: (N, 2, 2, 2) covariances of the measurement ends, m².
         mode: which covariance S is.
 
+        Any leading shape instead of (N,) works if the four broadcast against each other,
+        e.g. (T, 1, …) tracks against (1, M, …) measurements for a (T, M) matrix.
+
     Returns:
         ``(d2, swapped)``: (N,) squared distances and (N,) bool, True where the crossed pairing
         won (track start ↔ measurement end, track end ↔ measurement start). Ties keep the
@@ -242,8 +247,8 @@ def dl_distance_sq(
     ct, cm = _f(cov_track), _f(cov_meas)
 
     def k2(a: int, b: int) -> FloatArray:
-        s = innovation_cov(ct[:, a], cm[:, b], mode)
-        return mahalanobis_sq(et[:, a] - em[:, b], s)
+        s = innovation_cov(ct[..., a, :, :], cm[..., b, :, :], mode)
+        return mahalanobis_sq(et[..., a, :] - em[..., b, :], s)
 
     straight = 0.5 * (k2(0, 0) + k2(1, 1))
     crossed = 0.5 * (k2(0, 1) + k2(1, 0))
@@ -301,10 +306,18 @@ class PlDistances:
 
 
 @dataclass(frozen=True, eq=False)
-class _Lines:
-    """Per-table polyline helpers: shapely lines, arc lengths, tangents."""
+class PolylineSet:
+    """Polylines with the helpers of the PL distance: shapely lines, arc lengths, tangents.
 
-    table: LandmarkTable
+    Built from bare ragged arrays (``xy`` (P, 2), ``cov`` (P, 2, 2), ``offsets`` (N + 1,)) so
+    that callers with many small sets (the TFM, once per cycle) need not build a
+    :class:`LandmarkTable`, and can build the sets of a whole drive at once and take
+    :meth:`subset` per cycle.
+    """
+
+    xy: FloatArray
+    cov: FloatArray
+    offsets: IntArray
     geoms: NDArray[np.object_]
     s_vert: FloatArray  # (P,) arc length of every vertex from its line's start
     length: FloatArray  # (N,)
@@ -313,22 +326,46 @@ class _Lines:
     line_of: IntArray = field(repr=False)  # (P,) row of every vertex
 
     @classmethod
-    def of(cls, table: LandmarkTable) -> _Lines:
-        xy, off = table.xy, table.offsets
-        n = len(table)
-        line_of = np.repeat(np.arange(n), table.counts)
+    def of(cls, table: LandmarkTable) -> PolylineSet:
+        """The polylines of a DL or PL table."""
+        return cls.from_arrays(table.xy, table.cov, table.offsets)
+
+    @classmethod
+    def from_arrays(
+        cls, xy: FloatArray, cov: FloatArray, off: IntArray, groups: IntArray | None = None
+    ) -> PolylineSet:
+        """The helpers of N polylines given as ragged arrays.
+
+        Args:
+            xy: (P, 2) vertices, metres.
+            cov: (P, 2, 2) their covariances, m².
+            off: (N + 1,) int64 offsets: line i is ``[off[i], off[i + 1])``.
+            groups: (G + 1,) row offsets of groups of lines whose arc lengths are to be
+                computed exactly as if each group were a set of its own (the running sum
+                restarts at each group), so that :meth:`subset` of a group equals
+                ``from_arrays`` of that group alone. Default: one group.
+        """
+        n = off.shape[0] - 1
+        line_of = np.repeat(np.arange(n), np.diff(off))
         seg = np.diff(xy, axis=0)
         seg_len = np.hypot(seg[:, 0], seg[:, 1])
         last = np.zeros(xy.shape[0], dtype=bool)
         last[off[1:] - 1] = True
         # segment lengths belonging to a line (drop the jumps between lines)
         inner = np.where(last[:-1], 0.0, seg_len)
-        cum = np.concatenate([[0.0], np.cumsum(inner)])
-        s_vert = cum - cum[off[:-1]][line_of] if n else cum[:0]
+        if groups is None:
+            cum = np.concatenate([[0.0], np.cumsum(inner)])
+            s_vert = cum - cum[off[:-1]][line_of] if n else cum[:0]
+        else:
+            s_vert = np.zeros(xy.shape[0])
+            for g0, g1 in zip(groups[:-1].tolist(), groups[1:].tolist(), strict=True):
+                if g1 > g0:
+                    v0, v1 = int(off[g0]), int(off[g1])
+                    cum = np.concatenate([[0.0], np.cumsum(inner[v0 : v1 - 1])])
+                    s_vert[v0:v1] = cum - cum[off[g0:g1] - v0][line_of[v0:v1] - g0]
         length = s_vert[off[1:] - 1] if n else np.zeros(0)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            unit = seg / seg_len[:, None]
-        unit = np.nan_to_num(unit)
+        # unit directions, 0 for zero-length segments (as nan_to_num of 0/0)
+        unit = np.divide(seg, seg_len[:, None], out=np.zeros_like(seg), where=seg_len[:, None] > 0)
         seg_dir = np.zeros_like(xy)
         seg_dir[:-1] = np.where(last[:-1, None], 0.0, unit)
         # a line's last vertex takes its incoming segment's direction
@@ -342,7 +379,42 @@ class _Lines:
         norm = np.hypot(tan[:, 0], tan[:, 1])
         tan = np.where(norm[:, None] > 0, tan / np.where(norm > 0, norm, 1.0)[:, None], 0.0)
         geoms = shapely.linestrings(xy, indices=line_of) if n else np.zeros(0, dtype=object)
-        return cls(table, np.asarray(geoms, dtype=object), s_vert, length, seg_dir, tan, line_of)
+        return cls(
+            xy, cov, off, np.asarray(geoms, dtype=object), s_vert, length, seg_dir, tan, line_of
+        )
+
+    def __len__(self) -> int:
+        return int(self.offsets.shape[0] - 1)
+
+    def subset(self, lo: int, hi: int) -> PolylineSet:
+        """Lines ``[lo, hi)`` as a set of their own (views, no copies)."""
+        v0, v1 = int(self.offsets[lo]), int(self.offsets[hi])
+        return PolylineSet(
+            self.xy[v0:v1],
+            self.cov[v0:v1],
+            self.offsets[lo : hi + 1] - v0,
+            self.geoms[lo:hi],
+            self.s_vert[v0:v1],
+            self.length[lo:hi],
+            self.seg_dir[v0:v1],
+            self.tangent[v0:v1],
+            self.line_of[v0:v1] - lo,
+        )
+
+    def join(self, other: PolylineSet) -> PolylineSet:
+        """This set's lines followed by ``other``'s, every per-line value kept as it is."""
+        n = len(self)
+        return PolylineSet(
+            np.concatenate([self.xy, other.xy]),
+            np.concatenate([self.cov, other.cov]),
+            np.concatenate([self.offsets, self.offsets[-1] + other.offsets[1:]]),
+            np.concatenate([self.geoms, other.geoms]),
+            np.concatenate([self.s_vert, other.s_vert]),
+            np.concatenate([self.length, other.length]),
+            np.concatenate([self.seg_dir, other.seg_dir]),
+            np.concatenate([self.tangent, other.tangent]),
+            np.concatenate([self.line_of, other.line_of + n]),
+        )
 
     def locate(self, rows: IntArray, xy: FloatArray) -> FloatArray:
         """Arc length of the foot point of every point on the line of the same position."""
@@ -350,30 +422,44 @@ class _Lines:
             return np.zeros(0)
         return np.asarray(shapely.line_locate_point(self.geoms[rows], shapely.points(xy)))
 
-    def interpolate(self, rows: IntArray, s: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Point and covariance at arc length ``s`` along line ``rows`` (both (K,))."""
-        off = self.table.offsets
+    def segments(
+        self, rows: IntArray, s: FloatArray, pair: IntArray, vidx: IntArray
+    ) -> tuple[IntArray, IntArray]:
+        """Segment ``[seg, nxt]`` of line ``rows`` (K,) containing arc length ``s`` (K,).
+
+        ``pair``/``vidx`` are the ragged (query, vertex) index pairs of the rows' vertices
+        (:func:`ragged_arange`): the segment starts at the last vertex v with s_vert[v] ≤ s,
+        clamped to the line's segments.
+        """
+        off = self.offsets
         start, stop = off[rows], off[rows + 1]
-        # segment index: the last vertex v of the line with s_vert[v] <= s (then clamp)
         cnt = stop - start
-        total = int(cnt.sum())
-        if total == 0:
-            return np.zeros((0, 2)), np.zeros((0, 2, 2))
-        pair = np.repeat(np.arange(rows.size), cnt)
-        vidx = ragged_arange(start, cnt)
         below = self.s_vert[vidx] <= s[pair]
         nbelow = np.bincount(pair, weights=below, minlength=rows.size).astype(np.int64)
         seg = start + np.clip(nbelow - 1, 0, np.maximum(cnt - 2, 0))
-        nxt = np.minimum(seg + 1, stop - 1)
+        return seg, np.minimum(seg + 1, stop - 1)
+
+    def lerp(self, seg: IntArray, nxt: IntArray, s: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Point and covariance at arc length ``s`` on segments ``seg → nxt`` (all (K,))."""
         ds = self.s_vert[nxt] - self.s_vert[seg]
         with np.errstate(invalid="ignore", divide="ignore"):
             w = np.where(ds > 0, (s - self.s_vert[seg]) / ds, 0.0)
         w = np.clip(w, 0.0, 1.0)
-        xy = self.table.xy
-        cov = self.table.cov
+        xy, cov = self.xy, self.cov
         p = xy[seg] + w[:, None] * (xy[nxt] - xy[seg])
         c = cov[seg] + w[:, None, None] * (cov[nxt] - cov[seg])
         return p, c
+
+    def interpolate(self, rows: IntArray, s: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Point and covariance at arc length ``s`` along line ``rows`` (both (K,))."""
+        off = self.offsets
+        start = off[rows]
+        cnt = off[rows + 1] - start
+        if int(cnt.sum()) == 0:
+            return np.zeros((0, 2)), np.zeros((0, 2, 2))
+        pair = np.repeat(np.arange(rows.size), cnt)
+        seg, nxt = self.segments(rows, s, pair, ragged_arange(start, cnt))
+        return self.lerp(seg, nxt, s)
 
 
 def ragged_arange(start: IntArray, count: IntArray) -> IntArray:
@@ -394,7 +480,7 @@ def ragged_arange(start: IntArray, count: IntArray) -> IntArray:
 
 def polyline_geoms(table: LandmarkTable) -> NDArray[np.object_]:
     """(N,) shapely LineStrings of a DL or PL table (vertices in the table's frame)."""
-    return _Lines.of(table).geoms
+    return PolylineSet.of(table).geoms
 
 
 def point_at_arclength(
@@ -411,7 +497,7 @@ def point_at_arclength(
         ``(xy, cov)``: (K, 2) metres and (K, 2, 2) m².
     """
     r = np.asarray(rows, dtype=np.int64).reshape(-1)
-    return _Lines.of(table).interpolate(r, _f(s_m).reshape(-1))
+    return PolylineSet.of(table).interpolate(r, _f(s_m).reshape(-1))
 
 
 def _lateral_sigma(cov: FloatArray, tangent: FloatArray) -> FloatArray:
@@ -431,45 +517,32 @@ class _Clip:
     sigma_lat: FloatArray  # (Q,) lateral σ of every point
 
 
-def _clip(lines: _Lines, rows: IntArray, lo: FloatArray, hi: FloatArray) -> _Clip:
+def _clip(lines: PolylineSet, rows: IntArray, lo: FloatArray, hi: FloatArray) -> _Clip:
     """The sub-polyline between arc lengths lo and hi of each line ``rows`` (K,)."""
     k = rows.size
-    off = lines.table.offsets
+    off = lines.offsets
     cnt = off[rows + 1] - off[rows]
     pair = np.repeat(np.arange(k), cnt)
     vidx = ragged_arange(off[rows], cnt)
     sv = lines.s_vert[vidx]
+    # the cut points (both ends in one go) and their segments
+    seg_lo, nxt_lo = lines.segments(rows, lo, pair, vidx)
+    seg_hi, nxt_hi = lines.segments(rows, hi, pair, vidx)
+    seg = np.concatenate([seg_lo, seg_hi])
+    p_cut, c_cut = lines.lerp(seg, np.concatenate([nxt_lo, nxt_hi]), np.concatenate([lo, hi]))
+    # tangents: interior vertices use their own; clipped ends the direction of their segment
+    t_cut = lines.seg_dir[seg]
     keep = (sv > lo[pair]) & (sv < hi[pair])
     pair, vidx, sv = pair[keep], vidx[keep], sv[keep]
-    p_lo, c_lo = lines.interpolate(rows, lo)
-    p_hi, c_hi = lines.interpolate(rows, hi)
-    # tangents: interior vertices use their own; clipped ends the direction of their segment
-    t_lo = _tangent_at(lines, rows, lo)
-    t_hi = _tangent_at(lines, rows, hi)
     all_pair = np.concatenate([np.arange(k), pair, np.arange(k)])
     all_s = np.concatenate([lo, sv, hi])
     order = np.lexsort(
         (np.concatenate([np.zeros(k), np.ones(pair.size), np.full(k, 2.0)]), all_s, all_pair)
     )
-    xy = np.concatenate([p_lo, lines.table.xy[vidx], p_hi])[order]
-    cov = np.concatenate([c_lo, lines.table.cov[vidx], c_hi])[order]
-    tan = np.concatenate([t_lo, lines.tangent[vidx], t_hi])[order]
+    xy = np.concatenate([p_cut[:k], lines.xy[vidx], p_cut[k:]])[order]
+    cov = np.concatenate([c_cut[:k], lines.cov[vidx], c_cut[k:]])[order]
+    tan = np.concatenate([t_cut[:k], lines.tangent[vidx], t_cut[k:]])[order]
     return _Clip(all_pair[order], all_s[order], xy, _lateral_sigma(cov, tan))
-
-
-def _tangent_at(lines: _Lines, rows: IntArray, s: FloatArray) -> FloatArray:
-    """Unit direction of the segment of line ``rows`` that contains arc length ``s``."""
-    off = lines.table.offsets
-    start, stop = off[rows], off[rows + 1]
-    cnt = stop - start
-    if int(cnt.sum()) == 0:
-        return np.zeros((0, 2))
-    pair = np.repeat(np.arange(rows.size), cnt)
-    vidx = ragged_arange(start, cnt)
-    below = lines.s_vert[vidx] <= s[pair]
-    nbelow = np.bincount(pair, weights=below, minlength=rows.size).astype(np.int64)
-    seg = start + np.clip(nbelow - 1, 0, np.maximum(cnt - 2, 0))
-    return np.asarray(lines.seg_dir[seg], dtype=np.float64)
 
 
 def _group_mean(values: FloatArray, group: IntArray, k: int) -> FloatArray:
@@ -486,36 +559,44 @@ def _polyline_lengths(c: _Clip, k: int) -> FloatArray:
 
 
 def _pl_core(
-    lt: _Lines,
-    lm: _Lines,
+    lt: PolylineSet,
+    lm: PolylineSet,
     ti: IntArray,
     mi: IntArray,
     mode: CovarianceMode,
 ) -> PlDistances:
     k = ti.size
-    tt, mm = lt.table, lm.table
-    t_start, t_end = tt.xy[tt.offsets[ti]], tt.xy[tt.offsets[ti + 1] - 1]
-    m_start, m_end = mm.xy[mm.offsets[mi]], mm.xy[mm.offsets[mi + 1] - 1]
+    t_ends = lt.xy[np.concatenate([lt.offsets[ti], lt.offsets[ti + 1] - 1])]
+    m_ends = lm.xy[np.concatenate([lm.offsets[mi], lm.offsets[mi + 1] - 1])]
     # foot points of each line's ends on the other line (diss. App. C.4.4)
-    a0, a1 = lt.locate(ti, m_start), lt.locate(ti, m_end)
-    b0, b1 = lm.locate(mi, t_start), lm.locate(mi, t_end)
+    # both sides in one set (each line's values unchanged): one call for all feet and clips
+    both = lt.join(lm)
+    mj = mi + len(lt)
+    feet = both.locate(np.concatenate([ti, ti, mj, mj]), np.concatenate([m_ends, t_ends]))
+    a0, a1, b0, b1 = feet[:k], feet[k : 2 * k], feet[2 * k : 3 * k], feet[3 * k :]
     rev = a0 > a1
     s_t = np.stack([np.minimum(a0, a1), np.maximum(a0, a1)], axis=1)
     s_m = np.stack([np.minimum(b0, b1), np.maximum(b0, b1)], axis=1)
     overlap = (s_t[:, 1] - s_t[:, 0] > MIN_OVERLAP_M) & (s_m[:, 1] - s_m[:, 0] > MIN_OVERLAP_M)
-    ct = _clip(lt, ti, s_t[:, 0], s_t[:, 1])
-    cm = _clip(lm, mi, s_m[:, 0], s_m[:, 1])
-    len_t, len_m = _polyline_lengths(ct, k), _polyline_lengths(cm, k)
+    # pairs [0, k) of the clip are the track sides, [k, 2k) the measurement sides
+    c = _clip(
+        both,
+        np.concatenate([ti, mj]),
+        np.concatenate([s_t[:, 0], s_m[:, 0]]),
+        np.concatenate([s_t[:, 1], s_m[:, 1]]),
+    )
+    lengths = _polyline_lengths(c, 2 * k)
+    len_t, len_m = lengths[:k], lengths[k:]
+    sigmas = _group_mean(c.sigma_lat, c.pair, 2 * k)
+    sig_t, sig_m = sigmas[:k], sigmas[k:]
     # ring: along the clipped track forward, then back along the clipped measurement
-    m_key = np.where(rev[cm.pair], cm.s, -cm.s)
-    ring_pair = np.concatenate([ct.pair, cm.pair])
-    ring_side = np.concatenate([np.zeros(ct.pair.size), np.ones(cm.pair.size)])
-    ring_key = np.concatenate([ct.s, m_key])
-    order = np.lexsort((ring_key, ring_side, ring_pair))
-    ring_xy = np.concatenate([ct.xy, cm.xy])[order]
+    side = c.pair >= k
+    ring_pair = np.where(side, c.pair - k, c.pair)
+    ring_key = np.where(side & ~rev[ring_pair], -c.s, c.s)
+    order = np.lexsort((ring_key, side, ring_pair))
     area = np.zeros(k)
     if k:
-        rings = shapely.linearrings(ring_xy, indices=ring_pair[order])
+        rings = shapely.linearrings(c.xy[order], indices=ring_pair[order])
         polys = shapely.polygons(rings)
         bad = ~shapely.is_valid(polys)
         if np.any(bad):
@@ -524,8 +605,6 @@ def _pl_core(
     mean_len = 0.5 * (len_t + len_m)
     with np.errstate(invalid="ignore", divide="ignore"):
         dist = np.where(overlap & (mean_len > 0), area / mean_len, np.inf)
-    sig_t = _group_mean(ct.sigma_lat, ct.pair, k)
-    sig_m = _group_mean(cm.sigma_lat, cm.pair, k)
     sig = sig_t if mode is CovarianceMode.TRACK else np.hypot(sig_t, sig_m)
     with np.errstate(invalid="ignore", divide="ignore"):
         res = np.where(sig > 0, dist / np.where(sig > 0, sig, 1.0), np.where(dist > 0, np.inf, 0))
@@ -578,7 +657,27 @@ def pl_distances(
     mi = np.asarray(meas_idx, dtype=np.int64).reshape(-1)
     if ti.shape != mi.shape:
         raise ValueError("track_idx and meas_idx must have the same length")
-    return _pl_core(_Lines.of(tracks), _Lines.of(meas), ti, mi, mode)
+    return _pl_core(PolylineSet.of(tracks), PolylineSet.of(meas), ti, mi, mode)
+
+
+def pl_distances_sets(
+    tracks: PolylineSet,
+    meas: PolylineSet,
+    track_idx: IntArray,
+    meas_idx: IntArray,
+    mode: CovarianceMode = CovarianceMode.INNOVATION,
+) -> PlDistances:
+    """:func:`pl_distances` on prepared :class:`PolylineSet` s instead of tables.
+
+    Args:
+        tracks, meas: the two sets of polylines (same frame, metres).
+        track_idx, meas_idx: (K,) int64 row indices of the pairs.
+        mode: which covariance normalises the residual.
+
+    Returns:
+        The per-pair :class:`PlDistances`, equal to :func:`pl_distances` on the same lines.
+    """
+    return _pl_core(tracks, meas, track_idx, meas_idx, mode)
 
 
 def pl_pair_distance(
@@ -955,7 +1054,7 @@ def polyline_candidates(
     factor 2 no pair with d_PL ≤ gate is lost unless one line is over three times as long as the
     other *within the overlap*.
     """
-    gt, gm = _Lines.of(tracks).geoms, _Lines.of(meas).geoms
+    gt, gm = PolylineSet.of(tracks).geoms, PolylineSet.of(meas).geoms
     tree = shapely.STRtree(gm)
     qi, qj = tree.query(gt, predicate="dwithin", distance=PL_CANDIDATE_FACTOR * assoc.pl_gate_m)
     return np.asarray(qi, dtype=np.int64), np.asarray(qj, dtype=np.int64)

@@ -56,18 +56,30 @@ def rdp_indices(xy: ArrayLike, tolerance: float) -> IntArray:
     if n <= 2:
         return np.arange(n, dtype=np.int64)
     keep = np.zeros(n, dtype=bool)
-    keep[[0, n - 1]] = True
+    keep[0] = keep[n - 1] = True
     stack = [(0, n - 1)]
     while stack:
         i, j = stack.pop()
         if j - i < 2:
             continue
-        d = point_segment_distance(p[i + 1 : j], p[i], p[j])
+        # point_segment_distance(p[i + 1 : j], p[i], p[j]), inlined (the same arithmetic)
+        a = p[i]
+        ab = p[j] - a
+        denom = float(ab @ ab)
+        q = p[i + 1 : j]
+        if denom == 0.0:
+            r = q - a
+        else:
+            t = (q - a) @ ab / denom
+            np.clip(t, 0.0, 1.0, out=t)
+            r = q - (a + t[:, None] * ab)
+        d = np.hypot(r[:, 0], r[:, 1])
         k = int(np.argmax(d))
         if d[k] > tolerance:
             m = i + 1 + k
             keep[m] = True
-            stack.extend([(i, m), (m, j)])
+            stack.append((i, m))
+            stack.append((m, j))
     return np.flatnonzero(keep).astype(np.int64)
 
 
@@ -88,13 +100,14 @@ def arc_length(xy: ArrayLike) -> FloatArray:
 
 
 def project_onto_polyline(
-    q: ArrayLike, line: ArrayLike
+    q: ArrayLike, line: ArrayLike, *, line_acc: FloatArray | None = None
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Foot points of points on a polyline.
 
     Args:
         q: (N, 2) points.
         line: (n, 2) polyline, n ≥ 2.
+        line_acc: (n,) :func:`arc_length` of ``line`` if the caller has it already.
 
     Returns:
         ``(s, foot, dist)``: (N,) arc length of the foot point along ``line`` (clamped to
@@ -102,20 +115,44 @@ def project_onto_polyline(
     """
     pts = np.atleast_2d(np.asarray(q, dtype=np.float64))
     ln = np.asarray(line, dtype=np.float64)
+    s, f, k, d2 = _feet(pts, ln, line_acc)
+    a, ab = ln[:-1][k], (ln[1:] - ln[:-1])[k]
+    side = ab[:, 0] * (pts[:, 1] - a[:, 1]) - ab[:, 1] * (pts[:, 0] - a[:, 0])
+    dist = np.sqrt(d2) * np.where(side >= 0, 1.0, -1.0)
+    return s, f, dist
+
+
+def feet_on_polyline(
+    q: FloatArray, line: FloatArray, line_acc: FloatArray | None = None
+) -> tuple[FloatArray, FloatArray]:
+    """``(s, foot)`` of :func:`project_onto_polyline` without the signed distance.
+
+    Args:
+        q: (N, 2) float64 points.
+        line: (n, 2) float64 polyline, n ≥ 2.
+        line_acc: (n,) its :func:`arc_length` if known.
+    """
+    s, f, _, _ = _feet(q, line, line_acc)
+    return s, f
+
+
+def _feet(
+    pts: FloatArray, ln: FloatArray, line_acc: FloatArray | None
+) -> tuple[FloatArray, FloatArray, IntArray, FloatArray]:
+    """Arc length, foot point, segment and squared distance of the nearest foot of each point."""
     a, b = ln[:-1], ln[1:]
     ab = b - a
     seg_len2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
     rel = pts[:, None, :] - a[None, :, :]
-    t = np.clip(np.einsum("nij,ij->ni", rel, ab) / seg_len2, 0.0, 1.0)
+    t = np.einsum("nij,ij->ni", rel, ab) / seg_len2
+    np.clip(t, 0.0, 1.0, out=t)
     foot = a[None] + t[..., None] * ab[None]
     d2 = np.sum((pts[:, None, :] - foot) ** 2, axis=-1)
     k = np.argmin(d2, axis=1)
     rows = np.arange(pts.shape[0])
-    f = foot[rows, k]
-    s = arc_length(ln)[k] + t[rows, k] * np.sqrt(seg_len2[k])
-    side = ab[k, 0] * (pts[:, 1] - a[k, 1]) - ab[k, 1] * (pts[:, 0] - a[k, 0])
-    dist = np.sqrt(d2[rows, k]) * np.where(side >= 0, 1.0, -1.0)
-    return s, f, dist
+    acc = arc_length(ln) if line_acc is None else line_acc
+    s = acc[k] + t[rows, k] * np.sqrt(seg_len2[k])
+    return s, foot[rows, k], k, d2[rows, k]
 
 
 def interpolate_polyline(line: ArrayLike, s: ArrayLike) -> FloatArray:

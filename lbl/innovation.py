@@ -15,7 +15,7 @@ from numpy.typing import ArrayLike
 
 from lbl.config import PositionUpdate
 from lbl.frames import FloatArray
-from lbl.geometry import arc_length, interpolate_along, project_onto_polyline, rdp_indices
+from lbl.geometry import arc_length, feet_on_polyline, interpolate_along, rdp_indices
 
 #: Fused polyline vertices closer than this along the line are merged, metres.
 MIN_VERTEX_SPACING_M = 0.05
@@ -85,12 +85,47 @@ class UpdateRule:
         if m is PositionUpdate.LENGTH_WEIGHTED:
             w = np.asarray(length_ratio, dtype=np.float64)[..., None]
             return np.asarray((t + w * b) / (1.0 + w), dtype=np.float64)
+        return self._covariance_weighted(t, b, track_cov, meas_cov)[0]
+
+    @staticmethod
+    def _covariance_weighted(
+        t: FloatArray, b: FloatArray, track_cov: ArrayLike | None, meas_cov: ArrayLike | None
+    ) -> tuple[FloatArray, FloatArray]:
+        """Positions and covariances of the least-squares update (method 6)."""
         if track_cov is None or meas_cov is None:
             raise ValueError("covariance-weighted update needs both covariances")
         it, ib = inverse_2x2(track_cov), inverse_2x2(meas_cov)
-        fused = inverse_2x2(it + ib)
+        fused = inverse_2x2(it + ib)  # = fuse_covariance(track_cov, meas_cov)
         rhs = np.einsum("...ij,...j->...i", it, t) + np.einsum("...ij,...j->...i", ib, b)
-        return np.asarray(np.einsum("...ij,...j->...i", fused, rhs), dtype=np.float64)
+        return np.asarray(np.einsum("...ij,...j->...i", fused, rhs), dtype=np.float64), fused
+
+    def fuse_with_covariance(
+        self,
+        track_xy: ArrayLike,
+        meas_xy: ArrayLike,
+        *,
+        sightings: ArrayLike,
+        track_cov: ArrayLike,
+        meas_cov: ArrayLike,
+        length_ratio: ArrayLike = 1.0,
+    ) -> tuple[FloatArray, FloatArray]:
+        """:meth:`fuse` and :func:`fuse_covariance` together: ``(positions, covariances)``.
+
+        The covariance-weighted method computes the fused covariance anyway; it is reused.
+        """
+        if self.method is PositionUpdate.COVARIANCE_WEIGHTED:
+            t = np.asarray(track_xy, dtype=np.float64)
+            b = np.asarray(meas_xy, dtype=np.float64)
+            return self._covariance_weighted(t, b, track_cov, meas_cov)
+        xy = self.fuse(
+            track_xy,
+            meas_xy,
+            sightings=sightings,
+            track_cov=track_cov,
+            meas_cov=meas_cov,
+            length_ratio=length_ratio,
+        )
+        return xy, fuse_covariance(track_cov, meas_cov)
 
 
 @dataclass(frozen=True, eq=False)
@@ -130,33 +165,34 @@ def fuse_polylines(
     """
     s_acc = arc_length(track_xy)
     length_t = float(s_acc[-1])
+    # every measurement vertex on the track, every track vertex on the measurement (each foot
+    # point depends on its own point only, so the subsets below are taken from these)
+    s_all, foot_all_m = feet_on_polyline(meas_xy, track_xy, s_acc)
     # orient the measurement along the track
-    s_ends, _, _ = project_onto_polyline(meas_xy[[0, -1]], track_xy)
-    if s_ends[1] < s_ends[0]:
+    if s_all[-1] < s_all[0]:
         meas_xy, meas_cov = meas_xy[::-1], meas_cov[::-1]
-        s_ends = s_ends[::-1]
+        s_all, foot_all_m = s_all[::-1], foot_all_m[::-1]
     u_acc = arc_length(meas_xy)
     length_m = float(u_acc[-1])
-    u_ends, _, _ = project_onto_polyline(track_xy[[0, -1]], meas_xy)
-    s0, s1 = float(s_ends[0]), float(s_ends[1])
-    u0, u1 = float(u_ends[0]), float(u_ends[1])
+    u_all, foot_all_t = feet_on_polyline(track_xy, meas_xy, u_acc)
+    s0, s1 = float(s_all[0]), float(s_all[-1])
+    u0, u1 = float(u_all[0]), float(u_all[-1])
     eps = 1e-6
 
     # overlap: track vertices in [s0, s1] with feet on the measurement, and vice versa
     tin = (s_acc >= s0 - eps) & (s_acc <= s1 + eps)
     min_ = (u_acc >= u0 - eps) & (u_acc <= u1 + eps)
-    u_t, foot_t, _ = project_onto_polyline(track_xy[tin], meas_xy)
-    s_m, foot_m, _ = project_onto_polyline(meas_xy[min_], track_xy)
+    u_t, foot_t = u_all[tin], foot_all_t[tin]
+    s_m, foot_m = s_all[min_], foot_all_m[min_]
     t_pts = np.concatenate([track_xy[tin], foot_m])
     t_cov = np.concatenate([track_cov[tin], interpolate_along(track_cov, s_acc, s_m)])
     b_pts = np.concatenate([foot_t, meas_xy[min_]])
     b_cov = np.concatenate([interpolate_along(meas_cov, u_acc, u_t), meas_cov[min_]])
     key = np.concatenate([s_acc[tin], s_m])
     ratio = length_m / max(length_t, eps)
-    fused_xy = rule.fuse(
+    fused_xy, fused_cov = rule.fuse_with_covariance(
         t_pts, b_pts, sightings=sightings, track_cov=t_cov, meas_cov=b_cov, length_ratio=ratio
     )
-    fused_cov = fuse_covariance(t_cov, b_cov)
     order = np.argsort(key, kind="stable")
     fused_xy, fused_cov, key = fused_xy[order], fused_cov[order], key[order]
     if key.size > 1:
@@ -165,13 +201,17 @@ def fuse_polylines(
 
     # overhangs: whichever line extends further at each end
     if s0 > eps:
-        pre_xy, pre_cov = track_xy[s_acc < s0 - eps], track_cov[s_acc < s0 - eps]
+        pre = s_acc < s0 - eps
+        pre_xy, pre_cov = track_xy[pre], track_cov[pre]
     else:
-        pre_xy, pre_cov = meas_xy[u_acc < u0 - eps], meas_cov[u_acc < u0 - eps]
+        pre = u_acc < u0 - eps
+        pre_xy, pre_cov = meas_xy[pre], meas_cov[pre]
     if s1 < length_t - eps:
-        post_xy, post_cov = track_xy[s_acc > s1 + eps], track_cov[s_acc > s1 + eps]
+        post = s_acc > s1 + eps
+        post_xy, post_cov = track_xy[post], track_cov[post]
     else:
-        post_xy, post_cov = meas_xy[u_acc > u1 + eps], meas_cov[u_acc > u1 + eps]
+        post = u_acc > u1 + eps
+        post_xy, post_cov = meas_xy[post], meas_cov[post]
     xy = np.concatenate([pre_xy, fused_xy, post_xy])
     cov = np.concatenate([pre_cov, fused_cov, post_cov])
     if xy.shape[0] >= 2:

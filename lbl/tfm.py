@@ -26,9 +26,9 @@ from numpy.typing import NDArray
 
 from lbl.association import greedy_assignment, optimal_assignment
 from lbl.config import FovRule, GateType, SensorConfig, SprtParams, VehicleConfig
-from lbl.distances import dl_distance_sq, pl_distances, po_distance_sq
+from lbl.distances import PolylineSet, dl_distance_sq, pl_distances_sets, po_distance_sq
 from lbl.frames import FloatArray, rotate_cov, se2_apply, se2_apply_inverse
-from lbl.innovation import UpdateRule, fuse_covariance, fuse_polylines
+from lbl.innovation import UpdateRule, fuse_polylines
 from lbl.landmarks import IntArray, Kind, LandmarkTable, Level
 from lbl.motion import MotionBuffer
 from lbl.sml import MeasurementCycles
@@ -183,6 +183,7 @@ class TrackingModel:
         self._s_pruned = self._s
         self._llr_every = llr_sample_every
         self._hist: list[tuple[int, int, float, str]] = []
+        self._near_win: tuple[FloatArray, FloatArray] | None = None
         self._rules = {
             k: UpdateRule(config.tfm.update_for(k), config.tfm.exponential_alpha) for k in Kind
         }
@@ -202,6 +203,16 @@ class TrackingModel:
             vert_pose = self._pose[np.repeat(rows, table.counts)]
             self._xy_f[kind] = se2_apply(vert_pose, table.xy)
             self._cov_f[kind] = rotate_cov(table.cov, vert_pose[:, 2])
+        # the PL measurements of every cycle as polyline sets (arc lengths per cycle, exactly as
+        # a set of that cycle alone), taken per cycle by PolylineSet.subset
+        self._pl_meas: PolylineSet | None = None
+        if Kind.PL in cycles.tables:
+            self._pl_meas = PolylineSet.from_arrays(
+                self._xy_f[Kind.PL],
+                self._cov_f[Kind.PL],
+                cycles.tables[Kind.PL].offsets,
+                groups=cycles.row_offsets[Kind.PL],
+            )
 
     # ---- driving --------------------------------------------------------------------------
 
@@ -250,6 +261,7 @@ class TrackingModel:
         pose = self._pose[c]
         self._advance(t, pose, float(self._path_s[c]), float(self._path_turn[c]))
         self.stats.cycles += 1
+        self._near_win = None
         for kind, kind_cfg in sensor.kinds.items():
             lo, hi = self.cycles.rows(kind, c)
             meas = self.cycles.tables[kind]
@@ -262,6 +274,7 @@ class TrackingModel:
                 width=meas.width[lo:hi],
                 diameter=meas.diameter[lo:hi],
                 height=meas.height[lo:hi],
+                rows=(lo, hi),
             )
             self._cycle_kind(
                 kind, params=kind_cfg.sprt, sensor=sensor, si=si, meas=rows, pose=pose, t=t
@@ -299,31 +312,48 @@ class TrackingModel:
         as a rotation about the vehicle (spec §15: 0.02 m per metre, 0.1° per degree).
         """
         q = self.config.tfm
+        q_pos, q_ang = q.q_sigma_m_per_m**2, math.radians(q.q_deg_per_deg) ** 2
+        due: list[Track] = []
+        var_pos: list[float] = []
+        var_ang: list[float] = []
         for tr in tracks:
             ds, dpsi = self._s - tr.q_s, self._turn - tr.q_turn
             if ds < Q_STEP_M and dpsi < Q_STEP_RAD:
                 continue  # variance-additive: what is not applied now is applied later
             tr.q_s, tr.q_turn = self._s, self._turn
-            var_pos = q.q_sigma_m_per_m**2 * max(ds, 0.0)
-            var_ang = math.radians(q.q_deg_per_deg) ** 2 * math.degrees(max(dpsi, 0.0))
-            rel = tr.xy - pose[:2]
-            perp = np.stack([-rel[:, 1], rel[:, 0]], axis=-1)
-            tr.cov = tr.cov + var_pos * np.eye(2) + var_ang * perp[:, :, None] * perp[:, None, :]
+            due.append(tr)
+            var_pos.append(q_pos * max(ds, 0.0))
+            var_ang.append(q_ang * math.degrees(max(dpsi, 0.0)))
+        if not due:
+            return
+        # all due tracks at once: per vertex the same arithmetic as track by track
+        counts = [tr.xy.shape[0] for tr in due]
+        xy = np.concatenate([tr.xy for tr in due])
+        cov = np.concatenate([tr.cov for tr in due])
+        vp = np.repeat(np.array(var_pos), counts)[:, None, None]
+        va = np.repeat(np.array(var_ang), counts)[:, None, None]
+        rel = xy - pose[:2]
+        perp = np.stack([-rel[:, 1], rel[:, 0]], axis=-1)
+        cov = cov + vp * np.eye(2) + va * perp[:, :, None] * perp[:, None, :]
+        lo = 0
+        for tr, n in zip(due, counts, strict=True):
+            tr.cov = cov[lo : lo + n]
+            lo += n
 
     def _near(self, tracks: list[Track], si: int, pose: FloatArray) -> BoolArray:
         """Tracks whose bounding box comes within the association margin of sensor ``si``'s FOV
         (a cheap pre-selection; the exact FOV test follows)."""
         if not tracks:
             return np.zeros(0, dtype=bool)
-        fov_f = se2_apply(pose, self.cycles.sensors[si].fov_vrf)
-        lo, hi = fov_f.min(axis=0) - NEAR_MARGIN_M, fov_f.max(axis=0) + NEAR_MARGIN_M
+        if self._near_win is None:  # once per cycle, for all its kinds
+            fov_f = se2_apply(pose, self.cycles.sensors[si].fov_vrf)
+            self._near_win = (
+                fov_f.min(axis=0) - NEAR_MARGIN_M,
+                fov_f.max(axis=0) + NEAR_MARGIN_M,
+            )
+        lo, hi = self._near_win
         boxes = np.array([tr.box for tr in tracks])
-        return np.asarray(
-            (boxes[:, 0] <= hi[0])
-            & (boxes[:, 2] >= lo[0])
-            & (boxes[:, 1] <= hi[1])
-            & (boxes[:, 3] >= lo[1])
-        )
+        return np.asarray(np.all((boxes[:, :2] <= hi) & (boxes[:, 2:] >= lo), axis=1))
 
     def _cycle_kind(
         self,
@@ -340,15 +370,16 @@ class TrackingModel:
         near = self._near(every, si, pose)
         if meas.n == 0 and not near.any():
             return
-        tracks = [tr for tr, n in zip(every, near, strict=True) if n]
-        others = [tr for tr, n in zip(every, near, strict=True) if not n]
+        near_l = near.tolist()
+        tracks = [tr for tr, n in zip(every, near_l, strict=True) if n]
+        others = [tr for tr, n in zip(every, near_l, strict=True) if not n]
         self._apply_q(tracks, pose)
         n_meas = meas.n
         pairs_t, pairs_m, resid = self._associate(kind, tracks, meas)
         swapped = resid.swapped
-        inside, inside_miss = self._inside_fov(kind, tracks, si, pose)
         hit = np.zeros(len(tracks), dtype=bool)
         hit[pairs_t] = True
+        inside, inside_miss = self._inside_fov(kind, tracks, si, pose, hit)
         # SPRT: only tracks inside the processing sensor's FOV change their LLR
         if self.config.sprt.distance_dependent and params.p_d_bins and tracks:
             # the rates at each track's distance ahead (its VRF anchor x)
@@ -367,16 +398,17 @@ class TrackingModel:
         TfmStats.bump(self.stats.hits, kind.value, int(np.sum(hit & inside)))
         TfmStats.bump(self.stats.misses, kind.value, int(np.sum(miss)))
         # innovation of the associated tracks
-        for k in range(pairs_t.size):
-            tr = tracks[int(pairs_t[k])]
-            self._innovate(tr, meas, int(pairs_m[k]), bool(swapped[k]) if swapped.size else False)
+        sw_l = swapped.tolist() if swapped.size else [False] * pairs_t.size
+        for i, j, sw in zip(pairs_t.tolist(), pairs_m.tolist(), sw_l, strict=True):
+            tr = tracks[i]
+            self._innovate(tr, meas, j, bool(sw))
             tr.t_ns = t
             tr.sensors_seen.add(si)
         # LLR update, confirmation, deletion
         survivors: list[Track] = others
-        for i, tr in enumerate(tracks):
-            if change[i]:
-                self._set_llr(tr, tr.llr + float(inc[i]), t)
+        for tr, ch, d_llr in zip(tracks, change.tolist(), inc.tolist(), strict=True):
+            if ch:
+                self._set_llr(tr, tr.llr + d_llr, t)
             if tr.llr <= self.thresholds.delete:
                 if tr.confirmed:
                     self._to_map(tr)
@@ -461,10 +493,9 @@ class TrackingModel:
             if tr.kind is Kind.DL:
                 lt = float(np.hypot(*(tr.xy[1] - tr.xy[0])))
                 ratio = float(np.hypot(*(b_xy[1] - b_xy[0]))) / max(lt, 1e-9)
-            tr.xy = rule.fuse(
+            tr.xy, tr.cov = rule.fuse_with_covariance(
                 tr.xy, b_xy, sightings=tr.hits, track_cov=tr.cov, meas_cov=b_cov, length_ratio=ratio
             )
-            tr.cov = fuse_covariance(tr.cov, b_cov)
         tr.refresh()
         for name in ("width", "diameter", "height"):
             new = float(getattr(meas, name)[j])
@@ -473,9 +504,13 @@ class TrackingModel:
                 setattr(tr, name, new if not math.isfinite(old) else old + (new - old) / tr.hits)
 
     def _inside_fov(
-        self, kind: Kind, tracks: list[Track], si: int, pose: FloatArray
+        self, kind: Kind, tracks: list[Track], si: int, pose: FloatArray, associated: BoolArray
     ) -> tuple[BoolArray, BoolArray]:
         """Which tracks are inside sensor ``si``'s FOV (spec §6.5): ``(any, for_miss)``.
+
+        The caller uses ``any`` only for the tracks ``associated`` in this cycle and
+        ``for_miss`` only for the others; for PL each is computed only where it is used (False
+        elsewhere): the line test and the clipped length are the expensive parts.
 
         ``any``: a vertex inside (PO, DL) or any part of the line inside (PL, which may be
         longer than the FOV). ``for_miss``: for PO/DL with ``tfm.miss_rule = all`` every vertex
@@ -488,16 +523,17 @@ class TrackingModel:
             empty = np.zeros(0, dtype=bool)
             return empty, empty
         if kind is Kind.PL:
-            box = self._fov_box[si]
-            lines = np.array(
-                [
-                    shapely.LineString(_near_part(se2_apply_inverse(pose, tr.xy), box))
-                    for tr in tracks
-                ]
-            )
-            hit = np.asarray(shapely.intersects(lines, self._fov_polys[si]))
-            seen = shapely.length(shapely.intersection(lines, self._fov_inner[si]))
-            return hit, np.asarray(hit & (seen >= PL_MISS_MIN_M))
+            lines = _near_lines(tracks, pose, self._fov_box[si])
+            hit = np.zeros(len(tracks), dtype=bool)
+            for_miss = np.zeros(len(tracks), dtype=bool)
+            if associated.any():
+                hit[associated] = shapely.intersects(lines[associated], self._fov_polys[si])
+            free = ~associated
+            if free.any():
+                # ≥ 2 m inside the shrunk FOV implies touching the FOV itself
+                seen = shapely.length(shapely.intersection(lines[free], self._fov_inner[si]))
+                for_miss[free] = seen >= PL_MISS_MIN_M
+            return hit, for_miss
         pts = np.stack([tr.xy for tr in tracks])  # (T, n, 2)
         n = pts.shape[1]
         q = se2_apply_inverse(pose, pts.reshape(-1, 2))
@@ -539,15 +575,14 @@ class TrackingModel:
         n = t_xy.shape[1]
         m_xy = meas.xy.reshape(meas.n, n, 2)
         m_cov = meas.cov.reshape(meas.n, n, 2, 2)
-        nt, nm = t_xy.shape[0], m_xy.shape[0]
-        ti, mi = np.repeat(np.arange(nt), nm), np.tile(np.arange(nm), nt)
+        # every track against every measurement, by broadcasting (T, 1, …) against (1, M, …)
         sw: BoolArray | None = None
         if kind is Kind.PO:
-            d2 = po_distance_sq(t_xy[ti, 0], m_xy[mi, 0], t_cov[ti, 0], m_cov[mi, 0], mode)
+            d2 = po_distance_sq(
+                t_xy[:, None, 0], m_xy[None, :, 0], t_cov[:, None, 0], m_cov[None, :, 0], mode
+            )
         else:
-            d2, swf = dl_distance_sq(t_xy[ti], m_xy[mi], t_cov[ti], m_cov[mi], mode)
-            sw = swf.reshape(nt, nm)
-        d2 = d2.reshape(nt, nm)
+            d2, sw = dl_distance_sq(t_xy[:, None], m_xy[None], t_cov[:, None], m_cov[None], mode)
         if self.config.association.gate is GateType.RECTANGULAR:
             a = self.config.association
             dxy = np.abs(t_xy.mean(axis=1)[:, None, :] - m_xy.mean(axis=1)[None, :, :])
@@ -563,33 +598,48 @@ class TrackingModel:
         cost = np.full((nt, nm), np.inf)
         resid = np.full((nt, nm), np.inf)
         # candidate pairs: bounding boxes closer than the gate
-        m_boxes = [_bbox(meas.xy[meas.offsets[j] : meas.offsets[j + 1]]) for j in range(nm)]
+        off = meas.offsets
+        m_boxes = np.concatenate(
+            [np.minimum.reduceat(meas.xy, off[:-1]), np.maximum.reduceat(meas.xy, off[:-1])],
+            axis=1,
+        )
+        t_boxes = np.array([tr.box for tr in tracks])
+        g = assoc.pl_gate_m
+        near = (
+            (t_boxes[:, None, 0] - g <= m_boxes[None, :, 2])
+            & (m_boxes[None, :, 0] - g <= t_boxes[:, None, 2])
+            & (t_boxes[:, None, 1] - g <= m_boxes[None, :, 3])
+            & (m_boxes[None, :, 1] - g <= t_boxes[:, None, 3])
+        )
+        pair_t, pair_m = np.nonzero(near)
+        if pair_t.size == 0:
+            return cost, resid, None
         pieces: list[FloatArray] = []
         piece_cov: list[FloatArray] = []
-        pair_t: list[int] = []
-        pair_m: list[int] = []
-        for i, tr in enumerate(tracks):
-            tb = _bbox(tr.xy)
-            for j, mb in enumerate(m_boxes):
-                if _boxes_near(tb, mb, assoc.pl_gate_m):
-                    lo, hi = _window(tr.xy, mb, PL_WINDOW_MARGIN_M)
-                    pieces.append(tr.xy[lo:hi])
-                    piece_cov.append(tr.cov[lo:hi])
-                    pair_t.append(i)
-                    pair_m.append(j)
-        if not pair_t:
-            return cost, resid, None
-        t_table = _pl_table(pieces, piece_cov)
-        m_table = _pl_table(
-            [meas.xy[meas.offsets[j] : meas.offsets[j + 1]] for j in range(nm)],
-            [meas.cov[meas.offsets[j] : meas.offsets[j + 1]] for j in range(nm)],
-        )
-        res = pl_distances(
-            t_table, m_table, np.arange(len(pair_t)), np.array(pair_m), assoc.covariance
+        counts = np.empty(pair_t.size, dtype=np.int64)
+        for k, (i, j) in enumerate(zip(pair_t.tolist(), pair_m.tolist(), strict=True)):
+            tr = tracks[i]
+            lo, hi = _window(tr.xy, m_boxes[j], PL_WINDOW_MARGIN_M)
+            pieces.append(tr.xy[lo:hi])
+            piece_cov.append(tr.cov[lo:hi])
+            counts[k] = hi - lo
+        t_off = np.zeros(pair_t.size + 1, dtype=np.int64)
+        np.cumsum(counts, out=t_off[1:])
+        t_lines = PolylineSet.from_arrays(np.concatenate(pieces), np.concatenate(piece_cov), t_off)
+        if self._pl_meas is not None and meas.rows[1] - meas.rows[0] == nm:
+            m_lines = self._pl_meas.subset(*meas.rows)
+        else:
+            m_lines = PolylineSet.from_arrays(meas.xy, meas.cov, off)
+        res = pl_distances_sets(
+            t_lines,
+            m_lines,
+            np.arange(pair_t.size, dtype=np.int64),
+            pair_m.astype(np.int64),
+            assoc.covariance,
         )
         d = res.distance_m
         ok = d <= assoc.pl_gate_m
-        pt, pm = np.array(pair_t)[ok], np.array(pair_m)[ok]
+        pt, pm = pair_t[ok], pair_m[ok]
         cost[pt, pm] = d[ok]
         r = res.residual[ok]
         resid[pt, pm] = np.where(np.isfinite(r), r, d[ok] / 0.1)
@@ -676,6 +726,7 @@ class _Meas:
     width: FloatArray
     diameter: FloatArray
     height: FloatArray
+    rows: tuple[int, int] = (0, 0)  # rows of the cycle's table of this kind
 
     @property
     def n(self) -> int:
@@ -699,30 +750,30 @@ def _edges(polygon: FloatArray) -> tuple[FloatArray, FloatArray]:
     return start, d / np.hypot(d[:, 0], d[:, 1])[:, None]
 
 
-def _near_part(xy: FloatArray, box: FloatArray) -> FloatArray:
-    """The vertex range of a polyline around a bounding box (the whole line if no vertex is
-    inside, since a long segment may still cross it)."""
+def _near_lines(tracks: list[Track], pose: FloatArray, box: FloatArray) -> NDArray[np.object_]:
+    """Shapely lines (in VRF) of every track's vertex range around a bounding box (VRF): from
+    one vertex before the first vertex inside to one after the last; the whole line if no
+    vertex is inside (a long segment may still cross it) or the range is a single vertex."""
+    counts = np.array([tr.xy.shape[0] for tr in tracks], dtype=np.int64)
+    start = np.zeros(counts.size, dtype=np.int64)
+    np.cumsum(counts[:-1], out=start[1:])
+    line_of = np.repeat(np.arange(counts.size), counts)
+    local = np.arange(line_of.size, dtype=np.int64) - start[line_of]
+    xy = se2_apply_inverse(pose, np.concatenate([tr.xy for tr in tracks]))
     inside = (
         (xy[:, 0] >= box[0]) & (xy[:, 0] <= box[2]) & (xy[:, 1] >= box[1]) & (xy[:, 1] <= box[3])
     )
-    idx = np.flatnonzero(inside)
-    if idx.size == 0:
-        return xy
-    lo, hi = max(int(idx[0]) - 1, 0), min(int(idx[-1]) + 2, xy.shape[0])
-    return xy[lo:hi] if hi - lo >= 2 else xy
+    first = np.minimum.reduceat(np.where(inside, local, counts[line_of]), start)
+    last = np.maximum.reduceat(np.where(inside, local, -1), start)
+    lo, hi = np.maximum(first - 1, 0), np.minimum(last + 2, counts)
+    whole = (last < 0) | (hi - lo < 2)
+    lo, hi = np.where(whole, 0, lo), np.where(whole, counts, hi)
+    keep = (local >= lo[line_of]) & (local < hi[line_of])
+    return np.asarray(shapely.linestrings(xy[keep], indices=line_of[keep]), dtype=object)
 
 
 def _bbox(xy: FloatArray) -> FloatArray:
     return np.concatenate([xy.min(axis=0), xy.max(axis=0)])
-
-
-def _boxes_near(a: FloatArray, b: FloatArray, margin: float) -> bool:
-    return bool(
-        a[0] - margin <= b[2]
-        and b[0] - margin <= a[2]
-        and a[1] - margin <= b[3]
-        and b[1] - margin <= a[3]
-    )
 
 
 def _window(xy: FloatArray, box: FloatArray, margin: float) -> tuple[int, int]:
@@ -741,26 +792,6 @@ def _window(xy: FloatArray, box: FloatArray, margin: float) -> tuple[int, int]:
     if hi - lo < 2:
         lo, hi = max(hi - 2, 0), max(hi, 2)
     return lo, hi
-
-
-def _pl_table(xys: list[FloatArray], covs: list[FloatArray]) -> LandmarkTable:
-    counts = np.array([x.shape[0] for x in xys], dtype=np.int64)
-    n = len(xys)
-    return LandmarkTable(
-        kind=Kind.PL,
-        xy=np.concatenate(xys),
-        cov=np.concatenate(covs),
-        offsets=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
-        ids=np.arange(n, dtype=np.int64),
-        subtype=np.full(n, "solid", dtype=np.str_),
-        timestamp_ns=np.zeros(n, dtype=np.int64),
-        sensor=np.full(n, "", dtype=np.str_),
-        belief=np.zeros(n),
-        length=np.full(n, np.nan),
-        width=np.full(n, np.nan),
-        diameter=np.full(n, np.nan),
-        height=np.full(n, np.nan),
-    )
 
 
 __all__ = [

@@ -81,8 +81,20 @@ def test_greedy_equals_reference(m: np.ndarray) -> None:
 @given(matrices(7), st.integers(1, 3))
 def test_greedy_sequential_tail_equals_reference(m: np.ndarray, rounds: int) -> None:
     i, j = np.nonzero(np.isfinite(m))
-    r, c = greedy_pairs(i, j, m[i, j], max_rounds=rounds)
+    # sequential_max=0: the vectorised rounds run even on small matrices
+    r, c = greedy_pairs(i, j, m[i, j], max_rounds=rounds, sequential_max=0)
     assert as_set(r, c) == greedy_reference(m)
+
+
+@settings(max_examples=150, deadline=None)
+@given(matrices(7))
+def test_greedy_small_path_equals_rounds(m: np.ndarray) -> None:
+    i, j = np.nonzero(np.isfinite(m))
+    seq = greedy_pairs(i, j, m[i, j], sequential_max=10_000)
+    rounds = greedy_pairs(i, j, m[i, j], sequential_max=0)
+    for a, b in zip(seq, rounds, strict=True):
+        assert a.dtype == np.int64
+        assert a.tolist() == b.tolist()
 
 
 @settings(max_examples=200, deadline=None)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -11,6 +12,7 @@ from hypothesis import strategies as st
 
 from lbl.config import AssociationConfig, CovarianceMode, GateType
 from lbl.distances import (
+    PolylineSet,
     chi2_gate,
     cost_matrix,
     dl_distance,
@@ -23,6 +25,7 @@ from lbl.distances import (
     mahalanobis_sq,
     pair_costs,
     pl_distances,
+    pl_distances_sets,
     pl_observation_distance_sq,
     pl_pair_distance,
     po_distance,
@@ -470,3 +473,85 @@ def test_fill_missing_cov() -> None:
     assert fill_missing_cov(full, 0.3) is full
     with pytest.raises(MapError):
         fill_missing_cov(t, 0.0)
+
+
+# --------------------------------------------------------------------------------------------
+# Prepared polyline sets (the TFM's per-cycle path) equal the table path
+
+
+def _random_lines(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    counts = rng.integers(2, 7, n)
+    off = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    xy = np.concatenate(
+        [
+            np.column_stack([np.sort(rng.uniform(0, 20, c)), rng.normal(0.0, 0.3, c) + 2.0 * i])
+            for i, c in enumerate(counts)
+        ]
+    )
+    cov = np.zeros((xy.shape[0], 2, 2))
+    cov[:, 0, 0] = rng.uniform(0.001, 0.05, xy.shape[0])
+    cov[:, 1, 1] = rng.uniform(0.001, 0.05, xy.shape[0])
+    return xy, cov, off
+
+
+def _pl_table_of(xy: np.ndarray, cov: np.ndarray, off: np.ndarray) -> LandmarkTable:
+    lms = [
+        Landmark(Kind.PL, "solid", xy[off[i] : off[i + 1]], cov[off[i] : off[i + 1]])
+        for i in range(off.size - 1)
+    ]
+    return LandmarkTable.from_landmarks(Kind.PL, lms)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_pl_distances_sets_equal_tables(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    t_xy, t_cov, t_off = _random_lines(rng, 4)
+    m_xy, m_cov, m_off = _random_lines(rng, 5)
+    m_xy[:, 1] += rng.normal(0.0, 0.2)
+    ti = np.repeat(np.arange(4), 5).astype(np.int64)
+    mi = np.tile(np.arange(5), 4).astype(np.int64)
+    for mode in (TRACK, INNOV):
+        ref = pl_distances(
+            _pl_table_of(t_xy, t_cov, t_off), _pl_table_of(m_xy, m_cov, m_off), ti, mi, mode
+        )
+        got = pl_distances_sets(
+            PolylineSet.from_arrays(t_xy, t_cov, t_off),
+            PolylineSet.from_arrays(m_xy, m_cov, m_off),
+            ti,
+            mi,
+            mode,
+        )
+        assert np.any(np.isfinite(ref.distance_m))
+        for name in ("distance_m", "residual", "sigma_lat_m", "area_m2", "s_track_m"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(ref, name))
+        np.testing.assert_array_equal(got.reversed, ref.reversed)
+
+
+def test_polyline_set_groups_subset_equals_own_set() -> None:
+    rng = np.random.default_rng(3)
+    xy, cov, off = _random_lines(rng, 7)
+    groups = np.array([0, 2, 2, 5, 7], dtype=np.int64)  # one empty group
+    whole = PolylineSet.from_arrays(xy, cov, off, groups=groups)
+    for g0, g1 in itertools.pairwise(groups.tolist()):
+        if g1 == g0:
+            continue
+        v0, v1 = off[g0], off[g1]
+        own = PolylineSet.from_arrays(xy[v0:v1], cov[v0:v1], off[g0 : g1 + 1] - v0)
+        sub = whole.subset(g0, g1)
+        assert len(sub) == g1 - g0
+        for name in ("xy", "cov", "offsets", "s_vert", "length", "seg_dir", "tangent", "line_of"):
+            np.testing.assert_array_equal(getattr(sub, name), getattr(own, name))
+        assert all(a.equals_exact(b, 0.0) for a, b in zip(sub.geoms, own.geoms, strict=True))
+
+
+def test_dl_distance_broadcasts_to_a_matrix() -> None:
+    rng = np.random.default_rng(5)
+    et, em = rng.normal(0, 2, (3, 2, 2)), rng.normal(0, 2, (4, 2, 2))
+    ct = np.tile(np.eye(2) * 0.2, (3, 2, 1, 1))
+    cm = np.tile(np.eye(2) * 0.1, (4, 2, 1, 1))
+    d2, sw = dl_distance_sq(et[:, None], em[None], ct[:, None], cm[None], INNOV)
+    assert d2.shape == sw.shape == (3, 4)
+    for i in range(3):
+        for j in range(4):
+            r2, rs = dl_distance_sq(et[[i]], em[[j]], ct[[i]], cm[[j]], INNOV)
+            assert d2[i, j] == r2[0] and sw[i, j] == rs[0]

@@ -1,0 +1,45 @@
+#!/usr/bin/env bash
+# The acceptance runs of the [map] and [localise] issues (hours of CPU; not part of `make demo`).
+#   OUT=/data/acc bash scripts/acceptance.sh
+# 20 km procedural route: two mapping drives (seeds 1, 2), each map against the seen ground
+# truth and against each other, and the second drive localised in the first drive's map.
+# Karlsruhe Lanelet2 map, all patches driven: map vs ground truth, localisation of a second drive.
+set -euo pipefail
+BIN=${BIN:-.venv/bin}
+OUT=${OUT:-out/acceptance}
+L="$(cd "$BIN" && pwd)/lbl"
+ROOT="$(pwd)"
+KA="$ROOT/fixtures/karlsruhe-lanelet2/mapping_example.osm"
+mkdir -p "$OUT" && cd "$OUT"
+step() { printf '\n== %s\n' "$*"; }
+
+step "20 km procedural world and two drives through it"
+"$L" simulate world -o world20.gpkg --length-km 20 --seed 1
+for s in 1 2; do
+  "$L" simulate --map world20.gpkg --seed $s -o sim-$s --seen-map seen-$s.gpkg
+  "$L" ingest sim-$s -o d$s.drive
+done
+
+step "maps of both drives (reference motion), against the seen truth and each other"
+for s in 1 2; do
+  "$L" map d$s.drive -o map-$s.gpkg --report map-$s.pdf
+  "$L" compare seen-$s.gpkg map-$s.gpkg --trajectory d$s.drive -o cmp-$s-gt.csv
+done
+"$L" compare map-1.gpkg map-2.gpkg --trajectory d2.drive -o cmp-1-2.csv --report cmp-1-2.pdf
+
+step "drive 2 localised in the map of drive 1 (1000 particles)"
+"$L" localise d2.drive --map map-1.gpkg --particles 1000 --seed 2 -o loc-2.csv --report loc-2.pdf
+
+step "Karlsruhe, all patches: map of drive 1 vs the ground truth, drive 2 localised in it"
+"$L" simulate --map "$KA" --route all-patches --seed 1 -o ka-1 --seen-map ka-seen-1.gpkg
+"$L" simulate --map "$KA" --route all-patches --seed 2 -o ka-2
+"$L" ingest ka-1 -o ka-1.drive && "$L" ingest ka-2 -o ka-2.drive
+"$L" map ka-1.drive -o ka-map-1.gpkg --report ka-map-1.pdf
+"$L" compare ka-seen-1.gpkg ka-map-1.gpkg --trajectory ka-1.drive -o cmp-ka-seen.csv
+"$L" compare "$KA" ka-map-1.gpkg --trajectory ka-1.drive -o cmp-ka-gt.csv --report cmp-ka-gt.pdf
+"$L" localise ka-2.drive --map ka-map-1.gpkg --particles 1000 --seed 2 -o ka-loc-2.csv \
+    --report ka-loc-2.pdf
+
+step "comma2k19 (real; no landmarks): GNSS + odometry against raw GNSS"
+"$L" ingest "$ROOT/fixtures/comma2k19-example-1" -o c2k.drive
+"$L" localise c2k.drive --map "$KA" -o c2k-poses.csv --report c2k.pdf
