@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import enum
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 
 import numpy as np
@@ -19,8 +19,9 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from lbl import __version__
-from lbl.config import PlMergeConfig, PositionUpdate, VehicleConfig
-from lbl.distances import pl_distances, point_at_arclength, polyline_geoms
+from lbl.association import greedy_pairs
+from lbl.config import AssociationConfig, PlMergeConfig, PositionUpdate, VehicleConfig
+from lbl.distances import cost_matrix, pl_distances, point_at_arclength, polyline_geoms
 from lbl.drive import Drive, EgoMotion, GnssTrack
 from lbl.errors import InputError
 from lbl.frames import (
@@ -200,6 +201,8 @@ def build_map(
             progress(min((t - start) * 1e-9, total_s), total_s)
     finished = tfm.finish()
     tables = place_tracks(finished, tracking, global_)
+    for kind in (Kind.PO, Kind.DL):
+        tables[kind] = merge_revisits(tables[kind], config.association)
     merged = merge_polylines(tables[Kind.PL], config.tfm.pl_merge, config.tfm.rdp_tolerance_m)
     tables[Kind.PL] = drop_short_polylines(merged, config.tfm.pl_merge.min_length_m)
     meta = MapMetadata(
@@ -524,6 +527,132 @@ def _merged_table(table: LandmarkTable, pieces: list[_Piece]) -> LandmarkTable:
         level=table.level,
         extra={k: v[rep_rows].copy() for k, v in table.extra.items()},
     )
+
+
+#: PO/DL landmarks of one subtype closer than this are one landmark, metres (PO: the points;
+#: DL: the mean distance of the end points): distinct dashes lie metres apart, and poles closer
+#: than this are one pole.
+REVISIT_RADIUS_M = 0.3
+
+
+def _fuse_info(
+    x1: FloatArray, c1: FloatArray, x2: FloatArray, c2: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Information-weighted fusion of (K, 2) positions with (K, 2, 2) covariances."""
+    i1, i2 = np.linalg.inv(c1), np.linalg.inv(c2)
+    cov = np.linalg.inv(i1 + i2)
+    x = np.einsum(
+        "kij,kj->ki", cov, np.einsum("kij,kj->ki", i1, x1) + np.einsum("kij,kj->ki", i2, x2)
+    )
+    return x, cov
+
+
+def _union_sensors(a: str, b: str) -> str:
+    names = [n for n in f"{a}+{b}".split("+") if n]
+    return "+".join(dict.fromkeys(names))
+
+
+def merge_revisits(
+    table: LandmarkTable, assoc: AssociationConfig, radius_m: float = REVISIT_RADIUS_M
+) -> LandmarkTable:
+    """MML: fuse the map landmarks (PO, DL) that are one landmark written more than once.
+
+    A track that left the environment model is in the map; when the car comes back, the same
+    landmark starts a new track and would be written again. Within one pass, too, one landmark
+    can end up as two confirmed tracks when two sensors disagree by more than their error models
+    claim (the gate then keeps them apart). Landmarks of the same kind and subtype are therefore
+    one when they pass the association gate of spec §6.3 with each other (a DL seen in part on
+    one pass is shorter but still gates) or lie closer than ``radius_m`` (the fused covariances
+    of well-observed landmarks, 1–3 cm, are smaller than the differences between passes, 5–20
+    cm, each pass with its own sensor biases): rounds of greedy nearest-neighbour pairing fuse
+    pairs until none is left. A fused landmark has the information-weighted mean of
+    the vertices (DL aligned end to end), the fused covariance, the highest belief with its
+    stamp, the smallest id and the union of the sensors.
+
+    Args:
+        table: PO or DL landmarks in a metric frame (ENU), metres, with covariances.
+        assoc: the gate, covariance mode and P_G of the association.
+        radius_m: the distance below which two landmarks are one, metres.
+
+    Returns:
+        The table with duplicates fused (the input itself if there were none).
+    """
+    if table.kind is Kind.PL:
+        raise InputError("merge_revisits is for PO and DL; polylines merge in merge_polylines")
+    t = table
+    while len(t) > 1:
+        r, c, d, sw = _close_pairs(t, radius_m, assoc)
+        if r.size == 0:
+            break
+        ga, gb = _disjoint(*greedy_pairs(r, c, d), n=len(t))
+        swap = dict(zip(zip(r.tolist(), c.tolist(), strict=True), sw.tolist(), strict=True))
+        t = _fuse_pairs(t, ga, gb, [swap[(int(a), int(b))] for a, b in zip(ga, gb, strict=True)])
+    return t
+
+
+def _disjoint(ga: IntArray, gb: IntArray, n: int) -> tuple[IntArray, IntArray]:
+    """The matched pairs (in matching order) whose rows share no landmark with an earlier pair:
+    rows and columns index the same table, so a bipartite matching may use one twice."""
+    used = np.zeros(n, dtype=bool)
+    keep = np.zeros(ga.size, dtype=bool)
+    for k, (a, b) in enumerate(zip(ga.tolist(), gb.tolist(), strict=True)):
+        if not (used[a] or used[b]):
+            used[a] = used[b] = keep[k] = True
+    return ga[keep], gb[keep]
+
+
+def _close_pairs(
+    t: LandmarkTable, radius_m: float, assoc: AssociationConfig
+) -> tuple[IntArray, IntArray, FloatArray, NDArray[np.bool_]]:
+    """Pairs i < j of one subtype that gate or lie closer than ``radius_m``: rows, columns,
+    Euclidean distance, and for DL whether j runs the other way (its end meets i's start)."""
+    nv = t.kind.min_points
+    v = t.xy[t.offsets[:-1][:, None] + np.arange(nv)]  # (N, nv, 2)
+    near = cKDTree(v.mean(axis=1)).query_pairs(radius_m, output_type="ndarray").astype(np.int64)
+    cost = cost_matrix(t, t, assoc)
+    gated = np.column_stack([cost.rows, cost.cols])[cost.rows < cost.cols].astype(np.int64)
+    pairs = np.unique(np.concatenate([near.reshape(-1, 2), gated]), axis=0)
+    r, c = pairs[:, 0], pairs[:, 1]
+    same = np.hypot(*(v[r] - v[c]).transpose(2, 0, 1)).mean(axis=1)
+    other = np.hypot(*(v[r] - v[c][:, ::-1]).transpose(2, 0, 1)).mean(axis=1)
+    swapped = other < same
+    d = np.minimum(same, other)
+    ok = t.subtype[r] == t.subtype[c]
+    return r[ok], c[ok], d[ok], swapped[ok]
+
+
+def _fuse_pairs(t: LandmarkTable, ga: IntArray, gb: IntArray, swapped: list[bool]) -> LandmarkTable:
+    """The table with every row gb[k] fused into row ga[k] and removed."""
+    nv = t.kind.min_points
+    va = t.offsets[ga][:, None] + np.arange(nv)
+    vb = t.offsets[gb][:, None] + np.arange(nv)
+    vb = np.where(np.asarray(swapped, dtype=bool)[:, None], vb[:, ::-1], vb)
+    x, cov = _fuse_info(
+        t.xy[va].reshape(-1, 2), t.cov[va].reshape(-1, 2, 2),
+        t.xy[vb].reshape(-1, 2), t.cov[vb].reshape(-1, 2, 2),
+    )  # fmt: skip
+    xy, cv = t.xy.copy(), t.cov.copy()
+    xy[va.reshape(-1)], cv[va.reshape(-1)] = x, cov
+    belief, stamp = t.belief.copy(), t.timestamp_ns.copy()
+    later = t.belief[gb] > t.belief[ga]
+    belief[ga] = np.maximum(t.belief[ga], t.belief[gb])
+    stamp[ga] = np.where(later, t.timestamp_ns[gb], t.timestamp_ns[ga])
+    ids = t.ids.copy()
+    ids[ga] = np.minimum(t.ids[ga], t.ids[gb])
+    length = t.length.copy()
+    if nv == 2:  # a dash: its length is that of the fused geometry
+        ends = x.reshape(-1, 2, 2)
+        length[ga] = np.hypot(*(ends[:, 1] - ends[:, 0]).T)
+    sensor = t.sensor.astype(object)
+    for a, b in zip(ga.tolist(), gb.tolist(), strict=True):
+        sensor[a] = _union_sensors(str(t.sensor[a]), str(t.sensor[b]))
+    fused = replace(
+        t, xy=xy, cov=cv, belief=belief, timestamp_ns=stamp, ids=ids, length=length,
+        sensor=np.asarray(sensor.tolist(), dtype=np.str_),
+    )  # fmt: skip
+    keep = np.ones(len(t), dtype=bool)
+    keep[gb] = False
+    return fused.take(keep)
 
 
 def drop_short_polylines(table: LandmarkTable, min_length_m: float) -> LandmarkTable:

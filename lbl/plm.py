@@ -111,7 +111,8 @@ class PlmOptions:
         gnss_gate_m: once the GNSS offset has been learnt, a fix whose compensated position is
             farther than max(this, 3σ) from the estimate (σ: the estimate's spread and how much
             the offset may have changed since) is a jump (multipath) and neither weighs nor
-            seeds particles; metres, 0 = no gate.
+            seeds particles — but only at steps with at least ``gnss_bias_min_obs`` landmark
+            observations (without them the estimate is dead reckoning); metres, 0 = no gate.
         gnss_gate_max_s: fixes are rejected for at most this long in a row, seconds (then the
             GNSS is believed again, so that a wrong estimate can still recover).
         yaw_drift: correct the odometry's heading drift, learnt while landmarks fix the heading
@@ -1041,7 +1042,14 @@ class ParticleFilter:
             if used:
                 ll += sm.log_likelihood
         bias = self._decayed_bias(t_ns)
-        rejected = fix is not None and self._gnss_jumped(fix, bias, center, w_prev, t_ns)
+        # only landmarks seen at this step can outvote the GNSS: without them the estimate is
+        # dead reckoning and a fix far from it is as likely the estimate's error as a jump
+        supported = used >= opt.gnss_bias_min_obs
+        if not supported:
+            self._rejected_since = None
+        rejected = (
+            fix is not None and supported and self._gnss_jumped(fix, bias, center, w_prev, t_ns)
+        )
         if rejected:
             fix = None
         gnss_used = fix is not None and opt.gnss_weighting

@@ -102,6 +102,33 @@ def test_gnss_jumps_are_rejected_once_the_offset_is_known(
     assert not no_gate.gnss_rejected.any()
 
 
+def test_gnss_is_not_rejected_where_no_landmark_supports_the_estimate(
+    cfg: VehicleConfig, world: ls.World
+) -> None:
+    """Past the end of the map the estimate is dead reckoning: a fix far from it may as well
+    be right, so it is believed (the gate needs landmark observations at that step)."""
+    from lbl.landmarks import LandmarkMap
+
+    spec = ls.DriveSpec(
+        seed=11,
+        gnss_sigma_m=0.5,
+        gnss_jumps=((7.0, 3.0, 0.0, 4.0),),  # 4 m north for 3 s, after the mapped part
+        sensors=("lidar", "fisheye_right"),
+    )
+    sd = ls.make_drive(world, cfg, spec)
+    gt = world.ground_truth_map()
+    end = sd.truth.pose_at(np.array([ls.T0_NS + 5_000_000_000]))[0, :2]
+    start = sd.truth.pose_at(np.array([ls.T0_NS]))[0, :2]
+    ahead = end - start
+    mapped = {k: t.take((t.anchor - end) @ ahead < -10.0) for k, t in gt.tables.items()}
+    res = localise(sd.drive, LandmarkMap(mapped, gt.metadata), cfg, rng=np.random.default_rng(5))
+    t = (res.t_ns - ls.T0_NS) * 1e-9
+    assert res.observations[t < 3.0].max() >= 2  # the offset was learnt on the mapped part
+    during = (t > 7.5) & (t < 10.0)
+    assert not res.gnss_rejected[during & (res.observations < 2)].any()
+    assert res.gnss_used[during].mean() > 0.9
+
+
 def test_equal_seeds_give_identical_output(cfg: VehicleConfig, world: ls.World) -> None:
     spec = ls.DriveSpec(seed=4, duration_s=4.0, sensors=("lidar",))
     sd = ls.make_drive(world, cfg, spec)

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from lbl.config import PlMergeConfig
 from lbl.landmarks import Kind, Landmark, LandmarkTable, Level
-from lbl.mapping import drop_short_polylines, merge_polylines
+from lbl.mapping import drop_short_polylines, merge_polylines, merge_revisits
 
 CFG = PlMergeConfig()
 RDP = 0.05
@@ -279,3 +279,62 @@ def test_short_lines_are_dropped_by_length_along_the_line() -> None:
     assert kept.ids.tolist() == [2, 3, 5]
     assert drop_short_polylines(t, 0.0) is t
     assert drop_short_polylines(t, 100.0).ids.tolist() == [5]
+
+
+def _points(kind: Kind, rows: list[tuple[object, int, str, float]]) -> LandmarkTable:
+    """Rows of (vertices, id, subtype, σ) as a map table; stamps 1 s × id."""
+    lms = []
+    for xy, lid, subtype, sigma in rows:
+        pts = np.asarray(xy, dtype=np.float64)
+        cov = np.tile(np.eye(2) * sigma**2, (pts.shape[0], 1, 1))
+        lms.append(
+            Landmark(
+                kind,
+                subtype,
+                pts,
+                cov,
+                timestamp_ns=lid * 10**9,
+                sensor=f"s{lid}",
+                belief=float(lid),
+                id=lid,
+                level=Level.MAP,
+            )
+        )
+    return LandmarkTable.from_landmarks(kind, lms, level=Level.MAP)
+
+
+def test_revisits_of_one_landmark_are_fused_and_neighbours_kept() -> None:
+    """Three passes over one pole fuse into one (information-weighted, the union of sensors,
+    the highest belief); a pole 2 m away and a sign at the same place stay."""
+    from lbl.config import AssociationConfig
+
+    t = _points(
+        Kind.PO,
+        [([[0.0, 0.0]], 1, "pole", 0.02), ([[0.1, 0.0]], 2, "pole", 0.02),
+         ([[0.05, 0.2]], 3, "pole", 0.04), ([[2.0, 0.0]], 4, "pole", 0.02),
+         ([[0.0, 0.05]], 5, "sign", 0.02)],
+    )  # fmt: skip
+    out = merge_revisits(t, AssociationConfig())
+    assert sorted(out.ids.tolist()) == [1, 4, 5]
+    i = out.ids.tolist().index(1)
+    w = np.array([1 / 0.02**2, 1 / 0.02**2, 1 / 0.04**2])
+    expect = (w[:, None] * np.array([[0.0, 0.0], [0.1, 0.0], [0.05, 0.2]])).sum(0) / w.sum()
+    np.testing.assert_allclose(out.xy[out.offsets[i]], expect, atol=1e-9)
+    np.testing.assert_allclose(out.cov[out.offsets[i]], np.eye(2) / w.sum(), atol=1e-12)
+    assert set(str(out.sensor[i]).split("+")) == {"s1", "s2", "s3"} and out.belief[i] == 3.0
+
+
+def test_a_dash_seen_the_other_way_is_fused_end_to_end() -> None:
+    from lbl.config import AssociationConfig
+
+    t = _points(
+        Kind.DL,
+        [([[0.0, 0.0], [3.0, 0.0]], 1, "dashed", 0.03),
+         ([[3.04, 0.02], [0.04, 0.02]], 2, "dashed", 0.03),
+         ([[9.0, 0.0], [12.0, 0.0]], 3, "dashed", 0.03)],
+    )  # fmt: skip
+    out = merge_revisits(t, AssociationConfig())
+    assert out.ids.tolist() == [1, 3]
+    np.testing.assert_allclose(out.xy[:2], [[0.02, 0.01], [3.02, 0.01]], atol=1e-9)
+    np.testing.assert_allclose(out.length[0], 3.0, atol=1e-9)
+    assert merge_revisits(out, AssociationConfig()).ids.tolist() == [1, 3]  # idempotent
