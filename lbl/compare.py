@@ -54,6 +54,7 @@ from lbl.config import AssociationConfig, PlMergeConfig
 from lbl.distances import (
     CostResult,
     cost_matrix,
+    euclidean_vertex_distance,
     fill_missing_cov,
     pair_costs,
     point_at_arclength,
@@ -611,11 +612,12 @@ class _KindResult:
 
 
 def _pair_values(cost: CostResult, rows: IntArray, cols: IntArray) -> FloatArray:
-    """(K,) the cost matrix's pair distance of the pairs (rows[k], cols[k]) it holds."""
+    """(K,) the cost matrix's pair distance of the pairs (rows[k], cols[k]) it holds (its
+    entries are sorted by (row, column))."""
     n = max(int(cost.shape[1]), 1)
-    keys = cost.rows.astype(np.int64) * n + cost.cols
-    order = np.argsort(keys)
-    pos = order[np.searchsorted(keys[order], rows.astype(np.int64) * n + cols)]
+    pos = np.searchsorted(
+        cost.rows.astype(np.int64) * n + cost.cols, rows.astype(np.int64) * n + cols
+    )
     return np.asarray(cost.pair_distance[pos], dtype=np.float64)
 
 
@@ -627,13 +629,10 @@ def match_errors(
     d_PL, the mean distance between the lines over their overlap (``d_pl_m``, from the gate)."""
     if a.kind is Kind.PL:
         return np.asarray(d_pl_m, dtype=np.float64)
-    va = a.xy[a.offsets[ia][:, None] + np.arange(a.kind.min_points)]
-    vb = b.xy[b.offsets[ib][:, None] + np.arange(b.kind.min_points)]
-    if a.kind is Kind.PO:
-        return np.asarray(np.hypot(*(va[:, 0] - vb[:, 0]).T), dtype=np.float64)
-    same = np.hypot(*(va - vb).transpose(2, 0, 1)).mean(axis=1)
-    swapped = np.hypot(*(va - vb[:, ::-1]).transpose(2, 0, 1)).mean(axis=1)
-    return np.asarray(np.minimum(same, swapped), dtype=np.float64)
+    nv = np.arange(a.kind.min_points)
+    return euclidean_vertex_distance(
+        a.xy[a.offsets[ia][:, None] + nv], b.xy[b.offsets[ib][:, None] + nv]
+    )[0]
 
 
 def _subtype_confusion(

@@ -474,8 +474,10 @@ class PlMergeConfig:
     min_length_m: float = 5.0
 
     def __post_init__(self) -> None:
-        names = ("max_gap_m", "max_angle_deg", "max_lateral_m", "max_offset_m", "tangent_m")
-        for name in (*names, "min_length_m"):
+        for name in (
+            "max_gap_m", "max_angle_deg", "max_lateral_m", "max_offset_m", "tangent_m",
+            "min_length_m",
+        ):  # fmt: skip
             v = getattr(self, name)
             if not (v >= 0 and math.isfinite(v)):
                 raise ConfigError(f"PL merge {name} = {v} must be finite and ≥ 0")

@@ -41,6 +41,7 @@ __all__ = [
     "cost_matrix",
     "dl_distance",
     "dl_distance_sq",
+    "euclidean_vertex_distance",
     "fill_missing_cov",
     "in_elliptic_gate",
     "in_rectangular_gate",
@@ -208,6 +209,30 @@ def po_distance(
 ) -> FloatArray:
     """d_PO, the square root of :func:`po_distance_sq` (same arguments)."""
     return np.sqrt(po_distance_sq(p_track, p_meas, cov_track, cov_meas, mode))
+
+
+def euclidean_vertex_distance(
+    vertices_a: ArrayLike, vertices_b: ArrayLike
+) -> tuple[FloatArray, BoolArray]:
+    """Mean Euclidean distance of corresponding vertices of PO/DL pairs, either orientation.
+
+    Args:
+        vertices_a: (K, n, 2) the vertices of K landmarks (n = 1 for PO, 2 for DL), metres.
+        vertices_b: (K, n, 2) those of their partners, metres.
+
+    Returns:
+        (K,) the smaller of the mean vertex distances in the given and in the reversed order of
+        b's vertices, metres; (K,) whether the reversed order is the smaller (a DL seen the
+        other way).
+
+    >>> d, rev = euclidean_vertex_distance([[[0, 0], [3, 0]]], [[[3, 0.1], [0, 0.1]]])
+    >>> round(float(d[0]), 6), bool(rev[0])
+    (0.1, True)
+    """
+    va, vb = _f(vertices_a), _f(vertices_b)
+    same = np.hypot(*(va - vb).transpose(2, 0, 1)).mean(axis=1)
+    other = np.hypot(*(va - vb[:, ::-1]).transpose(2, 0, 1)).mean(axis=1)
+    return np.minimum(same, other), np.asarray(other < same, dtype=np.bool_)
 
 
 def dl_distance_sq(

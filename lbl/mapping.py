@@ -21,7 +21,13 @@ from scipy.spatial import cKDTree
 from lbl import __version__
 from lbl.association import greedy_pairs
 from lbl.config import AssociationConfig, PlMergeConfig, PositionUpdate, VehicleConfig
-from lbl.distances import cost_matrix, pl_distances, point_at_arclength, polyline_geoms
+from lbl.distances import (
+    cost_matrix,
+    euclidean_vertex_distance,
+    pl_distances,
+    point_at_arclength,
+    polyline_geoms,
+)
 from lbl.drive import Drive, EgoMotion, GnssTrack
 from lbl.errors import InputError
 from lbl.frames import (
@@ -493,10 +499,8 @@ def _merged_table(table: LandmarkTable, pieces: list[_Piece]) -> LandmarkTable:
         reps.append(rep)
         ids.append(int(table.ids[r].min()))
         belief.append(float(table.belief[r].max()))
-        names: list[str] = []
-        for k in r[np.argsort(table.ids[r], kind="stable")]:
-            names.extend(x for x in str(table.sensor[k]).split("+") if x and x not in names)
-        sensor.append("+".join(names))
+        by_id = r[np.argsort(table.ids[r], kind="stable")]
+        sensor.append(_union_sensors(*(str(table.sensor[k]) for k in by_id)))
         w, lw = table.width[r], lengths[r]
         ok = np.isfinite(w)
         if not ok.any():
@@ -535,21 +539,10 @@ def _merged_table(table: LandmarkTable, pieces: list[_Piece]) -> LandmarkTable:
 REVISIT_RADIUS_M = 0.3
 
 
-def _fuse_info(
-    x1: FloatArray, c1: FloatArray, x2: FloatArray, c2: FloatArray
-) -> tuple[FloatArray, FloatArray]:
-    """Information-weighted fusion of (K, 2) positions with (K, 2, 2) covariances."""
-    i1, i2 = np.linalg.inv(c1), np.linalg.inv(c2)
-    cov = np.linalg.inv(i1 + i2)
-    x = np.einsum(
-        "kij,kj->ki", cov, np.einsum("kij,kj->ki", i1, x1) + np.einsum("kij,kj->ki", i2, x2)
-    )
-    return x, cov
-
-
-def _union_sensors(a: str, b: str) -> str:
-    names = [n for n in f"{a}+{b}".split("+") if n]
-    return "+".join(dict.fromkeys(names))
+def _union_sensors(*names: str) -> str:
+    """Sensor names joined by "+" (each ``names`` entry may itself be such a join), each once,
+    in order of first appearance."""
+    return "+".join(dict.fromkeys(n for joined in names for n in joined.split("+") if n))
 
 
 def merge_revisits(
@@ -603,7 +596,7 @@ def _disjoint(ga: IntArray, gb: IntArray, n: int) -> tuple[IntArray, IntArray]:
 
 def _close_pairs(
     t: LandmarkTable, radius_m: float, assoc: AssociationConfig
-) -> tuple[IntArray, IntArray, FloatArray, NDArray[np.bool_]]:
+) -> tuple[IntArray, IntArray, FloatArray, BoolArray]:
     """Pairs i < j of one subtype that gate or lie closer than ``radius_m``: rows, columns,
     Euclidean distance, and for DL whether j runs the other way (its end meets i's start)."""
     nv = t.kind.min_points
@@ -613,10 +606,7 @@ def _close_pairs(
     gated = np.column_stack([cost.rows, cost.cols])[cost.rows < cost.cols].astype(np.int64)
     pairs = np.unique(np.concatenate([near.reshape(-1, 2), gated]), axis=0)
     r, c = pairs[:, 0], pairs[:, 1]
-    same = np.hypot(*(v[r] - v[c]).transpose(2, 0, 1)).mean(axis=1)
-    other = np.hypot(*(v[r] - v[c][:, ::-1]).transpose(2, 0, 1)).mean(axis=1)
-    swapped = other < same
-    d = np.minimum(same, other)
+    d, swapped = euclidean_vertex_distance(v[r], v[c])
     ok = t.subtype[r] == t.subtype[c]
     return r[ok], c[ok], d[ok], swapped[ok]
 
@@ -627,9 +617,9 @@ def _fuse_pairs(t: LandmarkTable, ga: IntArray, gb: IntArray, swapped: list[bool
     va = t.offsets[ga][:, None] + np.arange(nv)
     vb = t.offsets[gb][:, None] + np.arange(nv)
     vb = np.where(np.asarray(swapped, dtype=bool)[:, None], vb[:, ::-1], vb)
-    x, cov = _fuse_info(
-        t.xy[va].reshape(-1, 2), t.cov[va].reshape(-1, 2, 2),
-        t.xy[vb].reshape(-1, 2), t.cov[vb].reshape(-1, 2, 2),
+    x, cov = UpdateRule(PositionUpdate.COVARIANCE_WEIGHTED).fuse_with_covariance(
+        t.xy[va].reshape(-1, 2), t.xy[vb].reshape(-1, 2), sightings=2,
+        track_cov=t.cov[va].reshape(-1, 2, 2), meas_cov=t.cov[vb].reshape(-1, 2, 2),
     )  # fmt: skip
     xy, cv = t.xy.copy(), t.cov.copy()
     xy[va.reshape(-1)], cv[va.reshape(-1)] = x, cov
@@ -662,11 +652,7 @@ def drop_short_polylines(table: LandmarkTable, min_length_m: float) -> LandmarkT
     (the front, side and rear fisheyes as the car passes). ``sensor`` names are joined by "+"."""
     if min_length_m <= 0 or len(table) == 0:
         return table
-    seg = np.hypot(*np.diff(table.xy, axis=0).T)
-    within = np.ones(seg.size, dtype=bool)
-    within[table.offsets[1:-1] - 1] = False  # no segment from one line's end to the next start
-    csum = np.concatenate([[0.0], np.cumsum(np.where(within, seg, 0.0))])
-    length = csum[table.offsets[1:] - 1] - csum[table.offsets[:-1]]
+    length = table.geometric_length()
     several = np.array(["+" in str(s) for s in table.sensor], dtype=bool)
     return table.take((length >= min_length_m) | several)
 
