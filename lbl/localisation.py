@@ -64,6 +64,9 @@ BoolArray = NDArray[np.bool_]
 SCALE_LIMITS = (0.8, 1.25)
 #: The speed scale needs this much driven distance in its window, metres.
 SCALE_MIN_DISTANCE_M = 20.0
+#: Intervals between GNSS fixes longer than this (outages) do not enter the speed scale, at
+#: least, seconds (a slower receiver: 2.5 of its median intervals).
+MAX_SCALE_GAP_S = 1.0
 #: Course over ground: chord length and longest time span, metres and seconds.
 COG_CHORD_M = 15.0
 COG_MAX_SPAN_S = 10.0
@@ -84,12 +87,16 @@ def odometry_scale(
     *,
     window_s: float,
     min_speed_mps: float = 2.0,
+    max_gap_s: float | None = None,
 ) -> FloatArray:
     """Causal speed-scale factor of the odometry from GNSS (spec §4.1, diss. §3.1.3).
 
     Over a trailing window, the distance the GNSS says was driven (its speed × time, or the
     distance between fixes where it reports no speed) divided by the odometry's path length
     over the same intervals, counting only intervals driven faster than ``min_speed_mps``.
+    Intervals longer than ``max_gap_s`` (GNSS outages) do not count: neither one speed × the
+    gap nor the chord across it is the distance driven while the car sped up, slowed down or
+    turned.
 
     Args:
         ego: the raw odometry poses.
@@ -97,6 +104,8 @@ def odometry_scale(
         gnss_xy_enu: (N, 2) the fixes in ENU, metres.
         window_s: length of the trailing window, seconds.
         min_speed_mps: intervals slower than this are ignored.
+        max_gap_s: intervals between fixes longer than this are ignored, seconds (default:
+            :data:`MAX_SCALE_GAP_S` or 2.5 median fix intervals, whichever is longer).
 
     Returns:
         (M,) the factor at every ego-motion stamp (1 until enough distance was driven).
@@ -111,7 +120,10 @@ def odometry_scale(
     speed = gnss.speed_mps[1:]
     has_speed = np.isfinite(speed)
     g = np.where(has_speed, speed * dt, np.hypot(*np.diff(gnss_xy_enu, axis=0).T))
-    moving = (odo / np.maximum(dt, 1e-9) > min_speed_mps) & np.isfinite(g) & (dt > 0)
+    moving = (odo / np.maximum(dt, 1e-9) > min_speed_mps) & np.isfinite(g)
+    if max_gap_s is None:
+        max_gap_s = max(MAX_SCALE_GAP_S, 2.5 * float(np.median(dt)))
+    moving &= (dt > 0) & (dt <= max_gap_s)
     cg = np.concatenate([[0.0], np.cumsum(np.where(moving, g, 0.0))])
     co = np.concatenate([[0.0], np.cumsum(np.where(moving, odo, 0.0))])
     start = np.searchsorted(t, t - int(window_s * 1e9), side="left")

@@ -252,6 +252,24 @@ def test_odometry_scale_from_gnss_speed() -> None:
     assert odometry_scale(ego, no_speed, xy, window_s=30.0)[-1] == pytest.approx(1 / 0.99, rel=2e-3)
 
 
+def test_odometry_scale_ignores_gnss_outages() -> None:
+    # the car speeds up from 4 to 13 m/s during a 9 s GNSS outage; the odometry is exact
+    t = np.arange(0, 60_000_000_000, 10_000_000)
+    ts = t * 1e-9
+    v = np.interp(ts, [0.0, 25.0, 34.0, 60.0], [10.0, 4.0, 13.0, 13.0])
+    x = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(ts))])
+    ego = MotionBuffer(t, np.column_stack([x, np.zeros_like(x), np.zeros_like(x)]))
+    keep = ((ts < 25.0) | (ts > 34.0))[::10]
+    tg = t[::10][keep]
+    xy = np.column_stack([np.interp(tg, t, x), np.zeros(tg.size)])
+    speed = np.interp(tg, t, v)
+    gnss = GnssTrack.build(tg, ls.FRAME.to_wgs84(xy), speed_mps=speed)
+    scale = odometry_scale(ego, gnss, xy, window_s=30.0)
+    assert np.abs(scale - 1.0).max() < 0.01
+    # counting the outage as one interval at the speed after it overstates the distance by ~40 m
+    assert odometry_scale(ego, gnss, xy, window_s=30.0, max_gap_s=20.0).max() > 1.1
+
+
 def test_gnss_without_heading_gets_the_course_over_ground(
     cfg: VehicleConfig, world: ls.World
 ) -> None:
