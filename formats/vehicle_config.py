@@ -37,6 +37,7 @@ from lbl.config import (
     FovRule,
     GateType,
     KindConfig,
+    PassCheckConfig,
     PlmConfig,
     PlMergeConfig,
     PositionUpdate,
@@ -207,6 +208,14 @@ _TFM_PL_MERGE = (
     _Attr("maxOffset", "max_offset_m"),
     _Attr("tangent", "tangent_m"),
     _Attr("minLength", "min_length_m"),
+)
+_TFM_PASS_CHECK = (
+    _bool_attr("enabled", "enabled"),
+    _int_attr("minVisits", "min_visits"),
+    _int_attr("minConfirmed", "min_confirmed"),
+    _Attr("minShare", "min_share"),
+    _Attr("visitGap", "visit_gap_s"),
+    _Attr("minInFov", "min_in_fov_s"),
 )
 _PLM = (
     _int_attr("fMin", "f_min"),
@@ -416,6 +425,11 @@ class _Reader:
             if merge_el is not None:
                 tfm_kw["pl_merge"] = self.build(
                     merge_el, PlMergeConfig, **self.values(merge_el, _TFM_PL_MERGE)
+                )
+            check_el = tfm_el.find("passCheck")
+            if check_el is not None:
+                tfm_kw["pass_check"] = self.build(
+                    check_el, PassCheckConfig, **self.values(check_el, _TFM_PASS_CHECK)
                 )
         plm_kw = self.values(root.find("plm"), _PLM)
         self.check_order(root.find("plm"), _PLM, PlmConfig(), plm_kw)
@@ -702,6 +716,7 @@ def vehicle_config_to_xml(config: VehicleConfig) -> bytes:
     _set(etree.SubElement(tfm, "positionUpdate"), config.tfm, _TFM_UPDATE)
     _set(etree.SubElement(tfm, "motionNoise"), config.tfm, _TFM_NOISE)
     _set(etree.SubElement(tfm, "plMerge"), config.tfm.pl_merge, _TFM_PL_MERGE)
+    _set(etree.SubElement(tfm, "passCheck"), config.tfm.pass_check, _TFM_PASS_CHECK)
     _set(etree.SubElement(root, "plm"), config.plm, _PLM)
     etree.SubElement(root, "seed").text = str(config.seed)
     etree.indent(root, space="  ")

@@ -32,6 +32,7 @@ __all__ = [
     "GateType",
     "KindConfig",
     "Mounting",
+    "PassCheckConfig",
     "PlMergeConfig",
     "PlmConfig",
     "PositionUpdate",
@@ -489,9 +490,53 @@ class PlMergeConfig:
 
 
 @dataclass(frozen=True)
+class PassCheckConfig:
+    """Map-level check that a PO or DL landmark was confirmed on more than one pass (the MML,
+    ``lbl.mapping``, docs/tfm.md; a departure from spec §6.7).
+
+    A drive that passes the same place several times confirms every real landmark on most of
+    its passes; a false landmark fixed in the world for a while (a reflection, a shadow, a tar
+    seam: one sensor reports it in every cycle, so SPRT confirms it) is there on one. After the
+    revisit fusion, a landmark that lay inside the FOV of a sensor observing its kind on at
+    least ``min_visits`` separate passes but was confirmed on fewer than ``min_confirmed`` of
+    them, or on less than the share ``min_share`` of them, is not written to the map. A single
+    drive that passes every place once is unaffected.
+
+    Attributes:
+        enabled: check at all.
+        min_visits: passes needed before the check judges a landmark.
+        min_confirmed: passes with a confirmation a judged landmark needs.
+        min_share: share of its passes on which a judged landmark must have been confirmed.
+        visit_gap_s: the landmark out of every FOV longer than this starts a new pass, seconds.
+        min_in_fov_s: a pass during which the landmark was in an FOV for less than this does not
+            count (an FOV corner swept in a turn), seconds.
+    """
+
+    enabled: bool = True
+    min_visits: int = 3
+    min_confirmed: int = 2
+    min_share: float = 0.4
+    visit_gap_s: float = 10.0
+    min_in_fov_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (1 <= self.min_confirmed <= self.min_visits):
+            raise ConfigError(
+                f"pass check needs 1 ≤ min_confirmed ≤ min_visits, got {self.min_confirmed}, "
+                f"{self.min_visits}"
+            )
+        for name in ("visit_gap_s", "min_in_fov_s"):
+            v = getattr(self, name)
+            if not (v >= 0 and math.isfinite(v)):
+                raise ConfigError(f"pass check {name} = {v} must be finite and ≥ 0")
+        if not 0.0 <= self.min_share <= 1.0:
+            raise ConfigError(f"pass check min_share = {self.min_share} not in [0, 1]")
+
+
+@dataclass(frozen=True)
 class TfmConfig:
     """Tracking & Fusion Model settings (spec §6, §15); ``pl_merge`` is the MML's merge of
-    polyline fragments."""
+    polyline fragments, ``pass_check`` its check of landmarks against the passes."""
 
     horizon_x_m: float = -10.0
     rdp_tolerance_m: float = 0.05
@@ -503,6 +548,7 @@ class TfmConfig:
     q_deg_per_deg: float = 0.1
     miss_rule: FovRule = FovRule.ALL
     pl_merge: PlMergeConfig = field(default_factory=PlMergeConfig)
+    pass_check: PassCheckConfig = field(default_factory=PassCheckConfig)
 
     def __post_init__(self) -> None:
         if not 0.0 < self.exponential_alpha < 1.0:

@@ -38,7 +38,7 @@ from lbl.frames import (
     se2_apply_inverse,
     wrap_angle,
 )
-from lbl.geometry import rdp_indices
+from lbl.geometry import points_in_convex_polygon, rdp_indices
 from lbl.innovation import UpdateRule, fuse_polylines
 from lbl.landmarks import (
     FloatArray,
@@ -206,11 +206,7 @@ def build_map(
         if progress is not None:
             progress(min((t - start) * 1e-9, total_s), total_s)
     finished = tfm.finish()
-    tables = place_tracks(finished, tracking, global_)
-    for kind in (Kind.PO, Kind.DL):
-        tables[kind] = merge_revisits(tables[kind], config.association)
-    merged = merge_polylines(tables[Kind.PL], config.tfm.pl_merge, config.tfm.rdp_tolerance_m)
-    tables[Kind.PL] = drop_short_polylines(merged, config.tfm.pl_merge.min_length_m)
+    tables = manage_map(place_tracks(finished, tracking, global_), global_, config)
     meta = MapMetadata(
         lon0_deg=frame.lon0_deg,
         lat0_deg=frame.lat0_deg,
@@ -230,6 +226,31 @@ def build_map(
         global_motion=global_,
         dropped=dict(cycles.dropped),
     )
+
+
+def manage_map(
+    placed: dict[Kind, LandmarkTable], trajectory: MotionBuffer, config: VehicleConfig
+) -> dict[Kind, LandmarkTable]:
+    """MML after placing (spec §6.7 and docs/tfm.md): PO and DL revisits fused and checked
+    against the passes, PL fragments merged and short single-sensor lines dropped.
+
+    Args:
+        placed: the confirmed tracks in ENU, one table per kind (each track once).
+        trajectory: the car's global poses in the same frame.
+        config: the settings of every step.
+
+    Returns:
+        The map's tables.
+    """
+    tables = dict(placed)
+    for kind in (Kind.PO, Kind.DL):
+        fused, groups = merge_revisits(placed[kind], config.association)
+        stamps = [placed[kind].timestamp_ns[g] for g in groups]
+        tables[kind] = check_passes(fused, stamps, trajectory, config)
+    tfm = config.tfm
+    merged = merge_polylines(placed[Kind.PL], tfm.pl_merge, tfm.rdp_tolerance_m)
+    tables[Kind.PL] = drop_short_polylines(merged, tfm.pl_merge.min_length_m)
+    return tables
 
 
 def place_tracks(
@@ -547,7 +568,7 @@ def _union_sensors(*names: str) -> str:
 
 def merge_revisits(
     table: LandmarkTable, assoc: AssociationConfig, radius_m: float = REVISIT_RADIUS_M
-) -> LandmarkTable:
+) -> tuple[LandmarkTable, list[IntArray]]:
     """MML: fuse the map landmarks (PO, DL) that are one landmark written more than once.
 
     A track that left the environment model is in the map; when the car comes back, the same
@@ -568,11 +589,13 @@ def merge_revisits(
         radius_m: the distance below which two landmarks are one, metres.
 
     Returns:
-        The table with duplicates fused (the input itself if there were none).
+        The table with duplicates fused (the input itself if there were none), and for each of
+        its rows the rows of ``table`` fused into it (sorted).
     """
     if table.kind is Kind.PL:
         raise InputError("merge_revisits is for PO and DL; polylines merge in merge_polylines")
     t = table
+    groups = [np.array([i], dtype=np.int64) for i in range(len(table))]
     while len(t) > 1:
         r, c, d, sw = _close_pairs(t, radius_m, assoc)
         if r.size == 0:
@@ -580,7 +603,11 @@ def merge_revisits(
         ga, gb = _disjoint(*greedy_pairs(r, c, d), n=len(t))
         swap = dict(zip(zip(r.tolist(), c.tolist(), strict=True), sw.tolist(), strict=True))
         t = _fuse_pairs(t, ga, gb, [swap[(int(a), int(b))] for a, b in zip(ga, gb, strict=True)])
-    return t
+        for a, b in zip(ga.tolist(), gb.tolist(), strict=True):
+            groups[a] = np.sort(np.concatenate([groups[a], groups[b]]))
+        gone = set(gb.tolist())
+        groups = [g for k, g in enumerate(groups) if k not in gone]
+    return t, groups
 
 
 def _disjoint(ga: IntArray, gb: IntArray, n: int) -> tuple[IntArray, IntArray]:
@@ -643,6 +670,124 @@ def _fuse_pairs(t: LandmarkTable, ga: IntArray, gb: IntArray, swapped: list[bool
     keep = np.ones(len(t), dtype=bool)
     keep[gb] = False
     return fused.take(keep)
+
+
+@dataclass(frozen=True)
+class Visits:
+    """The passes of a car by landmarks: when each lay inside a sensor's FOV.
+
+    Attributes:
+        offsets: (N + 1,) landmark i's visits are rows ``offsets[i]:offsets[i + 1]``.
+        span_ns: (V, 2) first and last sample stamp inside the FOV of each visit, ns.
+    """
+
+    offsets: IntArray
+    span_ns: IntArray
+
+    def count(self) -> IntArray:
+        """(N,) the number of visits of every landmark."""
+        return np.diff(self.offsets)
+
+
+def fov_visits(
+    xy_enu: FloatArray,
+    trajectory: MotionBuffer,
+    fovs_vrf: list[FloatArray],
+    *,
+    step_s: float = 0.2,
+    gap_s: float = 10.0,
+    min_in_fov_s: float = 1.0,
+) -> Visits:
+    """When each point lay inside any of the FOVs, as separate visits (passes of the car).
+
+    The trajectory is sampled every ``step_s``; the samples at which a point is inside an FOV
+    (in the VRF of the sample's pose) form one visit until the next such sample is more than
+    ``gap_s`` later. Visits shorter than ``min_in_fov_s`` (a corner of the FOV swept in a turn)
+    are not counted.
+
+    Args:
+        xy_enu: (N, 2) points in the trajectory's frame, metres.
+        trajectory: the car's poses (ENU, the frame of ``xy_enu``).
+        fovs_vrf: convex counter-clockwise (K, 2) polygons in VRF, metres.
+        step_s: sampling interval of the trajectory, seconds.
+        gap_s: samples inside further apart than this belong to two visits, seconds.
+        min_in_fov_s: shortest visit counted, seconds.
+
+    Returns:
+        The visits of every point, in time order.
+    """
+    n = xy_enu.shape[0]
+    t = np.arange(trajectory.start_ns, trajectory.end_ns + 1, max(round(step_s * 1e9), 1))
+    if n == 0 or not fovs_vrf or t.size == 0:
+        return Visits(np.zeros(n + 1, dtype=np.int64), np.zeros((0, 2), dtype=np.int64))
+    pose = trajectory.pose_at(t)
+    reach = max(float(np.hypot(*np.asarray(f).T).max()) for f in fovs_vrf)
+    near = cKDTree(pose[:, :2]).query_ball_point(xy_enu, reach)
+    li = np.repeat(np.arange(n), [len(k) for k in near])
+    si = np.fromiter((j for k in near for j in k), dtype=np.int64, count=li.size)
+    order = np.lexsort((si, li))
+    li, si = li[order], si[order]
+    d = xy_enu[li] - pose[si, :2]
+    c, sn = np.cos(pose[si, 2]), np.sin(pose[si, 2])
+    q = np.column_stack([c * d[:, 0] + sn * d[:, 1], -sn * d[:, 0] + c * d[:, 1]])
+    inside = np.zeros(li.size, dtype=bool)
+    for f in fovs_vrf:
+        inside |= points_in_convex_polygon(q, f)
+    li, ts = li[inside], t[si[inside]]
+    new = np.ones(li.size, dtype=bool)
+    new[1:] = (li[1:] != li[:-1]) | (np.diff(ts) > round(gap_s * 1e9))
+    first = np.flatnonzero(new)
+    last = np.append(first[1:] - 1, li.size - 1).astype(np.int64)
+    span = np.column_stack([ts[first], ts[last]]).astype(np.int64)
+    long_ = (span[:, 1] - span[:, 0]) >= round(min_in_fov_s * 1e9)
+    owner = li[first][long_]
+    offsets = np.concatenate([[0], np.cumsum(np.bincount(owner, minlength=n))]).astype(np.int64)
+    return Visits(offsets, span[long_])
+
+
+def supported_visits(visits: Visits, stamps: list[IntArray], slack_s: float = 2.0) -> IntArray:
+    """(N,) how many visits of each landmark saw one of its tracks confirmed: a stamp (the
+    track's peak-LLR time, ns) within the visit, widened by ``slack_s`` each side."""
+    out = np.zeros(len(stamps), dtype=np.int64)
+    slack = round(slack_s * 1e9)
+    for i, st in enumerate(stamps):
+        span = visits.span_ns[visits.offsets[i] : visits.offsets[i + 1]]
+        if span.size == 0 or st.size == 0:
+            continue
+        hit = (st[None, :] >= span[:, :1] - slack) & (st[None, :] <= span[:, 1:] + slack)
+        out[i] = int(hit.any(axis=1).sum())
+    return out
+
+
+def check_passes(
+    table: LandmarkTable, stamps: list[IntArray], trajectory: MotionBuffer, config: VehicleConfig
+) -> LandmarkTable:
+    """MML: the PO or DL landmarks without those a repeated drive past them did not confirm
+    again (``config.tfm.pass_check``, :class:`lbl.config.PassCheckConfig`).
+
+    Args:
+        table: the landmarks after the revisit fusion, ENU metres.
+        stamps: for each row, the peak-LLR stamps (ns) of the tracks fused into it.
+        trajectory: the car's global poses in the same frame.
+        config: the sensors (FOVs, observed kinds) and the check's settings.
+
+    Returns:
+        The landmarks that pass (the input itself when the check is off or judges none).
+    """
+    cfg = config.tfm.pass_check
+    fovs = [s.fov_vrf for s in config.enabled_sensors if table.kind in s.kinds]
+    if not cfg.enabled or len(table) == 0 or not fovs:
+        return table
+    visits = fov_visits(
+        table.anchor, trajectory, fovs, gap_s=cfg.visit_gap_s, min_in_fov_s=cfg.min_in_fov_s
+    )
+    judged = visits.count() >= cfg.min_visits
+    if not judged.any():
+        return table
+    confirmed = supported_visits(visits, stamps)
+    enough = (confirmed >= cfg.min_confirmed) & (confirmed >= cfg.min_share * visits.count())
+    keep = ~judged | enough
+    return table if keep.all() else table.take(keep)
 
 
 def drop_short_polylines(table: LandmarkTable, min_length_m: float) -> LandmarkTable:

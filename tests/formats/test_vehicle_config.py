@@ -27,6 +27,7 @@ from lbl.config import (
     ErrorModel,
     GateType,
     KindConfig,
+    PassCheckConfig,
     PlmConfig,
     PlMergeConfig,
     PositionUpdate,
@@ -244,6 +245,23 @@ def test_pl_merge_settings_round_trip(tmp_path: Path) -> None:
     assert not back.equivalent(base)
     # a file without <plMerge> takes the defaults
     assert load_vehicle_config(FIXTURE).tfm.pl_merge == PlMergeConfig()
+
+
+def test_pass_check_settings_round_trip(tmp_path: Path) -> None:
+    base = default_vehicle_config()
+    check = PassCheckConfig(False, 4, 3, 0.5, 12.5, 0.5)
+    cfg = dataclasses.replace(base, tfm=dataclasses.replace(base.tfm, pass_check=check))
+    out = tmp_path / "check.xml"
+    write_vehicle_config(cfg, out)
+    assert (
+        '<passCheck enabled="false" minVisits="4" minConfirmed="3" minShare="0.5" '
+        'visitGap="12.5" minInFov="0.5"/>' in out.read_text()
+    )
+    back = load_vehicle_config(out)
+    assert back.tfm.pass_check == check and back.equivalent(cfg) and not back.equivalent(base)
+    assert load_vehicle_config(FIXTURE).tfm.pass_check == PassCheckConfig()
+    with pytest.raises(ConfigError, match="min_confirmed"):
+        PassCheckConfig(min_visits=2, min_confirmed=3)
 
 
 def test_equivalent_notices_a_change() -> None:

@@ -1,4 +1,5 @@
-"""The MML's merge of polyline fragments (``lbl.mapping.merge_polylines``, docs/tfm.md)."""
+"""The MML (``lbl.mapping``, docs/tfm.md): merge of polyline fragments, revisit fusion, the pass
+check."""
 
 from __future__ import annotations
 
@@ -9,9 +10,16 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from lbl.config import PlMergeConfig
-from lbl.landmarks import Kind, Landmark, LandmarkTable, Level
-from lbl.mapping import drop_short_polylines, merge_polylines, merge_revisits
+from lbl.config import PlMergeConfig, VehicleConfig
+from lbl.landmarks import IntArray, Kind, Landmark, LandmarkTable, Level
+from lbl.mapping import (
+    check_passes,
+    drop_short_polylines,
+    fov_visits,
+    merge_polylines,
+    merge_revisits,
+)
+from lbl.motion import MotionBuffer
 
 CFG = PlMergeConfig()
 RDP = 0.05
@@ -314,8 +322,9 @@ def test_revisits_of_one_landmark_are_fused_and_neighbours_kept() -> None:
          ([[0.05, 0.2]], 3, "pole", 0.04), ([[2.0, 0.0]], 4, "pole", 0.02),
          ([[0.0, 0.05]], 5, "sign", 0.02)],
     )  # fmt: skip
-    out = merge_revisits(t, AssociationConfig())
+    out, groups = merge_revisits(t, AssociationConfig())
     assert sorted(out.ids.tolist()) == [1, 4, 5]
+    assert sorted(g.tolist() for g in groups) == [[0, 1, 2], [3], [4]]
     i = out.ids.tolist().index(1)
     w = np.array([1 / 0.02**2, 1 / 0.02**2, 1 / 0.04**2])
     expect = (w[:, None] * np.array([[0.0, 0.0], [0.1, 0.0], [0.05, 0.2]])).sum(0) / w.sum()
@@ -333,8 +342,69 @@ def test_a_dash_seen_the_other_way_is_fused_end_to_end() -> None:
          ([[3.04, 0.02], [0.04, 0.02]], 2, "dashed", 0.03),
          ([[9.0, 0.0], [12.0, 0.0]], 3, "dashed", 0.03)],
     )  # fmt: skip
-    out = merge_revisits(t, AssociationConfig())
-    assert out.ids.tolist() == [1, 3]
+    out, groups = merge_revisits(t, AssociationConfig())
+    assert out.ids.tolist() == [1, 3] and [g.tolist() for g in groups] == [[0, 1], [2]]
     np.testing.assert_allclose(out.xy[:2], [[0.02, 0.01], [3.02, 0.01]], atol=1e-9)
     np.testing.assert_allclose(out.length[0], 3.0, atol=1e-9)
-    assert merge_revisits(out, AssociationConfig()).ids.tolist() == [1, 3]  # idempotent
+    assert merge_revisits(out, AssociationConfig())[0].ids.tolist() == [1, 3]  # idempotent
+
+
+def _laps(n: int) -> tuple[MotionBuffer, float]:
+    """A car driving ``n`` laps of a circle (radius 50 m, 10 m/s) counter-clockwise, 10 Hz;
+    and the lap time, seconds."""
+    lap_s = 2 * np.pi * 50.0 / 10.0
+    t = np.arange(0.0, n * lap_s, 0.1)
+    a = t * 10.0 / 50.0
+    poses = np.column_stack([50 * np.cos(a), 50 * np.sin(a), a + np.pi / 2])
+    return MotionBuffer((t * 1e9).astype(np.int64), poses, frame="enu"), lap_s
+
+
+def _pass_config(fov: list[list[float]]) -> VehicleConfig:
+    """The bundled vehicle with only its lidar (PO, DL), its FOV replaced."""
+    from formats.vehicle_config import default_vehicle_config
+
+    cfg = default_vehicle_config()
+    lidar = next(s for s in cfg.sensors if s.name == "lidar")
+    one = dataclasses.replace(lidar, fov_vrf=np.array(fov, dtype=np.float64), enabled=True)
+    return dataclasses.replace(cfg, sensors=(one,))
+
+
+FOV_AHEAD = [[0.0, -5.0], [20.0, -5.0], [20.0, 5.0], [0.0, 5.0]]
+
+
+def test_fov_visits_count_the_passes_of_a_car() -> None:
+    traj, lap_s = _laps(3)
+    # a point on the circle comes into the FOV ahead once per lap; one far away never
+    xy = np.array([[0.0, 50.0], [500.0, 0.0]])
+    v = fov_visits(xy, traj, [np.array(FOV_AHEAD)], gap_s=10.0, min_in_fov_s=1.0)
+    assert v.count().tolist() == [3, 0]
+    starts = v.span_ns[:, 0] * 1e-9
+    np.testing.assert_allclose(np.diff(starts), lap_s, atol=0.2)
+    # the point is ahead for the 20 m before the car reaches it: 2 s at 10 m/s
+    np.testing.assert_allclose((v.span_ns[:, 1] - v.span_ns[:, 0]) * 1e-9, 2.0, atol=0.25)
+    # visits shorter than min_in_fov_s are not counted
+    assert fov_visits(xy, traj, [np.array(FOV_AHEAD)], min_in_fov_s=3.0).count().tolist() == [0, 0]
+
+
+def test_a_landmark_confirmed_on_one_of_three_passes_is_not_written() -> None:
+    traj, lap_s = _laps(3)
+    cfg = _pass_config(FOV_AHEAD)
+    t = _points(Kind.PO, [([[0.0, 50.0]], 1, "pole", 0.02), ([[-50.0, 0.0]], 2, "pole", 0.02),
+                          ([[0.0, -50.0]], 3, "pole", 0.02)])  # fmt: skip
+    reach = [0.25 * lap_s, 0.5 * lap_s, 0.75 * lap_s]  # the car reaches row i at reach[i] + k laps
+
+    def ns(row: int, laps: list[int]) -> IntArray:
+        """Confirmation stamps of row ``row`` half a second before the car passes it on ``laps``."""
+        return np.array([(reach[row] + k * lap_s - 0.5) * 1e9 for k in laps], dtype=np.int64)
+
+    stamps = [ns(0, [1]), ns(1, [0, 2]), ns(2, [0, 1, 2])]
+    out = check_passes(t, stamps, traj, cfg)
+    assert out.ids.tolist() == [2, 3]
+    # two passes only: nothing is judged; the check off: nothing is dropped
+    traj2, _ = _laps(2)
+    assert check_passes(t, [ns(0, [1]), ns(1, [0]), ns(2, [1])], traj2, cfg) is t
+    off = dataclasses.replace(
+        cfg, tfm=dataclasses.replace(cfg.tfm, pass_check=dataclasses.replace(
+            cfg.tfm.pass_check, enabled=False))
+    )  # fmt: skip
+    assert check_passes(t, stamps, traj, off) is t
