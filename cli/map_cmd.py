@@ -10,6 +10,17 @@ import click
 from cli.common import DriveTimeBar, echo, echo_json, load_config
 
 
+def mml_line(mml: dict[str, dict[str, int]]) -> str:
+    """What the MML did, one kind after the other: "PO 253 → 51 (revisits fused) → …"."""
+    parts = []
+    for kind in ("PO", "DL", "PL"):
+        steps = [(step, n[kind]) for step, n in mml.items() if kind in n]
+        if steps:
+            chain = " → ".join(f"{n}" if step == "placed" else f"{n} ({step})" for step, n in steps)
+            parts.append(f"{kind} {chain}")
+    return "; ".join(parts)
+
+
 @click.command("map")
 @click.argument("drive", type=click.Path(exists=True, file_okay=False, path_type=Path))
 @click.option(
@@ -117,6 +128,7 @@ def map_(
         "deleted_tentative": s.deleted_tentative,
         "deleted_confirmed": s.deleted_confirmed,
         "cycles": s.cycles,
+        "mml": result.mml,
         "seed": cfg.seed,
     }
     if as_json:
@@ -127,3 +139,4 @@ def map_(
     created = sum(s.created.values())
     confirmed, deleted = sum(s.confirmed.values()), sum(s.deleted_tentative.values())
     echo(f"tracks: {created} created, {confirmed} confirmed, {deleted} deleted unconfirmed")
+    echo(f"map management: {mml_line(result.mml)}")

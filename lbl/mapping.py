@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import enum
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 
 import numpy as np
@@ -136,6 +136,8 @@ class MappingResult:
         motion: the motion buffer used for tracking (frame F).
         global_motion: the global ENU poses the map was placed with.
         dropped: measurements dropped by the static filter per sensor.
+        mml: landmarks per kind after each MML step (:data:`MML_STEPS`; a step lists only the
+            kinds it works on).
     """
 
     map: LandmarkMap
@@ -146,6 +148,7 @@ class MappingResult:
     motion: MotionBuffer
     global_motion: MotionBuffer
     dropped: dict[str, int]
+    mml: dict[str, dict[str, int]] = field(default_factory=dict)
 
 
 def motion_buffers(
@@ -206,7 +209,7 @@ def build_map(
         if progress is not None:
             progress(min((t - start) * 1e-9, total_s), total_s)
     finished = tfm.finish()
-    tables = manage_map(place_tracks(finished, tracking, global_), global_, config)
+    tables, mml = manage_map(place_tracks(finished, tracking, global_), global_, config)
     meta = MapMetadata(
         lon0_deg=frame.lon0_deg,
         lat0_deg=frame.lat0_deg,
@@ -225,12 +228,17 @@ def build_map(
         motion=tracking,
         global_motion=global_,
         dropped=dict(cycles.dropped),
+        mml=mml,
     )
+
+
+#: The MML's steps after placing, in order, as named in :attr:`MappingResult.mml`.
+MML_STEPS = ("placed", "revisits fused", "pass check", "PL fragments merged", "short PL dropped")
 
 
 def manage_map(
     placed: dict[Kind, LandmarkTable], trajectory: MotionBuffer, config: VehicleConfig
-) -> dict[Kind, LandmarkTable]:
+) -> tuple[dict[Kind, LandmarkTable], dict[str, dict[str, int]]]:
     """MML after placing (spec §6.7 and docs/tfm.md): PO and DL revisits fused and checked
     against the passes, PL fragments merged and short single-sensor lines dropped.
 
@@ -240,17 +248,24 @@ def manage_map(
         config: the settings of every step.
 
     Returns:
-        The map's tables.
+        The map's tables, and the landmark count after every step (:data:`MML_STEPS`) of the
+        kinds the step works on.
     """
     tables = dict(placed)
+    counts: dict[str, dict[str, int]] = {step: {} for step in MML_STEPS}
+    counts["placed"] = {k.value: len(placed[k]) for k in Kind}
     for kind in (Kind.PO, Kind.DL):
         fused, groups = merge_revisits(placed[kind], config.association)
         stamps = [placed[kind].timestamp_ns[g] for g in groups]
         tables[kind] = check_passes(fused, stamps, trajectory, config)
+        counts["revisits fused"][kind.value] = len(fused)
+        counts["pass check"][kind.value] = len(tables[kind])
     tfm = config.tfm
     merged = merge_polylines(placed[Kind.PL], tfm.pl_merge, tfm.rdp_tolerance_m)
     tables[Kind.PL] = drop_short_polylines(merged, tfm.pl_merge.min_length_m)
-    return tables
+    counts["PL fragments merged"]["PL"] = len(merged)
+    counts["short PL dropped"]["PL"] = len(tables[Kind.PL])
+    return tables, counts
 
 
 def place_tracks(

@@ -86,6 +86,16 @@ def _counts_pages(pdf: PdfPages, result: MappingResult) -> None:
         ["sensor", "PO", "DL", "PL", "tracks created", "dropped by static filter"],
         srows,
     )
+    if result.mml:
+        mrows: list[list[object]] = [
+            [step, *(n.get(k.value, "") for k in Kind)] for step, n in result.mml.items()
+        ]
+        table_page(
+            pdf,
+            "Map Management Layer: landmarks after each step (docs/tfm.md)",
+            ["step", "PO", "DL", "PL"],
+            mrows,
+        )
 
 
 def _llr_page(pdf: PdfPages, result: MappingResult, th: SprtThresholds) -> None:

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The acceptance runs of the [map] and [localise] issues (hours of CPU; not part of `make demo`).
+# The acceptance runs of the [map], [localise] and [fov-opt] issues (hours of CPU; not part of `make demo`).
 #   OUT=/data/acc bash scripts/acceptance.sh
 # 20 km procedural route: two mapping drives (seeds 1, 2), each map against the seen ground
 # truth and against each other, and the second drive localised in the first drive's map.
@@ -43,3 +43,15 @@ step "Karlsruhe, all patches: map of drive 1 vs the ground truth, drive 2 locali
 step "comma2k19 (real; no landmarks): GNSS + odometry against raw GNSS"
 "$L" ingest "$ROOT/fixtures/comma2k19-example-1" -o c2k.drive
 "$L" localise c2k.drive --map "$KA" -o c2k-poses.csv --report c2k.pdf
+
+step "fov-opt: 1 km world, 4 drives per weather (2 training, 2 held out), front camera only"
+mkdir -p fov/raw && cd fov
+"$L" simulate world -o world.gml --length-km 1 --seed 4
+i=0
+for w in dry wet rain; do for s in 1 2 3 4; do
+  i=$((i + 1))
+  "$L" simulate --map world.gml --weather $w --seed $i -o raw/$w-$s
+  "$L" ingest raw/$w-$s -o $w-$s.drive
+done; done
+"$L" fov-opt dry-*.drive wet-*.drive rain-*.drive --map world.gml --hold-out 2 --eval-seeds 2 \
+    --grid h=10:50:10,w=-8:4:6 --workers 2 -o result.json --report result.pdf

@@ -44,6 +44,10 @@ def test_map_writes_map_tracks_and_report(
     summary = json.loads(r.output)
     assert summary["landmarks"] == {"PO": 1, "DL": 1, "PL": 1}
     assert summary["seed"] == 7
+    mml = summary["mml"]
+    assert set(mml) == {"placed", "revisits fused", "pass check", "PL fragments merged",
+                        "short PL dropped"}  # fmt: skip
+    assert mml["pass check"] == {"PO": 1, "DL": 1} and mml["short PL dropped"] == {"PL": 1}
     m = read_map(out)
     assert m.counts() == {"PO": 1, "DL": 1, "PL": 1}
     assert m.metadata.seed == 7
@@ -61,3 +65,14 @@ def test_map_errors_are_one_line(drive_and_config: tuple[Path, Path], tmp_path: 
     r = CliRunner().invoke(lbl, ["map", str(tmp_path), "-o", str(tmp_path / "m.gml")])
     assert r.exit_code == 1 and "lbl: error" in r.output
     assert not (tmp_path / "m.gml").exists()
+
+
+def test_mml_line_chains_the_steps_of_each_kind() -> None:
+    from cli.map_cmd import mml_line
+
+    mml = {"placed": {"PO": 9, "DL": 5, "PL": 4}, "revisits fused": {"PO": 4, "DL": 5},
+           "pass check": {"PO": 3, "DL": 5}, "PL fragments merged": {"PL": 2}}  # fmt: skip
+    assert mml_line(mml) == (
+        "PO 9 → 4 (revisits fused) → 3 (pass check); DL 5 → 5 (revisits fused) → 5 (pass check); "
+        "PL 4 → 2 (PL fragments merged)"
+    )
