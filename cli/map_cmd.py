@@ -80,7 +80,10 @@ def map_(
     Runs the Tracking & Fusion Model (spec §6): every sensor cycle is moved into the vehicle
     frame, associated with the tracks, and the SPRT decides which tracks are real. Confirmed
     tracks are written with the values of their highest belief, placed on the earth with the
-    reference pose (or GNSS with --motion gnss).
+    reference pose (or GNSS with --motion gnss). The map management then fuses landmarks
+    written twice (revisits), drops poles and dashes that later passes did not confirm again,
+    joins solid-line fragments and drops short single-sensor lines (settings: <tfm> in the
+    vehicle config; docs/tfm.md); the summary line says how many each step kept.
 
     \b
     Example:

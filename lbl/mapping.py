@@ -1,9 +1,11 @@
 """The mapping phase: TFM over a drive, then the Map Management Layer (spec §6.7).
 
 The MML receives confirmed tracks with the values of their highest LLR and places them on the
-earth with the global pose of that moment: VRF→ENU→(WGS84 at the I/O edge). In ENU it then joins
-the PL landmarks that are fragments of one solid line (:func:`merge_polylines`): occlusion and
-FOV cuts end a polyline track, and the next piece of the same line starts a new one.
+earth with the global pose of that moment: VRF→ENU→(WGS84 at the I/O edge). In ENU it then
+(:func:`manage_map`) fuses PO/DL landmarks written more than once (:func:`merge_revisits`), drops
+those that later passes did not confirm again (:func:`check_passes`), and joins the PL landmarks
+that are fragments of one solid line (:func:`merge_polylines`): occlusion and FOV cuts end a
+polyline track, and the next piece of the same line starts a new one.
 """
 
 from __future__ import annotations
