@@ -63,6 +63,16 @@ POSE_SUFFIXES = (".csv", ".parquet")
     "(a receiver's output delay; the comma2k19 u-blox shows about 0.08 s).",
 )
 @click.option(
+    "--gnss-sigma-scale",
+    type=click.FloatRange(min=0.0, min_open=True, max=100.0),
+    default=1.0,
+    show_default=True,
+    help="Factor on the GNSS σ in the particle weights (> 1 weakens the GNSS). The fixes' "
+    "errors are correlated over seconds, but every step weighs its fix as independent, so the "
+    "filter follows the GNSS error where no landmark is seen; 3 met the 20 km targets "
+    "(docs/acceptance.md).",
+)
+@click.option(
     "--map-out",
     type=click.Path(path_type=Path),
     help="Also write the map the TFM builds on the way, placed with the localised poses.",
@@ -84,6 +94,7 @@ def localise(
     seed: int | None,
     rate: float | None,
     gnss_latency: float,
+    gnss_sigma_scale: float,
     map_out: Path | None,
     report: Path | None,
     as_json: bool,
@@ -135,7 +146,7 @@ def localise(
             rate_hz=rate,
             build_map=map_out is not None,
             progress=bar,
-            options=PlmOptions(gnss_latency_s=gnss_latency),
+            options=PlmOptions(gnss_latency_s=gnss_latency, gnss_sigma_scale=gnss_sigma_scale),
         )
     finally:
         bar.close()
@@ -234,6 +245,7 @@ def output_metadata(result: Any, drive_id: str, map_path: Path | None, cfg: Any)
         "f_max": cfg.plm.f_max,
         "rate_hz": result.rate_hz,
         "gnss_latency_s": result.gnss_latency_s,
+        "gnss_sigma_scale": result.gnss_sigma_scale,
         "origin_lon_deg": result.frame.lon0_deg,
         "origin_lat_deg": result.frame.lat0_deg,
     }

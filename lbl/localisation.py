@@ -218,6 +218,7 @@ class LocalisationResult:
         rate_hz: the output rate.
         gnss_bias: (K, 2) GNSS offset compensated at each output, metres ENU.
         gnss_latency_s: the GNSS latency compensated, seconds.
+        gnss_sigma_scale: the factor on the GNSS σ in the particle weights.
     """
 
     t_ns: IntArray
@@ -241,6 +242,7 @@ class LocalisationResult:
     rate_hz: float = 10.0
     gnss_bias: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
     gnss_latency_s: float = 0.0
+    gnss_sigma_scale: float = 1.0
     gnss_rejected: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
     def __len__(self) -> int:
@@ -507,6 +509,7 @@ class _Replay:
             rate_hz=rate_hz,
             gnss_bias=np.array([s.gnss_bias for s in steps]).reshape(-1, 2),
             gnss_latency_s=self.opt.gnss_latency_s,
+            gnss_sigma_scale=self.opt.gnss_sigma_scale,
             gnss_rejected=np.array([s.gnss_rejected for s in steps], dtype=bool),
         )
 

@@ -177,14 +177,15 @@ def test_comma2k19_without_landmarks_gives_gnss_plus_odometry(tmp_path: Path) ->
     assert (tmp_path / "c.pdf").stat().st_size > 10_000
     # the u-blox stamps its fixes ≈0.08 s late: told so, GNSS + odometry beats raw GNSS
     code, stdout, _ = _run(
-        "localise", str(drive), "-o", str(tmp_path / "c2.csv"), "--gnss-latency", "0.08", "--json"
-    )
+        "localise", str(drive), "-o", str(tmp_path / "c2.csv"), "--gnss-latency", "0.08",
+        "--gnss-sigma-scale", "3", "--json",
+    )  # fmt: skip
     assert code == 0, stdout
     summary = json.loads(stdout)
     ev2 = summary["evaluation"]
     assert ev2["lbl"]["absolute"]["mean"] < 0.5 * ev2["gnss"]["absolute"]["mean"]
     meta = json.loads((tmp_path / "c2.csv.meta.json").read_text())
-    assert meta["gnss_latency_s"] == 0.08
+    assert meta["gnss_latency_s"] == 0.08 and meta["gnss_sigma_scale"] == 3.0
 
 
 def test_the_installed_command_runs(data: dict[str, Path]) -> None:
