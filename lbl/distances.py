@@ -542,6 +542,10 @@ class _Clip:
     sigma_lat: FloatArray  # (Q,) lateral σ of every point
 
 
+#: Vertices closer than this to a clip's cut point (along the line) are that cut point, metres.
+CUT_EPS_M = 1e-9
+
+
 def _clip(lines: PolylineSet, rows: IntArray, lo: FloatArray, hi: FloatArray) -> _Clip:
     """The sub-polyline between arc lengths lo and hi of each line ``rows`` (K,)."""
     k = rows.size
@@ -557,7 +561,8 @@ def _clip(lines: PolylineSet, rows: IntArray, lo: FloatArray, hi: FloatArray) ->
     p_cut, c_cut = lines.lerp(seg, np.concatenate([nxt_lo, nxt_hi]), np.concatenate([lo, hi]))
     # tangents: interior vertices use their own; clipped ends the direction of their segment
     t_cut = lines.seg_dir[seg]
-    keep = (sv > lo[pair]) & (sv < hi[pair])
+    # a vertex on a cut (within round-off) is the cut point itself: counted once, as the cut
+    keep = (sv > lo[pair] + CUT_EPS_M) & (sv < hi[pair] - CUT_EPS_M)
     pair, vidx, sv = pair[keep], vidx[keep], sv[keep]
     all_pair = np.concatenate([np.arange(k), pair, np.arange(k)])
     all_s = np.concatenate([lo, sv, hi])

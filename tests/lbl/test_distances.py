@@ -555,3 +555,16 @@ def test_dl_distance_broadcasts_to_a_matrix() -> None:
         for j in range(4):
             r2, rs = dl_distance_sq(et[[i]], em[[j]], ct[[i]], cm[[j]], INNOV)
             assert d2[i, j] == r2[0] and sw[i, j] == rs[0]
+
+
+@pytest.mark.parametrize("nudge", [-1e-13, 0.0, 1e-13])
+def test_a_vertex_on_a_cut_is_counted_once(nudge: float) -> None:
+    """A cut that falls on a vertex (up to round-off) yields the same clipped line."""
+    from lbl.distances import PolylineSet, _clip
+
+    xy = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [3.0, 0.0]])
+    cov = np.tile(np.eye(2) * 0.01, (4, 1, 1))
+    lines = PolylineSet.from_arrays(xy, cov, np.array([0, 4]))
+    c = _clip(lines, np.array([0]), np.array([1.0 + nudge]), np.array([2.0 - nudge]))
+    assert c.xy.shape == (2, 2)
+    np.testing.assert_allclose(c.xy, [[1.0, 0.0], [2.0, 0.0]], atol=1e-12)
