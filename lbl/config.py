@@ -344,6 +344,14 @@ def polygon_signed_area(xy: FloatArray) -> float:
     return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
 
 
+def _require_non_negative(section: str, obj: object, names: tuple[str, ...]) -> None:
+    """Raise ConfigError unless every attribute ``names`` of ``obj`` is finite and ≥ 0."""
+    for name in names:
+        v = getattr(obj, name)
+        if not (v >= 0 and math.isfinite(v)):
+            raise ConfigError(f"{section} {name} = {v} must be finite and ≥ 0")
+
+
 def check_fov(name: str, fov: FloatArray) -> None:
     """Check that a FOV is a convex polygon with counter-clockwise vertices (spec §6.5).
 
@@ -475,13 +483,8 @@ class PlMergeConfig:
     min_length_m: float = 5.0
 
     def __post_init__(self) -> None:
-        for name in (
-            "max_gap_m", "max_angle_deg", "max_lateral_m", "max_offset_m", "tangent_m",
-            "min_length_m",
-        ):  # fmt: skip
-            v = getattr(self, name)
-            if not (v >= 0 and math.isfinite(v)):
-                raise ConfigError(f"PL merge {name} = {v} must be finite and ≥ 0")
+        names = ("max_gap_m", "max_angle_deg", "max_lateral_m", "max_offset_m", "tangent_m")
+        _require_non_negative("PL merge", self, (*names, "min_length_m"))
         if self.tangent_m <= 0 or self.max_angle_deg > 90.0:
             raise ConfigError(
                 f"PL merge needs tangent_m > 0 and max_angle_deg ≤ 90, got {self.tangent_m}, "
@@ -525,10 +528,7 @@ class PassCheckConfig:
                 f"pass check needs 1 ≤ min_confirmed ≤ min_visits, got {self.min_confirmed}, "
                 f"{self.min_visits}"
             )
-        for name in ("visit_gap_s", "min_in_fov_s"):
-            v = getattr(self, name)
-            if not (v >= 0 and math.isfinite(v)):
-                raise ConfigError(f"pass check {name} = {v} must be finite and ≥ 0")
+        _require_non_negative("pass check", self, ("visit_gap_s", "min_in_fov_s"))
         if not 0.0 <= self.min_share <= 1.0:
             raise ConfigError(f"pass check min_share = {self.min_share} not in [0, 1]")
 
@@ -553,10 +553,7 @@ class TfmConfig:
     def __post_init__(self) -> None:
         if not 0.0 < self.exponential_alpha < 1.0:
             raise ConfigError(f"TFM exponential alpha = {self.exponential_alpha} not in (0, 1)")
-        for name in ("rdp_tolerance_m", "q_sigma_m_per_m", "q_deg_per_deg"):
-            v = getattr(self, name)
-            if not (v >= 0 and math.isfinite(v)):
-                raise ConfigError(f"TFM {name} = {v} must be finite and ≥ 0")
+        _require_non_negative("TFM", self, ("rdp_tolerance_m", "q_sigma_m_per_m", "q_deg_per_deg"))
         if not math.isfinite(self.horizon_x_m):
             raise ConfigError(f"TFM horizon = {self.horizon_x_m} must be finite")
 
@@ -608,10 +605,7 @@ class PlmConfig:
         for name, ok in checks:
             if not ok:
                 raise ConfigError(f"PLM {name} = {getattr(self, name)} out of range")
-        for name in ("s0_m", "k_s", "psi0_deg", "k_psi"):
-            v = getattr(self, name)
-            if not (v >= 0 and math.isfinite(v)):
-                raise ConfigError(f"PLM {name} = {v} must be finite and ≥ 0")
+        _require_non_negative("PLM", self, ("s0_m", "k_s", "psi0_deg", "k_psi"))
 
 
 @dataclass(frozen=True, eq=False)

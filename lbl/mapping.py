@@ -744,9 +744,7 @@ def fov_visits(
     si = np.fromiter((j for k in near for j in k), dtype=np.int64, count=li.size)
     order = np.lexsort((si, li))
     li, si = li[order], si[order]
-    d = xy_enu[li] - pose[si, :2]
-    c, sn = np.cos(pose[si, 2]), np.sin(pose[si, 2])
-    q = np.column_stack([c * d[:, 0] + sn * d[:, 1], -sn * d[:, 0] + c * d[:, 1]])
+    q = se2_apply_inverse(pose[si], xy_enu[li])
     inside = np.zeros(li.size, dtype=bool)
     for f in fovs_vrf:
         inside |= points_in_convex_polygon(q, f)
@@ -798,11 +796,12 @@ def check_passes(
     visits = fov_visits(
         table.anchor, trajectory, fovs, gap_s=cfg.visit_gap_s, min_in_fov_s=cfg.min_in_fov_s
     )
-    judged = visits.count() >= cfg.min_visits
+    passes = visits.count()
+    judged = passes >= cfg.min_visits
     if not judged.any():
         return table
     confirmed = supported_visits(visits, stamps)
-    enough = (confirmed >= cfg.min_confirmed) & (confirmed >= cfg.min_share * visits.count())
+    enough = (confirmed >= cfg.min_confirmed) & (confirmed >= cfg.min_share * passes)
     keep = ~judged | enough
     return table if keep.all() else table.take(keep)
 
