@@ -73,6 +73,17 @@ POSE_SUFFIXES = (".csv", ".parquet")
     "(docs/acceptance.md).",
 )
 @click.option(
+    "--gnss-model",
+    type=click.Choice(["offset", "bias"]),  # lbl.plm.GNSS_MODELS (imported lazily)
+    default="offset",
+    show_default=True,
+    help="GNSS error model of the particle weights. offset: independent fixes, less one "
+    "offset learnt while landmarks fix the pose. bias: a Gauss–Markov bias (30 s) per "
+    "particle, so a fix tells how far the car moved and a jump is rejected even where no "
+    "landmark is seen; better with multipath, worse where the GNSS error varies faster than "
+    "assumed (docs/acceptance.md).",
+)
+@click.option(
     "--map-out",
     type=click.Path(path_type=Path),
     help="Also write the map the TFM builds on the way, placed with the localised poses.",
@@ -95,6 +106,7 @@ def localise(
     rate: float | None,
     gnss_latency: float,
     gnss_sigma_scale: float,
+    gnss_model: str,
     map_out: Path | None,
     report: Path | None,
     as_json: bool,
@@ -146,7 +158,11 @@ def localise(
             rate_hz=rate,
             build_map=map_out is not None,
             progress=bar,
-            options=PlmOptions(gnss_latency_s=gnss_latency, gnss_sigma_scale=gnss_sigma_scale),
+            options=PlmOptions(
+                gnss_latency_s=gnss_latency,
+                gnss_sigma_scale=gnss_sigma_scale,
+                gnss_model=gnss_model,
+            ),
         )
     finally:
         bar.close()
@@ -246,6 +262,7 @@ def output_metadata(result: Any, drive_id: str, map_path: Path | None, cfg: Any)
         "rate_hz": result.rate_hz,
         "gnss_latency_s": result.gnss_latency_s,
         "gnss_sigma_scale": result.gnss_sigma_scale,
+        "gnss_model": result.gnss_model,
         "origin_lon_deg": result.frame.lon0_deg,
         "origin_lat_deg": result.frame.lat0_deg,
     }

@@ -219,6 +219,7 @@ class LocalisationResult:
         gnss_bias: (K, 2) GNSS offset compensated at each output, metres ENU.
         gnss_latency_s: the GNSS latency compensated, seconds.
         gnss_sigma_scale: the factor on the GNSS σ in the particle weights.
+        gnss_model: the GNSS error model of the particle weights (:class:`PlmOptions`).
     """
 
     t_ns: IntArray
@@ -243,6 +244,7 @@ class LocalisationResult:
     gnss_bias: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
     gnss_latency_s: float = 0.0
     gnss_sigma_scale: float = 1.0
+    gnss_model: str = "offset"
     gnss_rejected: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
     def __len__(self) -> int:
@@ -303,7 +305,9 @@ class _Gnss:
             moved = se2_compose(pose, rel)
         else:  # no heading: move the position along the odometry's direction is unknown
             moved = np.array([pose[0], pose[1], np.nan])
-        return GnssFix(moved, float(self.sigma[i]), float(self.yaw_sigma[i]))
+        return GnssFix(
+            moved, float(self.sigma[i]), float(self.yaw_sigma[i]), stamp_ns=int(self.t_ns[i])
+        )
 
 
 def _prepare_gnss(
@@ -510,6 +514,7 @@ class _Replay:
             gnss_bias=np.array([s.gnss_bias for s in steps]).reshape(-1, 2),
             gnss_latency_s=self.opt.gnss_latency_s,
             gnss_sigma_scale=self.opt.gnss_sigma_scale,
+            gnss_model=self.opt.gnss_model,
             gnss_rejected=np.array([s.gnss_rejected for s in steps], dtype=bool),
         )
 

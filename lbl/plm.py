@@ -25,7 +25,10 @@ per-particle rotation.
 same ν floor (so that the filter is a GNSS + odometry filter where the map has nothing, and
 robust to multipath jumps), compensated by the offset GNSS − estimate learnt while landmarks fix
 the pose and decaying with the GNSS error's correlation time (so that a landmark gap does not
-pull a good estimate towards the GNSS bias); belief weighting (each ln P_i multiplied by the
+pull a good estimate towards the GNSS bias); or, with ``gnss_model="bias"``, the GNSS error as
+a Gauss–Markov bias carried by every particle as a Kalman estimate (:class:`GnssBiasState`, a
+Rao–Blackwellised filter: a fix weighs how far a particle moved, and a fix no bias drift explains
+is rejected even without landmarks); belief weighting (each ln P_i multiplied by the
 track's P_T); the innovation covariance Σ_i + Σ_m instead of Σ_i alone.
 
 **[deviation]** At standstill no motion noise is added (the car does not move, and resampling
@@ -56,6 +59,7 @@ from lbl.mapindex import MapIndex, MapSection
 BoolArray = NDArray[np.bool_]
 
 __all__ = [
+    "GnssBiasState",
     "GnssFix",
     "Observations",
     "ParticleFilter",
@@ -78,6 +82,8 @@ __all__ = [
 # --------------------------------------------------------------------------------------------
 # Options and inputs
 
+GNSS_MODELS = ("bias", "offset")
+
 
 @dataclass(frozen=True)
 class PlmOptions:
@@ -89,6 +95,16 @@ class PlmOptions:
             confirmation threshold A (tracks the TFM currently holds as real).
         gnss_weighting: add the GNSS fix as one more SoG term (beyond the dissertation).
         gnss_sigma_scale: factor on the GNSS σ in that term (> 1 weakens it).
+        gnss_model: how that term treats the GNSS error. ``"offset"`` (default): every fix is
+            independent with σ the fix's, compensated by one offset learnt while landmarks fix
+            the pose (``gnss_bias_learn_s``, ``gnss_bias_max_sigma_m``, ``gnss_gate_m`` apply to
+            this model only). ``"bias"``: the error is a
+            first-order Gauss–Markov bias (σ the fix's, correlation time ``gnss_bias_tau_s``)
+            plus white noise (``gnss_white_sigma_m``); every particle carries its own Kalman
+            estimate of the bias (a Rao–Blackwellised filter), so a fix weighs a particle by how
+            well the fix's *change* matches the particle's motion, and its absolute position only
+            as fast as the bias decorrelates; a fix that no bias drift explains is a jump.
+        gnss_white_sigma_m: σ per axis of the fix-to-fix white noise of the bias model, metres.
         covariance: ``INNOVATION`` = Σ_i + Σ_m (default, **[deviation]**, for the reason of spec
             §6.3: fused tracks and map landmarks are over-confident, Σ_i alone makes the weights
             collapse onto a few particles), ``TRACK`` = the observation's Σ_i alone (spec §7).
@@ -124,6 +140,8 @@ class PlmOptions:
     min_llr: float | None = None
     gnss_weighting: bool = True
     gnss_sigma_scale: float = 1.0
+    gnss_model: str = "offset"
+    gnss_white_sigma_m: float = 0.2
     covariance: CovarianceMode = CovarianceMode.INNOVATION
     cutoff_ratio: float = 1e-2
     standstill_mps: float = 0.1
@@ -146,6 +164,7 @@ class PlmOptions:
         positive = (
             "gnss_sigma_m",
             "gnss_sigma_scale",
+            "gnss_white_sigma_m",
             "cog_heading_sigma_deg",
             "map_default_sigma_m",
             "gnss_max_age_s",
@@ -159,6 +178,10 @@ class PlmOptions:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ConfigError(f"PLM option {name} = {v} must be a finite number > 0")
+        if self.gnss_model not in GNSS_MODELS:
+            raise ConfigError(
+                f"PLM option gnss_model = {self.gnss_model!r} must be one of {GNSS_MODELS}"
+            )
         if not 0.0 < self.cutoff_ratio <= 1.0:
             raise ConfigError(f"PLM option cutoff_ratio = {self.cutoff_ratio} not in (0, 1]")
         if not (math.isfinite(self.standstill_mps) and self.standstill_mps >= 0.0):
@@ -194,11 +217,14 @@ class GnssFix:
         pose_enu: (3,) x, y metres and yaw radians (NaN yaw: no heading known).
         sigma_m: position σ per axis, metres.
         heading_sigma_rad: σ of the yaw, radians.
+        stamp_ns: the receiver's stamp of the fix (None: unknown, every step's fix counts as a
+            new one). The bias model uses a fix once, however many steps it is the latest.
     """
 
     pose_enu: FloatArray
     sigma_m: float
     heading_sigma_rad: float
+    stamp_ns: int | None = None
 
     @property
     def has_heading(self) -> bool:
@@ -942,6 +968,109 @@ class PlmStep:
     gnss_rejected: bool = False
 
 
+@dataclass
+class GnssBiasState:
+    """The GNSS bias of every particle (the bias model of :class:`PlmOptions`), **[beyond]**.
+
+    A fix is z = p + b + v: the particle's position p, a first-order Gauss–Markov bias b (σ_b
+    per axis, the fix's σ; correlation time τ) and white noise v (σ_v per axis). Given a
+    particle's path, b is linear-Gaussian, so each particle carries a Kalman estimate of it (a
+    Rao–Blackwellised particle filter). Its variance is the same for every particle and
+    isotropic: one number.
+
+    Attributes:
+        bias_enu: (F, 2) each particle's bias estimate, metres ENU.
+        var_m2: the variance per axis of those estimates, m².
+        stamp_ns: stamp of the last fix taken in (None: none yet).
+        rejected_since_ns: stamp of the first fix of the current run of rejected fixes.
+    """
+
+    bias_enu: FloatArray
+    var_m2: float
+    stamp_ns: int | None
+    rejected_since_ns: int | None = None
+
+    @classmethod
+    def start(cls, poses: FloatArray, fix: GnssFix, sigma_v: float) -> GnssBiasState:
+        """The state after the first fix, for particles sampled around it: b = z − p, the
+        posterior of b given p and the fix (for σ_v ≪ σ_b)."""
+        var_b = fix.sigma_m**2
+        var = var_b * sigma_v**2 / (var_b + sigma_v**2)
+        return cls(fix.pose_enu[:2] - poses[:, :2], var, fix.stamp_ns)
+
+    def mean(self, w: FloatArray) -> FloatArray:
+        """(2,) the weighted mean bias, metres ENU."""
+        if self.bias_enu.shape[0] != w.shape[0]:
+            return np.zeros(2)
+        return np.asarray(w @ self.bias_enu, dtype=np.float64)
+
+    def weigh(
+        self, poses: FloatArray, fix: GnssFix, w: FloatArray, opt: PlmOptions, nu: float
+    ) -> tuple[FloatArray | None, bool]:
+        """Take in a fix: the particles' log likelihoods, and whether it was rejected as a jump.
+
+        The bias is first predicted to the fix (b ← φb, P ← φ²P + σ_b²(1 − φ²), φ = e^(−Δt/τ)).
+        The predictive likelihood of a particle is ln max(ν, exp(−r²/2)), r² = |z − p − b|² /
+        (scale² S), S = P + σ_v². A particle whose r² reaches the ν floor takes the fix for a
+        jump and keeps its bias; the others update it with the gain P/S. If the particles that
+        take it for a jump hold most of the weight, the fix is rejected (no likelihood) and P is
+        not reduced, so it grows until a lasting change of the GNSS error is believed; after
+        ``gnss_gate_max_s`` of rejected fixes the bias restarts from 0 with P = σ_b² (the GNSS is
+        believed again, so that a filter that lost its way can recover). Updates the state.
+
+        Returns:
+            ((F,) log likelihoods, or None when the fix was taken in before or is rejected;
+            rejected).
+        """
+        if fix.stamp_ns is not None and fix.stamp_ns == self.stamp_ns:
+            return None, False
+        var_b = fix.sigma_m**2
+        dt = 0.1
+        if self.stamp_ns is not None and fix.stamp_ns is not None:
+            dt = max((fix.stamp_ns - self.stamp_ns) * 1e-9, 0.0)
+        tau = opt.gnss_bias_tau_s
+        phi = math.exp(-dt / tau) if tau > 0.0 else 0.0
+        b = self.bias_enu * phi
+        var = phi**2 * self.var_m2 + var_b * (1.0 - phi**2)
+        now = fix.stamp_ns if fix.stamp_ns is not None else 0
+        ll, accept, y, s_var = _bias_innovation(poses, fix, b, var, opt=opt, nu=nu)
+        rejected = float(w[accept].sum()) < 0.5
+        since = self.rejected_since_ns
+        if rejected and since is None:
+            self.rejected_since_ns = now
+        elif rejected and since is not None and (now - since) * 1e-9 > opt.gnss_gate_max_s:
+            b, var = np.zeros_like(b), var_b
+            ll, accept, y, s_var = _bias_innovation(poses, fix, b, var, opt=opt, nu=nu)
+            rejected = False
+        if not rejected:
+            self.rejected_since_ns = None
+            b[accept] += (var / s_var) * y[accept]
+            var = var * (s_var - var) / s_var
+        self.bias_enu, self.var_m2, self.stamp_ns = b, var, fix.stamp_ns
+        return (None if rejected else ll), rejected
+
+    def resampled(self, idx: IntArray, n_new: int, w: FloatArray) -> GnssBiasState:
+        """The state after resampling: the kept particles' biases, and the weighted mean bias
+        for ``n_new`` new (recovery) particles."""
+        if self.bias_enu.shape[0] != w.shape[0]:
+            return self
+        new = np.broadcast_to(self.mean(w), (n_new, 2))
+        kept = np.concatenate([self.bias_enu[idx], new])
+        return GnssBiasState(kept, self.var_m2, self.stamp_ns, self.rejected_since_ns)
+
+
+def _bias_innovation(
+    poses: FloatArray, fix: GnssFix, b: FloatArray, var: float, *, opt: PlmOptions, nu: float
+) -> tuple[FloatArray, BoolArray, FloatArray, float]:
+    """(log likelihoods (F,), accepted (F,), innovations (F, 2), S) of a fix, bias model."""
+    s_var = var + opt.gnss_white_sigma_m**2
+    y = fix.pose_enu[:2] - poses[:, :2] - b
+    r2 = np.sum(y * y, axis=1) / (opt.gnss_sigma_scale**2 * s_var)
+    floor = math.log(nu)
+    accept = -0.5 * r2 > floor
+    return np.asarray(np.maximum(-0.5 * r2, floor), dtype=np.float64), accept, y, s_var
+
+
 class ParticleFilter:
     """The PLM's particle cloud and its step.
 
@@ -971,6 +1100,7 @@ class ParticleFilter:
         self._bias: FloatArray = np.zeros(2)
         self._bias_t: int | None = None
         self._rejected_since: int | None = None
+        self.bias_state = GnssBiasState(np.zeros((0, 2)), 0.0, None)
 
     @property
     def initialised(self) -> bool:
@@ -993,9 +1123,14 @@ class ParticleFilter:
         return sample_poses(center, fix.sigma_m, sigma_yaw, n, rng=self.rng, halton=self._halton)
 
     def initialise(self, fix: GnssFix) -> None:
-        """Sample F_max particles around the fix with uniform weights (spec §7 step 1)."""
+        """Sample F_max particles around the fix with uniform weights (spec §7 step 1).
+
+        In the bias model each particle's GNSS bias starts as the one that explains the fix from
+        where the particle stands (the fix's absolute information is the sample's spread).
+        """
         self.poses = self.sample(fix, self.config.f_max)
         self.log_weight = np.full(self.config.f_max, -math.log(self.config.f_max))
+        self.bias_state = GnssBiasState.start(self.poses, fix, self.options.gnss_white_sigma_m)
 
     def predict(self, delta: ArrayLike, *, moving: bool = True) -> None:
         """Move every particle by an ego-motion increment (spec §7 step 2)."""
@@ -1041,23 +1176,10 @@ class ParticleFilter:
             used, pairs = sm.used, sm.pairs
             if used:
                 ll += sm.log_likelihood
-        bias = self._decayed_bias(t_ns)
-        # only landmarks seen at this step can outvote the GNSS: without them the estimate is
-        # dead reckoning and a fix far from it is as likely the estimate's error as a jump
-        supported = used >= opt.gnss_bias_min_obs
-        if not supported:
-            self._rejected_since = None
-        rejected = (
-            fix is not None and supported and self._gnss_jumped(fix, bias, center, w_prev, t_ns)
-        )
-        if rejected:
-            fix = None
-        gnss_used = fix is not None and opt.gnss_weighting
-        if gnss_used:
-            assert fix is not None
-            ll += gnss_log_likelihood(
-                self.poses, _shifted(fix, -bias), cfg.nu, opt.gnss_sigma_scale
-            )
+        gnss_ll, bias, rejected = self._gnss_term(t_ns, fix, used, center, w_prev)
+        gnss_used = gnss_ll is not None
+        if gnss_ll is not None:
+            ll += gnss_ll
         informative = used > 0 or gnss_used
         w = w_prev
         if informative:
@@ -1069,11 +1191,16 @@ class ParticleFilter:
         cov = weighted_covariance(self.poses, w, mean)
         n_now = self.poses.shape[0]
         ess = effective_sample_size(w)
-        if fix is not None and used >= opt.gnss_bias_min_obs:
+        offset_model = opt.gnss_model == "offset"
+        if offset_model and fix is not None and not rejected and used >= opt.gnss_bias_min_obs:
             self._learn_bias(fix, mean, cov, t_ns)
         resample = informative and speed_mps >= opt.standstill_mps
         if resample:
-            self._resample(w, particle_count(cov[:2, :2], cfg), fix, float(mean[2]))
+            # recovery particles (spec §7) around a fix that is not a jump; in the bias model
+            # they take the cloud's mean bias, so they survive only where landmarks or the
+            # next fixes support them
+            seed = None if fix is None or rejected else fix
+            self._resample(w, particle_count(cov[:2, :2], cfg), seed, float(mean[2]))
         else:
             with np.errstate(divide="ignore"):
                 self.log_weight = np.log(w)
@@ -1091,6 +1218,31 @@ class ParticleFilter:
             gnss_bias=bias.copy(),
             gnss_rejected=rejected,
         )
+
+    def _gnss_term(
+        self, t_ns: int, fix: GnssFix | None, used: int, center: FloatArray, w: FloatArray
+    ) -> tuple[FloatArray | None, FloatArray, bool]:
+        """The GNSS term of the step's log weights (None: no fix weighs this step), the bias
+        compensated (2,) metres ENU, and whether the fix was rejected as a jump."""
+        opt = self.options
+        if opt.gnss_model == "bias":
+            if fix is None or not opt.gnss_weighting:
+                return None, self.bias_state.mean(w), False
+            ll, rejected = self.bias_state.weigh(self.poses, fix, w, opt, self.config.nu)
+            return ll, self.bias_state.mean(w), rejected
+        bias = self._decayed_bias(t_ns)
+        # only landmarks seen at this step can outvote the GNSS: without them the estimate is
+        # dead reckoning and a fix far from it is as likely the estimate's error as a jump
+        supported = used >= opt.gnss_bias_min_obs
+        if not supported:
+            self._rejected_since = None
+        rejected = fix is not None and supported and self._gnss_jumped(fix, bias, center, w, t_ns)
+        if fix is None or rejected or not opt.gnss_weighting:
+            return None, bias, rejected
+        ll = gnss_log_likelihood(
+            self.poses, _shifted(fix, -bias), self.config.nu, opt.gnss_sigma_scale
+        )
+        return ll, bias, False
 
     def _gnss_jumped(
         self, fix: GnssFix, bias: FloatArray, center: FloatArray, w: FloatArray, t_ns: int
@@ -1137,13 +1289,16 @@ class ParticleFilter:
             bias *= limit / norm
         self._bias, self._bias_t = bias, t_ns
 
-    def _resample(self, w: FloatArray, n: int, fix: GnssFix | None, yaw: float) -> None:
-        n_rec = round(self.config.kappa * n) if fix is not None else 0
+    def _resample(self, w: FloatArray, n: int, seed: GnssFix | None, yaw: float) -> None:
+        """Low-variance resampling to ``n`` particles; a share κ of them are recovery particles
+        around ``seed`` (the bias-compensated fix; None: no recovery particles)."""
+        n_rec = round(self.config.kappa * n) if seed is not None else 0
         idx = low_variance_resample(w, n - n_rec, self.rng)
         parts = [self.poses[idx]]
         if n_rec:
-            assert fix is not None
-            parts.append(self.sample(fix, n_rec, yaw=yaw))
+            assert seed is not None
+            parts.append(self.sample(seed, n_rec, yaw=yaw))
+        self.bias_state = self.bias_state.resampled(idx, n_rec, w)
         self.poses = np.concatenate(parts)
         self.log_weight = np.full(n, -math.log(n))
 

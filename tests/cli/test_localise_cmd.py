@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import click
 import numpy as np
 import pandas as pd
 import pyogrio
@@ -200,3 +201,12 @@ def test_the_installed_command_runs(data: dict[str, Path]) -> None:
     )
     assert res.returncode == 0, res.stderr
     assert math.isclose(json.loads(res.stdout)["lbl"]["absolute"]["mean"], 0.5, abs_tol=0.01)
+
+
+def test_the_cli_offers_every_gnss_model() -> None:
+    from cli.localise_cmd import localise
+    from lbl.plm import GNSS_MODELS
+
+    (opt,) = [p for p in localise.params if p.name == "gnss_model"]
+    assert isinstance(opt.type, click.Choice)
+    assert set(opt.type.choices) == set(GNSS_MODELS)

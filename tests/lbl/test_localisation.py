@@ -90,14 +90,16 @@ def test_gnss_jumps_are_rejected_once_the_offset_is_known(
     )
     sd = ls.make_drive(world, cfg, spec)
     gt = world.ground_truth_map()
-    res = localise(sd.drive, gt, cfg, rng=np.random.default_rng(5))
-    t = (res.t_ns - ls.T0_NS) * 1e-9
-    during = (t > 5.5) & (t < 9.0)
-    assert res.gnss_rejected[during].mean() > 0.9
-    assert not res.gnss_rejected[t < 4.5].any()
-    assert np.max(_errors(sd, res)[t > 2.0]) < 0.4
+    offset = PlmOptions(gnss_model="offset")
+    for opt in (offset, PlmOptions(gnss_model="bias")):
+        res = localise(sd.drive, gt, cfg, rng=np.random.default_rng(5), options=opt)
+        t = (res.t_ns - ls.T0_NS) * 1e-9
+        during = (t > 5.5) & (t < 9.0)
+        assert res.gnss_rejected[during].mean() > 0.9, opt.gnss_model
+        assert not res.gnss_rejected[t < 4.5].any(), opt.gnss_model
+        assert np.max(_errors(sd, res)[t > 2.0]) < 0.4, opt.gnss_model
     no_gate = localise(
-        sd.drive, gt, cfg, rng=np.random.default_rng(5), options=PlmOptions(gnss_gate_m=0.0)
+        sd.drive, gt, cfg, rng=np.random.default_rng(5), options=replace(offset, gnss_gate_m=0.0)
     )
     assert not no_gate.gnss_rejected.any()
 
@@ -105,8 +107,9 @@ def test_gnss_jumps_are_rejected_once_the_offset_is_known(
 def test_gnss_is_not_rejected_where_no_landmark_supports_the_estimate(
     cfg: VehicleConfig, world: ls.World
 ) -> None:
-    """Past the end of the map the estimate is dead reckoning: a fix far from it may as well
-    be right, so it is believed (the gate needs landmark observations at that step)."""
+    """The offset model: past the end of the map the estimate is dead reckoning, a fix far from
+    it may as well be right, so it is believed (the gate needs landmark observations at that
+    step)."""
     from lbl.landmarks import LandmarkMap
 
     spec = ls.DriveSpec(
@@ -121,12 +124,21 @@ def test_gnss_is_not_rejected_where_no_landmark_supports_the_estimate(
     start = sd.truth.pose_at(np.array([ls.T0_NS]))[0, :2]
     ahead = end - start
     mapped = {k: t.take((t.anchor - end) @ ahead < -10.0) for k, t in gt.tables.items()}
-    res = localise(sd.drive, LandmarkMap(mapped, gt.metadata), cfg, rng=np.random.default_rng(5))
+    part = LandmarkMap(mapped, gt.metadata)
+    offset = PlmOptions(gnss_model="offset")
+    res = localise(sd.drive, part, cfg, rng=np.random.default_rng(5), options=offset)
     t = (res.t_ns - ls.T0_NS) * 1e-9
     assert res.observations[t < 3.0].max() >= 2  # the offset was learnt on the mapped part
     during = (t > 7.5) & (t < 10.0)
     assert not res.gnss_rejected[during & (res.observations < 2)].any()
     assert res.gnss_used[during].mean() > 0.9
+    # the bias model rejects it anyway: a 4 m change of the GNSS error within 0.1 s is no
+    # bias drift, and dead reckoning holds the pose through the 3 s
+    res = localise(
+        sd.drive, part, cfg, rng=np.random.default_rng(5), options=PlmOptions(gnss_model="bias")
+    )
+    assert res.gnss_rejected[during].mean() > 0.9
+    assert np.max(_errors(sd, res)[during]) < 0.5
 
 
 def test_equal_seeds_give_identical_output(cfg: VehicleConfig, world: ls.World) -> None:

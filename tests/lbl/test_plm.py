@@ -17,6 +17,7 @@ from lbl.frames import rotate_cov, se2_apply, se2_apply_inverse, wrap_angle
 from lbl.landmarks import Kind, Landmark, LandmarkMap, LandmarkTable, Level, MapMetadata
 from lbl.mapindex import MapIndex
 from lbl.plm import (
+    GnssBiasState,
     GnssFix,
     Observations,
     ParticleFilter,
@@ -263,13 +264,96 @@ def test_recovery_particles_are_drawn_around_gnss() -> None:
     rng = np.random.default_rng(7)
     lmap = _random_map(rng)
     obs = _observed(lmap, np.zeros(3), rng)
-    pf = _filter(lmap, f_min=400, f_max=400, kappa=0.25)
-    pf.initialise(GnssFix(np.zeros(3), 0.5, 0.03))
-    gnss = GnssFix(np.array([30.0, 0.0, 0.0]), 0.5, 0.03)
-    pf.update(0, obs, gnss, speed_mps=10.0)
-    assert pf.poses.shape == (400, 3)
-    near_gnss = np.hypot(pf.poses[:, 0] - 30.0, pf.poses[:, 1]) < 3.0
-    assert int(near_gnss.sum()) == 100
+    for model in ("offset", "bias"):
+        pf = _filter(lmap, f_min=400, f_max=400, kappa=0.25)
+        pf.options = PlmOptions(gnss_model=model, gnss_gate_max_s=0.25)
+        pf.initialise(GnssFix(np.zeros(3), 0.5, 0.03, stamp_ns=0))
+        # the bias model takes a fix 30 m off for a jump until the gate time has passed
+        for k in range(1, 5 if model == "bias" else 2):
+            gnss = GnssFix(np.array([30.0, 0.0, 0.0]), 0.5, 0.03, stamp_ns=k * 100_000_000)
+            step = pf.update(0, obs, gnss, speed_mps=10.0)
+            assert step.gnss_rejected == (model == "bias" and k < 4)
+        assert pf.poses.shape == (400, 3)
+        near_gnss = np.hypot(pf.poses[:, 0] - 30.0, pf.poses[:, 1]) < 3.0
+        assert int(near_gnss.sum()) == 100, model
+
+
+# --------------------------------------------------------------------------------------------
+# the GNSS bias model
+
+
+def _bias_fix(x: float, stamp_s: float, sigma: float = 1.5) -> GnssFix:
+    return GnssFix(np.array([x, 0.0, 0.0]), sigma, 0.03, stamp_ns=round(stamp_s * 1e9))
+
+
+def test_bias_state_starts_where_it_explains_the_fix() -> None:
+    poses = np.array([[0.5, 0.0, 0.0], [-1.0, 2.0, 0.0]])
+    st0 = GnssBiasState.start(poses, _bias_fix(1.0, 0.0), sigma_v=0.2)
+    assert np.allclose(st0.bias_enu, [[0.5, 0.0], [2.0, -2.0]])
+    assert st0.var_m2 == pytest.approx(2.25 * 0.04 / 2.29)
+
+
+def test_bias_state_kalman_step_by_hand() -> None:
+    """Predict b ← φb, P ← φ²P + σ_b²(1 − φ²); weigh by |z − p − b|²/S; update with P/S."""
+    opt = PlmOptions(gnss_white_sigma_m=0.2, gnss_bias_tau_s=30.0)
+    poses = np.array([[0.0, 0.0, 0.0], [0.3, 0.0, 0.0]])
+    st0 = GnssBiasState(np.array([[1.0, 0.0], [1.0, 0.0]]), 0.05, 0)
+    w = np.array([0.5, 0.5])
+    ll, rejected = st0.weigh(poses, _bias_fix(1.2, 0.1), w, opt, nu=1e-3)
+    phi = math.exp(-0.1 / 30.0)
+    p_pred = phi**2 * 0.05 + 2.25 * (1.0 - phi**2)
+    s_var = p_pred + 0.04
+    y = np.array([1.2 - phi, 1.2 - 0.3 - phi])
+    assert not rejected and ll is not None
+    assert np.allclose(ll, -0.5 * y**2 / s_var)
+    assert np.allclose(st0.bias_enu[:, 0], phi + p_pred / s_var * y)
+    assert st0.var_m2 == pytest.approx(p_pred * 0.04 / s_var)
+    again, _ = st0.weigh(poses, _bias_fix(1.2, 0.1), w, opt, nu=1e-3)
+    assert again is None  # the same fix is taken in once
+
+
+def test_bias_state_rejects_a_jump_until_the_gate_time_runs_out() -> None:
+    opt = PlmOptions(gnss_gate_max_s=2.0)
+    poses = np.zeros((3, 3))
+    st0 = GnssBiasState(np.zeros((3, 2)), 0.01, 0)
+    w = np.full(3, 1.0 / 3.0)
+    var = [st0.var_m2]
+    for k in range(1, 21):  # a 4 m jump, 10 Hz, 2 s
+        ll, rejected = st0.weigh(poses, _bias_fix(4.0, 0.1 * k), w, opt, nu=1e-3)
+        assert rejected and ll is None
+        assert np.allclose(st0.bias_enu, 0.0)
+        var.append(st0.var_m2)
+    assert np.all(np.diff(var) > 0)  # the bias may have changed more and more
+    ll, rejected = st0.weigh(poses, _bias_fix(4.0, 2.2), w, opt, nu=1e-3)
+    assert not rejected and ll is not None  # believed again: the bias restarts from 0
+    assert np.all(st0.bias_enu[:, 0] > 3.5)
+
+
+def test_bias_state_resampling_gives_recovery_particles_the_mean_bias() -> None:
+    st0 = GnssBiasState(np.array([[1.0, 0.0], [3.0, 0.0]]), 0.01, 0)
+    out = st0.resampled(np.array([1, 1]), 2, np.array([0.25, 0.75]))
+    assert np.allclose(out.bias_enu[:, 0], [3.0, 3.0, 2.5, 2.5])
+
+
+def _drift_run(options: PlmOptions) -> float:
+    """Largest error while the GNSS error ramps from 0 to 1.2 m over 2 s, no landmarks."""
+    rng = np.random.default_rng(9)
+    pf = ParticleFilter(MapIndex(_random_map(rng)), PlmConfig(f_min=500), rng, options)
+    pf.initialise(_bias_fix(0.0, 0.0, sigma=1.0))
+    worst = 0.0
+    for k in range(1, 41):
+        pf.predict(np.array([1.0, 0.0, 0.0]))
+        gnss_error = float(np.clip(0.06 * (k - 10), 0.0, 1.2))
+        step = pf.update(k, Observations.empty(), _bias_fix(k + gnss_error, 0.1 * k, 1.0), 10.0)
+        worst = max(worst, abs(step.pose_enu[0] - k))
+    return worst
+
+
+def test_the_bias_model_does_not_follow_a_drifting_gnss_error() -> None:
+    """Each fix tells the bias model how far the car moved; a 1.2 m drift of the GNSS error over
+    2 s is mostly the bias (σ_b·√(2Δt/τ) per fix), not the car. Independent fixes follow it."""
+    assert _drift_run(PlmOptions(gnss_model="bias")) < 0.6
+    assert _drift_run(PlmOptions(gnss_model="offset")) > 0.9
 
 
 def test_identical_output_for_equal_seeds() -> None:
