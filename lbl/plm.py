@@ -1000,8 +1000,6 @@ class GnssBiasState:
 
     def mean(self, w: FloatArray) -> FloatArray:
         """(2,) the weighted mean bias, metres ENU."""
-        if self.bias_enu.shape[0] != w.shape[0]:
-            return np.zeros(2)
         return np.asarray(w @ self.bias_enu, dtype=np.float64)
 
     def weigh(
@@ -1052,8 +1050,6 @@ class GnssBiasState:
     def resampled(self, idx: IntArray, n_new: int, w: FloatArray) -> GnssBiasState:
         """The state after resampling: the kept particles' biases, and the weighted mean bias
         for ``n_new`` new (recovery) particles."""
-        if self.bias_enu.shape[0] != w.shape[0]:
-            return self
         new = np.broadcast_to(self.mean(w), (n_new, 2))
         kept = np.concatenate([self.bias_enu[idx], new])
         return GnssBiasState(kept, self.var_m2, self.stamp_ns, self.rejected_since_ns)
@@ -1291,7 +1287,7 @@ class ParticleFilter:
 
     def _resample(self, w: FloatArray, n: int, seed: GnssFix | None, yaw: float) -> None:
         """Low-variance resampling to ``n`` particles; a share κ of them are recovery particles
-        around ``seed`` (the bias-compensated fix; None: no recovery particles)."""
+        around ``seed`` (a fix that is not a jump; None: no recovery particles)."""
         n_rec = round(self.config.kappa * n) if seed is not None else 0
         idx = low_variance_resample(w, n - n_rec, self.rng)
         parts = [self.poses[idx]]
