@@ -1003,7 +1003,14 @@ class GnssBiasState:
         return np.asarray(w @ self.bias_enu, dtype=np.float64)
 
     def weigh(
-        self, poses: FloatArray, fix: GnssFix, w: FloatArray, opt: PlmOptions, nu: float
+        self,
+        poses: FloatArray,
+        fix: GnssFix,
+        w: FloatArray,
+        opt: PlmOptions,
+        *,
+        nu: float,
+        t_ns: int,
     ) -> tuple[FloatArray | None, bool]:
         """Take in a fix: the particles' log likelihoods, and whether it was rejected as a jump.
 
@@ -1014,7 +1021,8 @@ class GnssBiasState:
         take it for a jump hold most of the weight, the fix is rejected (no likelihood) and P is
         not reduced, so it grows until a lasting change of the GNSS error is believed; after
         ``gnss_gate_max_s`` of rejected fixes the bias restarts from 0 with P = σ_b² (the GNSS is
-        believed again, so that a filter that lost its way can recover). Updates the state.
+        believed again, so that a filter that lost its way can recover; that time runs on the
+        fix stamps, or on the step stamp ``t_ns`` for fixes without one). Updates the state.
 
         Returns:
             ((F,) log likelihoods, or None when the fix was taken in before or is rejected;
@@ -1030,7 +1038,7 @@ class GnssBiasState:
         phi = math.exp(-dt / tau) if tau > 0.0 else 0.0
         b = self.bias_enu * phi
         var = phi**2 * self.var_m2 + var_b * (1.0 - phi**2)
-        now = fix.stamp_ns if fix.stamp_ns is not None else 0
+        now = fix.stamp_ns if fix.stamp_ns is not None else t_ns
         ll, accept, y, s_var = _bias_innovation(poses, fix, b, var, opt=opt, nu=nu)
         rejected = float(w[accept].sum()) < 0.5
         since = self.rejected_since_ns
@@ -1224,7 +1232,9 @@ class ParticleFilter:
         if opt.gnss_model == "bias":
             if fix is None or not opt.gnss_weighting:
                 return None, self.bias_state.mean(w), False
-            ll, rejected = self.bias_state.weigh(self.poses, fix, w, opt, self.config.nu)
+            ll, rejected = self.bias_state.weigh(
+                self.poses, fix, w, opt, nu=self.config.nu, t_ns=t_ns
+            )
             return ll, self.bias_state.mean(w), rejected
         bias = self._decayed_bias(t_ns)
         # only landmarks seen at this step can outvote the GNSS: without them the estimate is

@@ -299,7 +299,7 @@ def test_bias_state_kalman_step_by_hand() -> None:
     poses = np.array([[0.0, 0.0, 0.0], [0.3, 0.0, 0.0]])
     st0 = GnssBiasState(np.array([[1.0, 0.0], [1.0, 0.0]]), 0.05, 0)
     w = np.array([0.5, 0.5])
-    ll, rejected = st0.weigh(poses, _bias_fix(1.2, 0.1), w, opt, nu=1e-3)
+    ll, rejected = st0.weigh(poses, _bias_fix(1.2, 0.1), w, opt, nu=1e-3, t_ns=0)
     phi = math.exp(-0.1 / 30.0)
     p_pred = phi**2 * 0.05 + 2.25 * (1.0 - phi**2)
     s_var = p_pred + 0.04
@@ -308,7 +308,7 @@ def test_bias_state_kalman_step_by_hand() -> None:
     assert np.allclose(ll, -0.5 * y**2 / s_var)
     assert np.allclose(st0.bias_enu[:, 0], phi + p_pred / s_var * y)
     assert st0.var_m2 == pytest.approx(p_pred * 0.04 / s_var)
-    again, _ = st0.weigh(poses, _bias_fix(1.2, 0.1), w, opt, nu=1e-3)
+    again, _ = st0.weigh(poses, _bias_fix(1.2, 0.1), w, opt, nu=1e-3, t_ns=0)
     assert again is None  # the same fix is taken in once
 
 
@@ -319,14 +319,19 @@ def test_bias_state_rejects_a_jump_until_the_gate_time_runs_out() -> None:
     w = np.full(3, 1.0 / 3.0)
     var = [st0.var_m2]
     for k in range(1, 21):  # a 4 m jump, 10 Hz, 2 s
-        ll, rejected = st0.weigh(poses, _bias_fix(4.0, 0.1 * k), w, opt, nu=1e-3)
+        ll, rejected = st0.weigh(poses, _bias_fix(4.0, 0.1 * k), w, opt, nu=1e-3, t_ns=0)
         assert rejected and ll is None
         assert np.allclose(st0.bias_enu, 0.0)
         var.append(st0.var_m2)
     assert np.all(np.diff(var) > 0)  # the bias may have changed more and more
-    ll, rejected = st0.weigh(poses, _bias_fix(4.0, 2.2), w, opt, nu=1e-3)
+    ll, rejected = st0.weigh(poses, _bias_fix(4.0, 2.2), w, opt, nu=1e-3, t_ns=0)
     assert not rejected and ll is not None  # believed again: the bias restarts from 0
     assert np.all(st0.bias_enu[:, 0] > 3.5)
+    # fixes without a stamp: the gate time runs on the step stamps
+    st1 = GnssBiasState(np.zeros((3, 2)), 0.01, None)
+    jump = GnssFix(np.array([4.0, 0.0, 0.0]), 1.5, 0.03)
+    steps = [st1.weigh(poses, jump, w, opt, nu=1e-3, t_ns=k * 100_000_000)[1] for k in range(23)]
+    assert all(steps[:21]) and not steps[22]
 
 
 def test_bias_state_resampling_gives_recovery_particles_the_mean_bias() -> None:
