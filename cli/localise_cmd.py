@@ -56,11 +56,13 @@ POSE_SUFFIXES = (".csv", ".parquet")
 )
 @click.option(
     "--gnss-latency",
-    type=click.FloatRange(min=0.0, max=1.0),
-    default=0.0,
+    default="auto",
     show_default=True,
-    help="How late the GNSS stamps are, seconds: a fix stamped t is valid at t − latency "
-    "(a receiver's output delay; the comma2k19 u-blox shows about 0.08 s).",
+    callback=lambda _ctx, _param, value: _latency(value),
+    help="How late the GNSS stamps are, seconds (0 … 1): a fix stamped t is valid at "
+    "t − latency (a receiver's output delay; the comma2k19 u-blox shows about 0.1 s). 'auto' "
+    "estimates it from the drive by aligning the fixes with the odometry, and uses it only "
+    "where it clearly fits better than none.",
 )
 @click.option(
     "--gnss-sigma-scale",
@@ -104,7 +106,7 @@ def localise(
     particles: int | None,
     seed: int | None,
     rate: float | None,
-    gnss_latency: float,
+    gnss_latency: float | None,
     gnss_sigma_scale: float,
     gnss_model: str,
     map_out: Path | None,
@@ -190,6 +192,8 @@ def localise(
         "seed": cfg.seed,
         "particles": {"f_min": cfg.plm.f_min, "f_max": cfg.plm.f_max},
         "rate_hz": result.rate_hz,
+        "gnss_latency_s": result.gnss_latency_s,
+        "gnss_latency_auto": result.gnss_latency_auto,
         "drive_s": round(result.duration_s, 3),
         "wall_s": {k: round(v, 3) for k, v in result.timing_s.items()},
         "real_time_factor": _num(result.real_time_factor),
@@ -203,6 +207,8 @@ def localise(
         f"localise: {output} ({len(result)} poses over {result.duration_s:.1f} s of "
         f"{data.drive_id}, {result.real_time_factor:.1f}× real time, seed {cfg.seed})"
     )
+    if result.gnss_latency_auto and result.gnss_latency_s > 0:
+        echo(f"GNSS latency {result.gnss_latency_s:.2f} s, found from the drive and compensated")
     if evaluation is not None:
         for line in summary_lines(evaluation):
             echo(line)
@@ -246,6 +252,19 @@ def load_map(path: Path | None, drive: Any) -> Any:
     return LandmarkMap({}, MapMetadata(frame.lon0_deg, frame.lat0_deg, source="no map"))
 
 
+def _latency(value: str | float | None) -> float | None:
+    """``--gnss-latency``: None for 'auto', else seconds in [0, 1]."""
+    if value is None or (isinstance(value, str) and value.strip().lower() == "auto"):
+        return None
+    try:
+        seconds = float(value)
+    except ValueError:
+        raise click.BadParameter(f"{value!r} is neither 'auto' nor a number of seconds") from None
+    if not (math.isfinite(seconds) and 0.0 <= seconds <= 1.0):
+        raise click.BadParameter(f"{value!r} is not in [0, 1] s")
+    return seconds
+
+
 def output_metadata(result: Any, drive_id: str, map_path: Path | None, cfg: Any) -> dict[str, Any]:
     """What every output of ``lbl localise`` records about how it was made."""
     from lbl import __version__
@@ -261,6 +280,7 @@ def output_metadata(result: Any, drive_id: str, map_path: Path | None, cfg: Any)
         "f_max": cfg.plm.f_max,
         "rate_hz": result.rate_hz,
         "gnss_latency_s": result.gnss_latency_s,
+        "gnss_latency_auto": result.gnss_latency_auto,
         "gnss_sigma_scale": result.gnss_sigma_scale,
         "gnss_model": result.gnss_model,
         "origin_lon_deg": result.frame.lon0_deg,

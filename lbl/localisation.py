@@ -51,8 +51,10 @@ from lbl.sprt import SprtThresholds
 from lbl.tfm import TfmStats, TrackingModel
 
 __all__ = [
+    "LatencyEstimate",
     "LocalisationResult",
     "corrected_egomotion",
+    "estimate_gnss_latency",
     "gnss_headings",
     "localise",
     "odometry_scale",
@@ -70,6 +72,14 @@ MAX_SCALE_GAP_S = 1.0
 #: Course over ground: chord length and longest time span, metres and seconds.
 COG_CHORD_M = 15.0
 COG_MAX_SPAN_S = 10.0
+#: GNSS latency estimate: window length and largest lag, seconds; the share of the zero-lag
+#: alignment residual a lag must remove to be believed; fixes per window and their least
+#: spread (Σ squared distance from their mean, m²) for the window to count.
+LATENCY_WINDOW_S = 20.0
+LATENCY_MAX_S = 0.5
+LATENCY_MIN_REDUCTION = 0.10
+LATENCY_MIN_FIXES = 20
+LATENCY_MIN_SPREAD_M2 = 100.0
 #: A map whose ENU origin lies farther than this from the drive is re-projected into a frame at
 #: the drive: a tangent plane thousands of kilometres away distorts (and past ~10,000 km folds)
 #: the drive's coordinates, metres.
@@ -89,14 +99,16 @@ def odometry_scale(
     min_speed_mps: float = 2.0,
     max_gap_s: float | None = None,
 ) -> FloatArray:
-    """Causal speed-scale factor of the odometry from GNSS (spec §4.1, diss. §3.1.3).
+    """Speed-scale factor of the odometry from GNSS (spec §4.1, diss. §3.1.3).
 
     Over a trailing window, the distance the GNSS says was driven (its speed × time, or the
     distance between fixes where it reports no speed) divided by the odometry's path length
     over the same intervals, counting only intervals driven faster than ``min_speed_mps``.
     Intervals longer than ``max_gap_s`` (GNSS outages) do not count: neither one speed × the
     gap nor the chord across it is the distance driven while the car sped up, slowed down or
-    turned.
+    turned. The factor is causal once the first ``window_s`` have passed; before, every stamp
+    takes the factor of that first window (a look-ahead of at most ``window_s`` at the start
+    of a drive, where a trailing window would still hold the odometry's raw speed).
 
     Args:
         ego: the raw odometry poses.
@@ -126,10 +138,14 @@ def odometry_scale(
     moving &= (dt > 0) & (dt <= max_gap_s)
     cg = np.concatenate([[0.0], np.cumsum(np.where(moving, g, 0.0))])
     co = np.concatenate([[0.0], np.cumsum(np.where(moving, odo, 0.0))])
-    start = np.searchsorted(t, t - int(window_s * 1e9), side="left")
-    dist_o = co - co[start]
+    window_ns = int(window_s * 1e9)
+    start = np.searchsorted(t, t - window_ns, side="left")
+    # until the window has filled, every stamp uses the drive's first full window
+    lead = int(np.searchsorted(t, t[0] + window_ns, side="right")) - 1
+    end = np.maximum(np.arange(n), lead)
+    dist_o = co[end] - co[start]
     with np.errstate(invalid="ignore", divide="ignore"):
-        ratio = (cg - cg[start]) / dist_o
+        ratio = (cg[end] - cg[start]) / dist_o
     valid = (dist_o >= SCALE_MIN_DISTANCE_M) & np.isfinite(ratio)
     scale = np.where(valid, np.clip(ratio, *SCALE_LIMITS), np.nan)
     # hold the last valid value; 1 before the first
@@ -139,6 +155,106 @@ def odometry_scale(
     at = np.searchsorted(t, ego.t_ns, side="right") - 1
     out = np.where(at >= 0, held[np.clip(at, 0, n - 1)], 1.0)
     return np.asarray(out, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class LatencyEstimate:
+    """The GNSS latency found by :func:`estimate_gnss_latency`.
+
+    Attributes:
+        latency_s: the latency to compensate, seconds (0 unless ``best_s`` fits significantly
+            better than no latency).
+        best_s: the lag that aligns the fixes best with the odometry, seconds.
+        rms_m: RMS alignment residual at ``best_s``, metres.
+        rms0_m: the same at zero lag, metres.
+        windows: the windows that entered the fit.
+    """
+
+    latency_s: float
+    best_s: float
+    rms_m: float
+    rms0_m: float
+    windows: int
+
+    @property
+    def reduction(self) -> float:
+        """How much of the zero-lag residual the best lag removes (0 … 1)."""
+        return 1.0 - self.rms_m / self.rms0_m if self.rms0_m > 0 else 0.0
+
+
+def estimate_gnss_latency(
+    ego: MotionBuffer,
+    t_ns: IntArray,
+    gnss_xy_enu: FloatArray,
+    *,
+    window_s: float = LATENCY_WINDOW_S,
+    max_lag_s: float = LATENCY_MAX_S,
+    step_s: float = 0.01,
+    min_reduction: float = LATENCY_MIN_REDUCTION,
+) -> LatencyEstimate:
+    """How late the GNSS stamps are, found by aligning the fixes with the odometry.
+
+    A receiver that stamps a fix λ late reports, at t, where the car was at t − λ: an offset of
+    λ·v along the track, which turns with the car and grows with its speed, so no constant GNSS
+    error explains it. The drive is cut into windows of ``window_s``; for every lag on a grid
+    in [0, ``max_lag_s``] the odometry positions at t − lag are fitted to the fixes per window
+    with a 2-D similarity transform (rotation, translation and scale: the odometry's heading,
+    position and speed errors; Umeyama's closed form), and the lag with the smallest total
+    residual wins. It is used only if it removes at least ``min_reduction`` of the zero-lag
+    residual: on drives without latency the best lag fits the GNSS noise by a few percent.
+
+    Args:
+        ego: the raw odometry poses.
+        t_ns: (N,) the fix stamps, nanoseconds.
+        gnss_xy_enu: (N, 2) the fixes in ENU, metres.
+        window_s: window length, seconds.
+        max_lag_s: largest lag tried, seconds.
+        step_s: grid step, seconds.
+        min_reduction: share of the zero-lag residual the best lag must remove.
+
+    Returns:
+        The estimate (latency 0 when too few windows moved enough to tell).
+    """
+    lags = np.arange(0.0, max_lag_s + 0.5 * step_s, step_s)
+    fits = [_alignment_residual(ego, t_ns, gnss_xy_enu, lag, window_s) for lag in lags]
+    sse = np.array([f[0] for f in fits])
+    count = np.array([f[1] for f in fits])
+    windows = int(min(f[2] for f in fits))
+    if windows < 1 or not np.all(count > 0):
+        return LatencyEstimate(0.0, 0.0, math.nan, math.nan, 0)
+    rms = np.sqrt(sse / count)
+    i = int(np.argmin(rms))
+    est = LatencyEstimate(0.0, float(lags[i]), float(rms[i]), float(rms[0]), windows)
+    if est.reduction >= min_reduction:
+        return LatencyEstimate(est.best_s, est.best_s, est.rms_m, est.rms0_m, windows)
+    return est
+
+
+def _alignment_residual(
+    ego: MotionBuffer, t_ns: IntArray, xy_enu: FloatArray, lag_s: float, window_s: float
+) -> tuple[float, int, int]:
+    """(Σ squared residual, fixes, windows) of the per-window similarity fit at one lag."""
+    tq = t_ns - round(lag_s * 1e9)
+    ok = ego.covers(tq)
+    if int(ok.sum()) < 2:
+        return 0.0, 0, 0
+    a = ego.pose_at(tq[ok])[:, :2]
+    b = xy_enu[ok]
+    win = (t_ns[ok] - t_ns[ok][0]) // round(window_s * 1e9)
+    starts = np.flatnonzero(np.r_[True, win[1:] != win[:-1]])
+    n = np.diff(np.r_[starts, win.shape[0]]).astype(np.float64)
+
+    def sums(v: FloatArray) -> FloatArray:
+        return np.add.reduceat(v, starts, axis=0)
+
+    ma, mb = sums(a) / n[:, None], sums(b) / n[:, None]
+    var_a = sums(np.sum(a * a, axis=1)) - n * np.sum(ma * ma, axis=1)
+    var_b = sums(np.sum(b * b, axis=1)) - n * np.sum(mb * mb, axis=1)
+    h = sums(a[:, :, None] * b[:, None, :]) - n[:, None, None] * ma[:, :, None] * mb[:, None, :]
+    k_sq = (h[:, 0, 0] + h[:, 1, 1]) ** 2 + (h[:, 0, 1] - h[:, 1, 0]) ** 2
+    use = (n >= LATENCY_MIN_FIXES) & (var_a >= LATENCY_MIN_SPREAD_M2)
+    resid = var_b[use] - k_sq[use] / var_a[use]
+    return float(np.sum(np.maximum(resid, 0.0))), int(n[use].sum()), int(use.sum())
 
 
 def corrected_egomotion(ego: MotionBuffer, scale: FloatArray) -> MotionBuffer:
@@ -218,6 +334,7 @@ class LocalisationResult:
         rate_hz: the output rate.
         gnss_bias: (K, 2) GNSS offset compensated at each output, metres ENU.
         gnss_latency_s: the GNSS latency compensated, seconds.
+        gnss_latency_auto: whether it was estimated from the drive.
         gnss_sigma_scale: the factor on the GNSS σ in the particle weights.
         gnss_model: the GNSS error model of the particle weights (:class:`PlmOptions`).
     """
@@ -243,6 +360,7 @@ class LocalisationResult:
     rate_hz: float = 10.0
     gnss_bias: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
     gnss_latency_s: float = 0.0
+    gnss_latency_auto: bool = False
     gnss_sigma_scale: float = 1.0
     gnss_model: str = "offset"
     gnss_rejected: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
@@ -422,7 +540,11 @@ class _Replay:
         raw_ego = egomotion_buffer(drive.egomotion)
         self.gnss = _prepare_gnss(drive, self.frame, raw_ego, config, opt)
         self.ego, self.scale = _ego_buffer(drive, self.gnss, opt)
-        self.gnss.latency_ns = round(opt.gnss_latency_s * 1e9)
+        latency = opt.gnss_latency_s
+        if latency is None:
+            latency = estimate_gnss_latency(raw_ego, self.gnss.t_ns, self.gnss.xy).latency_s
+        self.gnss_latency_s = latency
+        self.gnss.latency_ns = round(latency * 1e9)
         self.tfm = TrackingModel(config, prepare_cycles(drive.detections, config), self.ego)
         index = MapIndex(lmap, default_sigma_m=opt.map_default_sigma_m)
         self.pf = ParticleFilter(index, config.plm, rng, opt)
@@ -512,7 +634,8 @@ class _Replay:
             speed_scale=self.scale,
             rate_hz=rate_hz,
             gnss_bias=np.array([s.gnss_bias for s in steps]).reshape(-1, 2),
-            gnss_latency_s=self.opt.gnss_latency_s,
+            gnss_latency_s=self.gnss_latency_s,
+            gnss_latency_auto=self.opt.gnss_latency_s is None,
             gnss_sigma_scale=self.opt.gnss_sigma_scale,
             gnss_model=self.opt.gnss_model,
             gnss_rejected=np.array([s.gnss_rejected for s in steps], dtype=bool),

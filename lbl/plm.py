@@ -123,7 +123,8 @@ class PlmOptions:
         gnss_bias_min_obs: landmark observations a step needs to teach the offset.
         gnss_bias_max_sigma_m: the estimate's √λ_max must be below this to teach it, metres.
         gnss_latency_s: how late the GNSS stamps are: a fix stamped t is valid at t − latency,
-            seconds (a receiver's output delay; the comma2k19 u-blox shows ≈0.08 s).
+            seconds (a receiver's output delay; the comma2k19 u-blox shows ≈0.1 s); None:
+            estimated from the drive (:func:`lbl.localisation.estimate_gnss_latency`).
         gnss_gate_m: once the GNSS offset has been learnt, a fix whose compensated position is
             farther than max(this, 3σ) from the estimate (σ: the estimate's spread and how much
             the offset may have changed since) is a jump (multipath) and neither weighs nor
@@ -154,7 +155,7 @@ class PlmOptions:
     gnss_bias_learn_s: float = 5.0
     gnss_bias_min_obs: int = 2
     gnss_bias_max_sigma_m: float = 0.5
-    gnss_latency_s: float = 0.0
+    gnss_latency_s: float | None = None
     gnss_gate_m: float = 2.0
     gnss_gate_max_s: float = 15.0
     yaw_drift: bool = True
@@ -195,7 +196,7 @@ class PlmOptions:
         if not (math.isfinite(self.gnss_gate_m) and self.gnss_gate_m >= 0.0):
             raise ConfigError(f"PLM option gnss_gate_m = {self.gnss_gate_m} must be ≥ 0")
         lat = self.gnss_latency_s
-        if not (math.isfinite(lat) and 0.0 <= lat <= 1.0):
+        if lat is not None and not (math.isfinite(lat) and 0.0 <= lat <= 1.0):
             raise ConfigError(f"PLM option gnss_latency_s = {lat} must lie in [0, 1] s")
         if self.min_llr is not None and not math.isfinite(self.min_llr):
             raise ConfigError(f"PLM option min_llr = {self.min_llr} must be finite")

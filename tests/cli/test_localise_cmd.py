@@ -171,12 +171,28 @@ def test_comma2k19_without_landmarks_gives_gnss_plus_odometry(tmp_path: Path) ->
     assert code == 0, stdout
     ev = json.loads(stdout)["evaluation"]
     assert ev["lbl"]["n"] > 500
-    # no map: every output is GNSS + odometry, close to raw GNSS (see the issue report)
-    assert ev["lbl"]["absolute"]["mean"] < 1.15 * ev["gnss"]["absolute"]["mean"]
-    assert ev["lbl"]["absolute"]["std"] < 1.2 * ev["gnss"]["absolute"]["std"]
+    # no map: every output is GNSS + odometry; the u-blox's latency is found from the drive
+    # (its fixes against the odometry), so the output is better than raw GNSS
+    assert ev["lbl"]["absolute"]["mean"] < 0.7 * ev["gnss"]["absolute"]["mean"]
     assert ev["lbl"]["heading_deg"]["mean_abs"] < ev["gnss"]["heading_deg"]["mean_abs"]
     assert (tmp_path / "c.pdf").stat().st_size > 10_000
-    # the u-blox stamps its fixes ≈0.08 s late: told so, GNSS + odometry beats raw GNSS
+    meta = json.loads((tmp_path / "comma.csv.meta.json").read_text())
+    assert meta["gnss_latency_auto"] is True and 0.05 <= meta["gnss_latency_s"] <= 0.2
+    # told there is none, the output lags with the fixes: about as good as raw GNSS
+    code, stdout, _ = _run(
+        "localise", str(drive), "-o", str(tmp_path / "c0.csv"), "--gnss-latency", "0", "--json"
+    )
+    assert code == 0, stdout
+    ev0 = json.loads(stdout)["evaluation"]
+    assert ev0["lbl"]["absolute"]["mean"] < 1.1 * ev0["gnss"]["absolute"]["mean"]
+    assert ev0["lbl"]["absolute"]["std"] < 1.2 * ev0["gnss"]["absolute"]["std"]
+    meta = json.loads((tmp_path / "c0.csv.meta.json").read_text())
+    assert meta["gnss_latency_auto"] is False and meta["gnss_latency_s"] == 0.0
+    code, _, err = _run(
+        "localise", str(drive), "-o", str(tmp_path / "c1.csv"), "--gnss-latency", "soon"
+    )
+    assert code == 2 and "neither 'auto' nor a number" in err
+    # a known latency, given
     code, stdout, _ = _run(
         "localise", str(drive), "-o", str(tmp_path / "c2.csv"), "--gnss-latency", "0.08",
         "--gnss-sigma-scale", "3", "--json",

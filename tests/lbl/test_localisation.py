@@ -17,6 +17,7 @@ from lbl.landmarks import Kind, LandmarkMap, MapMetadata
 from lbl.localisation import (
     LocalisationResult,
     corrected_egomotion,
+    estimate_gnss_latency,
     gnss_headings,
     localise,
     odometry_scale,
@@ -220,7 +221,9 @@ def test_a_known_gnss_latency_is_compensated(cfg: VehicleConfig, world: ls.World
     sd = ls.make_drive(world, cfg, spec)
     drive = sd.drive.with_(detections=Detections.empty())
     empty = LandmarkMap({}, MapMetadata(ls.FRAME.lon0_deg, ls.FRAME.lat0_deg))
-    late = localise(drive, empty, cfg, rng=np.random.default_rng(4))
+    late = localise(
+        drive, empty, cfg, rng=np.random.default_rng(4), options=PlmOptions(gnss_latency_s=0.0)
+    )
     known = localise(
         drive, empty, cfg, rng=np.random.default_rng(4), options=PlmOptions(gnss_latency_s=0.2)
     )
@@ -228,6 +231,50 @@ def test_a_known_gnss_latency_is_compensated(cfg: VehicleConfig, world: ls.World
     lag = np.mean(_errors(sd, late)[20:])
     assert lag > 1.5  # 0.2 s at 12 m/s
     assert np.mean(_errors(sd, known)[20:]) < 0.5 * lag
+
+
+@pytest.fixture(scope="module")
+def long_world() -> ls.World:
+    return ls.make_world(600.0, seed=2)
+
+
+def _latency_of(sd: ls.SyntheticDrive) -> float:
+    d = sd.drive
+    ego = egomotion_buffer(d.egomotion)
+    xy = ls.FRAME.to_enu(d.gnss.lonlat_wgs84)
+    return estimate_gnss_latency(ego, d.gnss.t_ns, xy).latency_s
+
+
+@pytest.mark.parametrize("seed", [10, 11])
+def test_the_gnss_latency_is_found_from_the_drive(
+    cfg: VehicleConfig, world: ls.World, long_world: ls.World, seed: int
+) -> None:
+    def drive(w: ls.World, latency: float, sigma: float) -> ls.SyntheticDrive:
+        spec = ls.DriveSpec(seed=seed, gnss_latency_s=latency, gnss_sigma_m=sigma)
+        return ls.make_drive(w, cfg, replace(spec, sensors=("lidar",)))
+
+    assert _latency_of(drive(long_world, 0.2, 0.3)) == pytest.approx(0.2, abs=0.03)
+    assert _latency_of(drive(long_world, 0.2, 1.5)) == pytest.approx(0.2, abs=0.1)
+    assert _latency_of(drive(long_world, 0.0, 0.3)) == 0.0
+    assert _latency_of(drive(long_world, 0.0, 1.5)) == 0.0
+    # 11 s of driving, one bend: a lag is not told from a GNSS offset, so none is assumed
+    assert _latency_of(drive(world, 0.2, 0.3)) == 0.0
+
+
+def test_localise_compensates_the_latency_it_finds(
+    cfg: VehicleConfig, long_world: ls.World
+) -> None:
+    spec = ls.DriveSpec(seed=10, gnss_latency_s=0.2, gnss_sigma_m=0.3, sensors=("lidar",))
+    sd = ls.make_drive(long_world, cfg, spec)
+    drive = sd.drive.with_(detections=Detections.empty())
+    empty = LandmarkMap({}, MapMetadata(ls.FRAME.lon0_deg, ls.FRAME.lat0_deg))
+    auto = localise(drive, empty, cfg, rng=np.random.default_rng(4))
+    assert auto.gnss_latency_auto and auto.gnss_latency_s == pytest.approx(0.2, abs=0.03)
+    late = localise(
+        drive, empty, cfg, rng=np.random.default_rng(4), options=PlmOptions(gnss_latency_s=0.0)
+    )
+    assert not late.gnss_latency_auto and late.gnss_latency_s == 0.0
+    assert np.mean(_errors(sd, auto)[20:]) < 0.5 * np.mean(_errors(sd, late)[20:])
 
 
 def test_the_map_built_on_the_way_holds_the_landmarks(cfg: VehicleConfig, world: ls.World) -> None:
@@ -255,7 +302,8 @@ def test_odometry_scale_from_gnss_speed() -> None:
     xy = np.column_stack([v * tg * 1e-9, np.zeros(tg.size)])
     gnss = GnssTrack.build(tg, ls.FRAME.to_wgs84(xy), speed_mps=np.full(tg.size, v))
     scale = odometry_scale(ego, gnss, xy, window_s=30.0)
-    assert scale[0] == 1.0
+    # before the trailing window has filled, the first 30 s give the factor
+    assert scale[0] == pytest.approx(1 / 0.99, rel=1e-3)
     assert scale[-1] == pytest.approx(1 / 0.99, rel=1e-3)
     fixed = corrected_egomotion(ego, scale)
     assert fixed.path_length(np.array([t[-1]]))[0] > ego.path_length(np.array([t[-1]]))[0]
