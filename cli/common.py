@@ -4,13 +4,34 @@ from __future__ import annotations
 
 import json
 import sys
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from typing import Any, TypeVar
 
 import click
 from tqdm import tqdm
 
 T = TypeVar("T")
+F = TypeVar("F", bound=Callable[..., Any])
+
+#: :data:`lbl.plm.GNSS_MODELS` and the default of ``PlmOptions.gnss_model`` (the core is imported
+#: lazily, when a command runs; a test checks that they agree).
+GNSS_MODELS = ("offset", "bias")
+DEFAULT_GNSS_MODEL = "offset"
+
+
+def gnss_model_option(command: F) -> F:
+    """The ``--gnss-model`` option of the commands that localise."""
+    return click.option(
+        "--gnss-model",
+        type=click.Choice(GNSS_MODELS),
+        default=DEFAULT_GNSS_MODEL,
+        show_default=True,
+        help="GNSS error model of the particle weights. bias: a Gauss–Markov bias (30 s) per "
+        "particle, so a fix tells how far the car moved and a jump is rejected even where no "
+        "landmark is seen. offset: independent fixes, less one offset learnt while landmarks "
+        "fix the pose; the safer choice for a receiver whose error changes within seconds "
+        "(docs/acceptance.md).",
+    )(command)
 
 
 def is_quiet() -> bool:

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from cli.common import echo, echo_json, is_quiet, load_config
+from cli.common import echo, echo_json, gnss_model_option, is_quiet, load_config
 from lbl.fovopt import DEFAULT_GRID, FRONT_CAMERA, N_BINS
 
 if TYPE_CHECKING:
@@ -91,6 +91,7 @@ if TYPE_CHECKING:
 @click.option(
     "--camera", default=FRONT_CAMERA, show_default=True, help="The sensor whose FOV is optimised."
 )
+@gnss_model_option
 @click.option("--restart", is_flag=True, help="Discard the checkpoint of an earlier run.")
 @click.option("--report", type=click.Path(path_type=Path), help="Write a PDF report.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
@@ -109,6 +110,7 @@ def fov_opt(
     workers: int | None,
     seed: int | None,
     camera: str,
+    gnss_model: str,
     restart: bool,
     report: Path | None,
     as_json: bool,
@@ -152,7 +154,9 @@ def fov_opt(
     exp, inputs = _experiment(
         drives, map_path, cfg, camera=camera, grid=grid_spec, hold_out=hold_out, weathers=weathers
     )
-    exp = dataclasses.replace(exp, eval_seeds=eval_seeds)
+    ctx = dataclasses.replace(exp.ctx, gnss_model=gnss_model)
+    exp = dataclasses.replace(exp, eval_seeds=eval_seeds, ctx=ctx)
+    inputs["gnss_model"] = gnss_model
     from cli.fovopt_engine import Checkpoint, checkpoint_path, run_experiment, run_header
 
     header = run_header(exp.ctx, vehicle_config_to_xml(exp.ctx.config), _noise())

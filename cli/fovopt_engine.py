@@ -62,6 +62,7 @@ from lbl.fovopt import (
 from lbl.frames import FloatArray
 from lbl.landmarks import LandmarkMap
 from lbl.noising import NoiseParams, noise_drive
+from lbl.plm import PlmOptions
 
 log = logging.getLogger("lbl")
 
@@ -128,6 +129,7 @@ class RunContext:
         camera: the sensor whose FOV changes.
         seed: the run's seed.
         n_bins: bins of the fluctuation.
+        gnss_model: the GNSS error model of every localisation (:class:`PlmOptions`).
     """
 
     map_path: str
@@ -136,6 +138,7 @@ class RunContext:
     camera: str
     seed: int
     n_bins: int
+    gnss_model: str = PlmOptions().gnss_model
 
 
 @dataclass(frozen=True)
@@ -292,7 +295,10 @@ def execute_task(task: Task, ctx: RunContext) -> dict[str, Any]:
     lmap = _read_map(ctx.map_path, ctx.map_sha256)
     rng = task_rng(ctx.seed, *task.stream)
     fov = np.asarray(task.fov_vrf, dtype=np.float64)
-    score = score_run(drive, lmap, ctx.config, fov, rng=rng, camera=ctx.camera, n_bins=ctx.n_bins)
+    options = PlmOptions(gnss_model=ctx.gnss_model)
+    score = score_run(
+        drive, lmap, ctx.config, fov, rng=rng, camera=ctx.camera, n_bins=ctx.n_bins, options=options
+    )
     return record_of(task, score, time.perf_counter() - start, time.thread_time() - cpu)
 
 
@@ -399,10 +405,12 @@ class Checkpoint:
 
 
 def run_header(ctx: RunContext, config_xml: bytes, noise: NoiseParams) -> dict[str, Any]:
-    """What identifies a run for its checkpoint: map, config, seed, camera, bins, noise."""
+    """What identifies a run for its checkpoint: map, config, GNSS model, seed, camera, bins,
+    noise."""
     return {
         "map_sha256": ctx.map_sha256,
         "config_sha256": hashlib.sha256(config_xml).hexdigest(),
+        "gnss_model": ctx.gnss_model,
         "seed": ctx.seed,
         "camera": ctx.camera,
         "n_bins": ctx.n_bins,

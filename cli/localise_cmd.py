@@ -11,7 +11,7 @@ from typing import Any
 import click
 import numpy as np
 
-from cli.common import DriveTimeBar, echo, echo_json, load_config
+from cli.common import DriveTimeBar, echo, echo_json, gnss_model_option, load_config
 
 #: Pose outputs by extension.
 POSE_SUFFIXES = (".csv", ".parquet")
@@ -74,17 +74,7 @@ POSE_SUFFIXES = (".csv", ".parquet")
     "filter follows the GNSS error where no landmark is seen; 3 met the 20 km targets "
     "(docs/acceptance.md).",
 )
-@click.option(
-    "--gnss-model",
-    type=click.Choice(["offset", "bias"]),  # lbl.plm.GNSS_MODELS (imported lazily)
-    default="offset",
-    show_default=True,
-    help="GNSS error model of the particle weights. offset: independent fixes, less one "
-    "offset learnt while landmarks fix the pose. bias: a Gauss–Markov bias (30 s) per "
-    "particle, so a fix tells how far the car moved and a jump is rejected even where no "
-    "landmark is seen; better with multipath, worse where the GNSS error varies faster than "
-    "assumed (docs/acceptance.md).",
-)
+@gnss_model_option
 @click.option(
     "--map-out",
     type=click.Path(path_type=Path),

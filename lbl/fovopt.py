@@ -35,6 +35,7 @@ from lbl.geometry import BoolArray
 from lbl.landmarks import IntArray, LandmarkMap
 from lbl.localisation import LocalisationResult, localise
 from lbl.mapping import pose_track_buffer
+from lbl.plm import PlmOptions
 
 #: The front camera's name in the bundled test vehicle.
 FRONT_CAMERA = "front_camera"
@@ -877,6 +878,7 @@ def score_run(
     rng: np.random.Generator,
     camera: str = FRONT_CAMERA,
     n_bins: int = N_BINS,
+    options: PlmOptions | None = None,
 ) -> RunScore:
     """Localise one drive with one camera FOV and score it against its reference (spec §11).
 
@@ -889,6 +891,7 @@ def score_run(
         rng: the generator of the run's random draws.
         camera: the sensor whose FOV is set.
         n_bins: bins of the fluctuation.
+        options: PLM settings beyond the config (default: :class:`PlmOptions`'s).
 
     Returns:
         μ, σ and the output count; a failed score (with the reason) if the localisation could
@@ -901,7 +904,7 @@ def score_run(
         raise InputError(f"drive {drive.drive_id!r} has no reference to score the FOV against")
     cfg = with_fov(config, fov_vrf, camera)
     try:
-        result = localise(drive, lmap, cfg, rng=rng)
+        result = localise(drive, lmap, cfg, rng=rng, options=options)
     except LocalisationError as exc:
         return RunScore.failed(exc.one_line())
     return score_errors(_absolute_errors(result, drive.reference), n_bins)

@@ -9,8 +9,10 @@ stamp τ. The pose is also predicted to "now" — the newest ego-motion stamp �
 odometry since τ (spec §7 step 7, beyond).
 
 Ego-motion is corrected for its speed error with the GNSS speed (spec §4.1, diss. §3.1.3): a
-causal scale factor over a trailing window of driven distance. GNSS without a heading gets one
-from the course over ground, aligned with the odometry over the last ≥ 15 m.
+scale factor over a trailing window of driven distance (the first window's at the start). GNSS
+without a heading gets one from the course over ground, aligned with the odometry over the last
+≥ 15 m. A GNSS receiver's output latency (beyond the spec) is given, or found from the drive by
+aligning the fixes with the odometry (:func:`estimate_gnss_latency`).
 
 Optionally the TFM's confirmed tracks are written into a map on the way, placed with the PLM
 poses as the global pose (the basis of future map updates).
@@ -78,6 +80,8 @@ COG_MAX_SPAN_S = 10.0
 LATENCY_WINDOW_S = 20.0
 LATENCY_MAX_S = 0.5
 LATENCY_MIN_REDUCTION = 0.10
+#: … and at least this much of it in metres (a perfect drive fits every lag to within µm).
+LATENCY_MIN_GAIN_M = 0.01
 LATENCY_MIN_FIXES = 20
 LATENCY_MIN_SPREAD_M2 = 100.0
 #: A map whose ENU origin lies farther than this from the drive is re-projected into a frame at
@@ -201,7 +205,8 @@ def estimate_gnss_latency(
     with a 2-D similarity transform (rotation, translation and scale: the odometry's heading,
     position and speed errors; Umeyama's closed form), and the lag with the smallest total
     residual wins. It is used only if it removes at least ``min_reduction`` of the zero-lag
-    residual: on drives without latency the best lag fits the GNSS noise by a few percent.
+    residual (on drives without latency the best lag fits the GNSS noise by a few percent) and
+    at least :data:`LATENCY_MIN_GAIN_M` of it.
 
     Args:
         ego: the raw odometry poses.
@@ -213,48 +218,60 @@ def estimate_gnss_latency(
         min_reduction: share of the zero-lag residual the best lag must remove.
 
     Returns:
-        The estimate (latency 0 when too few windows moved enough to tell).
+        The estimate (latency 0 when no window holds enough fixes spread wide enough to tell).
     """
     lags = np.arange(0.0, max_lag_s + 0.5 * step_s, step_s)
-    fits = [_alignment_residual(ego, t_ns, gnss_xy_enu, lag, window_s) for lag in lags]
-    sse = np.array([f[0] for f in fits])
-    count = np.array([f[1] for f in fits])
-    windows = int(min(f[2] for f in fits))
-    if windows < 1 or not np.all(count > 0):
+    # the same fixes and windows at every lag: those the odometry covers at all lags
+    ok = ego.covers(t_ns) & ego.covers(t_ns - round(lags[-1] * 1e9))
+    t_ok, b = t_ns[ok], gnss_xy_enu[ok]
+    if t_ok.shape[0] < 2:
         return LatencyEstimate(0.0, 0.0, math.nan, math.nan, 0)
-    rms = np.sqrt(sse / count)
+    win = (t_ok - t_ok[0]) // round(window_s * 1e9)
+    starts = np.flatnonzero(np.r_[True, win[1:] != win[:-1]])
+    n = np.diff(np.r_[starts, win.shape[0]])
+    spread = _window_sums(b, starts, n)[1]
+    use = (n >= LATENCY_MIN_FIXES) & (spread >= LATENCY_MIN_SPREAD_M2)
+    windows = int(use.sum())
+    if windows < 1:
+        return LatencyEstimate(0.0, 0.0, math.nan, math.nan, 0)
+    sse = np.array([_alignment_sse(ego, t_ok, b, lag, starts=starts, n=n, use=use) for lag in lags])
+    rms = np.sqrt(sse / float(n[use].sum()))
     i = int(np.argmin(rms))
     est = LatencyEstimate(0.0, float(lags[i]), float(rms[i]), float(rms[0]), windows)
-    if est.reduction >= min_reduction:
+    if est.reduction >= min_reduction and est.rms0_m - est.rms_m >= LATENCY_MIN_GAIN_M:
         return LatencyEstimate(est.best_s, est.best_s, est.rms_m, est.rms0_m, windows)
     return est
 
 
-def _alignment_residual(
-    ego: MotionBuffer, t_ns: IntArray, xy_enu: FloatArray, lag_s: float, window_s: float
-) -> tuple[float, int, int]:
-    """(Σ squared residual, fixes, windows) of the per-window similarity fit at one lag."""
-    tq = t_ns - round(lag_s * 1e9)
-    ok = ego.covers(tq)
-    if int(ok.sum()) < 2:
-        return 0.0, 0, 0
-    a = ego.pose_at(tq[ok])[:, :2]
-    b = xy_enu[ok]
-    win = (t_ns[ok] - t_ns[ok][0]) // round(window_s * 1e9)
-    starts = np.flatnonzero(np.r_[True, win[1:] != win[:-1]])
-    n = np.diff(np.r_[starts, win.shape[0]]).astype(np.float64)
+def _window_sums(xy: FloatArray, starts: IntArray, n: IntArray) -> tuple[FloatArray, FloatArray]:
+    """Per window: the (W, 2) mean and the (W,) spread Σ|p − mean|² of the (N, 2) points."""
+    mean = np.add.reduceat(xy, starts, axis=0) / n[:, None]
+    spread = np.add.reduceat(np.sum(xy * xy, axis=1), starts) - n * np.sum(mean * mean, axis=1)
+    return mean, spread
 
-    def sums(v: FloatArray) -> FloatArray:
-        return np.add.reduceat(v, starts, axis=0)
 
-    ma, mb = sums(a) / n[:, None], sums(b) / n[:, None]
-    var_a = sums(np.sum(a * a, axis=1)) - n * np.sum(ma * ma, axis=1)
-    var_b = sums(np.sum(b * b, axis=1)) - n * np.sum(mb * mb, axis=1)
-    h = sums(a[:, :, None] * b[:, None, :]) - n[:, None, None] * ma[:, :, None] * mb[:, None, :]
+def _alignment_sse(
+    ego: MotionBuffer,
+    t_ns: IntArray,
+    b: FloatArray,
+    lag_s: float,
+    *,
+    starts: IntArray,
+    n: IntArray,
+    use: BoolArray,
+) -> float:
+    """Σ squared residual of the fixes ``b`` (N, 2) after the best similarity transform of the
+    odometry positions at t − lag onto them, window by window (Umeyama's closed form: the
+    residual is var_b − k²/var_a, k the largest rotated correlation)."""
+    a = ego.pose_at(t_ns - round(lag_s * 1e9))[:, :2]
+    ma, var_a = _window_sums(a, starts, n)
+    mb, var_b = _window_sums(b, starts, n)
+    h = np.add.reduceat(a[:, :, None] * b[:, None, :], starts, axis=0)
+    h -= n[:, None, None] * ma[:, :, None] * mb[:, None, :]
     k_sq = (h[:, 0, 0] + h[:, 1, 1]) ** 2 + (h[:, 0, 1] - h[:, 1, 0]) ** 2
-    use = (n >= LATENCY_MIN_FIXES) & (var_a >= LATENCY_MIN_SPREAD_M2)
-    resid = var_b[use] - k_sq[use] / var_a[use]
-    return float(np.sum(np.maximum(resid, 0.0))), int(n[use].sum()), int(use.sum())
+    with np.errstate(invalid="ignore", divide="ignore"):
+        resid = np.where(var_a > 0, var_b - k_sq / var_a, var_b)
+    return float(np.sum(np.maximum(resid, 0.0)[use]))
 
 
 def corrected_egomotion(ego: MotionBuffer, scale: FloatArray) -> MotionBuffer:

@@ -219,10 +219,13 @@ def test_the_installed_command_runs(data: dict[str, Path]) -> None:
     assert math.isclose(json.loads(res.stdout)["lbl"]["absolute"]["mean"], 0.5, abs_tol=0.01)
 
 
-def test_the_cli_offers_every_gnss_model() -> None:
+def test_the_cli_offers_every_gnss_model_with_the_core_default() -> None:
+    from cli.fovopt_cmd import fov_opt
     from cli.localise_cmd import localise
-    from lbl.plm import GNSS_MODELS
+    from lbl.plm import GNSS_MODELS, PlmOptions
 
-    (opt,) = [p for p in localise.params if p.name == "gnss_model"]
-    assert isinstance(opt.type, click.Choice)
-    assert set(opt.type.choices) == set(GNSS_MODELS)
+    for command in (localise, fov_opt):
+        (opt,) = [p for p in command.params if p.name == "gnss_model"]
+        assert isinstance(opt.type, click.Choice)
+        assert set(opt.type.choices) == set(GNSS_MODELS)
+        assert opt.default == PlmOptions().gnss_model

@@ -10,7 +10,7 @@ import pytest
 
 from formats.vehicle_config import default_vehicle_config
 from lbl.config import VehicleConfig
-from lbl.drive import Detections, EgoMotion, GnssTrack
+from lbl.drive import Detections, Drive, EgoMotion, GnssTrack
 from lbl.errors import LocalisationError
 from lbl.frames import bearing_to_yaw, wrap_angle
 from lbl.landmarks import Kind, LandmarkMap, MapMetadata
@@ -51,6 +51,15 @@ def world() -> ls.World:
 
 def _errors(sd: ls.SyntheticDrive, res: LocalisationResult) -> np.ndarray:
     return ls.truth_error(sd.truth, res.t_ns, res.pose_enu[:, :2])
+
+
+def _without_landmarks(
+    world: ls.World, cfg: VehicleConfig, spec: ls.DriveSpec
+) -> tuple[ls.SyntheticDrive, Drive, LandmarkMap]:
+    """A drive with its detections dropped and an empty map in the drive's frame."""
+    sd = ls.make_drive(world, cfg, spec)
+    empty = LandmarkMap({}, MapMetadata(ls.FRAME.lon0_deg, ls.FRAME.lat0_deg))
+    return sd, sd.drive.with_(detections=Detections.empty()), empty
 
 
 def test_a_car_with_perfect_sensors_converges_from_a_2_m_offset(
@@ -182,9 +191,7 @@ def test_without_a_map_the_output_is_gnss_plus_odometry(
     cfg: VehicleConfig, world: ls.World
 ) -> None:
     spec = ls.DriveSpec(seed=6, gnss_tau_s=5.0, gnss_white_m=0.3, sensors=("lidar",))
-    sd = ls.make_drive(world, cfg, spec)
-    drive = sd.drive.with_(detections=Detections.empty())
-    empty = LandmarkMap({}, MapMetadata(ls.FRAME.lon0_deg, ls.FRAME.lat0_deg))
+    sd, drive, empty = _without_landmarks(world, cfg, spec)
     res = localise(drive, empty, cfg, rng=np.random.default_rng(2))
     err = _errors(sd, res)
     g = drive.gnss
@@ -201,10 +208,7 @@ def test_a_map_far_from_the_drive_is_reprojected_not_folded(
     """A map whose origin is 9,000 km away (Karlsruhe map, San Francisco drive) must not bend the
     drive's coordinates: the output matches the one in a frame at the drive (up to the particle
     filter's chaos under a slightly different working plane)."""
-    spec = ls.DriveSpec(seed=6, sensors=("lidar",))
-    sd = ls.make_drive(world, cfg, spec)
-    drive = sd.drive.with_(detections=Detections.empty())
-    near = LandmarkMap({}, MapMetadata(ls.FRAME.lon0_deg, ls.FRAME.lat0_deg))
+    sd, drive, near = _without_landmarks(world, cfg, ls.DriveSpec(seed=6, sensors=("lidar",)))
     far = LandmarkMap({}, MapMetadata(ls.FRAME.lon0_deg - 130.0, ls.FRAME.lat0_deg - 11.0))
     a = localise(drive, near, cfg, rng=np.random.default_rng(2))
     b = localise(drive, far, cfg, rng=np.random.default_rng(2))
@@ -214,23 +218,6 @@ def test_a_map_far_from_the_drive_is_reprojected_not_folded(
     err_a = ls.truth_error(sd.truth, a.t_ns, ls.FRAME.to_enu(a.lonlat_wgs84))
     err_b = ls.truth_error(sd.truth, b.t_ns, ls.FRAME.to_enu(b.lonlat_wgs84))
     assert abs(np.mean(err_b) - np.mean(err_a)) < 0.05
-
-
-def test_a_known_gnss_latency_is_compensated(cfg: VehicleConfig, world: ls.World) -> None:
-    spec = ls.DriveSpec(seed=10, gnss_latency_s=0.2, gnss_sigma_m=0.3, sensors=("lidar",))
-    sd = ls.make_drive(world, cfg, spec)
-    drive = sd.drive.with_(detections=Detections.empty())
-    empty = LandmarkMap({}, MapMetadata(ls.FRAME.lon0_deg, ls.FRAME.lat0_deg))
-    late = localise(
-        drive, empty, cfg, rng=np.random.default_rng(4), options=PlmOptions(gnss_latency_s=0.0)
-    )
-    known = localise(
-        drive, empty, cfg, rng=np.random.default_rng(4), options=PlmOptions(gnss_latency_s=0.2)
-    )
-    assert known.gnss_latency_s == 0.2
-    lag = np.mean(_errors(sd, late)[20:])
-    assert lag > 1.5  # 0.2 s at 12 m/s
-    assert np.mean(_errors(sd, known)[20:]) < 0.5 * lag
 
 
 @pytest.fixture(scope="module")
@@ -261,20 +248,23 @@ def test_the_gnss_latency_is_found_from_the_drive(
     assert _latency_of(drive(world, 0.2, 0.3)) == 0.0
 
 
-def test_localise_compensates_the_latency_it_finds(
-    cfg: VehicleConfig, long_world: ls.World
+@pytest.mark.parametrize("latency", [0.2, None])
+def test_a_gnss_latency_given_or_found_is_compensated(
+    cfg: VehicleConfig, long_world: ls.World, latency: float | None
 ) -> None:
     spec = ls.DriveSpec(seed=10, gnss_latency_s=0.2, gnss_sigma_m=0.3, sensors=("lidar",))
-    sd = ls.make_drive(long_world, cfg, spec)
-    drive = sd.drive.with_(detections=Detections.empty())
-    empty = LandmarkMap({}, MapMetadata(ls.FRAME.lon0_deg, ls.FRAME.lat0_deg))
-    auto = localise(drive, empty, cfg, rng=np.random.default_rng(4))
-    assert auto.gnss_latency_auto and auto.gnss_latency_s == pytest.approx(0.2, abs=0.03)
+    sd, drive, empty = _without_landmarks(long_world, cfg, spec)
+    opt = PlmOptions(gnss_latency_s=latency)
+    res = localise(drive, empty, cfg, rng=np.random.default_rng(4), options=opt)
+    assert res.gnss_latency_auto is (latency is None)
+    assert res.gnss_latency_s == pytest.approx(0.2, abs=0.03)
     late = localise(
         drive, empty, cfg, rng=np.random.default_rng(4), options=PlmOptions(gnss_latency_s=0.0)
     )
     assert not late.gnss_latency_auto and late.gnss_latency_s == 0.0
-    assert np.mean(_errors(sd, auto)[20:]) < 0.5 * np.mean(_errors(sd, late)[20:])
+    lag = np.mean(_errors(sd, late)[20:])
+    assert lag > 1.5  # 0.2 s at 12 m/s
+    assert np.mean(_errors(sd, res)[20:]) < 0.5 * lag
 
 
 def test_the_map_built_on_the_way_holds_the_landmarks(cfg: VehicleConfig, world: ls.World) -> None:
