@@ -232,6 +232,27 @@ def _latency_of(sd: ls.SyntheticDrive) -> float:
     return estimate_gnss_latency(ego, d.gnss.t_ns, xy).latency_s
 
 
+def test_the_latency_fit_absorbs_the_odometry_frame_position_and_scale() -> None:
+    # a winding path at varying speed; the fixes are that path 0.15 s late, seen through a
+    # rotation of 30°, a scale of 1.02 and a shift: the fit must find 0.15 s with no residual
+    t = np.arange(0, 120_000_000_000, 10_000_000)
+    ts = t * 1e-9
+    yaw = 0.6 * np.sin(ts / 9.0)
+    v = 10.0 + 3.0 * np.sin(ts / 7.0)
+    xy = np.cumsum(np.column_stack([v * np.cos(yaw), v * np.sin(yaw)]) * 0.01, axis=0)
+    ego = MotionBuffer(t, np.column_stack([xy, yaw]))
+    tg = t[100::10]
+    c, s_ = math.cos(math.radians(30.0)), math.sin(math.radians(30.0))
+    late = ego.pose_at(tg - 150_000_000)[:, :2]
+    fixes = 1.02 * late @ np.array([[c, s_], [-s_, c]]) + np.array([250.0, -40.0])
+    est = estimate_gnss_latency(ego, tg, fixes)
+    assert est.latency_s == pytest.approx(0.15, abs=1e-9)
+    assert est.rms_m < 1e-4 and est.rms0_m > 0.1
+    assert est.windows == 6  # 119 s of fixes in 20 s windows
+    on_time = estimate_gnss_latency(ego, tg, 1.02 * ego.pose_at(tg)[:, :2])
+    assert on_time.latency_s == 0.0 and on_time.best_s == 0.0
+
+
 @pytest.mark.parametrize("seed", [10, 11])
 def test_the_gnss_latency_is_found_from_the_drive(
     cfg: VehicleConfig, world: ls.World, long_world: ls.World, seed: int
