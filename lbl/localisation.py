@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 
 import numpy as np
@@ -229,17 +229,22 @@ def estimate_gnss_latency(
     win = (t_ok - t_ok[0]) // round(window_s * 1e9)
     starts = np.flatnonzero(np.r_[True, win[1:] != win[:-1]])
     n = np.diff(np.r_[starts, win.shape[0]])
-    spread = _window_sums(b, starts, n)[1]
-    use = (n >= LATENCY_MIN_FIXES) & (spread >= LATENCY_MIN_SPREAD_M2)
+    fixes = _window_sums(b, starts, n)
+    use = (n >= LATENCY_MIN_FIXES) & (fixes[1] >= LATENCY_MIN_SPREAD_M2)
     windows = int(use.sum())
     if windows < 1:
         return LatencyEstimate(0.0, 0.0, math.nan, math.nan, 0)
-    sse = np.array([_alignment_sse(ego, t_ok, b, lag, starts=starts, n=n, use=use) for lag in lags])
+    sse = np.array(
+        [
+            _alignment_sse(ego, t_ok, b, lag, starts=starts, n=n, fixes=fixes, use=use)
+            for lag in lags
+        ]
+    )
     rms = np.sqrt(sse / float(n[use].sum()))
     i = int(np.argmin(rms))
     est = LatencyEstimate(0.0, float(lags[i]), float(rms[i]), float(rms[0]), windows)
     if est.reduction >= min_reduction and est.rms0_m - est.rms_m >= LATENCY_MIN_GAIN_M:
-        return LatencyEstimate(est.best_s, est.best_s, est.rms_m, est.rms0_m, windows)
+        return replace(est, latency_s=est.best_s)
     return est
 
 
@@ -258,14 +263,16 @@ def _alignment_sse(
     *,
     starts: IntArray,
     n: IntArray,
+    fixes: tuple[FloatArray, FloatArray],
     use: BoolArray,
 ) -> float:
     """Σ squared residual of the fixes ``b`` (N, 2) after the best similarity transform of the
     odometry positions at t − lag onto them, window by window (Umeyama's closed form: the
-    residual is var_b − k²/var_a, k the largest rotated correlation)."""
+    residual is var_b − k²/var_a, k the largest rotated correlation). ``fixes``: the fixes'
+    :func:`_window_sums`, the same at every lag."""
     a = ego.pose_at(t_ns - round(lag_s * 1e9))[:, :2]
     ma, var_a = _window_sums(a, starts, n)
-    mb, var_b = _window_sums(b, starts, n)
+    mb, var_b = fixes
     h = np.add.reduceat(a[:, :, None] * b[:, None, :], starts, axis=0)
     h -= n[:, None, None] * ma[:, :, None] * mb[:, None, :]
     k_sq = (h[:, 0, 0] + h[:, 1, 1]) ** 2 + (h[:, 0, 1] - h[:, 1, 0]) ** 2
@@ -462,8 +469,9 @@ def _prepare_gnss(
     return _Gnss(g.t_ns, xy, yaw, np.asarray(sigma, dtype=np.float64), ysig)
 
 
-def _ego_buffer(drive: Drive, gnss: _Gnss, opt: PlmOptions) -> tuple[MotionBuffer, FloatArray]:
-    raw = egomotion_buffer(drive.egomotion)
+def _ego_buffer(
+    drive: Drive, raw: MotionBuffer, gnss: _Gnss, opt: PlmOptions
+) -> tuple[MotionBuffer, FloatArray]:
     if not opt.speed_correction:
         return raw, np.ones(raw.t_ns.shape[0])
     scale = odometry_scale(raw, drive.gnss, gnss.xy, window_s=opt.speed_window_s)
@@ -556,7 +564,7 @@ class _Replay:
         self.frame = LocalFrame(lmap.metadata.lon0_deg, lmap.metadata.lat0_deg)
         raw_ego = egomotion_buffer(drive.egomotion)
         self.gnss = _prepare_gnss(drive, self.frame, raw_ego, config, opt)
-        self.ego, self.scale = _ego_buffer(drive, self.gnss, opt)
+        self.ego, self.scale = _ego_buffer(drive, raw_ego, self.gnss, opt)
         latency = opt.gnss_latency_s
         if latency is None:
             latency = estimate_gnss_latency(raw_ego, self.gnss.t_ns, self.gnss.xy).latency_s

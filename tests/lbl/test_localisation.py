@@ -258,8 +258,10 @@ def test_the_gnss_latency_is_found_from_the_drive(
     cfg: VehicleConfig, world: ls.World, long_world: ls.World, seed: int
 ) -> None:
     def drive(w: ls.World, latency: float, sigma: float) -> ls.SyntheticDrive:
-        spec = ls.DriveSpec(seed=seed, gnss_latency_s=latency, gnss_sigma_m=sigma)
-        return ls.make_drive(w, cfg, replace(spec, sensors=("lidar",)))
+        spec = ls.DriveSpec(
+            seed=seed, gnss_latency_s=latency, gnss_sigma_m=sigma, sensors=("lidar",)
+        )
+        return ls.make_drive(w, cfg, spec)
 
     assert _latency_of(drive(long_world, 0.2, 0.3)) == pytest.approx(0.2, abs=0.03)
     assert _latency_of(drive(long_world, 0.2, 1.5)) == pytest.approx(0.2, abs=0.1)
@@ -269,23 +271,25 @@ def test_the_gnss_latency_is_found_from_the_drive(
     assert _latency_of(drive(world, 0.2, 0.3)) == 0.0
 
 
-@pytest.mark.parametrize("latency", [0.2, None])
 def test_a_gnss_latency_given_or_found_is_compensated(
-    cfg: VehicleConfig, long_world: ls.World, latency: float | None
+    cfg: VehicleConfig, long_world: ls.World
 ) -> None:
     spec = ls.DriveSpec(seed=10, gnss_latency_s=0.2, gnss_sigma_m=0.3, sensors=("lidar",))
     sd, drive, empty = _without_landmarks(long_world, cfg, spec)
-    opt = PlmOptions(gnss_latency_s=latency)
-    res = localise(drive, empty, cfg, rng=np.random.default_rng(4), options=opt)
-    assert res.gnss_latency_auto is (latency is None)
-    assert res.gnss_latency_s == pytest.approx(0.2, abs=0.03)
-    late = localise(
-        drive, empty, cfg, rng=np.random.default_rng(4), options=PlmOptions(gnss_latency_s=0.0)
-    )
+
+    def run(latency: float | None) -> LocalisationResult:
+        opt = PlmOptions(gnss_latency_s=latency)
+        return localise(drive, empty, cfg, rng=np.random.default_rng(4), options=opt)
+
+    late = run(0.0)
     assert not late.gnss_latency_auto and late.gnss_latency_s == 0.0
     lag = np.mean(_errors(sd, late)[20:])
     assert lag > 1.5  # 0.2 s at 12 m/s
-    assert np.mean(_errors(sd, res)[20:]) < 0.5 * lag
+    for latency in (0.2, None):
+        res = run(latency)
+        assert res.gnss_latency_auto is (latency is None)
+        assert res.gnss_latency_s == pytest.approx(0.2, abs=0.03)
+        assert np.mean(_errors(sd, res)[20:]) < 0.5 * lag
 
 
 def test_the_map_built_on_the_way_holds_the_landmarks(cfg: VehicleConfig, world: ls.World) -> None:
