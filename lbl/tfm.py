@@ -26,7 +26,13 @@ from numpy.typing import NDArray
 
 from lbl.association import greedy_assignment, optimal_assignment
 from lbl.config import FovRule, GateType, SensorConfig, SprtParams, VehicleConfig
-from lbl.distances import PolylineSet, dl_distance_sq, pl_distances_sets, po_distance_sq
+from lbl.distances import (
+    PlDistances,
+    PolylineSet,
+    dl_distance_sq,
+    pl_distances_sets,
+    po_distance_sq,
+)
 from lbl.frames import FloatArray, rotate_cov, se2_apply, se2_apply_inverse
 from lbl.innovation import UpdateRule, fuse_polylines
 from lbl.landmarks import IntArray, Kind, LandmarkTable, Level
@@ -44,6 +50,14 @@ NEAR_MARGIN_M = 3.0
 FOV_MISS_MARGIN_M = 0.3
 #: A PL track counts as missed only with this much of it well inside the FOV, metres.
 PL_MISS_MIN_M = 2.0
+#: A PL measurement whose overhang beyond the overlap turns away from the track by more than
+#: this is not associated with it, degrees **[beyond]**: a line that only touches a track's end
+#: (clutter at a junction, a crossing or branching line) passes the area gate on its short
+#: overlap, and the update would append its overhang as a hook.
+PL_MAX_OVERHANG_TURN_DEG = 20.0
+#: Overhangs shorter than this are not judged; the track's direction is taken over at least
+#: this much of it around the overlap, metres.
+PL_OVERHANG_MIN_M = 1.0
 #: The tracking horizon is checked every time the car has moved this far, metres.
 HORIZON_CHECK_M = 1.0
 #: Q is added to a track once it has been carried this far (or turned this much) since it last
@@ -639,6 +653,8 @@ class TrackingModel:
         )
         d = res.distance_m
         ok = d <= assoc.pl_gate_m
+        if ok.any():
+            ok[ok] = _overhangs_continue(t_lines, m_lines, np.flatnonzero(ok), pair_m[ok], res)
         pt, pm = pair_t[ok], pair_m[ok]
         cost[pt, pm] = d[ok]
         r = res.residual[ok]
@@ -770,6 +786,34 @@ def _near_lines(tracks: list[Track], pose: FloatArray, box: FloatArray) -> NDArr
     lo, hi = np.where(whole, 0, lo), np.where(whole, counts, hi)
     keep = (local >= lo[line_of]) & (local < hi[line_of])
     return np.asarray(shapely.linestrings(xy[keep], indices=line_of[keep]), dtype=object)
+
+
+def _overhangs_continue(
+    t_lines: PolylineSet, m_lines: PolylineSet, ti: IntArray, mi: IntArray, res: PlDistances
+) -> BoolArray:
+    """(K,) whether each measurement's overhangs (its parts before and after the overlap with
+    the track, where ≥ :data:`PL_OVERHANG_MIN_M`) run within :data:`PL_MAX_OVERHANG_TURN_DEG`
+    of the track's direction over the overlap (widened to that length within the track): the
+    chord of each overhang against the chord of the track's overlap."""
+    s_t, s_m = res.s_track_m[ti], res.s_meas_m[ti]
+    len_t, len_m = t_lines.length[ti], m_lines.length[mi]
+    mid = 0.5 * (s_t[:, 0] + s_t[:, 1])
+    half = np.maximum(0.5 * (s_t[:, 1] - s_t[:, 0]), 0.5 * PL_OVERHANG_MIN_M)
+    a, _ = t_lines.interpolate(ti, np.clip(mid - half, 0.0, len_t))
+    b, _ = t_lines.interpolate(ti, np.clip(mid + half, 0.0, len_t))
+    cos_max = math.cos(math.radians(PL_MAX_OVERHANG_TURN_DEG))
+    ok = np.ones(ti.size, dtype=bool)
+    for lo, hi in ((np.zeros_like(len_m), s_m[:, 0]), (s_m[:, 1], len_m)):
+        judged = hi - lo >= PL_OVERHANG_MIN_M
+        if not judged.any():
+            continue
+        p, _ = m_lines.interpolate(mi, lo)
+        q, _ = m_lines.interpolate(mi, hi)
+        # either orientation: the measurement may run against the track
+        u, v = q - p, b - a
+        cos = np.abs(np.sum(u * v, axis=1)) / np.maximum(np.hypot(*u.T) * np.hypot(*v.T), 1e-12)
+        ok &= ~judged | (cos >= cos_max)
+    return ok
 
 
 def _bbox(xy: FloatArray) -> FloatArray:

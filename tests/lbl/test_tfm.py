@@ -44,6 +44,42 @@ def test_polyline_track_keeps_overhangs_and_covers_the_line() -> None:
     assert np.allclose(pl.vertices(0)[:, 1], 3.0, atol=0.05)
 
 
+def test_polyline_that_only_touches_a_track_end_is_not_fused_into_it() -> None:
+    # a solid line that ends at x = 45; at t = 3 s (car at 30 m) the line is not reported and a
+    # clutter line leaves its end at an angle (a crossing line, clutter at a junction): their
+    # overlap passes the area gate (d_PL 0.09 m), but the clutter's 2.7 m overhang turns 37° away
+    # from the line, so it must not become a hook of the line
+    cfg = sc.config(sc.sensor("lidar", [Kind.PL]))
+    line = Landmark(Kind.PL, "solid", np.array([[30.0, 3.0], [45.0, 3.0]], dtype=float))
+    hook = np.array([[13.0, 3.0], [14.5, 3.1], [17.0, 4.9]])
+    scen = sc.Scenario(
+        [line],
+        noise_m=0.01,
+        clutter=[("lidar", 3.0, hook)],
+        visible=lambda _s, _i, t: abs(t - 3.0) > 0.02,
+    )
+    res = build_map(scen.drive(cfg), cfg, frame=sc.FRAME)
+    pl = res.map[Kind.PL]
+    assert len(pl) == 1
+    assert res.stats.created["PL"] == 2  # the clutter became a track of its own (and died)
+    assert pl.vertices(0)[:, 1].max() < 3.1
+    assert pl.vertices(0)[:, 0].max() == pytest.approx(45.0, abs=0.3)
+
+
+def test_polyline_pieces_of_adjacent_fovs_continue_one_track() -> None:
+    # two sensors whose FOVs overlap by 1 m (a front and a side fisheye): each reports its
+    # piece of the solid line, which overlaps the other's by 1 m only and continues it
+    near = sc.sensor("near", [Kind.PL], [[0.0, -5.0], [11.0, -5.0], [11.0, 5.0], [0.0, 5.0]])
+    far = sc.sensor(
+        "far", [Kind.PL], [[10.0, -5.0], [20.0, -5.0], [20.0, 5.0], [10.0, 5.0]], sensor_id=1
+    )
+    cfg = sc.config(near, far)
+    res = build_map(sc.Scenario([SOLID], noise_m=0.01).drive(cfg), cfg, frame=sc.FRAME)
+    assert res.stats.created["PL"] == 1
+    assert len(res.map[Kind.PL]) == 1
+    assert res.map[Kind.PL].sensor[0] == "far+near"
+
+
 def test_landmark_seen_by_two_sensors_becomes_one_track() -> None:
     a = sc.sensor("a", [Kind.PO], sensor_id=0)
     b = sc.sensor("b", [Kind.PO], sensor_id=1, rate_hz=30.0)

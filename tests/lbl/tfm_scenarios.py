@@ -58,6 +58,7 @@ class Scenario:
     seed: int = 0
     #: (sensor name, world landmark index, t) → detect?  default: always inside the FOV
     visible: Callable[[str, int, float], bool] = field(default=lambda s, i, t: True)
+    #: (sensor name, t, VRF vertices) reported once: a PO if one vertex, else a PL
     clutter: list[tuple[str, float, FloatArray]] = field(default_factory=list)
 
     def pose(self, t: FloatArray) -> FloatArray:
@@ -98,9 +99,9 @@ class Scenario:
                     )
                 for name, tcl, xy in self.clutter:
                     if name == s.name and abs(tcl - tc) < 0.5 / s.rate_hz:
-                        rows[Kind.PO].append(
-                            Landmark(Kind.PO, "pole", xy, timestamp_ns=stamp, sensor=s.name)
-                        )
+                        kind, sub = (Kind.PO, "pole") if len(xy) == 1 else (Kind.PL, "solid")
+                        clutter = Landmark(kind, sub, xy, timestamp_ns=stamp, sensor=s.name)
+                        rows[kind].append(clutter)
         order = np.lexsort((np.array(cyc_s), np.array(cyc_t)))
         tables = {
             k: LandmarkTable.from_landmarks(k, sorted(v, key=lambda lm: lm.timestamp_ns))
