@@ -93,6 +93,12 @@ def point_segment_distance(q: ArrayLike, a: ArrayLike, b: ArrayLike) -> FloatArr
     return np.asarray(np.hypot(*(qq - foot).T), dtype=np.float64)
 
 
+def unit_rows(v: FloatArray) -> FloatArray:
+    """Rows of (K, 2) scaled to length 1 (zero rows stay zero)."""
+    norm = np.hypot(v[:, 0], v[:, 1])
+    return np.asarray(v / np.where(norm > 0, norm, 1.0)[:, None], dtype=np.float64)
+
+
 def arc_length(xy: ArrayLike) -> FloatArray:
     """(n,) cumulative arc length of a polyline (n, 2), starting at 0."""
     p = np.asarray(xy, dtype=np.float64)

@@ -40,7 +40,7 @@ from lbl.frames import (
     se2_apply_inverse,
     wrap_angle,
 )
-from lbl.geometry import points_in_convex_polygon, rdp_indices
+from lbl.geometry import points_in_convex_polygon, rdp_indices, unit_rows
 from lbl.innovation import UpdateRule, fuse_polylines
 from lbl.landmarks import (
     FloatArray,
@@ -343,12 +343,6 @@ def _geometry_table(pieces: list[_Piece]) -> LandmarkTable:
     )
 
 
-def _unit(v: FloatArray) -> FloatArray:
-    """Rows of (K, 2) scaled to length 1 (zero rows stay zero)."""
-    norm = np.hypot(v[:, 0], v[:, 1])
-    return np.asarray(v / np.where(norm > 0, norm, 1.0)[:, None], dtype=np.float64)
-
-
 def _outward_tangents(geo: LandmarkTable, tangent_m: float) -> FloatArray:
     """(2N, 2) unit direction pointing out of every line at its start (row 2i) and end (2i+1).
 
@@ -361,8 +355,8 @@ def _outward_tangents(geo: LandmarkTable, tangent_m: float) -> FloatArray:
     inner_end, _ = point_at_arclength(geo, rows, np.maximum(length - tangent_m, 0.0))
     ends = geo.ends
     out = np.empty((2 * n, 2))
-    out[0::2] = _unit(ends[:, 0] - inner_start)
-    out[1::2] = _unit(ends[:, 1] - inner_end)
+    out[0::2] = unit_rows(ends[:, 0] - inner_start)
+    out[1::2] = unit_rows(ends[:, 1] - inner_end)
     return out
 
 
@@ -400,7 +394,9 @@ def _overlap_joins(
     overlapping = pd.overlap & (overlap_len >= MERGE_MIN_OVERLAP_M)
     pa, _ = point_at_arclength(geo, np.repeat(pairs[:, 0], 2), pd.s_track_m.reshape(-1))
     pb, _ = point_at_arclength(geo, np.repeat(pairs[:, 1], 2), pd.s_meas_m.reshape(-1))
-    cos_dir = np.abs(np.einsum("ki,ki->k", _unit(pa[1::2] - pa[0::2]), _unit(pb[1::2] - pb[0::2])))
+    cos_dir = np.abs(
+        np.einsum("ki,ki->k", unit_rows(pa[1::2] - pa[0::2]), unit_rows(pb[1::2] - pb[0::2]))
+    )
     ok = (
         overlapping
         & (cos_dir >= np.cos(np.radians(cfg.max_angle_deg)))
@@ -426,7 +422,7 @@ def _end_joins(geo: LandmarkTable, ep: IntArray, cfg: PlMergeConfig) -> _Joins:
     p1, p2 = ends[e1], ends[e2]
     gap = np.hypot(*(p2 - p1).T)
     aligned = np.einsum("ki,ki->k", o1, -o2) >= np.cos(np.radians(cfg.max_angle_deg))
-    t = _unit(o1 - o2)
+    t = unit_rows(o1 - o2)
     along = np.einsum("ki,ki->k", p2 - p1, t)
     d = (p2 + o2 * (0.5 * along)[:, None]) - (p1 + o1 * (0.5 * along)[:, None])
     lateral = np.abs(t[:, 0] * d[:, 1] - t[:, 1] * d[:, 0])
@@ -487,7 +483,7 @@ def _join_ends(a: _Piece, b: _Piece, end_a: int, end_b: int, rdp_tolerance_m: fl
     axy, acov = (a.xy, a.cov) if end_a == 1 else (a.xy[::-1], a.cov[::-1])
     bxy, bcov = (b.xy, b.cov) if end_b == 0 else (b.xy[::-1], b.cov[::-1])
     mid = 0.5 * (axy[-1] + bxy[0])
-    t = _unit((bxy[min(1, bxy.shape[0] - 1)] - axy[max(-2, -axy.shape[0])])[None])[0]
+    t = unit_rows((bxy[min(1, bxy.shape[0] - 1)] - axy[max(-2, -axy.shape[0])])[None])[0]
     na = axy.shape[0]
     while na > 1 and float((axy[na - 1] - mid) @ t) > 0.0:
         na -= 1

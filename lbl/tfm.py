@@ -34,6 +34,7 @@ from lbl.distances import (
     po_distance_sq,
 )
 from lbl.frames import FloatArray, rotate_cov, se2_apply, se2_apply_inverse
+from lbl.geometry import unit_rows
 from lbl.innovation import UpdateRule, fuse_polylines
 from lbl.landmarks import IntArray, Kind, LandmarkTable, Level
 from lbl.motion import MotionBuffer
@@ -801,6 +802,7 @@ def _overhangs_continue(
     half = np.maximum(0.5 * (s_t[:, 1] - s_t[:, 0]), 0.5 * PL_OVERHANG_MIN_M)
     a, _ = t_lines.interpolate(ti, np.clip(mid - half, 0.0, len_t))
     b, _ = t_lines.interpolate(ti, np.clip(mid + half, 0.0, len_t))
+    along = unit_rows(b - a)
     cos_max = math.cos(math.radians(PL_MAX_OVERHANG_TURN_DEG))
     ok = np.ones(ti.size, dtype=bool)
     for lo, hi in ((np.zeros_like(len_m), s_m[:, 0]), (s_m[:, 1], len_m)):
@@ -810,8 +812,7 @@ def _overhangs_continue(
         p, _ = m_lines.interpolate(mi, lo)
         q, _ = m_lines.interpolate(mi, hi)
         # either orientation: the measurement may run against the track
-        u, v = q - p, b - a
-        cos = np.abs(np.sum(u * v, axis=1)) / np.maximum(np.hypot(*u.T) * np.hypot(*v.T), 1e-12)
+        cos = np.abs(np.einsum("ki,ki->k", unit_rows(q - p), along))
         ok &= ~judged | (cos >= cos_max)
     return ok
 
