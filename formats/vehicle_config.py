@@ -208,6 +208,7 @@ _TFM_PL_MERGE = (
     _Attr("maxOffset", "max_offset_m"),
     _Attr("tangent", "tangent_m"),
     _Attr("minLength", "min_length_m"),
+    _Attr("chainMaxAngleDeg", "chain_max_angle_deg"),
 )
 _TFM_PASS_CHECK = (
     _bool_attr("enabled", "enabled"),
@@ -216,6 +217,7 @@ _TFM_PASS_CHECK = (
     _Attr("minShare", "min_share"),
     _Attr("visitGap", "visit_gap_s"),
     _Attr("minInFov", "min_in_fov_s"),
+    _Attr("plMaxLength", "pl_max_length_m"),
 )
 _PLM = (
     _int_attr("fMin", "f_min"),

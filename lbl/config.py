@@ -456,7 +456,8 @@ class PlMergeConfig:
     Occlusion and FOV cuts end a PL track; a later piece of the same solid line starts a new
     one. Two confirmed PL landmarks are joined into one when they overlap with a small d_PL, or
     when one's end meets the other's start: a short gap, the same direction and a small lateral
-    offset. The lateral tolerances stay below the 0.15 m spacing of double lines.
+    offset. Both tolerances stay below the 0.24 m between the centre lines of a double line
+    (two 0.12 m lines a line width apart; the Karlsruhe map's measure 0.28 m).
 
     Attributes:
         enabled: merge at all.
@@ -465,8 +466,16 @@ class PlMergeConfig:
         max_angle_deg: largest angle between the two end directions, degrees.
         max_lateral_m: largest lateral offset of the two ends, each line extended to the middle
             of the gap, metres.
-        max_offset_m: largest d_PL (mean distance) over the overlap of overlapping lines, metres.
+        max_offset_m: largest d_PL (mean distance) over the overlap of overlapping lines, metres:
+            a line mapped on two passes (or twice on one) whose two tracks differ by up to a
+            few decimetres at their ends is one line.
         tangent_m: the length at each end over which its direction is measured, metres.
+        chain_max_angle_deg: two ends that coincide (within
+            :data:`lbl.mapping.CHAIN_TOL_M`, the shared node of two ways of a vector map) and
+            that no third end touches are joined when the line turns by at most this much
+            there, degrees: a Lanelet2 map cuts a painted line at every lanelet border, also
+            where it bends. Ends of mapped pieces never coincide, so this rule joins pieces of
+            reference maps only.
         min_length_m: after the merge, the map keeps no PL landmark shorter than this that
             only one sensor saw, metres (0 keeps all): a "solid line" of a few metres from one
             sensor is its clutter or a misread dash (dashes are 3–6 m and are DL); a real short
@@ -478,14 +487,15 @@ class PlMergeConfig:
     max_gap_m: float = 3.0
     max_angle_deg: float = 10.0
     max_lateral_m: float = 0.10
-    max_offset_m: float = 0.10
+    max_offset_m: float = 0.16
     tangent_m: float = 2.0
     min_length_m: float = 5.0
+    chain_max_angle_deg: float = 45.0
 
     def __post_init__(self) -> None:
         names = ("max_gap_m", "max_angle_deg", "max_lateral_m", "max_offset_m", "tangent_m")
-        _require_non_negative("PL merge", self, (*names, "min_length_m"))
-        if self.tangent_m <= 0 or self.max_angle_deg > 90.0:
+        _require_non_negative("PL merge", self, (*names, "min_length_m", "chain_max_angle_deg"))
+        if self.tangent_m <= 0 or max(self.max_angle_deg, self.chain_max_angle_deg) > 90.0:
             raise ConfigError(
                 f"PL merge needs tangent_m > 0 and max_angle_deg ≤ 90, got {self.tangent_m}, "
                 f"{self.max_angle_deg}"
@@ -503,7 +513,11 @@ class PassCheckConfig:
     revisit fusion, a landmark that lay inside the FOV of a sensor observing its kind on at
     least ``min_visits`` separate passes but was confirmed on fewer than ``min_confirmed`` of
     them, or on less than the share ``min_share`` of them, is not written to the map. A single
-    drive that passes every place once is unaffected.
+    drive that passes every place once is unaffected. PL lines up to ``pl_max_length_m`` long
+    are checked the same way after the fragment merge, at their vertex mean, with the
+    confirmation stamps of every track merged into them; a longer line is not judged (the car
+    passes along it for longer than a pass of one point lasts, so a pass of its middle does not
+    say when its tracks peaked).
 
     Attributes:
         enabled: check at all.
@@ -513,6 +527,7 @@ class PassCheckConfig:
         visit_gap_s: the landmark out of every FOV longer than this starts a new pass, seconds.
         min_in_fov_s: a pass during which the landmark was in an FOV for less than this does not
             count (an FOV corner swept in a turn), seconds.
+        pl_max_length_m: PL lines up to this long are checked too, metres (0: none).
     """
 
     enabled: bool = True
@@ -521,6 +536,7 @@ class PassCheckConfig:
     min_share: float = 0.4
     visit_gap_s: float = 10.0
     min_in_fov_s: float = 1.0
+    pl_max_length_m: float = 15.0
 
     def __post_init__(self) -> None:
         if not (1 <= self.min_confirmed <= self.min_visits):
@@ -528,7 +544,8 @@ class PassCheckConfig:
                 f"pass check needs 1 ≤ min_confirmed ≤ min_visits, got {self.min_confirmed}, "
                 f"{self.min_visits}"
             )
-        _require_non_negative("pass check", self, ("visit_gap_s", "min_in_fov_s"))
+        names = ("visit_gap_s", "min_in_fov_s", "pl_max_length_m")
+        _require_non_negative("pass check", self, names)
         if not 0.0 <= self.min_share <= 1.0:
             raise ConfigError(f"pass check min_share = {self.min_share} not in [0, 1]")
 

@@ -235,14 +235,22 @@ def build_map(
 
 
 #: The MML's steps after placing, in order, as named in :attr:`MappingResult.mml`.
-MML_STEPS = ("placed", "revisits fused", "pass check", "PL fragments merged", "short PL dropped")
+MML_STEPS = (
+    "placed",
+    "revisits fused",
+    "pass check",
+    "PL fragments merged",
+    "PL pass check",
+    "short PL dropped",
+)
 
 
 def manage_map(
     placed: dict[Kind, LandmarkTable], trajectory: MotionBuffer, config: VehicleConfig
 ) -> tuple[dict[Kind, LandmarkTable], dict[str, dict[str, int]]]:
     """MML after placing (spec §6.7 and docs/tfm.md): PO and DL revisits fused and checked
-    against the passes, PL fragments merged and short single-sensor lines dropped.
+    against the passes, PL fragments merged, short lines checked against the passes and short
+    single-sensor lines dropped.
 
     Args:
         placed: the confirmed tracks in ENU, one table per kind (each track once).
@@ -263,9 +271,13 @@ def manage_map(
         counts["revisits fused"][kind.value] = len(fused)
         counts["pass check"][kind.value] = len(tables[kind])
     tfm = config.tfm
-    merged = merge_polylines(placed[Kind.PL], tfm.pl_merge, tfm.rdp_tolerance_m)
-    tables[Kind.PL] = drop_short_polylines(merged, tfm.pl_merge.min_length_m)
+    merged, groups = merge_polylines_grouped(placed[Kind.PL], tfm.pl_merge, tfm.rdp_tolerance_m)
+    short = merged.geometric_length() <= tfm.pass_check.pl_max_length_m
+    stamps = [placed[Kind.PL].timestamp_ns[g] for g in groups]
+    checked = check_passes(merged, stamps, trajectory, config, judge=short)
+    tables[Kind.PL] = drop_short_polylines(checked, tfm.pl_merge.min_length_m)
     counts["PL fragments merged"]["PL"] = len(merged)
+    counts["PL pass check"]["PL"] = len(checked)
     counts["short PL dropped"]["PL"] = len(tables[Kind.PL])
     return tables, counts
 
@@ -309,6 +321,8 @@ def place_tracks(
 #: Overlaps shorter than this (metres, on either line) are ends that touch, not overlaps: they
 #: are judged by the end-to-end rule.
 MERGE_MIN_OVERLAP_M = 0.5
+#: Ends closer than this coincide: the shared node of two ways of a vector map, metres.
+CHAIN_TOL_M = 1e-3
 
 
 @dataclass(frozen=True, eq=False)
@@ -408,7 +422,8 @@ def _overlap_joins(
 
 
 def _end_joins(geo: LandmarkTable, ep: IntArray, cfg: PlMergeConfig) -> _Joins:
-    """End-to-end pairs: short gap, the same direction, small lateral offset mid-gap.
+    """End-to-end pairs: short gap, the same direction, small lateral offset mid-gap (or a
+    shared node of two pieces alone, where the line may bend by ``chain_max_angle_deg``).
 
     Args:
         geo: the pieces.
@@ -421,7 +436,13 @@ def _end_joins(geo: LandmarkTable, ep: IntArray, cfg: PlMergeConfig) -> _Joins:
     o1, o2 = tan[e1], tan[e2]
     p1, p2 = ends[e1], ends[e2]
     gap = np.hypot(*(p2 - p1).T)
-    aligned = np.einsum("ki,ki->k", o1, -o2) >= np.cos(np.radians(cfg.max_angle_deg))
+    turn_cos = np.einsum("ki,ki->k", o1, -o2)
+    # the shared node of two ways (and of no third): the line may bend there
+    alone = np.asarray(cKDTree(ends).query_ball_point(ends, CHAIN_TOL_M, return_length=True)) == 2
+    chained = (gap <= CHAIN_TOL_M) & alone[e1] & alone[e2]
+    aligned = (turn_cos >= np.cos(np.radians(cfg.max_angle_deg))) | (
+        chained & (turn_cos >= np.cos(np.radians(cfg.chain_max_angle_deg)))
+    )
     t = unit_rows(o1 - o2)
     along = np.einsum("ki,ki->k", p2 - p1, t)
     d = (p2 + o2 * (0.5 * along)[:, None]) - (p1 + o1 * (0.5 * along)[:, None])
@@ -517,8 +538,11 @@ def _fuse_overlap(a: _Piece, b: _Piece, rdp_tolerance_m: float) -> _Piece:
     return _Piece(fused.xy, fused.cov, tuple(sorted(a.rows + b.rows)))
 
 
-def _merged_table(table: LandmarkTable, pieces: list[_Piece]) -> LandmarkTable:
-    """The output table: one row per piece, metadata combined from its input rows."""
+def _merged_table(
+    table: LandmarkTable, pieces: list[_Piece]
+) -> tuple[LandmarkTable, list[IntArray]]:
+    """The output table: one row per piece, metadata combined from its input rows; and the
+    input rows of every output row."""
     reps: list[int] = []
     ids: list[int] = []
     belief: list[float] = []
@@ -548,7 +572,8 @@ def _merged_table(table: LandmarkTable, pieces: list[_Piece]) -> LandmarkTable:
     pieces = [pieces[int(i)] for i in order]
     rep_rows = np.asarray(reps, dtype=np.int64)[order]
     counts = np.array([p.xy.shape[0] for p in pieces], dtype=np.int64)
-    return LandmarkTable(
+    groups = [np.asarray(p.rows, dtype=np.int64) for p in pieces]
+    merged = LandmarkTable(
         kind=Kind.PL,
         xy=np.concatenate([p.xy for p in pieces]).astype(np.float64),
         cov=np.concatenate([p.cov for p in pieces]).astype(np.float64),
@@ -565,6 +590,7 @@ def _merged_table(table: LandmarkTable, pieces: list[_Piece]) -> LandmarkTable:
         level=table.level,
         extra={k: v[rep_rows].copy() for k, v in table.extra.items()},
     )
+    return merged, groups
 
 
 #: PO/DL landmarks of one subtype closer than this are one landmark, metres (PO: the points;
@@ -771,29 +797,37 @@ def supported_visits(visits: Visits, stamps: list[IntArray], slack_s: float = 2.
 
 
 def check_passes(
-    table: LandmarkTable, stamps: list[IntArray], trajectory: MotionBuffer, config: VehicleConfig
+    table: LandmarkTable,
+    stamps: list[IntArray],
+    trajectory: MotionBuffer,
+    config: VehicleConfig,
+    *,
+    judge: BoolArray | None = None,
 ) -> LandmarkTable:
-    """MML: the PO or DL landmarks without those a repeated drive past them did not confirm
-    again (``config.tfm.pass_check``, :class:`lbl.config.PassCheckConfig`).
+    """MML: the landmarks without those a repeated drive past them did not confirm again
+    (``config.tfm.pass_check``, :class:`lbl.config.PassCheckConfig`), each at its anchor.
 
     Args:
-        table: the landmarks after the revisit fusion, ENU metres.
+        table: the landmarks after the revisit fusion (PO, DL) or the fragment merge (PL), ENU
+            metres.
         stamps: for each row, the peak-LLR stamps (ns) of the tracks fused into it.
         trajectory: the car's global poses in the same frame.
         config: the sensors (FOVs, observed kinds) and the check's settings.
+        judge: (N,) the rows to check (default: all); the others are kept.
 
     Returns:
         The landmarks that pass (the input itself when the check is off or judges none).
     """
     cfg = config.tfm.pass_check
     fovs = [s.fov_vrf for s in config.enabled_sensors if table.kind in s.kinds]
-    if not cfg.enabled or len(table) == 0 or not fovs:
+    sel = np.ones(len(table), dtype=bool) if judge is None else judge
+    if not cfg.enabled or not sel.any() or not fovs:
         return table
     visits = fov_visits(
         table.anchor, trajectory, fovs, gap_s=cfg.visit_gap_s, min_in_fov_s=cfg.min_in_fov_s
     )
     passes = visits.count()
-    judged = passes >= cfg.min_visits
+    judged = sel & (passes >= cfg.min_visits)
     if not judged.any():
         return table
     confirmed = supported_visits(visits, stamps)
@@ -817,13 +851,24 @@ def drop_short_polylines(table: LandmarkTable, min_length_m: float) -> LandmarkT
 def merge_polylines(
     table: LandmarkTable, config: PlMergeConfig, rdp_tolerance_m: float
 ) -> LandmarkTable:
+    """MML: join fragments of the same solid line into one PL landmark (docs/tfm.md); see
+    :func:`merge_polylines_grouped`, of which this is the table."""
+    return merge_polylines_grouped(table, config, rdp_tolerance_m)[0]
+
+
+def merge_polylines_grouped(
+    table: LandmarkTable, config: PlMergeConfig, rdp_tolerance_m: float
+) -> tuple[LandmarkTable, list[IntArray]]:
     """MML: join fragments of the same solid line into one PL landmark (docs/tfm.md).
 
     Two polylines of the same subtype are joined when (a) an end of one meets an end of the
     other: the ends are at most ``max_gap_m`` apart, the directions out of the two lines (chords
     over ``tangent_m``) differ by at most ``max_angle_deg`` from opposite, and, each line
     extended to the middle of the gap, the two lateral positions differ by at most
-    ``max_lateral_m``; or (b) they overlap by at least :data:`MERGE_MIN_OVERLAP_M`, run in the
+    ``max_lateral_m`` — or the two ends coincide (within :data:`CHAIN_TOL_M`), no third end
+    touches them and the line turns there by at most ``chain_max_angle_deg`` (the shared node of
+    two ways of a vector map, which cuts a painted line also where it bends); or (b) they
+    overlap by at least :data:`MERGE_MIN_OVERLAP_M`, run in the
     same direction (within ``max_angle_deg``, either orientation) and d_PL over the overlap is
     at most ``max_offset_m``. End-to-end pieces are concatenated (reversed where needed);
     overlapping pieces are fused with the polyline update of spec §6.6 (covariance weighted,
@@ -844,12 +889,14 @@ def merge_polylines(
         rdp_tolerance_m: RDP tolerance for the merged lines, metres.
 
     Returns:
-        The PL table with fragments merged (the input itself if nothing was merged).
+        The PL table with fragments merged (the input itself if nothing was merged), and for
+        each of its rows the input rows merged into it.
     """
     if table.kind is not Kind.PL:
         raise InputError(f"polyline merge needs a PL table, got {table.kind.value}")
+    singles = [np.array([i], dtype=np.int64) for i in range(len(table))]
     if not config.enabled or len(table) < 2:
-        return table
+        return table, singles
     pieces = [
         _Piece(table.vertices(i).copy(), table.vertex_cov(i).copy(), (i,))
         for i in range(len(table))
@@ -882,5 +929,5 @@ def merge_polylines(
         pieces = [p for p, u in zip(pieces, used, strict=True) if not u] + new
         merged_any = True
     if not merged_any:
-        return table
+        return table, singles
     return _merged_table(table, pieces)

@@ -46,7 +46,7 @@ def test_map_writes_map_tracks_and_report(
     assert summary["seed"] == 7
     mml = summary["mml"]
     assert set(mml) == {"placed", "revisits fused", "pass check", "PL fragments merged",
-                        "short PL dropped"}  # fmt: skip
+                        "PL pass check", "short PL dropped"}  # fmt: skip
     assert mml["pass check"] == {"PO": 1, "DL": 1} and mml["short PL dropped"] == {"PL": 1}
     m = read_map(out)
     assert m.counts() == {"PO": 1, "DL": 1, "PL": 1}

@@ -249,13 +249,13 @@ def test_pl_merge_settings_round_trip(tmp_path: Path) -> None:
 
 def test_pass_check_settings_round_trip(tmp_path: Path) -> None:
     base = default_vehicle_config()
-    check = PassCheckConfig(False, 4, 3, 0.5, 12.5, 0.5)
+    check = PassCheckConfig(False, 4, 3, 0.5, 12.5, 0.5, 20.0)
     cfg = dataclasses.replace(base, tfm=dataclasses.replace(base.tfm, pass_check=check))
     out = tmp_path / "check.xml"
     write_vehicle_config(cfg, out)
     assert (
         '<passCheck enabled="false" minVisits="4" minConfirmed="3" minShare="0.5" '
-        'visitGap="12.5" minInFov="0.5"/>' in out.read_text()
+        'visitGap="12.5" minInFov="0.5" plMaxLength="20"/>' in out.read_text()
     )
     back = load_vehicle_config(out)
     assert back.tfm.pass_check == check and back.equivalent(cfg) and not back.equivalent(base)

@@ -344,7 +344,7 @@ def test_pl_pieces_of_one_line_are_joined_in_both_maps_before_counting() -> None
     whole = [[[x, 0.0] for x in xs]]
     cut_a = [[[x, 0.0] for x in xs if a <= x <= a + 50.0] for a in (0.0, 50.0, 100.0)]
     cut_b = [[[x, 0.02] for x in xs if a <= x <= a + 75.0] for a in (0.0, 75.0)]
-    parallel = [[[x, 0.15] for x in xs]]  # the other line of a double line: stays apart
+    parallel = [[[x, 0.24] for x in xs]]  # the other line of a double line: stays apart
     traj = np.column_stack([xs, np.full(xs.size, 1.0)])
     joined = CompareConfig(kinds=(Kind.PL,), chamfer=False)
     for b_geoms in (whole, cut_b):

@@ -4,6 +4,7 @@ check."""
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -105,20 +106,32 @@ def test_pieces_in_opposite_directions_merge(flip: str) -> None:
     assert np.all(d > 0) or np.all(d < 0)
 
 
-def test_a_parallel_line_015m_away_does_not_merge() -> None:
-    """The two lines of a double line, overlapping and staggered."""
+def test_the_other_line_of_a_double_line_does_not_merge() -> None:
+    """The two lines of a double line (centre lines 0.24 m apart), overlapping and staggered."""
     t = _table(
         _pl(_line(0, 40), 1),
-        _pl(_line(0, 40, 0.15), 2),
-        _pl(_line(41, 60, 0.15), 3),  # continues line 2 after a gap, but 0.15 m beside line 1
+        _pl(_line(0, 40, 0.24), 2),
+        _pl(_line(41, 60, 0.24), 3),  # continues line 2 after a gap, but 0.24 m beside line 1
     )
     out = merge_polylines(t, CFG, RDP)
     assert len(out) == 2
     ys = sorted(float(np.mean(out.vertices(i)[:, 1])) for i in range(len(out)))
-    assert ys == pytest.approx([0.0, 0.15])
+    assert ys == pytest.approx([0.0, 0.24])
     # the left line is the merge of 2 and 3; the right line is untouched
     assert sorted(out.ids.tolist()) == [1, 2]
     assert out.length[out.ids == 2][0] == pytest.approx(60.0)
+
+
+def test_a_line_mapped_twice_with_diverging_ends_is_one_line() -> None:
+    """Two tracks of one line (two passes): the second, 12 m long inside the first, runs
+    0.12 m beside it and its end 0.3 m off, d_PL ≈ 0.14 m (the Karlsruhe map had eight such
+    pairs at 0.05–0.16 m)."""
+    second = _line(5, 17, 0.12, n=6)
+    second[-1, 1] = 0.3
+    t = _table(_pl(_line(0, 20), 1), _pl(second, 2))
+    out = merge_polylines(t, CFG, RDP)
+    assert len(out) == 1
+    assert out.length[0] == pytest.approx(20.0, abs=0.1)
 
 
 def test_a_5m_gap_does_not_merge() -> None:
@@ -126,6 +139,27 @@ def test_a_5m_gap_does_not_merge() -> None:
     out = merge_polylines(t, CFG, RDP)
     assert len(out) == 2
     np.testing.assert_array_equal(out.xy, t.xy)
+
+
+def _bent(turn_deg: float, gap_m: float = 0.0) -> np.ndarray:
+    """A 10 m line leaving (10 + gap, 0) at ``turn_deg`` from the x axis."""
+    u = np.array([math.cos(math.radians(turn_deg)), math.sin(math.radians(turn_deg))])
+    return np.asarray(np.array([10.0 + gap_m, 0.0]) + np.linspace(0.0, 10.0, 4)[:, None] * u)
+
+
+def test_reference_pieces_that_share_a_node_where_the_line_bends_are_one_line() -> None:
+    """Lanelet2 cuts a painted line at a lanelet border where it bends by 17°: one line. Mapped
+    pieces with a gap, a node three ways share, or a corner sharper than 45° stay apart."""
+    assert len(merge_polylines(_table(_pl(_line(0, 10), 1), _pl(_bent(17.0), 2)), CFG, RDP)) == 1
+    gap = _table(_pl(_line(0, 10), 1), _pl(_bent(17.0, gap_m=0.5), 2))
+    assert len(merge_polylines(gap, CFG, RDP)) == 2
+    corner = _table(_pl(_line(0, 10), 1), _pl(_bent(60.0), 2))
+    assert len(merge_polylines(corner, CFG, RDP)) == 2
+    three = _table(_pl(_line(0, 10), 1), _pl(_bent(17.0), 2), _pl(_bent(-30.0), 3))
+    assert len(merge_polylines(three, CFG, RDP)) == 3
+    no_chains = dataclasses.replace(CFG, chain_max_angle_deg=0.0)
+    bend = _table(_pl(_line(0, 10), 1), _pl(_bent(17.0), 2))
+    assert len(merge_polylines(bend, no_chains, RDP)) == 2
 
 
 def test_a_lateral_step_at_the_gap_does_not_merge() -> None:
@@ -176,9 +210,10 @@ def test_a_90_degree_corner_does_not_merge(gap: float) -> None:
 
 
 def test_a_15_degree_kink_does_not_merge_but_5_degrees_does() -> None:
+    """Mapped pieces (their ends 5 cm apart); at a shared node see the chain test."""
     a = _line(0, 10)
     for deg, expected in ((15.0, 2), (5.0, 1)):
-        b = _rotated(_line(0, 10), np.radians(deg), (10.0, 0.0))
+        b = _rotated(_line(0.05, 10), np.radians(deg), (10.0, 0.0))
         assert len(merge_polylines(_table(_pl(a, 1), _pl(b, 2)), CFG, RDP)) == expected
 
 
@@ -231,7 +266,7 @@ def _random_fragments(rng: np.random.Generator) -> LandmarkTable:
     lid = 0
     for k in range(int(rng.integers(1, 4))):
         y0 = 3.5 * k
-        offsets = [y0, y0 + 0.15] if rng.random() < 0.5 else [y0]
+        offsets = [y0, y0 + 0.24] if rng.random() < 0.5 else [y0]
         for y in offsets:
             x = 0.0
             while x < 80.0:
@@ -255,7 +290,7 @@ def test_merge_is_idempotent_and_keeps_lines_apart(seed: int) -> None:
     np.testing.assert_array_equal(twice.offsets, once.offsets)
     np.testing.assert_array_equal(twice.ids, once.ids)
     assert len(once) <= len(t)
-    # no merged line mixes lines that are 0.15 m or more apart: each stays near one y
+    # no merged line mixes the two lines of a double line: each stays near one y
     for i in range(len(once)):
         y = once.vertices(i)[:, 1]
         assert y.max() - y.min() < 0.1
@@ -408,3 +443,51 @@ def test_a_landmark_confirmed_on_one_of_three_passes_is_not_written() -> None:
             cfg.tfm.pass_check, enabled=False))
     )  # fmt: skip
     assert check_passes(t, stamps, traj, off) is t
+
+
+def test_a_short_line_confirmed_on_one_of_three_passes_is_not_written() -> None:
+    """The PL pass check after the fragment merge: a 6 m ghost line confirmed on one lap of
+    three is dropped; a real 8 m line mapped on two laps (two tracks, merged) stays; a 40 m line
+    is not judged (a pass of its middle does not say when its tracks peaked)."""
+    from formats.vehicle_config import default_vehicle_config
+    from lbl.mapping import manage_map
+
+    traj, lap_s = _laps(3)
+    cfg = _pass_config(FOV_AHEAD)
+    fisheye = next(
+        s for s in default_vehicle_config().sensors if s.name == "fisheye_front"
+    )  # observes PL
+    cfg = dataclasses.replace(
+        cfg, sensors=(dataclasses.replace(fisheye, fov_vrf=np.array(FOV_AHEAD), enabled=True),)
+    )
+
+    def arc(deg: float, length_m: float, offset_m: float = 0.0) -> np.ndarray:
+        """Vertices along the circle (radius 50 m) centred at ``deg``, 0.3 m inside it."""
+        a = np.radians(deg) + np.linspace(-0.5, 0.5, 6) * length_m / 50.0 + offset_m / 50.0
+        return np.column_stack([49.7 * np.cos(a), 49.7 * np.sin(a)])
+
+    def stamp(deg: float, lap: int) -> int:
+        """Half a second before the car reaches ``deg`` on lap ``lap``."""
+        return int(((deg / 360.0 + lap) * lap_s - 0.5) * 1e9)
+
+    def line(xy: np.ndarray, lid: int, deg: float, lap: int) -> Landmark:
+        return dataclasses.replace(
+            _pl(xy, lid, sensor="fisheye_front"), timestamp_ns=stamp(deg, lap)
+        )
+
+    placed = {
+        Kind.PO: LandmarkTable.empty(Kind.PO, Level.MAP),
+        Kind.DL: LandmarkTable.empty(Kind.DL, Level.MAP),
+        Kind.PL: _table(
+            line(arc(90.0, 6.0), 1, 90.0, 1),  # ghost: one lap of three
+            line(arc(180.0, 8.0), 2, 180.0, 0),  # real: laps 0 and 2, overlapping tracks
+            line(arc(180.0, 6.0, 1.0), 3, 180.0, 2),
+            line(arc(270.0, 40.0), 4, 270.0, 1),  # long: one lap, not judged
+        ),
+    }
+    tables, counts = manage_map(placed, traj, cfg)
+    assert sorted(tables[Kind.PL].ids.tolist()) == [2, 4]
+    assert counts["PL fragments merged"] == {"PL": 3} and counts["PL pass check"] == {"PL": 2}
+    short = dataclasses.replace(cfg.tfm.pass_check, pl_max_length_m=0.0)
+    off = dataclasses.replace(cfg, tfm=dataclasses.replace(cfg.tfm, pass_check=short))
+    assert sorted(manage_map(placed, traj, off)[0][Kind.PL].ids.tolist()) == [1, 2, 4]
