@@ -76,6 +76,17 @@ POSE_SUFFIXES = (".csv", ".parquet")
 )
 @gnss_model_option
 @click.option(
+    "--resample-min",
+    "resample_min_m",
+    type=click.FloatRange(min=0.0, max=1000.0),
+    default=0.0,
+    show_default=True,
+    help="Resample the particles only once the car has moved this far since the last time, "
+    "metres (0: at every moving step). Creeping at a junction, the same landmarks seen step "
+    "after step otherwise collapse the cloud onto one mode; with --gnss-model bias, 2 m met "
+    "the 20 km targets by the widest margin (docs/acceptance.md).",
+)
+@click.option(
     "--map-out",
     type=click.Path(path_type=Path),
     help="Also write the map the TFM builds on the way, placed with the localised poses.",
@@ -99,6 +110,7 @@ def localise(
     gnss_latency: float | None,
     gnss_sigma_scale: float,
     gnss_model: str,
+    resample_min_m: float,
     map_out: Path | None,
     report: Path | None,
     as_json: bool,
@@ -154,6 +166,7 @@ def localise(
                 gnss_latency_s=gnss_latency,
                 gnss_sigma_scale=gnss_sigma_scale,
                 gnss_model=gnss_model,
+                resample_min_m=resample_min_m,
             ),
         )
     finally:
@@ -273,6 +286,7 @@ def output_metadata(result: Any, drive_id: str, map_path: Path | None, cfg: Any)
         "gnss_latency_auto": result.gnss_latency_auto,
         "gnss_sigma_scale": result.gnss_sigma_scale,
         "gnss_model": result.gnss_model,
+        "resample_min_m": result.resample_min_m,
         "origin_lon_deg": result.frame.lon0_deg,
         "origin_lat_deg": result.frame.lat0_deg,
     }

@@ -83,6 +83,8 @@ LATENCY_MIN_REDUCTION = 0.10
 #: … and at least this much of it in metres (a perfect drive fits every lag to within µm).
 LATENCY_MIN_GAIN_M = 0.01
 LATENCY_MIN_FIXES = 20
+#: The time the first sample of a :class:`YawDrift` stands for (one step at 10 Hz), seconds.
+YAW_DRIFT_SAMPLE_S = 0.1
 LATENCY_MIN_SPREAD_M2 = 100.0
 #: A map whose ENU origin lies farther than this from the drive is re-projected into a frame at
 #: the drive: a tangent plane thousands of kilometres away distorts (and past ~10,000 km folds)
@@ -361,6 +363,7 @@ class LocalisationResult:
         gnss_latency_auto: whether it was estimated from the drive.
         gnss_sigma_scale: the factor on the GNSS σ in the particle weights.
         gnss_model: the GNSS error model of the particle weights (:class:`PlmOptions`).
+        resample_min_m: the path between two resamplings of the cloud, metres.
     """
 
     t_ns: IntArray
@@ -387,6 +390,7 @@ class LocalisationResult:
     gnss_latency_auto: bool = False
     gnss_sigma_scale: float = 1.0
     gnss_model: str = "offset"
+    resample_min_m: float = 0.0
     gnss_rejected: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
     def __len__(self) -> int:
@@ -505,18 +509,32 @@ def _check_inputs(drive: Drive, ego: EgoMotion) -> None:
 class YawDrift:
     """Online estimate of the odometry's heading drift (a yaw-rate bias), rad/s.
 
-    While landmarks fix the pose, the difference d = ψ_PLM − ψ_odometry is recorded; an
-    exponentially weighted least-squares line through d(t) over a trailing window gives its
-    slope, the rate the odometry under-turns at. The PLM's motion increments are corrected by it,
-    so that the heading holds in landmark gaps (spec §4.1: the ego-motion drifts).
+    While landmarks fix the pose, the difference d = ψ_PLM − ψ_odometry is recorded; the slope
+    of a line through d(t) over a trailing, exponentially weighted window is the rate the
+    odometry under-turns at. The PLM's motion increments are corrected by it, so that the
+    heading holds in landmark gaps (spec §4.1: the ego-motion drifts).
+
+    The slope is the posterior mean under a Gaussian prior on the bias (σ ``prior_sigma_dps``)
+    with the PLM heading's error as white noise of spectral density ``noise_deg2_s`` (each
+    sample weighs by the time it stands for): b = S_xy / (S_xx + N / σ_b²), the sums centred and
+    time-weighted. A least-squares slope alone believed the wobble of ten seconds of PLM
+    heading (σ ≈ 0.3°) to be a drift of −0.13°/s on the Karlsruhe demo drive, whose gyro's bias
+    is 0.02°/s, and turned the car off the road in the next landmark gap; over a minute of
+    landmarks the prior's pull is a few per cent.
 
     Attributes:
         window_s: time constant of the weighting, seconds.
         min_samples: samples before a slope is believed.
+        prior_sigma_dps: σ of the bias a priori, degrees per second (the residual bias of a
+            calibrated automotive gyro: 0.01–0.05°/s).
+        noise_deg2_s: spectral density of the PLM heading's error, deg²·s (0.3° with a
+            correlation time of 1 s: 2 · 0.3² · 1).
     """
 
     window_s: float = 60.0
     min_samples: int = 100
+    prior_sigma_dps: float = 0.03
+    noise_deg2_s: float = 0.18
     _sums: FloatArray = field(default_factory=lambda: np.zeros(5))
     _t0: int | None = None
     _last_t: int | None = None
@@ -529,22 +547,26 @@ class YawDrift:
             self._t0 = t_ns
             self._offset = float(wrap_angle(yaw_plm - yaw_odo))
         assert self._t0 is not None
+        dt = YAW_DRIFT_SAMPLE_S
         if self._last_t is not None:
-            self._sums *= math.exp(-max(t_ns - self._last_t, 0) * 1e-9 / self.window_s)
+            gap = max(t_ns - self._last_t, 0) * 1e-9
+            self._sums *= math.exp(-gap / self.window_s)
+            dt = min(gap, 1.0)
         self._last_t = t_ns
         x = (t_ns - self._t0) * 1e-9
         y = self._offset + float(wrap_angle(yaw_plm - yaw_odo - self._offset))
-        self._sums += np.array([1.0, x, y, x * x, x * y])
+        self._sums += dt * np.array([1.0, x, y, x * x, x * y])
         self._n += 1
 
     @property
     def rate(self) -> float:
         """The heading drift to add to the odometry, rad/s (0 until it is known)."""
         w, sx, sy, sxx, sxy = self._sums
-        den = w * sxx - sx * sx
-        if self._n < self.min_samples or not den > 1e-9 * max(w * sxx, 1e-300):
+        if self._n < self.min_samples or not w > 0.0:
             return 0.0
-        return float((w * sxy - sx * sy) / den)
+        sxx_c, sxy_c = sxx - sx * sx / w, sxy - sx * sy / w
+        ridge = self.noise_deg2_s / self.prior_sigma_dps**2  # s³; the degrees cancel
+        return float(sxy_c / (max(sxx_c, 0.0) + ridge))
 
 
 class _Replay:
@@ -663,6 +685,7 @@ class _Replay:
             gnss_latency_auto=self.opt.gnss_latency_s is None,
             gnss_sigma_scale=self.opt.gnss_sigma_scale,
             gnss_model=self.opt.gnss_model,
+            resample_min_m=self.opt.resample_min_m,
             gnss_rejected=np.array([s.gnss_rejected for s in steps], dtype=bool),
         )
 

@@ -23,13 +23,14 @@ per-particle rotation.
 
 **[beyond]** (all switchable in :class:`PlmOptions`): the GNSS fix as one more SoG term with the
 same ν floor (so that the filter is a GNSS + odometry filter where the map has nothing, and
-robust to multipath jumps), compensated by the offset GNSS − estimate learnt while landmarks fix
-the pose and decaying with the GNSS error's correlation time (so that a landmark gap does not
-pull a good estimate towards the GNSS bias); or, with ``gnss_model="bias"``, the GNSS error as
-a Gauss–Markov bias carried by every particle as a Kalman estimate (:class:`GnssBiasState`, a
-Rao–Blackwellised filter: a fix weighs how far a particle moved, and a fix no bias drift explains
-is rejected even without landmarks); belief weighting (each ln P_i multiplied by the
-track's P_T); the innovation covariance Σ_i + Σ_m instead of Σ_i alone.
+robust to multipath jumps): by default compensated by the offset GNSS − estimate learnt while
+landmarks fix the pose and decaying with the GNSS error's correlation time (so that a landmark
+gap does not pull a good estimate towards the GNSS bias); or, with ``gnss_model="bias"``, with
+the GNSS error as a Gauss–Markov bias carried by every particle as a Kalman estimate
+(:class:`GnssBiasState`, a Rao–Blackwellised filter: a fix weighs how far a particle moved, and
+a fix no bias drift explains is rejected even without landmarks); resampling only once the car
+has moved ``resample_min_m``; belief weighting (each ln P_i multiplied by the track's P_T);
+the innovation covariance Σ_i + Σ_m instead of Σ_i alone.
 
 **[deviation]** At standstill no motion noise is added (the car does not move, and resampling
 is suspended, so a diffusing cloud would only be wrong). The PL distance is the length-weighted
@@ -111,6 +112,15 @@ class PlmOptions:
         cutoff_ratio: pairs whose p_ij is below ``cutoff_ratio · ν`` everywhere in the cloud are
             not evaluated (they change P_i by less than that).
         standstill_mps: below this speed the cloud is neither diffused nor resampled.
+        resample_min_m: the cloud is resampled only once the car has moved this far since the
+            last resampling, metres **[beyond]** (spec §7 skips it at standstill only). The
+            weights still take every step's observations, as a running mean (the smoothing),
+            but the same landmarks seen again from almost the same place are not multiplied in
+            again and again: creeping off at 0.2 m/s, 10 Hz resampling on one ambiguous dash
+            collapses the cloud onto one of its modes within a second. 0 (default): every
+            moving step. 2 m with the bias model met every 20 km target by the widest margin
+            (docs/acceptance.md), but where no landmark is seen the running mean loses the
+            fixes between resamplings, which that model needs one by one.
         cog_heading_sigma_deg: heading σ of a start pose whose heading is the course over
             ground (no GNSS heading), degrees.
         map_default_sigma_m: σ of map vertices without covariance, metres.
@@ -146,6 +156,7 @@ class PlmOptions:
     covariance: CovarianceMode = CovarianceMode.INNOVATION
     cutoff_ratio: float = 1e-2
     standstill_mps: float = 0.1
+    resample_min_m: float = 0.0
     cog_heading_sigma_deg: float = 5.0
     map_default_sigma_m: float = 0.1
     gnss_max_age_s: float = 1.0
@@ -185,8 +196,10 @@ class PlmOptions:
             )
         if not 0.0 < self.cutoff_ratio <= 1.0:
             raise ConfigError(f"PLM option cutoff_ratio = {self.cutoff_ratio} not in (0, 1]")
-        if not (math.isfinite(self.standstill_mps) and self.standstill_mps >= 0.0):
-            raise ConfigError(f"PLM option standstill_mps = {self.standstill_mps} must be ≥ 0")
+        for name in ("standstill_mps", "resample_min_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ConfigError(f"PLM option {name} = {v} must be a finite number ≥ 0")
         if not (math.isfinite(self.gnss_bias_tau_s) and self.gnss_bias_tau_s >= 0.0):
             raise ConfigError(f"PLM option gnss_bias_tau_s = {self.gnss_bias_tau_s} must be ≥ 0")
         if self.gnss_bias_min_obs < 1:
@@ -1105,6 +1118,7 @@ class ParticleFilter:
         self._bias: FloatArray = np.zeros(2)
         self._bias_t: int | None = None
         self._rejected_since: int | None = None
+        self._moved_m = 0.0  # path since the last resampling
         self.bias_state = GnssBiasState(np.zeros((0, 2)), 0.0, None)
 
     @property
@@ -1140,7 +1154,9 @@ class ParticleFilter:
     def predict(self, delta: ArrayLike, *, moving: bool = True) -> None:
         """Move every particle by an ego-motion increment (spec §7 step 2)."""
         self._require()
-        self.poses = motion_update(self.poses, delta, self.config, self.rng, moving=moving)
+        d = np.asarray(delta, dtype=np.float64)
+        self._moved_m += math.hypot(float(d[0]), float(d[1]))
+        self.poses = motion_update(self.poses, d, self.config, self.rng, moving=moving)
 
     def estimate(self) -> tuple[FloatArray, FloatArray]:
         """(mean pose (3,), covariance (3, 3)) of the current cloud."""
@@ -1199,8 +1215,11 @@ class ParticleFilter:
         offset_model = opt.gnss_model == "offset"
         if offset_model and fix is not None and not rejected and used >= opt.gnss_bias_min_obs:
             self._learn_bias(fix, mean, cov, t_ns)
-        resample = informative and speed_mps >= opt.standstill_mps
+        resample = (
+            informative and speed_mps >= opt.standstill_mps and self._moved_m >= opt.resample_min_m
+        )
         if resample:
+            self._moved_m = 0.0
             # recovery particles (spec §7) around a fix that is not a jump; in the bias model
             # they take the cloud's mean bias, so they survive only where landmarks or the
             # next fixes support them

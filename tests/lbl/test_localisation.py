@@ -16,6 +16,7 @@ from lbl.frames import bearing_to_yaw, wrap_angle
 from lbl.landmarks import Kind, LandmarkMap, MapMetadata
 from lbl.localisation import (
     LocalisationResult,
+    YawDrift,
     corrected_egomotion,
     estimate_gnss_latency,
     gnss_headings,
@@ -378,3 +379,37 @@ def test_bad_inputs_raise_localisation_errors(cfg: VehicleConfig, world: ls.Worl
         localise(sd.drive.with_(egomotion=one), gt, cfg, rng=np.random.default_rng(0))
     with pytest.raises(LocalisationError, match="rate"):
         localise(sd.drive, gt, cfg, rng=np.random.default_rng(0), rate_hz=0.0)
+
+
+def _drift_samples(rate_dps: float, span_s: float, noise_deg: float, seed: int) -> YawDrift:
+    """A YawDrift fed at 10 Hz with ψ_PLM − ψ_odo = rate·t + white noise."""
+    rng = np.random.default_rng(seed)
+    yd = YawDrift()
+    for k in range(int(span_s * 10)):
+        t_ns = 1_000_000_000 + k * 100_000_000
+        d = math.radians(rate_dps * k * 0.1 + noise_deg * float(rng.standard_normal()))
+        yd.add(t_ns, 0.3 + d, 0.3)
+    return yd
+
+
+def test_yaw_drift_over_a_minute_of_landmarks_is_the_gyro_bias() -> None:
+    yd = _drift_samples(0.02, 90.0, 0.1, seed=1)
+    assert math.degrees(yd.rate) == pytest.approx(0.02, abs=0.004)
+
+
+def test_yaw_drift_is_not_believed_before_enough_samples() -> None:
+    assert _drift_samples(0.05, 9.0, 0.0, seed=1).rate == 0.0
+
+
+def test_yaw_drift_from_ten_wobbly_seconds_is_held_near_zero() -> None:
+    """Ten seconds of a heading that wobbles by 0.3° (correlated over seconds: a slow sine)
+    look like a steep drift to a plain line fit; the prior holds the estimate below a third of
+    that slope."""
+    yd = YawDrift()
+    ts = np.arange(100) * 0.1
+    wobble = 0.3 * np.sin(2 * np.pi * ts / 40.0)  # deg: a quarter period in 10 s
+    for t, w in zip(ts, wobble, strict=True):
+        yd.add(int(1e9 + t * 1e9), math.radians(float(w)), 0.0)
+    ls_slope = float(np.polyfit(ts, wobble, 1)[0])  # deg/s
+    assert abs(math.degrees(yd.rate)) < abs(ls_slope) / 3
+    assert np.sign(yd.rate) == np.sign(ls_slope)

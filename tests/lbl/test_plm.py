@@ -197,8 +197,11 @@ def test_effective_sample_size() -> None:
 
 
 def _filter(lmap: LandmarkMap, seed: int = 0, **plm: object) -> ParticleFilter:
+    """A filter that resamples at every moving step, as spec §7 (these tests move the car by
+    nothing between steps; ``resample_min_m`` has its own test)."""
     cfg = dataclasses.replace(PlmConfig(), **plm)  # type: ignore[arg-type]
-    return ParticleFilter(MapIndex(lmap), cfg, np.random.default_rng(seed))
+    opt = PlmOptions(resample_min_m=0.0)
+    return ParticleFilter(MapIndex(lmap), cfg, np.random.default_rng(seed), opt)
 
 
 def test_weights_normalise_and_the_estimate_moves_to_the_truth() -> None:
@@ -237,6 +240,32 @@ def test_no_resampling_at_standstill() -> None:
     assert moving.resampled
 
 
+def test_resampling_waits_until_the_car_has_moved_resample_min_m() -> None:
+    """Creeping at 0.2 m/s, the same landmarks seen step after step are weighed (a running
+    mean) but the cloud is resampled only every ``resample_min_m`` of travel."""
+    rng = np.random.default_rng(4)
+    lmap = _random_map(rng)
+    obs = _observed(lmap, np.zeros(3), rng)
+    pf = ParticleFilter(
+        MapIndex(lmap), PlmConfig(), np.random.default_rng(0), PlmOptions(resample_min_m=0.99)
+    )
+    fix = GnssFix(np.zeros(3), 1.0, math.radians(2.0))
+    pf.initialise(fix)
+    resampled = []
+    for _ in range(12):
+        pf.predict(np.array([0.02, 0.0, 0.0]))  # 2 cm per 10 Hz step
+        resampled.append(pf.update(0, obs, fix, speed_mps=0.2).resampled)
+    assert not any(resampled)
+    for _ in range(40):
+        pf.predict(np.array([0.02, 0.0, 0.0]))
+        resampled.append(pf.update(0, obs, fix, speed_mps=0.2).resampled)
+    assert sum(resampled) == 1 and resampled.index(True) == 49  # after 50 · 2 cm
+    every = _filter(lmap)  # default: every moving step
+    every.initialise(fix)
+    every.predict(np.array([0.02, 0.0, 0.0]))
+    assert every.update(0, obs, fix, speed_mps=0.2).resampled
+
+
 def test_no_resampling_without_observations_or_gnss() -> None:
     rng = np.random.default_rng(5)
     lmap = _random_map(rng)
@@ -266,7 +295,7 @@ def test_recovery_particles_are_drawn_around_gnss() -> None:
     obs = _observed(lmap, np.zeros(3), rng)
     for model in ("offset", "bias"):
         pf = _filter(lmap, f_min=400, f_max=400, kappa=0.25)
-        pf.options = PlmOptions(gnss_model=model, gnss_gate_max_s=0.25)
+        pf.options = PlmOptions(gnss_model=model, gnss_gate_max_s=0.25, resample_min_m=0.0)
         pf.initialise(GnssFix(np.zeros(3), 0.5, 0.03, stamp_ns=0))
         # the bias model takes a fix 30 m off for a jump until the gate time has passed
         for k in range(1, 5 if model == "bias" else 2):
@@ -357,8 +386,9 @@ def _drift_run(options: PlmOptions) -> float:
 def test_the_bias_model_does_not_follow_a_drifting_gnss_error() -> None:
     """Each fix tells the bias model how far the car moved; a 1.2 m drift of the GNSS error over
     2 s is mostly the bias (σ_b·√(2Δt/τ) per fix), not the car. Independent fixes follow it."""
-    assert _drift_run(PlmOptions(gnss_model="bias")) < 0.6
-    assert _drift_run(PlmOptions(gnss_model="offset")) > 0.9
+    every_step = {"resample_min_m": 0.0}  # the models compared, not the resampling
+    assert _drift_run(PlmOptions(gnss_model="bias", **every_step)) < 0.6  # type: ignore[arg-type]
+    assert _drift_run(PlmOptions(gnss_model="offset", **every_step)) > 0.9  # type: ignore[arg-type]
 
 
 def test_identical_output_for_equal_seeds() -> None:
