@@ -29,6 +29,10 @@ done
 
 step "drive 2 localised in the map of drive 1 (1000 particles)"
 "$L" localise d2.drive --map map-1.gpkg --particles 1000 --seed 2 -o loc-2.csv --report loc-2.pdf
+# the opt-in GNSS bias model, with and without resampling every 2 m (docs/acceptance.md)
+"$L" localise d2.drive --map map-1.gpkg --particles 1000 --seed 2 --gnss-model bias -o loc-2b.csv
+"$L" localise d2.drive --map map-1.gpkg --particles 1000 --seed 2 --gnss-model bias \
+    --resample-min 2 -o loc-2br.csv
 
 step "Karlsruhe, all patches: map of drive 1 vs the ground truth, drive 2 localised in it"
 "$L" simulate --map "$KA" --route all-patches --seed 1 -o ka-1 --seen-map ka-seen-1.gpkg
@@ -39,6 +43,8 @@ step "Karlsruhe, all patches: map of drive 1 vs the ground truth, drive 2 locali
 "$L" compare "$KA" ka-map-1.gpkg --trajectory ka-1.drive -o cmp-ka-gt.csv --report cmp-ka-gt.pdf
 "$L" localise ka-2.drive --map ka-map-1.gpkg --particles 1000 --seed 2 -o ka-loc-2.csv \
     --report ka-loc-2.pdf
+"$L" localise ka-2.drive --map ka-map-1.gpkg --particles 1000 --seed 2 --gnss-model bias \
+    --resample-min 2 -o ka-loc-2br.csv
 
 step "comma2k19 (real; no landmarks): GNSS + odometry against raw GNSS"
 "$L" ingest "$ROOT/fixtures/comma2k19-example-1" -o c2k.drive
