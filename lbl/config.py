@@ -497,8 +497,8 @@ class PlMergeConfig:
         _require_non_negative("PL merge", self, (*names, "min_length_m", "chain_max_angle_deg"))
         if self.tangent_m <= 0 or max(self.max_angle_deg, self.chain_max_angle_deg) > 90.0:
             raise ConfigError(
-                f"PL merge needs tangent_m > 0 and max_angle_deg ≤ 90, got {self.tangent_m}, "
-                f"{self.max_angle_deg}"
+                "PL merge needs tangent_m > 0 and max_angle_deg, chain_max_angle_deg ≤ 90, got "
+                f"{self.tangent_m}, {self.max_angle_deg}, {self.chain_max_angle_deg}"
             )
 
 

@@ -83,9 +83,9 @@ LATENCY_MIN_REDUCTION = 0.10
 #: … and at least this much of it in metres (a perfect drive fits every lag to within µm).
 LATENCY_MIN_GAIN_M = 0.01
 LATENCY_MIN_FIXES = 20
+LATENCY_MIN_SPREAD_M2 = 100.0
 #: The time the first sample of a :class:`YawDrift` stands for (one step at 10 Hz), seconds.
 YAW_DRIFT_SAMPLE_S = 0.1
-LATENCY_MIN_SPREAD_M2 = 100.0
 #: A map whose ENU origin lies farther than this from the drive is re-projected into a frame at
 #: the drive: a tangent plane thousands of kilometres away distorts (and past ~10,000 km folds)
 #: the drive's coordinates, metres.

@@ -421,13 +421,14 @@ def _overlap_joins(
     return _Joins(pairs[ok, 0], pairs[ok, 1], none, none, score), overlapping
 
 
-def _end_joins(geo: LandmarkTable, ep: IntArray, cfg: PlMergeConfig) -> _Joins:
+def _end_joins(geo: LandmarkTable, ep: IntArray, alone: BoolArray, cfg: PlMergeConfig) -> _Joins:
     """End-to-end pairs: short gap, the same direction, small lateral offset mid-gap (or a
     shared node of two pieces alone, where the line may bend by ``chain_max_angle_deg``).
 
     Args:
         geo: the pieces.
         ep: (K, 2) pairs of end indices (2i = start of i, 2i + 1 = its end), lower piece first.
+        alone: (2N,) whether exactly one other end lies within :data:`CHAIN_TOL_M` of an end.
         cfg: the thresholds.
     """
     ends = geo.ends.reshape(-1, 2)
@@ -438,7 +439,6 @@ def _end_joins(geo: LandmarkTable, ep: IntArray, cfg: PlMergeConfig) -> _Joins:
     gap = np.hypot(*(p2 - p1).T)
     turn_cos = np.einsum("ki,ki->k", o1, -o2)
     # the shared node of two ways (and of no third): the line may bend there
-    alone = np.asarray(cKDTree(ends).query_ball_point(ends, CHAIN_TOL_M, return_length=True)) == 2
     chained = (gap <= CHAIN_TOL_M) & alone[e1] & alone[e2]
     aligned = (turn_cos >= np.cos(np.radians(cfg.max_angle_deg))) | (
         chained & (turn_cos >= np.cos(np.radians(cfg.chain_max_angle_deg)))
@@ -464,7 +464,8 @@ def _find_joins(pieces: list[_Piece], subtype: list[str], cfg: PlMergeConfig) ->
     sub = np.array(subtype)
     # candidates: ends within the gap (k-d tree) and lines within the offset (STR-tree)
     ends = geo.ends.reshape(-1, 2)
-    ep = cKDTree(ends).query_pairs(cfg.max_gap_m, output_type="ndarray").astype(np.int64)
+    tree = cKDTree(ends)
+    ep = tree.query_pairs(cfg.max_gap_m, output_type="ndarray").astype(np.int64)
     ep = np.sort(ep, axis=1)  # the lower end index belongs to the lower piece
     ep = ep[(ep[:, 0] // 2 != ep[:, 1] // 2) & (sub[ep[:, 0] // 2] == sub[ep[:, 1] // 2])]
     geoms = polyline_geoms(geo)
@@ -479,7 +480,11 @@ def _find_joins(pieces: list[_Piece], subtype: list[str], cfg: PlMergeConfig) ->
     ov, overlapping = _overlap_joins(geo, pairs, cfg)
     # pairs that overlap are judged by the overlap rule alone
     at = np.searchsorted(pairs[:, 0] * n + pairs[:, 1], (ep[:, 0] // 2) * n + ep[:, 1] // 2)
-    end = _end_joins(geo, ep[~overlapping[at]], cfg) if ep.size else _no_joins()
+    if ep.size:
+        alone = np.asarray(tree.query_ball_point(ends, CHAIN_TOL_M, return_length=True)) == 2
+        end = _end_joins(geo, ep[~overlapping[at]], alone, cfg)
+    else:
+        end = _no_joins()
     return _Joins(
         np.concatenate([ov.a, end.a]),
         np.concatenate([ov.b, end.b]),
