@@ -84,6 +84,11 @@ LATENCY_MIN_REDUCTION = 0.10
 LATENCY_MIN_GAIN_M = 0.01
 LATENCY_MIN_FIXES = 20
 LATENCY_MIN_SPREAD_M2 = 100.0
+#: … and it must fit better in at least this share of the windows whose RMS residual it
+#: changes by more than :data:`LATENCY_WINDOW_CHANGE` (relative): a GNSS error correlated over
+#: tens of seconds can mimic a lag in one bend, but not the same lag in every bend.
+LATENCY_MIN_AGREEMENT = 0.65  # two of three
+LATENCY_WINDOW_CHANGE = 0.02
 #: The time the first sample of a :class:`YawDrift` stands for (one step at 10 Hz), seconds.
 YAW_DRIFT_SAMPLE_S = 0.1
 #: A map whose ENU origin lies farther than this from the drive is re-projected into a frame at
@@ -174,6 +179,8 @@ class LatencyEstimate:
         rms_m: RMS alignment residual at ``best_s``, metres.
         rms0_m: the same at zero lag, metres.
         windows: the windows that entered the fit.
+        agreement: the share of the windows whose residual ``best_s`` changes (by more than
+            :data:`LATENCY_WINDOW_CHANGE`) that it fits better than no latency (NaN: none).
     """
 
     latency_s: float
@@ -181,6 +188,7 @@ class LatencyEstimate:
     rms_m: float
     rms0_m: float
     windows: int
+    agreement: float = math.nan
 
     @property
     def reduction(self) -> float:
@@ -236,18 +244,30 @@ def estimate_gnss_latency(
     windows = int(use.sum())
     if windows < 1:
         return LatencyEstimate(0.0, 0.0, math.nan, math.nan, 0)
-    sse = np.array(
+    resid = np.array(
         [
-            _alignment_sse(ego, t_ok, b, lag, starts=starts, n=n, fixes=fixes, use=use)
+            _alignment_residuals(ego, t_ok, b, lag, starts=starts, n=n, fixes=fixes)[use]
             for lag in lags
         ]
     )
-    rms = np.sqrt(sse / float(n[use].sum()))
+    rms = np.sqrt(resid.sum(axis=1) / float(n[use].sum()))
     i = int(np.argmin(rms))
-    est = LatencyEstimate(0.0, float(lags[i]), float(rms[i]), float(rms[0]), windows)
-    if est.reduction >= min_reduction and est.rms0_m - est.rms_m >= LATENCY_MIN_GAIN_M:
+    est = LatencyEstimate(
+        0.0, float(lags[i]), float(rms[i]), float(rms[0]), windows, _agreement(resid[0], resid[i])
+    )
+    significant = est.reduction >= min_reduction and est.rms0_m - est.rms_m >= LATENCY_MIN_GAIN_M
+    if significant and est.agreement >= LATENCY_MIN_AGREEMENT:
         return replace(est, latency_s=est.best_s)
     return est
+
+
+def _agreement(resid0: FloatArray, resid: FloatArray) -> float:
+    """The share of windows whose RMS residual ``resid`` (W,) changes by more than
+    :data:`LATENCY_WINDOW_CHANGE` from ``resid0`` (W,) in which it is smaller (NaN: none)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        change = np.where(resid0 > 0, np.sqrt(resid / resid0) - 1.0, 0.0)
+    changed = np.abs(change) > LATENCY_WINDOW_CHANGE
+    return float(np.mean(change[changed] < 0.0)) if changed.any() else math.nan
 
 
 def _window_sums(xy: FloatArray, starts: IntArray, n: IntArray) -> tuple[FloatArray, FloatArray]:
@@ -257,7 +277,7 @@ def _window_sums(xy: FloatArray, starts: IntArray, n: IntArray) -> tuple[FloatAr
     return mean, spread
 
 
-def _alignment_sse(
+def _alignment_residuals(
     ego: MotionBuffer,
     t_ns: IntArray,
     b: FloatArray,
@@ -266,10 +286,9 @@ def _alignment_sse(
     starts: IntArray,
     n: IntArray,
     fixes: tuple[FloatArray, FloatArray],
-    use: BoolArray,
-) -> float:
-    """Σ squared residual of the fixes ``b`` (N, 2) after the best similarity transform of the
-    odometry positions at t − lag onto them, window by window (Umeyama's closed form: the
+) -> FloatArray:
+    """(W,) per window: Σ squared residual of the fixes ``b`` (N, 2) after the best similarity
+    transform of the odometry positions at t − lag onto them (Umeyama's closed form: the
     residual is var_b − k²/var_a, k the largest rotated correlation). ``fixes``: the fixes'
     :func:`_window_sums`, the same at every lag."""
     a = ego.pose_at(t_ns - round(lag_s * 1e9))[:, :2]
@@ -280,7 +299,7 @@ def _alignment_sse(
     k_sq = (h[:, 0, 0] + h[:, 1, 1]) ** 2 + (h[:, 0, 1] - h[:, 1, 0]) ** 2
     with np.errstate(invalid="ignore", divide="ignore"):
         resid = np.where(var_a > 0, var_b - k_sq / var_a, var_b)
-    return float(np.sum(np.maximum(resid, 0.0)[use]))
+    return np.asarray(np.maximum(resid, 0.0), dtype=np.float64)
 
 
 def corrected_egomotion(ego: MotionBuffer, scale: FloatArray) -> MotionBuffer:

@@ -272,6 +272,22 @@ def test_the_gnss_latency_is_found_from_the_drive(
     assert _latency_of(drive(world, 0.2, 0.3)) == 0.0
 
 
+def test_a_gnss_error_drifting_through_one_bend_is_not_a_latency(
+    cfg: VehicleConfig, long_world: ls.World
+) -> None:
+    # no latency; the GNSS error (1.5 m, correlated over 30 s) drifts along the track through
+    # the second window's bend as a lag of 0.28 s would, which removes 10 % of the whole
+    # residual, but it fits the first window's bend worse than no lag
+    spec = ls.DriveSpec(seed=8, gnss_white_m=0.3, sensors=("lidar",))
+    d = ls.make_drive(long_world, cfg, spec).drive
+    est = estimate_gnss_latency(
+        egomotion_buffer(d.egomotion), d.gnss.t_ns, ls.FRAME.to_enu(d.gnss.lonlat_wgs84)
+    )
+    assert est.best_s == pytest.approx(0.28, abs=0.02) and est.reduction >= 0.10
+    assert est.agreement == 0.5
+    assert est.latency_s == 0.0
+
+
 def test_a_gnss_latency_given_or_found_is_compensated(
     cfg: VehicleConfig, long_world: ls.World
 ) -> None:
