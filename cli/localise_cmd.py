@@ -11,7 +11,15 @@ from typing import Any
 import click
 import numpy as np
 
-from cli.common import DriveTimeBar, echo, echo_json, gnss_model_option, load_config
+from cli.common import (
+    DEFAULT_RESAMPLE_MIN_M,
+    DriveTimeBar,
+    echo,
+    echo_json,
+    gnss_bias_hold_option,
+    gnss_model_option,
+    load_config,
+)
 
 #: Pose outputs by extension.
 POSE_SUFFIXES = (".csv", ".parquet")
@@ -75,16 +83,17 @@ POSE_SUFFIXES = (".csv", ".parquet")
     "(docs/acceptance.md).",
 )
 @gnss_model_option
+@gnss_bias_hold_option
 @click.option(
     "--resample-min",
     "resample_min_m",
     type=click.FloatRange(min=0.0, max=1000.0),
-    default=0.0,
+    default=DEFAULT_RESAMPLE_MIN_M,
     show_default=True,
     help="Resample the particles only once the car has moved this far since the last time, "
-    "metres (0: at every moving step). Creeping at a junction, the same landmarks seen step "
-    "after step otherwise collapse the cloud onto one mode; with --gnss-model bias, 2 m met "
-    "the 20 km targets by the widest margin (docs/acceptance.md).",
+    "metres (0: at every moving step); steps without landmarks resample regardless. Creeping "
+    "at a junction, the same landmarks seen step after step otherwise collapse the cloud onto "
+    "one mode (docs/acceptance.md).",
 )
 @click.option(
     "--map-out",
@@ -110,6 +119,7 @@ def localise(
     gnss_latency: float | None,
     gnss_sigma_scale: float,
     gnss_model: str,
+    gnss_bias_hold_s: float,
     resample_min_m: float,
     map_out: Path | None,
     report: Path | None,
@@ -166,6 +176,7 @@ def localise(
                 gnss_latency_s=gnss_latency,
                 gnss_sigma_scale=gnss_sigma_scale,
                 gnss_model=gnss_model,
+                gnss_bias_hold_s=gnss_bias_hold_s,
                 resample_min_m=resample_min_m,
             ),
         )
@@ -287,6 +298,7 @@ def output_metadata(result: Any, drive_id: str, map_path: Path | None, cfg: Any)
         "gnss_sigma_scale": result.gnss_sigma_scale,
         "gnss_model": result.gnss_model,
         "resample_min_m": result.resample_min_m,
+        "gnss_bias_hold_s": result.gnss_bias_hold_s,
         "origin_lon_deg": result.frame.lon0_deg,
         "origin_lat_deg": result.frame.lat0_deg,
     }

@@ -383,6 +383,7 @@ class LocalisationResult:
         gnss_sigma_scale: the factor on the GNSS σ in the particle weights.
         gnss_model: the GNSS error model of the particle weights (:class:`PlmOptions`).
         resample_min_m: the path between two resamplings of the cloud, metres.
+        gnss_bias_hold_s: how long the bias model holds after landmarks, seconds.
     """
 
     t_ns: IntArray
@@ -408,8 +409,9 @@ class LocalisationResult:
     gnss_latency_s: float = 0.0
     gnss_latency_auto: bool = False
     gnss_sigma_scale: float = 1.0
-    gnss_model: str = "offset"
-    resample_min_m: float = 0.0
+    gnss_model: str = "bias"
+    resample_min_m: float = 2.0
+    gnss_bias_hold_s: float = 30.0
     gnss_rejected: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
     def __len__(self) -> int:
@@ -705,6 +707,7 @@ class _Replay:
             gnss_sigma_scale=self.opt.gnss_sigma_scale,
             gnss_model=self.opt.gnss_model,
             resample_min_m=self.opt.resample_min_m,
+            gnss_bias_hold_s=self.opt.gnss_bias_hold_s,
             gnss_rejected=np.array([s.gnss_rejected for s in steps], dtype=bool),
         )
 

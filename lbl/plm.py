@@ -23,13 +23,14 @@ per-particle rotation.
 
 **[beyond]** (all switchable in :class:`PlmOptions`): the GNSS fix as one more SoG term with the
 same ν floor (so that the filter is a GNSS + odometry filter where the map has nothing, and
-robust to multipath jumps): by default compensated by the offset GNSS − estimate learnt while
-landmarks fix the pose and decaying with the GNSS error's correlation time (so that a landmark
-gap does not pull a good estimate towards the GNSS bias); or, with ``gnss_model="bias"``, with
-the GNSS error as a Gauss–Markov bias carried by every particle as a Kalman estimate
-(:class:`GnssBiasState`, a Rao–Blackwellised filter: a fix weighs how far a particle moved, and
-a fix no bias drift explains is rejected even without landmarks); resampling only once the car
-has moved ``resample_min_m``; belief weighting (each ln P_i multiplied by the track's P_T);
+robust to multipath jumps): by default with the GNSS error as a Gauss–Markov bias carried by
+every particle as a Kalman estimate (:class:`GnssBiasState`, a Rao–Blackwellised filter: a fix
+weighs how far a particle moved, and a fix no bias drift explains is rejected), while landmarks
+fixed the pose within ``gnss_bias_hold_s``; before the first landmark and after such a gap, or
+always with ``gnss_model="offset"``, each fix as independent, compensated by the offset GNSS −
+estimate learnt while landmarks fix the pose and decaying with the GNSS error's correlation
+time; resampling only once the car has moved ``resample_min_m`` (while landmarks are seen);
+belief weighting (each ln P_i multiplied by the track's P_T);
 the innovation covariance Σ_i + Σ_m instead of Σ_i alone.
 
 **[deviation]** At standstill no motion noise is added (the car does not move, and resampling
@@ -96,15 +97,16 @@ class PlmOptions:
             confirmation threshold A (tracks the TFM currently holds as real).
         gnss_weighting: add the GNSS fix as one more SoG term (beyond the dissertation).
         gnss_sigma_scale: factor on the GNSS σ in that term (> 1 weakens it).
-        gnss_model: how that term treats the GNSS error. ``"offset"`` (default): every fix is
+        gnss_model: how that term treats the GNSS error. ``"offset"``: every fix is
             independent with σ the fix's, compensated by one offset learnt while landmarks fix
             the pose (``gnss_bias_learn_s``, ``gnss_bias_max_sigma_m``, ``gnss_gate_m`` apply to
-            this model only). ``"bias"``: the error is a
+            this weighting only). ``"bias"`` (default): the error is a
             first-order Gauss–Markov bias (σ the fix's, correlation time ``gnss_bias_tau_s``)
             plus white noise (``gnss_white_sigma_m``); every particle carries its own Kalman
             estimate of the bias (a Rao–Blackwellised filter), so a fix weighs a particle by how
             well the fix's *change* matches the particle's motion, and its absolute position only
-            as fast as the bias decorrelates; a fix that no bias drift explains is a jump.
+            as fast as the bias decorrelates; a fix that no bias drift explains is a jump. It
+            falls back to the offset weighting outside ``gnss_bias_hold_s``.
         gnss_white_sigma_m: σ per axis of the fix-to-fix white noise of the bias model, metres.
         covariance: ``INNOVATION`` = Σ_i + Σ_m (default, **[deviation]**, for the reason of spec
             §6.3: fused tracks and map landmarks are over-confident, Σ_i alone makes the weights
@@ -117,10 +119,9 @@ class PlmOptions:
             weights still take every step's observations, as a running mean (the smoothing),
             but the same landmarks seen again from almost the same place are not multiplied in
             again and again: creeping off at 0.2 m/s, 10 Hz resampling on one ambiguous dash
-            collapses the cloud onto one of its modes within a second. 0 (default): every
-            moving step. 2 m with the bias model met every 20 km target by the widest margin
-            (docs/acceptance.md), but where no landmark is seen the running mean loses the
-            fixes between resamplings, which that model needs one by one.
+            collapses the cloud onto one of its modes within a second. A step without landmark
+            observations resamples regardless (it has none to multiply in again, and the bias
+            model needs its fixes one by one). 0: every moving step. Default 2 m.
         cog_heading_sigma_deg: heading σ of a start pose whose heading is the course over
             ground (no GNSS heading), degrees.
         map_default_sigma_m: σ of map vertices without covariance, metres.
@@ -129,7 +130,14 @@ class PlmOptions:
         speed_window_s: trailing window of that scale estimate, seconds.
         gnss_bias_tau_s: correlation time of the GNSS error, seconds: the offset GNSS − estimate
             learnt while landmarks fix the pose decays with it (0: no bias compensation).
-        gnss_bias_learn_s: time constant of learning that offset, seconds.
+        gnss_bias_hold_s: the bias model weighs the fixes by their bias only while landmarks
+            fixed the pose (``gnss_bias_min_obs`` observations at a step) within this time,
+            seconds; beyond it, and before any landmark, the fixes weigh as in the offset model
+            (each fix independent, compensated by the decayed offset). Without landmarks to
+            calibrate it, the odometry drifts (1 % of scale is 1.2 m in 10 s at 12 m/s) by as
+            much as a bias with a correlation time of tens of seconds, so the bias model would
+            follow the odometry's drift instead of the fixes. ∞: always, also before the
+            first landmark. Default 30 s, the default correlation time.
         gnss_bias_min_obs: landmark observations a step needs to teach the offset.
         gnss_bias_max_sigma_m: the estimate's √λ_max must be below this to teach it, metres.
         gnss_latency_s: how late the GNSS stamps are: a fix stamped t is valid at t − latency,
@@ -151,18 +159,19 @@ class PlmOptions:
     min_llr: float | None = None
     gnss_weighting: bool = True
     gnss_sigma_scale: float = 1.0
-    gnss_model: str = "offset"
+    gnss_model: str = "bias"
     gnss_white_sigma_m: float = 0.2
     covariance: CovarianceMode = CovarianceMode.INNOVATION
     cutoff_ratio: float = 1e-2
     standstill_mps: float = 0.1
-    resample_min_m: float = 0.0
+    resample_min_m: float = 2.0
     cog_heading_sigma_deg: float = 5.0
     map_default_sigma_m: float = 0.1
     gnss_max_age_s: float = 1.0
     speed_correction: bool = True
     speed_window_s: float = 30.0
     gnss_bias_tau_s: float = 30.0
+    gnss_bias_hold_s: float = 30.0
     gnss_bias_learn_s: float = 5.0
     gnss_bias_min_obs: int = 2
     gnss_bias_max_sigma_m: float = 0.5
@@ -196,18 +205,16 @@ class PlmOptions:
             )
         if not 0.0 < self.cutoff_ratio <= 1.0:
             raise ConfigError(f"PLM option cutoff_ratio = {self.cutoff_ratio} not in (0, 1]")
-        for name in ("standstill_mps", "resample_min_m"):
+        for name in ("standstill_mps", "resample_min_m", "gnss_bias_tau_s", "gnss_gate_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ConfigError(f"PLM option {name} = {v} must be a finite number ≥ 0")
-        if not (math.isfinite(self.gnss_bias_tau_s) and self.gnss_bias_tau_s >= 0.0):
-            raise ConfigError(f"PLM option gnss_bias_tau_s = {self.gnss_bias_tau_s} must be ≥ 0")
+        if not self.gnss_bias_hold_s > 0.0:  # ∞ allowed
+            raise ConfigError(f"PLM option gnss_bias_hold_s = {self.gnss_bias_hold_s} must be > 0")
         if self.gnss_bias_min_obs < 1:
             raise ConfigError(
                 f"PLM option gnss_bias_min_obs = {self.gnss_bias_min_obs} must be ≥ 1"
             )
-        if not (math.isfinite(self.gnss_gate_m) and self.gnss_gate_m >= 0.0):
-            raise ConfigError(f"PLM option gnss_gate_m = {self.gnss_gate_m} must be ≥ 0")
         lat = self.gnss_latency_s
         if lat is not None and not (math.isfinite(lat) and 0.0 <= lat <= 1.0):
             raise ConfigError(f"PLM option gnss_latency_s = {lat} must lie in [0, 1] s")
@@ -1119,6 +1126,7 @@ class ParticleFilter:
         self._bias_t: int | None = None
         self._rejected_since: int | None = None
         self._moved_m = 0.0  # path since the last resampling
+        self._fixed_t: int | None = None  # last step at which landmarks fixed the pose
         self.bias_state = GnssBiasState(np.zeros((0, 2)), 0.0, None)
 
     @property
@@ -1197,6 +1205,8 @@ class ParticleFilter:
             used, pairs = sm.used, sm.pairs
             if used:
                 ll += sm.log_likelihood
+        if used >= opt.gnss_bias_min_obs:
+            self._fixed_t = t_ns
         gnss_ll, bias, rejected = self._gnss_term(t_ns, fix, used, center, w_prev)
         gnss_used = gnss_ll is not None
         if gnss_ll is not None:
@@ -1212,12 +1222,12 @@ class ParticleFilter:
         cov = weighted_covariance(self.poses, w, mean)
         n_now = self.poses.shape[0]
         ess = effective_sample_size(w)
-        offset_model = opt.gnss_model == "offset"
-        if offset_model and fix is not None and not rejected and used >= opt.gnss_bias_min_obs:
+        if fix is not None and not rejected and used >= opt.gnss_bias_min_obs:
             self._learn_bias(fix, mean, cov, t_ns)
-        resample = (
-            informative and speed_mps >= opt.standstill_mps and self._moved_m >= opt.resample_min_m
-        )
+        # the path rule is for landmarks seen again from almost the same place: a step without
+        # them has nothing to multiply in again
+        far = self._moved_m >= opt.resample_min_m or used == 0
+        resample = informative and speed_mps >= opt.standstill_mps and far
         if resample:
             self._moved_m = 0.0
             # recovery particles (spec §7) around a fix that is not a jump; in the bias model
@@ -1255,7 +1265,8 @@ class ParticleFilter:
             ll, rejected = self.bias_state.weigh(
                 self.poses, fix, w, opt, nu=self.config.nu, t_ns=t_ns
             )
-            return ll, self.bias_state.mean(w), rejected
+            if self._bias_held(t_ns):
+                return ll, self.bias_state.mean(w), rejected
         bias = self._decayed_bias(t_ns)
         # only landmarks seen at this step can outvote the GNSS: without them the estimate is
         # dead reckoning and a fix far from it is as likely the estimate's error as a jump
@@ -1269,6 +1280,14 @@ class ParticleFilter:
             self.poses, _shifted(fix, -bias), self.config.nu, opt.gnss_sigma_scale
         )
         return ll, bias, False
+
+    def _bias_held(self, t_ns: int) -> bool:
+        """Whether landmarks fixed the pose within ``gnss_bias_hold_s`` (the bias model's
+        weighting holds)."""
+        hold, fixed = self.options.gnss_bias_hold_s, self._fixed_t
+        if math.isinf(hold):
+            return True
+        return fixed is not None and (t_ns - fixed) * 1e-9 <= hold
 
     def _gnss_jumped(
         self, fix: GnssFix, bias: FloatArray, center: FloatArray, w: FloatArray, t_ns: int

@@ -229,3 +229,6 @@ def test_the_cli_offers_every_gnss_model_with_the_core_default() -> None:
         assert isinstance(opt.type, click.Choice)
         assert set(opt.type.choices) == set(GNSS_MODELS)
         assert opt.default == PlmOptions().gnss_model
+    defaults = {p.name: p.default for p in localise.params}
+    assert defaults["resample_min_m"] == PlmOptions().resample_min_m
+    assert defaults["gnss_bias_hold_s"] == PlmOptions().gnss_bias_hold_s

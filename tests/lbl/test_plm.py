@@ -369,26 +369,51 @@ def test_bias_state_resampling_gives_recovery_particles_the_mean_bias() -> None:
     assert np.allclose(out.bias_enu[:, 0], [3.0, 3.0, 2.5, 2.5])
 
 
-def _drift_run(options: PlmOptions) -> float:
-    """Largest error while the GNSS error ramps from 0 to 1.2 m over 2 s, no landmarks."""
+def _drift_run(options: PlmOptions, landmark_steps: int = 0) -> np.ndarray:
+    """(40,) errors while the GNSS error ramps from 0 to 1.2 m over 2 s (steps 10 to 30, 10 Hz,
+    1 m per step), landmarks seen at the first ``landmark_steps`` steps only."""
     rng = np.random.default_rng(9)
-    pf = ParticleFilter(MapIndex(_random_map(rng)), PlmConfig(f_min=500), rng, options)
+    lmap = _random_map(rng)
+    pf = ParticleFilter(MapIndex(lmap), PlmConfig(f_min=500), rng, options)
     pf.initialise(_bias_fix(0.0, 0.0, sigma=1.0))
-    worst = 0.0
+    err = []
     for k in range(1, 41):
         pf.predict(np.array([1.0, 0.0, 0.0]))
         gnss_error = float(np.clip(0.06 * (k - 10), 0.0, 1.2))
-        step = pf.update(k, Observations.empty(), _bias_fix(k + gnss_error, 0.1 * k, 1.0), 10.0)
-        worst = max(worst, abs(step.pose_enu[0] - k))
-    return worst
+        obs = Observations.empty()
+        if k <= landmark_steps:
+            obs = _observed(lmap, np.array([float(k), 0.0, 0.0]), rng)
+        fix = _bias_fix(k + gnss_error, 0.1 * k, 1.0)
+        step = pf.update(round(0.1 * k * 1e9), obs, fix, 10.0)
+        err.append(step.pose_enu[0] - k)
+    return np.abs(err)
+
+
+EVERY_STEP = {"resample_min_m": 0.0}  # the models compared, not the resampling
 
 
 def test_the_bias_model_does_not_follow_a_drifting_gnss_error() -> None:
     """Each fix tells the bias model how far the car moved; a 1.2 m drift of the GNSS error over
     2 s is mostly the bias (σ_b·√(2Δt/τ) per fix), not the car. Independent fixes follow it."""
-    every_step = {"resample_min_m": 0.0}  # the models compared, not the resampling
-    assert _drift_run(PlmOptions(gnss_model="bias", **every_step)) < 0.6  # type: ignore[arg-type]
-    assert _drift_run(PlmOptions(gnss_model="offset", **every_step)) > 0.9  # type: ignore[arg-type]
+    bias = PlmOptions(gnss_model="bias", gnss_bias_hold_s=math.inf, **EVERY_STEP)  # type: ignore[arg-type]
+    assert _drift_run(bias).max() < 0.6
+    assert _drift_run(PlmOptions(gnss_model="offset", **EVERY_STEP)).max() > 0.9  # type: ignore[arg-type]
+
+
+def test_the_bias_model_holds_only_while_landmarks_fix_the_pose() -> None:
+    """With a finite ``gnss_bias_hold_s`` the fixes weigh by their bias only within that time of
+    the last step with landmarks; before the first one and after it, as in the offset model."""
+
+    def run(model: str, hold: float, landmark_steps: int) -> np.ndarray:
+        opt = PlmOptions(gnss_model=model, gnss_bias_hold_s=hold, **EVERY_STEP)  # type: ignore[arg-type]
+        return _drift_run(opt, landmark_steps)
+
+    # no landmark at all: exactly the offset model
+    assert np.array_equal(run("bias", 3.0, 0), run("offset", 3.0, 0))
+    # landmarks until 0.5 s: held for 3 s, the ramp (1 … 3 s) is taken for the bias ...
+    assert run("bias", 3.0, 5).max() < 0.6
+    # ... held for 0.2 s only: from 0.8 s on the fixes are followed
+    assert run("bias", 0.2, 5)[25:].max() > 0.9
 
 
 def test_identical_output_for_equal_seeds() -> None:
