@@ -78,9 +78,10 @@ POSE_SUFFIXES = (".csv", ".parquet")
     default=1.0,
     show_default=True,
     help="Factor on the GNSS σ in the particle weights (> 1 weakens the GNSS). The fixes' "
-    "errors are correlated over seconds, but every step weighs its fix as independent, so the "
-    "filter follows the GNSS error where no landmark is seen; 3 met the 20 km targets "
-    "(docs/acceptance.md).",
+    "errors are correlated over seconds, but the offset weighting (--gnss-model offset, and "
+    "the bias model outside --gnss-bias-hold) weighs every fix as independent, so the filter "
+    "follows the GNSS error where no landmark is seen; with the offset model, 3 met the 20 km "
+    "targets (docs/acceptance.md).",
 )
 @gnss_model_option
 @gnss_bias_hold_option
@@ -283,6 +284,7 @@ def output_metadata(result: Any, drive_id: str, map_path: Path | None, cfg: Any)
     """What every output of ``lbl localise`` records about how it was made."""
     from lbl import __version__
 
+    hold = result.gnss_bias_hold_s  # JSON has no infinity
     return {
         "tool": f"lbl {__version__} localise",
         "drive": drive_id,
@@ -298,7 +300,7 @@ def output_metadata(result: Any, drive_id: str, map_path: Path | None, cfg: Any)
         "gnss_sigma_scale": result.gnss_sigma_scale,
         "gnss_model": result.gnss_model,
         "resample_min_m": result.resample_min_m,
-        "gnss_bias_hold_s": result.gnss_bias_hold_s,
+        "gnss_bias_hold_s": hold if math.isfinite(hold) else "inf",
         "origin_lon_deg": result.frame.lon0_deg,
         "origin_lat_deg": result.frame.lat0_deg,
     }

@@ -260,7 +260,10 @@ def test_resampling_waits_until_the_car_has_moved_resample_min_m() -> None:
         pf.predict(np.array([0.02, 0.0, 0.0]))
         resampled.append(pf.update(0, obs, fix, speed_mps=0.2).resampled)
     assert sum(resampled) == 1 and resampled.index(True) == 49  # after 50 · 2 cm
-    every = _filter(lmap)  # default: every moving step
+    # a step without landmarks (the GNSS alone) has nothing to multiply in again: it resamples
+    pf.predict(np.array([0.02, 0.0, 0.0]))
+    assert pf.update(0, Observations.empty(), fix, speed_mps=0.2).resampled
+    every = _filter(lmap)  # resample_min_m 0: every moving step
     every.initialise(fix)
     every.predict(np.array([0.02, 0.0, 0.0]))
     assert every.update(0, obs, fix, speed_mps=0.2).resampled
