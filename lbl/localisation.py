@@ -543,6 +543,15 @@ class YawDrift:
     is 0.02°/s, and turned the car off the road in the next landmark gap; over a minute of
     landmarks the prior's pull is a few per cent.
 
+    Once the slope is believed, a sample farther than ``outlier_deg`` from the line is the PLM's
+    error, not the odometry's (no gyro bias turns the heading that far within the window), and
+    is not taken in (after more than ``min_samples`` such samples in a row the line itself is
+    taken for wrong, and the estimate starts over); and the rate is held within
+    ``max_rate_dps``. Without both, a cloud that
+    had settled on a wrong heading in a sparse stretch of the Karlsruhe map taught a drift of
+    −2.3°/s, the corrected odometry turned the next estimates further, and the estimate ran
+    120 m off before the GNSS was believed again.
+
     Attributes:
         window_s: time constant of the weighting, seconds.
         min_samples: samples before a slope is believed.
@@ -550,17 +559,23 @@ class YawDrift:
             calibrated automotive gyro: 0.01–0.05°/s).
         noise_deg2_s: spectral density of the PLM heading's error, deg²·s (0.3° with a
             correlation time of 1 s: 2 · 0.3² · 1).
+        outlier_deg: samples this far from the line are not taken in, degrees (10 σ of the
+            PLM heading).
+        max_rate_dps: the largest rate believed, degrees per second (10 σ of the prior).
     """
 
     window_s: float = 60.0
     min_samples: int = 100
     prior_sigma_dps: float = 0.03
     noise_deg2_s: float = 0.18
+    outlier_deg: float = 3.0
+    max_rate_dps: float = 0.3
     _sums: FloatArray = field(default_factory=lambda: np.zeros(5))
     _t0: int | None = None
     _last_t: int | None = None
     _offset: float = 0.0
     _n: int = 0
+    _rejected: int = 0  # samples rejected in a row
 
     def add(self, t_ns: int, yaw_plm: float, yaw_odo: float) -> None:
         """One sample: the PLM heading and the odometry heading at ``t_ns``."""
@@ -568,16 +583,36 @@ class YawDrift:
             self._t0 = t_ns
             self._offset = float(wrap_angle(yaw_plm - yaw_odo))
         assert self._t0 is not None
+        x = (t_ns - self._t0) * 1e-9
+        y = self._offset + float(wrap_angle(yaw_plm - yaw_odo - self._offset))
+        line = self._line_at(x)
+        if line is not None and abs(y - line) > math.radians(self.outlier_deg):
+            self._rejected += 1
+            if self._rejected > self.min_samples:  # the line itself was wrong: start over
+                self._restart()
+                self.add(t_ns, yaw_plm, yaw_odo)
+            return
+        self._rejected = 0
         dt = YAW_DRIFT_SAMPLE_S
         if self._last_t is not None:
             gap = max(t_ns - self._last_t, 0) * 1e-9
             self._sums *= math.exp(-gap / self.window_s)
             dt = min(gap, 1.0)
         self._last_t = t_ns
-        x = (t_ns - self._t0) * 1e-9
-        y = self._offset + float(wrap_angle(yaw_plm - yaw_odo - self._offset))
         self._sums += dt * np.array([1.0, x, y, x * x, x * y])
         self._n += 1
+
+    def _restart(self) -> None:
+        self._sums, self._t0, self._last_t = np.zeros(5), None, None
+        self._offset, self._n, self._rejected = 0.0, 0, 0
+
+    def _line_at(self, x: float) -> float | None:
+        """The fitted ψ_PLM − ψ_odometry at ``x`` seconds after the first sample, radians
+        (None until the slope is believed)."""
+        w, sx, sy = self._sums[:3]
+        if self._n < self.min_samples or not w > 0.0:
+            return None
+        return float(sy / w + self.rate * (x - sx / w))
 
     @property
     def rate(self) -> float:
@@ -587,7 +622,8 @@ class YawDrift:
             return 0.0
         sxx_c, sxy_c = sxx - sx * sx / w, sxy - sx * sy / w
         ridge = self.noise_deg2_s / self.prior_sigma_dps**2  # s³; the degrees cancel
-        return float(sxy_c / (max(sxx_c, 0.0) + ridge))
+        limit = math.radians(self.max_rate_dps)
+        return float(np.clip(sxy_c / (max(sxx_c, 0.0) + ridge), -limit, limit))
 
 
 class _Replay:

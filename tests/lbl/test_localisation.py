@@ -417,6 +417,26 @@ def test_yaw_drift_is_not_believed_before_enough_samples() -> None:
     assert _drift_samples(0.05, 9.0, 0.0, seed=1).rate == 0.0
 
 
+def test_yaw_drift_ignores_a_heading_the_plm_got_wrong() -> None:
+    """Once the line is known, samples 10° off it are the PLM's error (a cloud settled on a
+    wrong heading), not a drift of the gyro: they do not move the estimate."""
+    yd = _drift_samples(0.02, 60.0, 0.1, seed=2)
+    before = yd.rate
+    for k in range(50):  # 5 s of a heading 10° off
+        t_ns = 61_000_000_000 + k * 100_000_000
+        yd.add(t_ns, 0.3 + math.radians(0.02 * (t_ns * 1e-9 - 1.0) + 10.0), 0.3)
+    assert yd.rate == before
+    # a line that stays wrong for longer than min_samples samples is dropped: it starts over
+    for k in range(50, 160):
+        yd.add(61_000_000_000 + k * 100_000_000, 0.3 + math.radians(10.0), 0.3)
+    assert yd.rate == 0.0  # not yet believed again
+
+
+def test_yaw_drift_is_held_within_the_largest_believable_rate() -> None:
+    yd = _drift_samples(2.0, 60.0, 0.0, seed=1)  # 2°/s: no gyro bias
+    assert math.degrees(yd.rate) == pytest.approx(yd.max_rate_dps)
+
+
 def test_yaw_drift_from_ten_wobbly_seconds_is_held_near_zero() -> None:
     """Ten seconds of a heading that wobbles by 0.3° (correlated over seconds: a slow sine)
     look like a steep drift to a plain line fit; the prior holds the estimate below a third of
