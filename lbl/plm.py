@@ -67,6 +67,7 @@ __all__ = [
     "ParticleFilter",
     "PlmOptions",
     "PlmStep",
+    "covariance_floor",
     "effective_sample_size",
     "gnss_log_likelihood",
     "low_variance_resample",
@@ -427,6 +428,16 @@ def weighted_covariance(poses: FloatArray, weights: FloatArray, mean: FloatArray
     r = poses - mean
     r[:, 2] = wrap_angle(r[:, 2])
     return np.asarray((r * w[:, None]).T @ r, dtype=np.float64)
+
+
+def covariance_floor(config: PlmConfig) -> FloatArray:
+    """(3, 3) what the reported covariance adds to the particles' own: the motion noise of one
+    step at standstill, diag(s0², s0², ψ0²) **[beyond]**. A cloud resampled onto a few
+    particles spreads by less than the filter can resolve, and its sample covariance can be
+    (near-)singular (one Karlsruhe output had a determinant of 7·10⁻²⁴ m⁴), which a consumer of
+    the covariance cannot invert."""
+    s0, psi0 = config.s0_m, math.radians(config.psi0_deg)
+    return np.diag([s0 * s0, s0 * s0, psi0 * psi0])
 
 
 def particle_count(cov_xy: ArrayLike, config: PlmConfig) -> int:
@@ -963,7 +974,8 @@ class PlmStep:
     Attributes:
         t_ns: the TFM stamp of the step.
         pose_enu: (3,) weighted mean x, y (metres) and circular-mean yaw (radians).
-        cov: (3, 3) weighted covariance of (x, y, ψ): m², m·rad, rad².
+        cov: (3, 3) weighted covariance of (x, y, ψ) plus :func:`covariance_floor`: m², m·rad,
+            rad².
         particles: particles behind this estimate.
         ess: effective sample size of the weights.
         observations: landmark observations that had map candidates.
@@ -1241,7 +1253,7 @@ class ParticleFilter:
         return PlmStep(
             t_ns=int(t_ns),
             pose_enu=mean,
-            cov=cov,
+            cov=cov + covariance_floor(cfg),
             particles=n_now,
             ess=ess,
             observations=used,

@@ -26,6 +26,7 @@ from lbl.plm import (
     _dl_pairs,
     _pl_pairs,
     _po_pairs,
+    covariance_floor,
     effective_sample_size,
     low_variance_resample,
     motion_update,
@@ -267,6 +268,19 @@ def test_resampling_waits_until_the_car_has_moved_resample_min_m() -> None:
     every.initialise(fix)
     every.predict(np.array([0.02, 0.0, 0.0]))
     assert every.update(0, obs, fix, speed_mps=0.2).resampled
+
+
+def test_a_collapsed_cloud_reports_the_covariance_floor() -> None:
+    rng = np.random.default_rng(6)
+    lmap = _random_map(rng)
+    pf = _filter(lmap)
+    fix = GnssFix(np.zeros(3), 1.0, 0.03)
+    pf.initialise(fix)
+    pf.poses[:] = [0.2, 0.1, 0.05]  # every particle in one place
+    step = pf.update(0, Observations.empty(), None, speed_mps=0.0)
+    assert np.allclose(step.cov, covariance_floor(pf.config))
+    assert np.all(np.linalg.eigvalsh(step.cov) > 0.0)
+    assert step.cov[0, 0] == pytest.approx(pf.config.s0_m**2)
 
 
 def test_no_resampling_without_observations_or_gnss() -> None:
