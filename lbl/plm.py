@@ -67,8 +67,8 @@ __all__ = [
     "ParticleFilter",
     "PlmOptions",
     "PlmStep",
-    "covariance_floor",
     "effective_sample_size",
+    "floored_covariance",
     "gnss_log_likelihood",
     "low_variance_resample",
     "motion_update",
@@ -430,14 +430,22 @@ def weighted_covariance(poses: FloatArray, weights: FloatArray, mean: FloatArray
     return np.asarray((r * w[:, None]).T @ r, dtype=np.float64)
 
 
-def covariance_floor(config: PlmConfig) -> FloatArray:
-    """(3, 3) what the reported covariance adds to the particles' own: the motion noise of one
-    step at standstill, diag(s0², s0², ψ0²) **[beyond]**. A cloud resampled onto a few
-    particles spreads by less than the filter can resolve, and its sample covariance can be
-    (near-)singular (one Karlsruhe output had a determinant of 7·10⁻²⁴ m⁴), which a consumer of
-    the covariance cannot invert."""
-    s0, psi0 = config.s0_m, math.radians(config.psi0_deg)
-    return np.diag([s0 * s0, s0 * s0, psi0 * psi0])
+def floored_covariance(cov: FloatArray, config: PlmConfig) -> FloatArray:
+    """The (3, 3) covariance of (x, y, ψ) with no direction below the motion noise of one step
+    at standstill **[beyond]**: the eigenvalues of the position block raised to s0², the
+    heading variance to ψ0² (the sum of the covariance and a positive semi-definite matrix).
+
+    A cloud resampled onto a few particles spreads by less than the filter can resolve, and its
+    sample covariance can be (near-)singular (one Karlsruhe output had a determinant of
+    7·10⁻²⁴ m⁴), which a consumer of the covariance cannot invert. A cloud spread wider in
+    every direction is reported as it is.
+    """
+    out = np.array(cov, dtype=np.float64)
+    lam, vec = np.linalg.eigh(out[:2, :2])
+    raise_xy = np.maximum(config.s0_m**2 - lam, 0.0)
+    out[:2, :2] += (vec * raise_xy) @ vec.T
+    out[2, 2] = max(out[2, 2], math.radians(config.psi0_deg) ** 2)
+    return out
 
 
 def particle_count(cov_xy: ArrayLike, config: PlmConfig) -> int:
@@ -974,8 +982,8 @@ class PlmStep:
     Attributes:
         t_ns: the TFM stamp of the step.
         pose_enu: (3,) weighted mean x, y (metres) and circular-mean yaw (radians).
-        cov: (3, 3) weighted covariance of (x, y, ψ) plus :func:`covariance_floor`: m², m·rad,
-            rad².
+        cov: (3, 3) weighted covariance of (x, y, ψ), floored by :func:`floored_covariance`:
+            m², m·rad, rad².
         particles: particles behind this estimate.
         ess: effective sample size of the weights.
         observations: landmark observations that had map candidates.
@@ -1253,7 +1261,7 @@ class ParticleFilter:
         return PlmStep(
             t_ns=int(t_ns),
             pose_enu=mean,
-            cov=cov + covariance_floor(cfg),
+            cov=floored_covariance(cov, cfg),
             particles=n_now,
             ess=ess,
             observations=used,

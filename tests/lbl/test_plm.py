@@ -26,8 +26,8 @@ from lbl.plm import (
     _dl_pairs,
     _pl_pairs,
     _po_pairs,
-    covariance_floor,
     effective_sample_size,
+    floored_covariance,
     low_variance_resample,
     motion_update,
     particle_count,
@@ -274,13 +274,20 @@ def test_a_collapsed_cloud_reports_the_covariance_floor() -> None:
     rng = np.random.default_rng(6)
     lmap = _random_map(rng)
     pf = _filter(lmap)
-    fix = GnssFix(np.zeros(3), 1.0, 0.03)
-    pf.initialise(fix)
+    cfg = pf.config
+    pf.initialise(GnssFix(np.zeros(3), 1.0, 0.03))
     pf.poses[:] = [0.2, 0.1, 0.05]  # every particle in one place
     step = pf.update(0, Observations.empty(), None, speed_mps=0.0)
-    assert np.allclose(step.cov, covariance_floor(pf.config))
-    assert np.all(np.linalg.eigvalsh(step.cov) > 0.0)
-    assert step.cov[0, 0] == pytest.approx(pf.config.s0_m**2)
+    floor = np.diag([cfg.s0_m**2, cfg.s0_m**2, math.radians(cfg.psi0_deg) ** 2])
+    assert np.allclose(step.cov, floor)
+    # a cloud thin in one direction only is raised in that direction only
+    thin = np.array([[0.04, 0.0, 0.001], [0.0, 1e-12, 0.0], [0.001, 0.0, 1e-4]])
+    out = floored_covariance(thin, cfg)
+    assert np.allclose(out[:2, :2], [[0.04, 0.0], [0.0, cfg.s0_m**2]])
+    assert out[2, 2] == pytest.approx(max(1e-4, math.radians(cfg.psi0_deg) ** 2))
+    assert np.all(np.linalg.eigvalsh(out) > 0.0)
+    wide = np.diag([0.3, 0.2, 0.01])
+    assert np.array_equal(floored_covariance(wide, cfg), wide)
 
 
 def test_no_resampling_without_observations_or_gnss() -> None:
