@@ -139,6 +139,7 @@ class PlmOptions:
             much as a bias with a correlation time of tens of seconds, so the bias model would
             follow the odometry's drift instead of the fixes. ∞: always, also before the
             first landmark. Default 30 s, the default correlation time.
+        gnss_bias_learn_s: time constant of learning that offset, seconds.
         gnss_bias_min_obs: landmark observations a step needs to teach the offset.
         gnss_bias_max_sigma_m: the estimate's √λ_max must be below this to teach it, metres.
         gnss_latency_s: how late the GNSS stamps are: a fix stamped t is valid at t − latency,
