@@ -284,7 +284,8 @@ def output_metadata(result: Any, drive_id: str, map_path: Path | None, cfg: Any)
     """What every output of ``lbl localise`` records about how it was made."""
     from lbl import __version__
 
-    hold = result.gnss_bias_hold_s  # JSON has no infinity
+    opt = result.options
+    hold = opt.gnss_bias_hold_s  # JSON has no infinity
     return {
         "tool": f"lbl {__version__} localise",
         "drive": drive_id,
@@ -297,9 +298,9 @@ def output_metadata(result: Any, drive_id: str, map_path: Path | None, cfg: Any)
         "rate_hz": result.rate_hz,
         "gnss_latency_s": result.gnss_latency_s,
         "gnss_latency_auto": result.gnss_latency_auto,
-        "gnss_sigma_scale": result.gnss_sigma_scale,
-        "gnss_model": result.gnss_model,
-        "resample_min_m": result.resample_min_m,
+        "gnss_sigma_scale": opt.gnss_sigma_scale,
+        "gnss_model": opt.gnss_model,
+        "resample_min_m": opt.resample_min_m,
         "gnss_bias_hold_s": hold if math.isfinite(hold) else "inf",
         "origin_lon_deg": result.frame.lon0_deg,
         "origin_lat_deg": result.frame.lat0_deg,

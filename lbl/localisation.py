@@ -379,11 +379,7 @@ class LocalisationResult:
         rate_hz: the output rate.
         gnss_bias: (K, 2) GNSS offset compensated at each output, metres ENU.
         gnss_latency_s: the GNSS latency compensated, seconds.
-        gnss_latency_auto: whether it was estimated from the drive.
-        gnss_sigma_scale: the factor on the GNSS σ in the particle weights.
-        gnss_model: the GNSS error model of the particle weights (:class:`PlmOptions`).
-        resample_min_m: the path between two resamplings of the cloud, metres.
-        gnss_bias_hold_s: how long the bias model holds after landmarks, seconds.
+        options: the PLM settings the drive was localised with.
     """
 
     t_ns: IntArray
@@ -407,15 +403,16 @@ class LocalisationResult:
     rate_hz: float = 10.0
     gnss_bias: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
     gnss_latency_s: float = 0.0
-    gnss_latency_auto: bool = False
-    gnss_sigma_scale: float = 1.0
-    gnss_model: str = "bias"
-    resample_min_m: float = 2.0
-    gnss_bias_hold_s: float = 30.0
+    options: PlmOptions = field(default_factory=PlmOptions)
     gnss_rejected: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
     def __len__(self) -> int:
         return int(self.t_ns.shape[0])
+
+    @property
+    def gnss_latency_auto(self) -> bool:
+        """Whether the GNSS latency was estimated from the drive."""
+        return self.options.gnss_latency_s is None
 
     @property
     def lonlat_wgs84(self) -> FloatArray:
@@ -609,17 +606,21 @@ class YawDrift:
     def _line_at(self, x: float) -> float | None:
         """The fitted ψ_PLM − ψ_odometry at ``x`` seconds after the first sample, radians
         (None until the slope is believed)."""
-        w, sx, sy = self._sums[:3]
-        if self._n < self.min_samples or not w > 0.0:
+        if not self._believed:
             return None
+        w, sx, sy = self._sums[:3]
         return float(sy / w + self.rate * (x - sx / w))
+
+    @property
+    def _believed(self) -> bool:
+        return self._n >= self.min_samples and bool(self._sums[0] > 0.0)
 
     @property
     def rate(self) -> float:
         """The heading drift to add to the odometry, rad/s (0 until it is known)."""
-        w, sx, sy, sxx, sxy = self._sums
-        if self._n < self.min_samples or not w > 0.0:
+        if not self._believed:
             return 0.0
+        w, sx, sy, sxx, sxy = self._sums
         sxx_c, sxy_c = sxx - sx * sx / w, sxy - sx * sy / w
         ridge = self.noise_deg2_s / self.prior_sigma_dps**2  # s³; the degrees cancel
         limit = math.radians(self.max_rate_dps)
@@ -739,11 +740,7 @@ class _Replay:
             rate_hz=rate_hz,
             gnss_bias=np.array([s.gnss_bias for s in steps]).reshape(-1, 2),
             gnss_latency_s=self.gnss_latency_s,
-            gnss_latency_auto=self.opt.gnss_latency_s is None,
-            gnss_sigma_scale=self.opt.gnss_sigma_scale,
-            gnss_model=self.opt.gnss_model,
-            resample_min_m=self.opt.resample_min_m,
-            gnss_bias_hold_s=self.opt.gnss_bias_hold_s,
+            options=self.opt,
             gnss_rejected=np.array([s.gnss_rejected for s in steps], dtype=bool),
         )
 
