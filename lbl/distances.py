@@ -525,67 +525,8 @@ def point_at_arclength(
     return PolylineSet.of(table).interpolate(r, _f(s_m).reshape(-1))
 
 
-def _lateral_sigma(cov: FloatArray, tangent: FloatArray) -> FloatArray:
-    """sqrt(nᵀ Σ n) with n the left normal of ``tangent``; (M, 2, 2), (M, 2) → (M,)."""
-    n = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
-    var = np.einsum("mi,mij,mj->m", n, cov, n)
-    return np.asarray(np.sqrt(np.maximum(var, 0.0)), dtype=np.float64)
-
-
-@dataclass(frozen=True)
-class _Clip:
-    """The clipped sub-polylines of K pairs on one side, as ragged points in arc order."""
-
-    pair: IntArray  # (Q,) pair of every point
-    s: FloatArray  # (Q,) arc length of every point on its own line
-    xy: FloatArray  # (Q, 2)
-    sigma_lat: FloatArray  # (Q,) lateral σ of every point
-
-
 #: Vertices closer than this to a clip's cut point (along the line) are that cut point, metres.
 CUT_EPS_M = 1e-9
-
-
-def _clip(lines: PolylineSet, rows: IntArray, lo: FloatArray, hi: FloatArray) -> _Clip:
-    """The sub-polyline between arc lengths lo and hi of each line ``rows`` (K,)."""
-    k = rows.size
-    off = lines.offsets
-    cnt = off[rows + 1] - off[rows]
-    pair = np.repeat(np.arange(k), cnt)
-    vidx = ragged_arange(off[rows], cnt)
-    sv = lines.s_vert[vidx]
-    # the cut points (both ends in one go) and their segments
-    seg_lo, nxt_lo = lines.segments(rows, lo, pair, vidx)
-    seg_hi, nxt_hi = lines.segments(rows, hi, pair, vidx)
-    seg = np.concatenate([seg_lo, seg_hi])
-    p_cut, c_cut = lines.lerp(seg, np.concatenate([nxt_lo, nxt_hi]), np.concatenate([lo, hi]))
-    # tangents: interior vertices use their own; clipped ends the direction of their segment
-    t_cut = lines.seg_dir[seg]
-    # a vertex on a cut (within round-off) is the cut point itself: counted once, as the cut
-    keep = (sv > lo[pair] + CUT_EPS_M) & (sv < hi[pair] - CUT_EPS_M)
-    pair, vidx, sv = pair[keep], vidx[keep], sv[keep]
-    all_pair = np.concatenate([np.arange(k), pair, np.arange(k)])
-    all_s = np.concatenate([lo, sv, hi])
-    order = np.lexsort(
-        (np.concatenate([np.zeros(k), np.ones(pair.size), np.full(k, 2.0)]), all_s, all_pair)
-    )
-    xy = np.concatenate([p_cut[:k], lines.xy[vidx], p_cut[k:]])[order]
-    cov = np.concatenate([c_cut[:k], lines.cov[vidx], c_cut[k:]])[order]
-    tan = np.concatenate([t_cut[:k], lines.tangent[vidx], t_cut[k:]])[order]
-    return _Clip(all_pair[order], all_s[order], xy, _lateral_sigma(cov, tan))
-
-
-def _group_mean(values: FloatArray, group: IntArray, k: int) -> FloatArray:
-    sums = np.bincount(group, weights=values, minlength=k)
-    counts = np.bincount(group, minlength=k)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.asarray(sums / counts, dtype=np.float64)
-
-
-def _polyline_lengths(c: _Clip, k: int) -> FloatArray:
-    same = c.pair[1:] == c.pair[:-1]
-    step = np.hypot(*np.diff(c.xy, axis=0).T)
-    return np.bincount(c.pair[1:][same], weights=step[same], minlength=k).astype(np.float64)
 
 
 def _pl_core(
@@ -609,24 +550,26 @@ def _pl_core(
     s_m = np.stack([np.minimum(b0, b1), np.maximum(b0, b1)], axis=1)
     overlap = (s_t[:, 1] - s_t[:, 0] > MIN_OVERLAP_M) & (s_m[:, 1] - s_m[:, 0] > MIN_OVERLAP_M)
     # pairs [0, k) of the clip are the track sides, [k, 2k) the measurement sides
-    c = _clip(
-        both,
+    from lbl.kernels import pl_clip_rings  # compiled on first use
+
+    lengths, sigmas, ring_xy, ring_off = pl_clip_rings(
+        both.xy,
+        both.cov,
+        both.offsets,
+        both.s_vert,
+        both.seg_dir,
+        both.tangent,
         np.concatenate([ti, mj]),
         np.concatenate([s_t[:, 0], s_m[:, 0]]),
         np.concatenate([s_t[:, 1], s_m[:, 1]]),
+        rev,
+        CUT_EPS_M,
     )
-    lengths = _polyline_lengths(c, 2 * k)
     len_t, len_m = lengths[:k], lengths[k:]
-    sigmas = _group_mean(c.sigma_lat, c.pair, 2 * k)
     sig_t, sig_m = sigmas[:k], sigmas[k:]
-    # ring: along the clipped track forward, then back along the clipped measurement
-    side = c.pair >= k
-    ring_pair = np.where(side, c.pair - k, c.pair)
-    ring_key = np.where(side & ~rev[ring_pair], -c.s, c.s)
-    order = np.lexsort((ring_key, side, ring_pair))
     area = np.zeros(k)
     if k:
-        rings = shapely.linearrings(c.xy[order], indices=ring_pair[order])
+        rings = shapely.linearrings(ring_xy, indices=np.repeat(np.arange(k), np.diff(ring_off)))
         polys = shapely.polygons(rings)
         bad = ~shapely.is_valid(polys)
         if np.any(bad):

@@ -51,36 +51,13 @@ def rdp_indices(xy: ArrayLike, tolerance: float) -> IntArray:
     >>> rdp_indices([[0, 0], [1, 0.01], [2, 0], [3, 1]], 0.05).tolist()
     [0, 2, 3]
     """
-    p = np.asarray(xy, dtype=np.float64)
+    p = np.ascontiguousarray(xy, dtype=np.float64)
     n = p.shape[0]
     if n <= 2:
         return np.arange(n, dtype=np.int64)
-    keep = np.zeros(n, dtype=bool)
-    keep[0] = keep[n - 1] = True
-    stack = [(0, n - 1)]
-    while stack:
-        i, j = stack.pop()
-        if j - i < 2:
-            continue
-        # point_segment_distance(p[i + 1 : j], p[i], p[j]), inlined (the same arithmetic)
-        a = p[i]
-        ab = p[j] - a
-        denom = float(ab @ ab)
-        q = p[i + 1 : j]
-        if denom == 0.0:
-            r = q - a
-        else:
-            t = (q - a) @ ab / denom
-            np.clip(t, 0.0, 1.0, out=t)
-            r = q - (a + t[:, None] * ab)
-        d = np.hypot(r[:, 0], r[:, 1])
-        k = int(np.argmax(d))
-        if d[k] > tolerance:
-            m = i + 1 + k
-            keep[m] = True
-            stack.append((i, m))
-            stack.append((m, j))
-    return np.flatnonzero(keep).astype(np.int64)
+    from lbl.kernels import rdp_keep  # compiled on first use
+
+    return np.flatnonzero(rdp_keep(p, float(tolerance))).astype(np.int64)
 
 
 def point_segment_distance(q: ArrayLike, a: ArrayLike, b: ArrayLike) -> FloatArray:

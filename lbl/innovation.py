@@ -15,7 +15,6 @@ from numpy.typing import ArrayLike
 
 from lbl.config import PositionUpdate
 from lbl.frames import FloatArray
-from lbl.geometry import arc_length, feet_on_polyline, interpolate_along, rdp_indices
 
 #: Fused polyline vertices closer than this along the line are merged, metres.
 MIN_VERTEX_SPACING_M = 0.05
@@ -163,63 +162,17 @@ def fuse_polylines(
     Returns:
         The fused polyline, in the track's direction.
     """
-    s_acc = arc_length(track_xy)
-    length_t = float(s_acc[-1])
-    # every measurement vertex on the track, every track vertex on the measurement (each foot
-    # point depends on its own point only, so the subsets below are taken from these)
-    s_all, foot_all_m = feet_on_polyline(meas_xy, track_xy, s_acc)
-    # orient the measurement along the track
-    if s_all[-1] < s_all[0]:
-        meas_xy, meas_cov = meas_xy[::-1], meas_cov[::-1]
-        s_all, foot_all_m = s_all[::-1], foot_all_m[::-1]
-    u_acc = arc_length(meas_xy)
-    length_m = float(u_acc[-1])
-    u_all, foot_all_t = feet_on_polyline(track_xy, meas_xy, u_acc)
-    s0, s1 = float(s_all[0]), float(s_all[-1])
-    u0, u1 = float(u_all[0]), float(u_all[-1])
-    eps = 1e-6
+    from lbl.kernels import UPDATE_CODES, fuse_polyline_pair  # compiled on first use
 
-    # overlap: track vertices in [s0, s1] with feet on the measurement, and vice versa
-    tin = (s_acc >= s0 - eps) & (s_acc <= s1 + eps)
-    min_ = (u_acc >= u0 - eps) & (u_acc <= u1 + eps)
-    u_t, foot_t = u_all[tin], foot_all_t[tin]
-    s_m, foot_m = s_all[min_], foot_all_m[min_]
-    t_pts = np.concatenate([track_xy[tin], foot_m])
-    t_cov = np.concatenate([track_cov[tin], interpolate_along(track_cov, s_acc, s_m)])
-    b_pts = np.concatenate([foot_t, meas_xy[min_]])
-    b_cov = np.concatenate([interpolate_along(meas_cov, u_acc, u_t), meas_cov[min_]])
-    key = np.concatenate([s_acc[tin], s_m])
-    ratio = length_m / max(length_t, eps)
-    fused_xy, fused_cov = rule.fuse_with_covariance(
-        t_pts, b_pts, sightings=sightings, track_cov=t_cov, meas_cov=b_cov, length_ratio=ratio
+    xy, cov = fuse_polyline_pair(
+        np.ascontiguousarray(track_xy, dtype=np.float64),
+        np.ascontiguousarray(track_cov, dtype=np.float64),
+        np.ascontiguousarray(meas_xy, dtype=np.float64),
+        np.ascontiguousarray(meas_cov, dtype=np.float64),
+        UPDATE_CODES.index(rule.method.value),
+        float(rule.alpha),
+        float(sightings),
+        float(rdp_tolerance_m),
+        MIN_VERTEX_SPACING_M,
     )
-    order = np.argsort(key, kind="stable")
-    fused_xy, fused_cov, key = fused_xy[order], fused_cov[order], key[order]
-    if key.size > 1:
-        keep = np.concatenate([[True], np.diff(key) > MIN_VERTEX_SPACING_M])
-        fused_xy, fused_cov = fused_xy[keep], fused_cov[keep]
-
-    # overhangs: whichever line extends further at each end
-    if s0 > eps:
-        pre = s_acc < s0 - eps
-        pre_xy, pre_cov = track_xy[pre], track_cov[pre]
-    else:
-        pre = u_acc < u0 - eps
-        pre_xy, pre_cov = meas_xy[pre], meas_cov[pre]
-    if s1 < length_t - eps:
-        post = s_acc > s1 + eps
-        post_xy, post_cov = track_xy[post], track_cov[post]
-    else:
-        post = u_acc > u1 + eps
-        post_xy, post_cov = meas_xy[post], meas_cov[post]
-    xy = np.concatenate([pre_xy, fused_xy, post_xy])
-    cov = np.concatenate([pre_cov, fused_cov, post_cov])
-    if xy.shape[0] >= 2:
-        # drop exact repeats that the concatenation may create
-        step = np.hypot(*np.diff(xy, axis=0).T)
-        keep = np.concatenate([[True], step > 1e-9])
-        xy, cov = xy[keep], cov[keep]
-    if xy.shape[0] < 2:
-        return FusedPolyline(np.array(track_xy), np.array(track_cov))
-    idx = rdp_indices(xy, rdp_tolerance_m)
-    return FusedPolyline(xy[idx], cov[idx])
+    return FusedPolyline(xy, cov)

@@ -21,21 +21,25 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-import shapely
 from numpy.typing import NDArray
 
 from lbl.association import greedy_assignment, optimal_assignment
-from lbl.config import FovRule, GateType, SensorConfig, SprtParams, VehicleConfig
+from lbl.config import CovarianceMode, FovRule, GateType, SensorConfig, SprtParams, VehicleConfig
 from lbl.distances import (
     PlDistances,
     PolylineSet,
-    dl_distance_sq,
     pl_distances_sets,
-    po_distance_sq,
 )
 from lbl.frames import FloatArray, rotate_cov, se2_apply, se2_apply_inverse
-from lbl.geometry import unit_rows
 from lbl.innovation import UpdateRule, fuse_polylines
+from lbl.kernels import (
+    UPDATE_CODES,
+    convex_clip_lengths,
+    fuse_points,
+    overhangs_continue,
+    point_cost_matrix,
+    vertices_in_fov,
+)
 from lbl.landmarks import IntArray, Kind, LandmarkTable, Level
 from lbl.motion import MotionBuffer
 from lbl.sml import MeasurementCycles
@@ -202,10 +206,8 @@ class TrackingModel:
         self._rules = {
             k: UpdateRule(config.tfm.update_for(k), config.tfm.exponential_alpha) for k in Kind
         }
-        self._fov_polys = [shapely.Polygon(s.fov_vrf) for s in cycles.sensors]
+        self._codes = {k: UPDATE_CODES.index(r.method.value) for k, r in self._rules.items()}
         self._fov_edges = [_edges(s.fov_vrf) for s in cycles.sensors]
-        self._fov_inner = [p.buffer(-FOV_MISS_MARGIN_M) for p in self._fov_polys]
-        self._fov_box = [_bbox(s.fov_vrf) for s in cycles.sensors]
         # everything that does not depend on the tracks, for all cycles at once
         t_all = cycles.t_meas_ns
         self._pose = motion.pose_at(t_all) if len(cycles) else np.zeros((0, 3))
@@ -508,9 +510,11 @@ class TrackingModel:
             if tr.kind is Kind.DL:
                 lt = float(np.hypot(*(tr.xy[1] - tr.xy[0])))
                 ratio = float(np.hypot(*(b_xy[1] - b_xy[0]))) / max(lt, 1e-9)
-            tr.xy, tr.cov = rule.fuse_with_covariance(
-                tr.xy, b_xy, sightings=tr.hits, track_cov=tr.cov, meas_cov=b_cov, length_ratio=ratio
-            )
+            # UpdateRule.fuse_with_covariance, compiled
+            tr.xy, tr.cov = fuse_points(
+                tr.xy, np.ascontiguousarray(b_xy), tr.cov, np.ascontiguousarray(b_cov),
+                self._codes[tr.kind], rule.alpha, float(tr.hits), ratio,
+            )  # fmt: skip
         tr.refresh()
         for name in ("width", "diameter", "height"):
             new = float(getattr(meas, name)[j])
@@ -524,44 +528,34 @@ class TrackingModel:
         """Which tracks are inside sensor ``si``'s FOV (spec §6.5): ``(any, for_miss)``.
 
         The caller uses ``any`` only for the tracks ``associated`` in this cycle and
-        ``for_miss`` only for the others; for PL each is computed only where it is used (False
-        elsewhere): the line test and the clipped length are the expensive parts.
+        ``for_miss`` only for the others, and each is False elsewhere.
 
         ``any``: a vertex inside (PO, DL) or any part of the line inside (PL, which may be
         longer than the FOV). ``for_miss``: for PO/DL with ``tfm.miss_rule = all`` every vertex
         inside by at least :data:`FOV_MISS_MARGIN_M` (a landmark on the border, which a
         sensor reporting whole landmarks may or may not report, is not counted as missed — at
         a standstill it would be missed every cycle), with ``any`` the spec's rule; for PL at
-        least :data:`PL_MISS_MIN_M` of the line inside the FOV shrunk by that margin.
+        least :data:`PL_MISS_MIN_M` of the line inside the FOV shrunk by that margin (both for
+        the whole line, by clipping its segments against the convex FOV's edges).
         """
         if not tracks:
             empty = np.zeros(0, dtype=bool)
             return empty, empty
-        if kind is Kind.PL:
-            lines = _near_lines(tracks, pose, self._fov_box[si])
-            hit = np.zeros(len(tracks), dtype=bool)
-            for_miss = np.zeros(len(tracks), dtype=bool)
-            if associated.any():
-                hit[associated] = shapely.intersects(lines[associated], self._fov_polys[si])
-            free = ~associated
-            if free.any():
-                # ≥ 2 m inside the shrunk FOV implies touching the FOV itself
-                seen = shapely.length(shapely.intersection(lines[free], self._fov_inner[si]))
-                for_miss[free] = seen >= PL_MISS_MIN_M
-            return hit, for_miss
-        pts = np.stack([tr.xy for tr in tracks])  # (T, n, 2)
-        n = pts.shape[1]
-        q = se2_apply_inverse(pose, pts.reshape(-1, 2))
         start, unit = self._fov_edges[si]
-        rel = q[:, None, :] - start[None, :, :]
-        # signed distance to every edge, positive inside (= points_in_convex_polygon when ≥ 0)
-        dist = unit[None, :, 0] * rel[..., 1] - unit[None, :, 1] * rel[..., 0]
-        inside = np.all(dist >= -1e-9, axis=1).reshape(-1, n)
-        any_ = np.asarray(inside.any(axis=1))
+        if kind is Kind.PL:
+            counts = np.array([tr.xy.shape[0] for tr in tracks], dtype=np.int64)
+            offsets = np.zeros(counts.size + 1, dtype=np.int64)
+            np.cumsum(counts, out=offsets[1:])
+            xy = se2_apply_inverse(pose, np.concatenate([tr.xy for tr in tracks]))
+            touches, seen = convex_clip_lengths(xy, offsets, start, unit, FOV_MISS_MARGIN_M)
+            # ≥ 2 m inside the shrunk FOV implies touching the FOV itself
+            return touches & associated, (seen >= PL_MISS_MIN_M) & ~associated
+        n = tracks[0].xy.shape[0]
+        q = se2_apply_inverse(pose, np.concatenate([tr.xy for tr in tracks]))
+        any_, deep = vertices_in_fov(q, n, start, unit, FOV_MISS_MARGIN_M)
         if self.config.tfm.miss_rule is FovRule.ANY:
             return any_, any_
-        deep = np.all(dist >= FOV_MISS_MARGIN_M, axis=1).reshape(-1, n)
-        return any_, np.asarray(deep.all(axis=1))
+        return any_, deep
 
     def _associate(
         self, kind: Kind, tracks: list[Track], meas: _Meas
@@ -590,14 +584,9 @@ class TrackingModel:
         n = t_xy.shape[1]
         m_xy = meas.xy.reshape(meas.n, n, 2)
         m_cov = meas.cov.reshape(meas.n, n, 2, 2)
-        # every track against every measurement, by broadcasting (T, 1, …) against (1, M, …)
-        sw: BoolArray | None = None
-        if kind is Kind.PO:
-            d2 = po_distance_sq(
-                t_xy[:, None, 0], m_xy[None, :, 0], t_cov[:, None, 0], m_cov[None, :, 0], mode
-            )
-        else:
-            d2, sw = dl_distance_sq(t_xy[:, None], m_xy[None], t_cov[:, None], m_cov[None], mode)
+        # every track against every measurement (the arithmetic of po/dl_distance_sq)
+        d2, swapped = point_cost_matrix(t_xy, t_cov, m_xy, m_cov, mode is CovarianceMode.INNOVATION)
+        sw: BoolArray | None = None if kind is Kind.PO else swapped
         if self.config.association.gate is GateType.RECTANGULAR:
             a = self.config.association
             dxy = np.abs(t_xy.mean(axis=1)[:, None, :] - m_xy.mean(axis=1)[None, :, :])
@@ -767,28 +756,6 @@ def _edges(polygon: FloatArray) -> tuple[FloatArray, FloatArray]:
     return start, d / np.hypot(d[:, 0], d[:, 1])[:, None]
 
 
-def _near_lines(tracks: list[Track], pose: FloatArray, box: FloatArray) -> NDArray[np.object_]:
-    """Shapely lines (in VRF) of every track's vertex range around a bounding box (VRF): from
-    one vertex before the first vertex inside to one after the last; the whole line if no
-    vertex is inside (a long segment may still cross it) or the range is a single vertex."""
-    counts = np.array([tr.xy.shape[0] for tr in tracks], dtype=np.int64)
-    start = np.zeros(counts.size, dtype=np.int64)
-    np.cumsum(counts[:-1], out=start[1:])
-    line_of = np.repeat(np.arange(counts.size), counts)
-    local = np.arange(line_of.size, dtype=np.int64) - start[line_of]
-    xy = se2_apply_inverse(pose, np.concatenate([tr.xy for tr in tracks]))
-    inside = (
-        (xy[:, 0] >= box[0]) & (xy[:, 0] <= box[2]) & (xy[:, 1] >= box[1]) & (xy[:, 1] <= box[3])
-    )
-    first = np.minimum.reduceat(np.where(inside, local, counts[line_of]), start)
-    last = np.maximum.reduceat(np.where(inside, local, -1), start)
-    lo, hi = np.maximum(first - 1, 0), np.minimum(last + 2, counts)
-    whole = (last < 0) | (hi - lo < 2)
-    lo, hi = np.where(whole, 0, lo), np.where(whole, counts, hi)
-    keep = (local >= lo[line_of]) & (local < hi[line_of])
-    return np.asarray(shapely.linestrings(xy[keep], indices=line_of[keep]), dtype=object)
-
-
 def _overhangs_continue(
     t_lines: PolylineSet, m_lines: PolylineSet, ti: IntArray, mi: IntArray, res: PlDistances
 ) -> BoolArray:
@@ -796,25 +763,25 @@ def _overhangs_continue(
     the track, where ≥ :data:`PL_OVERHANG_MIN_M`) run within :data:`PL_MAX_OVERHANG_TURN_DEG`
     of the track's direction over the overlap (widened to that length within the track): the
     chord of each overhang against the chord of the track's overlap."""
-    s_t, s_m = res.s_track_m[ti], res.s_meas_m[ti]
-    len_t, len_m = t_lines.length[ti], m_lines.length[mi]
-    mid = 0.5 * (s_t[:, 0] + s_t[:, 1])
-    half = np.maximum(0.5 * (s_t[:, 1] - s_t[:, 0]), 0.5 * PL_OVERHANG_MIN_M)
-    a, _ = t_lines.interpolate(ti, np.clip(mid - half, 0.0, len_t))
-    b, _ = t_lines.interpolate(ti, np.clip(mid + half, 0.0, len_t))
-    along = unit_rows(b - a)
-    cos_max = math.cos(math.radians(PL_MAX_OVERHANG_TURN_DEG))
-    ok = np.ones(ti.size, dtype=bool)
-    for lo, hi in ((np.zeros_like(len_m), s_m[:, 0]), (s_m[:, 1], len_m)):
-        judged = hi - lo >= PL_OVERHANG_MIN_M
-        if not judged.any():
-            continue
-        p, _ = m_lines.interpolate(mi, lo)
-        q, _ = m_lines.interpolate(mi, hi)
-        # either orientation: the measurement may run against the track
-        cos = np.abs(np.einsum("ki,ki->k", unit_rows(q - p), along))
-        ok &= ~judged | (cos >= cos_max)
-    return ok
+    return np.asarray(
+        overhangs_continue(
+            t_lines.xy,
+            t_lines.offsets,
+            t_lines.s_vert,
+            t_lines.length,
+            m_lines.xy,
+            m_lines.offsets,
+            m_lines.s_vert,
+            m_lines.length,
+            ti,
+            mi,
+            np.ascontiguousarray(res.s_track_m[ti]),
+            np.ascontiguousarray(res.s_meas_m[ti]),
+            PL_OVERHANG_MIN_M,
+            math.cos(math.radians(PL_MAX_OVERHANG_TURN_DEG)),
+        ),
+        dtype=bool,
+    )
 
 
 def _bbox(xy: FloatArray) -> FloatArray:

@@ -1,0 +1,609 @@
+"""Compiled inner loops of the TFM (numba): small-array geometry the tracker runs every cycle.
+
+The tracker's per-cycle work is many operations on arrays of a few to a few hundred vertices,
+where NumPy's per-call overhead costs more than the arithmetic. The loops here are compiled
+once (``cache=True`` keeps the machine code beside this file) and do the same arithmetic as
+the NumPy they replace, in the same order where that matters for a decision.
+
+Every kernel takes and returns plain float64/int64/bool arrays; the callers in
+:mod:`lbl.geometry`, :mod:`lbl.innovation` and :mod:`lbl.tfm` keep the documented interfaces.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any, TypeVar, cast
+
+import numba
+import numpy as np
+
+from lbl.landmarks import FloatArray, IntArray
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def _jit(f: F) -> F:
+    """``numba.njit`` with the on-disk cache, typed for mypy."""
+    return cast(F, numba.njit(cache=True, nogil=True)(f))
+
+
+@_jit
+def rdp_keep(p: FloatArray, tolerance: float) -> Any:
+    """Ramer–Douglas–Peucker on one polyline (n, 2): (n,) bool, the vertices kept.
+
+    The first and last vertex are always kept; a range's farthest vertex (the first of equal
+    ones) is kept when its distance to the range's chord segment exceeds ``tolerance``.
+    """
+    n = p.shape[0]
+    keep = np.zeros(n, dtype=np.bool_)
+    if n == 0:
+        return keep
+    keep[0] = True
+    keep[n - 1] = True
+    stack_i = np.empty(n, dtype=np.int64)
+    stack_j = np.empty(n, dtype=np.int64)
+    top = 0
+    stack_i[0], stack_j[0] = 0, n - 1
+    top = 1
+    while top > 0:
+        top -= 1
+        i, j = stack_i[top], stack_j[top]
+        if j - i < 2:
+            continue
+        ax, ay = p[i, 0], p[i, 1]
+        abx, aby = p[j, 0] - ax, p[j, 1] - ay
+        denom = abx * abx + aby * aby
+        best, k_best = -1.0, i + 1
+        for k in range(i + 1, j):
+            rx, ry = p[k, 0] - ax, p[k, 1] - ay
+            if denom != 0.0:
+                t = (rx * abx + ry * aby) / denom
+                t = min(max(t, 0.0), 1.0)
+                rx, ry = p[k, 0] - (ax + t * abx), p[k, 1] - (ay + t * aby)
+            d = math.hypot(rx, ry)
+            if d > best:
+                best, k_best = d, k
+        if best > tolerance:
+            keep[k_best] = True
+            stack_i[top], stack_j[top] = i, k_best
+            stack_i[top + 1], stack_j[top + 1] = k_best, j
+            top += 2
+    return keep
+
+
+@_jit
+def _edge_side(ux: float, uy: float, sx: float, sy: float, px: float, py: float) -> float:
+    """Signed distance of (px, py) to the edge through (sx, sy) along unit (ux, uy), > 0 left."""
+    return ux * (py - sy) - uy * (px - sx)
+
+
+@_jit
+def _clip_segment(
+    p0: FloatArray, p1: FloatArray, edge_start: FloatArray, edge_unit: FloatArray, shift: float
+) -> Any:
+    """Parameter interval [t0, t1] ⊂ [0, 1] of the segment p0 → p1 where every edge's signed
+    distance minus ``shift`` is ≥ 0 (Cyrus–Beck); empty when t0 > t1."""
+    t0, t1 = 0.0, 1.0
+    for e in range(edge_start.shape[0]):
+        ux, uy, sx, sy = edge_unit[e, 0], edge_unit[e, 1], edge_start[e, 0], edge_start[e, 1]
+        f0 = _edge_side(ux, uy, sx, sy, p0[0], p0[1]) - shift
+        f1 = _edge_side(ux, uy, sx, sy, p1[0], p1[1]) - shift
+        if f0 < 0.0 and f1 < 0.0:
+            return 1.0, 0.0
+        if f0 < 0.0:
+            t0 = max(t0, f0 / (f0 - f1))
+        elif f1 < 0.0:
+            t1 = min(t1, f0 / (f0 - f1))
+        if t0 > t1:
+            break
+    return t0, t1
+
+
+@_jit
+def convex_clip_lengths(
+    xy: FloatArray,
+    offsets: IntArray,
+    edge_start: FloatArray,
+    edge_unit: FloatArray,
+    margin: float,
+) -> Any:
+    """Per polyline, whether it touches a convex polygon and its length inside the polygon
+    shrunk by ``margin`` (Cyrus–Beck clipping of every segment against the edge half-planes).
+
+    Args:
+        xy: (V, 2) vertices of all polylines, concatenated.
+        offsets: (T + 1,) first vertex of each polyline.
+        edge_start, edge_unit: (E, 2) start point and unit direction of every edge of a CCW
+            convex polygon (the inside is left of every edge).
+        margin: inward offset of the edges for the length, metres (≥ 0).
+
+    Returns:
+        ``(touches, inner_length)``: (T,) bool — some point of the line lies in the closed
+        polygon (within 1e-9 m) — and (T,) float, metres.
+    """
+    t_n = offsets.shape[0] - 1
+    touches = np.zeros(t_n, dtype=np.bool_)
+    inner = np.zeros(t_n)
+    for t in range(t_n):
+        lo, hi = offsets[t], offsets[t + 1]
+        if hi - lo == 1:
+            t0, t1 = _clip_segment(xy[lo], xy[lo], edge_start, edge_unit, -1e-9)
+            touches[t] = t0 <= t1
+        for v in range(lo, hi - 1):
+            if not touches[t]:
+                t0, t1 = _clip_segment(xy[v], xy[v + 1], edge_start, edge_unit, -1e-9)
+                touches[t] = t0 <= t1
+            t0, t1 = _clip_segment(xy[v], xy[v + 1], edge_start, edge_unit, margin)
+            if t0 <= t1:
+                seg = math.hypot(xy[v + 1, 0] - xy[v, 0], xy[v + 1, 1] - xy[v, 1])
+                inner[t] += (t1 - t0) * seg
+    return touches, inner
+
+
+# ---- polyline update (spec §6.6) ---------------------------------------------------------
+
+#: Codes of the position-update methods in :func:`fuse_polyline_pair` (PositionUpdate order).
+UPDATE_CODES = (
+    "newest",
+    "exponential",
+    "moving_average",
+    "arithmetic_mean",
+    "length_weighted",
+    "covariance_weighted",
+)
+
+
+@_jit
+def _arc_length(p: FloatArray) -> Any:
+    acc = np.zeros(p.shape[0])
+    for i in range(1, p.shape[0]):
+        acc[i] = acc[i - 1] + math.hypot(p[i, 0] - p[i - 1, 0], p[i, 1] - p[i - 1, 1])
+    return acc
+
+
+@_jit
+def _feet(pts: FloatArray, ln: FloatArray, acc: FloatArray) -> Any:
+    """Arc length along ``ln`` and foot point of every point's nearest foot (first of ties)."""
+    n = pts.shape[0]
+    s = np.empty(n)
+    foot = np.empty((n, 2))
+    for q in range(n):
+        best, kb, tb = np.inf, 0, 0.0
+        fx, fy = 0.0, 0.0
+        for k in range(ln.shape[0] - 1):
+            abx, aby = ln[k + 1, 0] - ln[k, 0], ln[k + 1, 1] - ln[k, 1]
+            l2 = max(abx * abx + aby * aby, 1e-18)
+            t = ((pts[q, 0] - ln[k, 0]) * abx + (pts[q, 1] - ln[k, 1]) * aby) / l2
+            t = min(max(t, 0.0), 1.0)
+            px, py = ln[k, 0] + t * abx, ln[k, 1] + t * aby
+            d2 = (pts[q, 0] - px) ** 2 + (pts[q, 1] - py) ** 2
+            if d2 < best:
+                best, kb, tb, fx, fy = d2, k, t, px, py
+        abx, aby = ln[kb + 1, 0] - ln[kb, 0], ln[kb + 1, 1] - ln[kb, 1]
+        s[q] = acc[kb] + tb * math.sqrt(max(abx * abx + aby * aby, 1e-18))
+        foot[q, 0], foot[q, 1] = fx, fy
+    return s, foot
+
+
+@_jit
+def _interp_cov(cov: FloatArray, acc: FloatArray, s: FloatArray) -> Any:
+    """Covariances (n, 2, 2) given at arc lengths ``acc`` interpolated to ``s`` (clamped)."""
+    out = np.empty((s.shape[0], 2, 2))
+    ss = np.minimum(np.maximum(s, acc[0]), acc[-1])
+    for i in range(2):
+        for j in range(2):
+            out[:, i, j] = np.interp(ss, acc, np.ascontiguousarray(cov[:, i, j]))
+    return out
+
+
+@_jit
+def _inv2(m: FloatArray) -> Any:
+    """Inverse of one symmetric 2×2 matrix (closed form, determinant floored at 1e-300)."""
+    a, b, c = m[0, 0], 0.5 * (m[0, 1] + m[1, 0]), m[1, 1]
+    det = a * c - b * b
+    if abs(det) < 1e-300:
+        det = 1e-300
+    out = np.empty((2, 2))
+    out[0, 0], out[1, 1] = c / det, a / det
+    out[0, 1] = out[1, 0] = -b / det
+    return out
+
+
+@_jit
+def fuse_points(
+    t: FloatArray,
+    b: FloatArray,
+    tc: FloatArray,
+    bc: FloatArray,
+    method: int,
+    alpha: float,
+    sightings: float,
+    ratio: float,
+) -> Any:
+    """:meth:`lbl.innovation.UpdateRule.fuse_with_covariance` of (K, 2) point pairs.
+
+    ``method`` is the index in :data:`UPDATE_CODES`; ``sightings`` h includes this
+    measurement; ``ratio`` = |b| / |t̂| for the length-weighted update.
+    """
+    k = t.shape[0]
+    xy = np.empty((k, 2))
+    cov = np.empty((k, 2, 2))
+    h = max(sightings, 1.0)
+    for i in range(k):
+        it, ib = _inv2(tc[i]), _inv2(bc[i])
+        fused = _inv2(it + ib)
+        cov[i] = fused
+        for d in range(2):
+            if method == 0:
+                xy[i, d] = b[i, d]
+            elif method == 1:
+                xy[i, d] = alpha * b[i, d] + (1.0 - alpha) * t[i, d]
+            elif 2 <= method <= 3:  # moving average, arithmetic mean
+                xy[i, d] = t[i, d] + (b[i, d] - t[i, d]) / h
+            elif method == 4:
+                xy[i, d] = (t[i, d] + ratio * b[i, d]) / (1.0 + ratio)
+        if method == 5:
+            r0 = (it[0, 0] * t[i, 0] + it[0, 1] * t[i, 1]) + (
+                ib[0, 0] * b[i, 0] + ib[0, 1] * b[i, 1]
+            )
+            r1 = (it[1, 0] * t[i, 0] + it[1, 1] * t[i, 1]) + (
+                ib[1, 0] * b[i, 0] + ib[1, 1] * b[i, 1]
+            )
+            xy[i, 0] = fused[0, 0] * r0 + fused[0, 1] * r1
+            xy[i, 1] = fused[1, 0] * r0 + fused[1, 1] * r1
+    return xy, cov
+
+
+@_jit
+def fuse_polyline_pair(
+    track_xy: FloatArray,
+    track_cov: FloatArray,
+    meas_xy: FloatArray,
+    meas_cov: FloatArray,
+    method: int,
+    alpha: float,
+    sightings: float,
+    rdp_tolerance: float,
+    min_spacing: float,
+) -> Any:
+    """The PL update of :func:`lbl.innovation.fuse_polylines` (see there): ``(xy, cov)``."""
+    eps = 1e-6
+    s_acc = _arc_length(track_xy)
+    length_t = s_acc[-1]
+    s_all, foot_all_m = _feet(meas_xy, track_xy, s_acc)
+    if s_all[-1] < s_all[0]:  # orient the measurement along the track
+        meas_xy, meas_cov = meas_xy[::-1].copy(), meas_cov[::-1].copy()
+        s_all, foot_all_m = s_all[::-1].copy(), foot_all_m[::-1].copy()
+    u_acc = _arc_length(meas_xy)
+    length_m = u_acc[-1]
+    u_all, foot_all_t = _feet(track_xy, meas_xy, u_acc)
+    s0, s1 = s_all[0], s_all[-1]
+    u0, u1 = u_all[0], u_all[-1]
+    tin = (s_acc >= s0 - eps) & (s_acc <= s1 + eps)
+    min_ = (u_acc >= u0 - eps) & (u_acc <= u1 + eps)
+    u_t, foot_t = u_all[tin], foot_all_t[tin]
+    s_m, foot_m = s_all[min_], foot_all_m[min_]
+    t_pts = np.concatenate((track_xy[tin], foot_m))
+    t_cov = np.concatenate((track_cov[tin], _interp_cov(track_cov, s_acc, s_m)))
+    b_pts = np.concatenate((foot_t, meas_xy[min_]))
+    b_cov = np.concatenate((_interp_cov(meas_cov, u_acc, u_t), meas_cov[min_]))
+    key = np.concatenate((s_acc[tin], s_m))
+    ratio = length_m / max(length_t, eps)
+    fused_xy, fused_cov = fuse_points(t_pts, b_pts, t_cov, b_cov, method, alpha, sightings, ratio)
+    order = np.argsort(key, kind="mergesort")
+    fused_xy, fused_cov, key = fused_xy[order], fused_cov[order], key[order]
+    if key.shape[0] > 1:
+        keep = np.ones(key.shape[0], dtype=np.bool_)
+        for i in range(1, key.shape[0]):
+            keep[i] = key[i] - key[i - 1] > min_spacing
+        fused_xy, fused_cov = fused_xy[keep], fused_cov[keep]
+    # overhangs: whichever line extends further at each end
+    if s0 > eps:
+        pre = s_acc < s0 - eps
+        pre_xy, pre_cov = track_xy[pre], track_cov[pre]
+    else:
+        pre = u_acc < u0 - eps
+        pre_xy, pre_cov = meas_xy[pre], meas_cov[pre]
+    if s1 < length_t - eps:
+        post = s_acc > s1 + eps
+        post_xy, post_cov = track_xy[post], track_cov[post]
+    else:
+        post = u_acc > u1 + eps
+        post_xy, post_cov = meas_xy[post], meas_cov[post]
+    xy = np.concatenate((pre_xy, fused_xy, post_xy))
+    cov = np.concatenate((pre_cov, fused_cov, post_cov))
+    if xy.shape[0] >= 2:  # drop exact repeats that the concatenation may create
+        keep = np.ones(xy.shape[0], dtype=np.bool_)
+        for i in range(1, xy.shape[0]):
+            keep[i] = math.hypot(xy[i, 0] - xy[i - 1, 0], xy[i, 1] - xy[i - 1, 1]) > 1e-9
+        xy, cov = xy[keep], cov[keep]
+    if xy.shape[0] < 2:
+        return track_xy.copy(), track_cov.copy()
+    keep = rdp_keep(xy, rdp_tolerance)
+    return xy[keep], cov[keep]
+
+
+# ---- PL distance (spec §6.3): clipping and rings ------------------------------------------
+
+
+@_jit
+def _segment_at(s_vert: FloatArray, start: int, stop: int, s: float) -> Any:
+    """Segment ``(seg, nxt)`` of the line ``[start, stop)`` that contains arc length ``s``:
+    it starts at the last vertex with s_vert ≤ s, clamped to the line's segments."""
+    nbelow = 0
+    for v in range(start, stop):
+        if s_vert[v] <= s:
+            nbelow += 1
+    seg = start + min(max(nbelow - 1, 0), max(stop - start - 2, 0))
+    return seg, min(seg + 1, stop - 1)
+
+
+@_jit
+def _lerp_w(s_vert: FloatArray, seg: int, nxt: int, s: float) -> float:
+    ds = s_vert[nxt] - s_vert[seg]
+    w = (s - s_vert[seg]) / ds if ds > 0 else 0.0
+    return min(max(w, 0.0), 1.0)
+
+
+@_jit
+def _lateral_var(tx: float, ty: float, c: FloatArray) -> float:
+    """nᵀ Σ n for the left normal n of the tangent (tx, ty)."""
+    nx, ny = -ty, tx
+    return float(nx * c[0, 0] * nx + nx * c[0, 1] * ny + ny * c[1, 0] * nx + ny * c[1, 1] * ny)
+
+
+@_jit
+def _inside_cuts(s: float, lo: float, hi: float, eps: float) -> bool:
+    return s > lo + eps and s < hi - eps
+
+
+@_jit
+def _cut_point(
+    xy: FloatArray, cov: FloatArray, s_vert: FloatArray, seg_dir: FloatArray, a: int, b: int,
+    s: float, out: FloatArray,
+) -> float:  # fmt: skip
+    """Write the point at arc length ``s`` of the line [a, b) into ``out``; return the lateral
+    variance there (covariance interpolated, normal of the cut segment)."""
+    seg, nxt = _segment_at(s_vert, a, b, s)
+    w = _lerp_w(s_vert, seg, nxt, s)
+    out[0] = xy[seg, 0] + w * (xy[nxt, 0] - xy[seg, 0])
+    out[1] = xy[seg, 1] + w * (xy[nxt, 1] - xy[seg, 1])
+    c = np.empty((2, 2))
+    for u in range(2):
+        for v in range(2):
+            c[u, v] = cov[seg, u, v] + w * (cov[nxt, u, v] - cov[seg, u, v])
+    return _lateral_var(seg_dir[seg, 0], seg_dir[seg, 1], c)
+
+
+@_jit
+def _clip_side(
+    xy: FloatArray, cov: FloatArray, s_vert: FloatArray, seg_dir: FloatArray,
+    tangent: FloatArray, a: int, b: int, lo: float, hi: float, eps: float,
+    pts: FloatArray, svals: FloatArray,
+) -> Any:  # fmt: skip
+    """Fill ``pts``/``svals`` with the line [a, b) clipped to [lo, hi] (cut, inner vertices,
+    cut); return its length and the mean lateral σ over these points."""
+    n = pts.shape[0]
+    var_lo = _cut_point(xy, cov, s_vert, seg_dir, a, b, lo, pts[0])
+    var_hi = _cut_point(xy, cov, s_vert, seg_dir, a, b, hi, pts[n - 1])
+    svals[0], svals[n - 1] = lo, hi
+    sig_sum = math.sqrt(max(var_lo, 0.0))
+    i = 1
+    for v in range(a, b):
+        if _inside_cuts(s_vert[v], lo, hi, eps):
+            pts[i, 0], pts[i, 1] = xy[v, 0], xy[v, 1]
+            svals[i] = s_vert[v]
+            sig_sum += math.sqrt(max(_lateral_var(tangent[v, 0], tangent[v, 1], cov[v]), 0.0))
+            i += 1
+    sig_sum += math.sqrt(max(var_hi, 0.0))
+    length = 0.0
+    for i in range(1, n):
+        length += math.hypot(pts[i, 0] - pts[i - 1, 0], pts[i, 1] - pts[i - 1, 1])
+    return length, sig_sum / n
+
+
+@_jit
+def pl_clip_rings(
+    xy: FloatArray,
+    cov: FloatArray,
+    offsets: IntArray,
+    s_vert: FloatArray,
+    seg_dir: FloatArray,
+    tangent: FloatArray,
+    rows: IntArray,
+    lo: FloatArray,
+    hi: FloatArray,
+    rev: Any,
+    cut_eps: float,
+) -> Any:
+    """The clipped sub-polylines of ``_pl_core`` (:mod:`lbl.distances`) and their rings.
+
+    ``rows``/``lo``/``hi`` (2K,): pairs [0, K) clip the track side, [K, 2K) the measurement
+    side, between arc lengths lo and hi (the cut points interpolated, vertices within
+    ``cut_eps`` of a cut dropped). Per side: the clipped length and the mean lateral σ over the
+    clipped points. Per pair: the ring "clipped track forward, clipped measurement backward"
+    (``rev``: the measurement runs against the track, so it is walked forward).
+
+    Returns:
+        ``(lengths (2K,), sigmas (2K,), ring_xy (R, 2), ring_offsets (K + 1,))``.
+    """
+    n2 = rows.shape[0]
+    k = n2 // 2
+    start = np.zeros(n2 + 1, dtype=np.int64)
+    for q in range(n2):
+        c = 2
+        for v in range(offsets[rows[q]], offsets[rows[q] + 1]):
+            c += _inside_cuts(s_vert[v], lo[q], hi[q], cut_eps)
+        start[q + 1] = start[q] + c
+    pts = np.empty((start[n2], 2))
+    svals = np.empty(start[n2])
+    lengths, sigmas = np.zeros(n2), np.zeros(n2)
+    for q in range(n2):
+        o0, o1 = start[q], start[q + 1]
+        lengths[q], sigmas[q] = _clip_side(
+            xy, cov, s_vert, seg_dir, tangent, offsets[rows[q]], offsets[rows[q] + 1],
+            lo[q], hi[q], cut_eps, pts[o0:o1], svals[o0:o1],
+        )  # fmt: skip
+    ring_off = np.zeros(k + 1, dtype=np.int64)
+    for p in range(k):
+        ring_off[p + 1] = (
+            ring_off[p] + (start[p + 1] - start[p]) + (start[p + k + 1] - start[p + k])
+        )
+    ring = np.empty((ring_off[k], 2))
+    for p in range(k):
+        o, n_t = ring_off[p], start[p + 1] - start[p]
+        ring[o : o + n_t] = pts[start[p] : start[p + 1]]
+        m0, m1 = start[p + k], start[p + k + 1]
+        if rev[p]:
+            ring[o + n_t : ring_off[p + 1]] = pts[m0:m1]
+        else:  # by decreasing arc length, equal ones in vertex order (a stable sort of −s)
+            order = np.argsort(-svals[m0:m1], kind="mergesort")
+            for i in range(m1 - m0):
+                ring[o + n_t + i] = pts[m0 + order[i]]
+    return lengths, sigmas, ring, ring_off
+
+
+@_jit
+def _point_at(xy: FloatArray, s_vert: FloatArray, start: int, stop: int, s: float) -> Any:
+    seg, nxt = _segment_at(s_vert, start, stop, s)
+    w = _lerp_w(s_vert, seg, nxt, s)
+    return xy[seg, 0] + w * (xy[nxt, 0] - xy[seg, 0]), xy[seg, 1] + w * (xy[nxt, 1] - xy[seg, 1])
+
+
+@_jit
+def _unit(x: float, y: float) -> Any:
+    n = math.hypot(x, y)
+    if n > 0:
+        return x / n, y / n
+    return x, y
+
+
+@_jit
+def overhangs_continue(
+    t_xy: FloatArray,
+    t_off: IntArray,
+    t_s: FloatArray,
+    t_len: FloatArray,
+    m_xy: FloatArray,
+    m_off: IntArray,
+    m_s: FloatArray,
+    m_len: FloatArray,
+    ti: IntArray,
+    mi: IntArray,
+    s_track: FloatArray,
+    s_meas: FloatArray,
+    min_overhang: float,
+    cos_max: float,
+) -> Any:
+    """The overhang rule of the TFM's PL association (``lbl.tfm._overhangs_continue``).
+
+    Per pair k (track line ``ti[k]``, measurement line ``mi[k]``, overlaps ``s_track[k]`` and
+    ``s_meas[k]`` (2,) in arc length): whether each overhang of the measurement of at least
+    ``min_overhang`` runs within acos(``cos_max``) of the track's chord over the overlap
+    (widened to ``min_overhang``), in either orientation.
+    """
+    k_n = ti.shape[0]
+    ok = np.ones(k_n, dtype=np.bool_)
+    for k in range(k_n):
+        t, m = ti[k], mi[k]
+        lt = t_len[t]
+        mid = 0.5 * (s_track[k, 0] + s_track[k, 1])
+        half = max(0.5 * (s_track[k, 1] - s_track[k, 0]), 0.5 * min_overhang)
+        ax, ay = _point_at(t_xy, t_s, t_off[t], t_off[t + 1], min(max(mid - half, 0.0), lt))
+        bx, by = _point_at(t_xy, t_s, t_off[t], t_off[t + 1], min(max(mid + half, 0.0), lt))
+        ux, uy = _unit(bx - ax, by - ay)
+        for side in range(2):
+            lo = 0.0 if side == 0 else s_meas[k, 1]
+            hi = s_meas[k, 0] if side == 0 else m_len[m]
+            if not hi - lo >= min_overhang:
+                continue
+            px, py = _point_at(m_xy, m_s, m_off[m], m_off[m + 1], lo)
+            qx, qy = _point_at(m_xy, m_s, m_off[m], m_off[m + 1], hi)
+            vx, vy = _unit(qx - px, qy - py)
+            if not abs(vx * ux + vy * uy) >= cos_max:
+                ok[k] = False
+    return ok
+
+
+# ---- PO / DL distances (spec §6.3) -------------------------------------------------------
+
+
+@_jit
+def _maha_sq(x: float, y: float, s: FloatArray, t: int, i: int, s2: FloatArray, m: int, j: int,
+             add: bool) -> float:  # fmt: skip
+    """vᵀ S⁻¹ v of :func:`lbl.distances.mahalanobis_sq` with S = s[t, i] (+ s2[m, j])."""
+    if add:
+        a = s[t, i, 0, 0] + s2[m, j, 0, 0]
+        b = 0.5 * ((s[t, i, 0, 1] + s2[m, j, 0, 1]) + (s[t, i, 1, 0] + s2[m, j, 1, 0]))
+        c = s[t, i, 1, 1] + s2[m, j, 1, 1]
+    else:
+        a, b, c = s[t, i, 0, 0], 0.5 * (s[t, i, 0, 1] + s[t, i, 1, 0]), s[t, i, 1, 1]
+    det = a * c - b * b
+    num = c * x * x - 2.0 * b * x * y + a * y * y
+    if det <= 0.0:
+        return 0.0 if x == 0.0 and y == 0.0 else math.inf
+    return float(num / det)
+
+
+@_jit
+def point_cost_matrix(
+    t_xy: FloatArray, t_cov: FloatArray, m_xy: FloatArray, m_cov: FloatArray, innovation: bool
+) -> Any:
+    """Squared distances of every track against every measurement (PO: n = 1, DL: n = 2).
+
+    The arithmetic of :func:`lbl.distances.po_distance_sq` / :func:`~lbl.distances.dl_distance_sq`
+    for (T, n, 2) tracks and (M, n, 2) measurements with (…, n, 2, 2) covariances; S is
+    Σ_track + Σ_meas (``innovation``) or Σ_track.
+
+    Returns:
+        ``(d2, swapped)``: (T, M) squared distances; (T, M) whether the crossed pairing of a
+        DL's ends won (always False for PO).
+    """
+    nt, nm, n = t_xy.shape[0], m_xy.shape[0], t_xy.shape[1]
+    d2 = np.empty((nt, nm))
+    swapped = np.zeros((nt, nm), dtype=np.bool_)
+    for t in range(nt):
+        for m in range(nm):
+            if n == 1:
+                x, y = t_xy[t, 0, 0] - m_xy[m, 0, 0], t_xy[t, 0, 1] - m_xy[m, 0, 1]
+                d2[t, m] = _maha_sq(x, y, t_cov, t, 0, m_cov, m, 0, innovation)
+                continue
+            k = np.empty((2, 2))
+            for a in range(2):
+                for b in range(2):
+                    x, y = t_xy[t, a, 0] - m_xy[m, b, 0], t_xy[t, a, 1] - m_xy[m, b, 1]
+                    k[a, b] = _maha_sq(x, y, t_cov, t, a, m_cov, m, b, innovation)
+            straight = 0.5 * (k[0, 0] + k[1, 1])
+            crossed = 0.5 * (k[0, 1] + k[1, 0])
+            swapped[t, m] = crossed < straight
+            d2[t, m] = crossed if crossed < straight else straight
+    return d2, swapped
+
+
+@_jit
+def vertices_in_fov(
+    q: FloatArray, n: int, edge_start: FloatArray, edge_unit: FloatArray, margin: float
+) -> Any:
+    """FOV test of landmarks of ``n`` vertices each, given as (T·n, 2) points in the VRF.
+
+    Returns:
+        ``(any_inside, all_deep)``: (T,) some vertex inside the closed convex polygon (within
+        1e-9 m), and every vertex at least ``margin`` inside.
+    """
+    t_n = q.shape[0] // n
+    any_in = np.zeros(t_n, dtype=np.bool_)
+    all_deep = np.ones(t_n, dtype=np.bool_)
+    for t in range(t_n):
+        for i in range(t * n, (t + 1) * n):
+            inside, deep = True, True
+            for e in range(edge_start.shape[0]):
+                d = _edge_side(
+                    edge_unit[e, 0], edge_unit[e, 1], edge_start[e, 0], edge_start[e, 1],
+                    q[i, 0], q[i, 1],
+                )  # fmt: skip
+                inside = inside and d >= -1e-9
+                deep = deep and d >= margin
+            any_in[t] = any_in[t] or inside
+            all_deep[t] = all_deep[t] and deep
+    return any_in, all_deep
