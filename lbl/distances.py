@@ -21,6 +21,7 @@ distance (spec §7 step 4).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, replace
 
@@ -343,7 +344,6 @@ class PolylineSet:
     xy: FloatArray
     cov: FloatArray
     offsets: IntArray
-    geoms: NDArray[np.object_]
     s_vert: FloatArray  # (P,) arc length of every vertex from its line's start
     length: FloatArray  # (N,)
     seg_dir: FloatArray  # (P, 2) unit direction of the segment starting at a vertex
@@ -403,10 +403,7 @@ class PolylineSet:
         tan = np.where(first[:, None], seg_dir, incoming + np.where(last[:, None], 0.0, seg_dir))
         norm = np.hypot(tan[:, 0], tan[:, 1])
         tan = np.where(norm[:, None] > 0, tan / np.where(norm > 0, norm, 1.0)[:, None], 0.0)
-        geoms = shapely.linestrings(xy, indices=line_of) if n else np.zeros(0, dtype=object)
-        return cls(
-            xy, cov, off, np.asarray(geoms, dtype=object), s_vert, length, seg_dir, tan, line_of
-        )
+        return cls(xy, cov, off, s_vert, length, seg_dir, tan, line_of)
 
     def __len__(self) -> int:
         return int(self.offsets.shape[0] - 1)
@@ -418,7 +415,6 @@ class PolylineSet:
             self.xy[v0:v1],
             self.cov[v0:v1],
             self.offsets[lo : hi + 1] - v0,
-            self.geoms[lo:hi],
             self.s_vert[v0:v1],
             self.length[lo:hi],
             self.seg_dir[v0:v1],
@@ -433,7 +429,6 @@ class PolylineSet:
             np.concatenate([self.xy, other.xy]),
             np.concatenate([self.cov, other.cov]),
             np.concatenate([self.offsets, self.offsets[-1] + other.offsets[1:]]),
-            np.concatenate([self.geoms, other.geoms]),
             np.concatenate([self.s_vert, other.s_vert]),
             np.concatenate([self.length, other.length]),
             np.concatenate([self.seg_dir, other.seg_dir]),
@@ -441,11 +436,23 @@ class PolylineSet:
             np.concatenate([self.line_of, other.line_of + n]),
         )
 
+    @functools.cached_property
+    def geoms(self) -> NDArray[np.object_]:
+        """(N,) shapely LineStrings of the lines (built on first use)."""
+        if len(self) == 0:
+            return np.zeros(0, dtype=object)
+        return np.asarray(shapely.linestrings(self.xy, indices=self.line_of), dtype=object)
+
     def locate(self, rows: IntArray, xy: FloatArray) -> FloatArray:
-        """Arc length of the foot point of every point on the line of the same position."""
+        """Arc length of the foot point of every point on the line of the same position
+        (``shapely.line_locate_point``'s arithmetic, compiled)."""
+        from lbl.kernels import locate_on_lines  # compiled on first use
+
         if rows.size == 0:
             return np.zeros(0)
-        return np.asarray(shapely.line_locate_point(self.geoms[rows], shapely.points(xy)))
+        return np.asarray(
+            locate_on_lines(self.xy, self.offsets, rows, np.ascontiguousarray(xy, np.float64))
+        )
 
     def segments(
         self, rows: IntArray, s: FloatArray, pair: IntArray, vidx: IntArray

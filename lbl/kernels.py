@@ -607,3 +607,55 @@ def vertices_in_fov(
             any_in[t] = any_in[t] or inside
             all_deep[t] = all_deep[t] and deep
     return any_in, all_deep
+
+
+@_jit
+def _geos_point_segment(px: float, py: float, x0: float, y0: float, x1: float, y1: float) -> float:
+    """GEOS ``Distance::pointToSegment``, operation by operation."""
+    if x0 == x1 and y0 == y1:
+        return math.sqrt((px - x0) * (px - x0) + (py - y0) * (py - y0))
+    dx, dy = x1 - x0, y1 - y0
+    len2 = dx * dx + dy * dy
+    r = ((px - x0) * dx + (py - y0) * dy) / len2
+    if r <= 0.0:
+        return math.sqrt((px - x0) * (px - x0) + (py - y0) * (py - y0))
+    if r >= 1.0:
+        return math.sqrt((px - x1) * (px - x1) + (py - y1) * (py - y1))
+    s = ((y0 - py) * dx - (x0 - px) * dy) / len2
+    return abs(s) * math.sqrt(len2)
+
+
+@_jit
+def _geos_projection_factor(
+    px: float, py: float, x0: float, y0: float, x1: float, y1: float
+) -> float:
+    """GEOS ``LineSegment::projectionFactor``."""
+    if px == x0 and py == y0:
+        return 0.0
+    if px == x1 and py == y1:
+        return 1.0
+    dx, dy = x1 - x0, y1 - y0
+    len2 = dx * dx + dy * dy
+    if len2 <= 0.0:
+        return math.nan
+    return ((px - x0) * dx + (py - y0) * dy) / len2
+
+
+@_jit
+def locate_on_lines(xy: FloatArray, offsets: IntArray, rows: IntArray, pts: FloatArray) -> Any:
+    """``shapely.line_locate_point`` of point k on line ``rows[k]`` (GEOS's
+    ``LengthIndexOfPoint``: the measure on the first segment of least distance), (K,)."""
+    out = np.zeros(rows.shape[0])
+    for k in range(rows.shape[0]):
+        px, py = pts[k, 0], pts[k, 1]
+        best, start = math.inf, 0.0
+        for i in range(offsets[rows[k]], offsets[rows[k] + 1] - 1):
+            x0, y0, x1, y1 = xy[i, 0], xy[i, 1], xy[i + 1, 0], xy[i + 1, 1]
+            seg_len = math.sqrt((x1 - x0) * (x1 - x0) + (y1 - y0) * (y1 - y0))
+            d = _geos_point_segment(px, py, x0, y0, x1, y1)
+            pf = _geos_projection_factor(px, py, x0, y0, x1, y1)
+            m = start if pf <= 0.0 else (start + pf * seg_len if pf <= 1.0 else start + seg_len)
+            if d < best and m > -1.0:
+                best, out[k] = d, m
+            start += seg_len
+    return out
