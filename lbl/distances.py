@@ -371,6 +371,12 @@ class PolylineSet:
                 ``from_arrays`` of that group alone. Default: one group.
         """
         n = off.shape[0] - 1
+        if groups is None and n:
+            from lbl.kernels import polyline_helpers  # compiled on first use
+
+            xy_c = np.ascontiguousarray(xy, dtype=np.float64)
+            s_v, ln, sd, tg, lof = polyline_helpers(xy_c, np.ascontiguousarray(off, np.int64))
+            return cls(xy, cov, off, s_v, ln, sd, tg, lof)
         line_of = np.repeat(np.arange(n), np.diff(off))
         seg = np.diff(xy, axis=0)
         seg_len = np.hypot(seg[:, 0], seg[:, 1])

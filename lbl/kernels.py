@@ -659,3 +659,50 @@ def locate_on_lines(xy: FloatArray, offsets: IntArray, rows: IntArray, pts: Floa
                 best, out[k] = d, m
             start += seg_len
     return out
+
+
+@_jit
+def polyline_helpers(xy: FloatArray, off: IntArray) -> Any:
+    """Arc lengths, lengths, segment directions and vertex tangents of ragged polylines: the
+    arithmetic of :meth:`lbl.distances.PolylineSet.from_arrays` (one group), compiled.
+
+    Returns:
+        ``(s_vert (P,), length (N,), seg_dir (P, 2), tangent (P, 2), line_of (P,))``.
+    """
+    p_n, n = xy.shape[0], off.shape[0] - 1
+    line_of = np.empty(p_n, dtype=np.int64)
+    for i in range(n):
+        line_of[off[i] : off[i + 1]] = i
+    unit = np.zeros((max(p_n - 1, 0), 2))
+    cum = np.zeros(p_n)
+    for v in range(p_n - 1):
+        dx, dy = xy[v + 1, 0] - xy[v, 0], xy[v + 1, 1] - xy[v, 1]
+        seg_len = math.hypot(dx, dy)
+        if seg_len > 0:
+            unit[v, 0], unit[v, 1] = dx / seg_len, dy / seg_len
+        last = line_of[v + 1] != line_of[v]
+        cum[v + 1] = cum[v] + (0.0 if last else seg_len)
+    s_vert = np.empty(p_n)
+    for v in range(p_n):
+        s_vert[v] = cum[v] - cum[off[line_of[v]]]
+    length = np.zeros(n)
+    for i in range(n):
+        length[i] = s_vert[off[i + 1] - 1]
+    seg_dir = np.zeros((p_n, 2))
+    tangent = np.zeros((p_n, 2))
+    for v in range(p_n):
+        first, last = v == off[line_of[v]], v == off[line_of[v] + 1] - 1
+        inc_x, inc_y = (0.0, 0.0) if first else (unit[v - 1, 0], unit[v - 1, 1])
+        if last:
+            seg_dir[v, 0], seg_dir[v, 1] = inc_x, inc_y
+        else:
+            seg_dir[v, 0], seg_dir[v, 1] = unit[v, 0], unit[v, 1]
+        if first:
+            tx, ty = seg_dir[v, 0], seg_dir[v, 1]
+        else:
+            tx = inc_x + (0.0 if last else seg_dir[v, 0])
+            ty = inc_y + (0.0 if last else seg_dir[v, 1])
+        norm = math.hypot(tx, ty)
+        if norm > 0:
+            tangent[v, 0], tangent[v, 1] = tx / norm, ty / norm
+    return s_vert, length, seg_dir, tangent, line_of
