@@ -549,37 +549,14 @@ def _pl_core(
     mi: IntArray,
     mode: CovarianceMode,
 ) -> PlDistances:
-    k = ti.size
-    t_ends = lt.xy[np.concatenate([lt.offsets[ti], lt.offsets[ti + 1] - 1])]
-    m_ends = lm.xy[np.concatenate([lm.offsets[mi], lm.offsets[mi + 1] - 1])]
-    # foot points of each line's ends on the other line (diss. App. C.4.4)
-    # both sides in one set (each line's values unchanged): one call for all feet and clips
-    both = lt.join(lm)
-    mj = mi + len(lt)
-    feet = both.locate(np.concatenate([ti, ti, mj, mj]), np.concatenate([m_ends, t_ends]))
-    a0, a1, b0, b1 = feet[:k], feet[k : 2 * k], feet[2 * k : 3 * k], feet[3 * k :]
-    rev = a0 > a1
-    s_t = np.stack([np.minimum(a0, a1), np.maximum(a0, a1)], axis=1)
-    s_m = np.stack([np.minimum(b0, b1), np.maximum(b0, b1)], axis=1)
-    overlap = (s_t[:, 1] - s_t[:, 0] > MIN_OVERLAP_M) & (s_m[:, 1] - s_m[:, 0] > MIN_OVERLAP_M)
-    # pairs [0, k) of the clip are the track sides, [k, 2k) the measurement sides
-    from lbl.kernels import pl_clip_rings  # compiled on first use
+    from lbl.kernels import pl_pair_geometry, pl_residuals  # compiled on first use
 
-    lengths, sigmas, ring_xy, ring_off = pl_clip_rings(
-        both.xy,
-        both.cov,
-        both.offsets,
-        both.s_vert,
-        both.seg_dir,
-        both.tangent,
-        np.concatenate([ti, mj]),
-        np.concatenate([s_t[:, 0], s_m[:, 0]]),
-        np.concatenate([s_t[:, 1], s_m[:, 1]]),
-        rev,
-        CUT_EPS_M,
-    )
-    len_t, len_m = lengths[:k], lengths[k:]
-    sig_t, sig_m = sigmas[:k], sigmas[k:]
+    k = ti.size
+    s_t, s_m, rev, overlap, lengths, sigmas, ring_xy, ring_off = pl_pair_geometry(
+        lt.xy, lt.cov, lt.offsets, lt.s_vert, lt.seg_dir, lt.tangent,
+        lm.xy, lm.cov, lm.offsets, lm.s_vert, lm.seg_dir, lm.tangent,
+        ti, mi, CUT_EPS_M, MIN_OVERLAP_M,
+    )  # fmt: skip
     area = np.zeros(k)
     if k:
         rings = shapely.linearrings(ring_xy, indices=np.repeat(np.arange(k), np.diff(ring_off)))
@@ -588,14 +565,8 @@ def _pl_core(
         if np.any(bad):
             polys[bad] = shapely.make_valid(polys[bad], method="structure", keep_collapsed=False)
         area = np.asarray(shapely.area(polys), dtype=np.float64)
-    mean_len = 0.5 * (len_t + len_m)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        dist = np.where(overlap & (mean_len > 0), area / mean_len, np.inf)
-    sig = sig_t if mode is CovarianceMode.TRACK else np.hypot(sig_t, sig_m)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        res = np.where(sig > 0, dist / np.where(sig > 0, sig, 1.0), np.where(dist > 0, np.inf, 0))
-    res = np.where(np.isnan(sig), np.nan, res)
-    res = np.where(np.isinf(dist), np.inf, res)
+    dist, res, sig = pl_residuals(area, lengths, sigmas, overlap, mode is CovarianceMode.INNOVATION)
+    len_t, len_m = lengths[:k], lengths[k:]
     return PlDistances(
         distance_m=dist,
         residual=np.asarray(res, dtype=np.float64),

@@ -404,47 +404,85 @@ def _clip_side(
 
 
 @_jit
-def pl_clip_rings(
-    xy: FloatArray,
-    cov: FloatArray,
-    offsets: IntArray,
-    s_vert: FloatArray,
-    seg_dir: FloatArray,
-    tangent: FloatArray,
-    rows: IntArray,
-    lo: FloatArray,
-    hi: FloatArray,
-    rev: Any,
-    cut_eps: float,
-) -> Any:
-    """The clipped sub-polylines of ``_pl_core`` (:mod:`lbl.distances`) and their rings.
+def _clip_count(s_vert: FloatArray, a: int, b: int, lo: float, hi: float, eps: float) -> int:
+    c = 2
+    for v in range(a, b):
+        c += _inside_cuts(s_vert[v], lo, hi, eps)
+    return c
 
-    ``rows``/``lo``/``hi`` (2K,): pairs [0, K) clip the track side, [K, 2K) the measurement
-    side, between arc lengths lo and hi (the cut points interpolated, vertices within
-    ``cut_eps`` of a cut dropped). Per side: the clipped length and the mean lateral σ over the
-    clipped points. Per pair: the ring "clipped track forward, clipped measurement backward"
-    (``rev``: the measurement runs against the track, so it is walked forward).
+
+@_jit
+def pl_pair_geometry(
+    t_xy: FloatArray,
+    t_cov: FloatArray,
+    t_off: IntArray,
+    t_s: FloatArray,
+    t_dir: FloatArray,
+    t_tan: FloatArray,
+    m_xy: FloatArray,
+    m_cov: FloatArray,
+    m_off: IntArray,
+    m_s: FloatArray,
+    m_dir: FloatArray,
+    m_tan: FloatArray,
+    ti: IntArray,
+    mi: IntArray,
+    cut_eps: float,
+    min_overlap: float,
+) -> Any:
+    """Everything of ``_pl_core`` (:mod:`lbl.distances`) but the ring areas, for K pairs
+    (track line ``ti[k]`` of the set ``t_*``, measurement line ``mi[k]`` of ``m_*``; each set
+    given by the fields of a :class:`~lbl.distances.PolylineSet`).
+
+    The ends of each line are located on the other (GEOS's arithmetic); each line is clipped
+    between the feet of the other's ends (cut points interpolated, vertices within
+    ``cut_eps`` of a cut dropped); per side the clipped length and the mean lateral σ over the
+    clipped points; per pair the ring "clipped track forward, clipped measurement backward"
+    (walked forward where the measurement runs against the track).
 
     Returns:
-        ``(lengths (2K,), sigmas (2K,), ring_xy (R, 2), ring_offsets (K + 1,))``.
+        ``(s_track (K, 2), s_meas (K, 2), reversed (K,), overlap (K,), lengths (2K,),
+        sigmas (2K,), ring_xy (R, 2), ring_offsets (K + 1,))``; the sides of ``lengths`` and
+        ``sigmas`` are [tracks, measurements].
     """
-    n2 = rows.shape[0]
-    k = n2 // 2
-    start = np.zeros(n2 + 1, dtype=np.int64)
-    for q in range(n2):
-        c = 2
-        for v in range(offsets[rows[q]], offsets[rows[q] + 1]):
-            c += _inside_cuts(s_vert[v], lo[q], hi[q], cut_eps)
+    k = ti.shape[0]
+    t_first, t_last = t_off[ti], t_off[ti + 1] - 1
+    m_first, m_last = m_off[mi], m_off[mi + 1] - 1
+    a0 = locate_on_lines(t_xy, t_off, ti, m_xy[m_first])
+    a1 = locate_on_lines(t_xy, t_off, ti, m_xy[m_last])
+    b0 = locate_on_lines(m_xy, m_off, mi, t_xy[t_first])
+    b1 = locate_on_lines(m_xy, m_off, mi, t_xy[t_last])
+    s_t, s_m = np.empty((k, 2)), np.empty((k, 2))
+    rev, overlap = np.empty(k, dtype=np.bool_), np.empty(k, dtype=np.bool_)
+    start = np.zeros(2 * k + 1, dtype=np.int64)
+    for p in range(k):
+        rev[p] = a0[p] > a1[p]
+        s_t[p, 0], s_t[p, 1] = min(a0[p], a1[p]), max(a0[p], a1[p])
+        s_m[p, 0], s_m[p, 1] = min(b0[p], b1[p]), max(b0[p], b1[p])
+        overlap[p] = s_t[p, 1] - s_t[p, 0] > min_overlap and s_m[p, 1] - s_m[p, 0] > min_overlap
+    for q in range(2 * k):
+        if q < k:
+            c = _clip_count(t_s, t_off[ti[q]], t_off[ti[q] + 1], s_t[q, 0], s_t[q, 1], cut_eps)
+        else:
+            p = q - k
+            c = _clip_count(m_s, m_off[mi[p]], m_off[mi[p] + 1], s_m[p, 0], s_m[p, 1], cut_eps)
         start[q + 1] = start[q] + c
-    pts = np.empty((start[n2], 2))
-    svals = np.empty(start[n2])
-    lengths, sigmas = np.zeros(n2), np.zeros(n2)
-    for q in range(n2):
+    pts = np.empty((start[2 * k], 2))
+    svals = np.empty(start[2 * k])
+    lengths, sigmas = np.zeros(2 * k), np.zeros(2 * k)
+    for q in range(2 * k):
         o0, o1 = start[q], start[q + 1]
-        lengths[q], sigmas[q] = _clip_side(
-            xy, cov, s_vert, seg_dir, tangent, offsets[rows[q]], offsets[rows[q] + 1],
-            lo[q], hi[q], cut_eps, pts[o0:o1], svals[o0:o1],
-        )  # fmt: skip
+        if q < k:
+            lengths[q], sigmas[q] = _clip_side(
+                t_xy, t_cov, t_s, t_dir, t_tan, t_off[ti[q]], t_off[ti[q] + 1],
+                s_t[q, 0], s_t[q, 1], cut_eps, pts[o0:o1], svals[o0:o1],
+            )  # fmt: skip
+        else:
+            p = q - k
+            lengths[q], sigmas[q] = _clip_side(
+                m_xy, m_cov, m_s, m_dir, m_tan, m_off[mi[p]], m_off[mi[p] + 1],
+                s_m[p, 0], s_m[p, 1], cut_eps, pts[o0:o1], svals[o0:o1],
+            )  # fmt: skip
     ring_off = np.zeros(k + 1, dtype=np.int64)
     for p in range(k):
         ring_off[p + 1] = (
@@ -461,7 +499,32 @@ def pl_clip_rings(
             order = np.argsort(-svals[m0:m1], kind="mergesort")
             for i in range(m1 - m0):
                 ring[o + n_t + i] = pts[m0 + order[i]]
-    return lengths, sigmas, ring, ring_off
+    return s_t, s_m, rev, overlap, lengths, sigmas, ring, ring_off
+
+
+@_jit
+def pl_residuals(
+    area: FloatArray, lengths: FloatArray, sigmas: FloatArray, overlap: Any, innovation: bool
+) -> Any:
+    """d_PL = area / mean clipped length (∞ without overlap), σ_lat (the track's, or combined
+    with the measurement's in ``innovation`` mode) and r = d_PL / σ_lat with the conventions
+    of :class:`lbl.distances.PlDistances`: ``(dist, residual, sigma)``, each (K,)."""
+    k = area.shape[0]
+    dist, res, sig = np.empty(k), np.empty(k), np.empty(k)
+    for p in range(k):
+        len_t, len_m = lengths[p], lengths[p + k]
+        mean_len = 0.5 * (len_t + len_m)
+        dist[p] = area[p] / mean_len if overlap[p] and mean_len > 0 else math.inf
+        sig[p] = math.hypot(sigmas[p], sigmas[p + k]) if innovation else sigmas[p]
+        if sig[p] > 0:
+            res[p] = dist[p] / sig[p]
+        else:
+            res[p] = math.inf if dist[p] > 0 else 0.0
+        if math.isnan(sig[p]):
+            res[p] = math.nan
+        if math.isinf(dist[p]):
+            res[p] = math.inf
+    return dist, res, sig
 
 
 @_jit
@@ -706,3 +769,44 @@ def polyline_helpers(xy: FloatArray, off: IntArray) -> Any:
         if norm > 0:
             tangent[v, 0], tangent[v, 1] = tx / norm, ty / norm
     return s_vert, length, seg_dir, tangent, line_of
+
+
+# ---- association -------------------------------------------------------------------------
+
+
+@_jit
+def greedy_dense(cost: FloatArray) -> Any:
+    """:func:`lbl.association.greedy_assignment` of a dense (R, C) matrix: the finite entries
+    in order of (cost, row, column), each taken if its row and column are still free.
+
+    Returns:
+        ``(rows, cols)`` int64, sorted by row.
+    """
+    nr, nc = cost.shape
+    k = 0
+    r = np.empty(nr * nc, dtype=np.int64)
+    c = np.empty(nr * nc, dtype=np.int64)
+    v = np.empty(nr * nc)
+    for i in range(nr):
+        for j in range(nc):
+            if np.isfinite(cost[i, j]):
+                r[k], c[k], v[k] = i, j, cost[i, j]
+                k += 1
+    order = np.argsort(v[:k], kind="mergesort")  # stable: ties stay in (row, column) order
+    row_of_col = np.full(nc, -1, dtype=np.int64)
+    col_of_row = np.full(nr, -1, dtype=np.int64)
+    for e in order:
+        if col_of_row[r[e]] < 0 and row_of_col[c[e]] < 0:
+            col_of_row[r[e]] = c[e]
+            row_of_col[c[e]] = r[e]
+    n = 0
+    for i in range(nr):
+        n += col_of_row[i] >= 0
+    rows = np.empty(n, dtype=np.int64)
+    cols = np.empty(n, dtype=np.int64)
+    n = 0
+    for i in range(nr):
+        if col_of_row[i] >= 0:
+            rows[n], cols[n] = i, col_of_row[i]
+            n += 1
+    return rows, cols

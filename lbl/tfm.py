@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from lbl.association import greedy_assignment, optimal_assignment
+from lbl.association import optimal_assignment
 from lbl.config import CovarianceMode, FovRule, GateType, SensorConfig, SprtParams, VehicleConfig
 from lbl.distances import (
     PlDistances,
@@ -36,6 +36,7 @@ from lbl.kernels import (
     UPDATE_CODES,
     convex_clip_lengths,
     fuse_points,
+    greedy_dense,
     overhangs_continue,
     point_cost_matrix,
     vertices_in_fov,
@@ -570,7 +571,7 @@ class TrackingModel:
             cost, resid, sw = self._point_costs(kind, tracks, meas)
             if assoc.gate is GateType.ELLIPTIC:
                 cost = np.where(cost <= self.gamma, cost, np.inf)
-        rows, cols = (optimal_assignment if assoc.optimal else greedy_assignment)(cost)
+        rows, cols = optimal_assignment(cost) if assoc.optimal else greedy_dense(cost)
         r = resid[rows, cols]
         swapped = sw[rows, cols] if sw is not None else np.zeros(rows.size, dtype=bool)
         return rows.astype(np.int64), cols.astype(np.int64), _Residuals(r, swapped)

@@ -560,17 +560,20 @@ def test_dl_distance_broadcasts_to_a_matrix() -> None:
 @pytest.mark.parametrize("nudge", [-1e-13, 0.0, 1e-13])
 def test_a_vertex_on_a_cut_is_counted_once(nudge: float) -> None:
     """A cut that falls on a vertex (up to round-off) yields the same clipped line."""
-    from lbl.distances import CUT_EPS_M, PolylineSet
-    from lbl.kernels import pl_clip_rings
+    from lbl.distances import CUT_EPS_M, MIN_OVERLAP_M, PolylineSet
+    from lbl.kernels import pl_pair_geometry
 
-    xy = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [3.0, 0.0]])
     cov = np.tile(np.eye(2) * 0.01, (4, 1, 1))
-    ln = PolylineSet.from_arrays(xy, cov, np.array([0, 4]))
-    cut = np.array([1.0 + nudge, 1.0 + nudge]), np.array([2.0 - nudge, 2.0 - nudge])
-    lengths, sigmas, ring, ring_off = pl_clip_rings(
-        ln.xy, ln.cov, ln.offsets, ln.s_vert, ln.seg_dir, ln.tangent,
-        np.array([0, 0]), *cut, np.array([True]), CUT_EPS_M,
-    )  # fmt: skip
+    t = PolylineSet.from_arrays(
+        np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [3.0, 0.0]]), cov, np.array([0, 4])
+    )
+    m = PolylineSet.from_arrays(
+        np.array([[1.0 + nudge, 0.5], [2.0 - nudge, 0.5]]), cov[:2], np.array([0, 2])
+    )
+    fields = [(s.xy, s.cov, s.offsets, s.s_vert, s.seg_dir, s.tangent) for s in (t, m)]
+    *_, lengths, sigmas, ring, ring_off = pl_pair_geometry(
+        *fields[0], *fields[1], np.array([0]), np.array([0]), CUT_EPS_M, MIN_OVERLAP_M
+    )
     assert ring.shape == (4, 2) and ring_off.tolist() == [0, 4]
     np.testing.assert_allclose(ring[:2], [[1.0, 0.0], [2.0, 0.0]], atol=1e-12)
     np.testing.assert_allclose(lengths, [1.0, 1.0], atol=1e-12)

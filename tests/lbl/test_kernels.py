@@ -10,6 +10,7 @@ import shapely
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from lbl.association import greedy_assignment
 from lbl.config import CovarianceMode, PositionUpdate
 from lbl.distances import PolylineSet, dl_distance_sq, po_distance_sq
 from lbl.geometry import point_segment_distance, points_in_convex_polygon, rdp_indices
@@ -18,6 +19,7 @@ from lbl.kernels import (
     UPDATE_CODES,
     convex_clip_lengths,
     fuse_points,
+    greedy_dense,
     overhangs_continue,
     point_cost_matrix,
     vertices_in_fov,
@@ -132,3 +134,15 @@ def test_overhang_turning_away_is_rejected() -> None:
         )  # fmt: skip
         verdicts.append(bool(ok[0]))
     assert verdicts == [True, False, True]
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(1, 7), st.integers(1, 7))
+def test_greedy_dense_equals_greedy_assignment(seed: int, nr: int, nc: int) -> None:
+    rng = np.random.default_rng(seed)
+    cost = rng.integers(0, 4, size=(nr, nc)).astype(float)  # many ties
+    cost[rng.random((nr, nc)) < 0.3] = np.inf
+    want = greedy_assignment(cost)
+    got = greedy_dense(cost)
+    np.testing.assert_array_equal(got[0], want[0])
+    np.testing.assert_array_equal(got[1], want[1])
