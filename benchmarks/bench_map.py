@@ -4,7 +4,8 @@ fisheyes, reference motion).
 
 CPU time (``time.process_time``) of the single-threaded TFM is the "one core" figure; peak
 memory is the growth of the resident set (``ru_maxrss``) over the whole run, measured in a fresh
-child process per length so that one drive's peak does not hide the next. Set
+child process per length so that one drive's peak does not hide the next. Each child first maps
+a 0.2 km drive, so that compiling the numba kernels (first run only) is not timed. Set
 ``LBL_BENCH_MAP_KM`` (e.g. ``5,10``) to run fewer lengths.
 """
 
@@ -26,6 +27,9 @@ cfg = default_vehicle_config()
 world = generate_world(WorldParams(length_km=km), np.random.default_rng(1))
 res = simulate(world.map, world.route, cfg, SimParams(), np.random.default_rng(1))
 drive = res.drive
+# compile (or load) the TFM's kernels outside the timed run: a first run of lbl compiles them
+small = generate_world(WorldParams(length_km=0.2), np.random.default_rng(2))
+build_map(simulate(small.map, small.route, cfg, SimParams(), np.random.default_rng(2)).drive, cfg)
 rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 t0 = time.process_time()
 out = build_map(drive, cfg)

@@ -810,3 +810,16 @@ def greedy_dense(cost: FloatArray) -> Any:
             rows[n], cols[n] = i, col_of_row[i]
             n += 1
     return rows, cols
+
+
+@_jit
+def rdp_keep_ragged(xy: FloatArray, offsets: IntArray, tolerance: float) -> Any:
+    """:func:`rdp_keep` of every polyline of ragged vertices (offsets (N + 1,)): (V,) bool."""
+    keep = np.zeros(xy.shape[0], dtype=np.bool_)
+    for i in range(offsets.shape[0] - 1):
+        lo, hi = offsets[i], offsets[i + 1]
+        if hi - lo <= 2:
+            keep[lo:hi] = True
+        else:
+            keep[lo:hi] = rdp_keep(xy[lo:hi], tolerance)
+    return keep

@@ -18,7 +18,6 @@ from lbl.config import SensorConfig, StaticLimits, VehicleConfig
 from lbl.drive import Detections
 from lbl.error_models import sensor_covariance
 from lbl.errors import InputError
-from lbl.geometry import rdp_indices
 from lbl.landmarks import IntArray, Kind, LandmarkTable, Level
 
 
@@ -205,10 +204,13 @@ def passes_limits(table: LandmarkTable, limits: StaticLimits) -> NDArray[np.bool
 def simplify_polylines(table: LandmarkTable, tolerance_m: float) -> LandmarkTable:
     """Ramer–Douglas–Peucker on every row of a PL table, keeping the covariances of the kept
     vertices."""
-    keep = np.zeros(table.xy.shape[0], dtype=bool)
-    for i in range(len(table)):
-        lo = int(table.offsets[i])
-        keep[lo + rdp_indices(table.vertices(i), tolerance_m)] = True
+    from lbl.kernels import rdp_keep_ragged  # compiled on first use
+
+    keep = rdp_keep_ragged(
+        np.ascontiguousarray(table.xy, dtype=np.float64),
+        np.ascontiguousarray(table.offsets, dtype=np.int64),
+        float(tolerance_m),
+    )
     counts = (
         np.add.reduceat(keep.astype(np.int64), table.offsets[:-1])
         if len(table)
