@@ -6,7 +6,9 @@ once (``cache=True`` keeps the machine code beside this file) and do the same ar
 the NumPy they replace, in the same order where that matters for a decision.
 
 Every kernel takes and returns plain float64/int64/bool arrays; the callers in
-:mod:`lbl.geometry`, :mod:`lbl.innovation` and :mod:`lbl.tfm` keep the documented interfaces.
+:mod:`lbl.geometry`, :mod:`lbl.distances`, :mod:`lbl.innovation`, :mod:`lbl.sml` and
+:mod:`lbl.tfm` keep their documented interfaces. ``tests/lbl/test_kernels.py`` checks the
+kernels against the NumPy and shapely functions they stand in for.
 """
 
 from __future__ import annotations
@@ -26,6 +28,9 @@ F = TypeVar("F", bound=Callable[..., Any])
 def _jit(f: F) -> F:
     """``numba.njit`` with the on-disk cache, typed for mypy."""
     return cast(F, numba.njit(cache=True, nogil=True)(f))
+
+
+# ---- Ramer–Douglas–Peucker --------------------------------------------------------------------
 
 
 @_jit
@@ -70,6 +75,22 @@ def rdp_keep(p: FloatArray, tolerance: float) -> Any:
             stack_i[top + 1], stack_j[top + 1] = k_best, j
             top += 2
     return keep
+
+
+@_jit
+def rdp_keep_ragged(xy: FloatArray, offsets: IntArray, tolerance: float) -> Any:
+    """:func:`rdp_keep` of every polyline of ragged vertices (offsets (N + 1,)): (V,) bool."""
+    keep = np.zeros(xy.shape[0], dtype=np.bool_)
+    for i in range(offsets.shape[0] - 1):
+        lo, hi = offsets[i], offsets[i + 1]
+        if hi - lo <= 2:
+            keep[lo:hi] = True
+        else:
+            keep[lo:hi] = rdp_keep(xy[lo:hi], tolerance)
+    return keep
+
+
+# ---- FOV tests (spec §6.5) --------------------------------------------------------------------
 
 
 @_jit
@@ -141,190 +162,192 @@ def convex_clip_lengths(
     return touches, inner
 
 
-# ---- polyline update (spec §6.6) ---------------------------------------------------------
-
-#: Codes of the position-update methods in :func:`fuse_polyline_pair` (PositionUpdate order).
-UPDATE_CODES = (
-    "newest",
-    "exponential",
-    "moving_average",
-    "arithmetic_mean",
-    "length_weighted",
-    "covariance_weighted",
-)
-
-
 @_jit
-def _arc_length(p: FloatArray) -> Any:
-    acc = np.zeros(p.shape[0])
-    for i in range(1, p.shape[0]):
-        acc[i] = acc[i - 1] + math.hypot(p[i, 0] - p[i - 1, 0], p[i, 1] - p[i - 1, 1])
-    return acc
-
-
-@_jit
-def _feet(pts: FloatArray, ln: FloatArray, acc: FloatArray) -> Any:
-    """Arc length along ``ln`` and foot point of every point's nearest foot (first of ties)."""
-    n = pts.shape[0]
-    s = np.empty(n)
-    foot = np.empty((n, 2))
-    for q in range(n):
-        best, kb, tb = np.inf, 0, 0.0
-        fx, fy = 0.0, 0.0
-        for k in range(ln.shape[0] - 1):
-            abx, aby = ln[k + 1, 0] - ln[k, 0], ln[k + 1, 1] - ln[k, 1]
-            l2 = max(abx * abx + aby * aby, 1e-18)
-            t = ((pts[q, 0] - ln[k, 0]) * abx + (pts[q, 1] - ln[k, 1]) * aby) / l2
-            t = min(max(t, 0.0), 1.0)
-            px, py = ln[k, 0] + t * abx, ln[k, 1] + t * aby
-            d2 = (pts[q, 0] - px) ** 2 + (pts[q, 1] - py) ** 2
-            if d2 < best:
-                best, kb, tb, fx, fy = d2, k, t, px, py
-        abx, aby = ln[kb + 1, 0] - ln[kb, 0], ln[kb + 1, 1] - ln[kb, 1]
-        s[q] = acc[kb] + tb * math.sqrt(max(abx * abx + aby * aby, 1e-18))
-        foot[q, 0], foot[q, 1] = fx, fy
-    return s, foot
-
-
-@_jit
-def _interp_cov(cov: FloatArray, acc: FloatArray, s: FloatArray) -> Any:
-    """Covariances (n, 2, 2) given at arc lengths ``acc`` interpolated to ``s`` (clamped)."""
-    out = np.empty((s.shape[0], 2, 2))
-    ss = np.minimum(np.maximum(s, acc[0]), acc[-1])
-    for i in range(2):
-        for j in range(2):
-            out[:, i, j] = np.interp(ss, acc, np.ascontiguousarray(cov[:, i, j]))
-    return out
-
-
-@_jit
-def _inv2(m: FloatArray) -> Any:
-    """Inverse of one symmetric 2×2 matrix (closed form, determinant floored at 1e-300)."""
-    a, b, c = m[0, 0], 0.5 * (m[0, 1] + m[1, 0]), m[1, 1]
-    det = a * c - b * b
-    if abs(det) < 1e-300:
-        det = 1e-300
-    out = np.empty((2, 2))
-    out[0, 0], out[1, 1] = c / det, a / det
-    out[0, 1] = out[1, 0] = -b / det
-    return out
-
-
-@_jit
-def fuse_points(
-    t: FloatArray,
-    b: FloatArray,
-    tc: FloatArray,
-    bc: FloatArray,
-    method: int,
-    alpha: float,
-    sightings: float,
-    ratio: float,
+def vertices_in_fov(
+    q: FloatArray, n: int, edge_start: FloatArray, edge_unit: FloatArray, margin: float
 ) -> Any:
-    """:meth:`lbl.innovation.UpdateRule.fuse_with_covariance` of (K, 2) point pairs.
+    """FOV test of landmarks of ``n`` vertices each, given as (T·n, 2) points in the VRF.
 
-    ``method`` is the index in :data:`UPDATE_CODES`; ``sightings`` h includes this
-    measurement; ``ratio`` = |b| / |t̂| for the length-weighted update.
+    Returns:
+        ``(any_inside, all_deep)``: (T,) some vertex inside the closed convex polygon (within
+        1e-9 m), and every vertex at least ``margin`` inside.
     """
-    k = t.shape[0]
-    xy = np.empty((k, 2))
-    cov = np.empty((k, 2, 2))
-    h = max(sightings, 1.0)
-    for i in range(k):
-        it, ib = _inv2(tc[i]), _inv2(bc[i])
-        fused = _inv2(it + ib)
-        cov[i] = fused
-        for d in range(2):
-            if method == 0:
-                xy[i, d] = b[i, d]
-            elif method == 1:
-                xy[i, d] = alpha * b[i, d] + (1.0 - alpha) * t[i, d]
-            elif 2 <= method <= 3:  # moving average, arithmetic mean
-                xy[i, d] = t[i, d] + (b[i, d] - t[i, d]) / h
-            elif method == 4:
-                xy[i, d] = (t[i, d] + ratio * b[i, d]) / (1.0 + ratio)
-        if method == 5:
-            r0 = (it[0, 0] * t[i, 0] + it[0, 1] * t[i, 1]) + (
-                ib[0, 0] * b[i, 0] + ib[0, 1] * b[i, 1]
-            )
-            r1 = (it[1, 0] * t[i, 0] + it[1, 1] * t[i, 1]) + (
-                ib[1, 0] * b[i, 0] + ib[1, 1] * b[i, 1]
-            )
-            xy[i, 0] = fused[0, 0] * r0 + fused[0, 1] * r1
-            xy[i, 1] = fused[1, 0] * r0 + fused[1, 1] * r1
-    return xy, cov
+    t_n = q.shape[0] // n
+    any_in = np.zeros(t_n, dtype=np.bool_)
+    all_deep = np.ones(t_n, dtype=np.bool_)
+    for t in range(t_n):
+        for i in range(t * n, (t + 1) * n):
+            inside, deep = True, True
+            for e in range(edge_start.shape[0]):
+                d = _edge_side(
+                    edge_unit[e, 0], edge_unit[e, 1], edge_start[e, 0], edge_start[e, 1],
+                    q[i, 0], q[i, 1],
+                )  # fmt: skip
+                inside = inside and d >= -1e-9
+                deep = deep and d >= margin
+            any_in[t] = any_in[t] or inside
+            all_deep[t] = all_deep[t] and deep
+    return any_in, all_deep
+
+
+# ---- polyline sets: arc lengths, tangents, foot points ----------------------------------------
 
 
 @_jit
-def fuse_polyline_pair(
-    track_xy: FloatArray,
-    track_cov: FloatArray,
-    meas_xy: FloatArray,
-    meas_cov: FloatArray,
-    method: int,
-    alpha: float,
-    sightings: float,
-    rdp_tolerance: float,
-    min_spacing: float,
+def polyline_helpers(xy: FloatArray, off: IntArray) -> Any:
+    """Arc lengths, lengths, segment directions and vertex tangents of ragged polylines: the
+    arithmetic of :meth:`lbl.distances.PolylineSet.from_arrays` (one group), compiled.
+
+    Returns:
+        ``(s_vert (P,), length (N,), seg_dir (P, 2), tangent (P, 2), line_of (P,))``.
+    """
+    p_n, n = xy.shape[0], off.shape[0] - 1
+    line_of = np.empty(p_n, dtype=np.int64)
+    for i in range(n):
+        line_of[off[i] : off[i + 1]] = i
+    unit = np.zeros((max(p_n - 1, 0), 2))
+    cum = np.zeros(p_n)
+    for v in range(p_n - 1):
+        dx, dy = xy[v + 1, 0] - xy[v, 0], xy[v + 1, 1] - xy[v, 1]
+        seg_len = math.hypot(dx, dy)
+        if seg_len > 0:
+            unit[v, 0], unit[v, 1] = dx / seg_len, dy / seg_len
+        last = line_of[v + 1] != line_of[v]
+        cum[v + 1] = cum[v] + (0.0 if last else seg_len)
+    s_vert = np.empty(p_n)
+    for v in range(p_n):
+        s_vert[v] = cum[v] - cum[off[line_of[v]]]
+    length = np.zeros(n)
+    for i in range(n):
+        length[i] = s_vert[off[i + 1] - 1]
+    seg_dir = np.zeros((p_n, 2))
+    tangent = np.zeros((p_n, 2))
+    for v in range(p_n):
+        first, last = v == off[line_of[v]], v == off[line_of[v] + 1] - 1
+        inc_x, inc_y = (0.0, 0.0) if first else (unit[v - 1, 0], unit[v - 1, 1])
+        if last:
+            seg_dir[v, 0], seg_dir[v, 1] = inc_x, inc_y
+        else:
+            seg_dir[v, 0], seg_dir[v, 1] = unit[v, 0], unit[v, 1]
+        if first:
+            tx, ty = seg_dir[v, 0], seg_dir[v, 1]
+        else:
+            tx = inc_x + (0.0 if last else seg_dir[v, 0])
+            ty = inc_y + (0.0 if last else seg_dir[v, 1])
+        norm = math.hypot(tx, ty)
+        if norm > 0:
+            tangent[v, 0], tangent[v, 1] = tx / norm, ty / norm
+    return s_vert, length, seg_dir, tangent, line_of
+
+
+@_jit
+def _geos_point_segment(px: float, py: float, x0: float, y0: float, x1: float, y1: float) -> float:
+    """GEOS ``Distance::pointToSegment``, operation by operation."""
+    if x0 == x1 and y0 == y1:
+        return math.sqrt((px - x0) * (px - x0) + (py - y0) * (py - y0))
+    dx, dy = x1 - x0, y1 - y0
+    len2 = dx * dx + dy * dy
+    r = ((px - x0) * dx + (py - y0) * dy) / len2
+    if r <= 0.0:
+        return math.sqrt((px - x0) * (px - x0) + (py - y0) * (py - y0))
+    if r >= 1.0:
+        return math.sqrt((px - x1) * (px - x1) + (py - y1) * (py - y1))
+    s = ((y0 - py) * dx - (x0 - px) * dy) / len2
+    return abs(s) * math.sqrt(len2)
+
+
+@_jit
+def _geos_projection_factor(
+    px: float, py: float, x0: float, y0: float, x1: float, y1: float
+) -> float:
+    """GEOS ``LineSegment::projectionFactor``."""
+    if px == x0 and py == y0:
+        return 0.0
+    if px == x1 and py == y1:
+        return 1.0
+    dx, dy = x1 - x0, y1 - y0
+    len2 = dx * dx + dy * dy
+    if len2 <= 0.0:
+        return math.nan
+    return ((px - x0) * dx + (py - y0) * dy) / len2
+
+
+@_jit
+def locate_on_lines(xy: FloatArray, offsets: IntArray, rows: IntArray, pts: FloatArray) -> Any:
+    """``shapely.line_locate_point`` of point k on line ``rows[k]`` (GEOS's
+    ``LengthIndexOfPoint``: the measure on the first segment of least distance), (K,)."""
+    out = np.zeros(rows.shape[0])
+    for k in range(rows.shape[0]):
+        px, py = pts[k, 0], pts[k, 1]
+        best, start = math.inf, 0.0
+        for i in range(offsets[rows[k]], offsets[rows[k] + 1] - 1):
+            x0, y0, x1, y1 = xy[i, 0], xy[i, 1], xy[i + 1, 0], xy[i + 1, 1]
+            seg_len = math.sqrt((x1 - x0) * (x1 - x0) + (y1 - y0) * (y1 - y0))
+            d = _geos_point_segment(px, py, x0, y0, x1, y1)
+            pf = _geos_projection_factor(px, py, x0, y0, x1, y1)
+            m = start if pf <= 0.0 else (start + pf * seg_len if pf <= 1.0 else start + seg_len)
+            if d < best and m > -1.0:
+                best, out[k] = d, m
+            start += seg_len
+    return out
+
+
+# ---- PO / DL distances (spec §6.3) ------------------------------------------------------------
+
+
+@_jit
+def _maha_sq(x: float, y: float, s: FloatArray, t: int, i: int, s2: FloatArray, m: int, j: int,
+             add: bool) -> float:  # fmt: skip
+    """vᵀ S⁻¹ v of :func:`lbl.distances.mahalanobis_sq` with S = s[t, i] (+ s2[m, j])."""
+    if add:
+        a = s[t, i, 0, 0] + s2[m, j, 0, 0]
+        b = 0.5 * ((s[t, i, 0, 1] + s2[m, j, 0, 1]) + (s[t, i, 1, 0] + s2[m, j, 1, 0]))
+        c = s[t, i, 1, 1] + s2[m, j, 1, 1]
+    else:
+        a, b, c = s[t, i, 0, 0], 0.5 * (s[t, i, 0, 1] + s[t, i, 1, 0]), s[t, i, 1, 1]
+    det = a * c - b * b
+    num = c * x * x - 2.0 * b * x * y + a * y * y
+    if det <= 0.0:
+        return 0.0 if x == 0.0 and y == 0.0 else math.inf
+    return float(num / det)
+
+
+@_jit
+def point_cost_matrix(
+    t_xy: FloatArray, t_cov: FloatArray, m_xy: FloatArray, m_cov: FloatArray, innovation: bool
 ) -> Any:
-    """The PL update of :func:`lbl.innovation.fuse_polylines` (see there): ``(xy, cov)``."""
-    eps = 1e-6
-    s_acc = _arc_length(track_xy)
-    length_t = s_acc[-1]
-    s_all, foot_all_m = _feet(meas_xy, track_xy, s_acc)
-    if s_all[-1] < s_all[0]:  # orient the measurement along the track
-        meas_xy, meas_cov = meas_xy[::-1].copy(), meas_cov[::-1].copy()
-        s_all, foot_all_m = s_all[::-1].copy(), foot_all_m[::-1].copy()
-    u_acc = _arc_length(meas_xy)
-    length_m = u_acc[-1]
-    u_all, foot_all_t = _feet(track_xy, meas_xy, u_acc)
-    s0, s1 = s_all[0], s_all[-1]
-    u0, u1 = u_all[0], u_all[-1]
-    tin = (s_acc >= s0 - eps) & (s_acc <= s1 + eps)
-    min_ = (u_acc >= u0 - eps) & (u_acc <= u1 + eps)
-    u_t, foot_t = u_all[tin], foot_all_t[tin]
-    s_m, foot_m = s_all[min_], foot_all_m[min_]
-    t_pts = np.concatenate((track_xy[tin], foot_m))
-    t_cov = np.concatenate((track_cov[tin], _interp_cov(track_cov, s_acc, s_m)))
-    b_pts = np.concatenate((foot_t, meas_xy[min_]))
-    b_cov = np.concatenate((_interp_cov(meas_cov, u_acc, u_t), meas_cov[min_]))
-    key = np.concatenate((s_acc[tin], s_m))
-    ratio = length_m / max(length_t, eps)
-    fused_xy, fused_cov = fuse_points(t_pts, b_pts, t_cov, b_cov, method, alpha, sightings, ratio)
-    order = np.argsort(key, kind="mergesort")
-    fused_xy, fused_cov, key = fused_xy[order], fused_cov[order], key[order]
-    if key.shape[0] > 1:
-        keep = np.ones(key.shape[0], dtype=np.bool_)
-        for i in range(1, key.shape[0]):
-            keep[i] = key[i] - key[i - 1] > min_spacing
-        fused_xy, fused_cov = fused_xy[keep], fused_cov[keep]
-    # overhangs: whichever line extends further at each end
-    if s0 > eps:
-        pre = s_acc < s0 - eps
-        pre_xy, pre_cov = track_xy[pre], track_cov[pre]
-    else:
-        pre = u_acc < u0 - eps
-        pre_xy, pre_cov = meas_xy[pre], meas_cov[pre]
-    if s1 < length_t - eps:
-        post = s_acc > s1 + eps
-        post_xy, post_cov = track_xy[post], track_cov[post]
-    else:
-        post = u_acc > u1 + eps
-        post_xy, post_cov = meas_xy[post], meas_cov[post]
-    xy = np.concatenate((pre_xy, fused_xy, post_xy))
-    cov = np.concatenate((pre_cov, fused_cov, post_cov))
-    if xy.shape[0] >= 2:  # drop exact repeats that the concatenation may create
-        keep = np.ones(xy.shape[0], dtype=np.bool_)
-        for i in range(1, xy.shape[0]):
-            keep[i] = math.hypot(xy[i, 0] - xy[i - 1, 0], xy[i, 1] - xy[i - 1, 1]) > 1e-9
-        xy, cov = xy[keep], cov[keep]
-    if xy.shape[0] < 2:
-        return track_xy.copy(), track_cov.copy()
-    keep = rdp_keep(xy, rdp_tolerance)
-    return xy[keep], cov[keep]
+    """Squared distances of every track against every measurement (PO: n = 1, DL: n = 2).
+
+    The arithmetic of :func:`lbl.distances.po_distance_sq` / :func:`~lbl.distances.dl_distance_sq`
+    for (T, n, 2) tracks and (M, n, 2) measurements with (…, n, 2, 2) covariances; S is
+    Σ_track + Σ_meas (``innovation``) or Σ_track.
+
+    Returns:
+        ``(d2, swapped)``: (T, M) squared distances; (T, M) whether the crossed pairing of a
+        DL's ends won (always False for PO).
+    """
+    nt, nm, n = t_xy.shape[0], m_xy.shape[0], t_xy.shape[1]
+    d2 = np.empty((nt, nm))
+    swapped = np.zeros((nt, nm), dtype=np.bool_)
+    for t in range(nt):
+        for m in range(nm):
+            if n == 1:
+                x, y = t_xy[t, 0, 0] - m_xy[m, 0, 0], t_xy[t, 0, 1] - m_xy[m, 0, 1]
+                d2[t, m] = _maha_sq(x, y, t_cov, t, 0, m_cov, m, 0, innovation)
+                continue
+            k = np.empty((2, 2))
+            for a in range(2):
+                for b in range(2):
+                    x, y = t_xy[t, a, 0] - m_xy[m, b, 0], t_xy[t, a, 1] - m_xy[m, b, 1]
+                    k[a, b] = _maha_sq(x, y, t_cov, t, a, m_cov, m, b, innovation)
+            straight = 0.5 * (k[0, 0] + k[1, 1])
+            crossed = 0.5 * (k[0, 1] + k[1, 0])
+            swapped[t, m] = crossed < straight
+            d2[t, m] = crossed if crossed < straight else straight
+    return d2, swapped
 
 
-# ---- PL distance (spec §6.3): clipping and rings ------------------------------------------
+# ---- PL distance (spec §6.3): clipping, rings, residuals --------------------------------------
 
 
 @_jit
@@ -527,6 +550,9 @@ def pl_residuals(
     return dist, res, sig
 
 
+# ---- PL association: the overhang rule --------------------------------------------------------
+
+
 @_jit
 def _point_at(xy: FloatArray, s_vert: FloatArray, start: int, stop: int, s: float) -> Any:
     seg, nxt = _segment_at(s_vert, start, stop, s)
@@ -589,189 +615,7 @@ def overhangs_continue(
     return ok
 
 
-# ---- PO / DL distances (spec §6.3) -------------------------------------------------------
-
-
-@_jit
-def _maha_sq(x: float, y: float, s: FloatArray, t: int, i: int, s2: FloatArray, m: int, j: int,
-             add: bool) -> float:  # fmt: skip
-    """vᵀ S⁻¹ v of :func:`lbl.distances.mahalanobis_sq` with S = s[t, i] (+ s2[m, j])."""
-    if add:
-        a = s[t, i, 0, 0] + s2[m, j, 0, 0]
-        b = 0.5 * ((s[t, i, 0, 1] + s2[m, j, 0, 1]) + (s[t, i, 1, 0] + s2[m, j, 1, 0]))
-        c = s[t, i, 1, 1] + s2[m, j, 1, 1]
-    else:
-        a, b, c = s[t, i, 0, 0], 0.5 * (s[t, i, 0, 1] + s[t, i, 1, 0]), s[t, i, 1, 1]
-    det = a * c - b * b
-    num = c * x * x - 2.0 * b * x * y + a * y * y
-    if det <= 0.0:
-        return 0.0 if x == 0.0 and y == 0.0 else math.inf
-    return float(num / det)
-
-
-@_jit
-def point_cost_matrix(
-    t_xy: FloatArray, t_cov: FloatArray, m_xy: FloatArray, m_cov: FloatArray, innovation: bool
-) -> Any:
-    """Squared distances of every track against every measurement (PO: n = 1, DL: n = 2).
-
-    The arithmetic of :func:`lbl.distances.po_distance_sq` / :func:`~lbl.distances.dl_distance_sq`
-    for (T, n, 2) tracks and (M, n, 2) measurements with (…, n, 2, 2) covariances; S is
-    Σ_track + Σ_meas (``innovation``) or Σ_track.
-
-    Returns:
-        ``(d2, swapped)``: (T, M) squared distances; (T, M) whether the crossed pairing of a
-        DL's ends won (always False for PO).
-    """
-    nt, nm, n = t_xy.shape[0], m_xy.shape[0], t_xy.shape[1]
-    d2 = np.empty((nt, nm))
-    swapped = np.zeros((nt, nm), dtype=np.bool_)
-    for t in range(nt):
-        for m in range(nm):
-            if n == 1:
-                x, y = t_xy[t, 0, 0] - m_xy[m, 0, 0], t_xy[t, 0, 1] - m_xy[m, 0, 1]
-                d2[t, m] = _maha_sq(x, y, t_cov, t, 0, m_cov, m, 0, innovation)
-                continue
-            k = np.empty((2, 2))
-            for a in range(2):
-                for b in range(2):
-                    x, y = t_xy[t, a, 0] - m_xy[m, b, 0], t_xy[t, a, 1] - m_xy[m, b, 1]
-                    k[a, b] = _maha_sq(x, y, t_cov, t, a, m_cov, m, b, innovation)
-            straight = 0.5 * (k[0, 0] + k[1, 1])
-            crossed = 0.5 * (k[0, 1] + k[1, 0])
-            swapped[t, m] = crossed < straight
-            d2[t, m] = crossed if crossed < straight else straight
-    return d2, swapped
-
-
-@_jit
-def vertices_in_fov(
-    q: FloatArray, n: int, edge_start: FloatArray, edge_unit: FloatArray, margin: float
-) -> Any:
-    """FOV test of landmarks of ``n`` vertices each, given as (T·n, 2) points in the VRF.
-
-    Returns:
-        ``(any_inside, all_deep)``: (T,) some vertex inside the closed convex polygon (within
-        1e-9 m), and every vertex at least ``margin`` inside.
-    """
-    t_n = q.shape[0] // n
-    any_in = np.zeros(t_n, dtype=np.bool_)
-    all_deep = np.ones(t_n, dtype=np.bool_)
-    for t in range(t_n):
-        for i in range(t * n, (t + 1) * n):
-            inside, deep = True, True
-            for e in range(edge_start.shape[0]):
-                d = _edge_side(
-                    edge_unit[e, 0], edge_unit[e, 1], edge_start[e, 0], edge_start[e, 1],
-                    q[i, 0], q[i, 1],
-                )  # fmt: skip
-                inside = inside and d >= -1e-9
-                deep = deep and d >= margin
-            any_in[t] = any_in[t] or inside
-            all_deep[t] = all_deep[t] and deep
-    return any_in, all_deep
-
-
-@_jit
-def _geos_point_segment(px: float, py: float, x0: float, y0: float, x1: float, y1: float) -> float:
-    """GEOS ``Distance::pointToSegment``, operation by operation."""
-    if x0 == x1 and y0 == y1:
-        return math.sqrt((px - x0) * (px - x0) + (py - y0) * (py - y0))
-    dx, dy = x1 - x0, y1 - y0
-    len2 = dx * dx + dy * dy
-    r = ((px - x0) * dx + (py - y0) * dy) / len2
-    if r <= 0.0:
-        return math.sqrt((px - x0) * (px - x0) + (py - y0) * (py - y0))
-    if r >= 1.0:
-        return math.sqrt((px - x1) * (px - x1) + (py - y1) * (py - y1))
-    s = ((y0 - py) * dx - (x0 - px) * dy) / len2
-    return abs(s) * math.sqrt(len2)
-
-
-@_jit
-def _geos_projection_factor(
-    px: float, py: float, x0: float, y0: float, x1: float, y1: float
-) -> float:
-    """GEOS ``LineSegment::projectionFactor``."""
-    if px == x0 and py == y0:
-        return 0.0
-    if px == x1 and py == y1:
-        return 1.0
-    dx, dy = x1 - x0, y1 - y0
-    len2 = dx * dx + dy * dy
-    if len2 <= 0.0:
-        return math.nan
-    return ((px - x0) * dx + (py - y0) * dy) / len2
-
-
-@_jit
-def locate_on_lines(xy: FloatArray, offsets: IntArray, rows: IntArray, pts: FloatArray) -> Any:
-    """``shapely.line_locate_point`` of point k on line ``rows[k]`` (GEOS's
-    ``LengthIndexOfPoint``: the measure on the first segment of least distance), (K,)."""
-    out = np.zeros(rows.shape[0])
-    for k in range(rows.shape[0]):
-        px, py = pts[k, 0], pts[k, 1]
-        best, start = math.inf, 0.0
-        for i in range(offsets[rows[k]], offsets[rows[k] + 1] - 1):
-            x0, y0, x1, y1 = xy[i, 0], xy[i, 1], xy[i + 1, 0], xy[i + 1, 1]
-            seg_len = math.sqrt((x1 - x0) * (x1 - x0) + (y1 - y0) * (y1 - y0))
-            d = _geos_point_segment(px, py, x0, y0, x1, y1)
-            pf = _geos_projection_factor(px, py, x0, y0, x1, y1)
-            m = start if pf <= 0.0 else (start + pf * seg_len if pf <= 1.0 else start + seg_len)
-            if d < best and m > -1.0:
-                best, out[k] = d, m
-            start += seg_len
-    return out
-
-
-@_jit
-def polyline_helpers(xy: FloatArray, off: IntArray) -> Any:
-    """Arc lengths, lengths, segment directions and vertex tangents of ragged polylines: the
-    arithmetic of :meth:`lbl.distances.PolylineSet.from_arrays` (one group), compiled.
-
-    Returns:
-        ``(s_vert (P,), length (N,), seg_dir (P, 2), tangent (P, 2), line_of (P,))``.
-    """
-    p_n, n = xy.shape[0], off.shape[0] - 1
-    line_of = np.empty(p_n, dtype=np.int64)
-    for i in range(n):
-        line_of[off[i] : off[i + 1]] = i
-    unit = np.zeros((max(p_n - 1, 0), 2))
-    cum = np.zeros(p_n)
-    for v in range(p_n - 1):
-        dx, dy = xy[v + 1, 0] - xy[v, 0], xy[v + 1, 1] - xy[v, 1]
-        seg_len = math.hypot(dx, dy)
-        if seg_len > 0:
-            unit[v, 0], unit[v, 1] = dx / seg_len, dy / seg_len
-        last = line_of[v + 1] != line_of[v]
-        cum[v + 1] = cum[v] + (0.0 if last else seg_len)
-    s_vert = np.empty(p_n)
-    for v in range(p_n):
-        s_vert[v] = cum[v] - cum[off[line_of[v]]]
-    length = np.zeros(n)
-    for i in range(n):
-        length[i] = s_vert[off[i + 1] - 1]
-    seg_dir = np.zeros((p_n, 2))
-    tangent = np.zeros((p_n, 2))
-    for v in range(p_n):
-        first, last = v == off[line_of[v]], v == off[line_of[v] + 1] - 1
-        inc_x, inc_y = (0.0, 0.0) if first else (unit[v - 1, 0], unit[v - 1, 1])
-        if last:
-            seg_dir[v, 0], seg_dir[v, 1] = inc_x, inc_y
-        else:
-            seg_dir[v, 0], seg_dir[v, 1] = unit[v, 0], unit[v, 1]
-        if first:
-            tx, ty = seg_dir[v, 0], seg_dir[v, 1]
-        else:
-            tx = inc_x + (0.0 if last else seg_dir[v, 0])
-            ty = inc_y + (0.0 if last else seg_dir[v, 1])
-        norm = math.hypot(tx, ty)
-        if norm > 0:
-            tangent[v, 0], tangent[v, 1] = tx / norm, ty / norm
-    return s_vert, length, seg_dir, tangent, line_of
-
-
-# ---- association -------------------------------------------------------------------------
+# ---- association ------------------------------------------------------------------------------
 
 
 @_jit
@@ -812,14 +656,185 @@ def greedy_dense(cost: FloatArray) -> Any:
     return rows, cols
 
 
+# ---- innovation (spec §6.6): point and polyline updates ---------------------------------------
+
+
+#: Codes of the position-update methods in :func:`fuse_polyline_pair` (PositionUpdate order).
+UPDATE_CODES = (
+    "newest",
+    "exponential",
+    "moving_average",
+    "arithmetic_mean",
+    "length_weighted",
+    "covariance_weighted",
+)
+
+
 @_jit
-def rdp_keep_ragged(xy: FloatArray, offsets: IntArray, tolerance: float) -> Any:
-    """:func:`rdp_keep` of every polyline of ragged vertices (offsets (N + 1,)): (V,) bool."""
-    keep = np.zeros(xy.shape[0], dtype=np.bool_)
-    for i in range(offsets.shape[0] - 1):
-        lo, hi = offsets[i], offsets[i + 1]
-        if hi - lo <= 2:
-            keep[lo:hi] = True
-        else:
-            keep[lo:hi] = rdp_keep(xy[lo:hi], tolerance)
-    return keep
+def _arc_length(p: FloatArray) -> Any:
+    acc = np.zeros(p.shape[0])
+    for i in range(1, p.shape[0]):
+        acc[i] = acc[i - 1] + math.hypot(p[i, 0] - p[i - 1, 0], p[i, 1] - p[i - 1, 1])
+    return acc
+
+
+@_jit
+def _feet(pts: FloatArray, ln: FloatArray, acc: FloatArray) -> Any:
+    """Arc length along ``ln`` and foot point of every point's nearest foot (first of ties)."""
+    n = pts.shape[0]
+    s = np.empty(n)
+    foot = np.empty((n, 2))
+    for q in range(n):
+        best, kb, tb = np.inf, 0, 0.0
+        fx, fy = 0.0, 0.0
+        for k in range(ln.shape[0] - 1):
+            abx, aby = ln[k + 1, 0] - ln[k, 0], ln[k + 1, 1] - ln[k, 1]
+            l2 = max(abx * abx + aby * aby, 1e-18)
+            t = ((pts[q, 0] - ln[k, 0]) * abx + (pts[q, 1] - ln[k, 1]) * aby) / l2
+            t = min(max(t, 0.0), 1.0)
+            px, py = ln[k, 0] + t * abx, ln[k, 1] + t * aby
+            d2 = (pts[q, 0] - px) ** 2 + (pts[q, 1] - py) ** 2
+            if d2 < best:
+                best, kb, tb, fx, fy = d2, k, t, px, py
+        abx, aby = ln[kb + 1, 0] - ln[kb, 0], ln[kb + 1, 1] - ln[kb, 1]
+        s[q] = acc[kb] + tb * math.sqrt(max(abx * abx + aby * aby, 1e-18))
+        foot[q, 0], foot[q, 1] = fx, fy
+    return s, foot
+
+
+@_jit
+def _interp_cov(cov: FloatArray, acc: FloatArray, s: FloatArray) -> Any:
+    """Covariances (n, 2, 2) given at arc lengths ``acc`` interpolated to ``s`` (clamped)."""
+    out = np.empty((s.shape[0], 2, 2))
+    ss = np.minimum(np.maximum(s, acc[0]), acc[-1])
+    for i in range(2):
+        for j in range(2):
+            out[:, i, j] = np.interp(ss, acc, np.ascontiguousarray(cov[:, i, j]))
+    return out
+
+
+@_jit
+def _inv2(m: FloatArray) -> Any:
+    """Inverse of one symmetric 2×2 matrix (closed form, determinant floored at 1e-300)."""
+    a, b, c = m[0, 0], 0.5 * (m[0, 1] + m[1, 0]), m[1, 1]
+    det = a * c - b * b
+    if abs(det) < 1e-300:
+        det = 1e-300
+    out = np.empty((2, 2))
+    out[0, 0], out[1, 1] = c / det, a / det
+    out[0, 1] = out[1, 0] = -b / det
+    return out
+
+
+@_jit
+def fuse_points(
+    t: FloatArray,
+    b: FloatArray,
+    tc: FloatArray,
+    bc: FloatArray,
+    method: int,
+    alpha: float,
+    sightings: float,
+    ratio: float,
+) -> Any:
+    """:meth:`lbl.innovation.UpdateRule.fuse_with_covariance` of (K, 2) point pairs.
+
+    ``method`` is the index in :data:`UPDATE_CODES`; ``sightings`` h includes this
+    measurement; ``ratio`` = |b| / |t̂| for the length-weighted update.
+    """
+    k = t.shape[0]
+    xy = np.empty((k, 2))
+    cov = np.empty((k, 2, 2))
+    h = max(sightings, 1.0)
+    for i in range(k):
+        it, ib = _inv2(tc[i]), _inv2(bc[i])
+        fused = _inv2(it + ib)
+        cov[i] = fused
+        for d in range(2):
+            if method == 0:
+                xy[i, d] = b[i, d]
+            elif method == 1:
+                xy[i, d] = alpha * b[i, d] + (1.0 - alpha) * t[i, d]
+            elif 2 <= method <= 3:  # moving average, arithmetic mean
+                xy[i, d] = t[i, d] + (b[i, d] - t[i, d]) / h
+            elif method == 4:
+                xy[i, d] = (t[i, d] + ratio * b[i, d]) / (1.0 + ratio)
+        if method == 5:
+            r0 = (it[0, 0] * t[i, 0] + it[0, 1] * t[i, 1]) + (
+                ib[0, 0] * b[i, 0] + ib[0, 1] * b[i, 1]
+            )
+            r1 = (it[1, 0] * t[i, 0] + it[1, 1] * t[i, 1]) + (
+                ib[1, 0] * b[i, 0] + ib[1, 1] * b[i, 1]
+            )
+            xy[i, 0] = fused[0, 0] * r0 + fused[0, 1] * r1
+            xy[i, 1] = fused[1, 0] * r0 + fused[1, 1] * r1
+    return xy, cov
+
+
+@_jit
+def fuse_polyline_pair(
+    track_xy: FloatArray,
+    track_cov: FloatArray,
+    meas_xy: FloatArray,
+    meas_cov: FloatArray,
+    method: int,
+    alpha: float,
+    sightings: float,
+    rdp_tolerance: float,
+    min_spacing: float,
+) -> Any:
+    """The PL update of :func:`lbl.innovation.fuse_polylines` (see there): ``(xy, cov)``."""
+    eps = 1e-6
+    s_acc = _arc_length(track_xy)
+    length_t = s_acc[-1]
+    s_all, foot_all_m = _feet(meas_xy, track_xy, s_acc)
+    if s_all[-1] < s_all[0]:  # orient the measurement along the track
+        meas_xy, meas_cov = meas_xy[::-1].copy(), meas_cov[::-1].copy()
+        s_all, foot_all_m = s_all[::-1].copy(), foot_all_m[::-1].copy()
+    u_acc = _arc_length(meas_xy)
+    length_m = u_acc[-1]
+    u_all, foot_all_t = _feet(track_xy, meas_xy, u_acc)
+    s0, s1 = s_all[0], s_all[-1]
+    u0, u1 = u_all[0], u_all[-1]
+    tin = (s_acc >= s0 - eps) & (s_acc <= s1 + eps)
+    min_ = (u_acc >= u0 - eps) & (u_acc <= u1 + eps)
+    u_t, foot_t = u_all[tin], foot_all_t[tin]
+    s_m, foot_m = s_all[min_], foot_all_m[min_]
+    t_pts = np.concatenate((track_xy[tin], foot_m))
+    t_cov = np.concatenate((track_cov[tin], _interp_cov(track_cov, s_acc, s_m)))
+    b_pts = np.concatenate((foot_t, meas_xy[min_]))
+    b_cov = np.concatenate((_interp_cov(meas_cov, u_acc, u_t), meas_cov[min_]))
+    key = np.concatenate((s_acc[tin], s_m))
+    ratio = length_m / max(length_t, eps)
+    fused_xy, fused_cov = fuse_points(t_pts, b_pts, t_cov, b_cov, method, alpha, sightings, ratio)
+    order = np.argsort(key, kind="mergesort")
+    fused_xy, fused_cov, key = fused_xy[order], fused_cov[order], key[order]
+    if key.shape[0] > 1:
+        keep = np.ones(key.shape[0], dtype=np.bool_)
+        for i in range(1, key.shape[0]):
+            keep[i] = key[i] - key[i - 1] > min_spacing
+        fused_xy, fused_cov = fused_xy[keep], fused_cov[keep]
+    # overhangs: whichever line extends further at each end
+    if s0 > eps:
+        pre = s_acc < s0 - eps
+        pre_xy, pre_cov = track_xy[pre], track_cov[pre]
+    else:
+        pre = u_acc < u0 - eps
+        pre_xy, pre_cov = meas_xy[pre], meas_cov[pre]
+    if s1 < length_t - eps:
+        post = s_acc > s1 + eps
+        post_xy, post_cov = track_xy[post], track_cov[post]
+    else:
+        post = u_acc > u1 + eps
+        post_xy, post_cov = meas_xy[post], meas_cov[post]
+    xy = np.concatenate((pre_xy, fused_xy, post_xy))
+    cov = np.concatenate((pre_cov, fused_cov, post_cov))
+    if xy.shape[0] >= 2:  # drop exact repeats that the concatenation may create
+        keep = np.ones(xy.shape[0], dtype=np.bool_)
+        for i in range(1, xy.shape[0]):
+            keep[i] = math.hypot(xy[i, 0] - xy[i - 1, 0], xy[i, 1] - xy[i - 1, 1]) > 1e-9
+        xy, cov = xy[keep], cov[keep]
+    if xy.shape[0] < 2:
+        return track_xy.copy(), track_cov.copy()
+    keep = rdp_keep(xy, rdp_tolerance)
+    return xy[keep], cov[keep]
