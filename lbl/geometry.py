@@ -105,20 +105,6 @@ def project_onto_polyline(
     return s, f, dist
 
 
-def feet_on_polyline(
-    q: FloatArray, line: FloatArray, line_acc: FloatArray | None = None
-) -> tuple[FloatArray, FloatArray]:
-    """``(s, foot)`` of :func:`project_onto_polyline` without the signed distance.
-
-    Args:
-        q: (N, 2) float64 points.
-        line: (n, 2) float64 polyline, n ≥ 2.
-        line_acc: (n,) its :func:`arc_length` if known.
-    """
-    s, f, _, _ = _feet(q, line, line_acc)
-    return s, f
-
-
 def _feet(
     pts: FloatArray, ln: FloatArray, line_acc: FloatArray | None
 ) -> tuple[FloatArray, FloatArray, IntArray, FloatArray]:
@@ -144,13 +130,3 @@ def interpolate_polyline(line: ArrayLike, s: ArrayLike) -> FloatArray:
     acc = arc_length(ln)
     ss = np.clip(np.asarray(s, dtype=np.float64), 0.0, acc[-1])
     return np.column_stack([np.interp(ss, acc, ln[:, 0]), np.interp(ss, acc, ln[:, 1])])
-
-
-def interpolate_along(values: ArrayLike, acc: ArrayLike, s: ArrayLike) -> FloatArray:
-    """Interpolate per-vertex arrays (n, …) given at arc lengths ``acc`` (n,) to ``s`` (M,)."""
-    v = np.asarray(values, dtype=np.float64)
-    a = np.asarray(acc, dtype=np.float64)
-    ss = np.clip(np.asarray(s, dtype=np.float64), a[0], a[-1])
-    flat = v.reshape(v.shape[0], -1)
-    out = np.column_stack([np.interp(ss, a, flat[:, j]) for j in range(flat.shape[1])])
-    return out.reshape((ss.shape[0], *v.shape[1:]))

@@ -10,7 +10,6 @@ from hypothesis import strategies as st
 from lbl.config import PositionUpdate
 from lbl.geometry import (
     arc_length,
-    feet_on_polyline,
     interpolate_polyline,
     points_in_convex_polygon,
     project_onto_polyline,
@@ -126,16 +125,6 @@ def test_polyline_update_keeps_overhangs() -> None:
     # fused covariance smaller than either on the overlap
     k = int(np.argmin(np.abs(mid.xy[:, 0] - 3.0)))
     assert mid.cov[k, 0, 0] <= 0.01
-
-
-def test_feet_on_polyline_equal_projection() -> None:
-    rng = np.random.default_rng(7)
-    line = np.cumsum(rng.normal(1.0, 0.5, (6, 2)), axis=0)
-    q = rng.uniform(-2, 8, (25, 2))
-    s, foot, _ = project_onto_polyline(q, line)
-    s2, foot2 = feet_on_polyline(q, line, arc_length(line))
-    np.testing.assert_array_equal(s2, s)
-    np.testing.assert_array_equal(foot2, foot)
 
 
 @pytest.mark.parametrize("method", list(PositionUpdate))
