@@ -15,7 +15,6 @@ from types import MappingProxyType
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy import stats
 
 from lbl.errors import ConfigError
 from lbl.frames import FloatArray, Mounting
@@ -446,6 +445,8 @@ class AssociationConfig:
     @property
     def gamma(self) -> float:
         """γ = χ²₂⁻¹(P_G), the squared-distance gate."""
+        from scipy import stats  # imported when needed: it is a second of every CLI start
+
         return float(stats.chi2.ppf(self.p_g, df=2))
 
 
