@@ -11,13 +11,18 @@ from typing import TYPE_CHECKING, Any
 import click
 
 from cli.common import echo, echo_json, gnss_model_option, is_quiet, load_config
-from lbl.fovopt import DEFAULT_GRID, FRONT_CAMERA, N_BINS
 
 if TYPE_CHECKING:
     from cli.fovopt_engine import Experiment, OnDone
     from lbl.config import VehicleConfig
     from lbl.fovopt import FovGrid, FovOptResult
     from lbl.noising import NoiseParams
+
+
+#: :data:`lbl.fovopt.DEFAULT_GRID` and :data:`~lbl.fovopt.FRONT_CAMERA`, repeated so that the CLI
+#: starts without importing the tracker (a test checks that they agree).
+DEFAULT_GRID = "h=10:60:0.5,w=-23.5:2:0.5"
+FRONT_CAMERA = "front_camera"
 
 
 @click.command("fov-opt")
@@ -211,7 +216,7 @@ def _experiment(
     from formats.io import sha256_file
     from formats.maps import read_map
     from lbl.errors import InputError
-    from lbl.fovopt import TrapezoidGeometry, front_camera_only, split_hold_out
+    from lbl.fovopt import N_BINS, TrapezoidGeometry, front_camera_only, split_hold_out
 
     inputs: list[DriveInput] = []
     for i, path in enumerate(drives):

@@ -232,3 +232,8 @@ def test_the_cli_offers_every_gnss_model_with_the_core_default() -> None:
     defaults = {p.name: p.default for p in localise.params}
     assert defaults["resample_min_m"] == PlmOptions().resample_min_m
     assert defaults["gnss_bias_hold_s"] == PlmOptions().gnss_bias_hold_s
+    from lbl import fovopt
+
+    fov_defaults = {p.name: p.default for p in fov_opt.params}
+    assert fov_defaults["grid"] == fovopt.DEFAULT_GRID
+    assert fov_defaults["camera"] == fovopt.FRONT_CAMERA
