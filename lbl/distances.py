@@ -370,45 +370,13 @@ class PolylineSet:
                 restarts at each group), so that :meth:`subset` of a group equals
                 ``from_arrays`` of that group alone. Default: one group.
         """
-        n = off.shape[0] - 1
-        if groups is None and n:
-            from lbl.kernels import polyline_helpers  # compiled on first use
+        from lbl.kernels import polyline_helpers  # compiled on first use
 
-            xy_c = np.ascontiguousarray(xy, dtype=np.float64)
-            s_v, ln, sd, tg, lof = polyline_helpers(xy_c, np.ascontiguousarray(off, np.int64))
-            return cls(xy, cov, off, s_v, ln, sd, tg, lof)
-        line_of = np.repeat(np.arange(n), np.diff(off))
-        seg = np.diff(xy, axis=0)
-        seg_len = np.hypot(seg[:, 0], seg[:, 1])
-        last = np.zeros(xy.shape[0], dtype=bool)
-        last[off[1:] - 1] = True
-        # segment lengths belonging to a line (drop the jumps between lines)
-        inner = np.where(last[:-1], 0.0, seg_len)
-        if groups is None:
-            cum = np.concatenate([[0.0], np.cumsum(inner)])
-            s_vert = cum - cum[off[:-1]][line_of] if n else cum[:0]
-        else:
-            s_vert = np.zeros(xy.shape[0])
-            for g0, g1 in zip(groups[:-1].tolist(), groups[1:].tolist(), strict=True):
-                if g1 > g0:
-                    v0, v1 = int(off[g0]), int(off[g1])
-                    cum = np.concatenate([[0.0], np.cumsum(inner[v0 : v1 - 1])])
-                    s_vert[v0:v1] = cum - cum[off[g0:g1] - v0][line_of[v0:v1] - g0]
-        length = s_vert[off[1:] - 1] if n else np.zeros(0)
-        # unit directions, 0 for zero-length segments (as nan_to_num of 0/0)
-        unit = np.divide(seg, seg_len[:, None], out=np.zeros_like(seg), where=seg_len[:, None] > 0)
-        seg_dir = np.zeros_like(xy)
-        seg_dir[:-1] = np.where(last[:-1, None], 0.0, unit)
-        # a line's last vertex takes its incoming segment's direction
-        incoming = np.zeros_like(xy)
-        incoming[1:] = unit
-        first = np.zeros(xy.shape[0], dtype=bool)
-        first[off[:-1]] = True
-        incoming[first] = 0.0
-        seg_dir[last] = incoming[last]
-        tan = np.where(first[:, None], seg_dir, incoming + np.where(last[:, None], 0.0, seg_dir))
-        norm = np.hypot(tan[:, 0], tan[:, 1])
-        tan = np.where(norm[:, None] > 0, tan / np.where(norm > 0, norm, 1.0)[:, None], 0.0)
+        off = np.ascontiguousarray(off, dtype=np.int64)
+        group_v = off[[0, -1]] if groups is None else off[np.asarray(groups, dtype=np.int64)]
+        s_vert, length, seg_dir, tan, line_of = polyline_helpers(
+            np.ascontiguousarray(xy, dtype=np.float64), off, np.ascontiguousarray(group_v)
+        )
         return cls(xy, cov, off, s_vert, length, seg_dir, tan, line_of)
 
     def __len__(self) -> int:
@@ -426,20 +394,6 @@ class PolylineSet:
             self.seg_dir[v0:v1],
             self.tangent[v0:v1],
             self.line_of[v0:v1] - lo,
-        )
-
-    def join(self, other: PolylineSet) -> PolylineSet:
-        """This set's lines followed by ``other``'s, every per-line value kept as it is."""
-        n = len(self)
-        return PolylineSet(
-            np.concatenate([self.xy, other.xy]),
-            np.concatenate([self.cov, other.cov]),
-            np.concatenate([self.offsets, self.offsets[-1] + other.offsets[1:]]),
-            np.concatenate([self.s_vert, other.s_vert]),
-            np.concatenate([self.length, other.length]),
-            np.concatenate([self.seg_dir, other.seg_dir]),
-            np.concatenate([self.tangent, other.tangent]),
-            np.concatenate([self.line_of, other.line_of + n]),
         )
 
     @functools.cached_property
@@ -460,44 +414,23 @@ class PolylineSet:
             locate_on_lines(self.xy, self.offsets, rows, np.ascontiguousarray(xy, np.float64))
         )
 
-    def segments(
-        self, rows: IntArray, s: FloatArray, pair: IntArray, vidx: IntArray
-    ) -> tuple[IntArray, IntArray]:
-        """Segment ``[seg, nxt]`` of line ``rows`` (K,) containing arc length ``s`` (K,).
-
-        ``pair``/``vidx`` are the ragged (query, vertex) index pairs of the rows' vertices
-        (:func:`ragged_arange`): the segment starts at the last vertex v with s_vert[v] ≤ s,
-        clamped to the line's segments.
-        """
-        off = self.offsets
-        start, stop = off[rows], off[rows + 1]
-        cnt = stop - start
-        below = self.s_vert[vidx] <= s[pair]
-        nbelow = np.bincount(pair, weights=below, minlength=rows.size).astype(np.int64)
-        seg = start + np.clip(nbelow - 1, 0, np.maximum(cnt - 2, 0))
-        return seg, np.minimum(seg + 1, stop - 1)
-
-    def lerp(self, seg: IntArray, nxt: IntArray, s: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Point and covariance at arc length ``s`` on segments ``seg → nxt`` (all (K,))."""
-        ds = self.s_vert[nxt] - self.s_vert[seg]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            w = np.where(ds > 0, (s - self.s_vert[seg]) / ds, 0.0)
-        w = np.clip(w, 0.0, 1.0)
-        xy, cov = self.xy, self.cov
-        p = xy[seg] + w[:, None] * (xy[nxt] - xy[seg])
-        c = cov[seg] + w[:, None, None] * (cov[nxt] - cov[seg])
-        return p, c
-
     def interpolate(self, rows: IntArray, s: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Point and covariance at arc length ``s`` along line ``rows`` (both (K,))."""
-        off = self.offsets
-        start = off[rows]
-        cnt = off[rows + 1] - start
-        if int(cnt.sum()) == 0:
+        """Point and covariance at arc length ``s`` along line ``rows`` (both (K,)): on the
+        segment that starts at the last vertex with arc length ≤ s (clamped to the line's
+        segments), linearly interpolated and clamped to it."""
+        from lbl.kernels import interpolate_on_lines  # compiled on first use
+
+        if int((self.offsets[rows + 1] - self.offsets[rows]).sum()) == 0:
             return np.zeros((0, 2)), np.zeros((0, 2, 2))
-        pair = np.repeat(np.arange(rows.size), cnt)
-        seg, nxt = self.segments(rows, s, pair, ragged_arange(start, cnt))
-        return self.lerp(seg, nxt, s)
+        p, c = interpolate_on_lines(
+            np.ascontiguousarray(self.xy, np.float64),
+            np.ascontiguousarray(self.cov, np.float64),
+            self.offsets,
+            self.s_vert,
+            np.ascontiguousarray(rows, np.int64),
+            np.ascontiguousarray(s, np.float64),
+        )
+        return np.asarray(p), np.asarray(c)
 
 
 def ragged_arange(start: IntArray, count: IntArray) -> IntArray:

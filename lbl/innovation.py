@@ -48,6 +48,11 @@ class UpdateRule:
     method: PositionUpdate
     alpha: float = 0.5
 
+    @property
+    def code(self) -> int:
+        """The method's code in the compiled kernels: its index in :class:`PositionUpdate`."""
+        return list(PositionUpdate).index(self.method)
+
     def fuse(
         self,
         track_xy: ArrayLike,
@@ -111,7 +116,19 @@ class UpdateRule:
         """:meth:`fuse` and :func:`fuse_covariance` together: ``(positions, covariances)``.
 
         The covariance-weighted method computes the fused covariance anyway; it is reused.
+        (K, 2) points with scalar ``sightings`` and ``length_ratio`` (the tracker's case) take
+        the compiled :func:`lbl.kernels.fuse_points`, the same arithmetic.
         """
+        t2 = np.asarray(track_xy, dtype=np.float64)
+        if t2.ndim == 2 and np.ndim(sightings) == 0 and np.ndim(length_ratio) == 0:
+            from lbl.kernels import fuse_points  # compiled on first use
+
+            c = np.ascontiguousarray
+            xy, cov = fuse_points(
+                c(t2), c(meas_xy, np.float64), c(track_cov, np.float64), c(meas_cov, np.float64),
+                self.code, float(self.alpha), float(sightings), float(length_ratio),  # type: ignore[arg-type]
+            )  # fmt: skip
+            return np.asarray(xy), np.asarray(cov)
         if self.method is PositionUpdate.COVARIANCE_WEIGHTED:
             t = np.asarray(track_xy, dtype=np.float64)
             b = np.asarray(meas_xy, dtype=np.float64)
@@ -162,14 +179,14 @@ def fuse_polylines(
     Returns:
         The fused polyline, in the track's direction.
     """
-    from lbl.kernels import UPDATE_CODES, fuse_polyline_pair  # compiled on first use
+    from lbl.kernels import fuse_polyline_pair  # compiled on first use
 
     xy, cov = fuse_polyline_pair(
         np.ascontiguousarray(track_xy, dtype=np.float64),
         np.ascontiguousarray(track_cov, dtype=np.float64),
         np.ascontiguousarray(meas_xy, dtype=np.float64),
         np.ascontiguousarray(meas_cov, dtype=np.float64),
-        UPDATE_CODES.index(rule.method.value),
+        rule.code,
         float(rule.alpha),
         float(sightings),
         float(rdp_tolerance_m),

@@ -82,11 +82,7 @@ def rdp_keep_ragged(xy: FloatArray, offsets: IntArray, tolerance: float) -> Any:
     """:func:`rdp_keep` of every polyline of ragged vertices (offsets (N + 1,)): (V,) bool."""
     keep = np.zeros(xy.shape[0], dtype=np.bool_)
     for i in range(offsets.shape[0] - 1):
-        lo, hi = offsets[i], offsets[i + 1]
-        if hi - lo <= 2:
-            keep[lo:hi] = True
-        else:
-            keep[lo:hi] = rdp_keep(xy[lo:hi], tolerance)
+        keep[offsets[i] : offsets[i + 1]] = rdp_keep(xy[offsets[i] : offsets[i + 1]], tolerance)
     return keep
 
 
@@ -194,9 +190,22 @@ def vertices_in_fov(
 
 
 @_jit
-def polyline_helpers(xy: FloatArray, off: IntArray) -> Any:
-    """Arc lengths, lengths, segment directions and vertex tangents of ragged polylines: the
-    arithmetic of :meth:`lbl.distances.PolylineSet.from_arrays` (one group), compiled.
+def _group_starts(group_v: IntArray, p_n: int) -> Any:
+    """(P,) True at the first vertex of every non-empty group."""
+    restart = np.zeros(p_n, dtype=np.bool_)
+    for g in range(group_v.shape[0] - 1):
+        if group_v[g] < p_n:
+            restart[group_v[g]] = True
+    return restart
+
+
+@_jit
+def polyline_helpers(xy: FloatArray, off: IntArray, group_v: IntArray) -> Any:
+    """Arc lengths, lengths, segment directions and vertex tangents of ragged polylines (for
+    :meth:`lbl.distances.PolylineSet.from_arrays`).
+
+    ``group_v`` (G + 1,) are the first vertices of groups of lines whose running arc length
+    restarts at 0, so that a group's values equal those of the group alone.
 
     Returns:
         ``(s_vert (P,), length (N,), seg_dir (P, 2), tangent (P, 2), line_of (P,))``.
@@ -205,6 +214,7 @@ def polyline_helpers(xy: FloatArray, off: IntArray) -> Any:
     line_of = np.empty(p_n, dtype=np.int64)
     for i in range(n):
         line_of[off[i] : off[i + 1]] = i
+    restart = _group_starts(group_v, p_n)
     unit = np.zeros((max(p_n - 1, 0), 2))
     cum = np.zeros(p_n)
     for v in range(p_n - 1):
@@ -213,7 +223,7 @@ def polyline_helpers(xy: FloatArray, off: IntArray) -> Any:
         if seg_len > 0:
             unit[v, 0], unit[v, 1] = dx / seg_len, dy / seg_len
         last = line_of[v + 1] != line_of[v]
-        cum[v + 1] = cum[v] + (0.0 if last else seg_len)
+        cum[v + 1] = 0.0 if restart[v + 1] else cum[v] + (0.0 if last else seg_len)
     s_vert = np.empty(p_n)
     for v in range(p_n):
         s_vert[v] = cum[v] - cum[off[line_of[v]]]
@@ -374,6 +384,26 @@ def _lateral_var(tx: float, ty: float, c: FloatArray) -> float:
     """nᵀ Σ n for the left normal n of the tangent (tx, ty)."""
     nx, ny = -ty, tx
     return float(nx * c[0, 0] * nx + nx * c[0, 1] * ny + ny * c[1, 0] * nx + ny * c[1, 1] * ny)
+
+
+@_jit
+def interpolate_on_lines(
+    xy: FloatArray, cov: FloatArray, offsets: IntArray, s_vert: FloatArray, rows: IntArray,
+    s: FloatArray,
+) -> Any:  # fmt: skip
+    """Point (K, 2) and linearly interpolated covariance (K, 2, 2) at arc length ``s[k]`` on
+    line ``rows[k]`` (clamped to the line), for :meth:`lbl.distances.PolylineSet.interpolate`."""
+    k_n = rows.shape[0]
+    p = np.empty((k_n, 2))
+    c = np.empty((k_n, 2, 2))
+    for k in range(k_n):
+        seg, nxt = _segment_at(s_vert, offsets[rows[k]], offsets[rows[k] + 1], s[k])
+        w = _lerp_w(s_vert, seg, nxt, s[k])
+        for u in range(2):
+            p[k, u] = xy[seg, u] + w * (xy[nxt, u] - xy[seg, u])
+            for v in range(2):
+                c[k, u, v] = cov[seg, u, v] + w * (cov[nxt, u, v] - cov[seg, u, v])
+    return p, c
 
 
 @_jit
@@ -659,17 +689,6 @@ def greedy_dense(cost: FloatArray) -> Any:
 # ---- innovation (spec §6.6): point and polyline updates ---------------------------------------
 
 
-#: Codes of the position-update methods in :func:`fuse_polyline_pair` (PositionUpdate order).
-UPDATE_CODES = (
-    "newest",
-    "exponential",
-    "moving_average",
-    "arithmetic_mean",
-    "length_weighted",
-    "covariance_weighted",
-)
-
-
 @_jit
 def _arc_length(p: FloatArray) -> Any:
     acc = np.zeros(p.shape[0])
@@ -739,7 +758,9 @@ def fuse_points(
 ) -> Any:
     """:meth:`lbl.innovation.UpdateRule.fuse_with_covariance` of (K, 2) point pairs.
 
-    ``method`` is the index in :data:`UPDATE_CODES`; ``sightings`` h includes this
+    ``method`` is :attr:`lbl.innovation.UpdateRule.code` (the index in ``PositionUpdate``:
+    newest, exponential, moving average, arithmetic mean, length-weighted,
+    covariance-weighted); ``sightings`` h includes this
     measurement; ``ratio`` = |b| / |t̂| for the length-weighted update.
     """
     k = t.shape[0]

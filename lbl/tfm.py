@@ -33,9 +33,7 @@ from lbl.distances import (
 from lbl.frames import FloatArray, rotate_cov, se2_apply, se2_apply_inverse
 from lbl.innovation import UpdateRule, fuse_polylines
 from lbl.kernels import (
-    UPDATE_CODES,
     convex_clip_lengths,
-    fuse_points,
     greedy_dense,
     overhangs_continue,
     point_cost_matrix,
@@ -207,7 +205,6 @@ class TrackingModel:
         self._rules = {
             k: UpdateRule(config.tfm.update_for(k), config.tfm.exponential_alpha) for k in Kind
         }
-        self._codes = {k: UPDATE_CODES.index(r.method.value) for k, r in self._rules.items()}
         self._fov_edges = [_edges(s.fov_vrf) for s in cycles.sensors]
         # everything that does not depend on the tracks, for all cycles at once
         t_all = cycles.t_meas_ns
@@ -511,11 +508,9 @@ class TrackingModel:
             if tr.kind is Kind.DL:
                 lt = float(np.hypot(*(tr.xy[1] - tr.xy[0])))
                 ratio = float(np.hypot(*(b_xy[1] - b_xy[0]))) / max(lt, 1e-9)
-            # UpdateRule.fuse_with_covariance, compiled
-            tr.xy, tr.cov = fuse_points(
-                tr.xy, np.ascontiguousarray(b_xy), tr.cov, np.ascontiguousarray(b_cov),
-                self._codes[tr.kind], rule.alpha, float(tr.hits), ratio,
-            )  # fmt: skip
+            tr.xy, tr.cov = rule.fuse_with_covariance(
+                tr.xy, b_xy, sightings=tr.hits, track_cov=tr.cov, meas_cov=b_cov, length_ratio=ratio
+            )
         tr.refresh()
         for name in ("width", "diameter", "height"):
             new = float(getattr(meas, name)[j])

@@ -16,7 +16,6 @@ from lbl.distances import PolylineSet, dl_distance_sq, po_distance_sq
 from lbl.geometry import point_segment_distance, points_in_convex_polygon, rdp_indices
 from lbl.innovation import UpdateRule
 from lbl.kernels import (
-    UPDATE_CODES,
     convex_clip_lengths,
     fuse_points,
     greedy_dense,
@@ -102,17 +101,23 @@ def test_point_costs_equal_the_distance_functions() -> None:
 
 
 def test_fuse_points_equals_every_update_rule() -> None:
+    """Against the NumPy path of the rule (taken for a leading batch axis)."""
     rng = np.random.default_rng(7)
     t, b = rng.normal(size=(5, 2)), rng.normal(size=(5, 2))
     tc, bc = _cov(rng, (5,)), _cov(rng, (5,))
     for method in PositionUpdate:
         rule = UpdateRule(method, 0.3)
         want = rule.fuse_with_covariance(
-            t, b, sightings=4, track_cov=tc, meas_cov=bc, length_ratio=0.7
+            t[None], b[None], sightings=4, track_cov=tc[None], meas_cov=bc[None], length_ratio=0.7
         )
-        got = fuse_points(t, b, tc, bc, UPDATE_CODES.index(method.value), 0.3, 4.0, 0.7)
-        np.testing.assert_array_equal(got[0], want[0])
-        np.testing.assert_array_equal(got[1], want[1])
+        got = fuse_points(t, b, tc, bc, rule.code, 0.3, 4.0, 0.7)
+        np.testing.assert_array_equal(got[0], want[0][0])
+        np.testing.assert_array_equal(got[1], want[1][0])
+        # the tracker's call, (K, 2) with scalars, takes the kernel
+        np.testing.assert_array_equal(
+            rule.fuse_with_covariance(t, b, sightings=4, track_cov=tc, meas_cov=bc,
+                                      length_ratio=0.7)[0], got[0],
+        )  # fmt: skip
 
 
 def test_overhang_turning_away_is_rejected() -> None:
