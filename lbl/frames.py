@@ -265,9 +265,10 @@ def se2_apply(pose: ArrayLike, xy: ArrayLike) -> FloatArray:
         Points in the parent frame, broadcast shape (N, 2).
     """
     q, p = _as_float(pose), _as_float(xy)
-    if q.ndim == 1:  # one pose: a single matrix product
+    if q.ndim == 1:  # one pose: scalar cos/sin (the compiled TFM kernels repeat this exactly)
         co, si = math.cos(q[2]), math.sin(q[2])
-        return np.asarray(p @ np.array([[co, si], [-si, co]]) + q[:2], dtype=np.float64)
+        x = q[0] + co * p[..., 0] - si * p[..., 1]
+        return _last_axis(x, q[1] + si * p[..., 0] + co * p[..., 1])
     c, s = np.cos(q[..., 2]), np.sin(q[..., 2])
     x = q[..., 0] + c * p[..., 0] - s * p[..., 1]
     y = q[..., 1] + s * p[..., 0] + c * p[..., 1]
@@ -277,9 +278,10 @@ def se2_apply(pose: ArrayLike, xy: ArrayLike) -> FloatArray:
 def se2_apply_inverse(pose: ArrayLike, xy: ArrayLike) -> FloatArray:
     """Map points from the parent frame into a pose's local frame: p = Rᵀ(p' − t)."""
     q, p = _as_float(pose), _as_float(xy)
-    if q.ndim == 1:  # one pose: a single matrix product
+    if q.ndim == 1:  # one pose: scalar cos/sin (the compiled TFM kernels repeat this exactly)
         co, si = math.cos(q[2]), math.sin(q[2])
-        return np.asarray((p - q[:2]) @ np.array([[co, -si], [si, co]]), dtype=np.float64)
+        dx, dy = p[..., 0] - q[0], p[..., 1] - q[1]
+        return _last_axis(co * dx + si * dy, -si * dx + co * dy)
     c, s = np.cos(q[..., 2]), np.sin(q[..., 2])
     dx, dy = p[..., 0] - q[..., 0], p[..., 1] - q[..., 1]
     return _last_axis(c * dx + s * dy, -s * dx + c * dy)

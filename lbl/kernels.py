@@ -118,9 +118,23 @@ def _clip_segment(
 
 
 @_jit
+def to_local(xy: FloatArray, pose: Any) -> Any:
+    """Points (N, 2) into a pose's local frame, ``pose`` = (x, y, cos ψ, sin ψ): the arithmetic
+    of :func:`lbl.frames.se2_apply_inverse` for one pose."""
+    px, py, co, si = pose
+    out = np.empty((xy.shape[0], 2))
+    for i in range(xy.shape[0]):
+        dx, dy = xy[i, 0] - px, xy[i, 1] - py
+        out[i, 0] = co * dx + si * dy
+        out[i, 1] = -si * dx + co * dy
+    return out
+
+
+@_jit
 def convex_clip_lengths(
-    xy: FloatArray,
+    xy_f: FloatArray,
     offsets: IntArray,
+    pose: Any,
     edge_start: FloatArray,
     edge_unit: FloatArray,
     margin: float,
@@ -129,8 +143,9 @@ def convex_clip_lengths(
     shrunk by ``margin`` (Cyrus–Beck clipping of every segment against the edge half-planes).
 
     Args:
-        xy: (V, 2) vertices of all polylines, concatenated.
+        xy_f: (V, 2) vertices of all polylines, concatenated, in the frame of ``pose``'s parent.
         offsets: (T + 1,) first vertex of each polyline.
+        pose: (x, y, cos ψ, sin ψ) of the polygon's frame (:func:`to_local`).
         edge_start, edge_unit: (E, 2) start point and unit direction of every edge of a CCW
             convex polygon (the inside is left of every edge).
         margin: inward offset of the edges for the length, metres (≥ 0).
@@ -139,6 +154,7 @@ def convex_clip_lengths(
         ``(touches, inner_length)``: (T,) bool — some point of the line lies in the closed
         polygon (within 1e-9 m) — and (T,) float, metres.
     """
+    xy = to_local(xy_f, pose)
     t_n = offsets.shape[0] - 1
     touches = np.zeros(t_n, dtype=np.bool_)
     inner = np.zeros(t_n)
@@ -160,14 +176,21 @@ def convex_clip_lengths(
 
 @_jit
 def vertices_in_fov(
-    q: FloatArray, n: int, edge_start: FloatArray, edge_unit: FloatArray, margin: float
+    xy_f: FloatArray,
+    n: int,
+    pose: Any,
+    edge_start: FloatArray,
+    edge_unit: FloatArray,
+    margin: float,
 ) -> Any:
-    """FOV test of landmarks of ``n`` vertices each, given as (T·n, 2) points in the VRF.
+    """FOV test of landmarks of ``n`` vertices each, given as (T·n, 2) points in the frame of
+    ``pose``'s parent (``pose`` = (x, y, cos ψ, sin ψ) of the VRF, :func:`to_local`).
 
     Returns:
         ``(any_inside, all_deep)``: (T,) some vertex inside the closed convex polygon (within
         1e-9 m), and every vertex at least ``margin`` inside.
     """
+    q = to_local(xy_f, pose)
     t_n = q.shape[0] // n
     any_in = np.zeros(t_n, dtype=np.bool_)
     all_deep = np.ones(t_n, dtype=np.bool_)
@@ -645,6 +668,170 @@ def overhangs_continue(
     return ok
 
 
+# ---- the tracker's per-cycle bookkeeping ------------------------------------------------------
+
+
+@_jit
+def bbox(xy: FloatArray) -> Any:
+    """(4,) bounding box (x_min, y_min, x_max, y_max) of (n ≥ 1, 2) points."""
+    box = np.empty(4)
+    box[0], box[1], box[2], box[3] = xy[0, 0], xy[0, 1], xy[0, 0], xy[0, 1]
+    for v in range(1, xy.shape[0]):
+        box[0] = min(box[0], xy[v, 0])
+        box[1] = min(box[1], xy[v, 1])
+        box[2] = max(box[2], xy[v, 0])
+        box[3] = max(box[3], xy[v, 1])
+    return box
+
+
+@_jit
+def ragged_boxes(xy: FloatArray, offsets: IntArray) -> Any:
+    """(T, 4) :func:`bbox` of every polyline of a ragged set (≥ 1 vertex each)."""
+    t_n = offsets.shape[0] - 1
+    box = np.empty((t_n, 4))
+    for t in range(t_n):
+        box[t] = bbox(xy[offsets[t] : offsets[t + 1]])
+    return box
+
+
+@_jit
+def polygon_window(polygon: FloatArray, pose: Any, margin: float) -> Any:
+    """Bounding box ``(lo, hi)`` ((2,) corners), grown by ``margin``, of a polygon (P, 2) given
+    in a pose's local frame, in the pose's parent frame (the arithmetic of
+    :func:`lbl.frames.se2_apply` for one pose; ``pose`` = (x, y, cos ψ, sin ψ))."""
+    px, py, co, si = pose
+    lo = np.full(2, np.inf)
+    hi = np.full(2, -np.inf)
+    for i in range(polygon.shape[0]):
+        x = px + co * polygon[i, 0] - si * polygon[i, 1]
+        y = py + si * polygon[i, 0] + co * polygon[i, 1]
+        lo[0], lo[1] = min(lo[0], x), min(lo[1], y)
+        hi[0], hi[1] = max(hi[0], x), max(hi[1], y)
+    for d in range(2):
+        lo[d] -= margin
+        hi[d] += margin
+    return lo, hi
+
+
+@_jit
+def boxes_near(box: FloatArray, lo: FloatArray, hi: FloatArray) -> Any:
+    """(T,) bool: which boxes (T, 4) overlap the window [lo, hi] ((2,) corners)."""
+    out = np.empty(box.shape[0], dtype=np.bool_)
+    for t in range(box.shape[0]):
+        out[t] = (
+            box[t, 0] <= hi[0] and box[t, 1] <= hi[1] and box[t, 2] >= lo[0] and box[t, 3] >= lo[1]
+        )
+    return out
+
+
+@_jit
+def box_pairs(box_a: FloatArray, box_b: FloatArray, gap: float) -> Any:
+    """``(a, b)`` index pairs, in row-major order, of boxes (A, 4) and (B, 4) closer than
+    ``gap`` on both axes."""
+    na, nb = box_a.shape[0], box_b.shape[0]
+    pa = np.empty(na * nb, dtype=np.int64)
+    pb = np.empty(na * nb, dtype=np.int64)
+    n = 0
+    for i in range(na):
+        for j in range(nb):
+            if (
+                box_a[i, 0] - gap <= box_b[j, 2]
+                and box_b[j, 0] - gap <= box_a[i, 2]
+                and box_a[i, 1] - gap <= box_b[j, 3]
+                and box_b[j, 1] - gap <= box_a[i, 3]
+            ):
+                pa[n], pb[n] = i, j
+                n += 1
+    return pa[:n], pb[:n]
+
+
+@_jit
+def window_range(xy: FloatArray, lo: int, hi: int, box: FloatArray, margin: float) -> Any:
+    """Vertex range ``[a, b)`` of the polyline ``xy[lo:hi]`` covering its part near a bounding
+    box (4,) plus ``margin``, with one vertex either side (segments crossing the box are kept),
+    at least two vertices; the whole line when no vertex is near. Relative to ``lo``."""
+    n = hi - lo
+    first, last = -1, -1
+    for v in range(n):
+        x, y = xy[lo + v, 0], xy[lo + v, 1]
+        if (
+            x >= box[0] - margin
+            and x <= box[2] + margin
+            and y >= box[1] - margin
+            and y <= box[3] + margin
+        ):
+            if first < 0:
+                first = v
+            last = v
+    if first < 0:
+        return 0, n
+    a, b = max(first - 1, 0), min(last + 2, n)
+    if b - a < 2:
+        a, b = max(b - 2, 0), min(max(b, 2), n)
+    return a, b
+
+
+@_jit
+def window_pieces(
+    xy: FloatArray, cov: FloatArray, offsets: IntArray, rows: IntArray, boxes: FloatArray,
+    margin: float,
+) -> Any:  # fmt: skip
+    """The :func:`window_range` piece of polyline ``rows[k]`` near ``boxes[k]``, for every k,
+    concatenated: ``(xy, cov, offsets)``."""
+    k_n = rows.shape[0]
+    a = np.empty(k_n, dtype=np.int64)
+    b = np.empty(k_n, dtype=np.int64)
+    off = np.zeros(k_n + 1, dtype=np.int64)
+    for k in range(k_n):
+        lo = offsets[rows[k]]
+        wa, wb = window_range(xy, lo, offsets[rows[k] + 1], boxes[k], margin)
+        a[k], b[k] = lo + wa, lo + wb
+        off[k + 1] = off[k] + wb - wa
+    out_xy = np.empty((off[k_n], 2))
+    out_cov = np.empty((off[k_n], 2, 2))
+    for k in range(k_n):
+        out_xy[off[k] : off[k + 1]] = xy[a[k] : b[k]]
+        out_cov[off[k] : off[k + 1]] = cov[a[k] : b[k]]
+    return out_xy, out_cov, off
+
+
+@_jit
+def motion_noise(
+    xy: FloatArray, cov: FloatArray, offsets: IntArray, q_s: FloatArray, q_turn: FloatArray,
+    s: float, turn: float, q_pos: float, q_ang: float, px: float, py: float,
+    step_m: float, step_rad: float,
+) -> Any:  # fmt: skip
+    """Add the motion-step noise Q, in place, to the tracks (ragged ``xy``/``cov``) due for it.
+
+    A track is due once it has been carried ``step_m`` or turned ``step_rad`` since it last got
+    Q (path length and turn angle at ``q_s``/``q_turn``, updated in place for the due tracks):
+    σ² = ``q_pos``·Δs on both axes plus ``q_ang``·Δψ[°] as a rotation about the vehicle at
+    (px, py): Σ + σ²_s·I + σ²_ψ·p⊥p⊥ᵀ, p⊥ the vertex's offset from the vehicle turned by 90°.
+
+    Returns:
+        (D,) int64, the due tracks.
+    """
+    t_n = offsets.shape[0] - 1
+    due = np.empty(t_n, dtype=np.int64)
+    n_due = 0
+    for t in range(t_n):
+        ds, dpsi = s - q_s[t], turn - q_turn[t]
+        if ds < step_m and dpsi < step_rad:
+            continue  # variance-additive: what is not applied now is applied later
+        due[n_due] = t
+        n_due += 1
+        q_s[t], q_turn[t] = s, turn
+        vp = q_pos * max(ds, 0.0)
+        va = q_ang * (max(dpsi, 0.0) * (180.0 / math.pi))
+        for v in range(offsets[t], offsets[t + 1]):
+            p0, p1 = -(xy[v, 1] - py), xy[v, 0] - px
+            cov[v, 0, 0] = (cov[v, 0, 0] + vp) + (va * p0) * p0
+            cov[v, 0, 1] = (cov[v, 0, 1] + 0.0) + (va * p0) * p1
+            cov[v, 1, 0] = (cov[v, 1, 0] + 0.0) + (va * p1) * p0
+            cov[v, 1, 1] = (cov[v, 1, 1] + vp) + (va * p1) * p1
+    return due[:n_due]
+
+
 # ---- association ------------------------------------------------------------------------------
 
 
@@ -790,6 +977,40 @@ def fuse_points(
             xy[i, 0] = fused[0, 0] * r0 + fused[0, 1] * r1
             xy[i, 1] = fused[1, 0] * r0 + fused[1, 1] * r1
     return xy, cov
+
+
+@_jit
+def fuse_point_tracks(
+    t_xy: FloatArray, t_cov: FloatArray, m_xy: FloatArray, m_cov: FloatArray, cols: IntArray,
+    swapped: Any, sightings: FloatArray, method: int, alpha: float,
+) -> Any:  # fmt: skip
+    """The innovation of K associated PO/DL tracks of n vertices (:func:`fuse_points`).
+
+    Args:
+        t_xy, t_cov: (K, n, 2), (K, n, 2, 2) the tracks.
+        m_xy, m_cov: (M, n, 2), (M, n, 2, 2) the cycle's measurements.
+        cols: (K,) the measurement of each track; ``swapped`` (K,) bool: its ends reversed.
+        sightings: (K,) h of each track including this measurement.
+
+    Returns:
+        ``(xy, cov, box)``: the fused tracks and their bounding boxes (K, 4); DL tracks with
+        w = |b| / |t̂| for the length-weighted update.
+    """
+    k_n, n = t_xy.shape[0], t_xy.shape[1]
+    xy = np.empty((k_n, n, 2))
+    cov = np.empty((k_n, n, 2, 2))
+    box = np.empty((k_n, 4))
+    for k in range(k_n):
+        b, bc = m_xy[cols[k]].copy(), m_cov[cols[k]].copy()
+        if swapped[k]:
+            b, bc = b[::-1].copy(), bc[::-1].copy()
+        ratio = 1.0
+        if n == 2:
+            lt = math.hypot(t_xy[k, 1, 0] - t_xy[k, 0, 0], t_xy[k, 1, 1] - t_xy[k, 0, 1])
+            ratio = math.hypot(b[1, 0] - b[0, 0], b[1, 1] - b[0, 1]) / max(lt, 1e-9)
+        xy[k], cov[k] = fuse_points(t_xy[k], b, t_cov[k], bc, method, alpha, sightings[k], ratio)
+        box[k] = bbox(xy[k])
+    return xy, cov, box
 
 
 @_jit

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from itertools import accumulate
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,11 +34,20 @@ from lbl.distances import (
 from lbl.frames import FloatArray, rotate_cov, se2_apply, se2_apply_inverse
 from lbl.innovation import UpdateRule, fuse_polylines
 from lbl.kernels import (
+    bbox,
+    box_pairs,
+    boxes_near,
     convex_clip_lengths,
+    fuse_point_tracks,
     greedy_dense,
+    motion_noise,
     overhangs_continue,
     point_cost_matrix,
+    polygon_window,
+    ragged_boxes,
     vertices_in_fov,
+    window_pieces,
+    window_range,
 )
 from lbl.landmarks import IntArray, Kind, LandmarkTable, Level
 from lbl.motion import MotionBuffer
@@ -102,7 +112,7 @@ class Track:
 
     def refresh(self) -> None:
         """Recompute the bounding box after the vertices changed."""
-        self.box = np.concatenate([self.xy.min(axis=0), self.xy.max(axis=0)])
+        self.box = bbox(self.xy)
 
     def remember_peak(self) -> None:
         """Keep the current values if the LLR is at its highest so far."""
@@ -202,6 +212,7 @@ class TrackingModel:
         self._llr_every = llr_sample_every
         self._hist: list[tuple[int, int, float, str]] = []
         self._near_win: tuple[FloatArray, FloatArray] | None = None
+        self._vrf = (0.0, 0.0, 1.0, 0.0)  # the VRF of the current cycle, see _pose4
         self._rules = {
             k: UpdateRule(config.tfm.update_for(k), config.tfm.exponential_alpha) for k in Kind
         }
@@ -277,6 +288,7 @@ class TrackingModel:
         self._advance(t, pose, float(self._path_s[c]), float(self._path_turn[c]))
         self.stats.cycles += 1
         self._near_win = None
+        self._vrf = _pose4(pose)
         for kind, kind_cfg in sensor.kinds.items():
             lo, hi = self.cycles.rows(kind, c)
             meas = self.cycles.tables[kind]
@@ -319,56 +331,38 @@ class TrackingModel:
                     TfmStats.bump(self.stats.deleted_tentative, kind.value)
             self.tracks[kind] = [tr for tr, b in zip(tracks, behind, strict=True) if not b]
 
-    def _apply_q(self, tracks: list[Track], pose: FloatArray) -> None:
+    def _apply_q(self, tracks: list[Track], packed: _Packed, pose: FloatArray) -> None:
         """Add the motion-step noise Q for the path travelled since each track last got it.
 
         Q grows linearly in variance (a random walk, so it does not depend on how often it is
         applied): σ² = q_s² per metre travelled on both axes, and (q_ψ·1°)² per degree turned
         as a rotation about the vehicle (spec §15: 0.02 m per metre, 0.1° per degree).
+        ``packed`` holds the tracks' geometry; its covariances are updated with the tracks'.
         """
-        q = self.config.tfm
-        q_pos, q_ang = q.q_sigma_m_per_m**2, math.radians(q.q_deg_per_deg) ** 2
-        due: list[Track] = []
-        var_pos: list[float] = []
-        var_ang: list[float] = []
-        for tr in tracks:
-            ds, dpsi = self._s - tr.q_s, self._turn - tr.q_turn
-            if ds < Q_STEP_M and dpsi < Q_STEP_RAD:
-                continue  # variance-additive: what is not applied now is applied later
-            tr.q_s, tr.q_turn = self._s, self._turn
-            due.append(tr)
-            var_pos.append(q_pos * max(ds, 0.0))
-            var_ang.append(q_ang * math.degrees(max(dpsi, 0.0)))
-        if not due:
-            return
-        # all due tracks at once: per vertex the same arithmetic as track by track
-        counts = [tr.xy.shape[0] for tr in due]
-        xy = np.concatenate([tr.xy for tr in due])
-        cov = np.concatenate([tr.cov for tr in due])
-        vp = np.repeat(np.array(var_pos), counts)[:, None, None]
-        va = np.repeat(np.array(var_ang), counts)[:, None, None]
-        rel = xy - pose[:2]
-        perp = np.stack([-rel[:, 1], rel[:, 0]], axis=-1)
-        cov = cov + vp * np.eye(2) + va * perp[:, :, None] * perp[:, None, :]
-        lo = 0
-        for tr, n in zip(due, counts, strict=True):
-            tr.cov = cov[lo : lo + n]
-            lo += n
-
-    def _near(self, tracks: list[Track], si: int, pose: FloatArray) -> BoolArray:
-        """Tracks whose bounding box comes within the association margin of sensor ``si``'s FOV
-        (a cheap pre-selection; the exact FOV test follows)."""
         if not tracks:
-            return np.zeros(0, dtype=bool)
+            return
+        q = self.config.tfm
+        q_s = np.array([tr.q_s for tr in tracks])
+        q_turn = np.array([tr.q_turn for tr in tracks])
+        due = motion_noise(
+            packed.xy, packed.cov, packed.offsets, q_s, q_turn, self._s, self._turn,
+            q.q_sigma_m_per_m**2, math.radians(q.q_deg_per_deg) ** 2,
+            float(pose[0]), float(pose[1]), Q_STEP_M, Q_STEP_RAD,
+        )  # fmt: skip
+        off = packed.offsets
+        for i in due.tolist():
+            tr = tracks[i]
+            tr.q_s, tr.q_turn = self._s, self._turn
+            tr.cov = packed.cov[off[i] : off[i + 1]]
+
+    def _near(self, boxes: FloatArray, si: int, pose: FloatArray) -> BoolArray:
+        """Which tracks' bounding boxes (T, 4) come within the association margin of sensor
+        ``si``'s FOV (a cheap pre-selection; the exact FOV test follows)."""
         if self._near_win is None:  # once per cycle, for all its kinds
-            fov_f = se2_apply(pose, self.cycles.sensors[si].fov_vrf)
-            self._near_win = (
-                fov_f.min(axis=0) - NEAR_MARGIN_M,
-                fov_f.max(axis=0) + NEAR_MARGIN_M,
-            )
+            fov = self.cycles.sensors[si].fov_vrf
+            self._near_win = polygon_window(fov, self._vrf, NEAR_MARGIN_M)
         lo, hi = self._near_win
-        boxes = np.array([tr.box for tr in tracks])
-        return np.asarray(np.all((boxes[:, :2] <= hi) & (boxes[:, 2:] >= lo), axis=1))
+        return np.asarray(boxes_near(boxes, lo, hi), dtype=bool)
 
     def _cycle_kind(
         self,
@@ -382,41 +376,36 @@ class TrackingModel:
         t: int,
     ) -> None:
         every = self.tracks[kind]
-        near = self._near(every, si, pose)
-        if meas.n == 0 and not near.any():
-            return
+        boxes = np.array([tr.box for tr in every]).reshape(-1, 4)
+        near = self._near(boxes, si, pose)
         near_l = near.tolist()
+        if meas.n == 0 and True not in near_l:
+            return
         tracks = [tr for tr, n in zip(every, near_l, strict=True) if n]
         others = [tr for tr, n in zip(every, near_l, strict=True) if not n]
-        self._apply_q(tracks, pose)
+        packed = _Packed.of(tracks, boxes[near])
+        self._apply_q(tracks, packed, pose)
         n_meas = meas.n
-        pairs_t, pairs_m, resid = self._associate(kind, tracks, meas)
+        pairs_t, pairs_m, resid = self._associate(kind, packed, meas)
         swapped = resid.swapped
         hit = np.zeros(len(tracks), dtype=bool)
         hit[pairs_t] = True
-        inside, inside_miss = self._inside_fov(kind, tracks, si, pose, hit)
+        inside, inside_miss = self._inside_fov(kind, packed, si, pose, hit)
         # SPRT: only tracks inside the processing sensor's FOV change their LLR
-        if self.config.sprt.distance_dependent and params.p_d_bins and tracks:
-            # the rates at each track's distance ahead (its VRF anchor x)
-            x_anchor = np.array([se2_apply_inverse(pose, tr.xy).mean(axis=0)[0] for tr in tracks])
-            p_d = rate_at(params.p_d_bins, params.distance_bins_m, params.p_d, x_anchor)
-            b_fa = rate_at(params.beta_fa_bins, params.distance_bins_m, params.beta_fa, x_anchor)
-        else:
-            p_d = np.full(len(tracks), params.p_d)
-            b_fa = np.full(len(tracks), params.beta_fa)
-        inc = np.zeros(len(tracks))
-        if pairs_t.size:
-            inc[pairs_t] = hit_increment(resid.r, p_d[pairs_t], b_fa[pairs_t], self.gamma)
         miss = inside_miss & ~hit
-        inc[miss] = miss_increment(p_d[miss], params.p_g)
+        inc = self._increments(params, tracks, pose, hits=pairs_t, r=resid.r, miss=miss)
         change = (inside & hit) | miss
-        TfmStats.bump(self.stats.hits, kind.value, int(np.sum(hit & inside)))
-        TfmStats.bump(self.stats.misses, kind.value, int(np.sum(miss)))
+        TfmStats.bump(self.stats.hits, kind.value, int(np.count_nonzero(hit & inside)))
+        TfmStats.bump(self.stats.misses, kind.value, int(np.count_nonzero(miss)))
         # innovation of the associated tracks
-        sw_l = swapped.tolist() if swapped.size else [False] * pairs_t.size
-        for i, j, sw in zip(pairs_t.tolist(), pairs_m.tolist(), sw_l, strict=True):
+        if kind is Kind.PL:
+            for i, j in zip(pairs_t.tolist(), pairs_m.tolist(), strict=True):
+                self._innovate_pl(tracks[i], meas, j)
+        elif pairs_t.size:
+            self._innovate_points(tracks, packed, meas, rows=pairs_t, cols=pairs_m, swapped=swapped)
+        for i, j in zip(pairs_t.tolist(), pairs_m.tolist(), strict=True):
             tr = tracks[i]
-            self._innovate(tr, meas, j, bool(sw))
+            _fuse_attributes(tr, meas, j)
             tr.t_ns = t
             tr.sensors_seen.add(si)
         # LLR update, confirmation, deletion
@@ -433,12 +422,41 @@ class TrackingModel:
                 continue
             survivors.append(tr)
         # new tracks from unassociated measurements
-        used = np.zeros(n_meas, dtype=bool)
-        used[pairs_m] = True
-        l0 = initial_llr(params, self.config.sprt)
-        for j in np.flatnonzero(~used):
-            survivors.append(self._new_track(kind, meas, int(j), l0=l0, si=si, sensor=sensor, t=t))
+        if n_meas > pairs_m.size:
+            used = np.zeros(n_meas, dtype=bool)
+            used[pairs_m] = True
+            l0 = initial_llr(params, self.config.sprt)
+            for j in np.flatnonzero(~used).tolist():
+                survivors.append(self._new_track(kind, meas, j, l0=l0, si=si, sensor=sensor, t=t))
         self.tracks[kind] = survivors
+
+    def _increments(
+        self,
+        params: SprtParams,
+        tracks: list[Track],
+        pose: FloatArray,
+        *,
+        hits: IntArray,
+        r: FloatArray,
+        miss: BoolArray,
+    ) -> FloatArray:
+        """(T,) LLR increments of the tracks: the ``hits`` with residuals ``r``, the ``miss``ed.
+
+        P_D and β_FA are constants, or with distance-dependent rates taken at each track's
+        distance ahead (its VRF anchor x).
+        """
+        inc = np.zeros(len(tracks))
+        p_d: FloatArray | float = params.p_d
+        b_fa: FloatArray | float = params.beta_fa
+        if self.config.sprt.distance_dependent and params.p_d_bins and tracks:
+            x_anchor = np.array([se2_apply_inverse(pose, tr.xy).mean(axis=0)[0] for tr in tracks])
+            p_d = rate_at(params.p_d_bins, params.distance_bins_m, params.p_d, x_anchor)
+            b_fa = rate_at(params.beta_fa_bins, params.distance_bins_m, params.beta_fa, x_anchor)
+        if hits.size:
+            inc[hits] = hit_increment(r, _take(p_d, hits), _take(b_fa, hits), self.gamma)
+        if miss.any():
+            inc[miss] = miss_increment(_take(p_d, miss), params.p_g)
+        return inc
 
     # ---- pieces ---------------------------------------------------------------------------
 
@@ -482,44 +500,52 @@ class TrackingModel:
         self._set_llr(tr, l0, t)
         return tr
 
-    def _innovate(self, tr: Track, meas: _Meas, j: int, swapped: bool) -> None:
+    def _innovate_pl(self, tr: Track, meas: _Meas, j: int) -> None:
+        """Fuse a PL track with measurement ``j`` on the track's part near the measurement,
+        spliced back into the whole line."""
         lo, hi = int(meas.offsets[j]), int(meas.offsets[j + 1])
         b_xy, b_cov = meas.xy[lo:hi], meas.cov[lo:hi]
         tr.hits += 1
-        rule = self._rules[tr.kind]
-        if tr.kind is Kind.PL:
-            # fuse on the part of the track near the measurement, then splice it back in
-            lo, hi = _window(tr.xy, _bbox(b_xy), PL_WINDOW_MARGIN_M)
-            fused = fuse_polylines(
-                tr.xy[lo:hi],
-                tr.cov[lo:hi],
-                b_xy,
-                b_cov,
-                rule,
-                sightings=tr.hits,
-                rdp_tolerance_m=self.config.tfm.rdp_tolerance_m,
-            )
-            tr.xy = np.concatenate([tr.xy[:lo], fused.xy, tr.xy[hi:]])
-            tr.cov = np.concatenate([tr.cov[:lo], fused.cov, tr.cov[hi:]])
-        else:
-            if swapped:
-                b_xy, b_cov = b_xy[::-1], b_cov[::-1]
-            ratio = 1.0
-            if tr.kind is Kind.DL:
-                lt = float(np.hypot(*(tr.xy[1] - tr.xy[0])))
-                ratio = float(np.hypot(*(b_xy[1] - b_xy[0]))) / max(lt, 1e-9)
-            tr.xy, tr.cov = rule.fuse_with_covariance(
-                tr.xy, b_xy, sightings=tr.hits, track_cov=tr.cov, meas_cov=b_cov, length_ratio=ratio
-            )
+        lo, hi = window_range(tr.xy, 0, tr.xy.shape[0], bbox(b_xy), PL_WINDOW_MARGIN_M)
+        fused = fuse_polylines(
+            tr.xy[lo:hi],
+            tr.cov[lo:hi],
+            b_xy,
+            b_cov,
+            self._rules[Kind.PL],
+            sightings=tr.hits,
+            rdp_tolerance_m=self.config.tfm.rdp_tolerance_m,
+        )
+        tr.xy = np.concatenate([tr.xy[:lo], fused.xy, tr.xy[hi:]])
+        tr.cov = np.concatenate([tr.cov[:lo], fused.cov, tr.cov[hi:]])
         tr.refresh()
-        for name in ("width", "diameter", "height"):
-            new = float(getattr(meas, name)[j])
-            old = getattr(tr, name)
-            if math.isfinite(new):
-                setattr(tr, name, new if not math.isfinite(old) else old + (new - old) / tr.hits)
+
+    def _innovate_points(
+        self,
+        tracks: list[Track],
+        packed: _Packed,
+        meas: _Meas,
+        *,
+        rows: IntArray,
+        cols: IntArray,
+        swapped: BoolArray,
+    ) -> None:
+        """Fuse the PO/DL tracks ``rows`` with the measurements ``cols`` (all pairs at once)."""
+        n, rule = packed.vertices, self._rules[tracks[0].kind]
+        hits = np.array([tracks[i].hits + 1 for i in rows.tolist()], dtype=np.float64)
+        xy, cov, box = fuse_point_tracks(
+            packed.xy.reshape(-1, n, 2)[rows], packed.cov.reshape(-1, n, 2, 2)[rows],
+            meas.xy.reshape(-1, n, 2), meas.cov.reshape(-1, n, 2, 2), cols,
+            swapped if swapped.size else np.zeros(rows.size, dtype=bool),
+            hits, rule.code, float(rule.alpha),
+        )  # fmt: skip
+        for k, i in enumerate(rows.tolist()):
+            tr = tracks[i]
+            tr.hits += 1
+            tr.xy, tr.cov, tr.box = xy[k], cov[k], box[k]
 
     def _inside_fov(
-        self, kind: Kind, tracks: list[Track], si: int, pose: FloatArray, associated: BoolArray
+        self, kind: Kind, packed: _Packed, si: int, pose: FloatArray, associated: BoolArray
     ) -> tuple[BoolArray, BoolArray]:
         """Which tracks are inside sensor ``si``'s FOV (spec §6.5): ``(any, for_miss)``.
 
@@ -534,36 +560,33 @@ class TrackingModel:
         least :data:`PL_MISS_MIN_M` of the line inside the FOV shrunk by that margin (both for
         the whole line, by clipping its segments against the convex FOV's edges).
         """
-        if not tracks:
+        if packed.n == 0:
             empty = np.zeros(0, dtype=bool)
             return empty, empty
         start, unit = self._fov_edges[si]
+        vrf = self._vrf
         if kind is Kind.PL:
-            counts = np.array([tr.xy.shape[0] for tr in tracks], dtype=np.int64)
-            offsets = np.zeros(counts.size + 1, dtype=np.int64)
-            np.cumsum(counts, out=offsets[1:])
-            xy = se2_apply_inverse(pose, np.concatenate([tr.xy for tr in tracks]))
-            touches, seen = convex_clip_lengths(xy, offsets, start, unit, FOV_MISS_MARGIN_M)
+            touches, seen = convex_clip_lengths(
+                packed.xy, packed.offsets, vrf, start, unit, FOV_MISS_MARGIN_M
+            )
             # ≥ 2 m inside the shrunk FOV implies touching the FOV itself
             return touches & associated, (seen >= PL_MISS_MIN_M) & ~associated
-        n = tracks[0].xy.shape[0]
-        q = se2_apply_inverse(pose, np.concatenate([tr.xy for tr in tracks]))
-        any_, deep = vertices_in_fov(q, n, start, unit, FOV_MISS_MARGIN_M)
+        n = packed.vertices
+        any_, deep = vertices_in_fov(packed.xy, n, vrf, start, unit, FOV_MISS_MARGIN_M)
         if self.config.tfm.miss_rule is FovRule.ANY:
             return any_, any_
         return any_, deep
 
     def _associate(
-        self, kind: Kind, tracks: list[Track], meas: _Meas
+        self, kind: Kind, packed: _Packed, meas: _Meas
     ) -> tuple[IntArray, IntArray, _Residuals]:
-        empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), _Residuals.empty())
-        if not tracks or meas.n == 0:
-            return empty
+        if packed.n == 0 or meas.n == 0:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64), _Residuals.empty()
         assoc = self.config.association
         if kind is Kind.PL:
-            cost, resid, sw = self._pl_costs(tracks, meas)
+            cost, resid, sw = self._pl_costs(packed, meas)
         else:
-            cost, resid, sw = self._point_costs(kind, tracks, meas)
+            cost, resid, sw = self._point_costs(kind, packed, meas)
             if assoc.gate is GateType.ELLIPTIC:
                 cost = np.where(cost <= self.gamma, cost, np.inf)
         rows, cols = optimal_assignment(cost) if assoc.optimal else greedy_dense(cost)
@@ -572,12 +595,12 @@ class TrackingModel:
         return rows.astype(np.int64), cols.astype(np.int64), _Residuals(r, swapped)
 
     def _point_costs(
-        self, kind: Kind, tracks: list[Track], meas: _Meas
+        self, kind: Kind, packed: _Packed, meas: _Meas
     ) -> tuple[FloatArray, FloatArray, BoolArray | None]:
         mode = self.config.association.covariance
-        t_xy = np.stack([tr.xy for tr in tracks])  # (T, n, 2)
-        t_cov = np.stack([tr.cov for tr in tracks])
-        n = t_xy.shape[1]
+        n = packed.vertices
+        t_xy = packed.xy.reshape(packed.n, n, 2)
+        t_cov = packed.cov.reshape(packed.n, n, 2, 2)
         m_xy = meas.xy.reshape(meas.n, n, 2)
         m_cov = meas.cov.reshape(meas.n, n, 2, 2)
         # every track against every measurement (the arithmetic of po/dl_distance_sq)
@@ -591,41 +614,23 @@ class TrackingModel:
         return d2, np.sqrt(d2), sw
 
     def _pl_costs(
-        self, tracks: list[Track], meas: _Meas
+        self, packed: _Packed, meas: _Meas
     ) -> tuple[FloatArray, FloatArray, BoolArray | None]:
         assoc = self.config.association
-        nt, nm = len(tracks), meas.n
+        nt, nm = packed.n, meas.n
         cost = np.full((nt, nm), np.inf)
         resid = np.full((nt, nm), np.inf)
         # candidate pairs: bounding boxes closer than the gate
         off = meas.offsets
-        m_boxes = np.concatenate(
-            [np.minimum.reduceat(meas.xy, off[:-1]), np.maximum.reduceat(meas.xy, off[:-1])],
-            axis=1,
-        )
-        t_boxes = np.array([tr.box for tr in tracks])
-        g = assoc.pl_gate_m
-        near = (
-            (t_boxes[:, None, 0] - g <= m_boxes[None, :, 2])
-            & (m_boxes[None, :, 0] - g <= t_boxes[:, None, 2])
-            & (t_boxes[:, None, 1] - g <= m_boxes[None, :, 3])
-            & (m_boxes[None, :, 1] - g <= t_boxes[:, None, 3])
-        )
-        pair_t, pair_m = np.nonzero(near)
+        m_boxes = ragged_boxes(meas.xy, off)
+        pair_t, pair_m = box_pairs(packed.box, m_boxes, assoc.pl_gate_m)
         if pair_t.size == 0:
             return cost, resid, None
-        pieces: list[FloatArray] = []
-        piece_cov: list[FloatArray] = []
-        counts = np.empty(pair_t.size, dtype=np.int64)
-        for k, (i, j) in enumerate(zip(pair_t.tolist(), pair_m.tolist(), strict=True)):
-            tr = tracks[i]
-            lo, hi = _window(tr.xy, m_boxes[j], PL_WINDOW_MARGIN_M)
-            pieces.append(tr.xy[lo:hi])
-            piece_cov.append(tr.cov[lo:hi])
-            counts[k] = hi - lo
-        t_off = np.zeros(pair_t.size + 1, dtype=np.int64)
-        np.cumsum(counts, out=t_off[1:])
-        t_lines = PolylineSet.from_arrays(np.concatenate(pieces), np.concatenate(piece_cov), t_off)
+        # each track compared on its part near the measurement
+        p_xy, p_cov, p_off = window_pieces(
+            packed.xy, packed.cov, packed.offsets, pair_t, m_boxes[pair_m], PL_WINDOW_MARGIN_M
+        )
+        t_lines = PolylineSet.from_arrays(p_xy, p_cov, p_off)
         if self._pl_meas is not None and meas.rows[1] - meas.rows[0] == nm:
             m_lines = self._pl_meas.subset(*meas.rows)
         else:
@@ -678,15 +683,13 @@ class TrackingModel:
             if not tracks:
                 out[kind] = LandmarkTable.empty(kind, Level.TRACK)
                 continue
-            self._apply_q(tracks, pose)
-            xy = np.concatenate([tr.xy for tr in tracks])
-            cov = np.concatenate([tr.cov for tr in tracks])
-            counts = np.array([tr.xy.shape[0] for tr in tracks])
+            packed = _Packed.of(tracks)
+            self._apply_q(tracks, packed, pose)
             out[kind] = LandmarkTable(
                 kind=kind,
-                xy=se2_apply_inverse(pose, xy),
-                cov=rotate_cov(cov, -pose[2]),
-                offsets=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+                xy=se2_apply_inverse(pose, packed.xy),
+                cov=rotate_cov(packed.cov, -pose[2]),
+                offsets=packed.offsets,
                 ids=np.array([tr.id for tr in tracks], dtype=np.int64),
                 subtype=np.array([tr.subtype for tr in tracks], dtype=np.str_),
                 timestamp_ns=np.array([tr.t_ns for tr in tracks], dtype=np.int64),
@@ -736,6 +739,46 @@ class _Meas:
 
 
 @dataclass(frozen=True, eq=False)
+class _Packed:
+    """The geometry of a list of tracks, concatenated (frame F).
+
+    Attributes:
+        xy, cov: (V, 2), (V, 2, 2) vertices and their covariances.
+        offsets: (T + 1,) first vertex of each track.
+        box: (T, 4) bounding boxes.
+    """
+
+    xy: FloatArray
+    cov: FloatArray
+    offsets: IntArray
+    box: FloatArray
+
+    @classmethod
+    def of(cls, tracks: list[Track], box: FloatArray | None = None) -> _Packed:
+        """Pack ``tracks`` (``box``: their boxes, when already at hand)."""
+        if not tracks:
+            z = np.zeros
+            return cls(z((0, 2)), z((0, 2, 2)), z(1, dtype=np.int64), z((0, 4)))
+        offsets = np.array(list(accumulate([tr.xy.shape[0] for tr in tracks], initial=0)))
+        return cls(
+            np.concatenate([tr.xy for tr in tracks]),
+            np.concatenate([tr.cov for tr in tracks]),
+            offsets,
+            np.array([tr.box for tr in tracks]) if box is None else box,
+        )
+
+    @property
+    def n(self) -> int:
+        """Number of tracks T."""
+        return int(self.offsets.shape[0] - 1)
+
+    @property
+    def vertices(self) -> int:
+        """Vertices per track of a PO/DL pack (all tracks of a kind have the same number)."""
+        return int(self.offsets[1]) if self.n else 0
+
+
+@dataclass(frozen=True, eq=False)
 class _Residuals:
     r: FloatArray
     swapped: BoolArray
@@ -780,26 +823,24 @@ def _overhangs_continue(
     )
 
 
-def _bbox(xy: FloatArray) -> FloatArray:
-    return np.concatenate([xy.min(axis=0), xy.max(axis=0)])
+def _fuse_attributes(tr: Track, meas: _Meas, j: int) -> None:
+    """Running means of a track's width, diameter and height with measurement ``j``'s."""
+    for name in ("width", "diameter", "height"):
+        new = float(getattr(meas, name)[j])
+        old = getattr(tr, name)
+        if math.isfinite(new):
+            setattr(tr, name, new if not math.isfinite(old) else old + (new - old) / tr.hits)
 
 
-def _window(xy: FloatArray, box: FloatArray, margin: float) -> tuple[int, int]:
-    """Vertex range [lo, hi) of a polyline covering its part near a bounding box (plus one
-    vertex either side, so that segments crossing the box are kept)."""
-    near = (
-        (xy[:, 0] >= box[0] - margin)
-        & (xy[:, 0] <= box[2] + margin)
-        & (xy[:, 1] >= box[1] - margin)
-        & (xy[:, 1] <= box[3] + margin)
-    )
-    idx = np.flatnonzero(near)
-    if idx.size == 0:
-        return 0, xy.shape[0]
-    lo, hi = max(int(idx[0]) - 1, 0), min(int(idx[-1]) + 2, xy.shape[0])
-    if hi - lo < 2:
-        lo, hi = max(hi - 2, 0), max(hi, 2)
-    return lo, hi
+def _pose4(pose: FloatArray) -> tuple[float, float, float, float]:
+    """(x, y, cos ψ, sin ψ) of a pose, for the kernels' frame changes (:func:`to_local`)."""
+    yaw = float(pose[2])
+    return float(pose[0]), float(pose[1]), math.cos(yaw), math.sin(yaw)
+
+
+def _take(x: FloatArray | float, idx: IntArray | BoolArray) -> FloatArray | float:
+    """``x[idx]`` of a per-track array; a constant stays a constant."""
+    return x if isinstance(x, float) else x[idx]
 
 
 __all__ = [

@@ -13,17 +13,26 @@ from hypothesis import strategies as st
 from lbl.association import greedy_assignment
 from lbl.config import CovarianceMode, PositionUpdate
 from lbl.distances import PolylineSet, dl_distance_sq, po_distance_sq
+from lbl.frames import se2_apply, se2_apply_inverse
 from lbl.geometry import point_segment_distance, points_in_convex_polygon, rdp_indices
 from lbl.innovation import UpdateRule
 from lbl.kernels import (
+    box_pairs,
+    boxes_near,
     convex_clip_lengths,
+    fuse_point_tracks,
     fuse_points,
     greedy_dense,
+    motion_noise,
     overhangs_continue,
     point_cost_matrix,
+    polygon_window,
+    ragged_boxes,
+    to_local,
     vertices_in_fov,
+    window_pieces,
 )
-from lbl.tfm import _edges
+from lbl.tfm import _edges, _pose4
 
 #: A fisheye-like convex FOV (CCW).
 FOV = np.array([[-2.0, -1.0], [12.0, -8.0], [14.0, 0.0], [12.0, 8.0], [-2.0, 1.0]])
@@ -46,7 +55,7 @@ def test_convex_clip_matches_shapely(seed: int, margin: float) -> None:
     rng = np.random.default_rng(seed)
     xy, off = _lines(rng, 6)
     start, unit = _edges(FOV)
-    touches, inner = convex_clip_lengths(xy, off, start, unit, margin)
+    touches, inner = convex_clip_lengths(xy, off, _pose4(np.zeros(3)), start, unit, margin)
     poly = shapely.Polygon(FOV)
     shrunk = poly.buffer(-margin) if margin > 0 else poly  # as the TFM had it
     for t in range(6):
@@ -62,7 +71,9 @@ def test_vertices_in_fov_matches_the_polygon_test() -> None:
     rng = np.random.default_rng(3)
     q = rng.uniform(-6.0, 18.0, size=(400, 2))
     start, unit = _edges(FOV)
-    any_in, deep = vertices_in_fov(q, 2, start, unit, 0.5)
+    pose = np.array([310.0, -52.0, 2.4])  # the points given in the pose's parent frame
+    any_in, deep = vertices_in_fov(se2_apply(pose, q), 2, _pose4(pose), start, unit, 0.5)
+    q = to_local(se2_apply(pose, q), _pose4(pose))
     inside = points_in_convex_polygon(q, FOV).reshape(-1, 2)
     np.testing.assert_array_equal(any_in, inside.any(axis=1))
     depth = shapely.distance(shapely.points(q), shapely.Polygon(FOV).exterior)
@@ -151,3 +162,122 @@ def test_greedy_dense_equals_greedy_assignment(seed: int, nr: int, nc: int) -> N
     got = greedy_dense(cost)
     np.testing.assert_array_equal(got[0], want[0])
     np.testing.assert_array_equal(got[1], want[1])
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_frame_changes_repeat_se2_exactly(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    pose = np.array([*rng.uniform(-5e3, 5e3, 2), rng.uniform(-4.0, 4.0)])
+    xy = rng.uniform(-6e3, 6e3, size=(int(rng.integers(1, 30)), 2))
+    np.testing.assert_array_equal(to_local(xy, _pose4(pose)), se2_apply_inverse(pose, xy))
+    lo, hi = polygon_window(xy, _pose4(pose), 3.0)
+    xy_f = se2_apply(pose, xy)
+    np.testing.assert_array_equal(lo, xy_f.min(axis=0) - 3.0)
+    np.testing.assert_array_equal(hi, xy_f.max(axis=0) + 3.0)
+
+
+def test_box_selections_equal_their_numpy_form() -> None:
+    rng = np.random.default_rng(11)
+    xy, off = _lines(rng, 9)
+    box = ragged_boxes(xy, off)
+    want = np.concatenate(
+        [np.minimum.reduceat(xy, off[:-1]), np.maximum.reduceat(xy, off[:-1])], axis=1
+    )
+    np.testing.assert_array_equal(box, want)
+    lo, hi = np.array([0.0, 2.0]), np.array([9.0, 12.0])
+    np.testing.assert_array_equal(
+        boxes_near(box, lo, hi), np.all((box[:, :2] <= hi) & (box[:, 2:] >= lo), axis=1)
+    )
+    other = ragged_boxes(*_lines(rng, 5))
+    g = 1.5
+    near = (
+        (box[:, None, 0] - g <= other[None, :, 2])
+        & (other[None, :, 0] - g <= box[:, None, 2])
+        & (box[:, None, 1] - g <= other[None, :, 3])
+        & (other[None, :, 1] - g <= box[:, None, 3])
+    )
+    for got, want_idx in zip(box_pairs(box, other, g), np.nonzero(near), strict=True):
+        np.testing.assert_array_equal(got, want_idx)
+
+
+def _window_reference(xy: np.ndarray, box: np.ndarray, margin: float) -> tuple[int, int]:
+    """The vertex window as the tracker had it in NumPy."""
+    near = (
+        (xy[:, 0] >= box[0] - margin)
+        & (xy[:, 0] <= box[2] + margin)
+        & (xy[:, 1] >= box[1] - margin)
+        & (xy[:, 1] <= box[3] + margin)
+    )
+    idx = np.flatnonzero(near)
+    if idx.size == 0:
+        return 0, xy.shape[0]
+    lo, hi = max(int(idx[0]) - 1, 0), min(int(idx[-1]) + 2, xy.shape[0])
+    if hi - lo < 2:
+        lo, hi = max(hi - 2, 0), max(hi, 2)
+    return lo, hi
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.floats(0.0, 5.0))
+def test_window_pieces_cut_the_lines_near_each_box(seed: int, margin: float) -> None:
+    rng = np.random.default_rng(seed)
+    xy, off = _lines(rng, 6)
+    cov = _cov(rng, (xy.shape[0],))
+    rows = rng.integers(0, 6, 8)
+    corner = rng.uniform(-6.0, 18.0, size=(8, 2))
+    boxes = np.concatenate([corner, corner + rng.uniform(0.0, 4.0, size=(8, 2))], axis=1)
+    p_xy, p_cov, p_off = window_pieces(xy, cov, off, rows, boxes, margin)
+    for k, r in enumerate(rows):
+        line, line_cov = xy[off[r] : off[r + 1]], cov[off[r] : off[r + 1]]
+        lo, hi = _window_reference(line, boxes[k], margin)
+        np.testing.assert_array_equal(p_xy[p_off[k] : p_off[k + 1]], line[lo:hi])
+        np.testing.assert_array_equal(p_cov[p_off[k] : p_off[k + 1]], line_cov[lo:hi])
+
+
+def test_motion_noise_is_the_random_walk_in_variance() -> None:
+    """Against the NumPy form of Q, for the tracks due; the others are left alone."""
+    rng = np.random.default_rng(13)
+    xy, off = _lines(rng, 5)
+    cov = _cov(rng, (xy.shape[0],))
+    q_s = np.array([0.0, 9.9, 5.0, 10.0, 3.0])
+    q_turn = np.array([0.0, 0.0, 0.0, 0.0, -0.01])  # the last one due by its turn
+    s, turn, q_pos, q_ang, px, py = 10.0, 0.005, 4e-4, math.radians(0.1) ** 2, 3.0, -2.0
+    out = cov.copy()
+    due = motion_noise(xy, out, off, q_s.copy(), q_turn.copy(), s, turn, q_pos, q_ang, px, py,
+                       0.25, math.radians(0.5))  # fmt: skip
+    np.testing.assert_array_equal(due, [0, 2, 4])  # 0.1 m and 0.3°: not yet due
+    for t in range(5):
+        lo, hi = off[t], off[t + 1]
+        if t not in due:
+            np.testing.assert_array_equal(out[lo:hi], cov[lo:hi])
+            continue
+        vp = q_pos * max(s - q_s[t], 0.0)
+        va = q_ang * math.degrees(max(turn - q_turn[t], 0.0))
+        rel = xy[lo:hi] - [px, py]
+        perp = np.stack([-rel[:, 1], rel[:, 0]], axis=-1)
+        want = cov[lo:hi] + vp * np.eye(2) + va * perp[:, :, None] * perp[:, None, :]
+        np.testing.assert_array_equal(out[lo:hi], want)
+
+
+def test_fuse_point_tracks_equals_the_rule_per_track() -> None:
+    rng = np.random.default_rng(17)
+    t_xy, m_xy = rng.normal(size=(3, 2, 2)), rng.normal(size=(4, 2, 2))
+    t_cov, m_cov = _cov(rng, (3, 2)), _cov(rng, (4, 2))
+    cols, swapped, hits = np.array([2, 0, 3]), np.array([False, True, False]), np.array([2.0, 5, 3])
+    for method in PositionUpdate:
+        rule = UpdateRule(method, 0.3)
+        xy, cov, box = fuse_point_tracks(
+            t_xy, t_cov, m_xy, m_cov, cols, swapped, hits, rule.code, 0.3
+        )
+        for k in range(3):
+            b, bc = m_xy[cols[k]], m_cov[cols[k]]
+            if swapped[k]:
+                b, bc = b[::-1], bc[::-1]
+            ratio = float(np.hypot(*(b[1] - b[0]))) / float(np.hypot(*(t_xy[k, 1] - t_xy[k, 0])))
+            want = rule.fuse_with_covariance(
+                t_xy[k], b, sightings=hits[k], track_cov=t_cov[k], meas_cov=bc, length_ratio=ratio
+            )
+            np.testing.assert_array_equal(xy[k], want[0])
+            np.testing.assert_array_equal(cov[k], want[1])
+            np.testing.assert_array_equal(box[k], [*want[0].min(axis=0), *want[0].max(axis=0)])
