@@ -482,7 +482,7 @@ def _pl_core(
     mi: IntArray,
     mode: CovarianceMode,
 ) -> PlDistances:
-    from lbl.kernels import pl_pair_geometry, pl_residuals  # compiled on first use
+    from lbl.kernels import pl_pair_geometry, pl_residuals, ring_areas  # compiled on first use
 
     k = ti.size
     s_t, s_m, rev, overlap, lengths, sigmas, ring_xy, ring_off = pl_pair_geometry(
@@ -490,14 +490,7 @@ def _pl_core(
         lm.xy, lm.cov, lm.offsets, lm.s_vert, lm.seg_dir, lm.tangent,
         ti, mi, CUT_EPS_M, MIN_OVERLAP_M,
     )  # fmt: skip
-    area = np.zeros(k)
-    if k:
-        rings = shapely.linearrings(ring_xy, indices=np.repeat(np.arange(k), np.diff(ring_off)))
-        polys = shapely.polygons(rings)
-        bad = ~shapely.is_valid(polys)
-        if np.any(bad):
-            polys[bad] = shapely.make_valid(polys[bad], method="structure", keep_collapsed=False)
-        area = np.asarray(shapely.area(polys), dtype=np.float64)
+    area = ring_areas(ring_xy, ring_off)
     dist, res, sig = pl_residuals(area, lengths, sigmas, overlap, mode is CovarianceMode.INNOVATION)
     len_t, len_m = lengths[:k], lengths[k:]
     return PlDistances(
@@ -525,9 +518,9 @@ def pl_distances(
 
     Each polyline is clipped to the part the other covers: the ends of each are projected onto
     the other (foot points, diss. App. C.4.4) and each is cut between the foot points of the
-    other's ends. The ring "clipped track forward, clipped measurement backward" is split at its
-    self-intersections into simple polygons (``shapely.make_valid``), whose areas are summed and
-    divided by the mean of the two clipped lengths. No overlap gives ∞. Direction does not
+    other's ends. The area the ring "clipped track forward, clipped measurement backward" winds
+    around (where it crosses itself: the sum of its lobes, as ``shapely.make_valid`` splits it)
+    is divided by the mean of the two clipped lengths. No overlap gives ∞. Direction does not
     matter: a measurement running against the track is walked in reverse.
 
     σ_lat is the mean over the clipped points (vertices plus the two cut points, covariances

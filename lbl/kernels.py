@@ -579,6 +579,119 @@ def pl_pair_geometry(
 
 
 @_jit
+def _ring_area(ring: FloatArray) -> float:
+    """Area of the region a closed ring (n, 2) winds around (winding number ≠ 0), m².
+
+    The area :func:`shapely.make_valid` leaves of a polygon with this shell (both lobes of a
+    ring that crosses itself), computed without noding: the plane is cut into vertical slabs at
+    every vertex and every crossing of two edges; inside a slab no edges cross, so the region
+    between two consecutive edges is a trapezoid, counted where the winding number is ≠ 0.
+    """
+    n = ring.shape[0]
+    if n > 1 and ring[0, 0] == ring[n - 1, 0] and ring[0, 1] == ring[n - 1, 1]:
+        n -= 1  # closed explicitly
+    if n < 3:
+        return 0.0
+    edges = _ring_edges(ring[:n])
+    if edges.shape[0] < 2:
+        return 0.0
+    xs = _slab_borders(ring[:n], edges)
+    buf = np.empty((edges.shape[0], 4))
+    area = 0.0
+    for k in range(xs.shape[0] - 1):
+        if xs[k] < xs[k + 1]:
+            area += _slab_area(edges, xs[k], xs[k + 1], buf)
+    return area
+
+
+@_jit
+def _ring_edges(ring: FloatArray) -> Any:
+    """(E, 5) the non-vertical edges of a ring (n, 2) as (x_a, y_a, x_b, y_b, walk), x_a < x_b,
+    walk = ±1 the direction they were walked in x."""
+    n = ring.shape[0]
+    edges = np.empty((n, 5))
+    e_n = 0
+    for i in range(n):
+        x0, y0 = ring[i, 0], ring[i, 1]
+        x1, y1 = ring[(i + 1) % n, 0], ring[(i + 1) % n, 1]
+        if x0 < x1:
+            edges[e_n] = (x0, y0, x1, y1, 1.0)
+            e_n += 1
+        elif x1 < x0:
+            edges[e_n] = (x1, y1, x0, y0, -1.0)
+            e_n += 1
+    return edges[:e_n]
+
+
+@_jit
+def _slab_borders(ring: FloatArray, edges: FloatArray) -> Any:
+    """Sorted x of every vertex and of every crossing of two edges."""
+    e_n = edges.shape[0]
+    xs = np.empty(ring.shape[0] + e_n * (e_n - 1) // 2)
+    xs[: ring.shape[0]] = ring[:, 0]
+    x_n = ring.shape[0]
+    for i in range(e_n):
+        for j in range(i + 1, e_n):
+            lo, hi = max(edges[i, 0], edges[j, 0]), min(edges[i, 2], edges[j, 2])
+            if not lo < hi:
+                continue
+            # the vertical distance between the two edges at both ends of their common span
+            d_lo = _y_at(edges[i], lo) - _y_at(edges[j], lo)
+            d_hi = _y_at(edges[i], hi) - _y_at(edges[j], hi)
+            if (d_lo < 0.0 < d_hi) or (d_hi < 0.0 < d_lo):
+                xs[x_n] = lo + (hi - lo) * (d_lo / (d_lo - d_hi))
+                x_n += 1
+    return np.sort(xs[:x_n])
+
+
+@_jit
+def _slab_area(edges: FloatArray, xl: float, xr: float, buf: FloatArray) -> float:
+    """Area with winding number ≠ 0 in the slab xl < x < xr, which no two edges cross inside.
+
+    ``buf`` (E, 4) is scratch: the spanning edges' y at the middle, left and right, and walk,
+    sorted by y at the middle.
+    """
+    xm = 0.5 * (xl + xr)
+    c = 0
+    for i in range(edges.shape[0]):
+        if edges[i, 0] <= xl and edges[i, 2] >= xr:
+            ym = _y_at(edges[i], xm)
+            q = c  # insertion by y at the slab's middle
+            while q > 0 and buf[q - 1, 0] > ym:
+                buf[q] = buf[q - 1]
+                q -= 1
+            buf[q] = (ym, _y_at(edges[i], xl), _y_at(edges[i], xr), edges[i, 4])
+            c += 1
+    area, winding = 0.0, 0.0
+    for q in range(c - 1):
+        winding += buf[q, 3]
+        if winding != 0.0:
+            area += 0.5 * ((buf[q + 1, 1] - buf[q, 1]) + (buf[q + 1, 2] - buf[q, 2])) * (xr - xl)
+    return area
+
+
+@_jit
+def _y_at(edge: FloatArray, x: float) -> float:
+    """y of a :func:`_ring_edges` edge at x (clamped to its ends)."""
+    x0, y0, x1, y1 = float(edge[0]), float(edge[1]), float(edge[2]), float(edge[3])
+    if x <= x0:
+        return y0
+    if x >= x1:
+        return y1
+    return y0 + (y1 - y0) * ((x - x0) / (x1 - x0))
+
+
+@_jit
+def ring_areas(ring_xy: FloatArray, ring_off: IntArray) -> Any:
+    """(K,) :func:`_ring_area` of K rings given as (R, 2) vertices with (K + 1,) offsets."""
+    k = ring_off.shape[0] - 1
+    out = np.zeros(k)
+    for p in range(k):
+        out[p] = _ring_area(ring_xy[ring_off[p] : ring_off[p + 1]])
+    return out
+
+
+@_jit
 def pl_residuals(
     area: FloatArray, lengths: FloatArray, sigmas: FloatArray, overlap: Any, innovation: bool
 ) -> Any:

@@ -720,7 +720,7 @@ class TrackingModel:
 # ---- small helpers ----------------------------------------------------------------------
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(eq=False, slots=True)  # not frozen: built several times per cycle
 class _Meas:
     """The measurements of one kind of one cycle, in frame F."""
 
@@ -738,7 +738,7 @@ class _Meas:
         return int(self.offsets.shape[0] - 1)
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(eq=False, slots=True)  # not frozen: built several times per cycle
 class _Packed:
     """The geometry of a list of tracks, concatenated (frame F).
 
@@ -778,7 +778,7 @@ class _Packed:
         return int(self.offsets[1]) if self.n else 0
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(eq=False, slots=True)  # not frozen: built several times per cycle
 class _Residuals:
     r: FloatArray
     swapped: BoolArray

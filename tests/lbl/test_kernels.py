@@ -28,6 +28,7 @@ from lbl.kernels import (
     point_cost_matrix,
     polygon_window,
     ragged_boxes,
+    ring_areas,
     to_local,
     vertices_in_fov,
     window_pieces,
@@ -281,3 +282,32 @@ def test_fuse_point_tracks_equals_the_rule_per_track() -> None:
             np.testing.assert_array_equal(xy[k], want[0])
             np.testing.assert_array_equal(cov[k], want[1])
             np.testing.assert_array_equal(box[k], [*want[0].min(axis=0), *want[0].max(axis=0)])
+
+
+def _shapely_area(ring: np.ndarray) -> float:
+    """The area the PL distance took from GEOS: the ring as a polygon, made valid."""
+    poly = shapely.Polygon(ring)
+    if not poly.is_valid:
+        poly = shapely.make_valid(poly, method="structure", keep_collapsed=False)
+    return float(poly.area)
+
+
+def test_ring_area_of_simple_crossed_and_collapsed_rings() -> None:
+    square = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]])
+    bowtie = np.array([[0.0, 0.0], [2.0, 2.0], [2.0, 0.0], [0.0, 2.0]])  # two triangles of 1 m²
+    line = np.array([[0.0, 0.0], [1.0, 1.0], [3.0, 3.0], [1.0, 1.0]])  # collapsed: no area
+    rings = [square, square[::-1], bowtie, line, np.vstack([square, square[:1]])]
+    off = np.concatenate([[0], np.cumsum([len(r) for r in rings])])
+    np.testing.assert_allclose(ring_areas(np.vstack(rings), off), [4.0, 4.0, 2.0, 0.0, 4.0])
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(3, 12))
+def test_ring_area_equals_the_area_make_valid_leaves(seed: int, n: int) -> None:
+    """Random rings, most of them crossing themselves (as the rings of two crossing lines)."""
+    rng = np.random.default_rng(seed)
+    ring = rng.uniform(-5.0, 5.0, size=(n, 2))
+    if rng.random() < 0.5:  # on a grid: vertical edges, collinear overlaps, vertices on edges
+        ring = np.round(ring)
+    got = ring_areas(ring, np.array([0, n]))[0]
+    assert math.isclose(got, _shapely_area(ring), rel_tol=1e-9, abs_tol=1e-9)
