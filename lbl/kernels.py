@@ -945,6 +945,182 @@ def motion_noise(
     return due[:n_due]
 
 
+# ---- the PLM's sensor model (float32, as lbl.plm does it in NumPy) ----------------------------
+
+
+@_jit
+def particle_frames(xy: FloatArray, poses: FloatArray, c32: Any, s32: Any) -> Any:
+    """ENU points (U, 2) in every particle's vehicle frame, (U, F) x and y in float32: the
+    offsets in double precision, then the rotation (``lbl.plm._frames``); ``c32``/``s32`` the
+    particles' cos ψ and sin ψ in float32."""
+    u_n, f_n = xy.shape[0], poses.shape[0]
+    x = np.empty((u_n, f_n), dtype=np.float32)
+    y = np.empty((u_n, f_n), dtype=np.float32)
+    for u in range(u_n):
+        for f in range(f_n):
+            dx = np.float32(xy[u, 0] - poses[f, 0])
+            dy = np.float32(xy[u, 1] - poses[f, 1])
+            x[u, f] = c32[f] * dx + s32[f] * dy
+            y[u, f] = c32[f] * dy - s32[f] * dx
+    return x, y
+
+
+@_jit
+def _nan_min(a: Any, b: Any) -> Any:
+    """``np.minimum`` of two scalars (NaN wins)."""
+    if math.isnan(a) or math.isnan(b):
+        return a + b
+    return a if a <= b else b
+
+
+@_jit
+def _pairwise_block32(x: Any, lo: int, hi: int) -> Any:
+    """NumPy's pairwise sum of float32 ``x[lo:hi]`` for hi − lo ≤ 128: below 8 in order, else
+    eight accumulators combined as a tree, then the remainder in order."""
+    n = hi - lo
+    if n < 8:
+        res = np.float32(0.0)
+        for i in range(lo, hi):
+            res += x[i]
+        return res
+    r = x[lo : lo + 8].copy()
+    i = lo + 8
+    while i < hi - n % 8:
+        for j in range(8):
+            r[j] += x[i + j]
+        i += 8
+    res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+    while i < hi:
+        res += x[i]
+        i += 1
+    return res
+
+
+@_jit
+def _pairwise_sum32(x: Any, lo: int, hi: int) -> Any:
+    """NumPy's pairwise summation of float32 ``x[lo:hi]``, which its reductions use, repeated
+    so that sums come out bit for bit the same: longer than 128, the halves (the first a
+    multiple of 8) are summed and added. The recursion is unrolled on a stack (numba's cache
+    does not keep recursive functions)."""
+    if hi - lo <= 128:
+        return _pairwise_block32(x, lo, hi)
+    frames = np.empty((64, 3), dtype=np.int64)  # lo, hi, how many halves are done
+    values = np.empty(64, dtype=np.float32)
+    frames[0] = (lo, hi, 0)
+    top, v_n = 1, 0
+    while top > 0:
+        a, b, done = frames[top - 1]
+        n2 = (b - a) // 2
+        n2 -= n2 % 8
+        if b - a <= 128:
+            values[v_n] = _pairwise_block32(x, a, b)
+            v_n += 1
+            top -= 1
+        elif done == 0:
+            frames[top - 1, 2] = 1
+            frames[top] = (a, a + n2, 0)
+            top += 1
+        elif done == 1:
+            frames[top - 1, 2] = 2
+            frames[top] = (a + n2, b, 0)
+            top += 1
+        else:
+            values[v_n - 2] = values[v_n - 2] + values[v_n - 1]
+            v_n -= 1
+            top -= 1
+    return values[0]
+
+
+@_jit
+def _reduceat_sum32(x: Any, n: int) -> Any:
+    """``np.add.reduceat`` of one run of n ≥ 1 float32 values: the first plus the pairwise sum
+    of the others (NumPy's order)."""
+    if n == 1:
+        return x[0]
+    return x[0] + _pairwise_sum32(x, 1, n)
+
+
+@_jit
+def _group_d2(
+    ax: Any, ay: Any, bx: Any, by: Any, seg: IntArray, obs_xy: Any, w: Any, first: Any,
+    last: Any, k0: int, k1: int, d2: Any, clamped: Any, gmin: Any,
+) -> None:  # fmt: skip
+    """d² of the vertex of pairs k0…k1 − 1 (one vertex, its candidate segments) to each
+    segment for every particle, whether the foot is clamped off the line's end, and the minimum
+    over the segments (into the scratch arrays ``d2``, ``clamped``, ``gmin``)."""
+    zero, one = np.float32(0.0), np.float32(1.0)
+    for k in range(k0, k1):
+        u = seg[k]
+        wa, wb, wc = w[k, 0], w[k, 1], w[k, 2]
+        for f in range(ax.shape[1]):
+            ux, uy = obs_xy[k, 0] - ax[u, f], obs_xy[k, 1] - ay[u, f]
+            dx, dy = bx[u, f] - ax[u, f], by[u, f] - ay[u, f]
+            wdx, wdy = wa * dx + wb * dy, wb * dx + wc * dy
+            udw, dwd = ux * wdx + uy * wdy, dx * wdx + dy * wdy
+            t_raw = udw / dwd if dwd > zero else zero
+            t = min(max(t_raw, zero), one)
+            rx, ry = ux - t * dx, uy - t * dy
+            d2[k - k0, f] = rx * (wa * rx + wb * ry) + ry * (wb * rx + wc * ry)
+            clamped[k - k0, f] = (first[k] and t_raw < zero) or (last[k] and t_raw > one)
+            gmin[f] = d2[0, f] if k == k0 else _nan_min(gmin[f], d2[k - k0, f])
+
+
+@_jit
+def pl_vertex_r2(
+    ax: Any, ay: Any, bx: Any, by: Any, seg: IntArray, obs_xy: Any, w: Any, first: Any,
+    last: Any, starts: IntArray, wv: Any, r_cut_sq: Any, starts2: IntArray,
+    far_num: FloatArray, far_den: FloatArray,
+) -> Any:  # fmt: skip
+    """The PLM's polyline r² per (observation, map line) pair and particle, float32 in the
+    order ``lbl.plm`` computed it in NumPy (``tests/lbl/test_kernels.py`` keeps that as the
+    reference).
+
+    Args:
+        ax, ay, bx, by: (U, F) float32 segment ends in every particle's frame.
+        seg: (K,) the segment (row of ``ax`` …) of every candidate (vertex, segment) pair.
+        obs_xy: (K, 2) float32 the observed vertex of every pair; ``w`` (K, 3) float32 its
+            inverse covariance (a, b, c); ``first``/``last`` (K,) its segment ends a line.
+        starts: (G + 1,) pair runs of (observation, line, vertex) groups, closed by K.
+        wv: (G,) float32 length weight of each group's vertex; ``r_cut_sq`` float32.
+        starts2: (H + 1,) group runs of (observation, line) pairs, closed by G.
+        far_num, far_den: (H,) constant contributions of the far vertices.
+
+    Returns:
+        (H, F) float64 r²: the weighted mean of min(d², r_cut²) over the vertices that fall on
+        the line, ∞ where none does.
+    """
+    f_n = ax.shape[1]
+    h_n = starts2.shape[0] - 1
+    r2 = np.empty((h_n, f_n))
+    gmin = np.empty(f_n, dtype=np.float32)
+    k_max, g_max = 1, 1
+    for g in range(starts.shape[0] - 1):
+        k_max = max(k_max, starts[g + 1] - starts[g])
+    for h in range(h_n):
+        g_max = max(g_max, starts2[h + 1] - starts2[h])
+    d2 = np.empty((k_max, f_n), dtype=np.float32)
+    clamped = np.empty((k_max, f_n), dtype=np.bool_)
+    num = np.zeros((f_n, g_max), dtype=np.float32)  # per particle: the run's terms
+    den = np.zeros((f_n, g_max), dtype=np.float32)
+    for h in range(h_n):
+        g0 = starts2[h]
+        for g in range(g0, starts2[h + 1]):
+            k0, k1 = starts[g], starts[g + 1]
+            _group_d2(ax, ay, bx, by, seg, obs_xy, w, first, last, k0, k1, d2, clamped, gmin)
+            for f in range(f_n):
+                on = False
+                for k in range(k1 - k0):
+                    on = on or (d2[k, f] <= gmin[f] and not clamped[k, f])
+                num[f, g - g0] = wv[g] * _nan_min(gmin[f], r_cut_sq) if on else np.float32(0.0)
+                den[f, g - g0] = wv[g] if on else np.float32(0.0)
+        n = starts2[h + 1] - g0
+        for f in range(f_n):
+            n2 = np.float64(_reduceat_sum32(num[f], n)) + far_num[h]
+            d = np.float64(_reduceat_sum32(den[f], n)) + far_den[h]
+            r2[h, f] = n2 / d if d > 0.0 else np.inf
+    return r2
+
+
 # ---- association ------------------------------------------------------------------------------
 
 

@@ -577,11 +577,15 @@ def _maha(
 def _frames(poses: FloatArray, xy: FloatArray) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
     """ENU points (U, 2) in the vehicle frame of every particle: x, y each (U, F), in the kernel
     precision (the offsets are taken in double precision first)."""
-    c = np.cos(poses[:, 2]).astype(KERNEL_DTYPE)
-    s = np.sin(poses[:, 2]).astype(KERNEL_DTYPE)
+    c, s = _cos_sin(poses)
     dx = (xy[:, 0, None] - poses[None, :, 0]).astype(KERNEL_DTYPE)
     dy = (xy[:, 1, None] - poses[None, :, 1]).astype(KERNEL_DTYPE)
     return c * dx + s * dy, c * dy - s * dx
+
+
+def _cos_sin(poses: FloatArray) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """cos ψ and sin ψ of the particles (F, 3), in the kernel precision."""
+    return np.cos(poses[:, 2]).astype(KERNEL_DTYPE), np.sin(poses[:, 2]).astype(KERNEL_DTYPE)
 
 
 @dataclass
@@ -737,35 +741,32 @@ def _pl_candidates(ctx: _Ctx, obs: Observations, sec: MapSection) -> _PlCandidat
     return _PlCandidates(pv, ps, po, pj, starts, np.cumsum(first) - 1)
 
 
-def _pl_vertex_d2(
-    ctx: _Ctx, obs: Observations, sec: MapSection, c: _PlCandidates
-) -> tuple[FloatArray, BoolArray]:
-    """Per (observation, line, vertex) group and particle: the squared Mahalanobis distance of
-    the vertex to the nearest candidate segment, and whether it falls on the line there."""
+def _pl_r2(ctx: _Ctx, obs: Observations, sec: MapSection, plan: _PlPlan) -> FloatArray:
+    """(H, F) r² of every (observation, map line) pair of ``plan`` and particle: per vertex
+    the squared Mahalanobis distance d² to the nearest candidate segment, and whether it falls
+    on the line there; then the length-weighted mean of min(d², r_cut²) over the vertices on
+    the line, ∞ where none is (compiled: :func:`lbl.kernels.pl_vertex_r2`, float32)."""
+    from lbl.kernels import particle_frames, pl_vertex_r2  # compiled on first use
+
+    c = plan.cand
     pv, ps = c.pv, c.ps
     u, inv = np.unique(ps, return_inverse=True)
-    ax, ay = _frames(ctx.poses, sec.seg_a[u])
-    bx, by = _frames(ctx.poses, sec.seg_b[u])
-    ax, ay, bx, by = ax[inv], ay[inv], bx[inv], by[inv]
+    c32, s32 = _cos_sin(ctx.poses)
+    ax, ay = particle_frames(sec.seg_a[u], ctx.poses, c32, s32)
+    bx, by = particle_frames(sec.seg_b[u], ctx.poses, c32, s32)
     s = obs.pl_cov[pv]
     if ctx.innovation:
         s = s + ctx.map_cov_vrf(sec.seg_cov[ps])
-    wa, wb, wc = _inv2(s)
-    ux, uy = _col(obs.pl_xy[pv, 0]) - ax, _col(obs.pl_xy[pv, 1]) - ay
-    dx, dy = bx - ax, by - ay
-    wdx, wdy = wa * dx + wb * dy, wb * dx + wc * dy
-    udw, dwd = ux * wdx + uy * wdy, dx * wdx + dy * wdy
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_raw = np.where(dwd > 0, udw / np.where(dwd > 0, dwd, 1.0), 0.0)
-    t = np.clip(t_raw, 0.0, 1.0)
-    rx, ry = ux - t * dx, uy - t * dy
-    d2 = rx * (wa * rx + wb * ry) + ry * (wb * rx + wc * ry)
-    clamped = (sec.seg_first[ps][:, None] & (t_raw < 0.0)) | (
-        sec.seg_last[ps][:, None] & (t_raw > 1.0)
-    )
-    gmin = np.minimum.reduceat(d2, c.starts, axis=0)
-    ok = (d2 <= gmin[c.group]) & ~clamped
-    return gmin, np.logical_or.reduceat(ok, c.starts, axis=0)
+    w = np.hstack(_inv2(s))
+    return np.asarray(
+        pl_vertex_r2(
+            ax, ay, bx, by, inv.astype(np.int64), obs.pl_xy[pv].astype(KERNEL_DTYPE), w,
+            sec.seg_first[ps], sec.seg_last[ps], np.append(c.starts, pv.size),
+            plan.wlen[pv[c.starts]].astype(KERNEL_DTYPE), KERNEL_DTYPE(ctx.r_cut_sq),
+            np.append(plan.starts2, c.starts.size), plan.far_num, plan.far_den,
+        ),
+        dtype=np.float64,
+    )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -824,16 +825,7 @@ def _pl_pairs(
     plan = ctx.cache.pl
     if plan is None:
         return empty
-    c = plan.cand
-    gmin, on = _pl_vertex_d2(ctx, obs, sec, c)
-    wv = _col(plan.wlen[c.pv[c.starts]])
-    num = np.where(on, wv * np.minimum(gmin, ctx.r_cut_sq), 0.0)
-    den = np.where(on, wv, 0.0)
-    num2 = np.add.reduceat(num, plan.starts2, axis=0) + plan.far_num[:, None]
-    den2 = np.add.reduceat(den, plan.starts2, axis=0) + plan.far_den[:, None]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r2 = np.where(den2 > 0, num2 / np.where(den2 > 0, den2, 1.0), np.inf)
-    return plan.obs, np.asarray(r2, dtype=np.float64)
+    return plan.obs, _pl_r2(ctx, obs, sec, plan)
 
 
 @dataclass(frozen=True)

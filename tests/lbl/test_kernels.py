@@ -25,6 +25,8 @@ from lbl.kernels import (
     greedy_dense,
     motion_noise,
     overhangs_continue,
+    particle_frames,
+    pl_vertex_r2,
     point_cost_matrix,
     polygon_window,
     ragged_boxes,
@@ -311,3 +313,61 @@ def test_ring_area_equals_the_area_make_valid_leaves(seed: int, n: int) -> None:
         ring = np.round(ring)
     got = ring_areas(ring, np.array([0, n]))[0]
     assert math.isclose(got, _shapely_area(ring), rel_tol=1e-9, abs_tol=1e-9)
+
+
+def _pl_r2_numpy(  # noqa: PLR0917 (the kernel's arguments)
+    frames: tuple[np.ndarray, ...], seg: np.ndarray, obs_xy: np.ndarray, w: np.ndarray,
+    ends: tuple[np.ndarray, np.ndarray], starts: np.ndarray, wv: np.ndarray,
+    r_cut: np.float32, starts2: np.ndarray, far: tuple[np.ndarray, np.ndarray],
+) -> np.ndarray:  # fmt: skip
+    """The PLM's polyline r² as ``lbl.plm`` computed it in NumPy (float32, its reductions)."""
+    ax, ay, bx, by = (a[seg] for a in frames)
+    wa, wb, wc = w[:, :1], w[:, 1:2], w[:, 2:]
+    ux, uy = obs_xy[:, :1] - ax, obs_xy[:, 1:] - ay
+    dx, dy = bx - ax, by - ay
+    wdx, wdy = wa * dx + wb * dy, wb * dx + wc * dy
+    udw, dwd = ux * wdx + uy * wdy, dx * wdx + dy * wdy
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_raw = np.where(dwd > 0, udw / np.where(dwd > 0, dwd, 1.0), 0.0)
+    t = np.clip(t_raw, 0.0, 1.0)
+    rx, ry = ux - t * dx, uy - t * dy
+    d2 = rx * (wa * rx + wb * ry) + ry * (wb * rx + wc * ry)
+    clamped = (ends[0][:, None] & (t_raw < 0.0)) | (ends[1][:, None] & (t_raw > 1.0))
+    gmin = np.minimum.reduceat(d2, starts[:-1], axis=0)
+    group = np.repeat(np.arange(starts.size - 1), np.diff(starts))
+    on = np.logical_or.reduceat((d2 <= gmin[group]) & ~clamped, starts[:-1], axis=0)
+    num = np.where(on, wv[:, None] * np.minimum(gmin, r_cut), 0.0)
+    den = np.where(on, wv[:, None], 0.0)
+    num2 = np.add.reduceat(num, starts2[:-1], axis=0) + far[0][:, None]
+    den2 = np.add.reduceat(den, starts2[:-1], axis=0) + far[1][:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.asarray(np.where(den2 > 0, num2 / np.where(den2 > 0, den2, 1.0), np.inf))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_pl_vertex_r2_equals_the_numpy_sensor_model(seed: int) -> None:
+    """Bit for bit, runs of up to 20 vertices (NumPy's pairwise sums from 9 on)."""
+    rng = np.random.default_rng(seed)
+    f32 = np.float32
+    poses = np.column_stack([rng.normal(0, 1, (37, 2)), rng.normal(0, 0.05, 37)])
+    c32, s32 = np.cos(poses[:, 2]).astype(f32), np.sin(poses[:, 2]).astype(f32)
+    seg_a = rng.uniform(-20, 20, (9, 2))
+    seg_b = seg_a + rng.normal(0, 3, (9, 2))
+    frames = (*particle_frames(seg_a, poses, c32, s32), *particle_frames(seg_b, poses, c32, s32))
+    runs = rng.integers(1, 21, 4)  # vertex groups per (observation, line) pair
+    per_group = rng.integers(1, 4, int(runs.sum()))  # candidate segments per vertex
+    k = int(per_group.sum())
+    starts = np.concatenate([[0], np.cumsum(per_group)]).astype(np.int64)
+    starts2 = np.concatenate([[0], np.cumsum(runs)]).astype(np.int64)
+    seg = rng.integers(0, 9, k).astype(np.int64)
+    obs_xy = rng.uniform(-20, 20, (k, 2)).astype(f32)
+    w = np.column_stack([rng.uniform(1, 50, k), rng.normal(0, 1, k), rng.uniform(1, 50, k)])
+    ends = (rng.random(k) < 0.3, rng.random(k) < 0.3)
+    wv, r_cut = rng.uniform(0.1, 2.0, runs.sum()).astype(f32), f32(23.03)
+    far = (rng.uniform(0, 5, 4), rng.uniform(0, 1, 4) * (rng.random(4) < 0.5))
+    ax, ay, bx, by = frames
+    got = pl_vertex_r2(ax, ay, bx, by, seg, obs_xy, w.astype(f32), ends[0], ends[1], starts, wv,
+                       r_cut, starts2, far[0], far[1])  # fmt: skip
+    want = _pl_r2_numpy(frames, seg, obs_xy, w.astype(f32), ends, starts, wv, r_cut, starts2, far)
+    np.testing.assert_array_equal(got, want)
