@@ -16,7 +16,6 @@ from typing import Any
 
 import click
 import numpy as np
-import pandas as pd
 
 from cli.common import echo, echo_json, is_quiet
 from lbl.drive import WEATHER
@@ -88,6 +87,8 @@ def write_route_csv(route: Any, frame: Any, path: Path, t0_ns: int) -> None:
     t = t0_ns + np.concatenate([[0], np.cumsum(np.round(ds / v[:-1] * 1e9))]).astype(np.int64)
     d = np.gradient(xy, axis=0)
     ll = frame.to_wgs84(xy)
+    import pandas as pd  # here, not at the top: pandas costs every CLI start 0.7 s
+
     df = pd.DataFrame(
         {
             "t_ns": t,
@@ -119,6 +120,8 @@ def _track(route: str, frame: Any) -> tuple[Any, dict[str, Any]]:
     from formats.posetrack import read_posetrack
 
     track = read_posetrack(p)
+    import pandas as pd  # see write_route_csv
+
     cols = pd.read_csv(p, nrows=0).columns
     wanted = [c for c in _ROUTE_EXTRA if c in cols]
     if wanted:
