@@ -966,6 +966,46 @@ def particle_frames(xy: FloatArray, poses: FloatArray, c32: Any, s32: Any) -> An
 
 
 @_jit
+def _maha32(vx: Any, vy: Any, w: Any, k: int) -> Any:
+    """vᵀ W v in float32 with W = [[a, b], [b, c]] = ``w[k]`` (``lbl.plm._maha``)."""
+    return vx * (w[k, 0] * vx + w[k, 1] * vy) + vy * (w[k, 1] * vx + w[k, 2] * vy)
+
+
+@_jit
+def point_pairs_r2(mx: Any, my: Any, seg: IntArray, z: Any, w: Any) -> Any:
+    """The PLM's r² of (observation, map landmark) pairs of PO (n = 1) or DL (n = 2) per
+    particle, float32 in ``lbl.plm``'s NumPy order.
+
+    Args:
+        mx, my: (n, U, F) float32 the map landmarks' vertices in every particle's frame.
+        seg: (K,) the landmark (index into U) of every pair.
+        z: (K, n, 2) float32 the observed vertices.
+        w: (n·n, K, 3) float32 inverse covariances (a, b, c) of the vertex pairs: for PO the
+            one pair, for DL (map end, observed end) = (0, 0), (1, 1), (1, 0), (0, 1).
+
+    Returns:
+        (K, F) float64: PO the squared Mahalanobis distance; DL the smaller of the straight
+        and the crossed pairing's mean over both ends.
+    """
+    n, k_n, f_n = mx.shape[0], seg.shape[0], mx.shape[2]
+    out = np.empty((k_n, f_n))
+    half = np.float32(0.5)
+    for k in range(k_n):
+        u = seg[k]
+        for f in range(f_n):
+            if n == 1:
+                out[k, f] = _maha32(mx[0, u, f] - z[k, 0, 0], my[0, u, f] - z[k, 0, 1], w[0], k)
+                continue
+            x0, y0, x1, y1 = mx[0, u, f], my[0, u, f], mx[1, u, f], my[1, u, f]
+            d00 = _maha32(x0 - z[k, 0, 0], y0 - z[k, 0, 1], w[0], k)
+            d11 = _maha32(x1 - z[k, 1, 0], y1 - z[k, 1, 1], w[1], k)
+            d10 = _maha32(x1 - z[k, 0, 0], y1 - z[k, 0, 1], w[2], k)
+            d01 = _maha32(x0 - z[k, 1, 0], y0 - z[k, 1, 1], w[3], k)
+            out[k, f] = _nan_min(half * (d00 + d11), half * (d10 + d01))
+    return out
+
+
+@_jit
 def _nan_min(a: Any, b: Any) -> Any:
     """``np.minimum`` of two scalars (NaN wins)."""
     if math.isnan(a) or math.isnan(b):

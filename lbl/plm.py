@@ -565,24 +565,6 @@ def _inv2(cov: FloatArray) -> tuple[NDArray[np.float32], NDArray[np.float32], ND
     return _col(out[0]), _col(out[1]), _col(out[2])
 
 
-def _maha(
-    vx: NDArray[np.float32],
-    vy: NDArray[np.float32],
-    w: tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]],
-) -> NDArray[np.float32]:
-    wa, wb, wc = w
-    return np.asarray(vx * (wa * vx + wb * vy) + vy * (wb * vx + wc * vy))
-
-
-def _frames(poses: FloatArray, xy: FloatArray) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
-    """ENU points (U, 2) in the vehicle frame of every particle: x, y each (U, F), in the kernel
-    precision (the offsets are taken in double precision first)."""
-    c, s = _cos_sin(poses)
-    dx = (xy[:, 0, None] - poses[None, :, 0]).astype(KERNEL_DTYPE)
-    dy = (xy[:, 1, None] - poses[None, :, 1]).astype(KERNEL_DTYPE)
-    return c * dx + s * dy, c * dy - s * dx
-
-
 def _cos_sin(poses: FloatArray) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
     """cos ψ and sin ψ of the particles (F, 3), in the kernel precision."""
     return np.cos(poses[:, 2]).astype(KERNEL_DTYPE), np.sin(poses[:, 2]).astype(KERNEL_DTYPE)
@@ -640,13 +622,10 @@ def _po_pairs(ctx: _Ctx, obs: Observations, sec: MapSection) -> tuple[IntArray, 
     qi, mj = ctx.cache.po
     if qi.size == 0:
         return qi, np.zeros((0, ctx.poses.shape[0]))
-    u, inv = np.unique(mj, return_inverse=True)
-    mx, my = _frames(ctx.poses, sec.po_xy[u])
     s = obs.po_cov[qi]
     if ctx.innovation:
         s = s + ctx.map_cov_vrf(sec.po_cov[mj])
-    r2 = _maha(mx[inv] - _col(obs.po_xy[qi, 0]), my[inv] - _col(obs.po_xy[qi, 1]), _inv2(s))
-    return qi, r2.astype(np.float64)
+    return qi, _point_r2(ctx, sec.po_xy[:, None], mj, obs.po_xy[qi, None], [s])
 
 
 def _dl_pairs(ctx: _Ctx, obs: Observations, sec: MapSection) -> tuple[IntArray, FloatArray]:
@@ -658,21 +637,33 @@ def _dl_pairs(ctx: _Ctx, obs: Observations, sec: MapSection) -> tuple[IntArray, 
     qi, mj = ctx.cache.dl
     if qi.size == 0:
         return qi, np.zeros((0, f))
-    u, inv = np.unique(mj, return_inverse=True)
-    x0, y0 = _frames(ctx.poses, sec.dl_ends[u, 0])
-    x1, y1 = _frames(ctx.poses, sec.dl_ends[u, 1])
-    mx, my = (x0[inv], x1[inv]), (y0[inv], y1[inv])
-    z = obs.dl_ends[qi]
     zc = obs.dl_cov[qi]
     mc = ctx.map_cov_vrf(sec.dl_cov[mj].reshape(-1, 2, 2)).reshape(-1, 2, 2, 2)
+    # (map end, observed end): the straight pairing, then the crossed one
+    s = [zc[:, b] + mc[:, a] if ctx.innovation else zc[:, b] for a, b in _DL_PAIRINGS]
+    return qi.astype(np.int64), _point_r2(ctx, sec.dl_ends, mj, obs.dl_ends[qi], s)
 
-    def k2(a: int, b: int) -> NDArray[np.float32]:
-        s = zc[:, b] + mc[:, a] if ctx.innovation else zc[:, b]
-        return _maha(mx[a] - _col(z[:, b, 0]), my[a] - _col(z[:, b, 1]), _inv2(s))
 
-    straight = 0.5 * (k2(0, 0) + k2(1, 1))
-    crossed = 0.5 * (k2(1, 0) + k2(0, 1))
-    return qi.astype(np.int64), np.minimum(straight, crossed).astype(np.float64)
+#: The (map end, observed end) pairs of the DL distance: straight (0, 0), (1, 1), crossed.
+_DL_PAIRINGS = ((0, 0), (1, 1), (1, 0), (0, 1))
+
+
+def _point_r2(
+    ctx: _Ctx, ends: FloatArray, mj: IntArray, z: FloatArray, s: list[FloatArray]
+) -> FloatArray:
+    """(K, F) r² of K (observation, map landmark ``mj``) pairs of PO or DL per particle: the
+    map vertices ``ends`` (M, n, 2) in every particle's frame against the observed ``z``
+    (K, n, 2), with the vertex pairs' covariances ``s`` (:func:`lbl.kernels.point_pairs_r2`)."""
+    from lbl.kernels import particle_frames, point_pairs_r2  # compiled on first use
+
+    u, inv = np.unique(mj, return_inverse=True)
+    c32, s32 = _cos_sin(ctx.poses)
+    frames = [particle_frames(ends[u, e], ctx.poses, c32, s32) for e in range(ends.shape[1])]
+    mx = np.stack([x for x, _ in frames])
+    my = np.stack([y for _, y in frames])
+    w = np.stack([np.hstack(_inv2(si)) for si in s])
+    z32 = z.astype(KERNEL_DTYPE)
+    return np.asarray(point_pairs_r2(mx, my, inv.astype(np.int64), z32, w), dtype=np.float64)
 
 
 def _dl_candidates(ctx: _Ctx, obs: Observations, sec: MapSection) -> tuple[IntArray, IntArray]:

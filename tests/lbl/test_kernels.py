@@ -28,6 +28,7 @@ from lbl.kernels import (
     particle_frames,
     pl_vertex_r2,
     point_cost_matrix,
+    point_pairs_r2,
     polygon_window,
     ragged_boxes,
     ring_areas,
@@ -371,3 +372,38 @@ def test_pl_vertex_r2_equals_the_numpy_sensor_model(seed: int) -> None:
                        r_cut, starts2, far[0], far[1])  # fmt: skip
     want = _pl_r2_numpy(frames, seg, obs_xy, w.astype(f32), ends, starts, wv, r_cut, starts2, far)
     np.testing.assert_array_equal(got, want)
+
+
+def _maha_numpy(vx: np.ndarray, vy: np.ndarray, w: np.ndarray) -> np.ndarray:
+    wa, wb, wc = w[:, :1], w[:, 1:2], w[:, 2:]
+    return np.asarray(vx * (wa * vx + wb * vy) + vy * (wb * vx + wc * vy))
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.sampled_from([1, 2]))
+def test_point_pairs_r2_equals_the_numpy_sensor_model(seed: int, n: int) -> None:
+    """PO (n = 1) and DL (n = 2, the smaller of the straight and crossed pairing), bit for bit
+    against ``lbl.plm``'s NumPy form."""
+    rng = np.random.default_rng(seed)
+    f32 = np.float32
+    poses = np.column_stack([rng.normal(0, 1, (23, 2)), rng.normal(0, 0.05, 23)])
+    c32, s32 = np.cos(poses[:, 2]).astype(f32), np.sin(poses[:, 2]).astype(f32)
+    ends = rng.uniform(-20, 20, (6, n, 2))
+    frames = [particle_frames(ends[:, e], poses, c32, s32) for e in range(n)]
+    mx, my = np.stack([x for x, _ in frames]), np.stack([y for _, y in frames])
+    seg = rng.integers(0, 6, 11).astype(np.int64)
+    z = rng.uniform(-20, 20, (11, n, 2)).astype(f32)
+    w = np.stack(
+        [np.column_stack([rng.uniform(1, 50, 11), rng.normal(0, 1, 11), rng.uniform(1, 50, 11)])
+         for _ in range(n * n)]
+    ).astype(f32)  # fmt: skip
+    got = point_pairs_r2(mx, my, seg, z, w)
+
+    def k2(q: int, a: int, b: int) -> np.ndarray:
+        return _maha_numpy(mx[a][seg] - z[:, b, :1], my[a][seg] - z[:, b, 1:], w[q])
+
+    if n == 1:
+        want = k2(0, 0, 0)
+    else:
+        want = np.minimum(0.5 * (k2(0, 0, 0) + k2(1, 1, 1)), 0.5 * (k2(2, 1, 0) + k2(3, 0, 1)))
+    np.testing.assert_array_equal(got, want.astype(np.float64))
