@@ -60,16 +60,6 @@ def rdp_indices(xy: ArrayLike, tolerance: float) -> IntArray:
     return np.flatnonzero(rdp_keep(p, float(tolerance))).astype(np.int64)
 
 
-def point_segment_distance(q: ArrayLike, a: ArrayLike, b: ArrayLike) -> FloatArray:
-    """Euclidean distance of points (N, 2) to the segment a–b (each (2,))."""
-    qq, aa, bb = (np.asarray(v, dtype=np.float64) for v in (q, a, b))
-    ab = bb - aa
-    denom = float(ab @ ab)
-    t = np.zeros(qq.shape[0]) if denom == 0.0 else np.clip((qq - aa) @ ab / denom, 0.0, 1.0)
-    foot = aa + t[:, None] * ab
-    return np.asarray(np.hypot(*(qq - foot).T), dtype=np.float64)
-
-
 def unit_rows(v: FloatArray) -> FloatArray:
     """Rows of (K, 2) scaled to length 1 (zero rows stay zero)."""
     norm = np.hypot(v[:, 0], v[:, 1])

@@ -945,6 +945,23 @@ def motion_noise(
     return due[:n_due]
 
 
+# ---- map index --------------------------------------------------------------------------------
+
+
+@_jit
+def segment_distances(q: FloatArray, a: FloatArray, b: FloatArray) -> Any:
+    """(K,) Euclidean distance of points q (K, 2) to segments a–b (K, 2) each (a == b: a
+    point), the arithmetic of :func:`lbl.mapindex.segment_distance`."""
+    out = np.empty(q.shape[0])
+    for k in range(q.shape[0]):
+        dx, dy = b[k, 0] - a[k, 0], b[k, 1] - a[k, 1]
+        dd = dx * dx + dy * dy
+        t = ((q[k, 0] - a[k, 0]) * dx + (q[k, 1] - a[k, 1]) * dy) / dd if dd > 0.0 else 0.0
+        t = min(max(t, 0.0), 1.0)
+        out[k] = math.hypot(q[k, 0] - (a[k, 0] + t * dx), q[k, 1] - (a[k, 1] + t * dy))
+    return out
+
+
 # ---- the PLM's sensor model (float32, as lbl.plm does it in NumPy) ----------------------------
 
 

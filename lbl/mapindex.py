@@ -45,14 +45,11 @@ def segment_distance(q: ArrayLike, a: ArrayLike, b: ArrayLike) -> FloatArray:
     >>> float(segment_distance([1.0, 1.0], [0.0, 0.0], [2.0, 0.0]))
     1.0
     """
-    qq, aa, bb = (np.asarray(v, dtype=np.float64) for v in (q, a, b))
-    d = bb - aa
-    dd = np.sum(d * d, axis=-1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        t = np.where(dd > 0, np.sum((qq - aa) * d, axis=-1) / np.where(dd > 0, dd, 1.0), 0.0)
-    t = np.clip(t, 0.0, 1.0)
-    foot = aa + t[..., None] * d
-    return np.asarray(np.hypot(*np.moveaxis(qq - foot, -1, 0)), dtype=np.float64)
+    from lbl.kernels import segment_distances  # compiled on first use
+
+    qq, aa, bb = np.broadcast_arrays(*(np.asarray(v, dtype=np.float64) for v in (q, a, b)))
+    flat = [np.ascontiguousarray(v.reshape(-1, 2)) for v in (qq, aa, bb)]
+    return np.asarray(segment_distances(*flat), dtype=np.float64).reshape(qq.shape[:-1])
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,16 +86,14 @@ class SegmentTree:
         none = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
         if self.tree is None or q.shape[0] == 0:
             return none
-        lists = self.tree.query_ball_point(q, radius + self.max_extent)
+        lists = self.tree.query_ball_point(q, radius + self.max_extent, return_sorted=True)
         counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
         if counts.sum() == 0:
             return none
-        qi = np.repeat(np.arange(q.shape[0], dtype=np.int64), counts)
+        qi = np.repeat(np.arange(q.shape[0], dtype=np.int64), counts)  # sorted by (i, j)
         mj = np.concatenate([np.asarray(x, dtype=np.int64) for x in lists if x])
         keep = segment_distance(q[qi], self.a[mj], self.b[mj]) <= radius[qi]
-        qi, mj = qi[keep], mj[keep]
-        order = np.lexsort((mj, qi))
-        return qi[order], mj[order]
+        return qi[keep], mj[keep]
 
 
 @dataclass(frozen=True, eq=False)

@@ -14,7 +14,7 @@ from lbl.association import greedy_assignment
 from lbl.config import CovarianceMode, PositionUpdate
 from lbl.distances import PolylineSet, dl_distance_sq, po_distance_sq
 from lbl.frames import se2_apply, se2_apply_inverse
-from lbl.geometry import point_segment_distance, points_in_convex_polygon, rdp_indices
+from lbl.geometry import points_in_convex_polygon, rdp_indices
 from lbl.innovation import UpdateRule
 from lbl.kernels import (
     box_pairs,
@@ -36,6 +36,7 @@ from lbl.kernels import (
     vertices_in_fov,
     window_pieces,
 )
+from lbl.mapindex import segment_distance
 from lbl.tfm import _edges, _pose4
 
 #: A fisheye-like convex FOV (CCW).
@@ -93,7 +94,7 @@ def test_rdp_drops_only_vertices_within_tolerance(seed: int, tol: float) -> None
     assert keep[0] == 0 and keep[-1] == p.shape[0] - 1 and np.all(np.diff(keep) > 0)
     for a, b in itertools.pairwise(keep):
         if b - a > 1:  # every dropped vertex lies within tol of the chord that replaces it
-            assert point_segment_distance(p[a + 1 : b], p[a], p[b]).max() <= tol
+            assert segment_distance(p[a + 1 : b], p[a], p[b]).max() <= tol
 
 
 def test_point_costs_equal_the_distance_functions() -> None:
