@@ -24,7 +24,6 @@ from lbl.errors import InputError
 _WAYPOINTS = re.compile(
     r"^\s*-?\d+(\.\d+)?\s*,\s*-?\d+(\.\d+)?(\s*;\s*-?\d+(\.\d+)?\s*,\s*-?\d+(\.\d+)?)+\s*;?\s*$"
 )
-_ROUTE_EXTRA = ("speed_limit_mps", "urban", "half_width_m", "opposite_offset_m")
 
 ROUTE_HELP = """What to drive. auto (default): on a Lanelet2 map the longest lane route; on a map
 written by `lbl simulate world` its route (WORLD.route.csv beside it); on any other map the
@@ -70,41 +69,6 @@ def route_csv_for(map_path: Path) -> Path:
     return map_path.with_name(map_path.stem + ".route.csv")
 
 
-def write_route_csv(route: Any, frame: Any, path: Path, t0_ns: int) -> None:
-    """A world's driven lane as a pose-track CSV (spec §13.1) with extra columns.
-
-    ``t_ns`` is a nominal time at the speed limit, ``heading_deg`` the lane's bearing; the
-    extra columns ``speed_limit_mps, urban, half_width_m, opposite_offset_m`` let
-    ``lbl simulate --route`` drive it as the world meant (other readers ignore them).
-    """
-    from formats.io import atomic_path
-    from lbl.frames import yaw_to_bearing
-    from lbl.markings import arc_length
-
-    xy = route.xy_enu
-    ds = np.diff(arc_length(xy))
-    v = np.maximum(np.nan_to_num(route.speed_limit_mps, nan=50 / 3.6), 1.0)
-    t = t0_ns + np.concatenate([[0], np.cumsum(np.round(ds / v[:-1] * 1e9))]).astype(np.int64)
-    d = np.gradient(xy, axis=0)
-    ll = frame.to_wgs84(xy)
-    import pandas as pd  # here, not at the top: pandas costs every CLI start 0.7 s
-
-    df = pd.DataFrame(
-        {
-            "t_ns": t,
-            "lat": ll[:, 1],
-            "lon": ll[:, 0],
-            "heading_deg": yaw_to_bearing(np.arctan2(d[:, 1], d[:, 0])),
-            "speed_limit_mps": route.speed_limit_mps,
-            "urban": route.urban.astype(int),
-            "half_width_m": route.half_width_m,
-            "opposite_offset_m": route.opposite_offset_m,
-        }
-    )
-    with atomic_path(path) as tmp:
-        df.to_csv(tmp, index=False, float_format="%.10f")
-
-
 def _track(route: str, frame: Any) -> tuple[Any, dict[str, Any]]:
     """(t_ns, xy_enu) and extra columns of a pose-track CSV or a drive folder's reference."""
     p = Path(route)
@@ -117,18 +81,10 @@ def _track(route: str, frame: Any) -> tuple[Any, dict[str, Any]]:
         if drive.reference is None:
             raise InputError("the drive has no reference to drive along", where=str(p))
         return (drive.reference.t_ns, frame.to_enu(drive.reference.lonlat_wgs84)), extra
-    from formats.posetrack import read_posetrack
+    from formats.posetrack import read_posetrack, read_route_extras
 
     track = read_posetrack(p)
-    import pandas as pd  # see write_route_csv
-
-    cols = pd.read_csv(p, nrows=0).columns
-    wanted = [c for c in _ROUTE_EXTRA if c in cols]
-    if wanted:
-        df = pd.read_csv(p, usecols=wanted)
-        for c in wanted:
-            extra[c] = pd.to_numeric(df[c], errors="coerce").to_numpy(dtype=np.float64)
-    return (track.t_ns, frame.to_enu(track.lonlat_wgs84)), extra
+    return (track.t_ns, frame.to_enu(track.lonlat_wgs84)), read_route_extras(p)
 
 
 def _lanes(map_path: Path, lmap: Any) -> Any:
@@ -507,6 +463,7 @@ def world_cmd(output: Path, length_km: float | None, seed: int, params_path: Pat
       lbl simulate world -o out/world.gpkg --length-km 20 --seed 1
     """
     from formats.maps import write_map
+    from formats.posetrack import write_route_csv
     from lbl.frames import LocalFrame
     from lbl.simulation.world import generate_world
 
@@ -535,4 +492,4 @@ def world_cmd(output: Path, length_km: float | None, seed: int, params_path: Pat
     echo(f"  route: {csv}")
 
 
-__all__ = ["route_csv_for", "simulate", "write_route_csv"]
+__all__ = ["route_csv_for", "simulate"]

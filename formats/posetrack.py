@@ -19,10 +19,21 @@ from numpy.typing import NDArray
 
 from formats.io import atomic_path
 from lbl.errors import FormatError, InputError
-from lbl.frames import FloatArray
+from lbl.frames import FloatArray, LocalFrame, yaw_to_bearing
 from lbl.landmarks import IntArray
+from lbl.markings import arc_length
+from lbl.simulation.route import RoutePath
 
-__all__ = ["COV_COLUMNS", "REQUIRED", "PoseTrack", "read_posetrack", "write_posetrack"]
+__all__ = [
+    "COV_COLUMNS",
+    "REQUIRED",
+    "ROUTE_EXTRA",
+    "PoseTrack",
+    "read_posetrack",
+    "read_route_extras",
+    "write_posetrack",
+    "write_route_csv",
+]
 
 REQUIRED = ("t_ns", "lat", "lon", "heading_deg")
 COV_COLUMNS = ("cov_xx", "cov_xy", "cov_yy", "cov_hh")
@@ -183,3 +194,47 @@ def write_posetrack(track: PoseTrack, path: Path | str) -> None:
             data[name] = track.cov[:, j]
     with atomic_path(path) as tmp:
         pd.DataFrame(data).to_csv(tmp, index=False, na_rep="", float_format="%.17g")
+
+
+#: The extra columns of a world's route CSV (:func:`write_route_csv`).
+ROUTE_EXTRA = ("speed_limit_mps", "urban", "half_width_m", "opposite_offset_m")
+
+
+def write_route_csv(route: RoutePath, frame: LocalFrame, path: Path | str, t0_ns: int) -> None:
+    """A world's driven lane as a pose-track CSV (spec §13.1) with extra columns, atomically.
+
+    ``t_ns`` is a nominal time at the speed limit, ``heading_deg`` the lane's bearing; the
+    extra columns ``speed_limit_mps, urban, half_width_m, opposite_offset_m`` let
+    ``lbl simulate --route`` drive it as the world meant (other readers ignore them).
+    """
+    xy = route.xy_enu
+    ds = np.diff(arc_length(xy))
+    v = np.maximum(np.nan_to_num(route.speed_limit_mps, nan=50 / 3.6), 1.0)
+    t = t0_ns + np.concatenate([[0], np.cumsum(np.round(ds / v[:-1] * 1e9))]).astype(np.int64)
+    d = np.gradient(xy, axis=0)
+    ll = frame.to_wgs84(xy)
+    df = pd.DataFrame(
+        {
+            "t_ns": t,
+            "lat": ll[:, 1],
+            "lon": ll[:, 0],
+            "heading_deg": yaw_to_bearing(np.arctan2(d[:, 1], d[:, 0])),
+            "speed_limit_mps": route.speed_limit_mps,
+            "urban": route.urban.astype(int),
+            "half_width_m": route.half_width_m,
+            "opposite_offset_m": route.opposite_offset_m,
+        }
+    )
+    with atomic_path(path) as tmp:
+        df.to_csv(tmp, index=False, float_format="%.10f")
+
+
+def read_route_extras(path: Path | str) -> dict[str, FloatArray]:
+    """The :data:`ROUTE_EXTRA` columns a pose-track CSV has (non-numbers as NaN)."""
+    p = Path(path)
+    cols = pd.read_csv(p, nrows=0).columns
+    wanted = [c for c in ROUTE_EXTRA if c in cols]
+    if not wanted:
+        return {}
+    df = pd.read_csv(p, usecols=wanted)
+    return {c: pd.to_numeric(df[c], errors="coerce").to_numpy(dtype=np.float64) for c in wanted}
