@@ -917,7 +917,7 @@ def motion_noise(
     """Add the motion-step noise Q, in place, to the tracks (ragged ``xy``/``cov``) due for it.
 
     A track is due once it has been carried ``step_m`` or turned ``step_rad`` since it last got
-    Q (path length and turn angle at ``q_s``/``q_turn``, updated in place for the due tracks):
+    Q (path length and turn angle at ``q_s``/``q_turn``; the caller moves them to s, turn):
     σ² = ``q_pos``·Δs on both axes plus ``q_ang``·Δψ[°] as a rotation about the vehicle at
     (px, py): Σ + σ²_s·I + σ²_ψ·p⊥p⊥ᵀ, p⊥ the vertex's offset from the vehicle turned by 90°.
 
@@ -933,7 +933,6 @@ def motion_noise(
             continue  # variance-additive: what is not applied now is applied later
         due[n_due] = t
         n_due += 1
-        q_s[t], q_turn[t] = s, turn
         vp = q_pos * max(ds, 0.0)
         va = q_ang * (max(dpsi, 0.0) * (180.0 / math.pi))
         for v in range(offsets[t], offsets[t + 1]):

@@ -713,7 +713,6 @@ class _PlCandidates:
     po: IntArray  # (K,) observation
     pj: IntArray  # (K,) map line (index into the section's PL rows)
     starts: IntArray  # (G,) first pair of every (observation, line, vertex) group
-    group: IntArray  # (K,) group of every pair
 
 
 def _pl_candidates(ctx: _Ctx, obs: Observations, sec: MapSection) -> _PlCandidates | None:
@@ -726,10 +725,7 @@ def _pl_candidates(ctx: _Ctx, obs: Observations, sec: MapSection) -> _PlCandidat
     po, pj = vert_obs[pv], sec.seg_line[ps]
     order = np.lexsort((ps, pv, pj, po))
     pv, ps, po, pj = pv[order], ps[order], po[order], pj[order]
-    starts = _group_starts(po, pj, pv)
-    first = np.zeros(pv.size, dtype=np.int64)
-    first[starts] = 1
-    return _PlCandidates(pv, ps, po, pj, starts, np.cumsum(first) - 1)
+    return _PlCandidates(pv, ps, po, pj, _group_starts(po, pj, pv))
 
 
 def _pl_r2(ctx: _Ctx, obs: Observations, sec: MapSection, plan: _PlPlan) -> FloatArray:

@@ -355,7 +355,7 @@ class TrackingModel:
             tr.q_s, tr.q_turn = self._s, self._turn
             tr.cov = packed.cov[off[i] : off[i + 1]]
 
-    def _near(self, boxes: FloatArray, si: int, pose: FloatArray) -> BoolArray:
+    def _near(self, boxes: FloatArray, si: int) -> BoolArray:
         """Which tracks' bounding boxes (T, 4) come within the association margin of sensor
         ``si``'s FOV (a cheap pre-selection; the exact FOV test follows)."""
         if self._near_win is None:  # once per cycle, for all its kinds
@@ -377,7 +377,7 @@ class TrackingModel:
     ) -> None:
         every = self.tracks[kind]
         boxes = np.array([tr.box for tr in every]).reshape(-1, 4)
-        near = self._near(boxes, si, pose)
+        near = self._near(boxes, si)
         near_l = near.tolist()
         if meas.n == 0 and True not in near_l:
             return
@@ -390,7 +390,7 @@ class TrackingModel:
         swapped = resid.swapped
         hit = np.zeros(len(tracks), dtype=bool)
         hit[pairs_t] = True
-        inside, inside_miss = self._inside_fov(kind, packed, si, pose, hit)
+        inside, inside_miss = self._inside_fov(kind, packed, si, hit)
         # SPRT: only tracks inside the processing sensor's FOV change their LLR
         miss = inside_miss & ~hit
         inc = self._increments(params, tracks, pose, hits=pairs_t, r=resid.r, miss=miss)
@@ -535,8 +535,7 @@ class TrackingModel:
         hits = np.array([tracks[i].hits + 1 for i in rows.tolist()], dtype=np.float64)
         xy, cov, box = fuse_point_tracks(
             packed.xy.reshape(-1, n, 2)[rows], packed.cov.reshape(-1, n, 2, 2)[rows],
-            meas.xy.reshape(-1, n, 2), meas.cov.reshape(-1, n, 2, 2), cols,
-            swapped if swapped.size else np.zeros(rows.size, dtype=bool),
+            meas.xy.reshape(-1, n, 2), meas.cov.reshape(-1, n, 2, 2), cols, swapped,
             hits, rule.code, float(rule.alpha),
         )  # fmt: skip
         for k, i in enumerate(rows.tolist()):
@@ -545,7 +544,7 @@ class TrackingModel:
             tr.xy, tr.cov, tr.box = xy[k], cov[k], box[k]
 
     def _inside_fov(
-        self, kind: Kind, packed: _Packed, si: int, pose: FloatArray, associated: BoolArray
+        self, kind: Kind, packed: _Packed, si: int, associated: BoolArray
     ) -> tuple[BoolArray, BoolArray]:
         """Which tracks are inside sensor ``si``'s FOV (spec §6.5): ``(any, for_miss)``.
 
