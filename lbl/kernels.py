@@ -1425,3 +1425,373 @@ def fuse_polyline_pair(
         return track_xy.copy(), track_cov.copy()
     keep = rdp_keep(xy, rdp_tolerance)
     return xy[keep], cov[keep]
+
+
+# ---- the PO/DL tracker cycle (lbl.tfm._PointTracks) -------------------------------------------
+
+#: Columns of the float state of PO/DL tracks (:class:`lbl.tfm._PointTracks`).
+F_Q_S, F_Q_TURN, F_LLR, F_PEAK_LLR, F_WIDTH, F_DIAMETER, F_HEIGHT = range(7)
+#: Columns of the integer state (``seen``: bit i set once sensor i was associated).
+I_HITS, I_CONFIRMED, I_T_NS, I_PEAK_T_NS, I_ID, I_SENSOR, I_SEEN, I_SOURCE = range(8)
+#: Counts returned by :func:`point_update`.
+C_HITS, C_MISSES, C_CAPPED, C_CONFIRMED, C_CREATED, C_DELETED, C_SAMPLED, C_ACTIVE = range(8)
+#: Per-track flags returned by :func:`point_update`: the LLR fell to the deletion threshold;
+#: the LLR changed on a track whose id is sampled for the LLR history.
+FLAG_DELETED, FLAG_SAMPLED = 1, 2
+
+
+@_jit
+def _cycle_meas(xy_all: FloatArray, cov_all: FloatArray, v0: int, m_n: int, n: int) -> Any:
+    """The (M, n, 2) points and (M, n, 2, 2) covariances of a cycle's PO/DL measurements."""
+    m_xy = np.empty((m_n, n, 2))
+    m_cov = np.empty((m_n, n, 2, 2))
+    for m in range(m_n):
+        for a in range(n):
+            m_xy[m, a] = xy_all[v0 + m * n + a]
+            m_cov[m, a] = cov_all[v0 + m * n + a]
+    return m_xy, m_cov
+
+
+@_jit
+def point_noise(
+    xy: FloatArray, cov: FloatArray, fs: FloatArray, rows: IntArray, s: float, turn: float,
+    q_pos: float, q_ang: float, px: float, py: float, step_m: float, step_rad: float,
+) -> Any:  # fmt: skip
+    """:func:`motion_noise` of the PO/DL tracks ``rows`` of a :class:`lbl.tfm._PointTracks`
+    state, in place (covariances and the Q bookkeeping of the due tracks).
+
+    Returns:
+        ``(xy, cov)``: (K·n, 2), (K·n, 2, 2) the tracks' vertices and covariances after Q.
+    """
+    n, k_n = xy.shape[1], rows.shape[0]
+    flat_xy = np.empty((k_n * n, 2))
+    flat_cov = np.empty((k_n * n, 2, 2))
+    q_s, q_turn = np.empty(k_n), np.empty(k_n)
+    for k in range(k_n):
+        t = rows[k]
+        flat_xy[k * n : (k + 1) * n] = xy[t]
+        flat_cov[k * n : (k + 1) * n] = cov[t]
+        q_s[k], q_turn[k] = fs[t, F_Q_S], fs[t, F_Q_TURN]
+    offsets = np.arange(k_n + 1) * n
+    due = motion_noise(
+        flat_xy, flat_cov, offsets, q_s, q_turn, s, turn, q_pos, q_ang, px, py, step_m, step_rad
+    )
+    for k in due:
+        t = rows[k]
+        cov[t] = flat_cov[k * n : (k + 1) * n]
+        fs[t, F_Q_S], fs[t, F_Q_TURN] = s, turn
+    return flat_xy, flat_cov
+
+
+@_jit
+def point_gate(
+    xy: FloatArray, cov: FloatArray, box: FloatArray, fs: FloatArray,
+    win_lo: FloatArray, win_hi: FloatArray, s: float, turn: float, q_pos: float, q_ang: float,
+    px: float, py: float, step_m: float, step_rad: float,
+    m_xy_all: FloatArray, m_cov_all: FloatArray, v0: int, m_n: int,
+    innovation: bool, rect: bool, rect_lx: float, rect_ly: float, gamma: float, greedy: bool,
+) -> Any:  # fmt: skip
+    """First half of a PO/DL tracker cycle: the tracks near the FOV, their motion noise Q (in
+    place, :func:`motion_noise`), their costs against the cycle's measurements and, with
+    ``greedy``, the greedy association (:func:`greedy_dense`).
+
+    Args:
+        xy, cov, box, fs: the tracks' state (:class:`lbl.tfm._PointTracks`), (T, n, 2),
+            (T, n, 2, 2), (T, 4), (T, 7).
+        win_lo, win_hi: the near-FOV window (:func:`polygon_window`).
+        s, turn, q_pos, q_ang, px, py, step_m, step_rad: as :func:`motion_noise`.
+        m_xy_all, m_cov_all, v0, m_n: the kind's measurement points of the drive; the cycle's
+            are the m_n landmarks from point v0.
+        innovation, rect, rect_lx, rect_ly, gamma: S = Σ_t + Σ_m or Σ_t; the rectangular gate
+            (half-widths, metres) instead of the elliptic one at ``gamma``.
+
+    Returns:
+        ``(near, cost, resid, swapped, rows, cols)``: (K,) the near tracks; (K, M) gated cost,
+        residual √d² and DL end swap; the greedy pairs (empty without ``greedy``).
+    """
+    n = xy.shape[1]
+    near = np.flatnonzero(boxes_near(box, win_lo, win_hi))
+    k_n = near.shape[0]
+    flat_xy, flat_cov = point_noise(
+        xy, cov, fs, near, s, turn, q_pos, q_ang, px, py, step_m, step_rad
+    )
+    m_xy, m_cov = _cycle_meas(m_xy_all, m_cov_all, v0, m_n, n)
+    t_xy = flat_xy.reshape((k_n, n, 2))
+    d2, swapped = point_cost_matrix(t_xy, flat_cov.reshape((k_n, n, 2, 2)), m_xy, m_cov,
+                                    innovation)  # fmt: skip
+    if rect:
+        for k in range(k_n):
+            tx, ty = _mean_point(t_xy[k])
+            for m in range(m_n):
+                mx, my = _mean_point(m_xy[m])
+                if not (abs(tx - mx) < rect_lx and abs(ty - my) < rect_ly):
+                    d2[k, m] = np.inf
+    resid = np.sqrt(d2)
+    cost = d2.copy()
+    if not rect:
+        for k in range(k_n):
+            for m in range(m_n):
+                if not cost[k, m] <= gamma:
+                    cost[k, m] = np.inf
+    if greedy and k_n and m_n:
+        rows, cols = greedy_dense(cost)
+    else:
+        rows, cols = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    return near, cost, resid, swapped, rows, cols
+
+
+@_jit
+def _mean_point(p: FloatArray) -> Any:
+    """The mean of (n, 2) points, as ``np.mean(axis=0)`` sums them (n ≤ 2)."""
+    sx, sy = p[0, 0], p[0, 1]
+    for a in range(1, p.shape[0]):
+        sx, sy = sx + p[a, 0], sy + p[a, 1]
+    return sx / p.shape[0], sy / p.shape[0]
+
+
+@_jit
+def _pick(x: FloatArray, k: int) -> float:
+    """``x[k]`` of a per-track array, or its one value when it is a constant."""
+    return float(x[k] if x.shape[0] > 1 else x[0])
+
+
+@_jit
+def _point_increments(
+    xy: FloatArray, near: IntArray, rows: IntArray, cols: IntArray, resid: FloatArray,
+    vrf: Any, edge_start: FloatArray, edge_unit: FloatArray, margin: float, miss_any: bool,
+    log_hit: FloatArray, log_fa: FloatArray, miss_inc: FloatArray,
+) -> Any:  # fmt: skip
+    """FOV test and SPRT increments of the near tracks (:func:`point_update`).
+
+    Returns:
+        ``(change, inc, n_hits, n_misses)``: (K,) whether each LLR changes and by how much.
+    """
+    n, k_n = xy.shape[1], near.shape[0]
+    hit = np.zeros(k_n, dtype=np.bool_)
+    inc = np.zeros(k_n)
+    for p in range(rows.shape[0]):
+        k = rows[p]
+        hit[k] = True
+        r = resid[k, cols[p]]
+        inc[k] = (_pick(log_hit, k) - 0.5 * r * r) - _pick(log_fa, k)
+    flat_xy = np.empty((k_n * n, 2))
+    for k in range(k_n):
+        flat_xy[k * n : (k + 1) * n] = xy[near[k]]
+    any_in, deep = vertices_in_fov(flat_xy, n, vrf, edge_start, edge_unit, margin)
+    miss = (any_in if miss_any else deep) & ~hit
+    for k in range(k_n):
+        if miss[k]:
+            inc[k] = _pick(miss_inc, k)
+    seen = hit & any_in
+    return seen | miss, inc, np.count_nonzero(seen), np.count_nonzero(miss)
+
+
+@_jit
+def _point_innovate(
+    xy: FloatArray, cov: FloatArray, box: FloatArray, fs: FloatArray, ints: IntArray,
+    t_rows: IntArray, cols: IntArray, swapped: Any, m_xy: FloatArray, m_cov: FloatArray,
+    m_attr: FloatArray, row0: int, t_ns: int, si: int, method: int, alpha: float,
+) -> None:  # fmt: skip
+    """Innovation of the associated tracks ``t_rows`` with measurements ``cols``, in place:
+    positions (:func:`fuse_point_tracks`), hits, running means of width, diameter and height,
+    the stamp and the sensors seen (:func:`point_update`)."""
+    p_n = t_rows.shape[0]
+    sightings = np.empty(p_n)
+    for p in range(p_n):
+        sightings[p] = ints[t_rows[p], I_HITS] + 1.0
+    f_xy, f_cov, f_box = fuse_point_tracks(
+        xy[t_rows], cov[t_rows], m_xy, m_cov, cols, swapped, sightings, method, alpha
+    )
+    for p in range(p_n):
+        t, j = t_rows[p], cols[p]
+        xy[t], cov[t], box[t] = f_xy[p], f_cov[p], f_box[p]
+        ints[t, I_HITS] += 1
+        for a in range(3):
+            new, old = m_attr[a, row0 + j], fs[t, F_WIDTH + a]
+            if math.isfinite(new):
+                fs[t, F_WIDTH + a] = (
+                    new if not math.isfinite(old) else (old + (new - old) / ints[t, I_HITS])
+                )
+        ints[t, I_T_NS] = t_ns
+        ints[t, I_SEEN] |= np.int64(1) << si
+
+
+@_jit
+def _point_new(
+    out: Any, r_out: int, m_xy: FloatArray, m_cov: FloatArray, m_attr: FloatArray, row: int,
+    t_ns: int, si: int, track_id: int, s: float, turn: float,
+) -> None:  # fmt: skip
+    """Write a new track from measurement ``row`` (points ``m_xy``, ``m_cov``) into row
+    ``r_out`` of the state ``out`` = (xy, cov, box, peak_xy, peak_cov, f, i)."""
+    xy, cov, box, _, _, fs, ints = out
+    xy[r_out], cov[r_out], box[r_out] = m_xy, m_cov, bbox(m_xy)
+    fs[r_out, F_Q_S], fs[r_out, F_Q_TURN] = s, turn
+    fs[r_out, F_LLR], fs[r_out, F_PEAK_LLR] = -np.inf, -np.inf
+    for a in range(3):
+        fs[r_out, F_WIDTH + a] = m_attr[a, row]
+    ints[r_out, I_HITS], ints[r_out, I_CONFIRMED] = 1, 0
+    ints[r_out, I_T_NS], ints[r_out, I_PEAK_T_NS] = t_ns, 0
+    ints[r_out, I_ID], ints[r_out, I_SENSOR] = track_id, si
+    ints[r_out, I_SEEN], ints[r_out, I_SOURCE] = np.int64(1) << si, row
+
+
+@_jit
+def _set_llr(out: Any, r: int, llr: float, t_ns: int, confirm: float, cap: float,
+             counts: IntArray) -> None:  # fmt: skip
+    """:meth:`lbl.tfm.TrackingModel._set_llr` of row ``r`` of the state ``out``: the cap,
+    confirmation, the stamp and the values at the peak."""
+    xy, cov, _, pxy, pcov, fs, ints = out
+    if llr > cap:
+        llr = cap
+        counts[C_CAPPED] += 1
+    fs[r, F_LLR] = llr
+    ints[r, I_T_NS] = t_ns
+    if not ints[r, I_CONFIRMED] and llr >= confirm:
+        ints[r, I_CONFIRMED] = 1
+        counts[C_CONFIRMED] += 1
+    if llr >= fs[r, F_PEAK_LLR]:
+        fs[r, F_PEAK_LLR] = llr
+        pxy[r], pcov[r] = xy[r], cov[r]
+        ints[r, I_PEAK_T_NS] = t_ns
+
+
+@_jit
+def _reordered(state: Any, near: IntArray, extra: int) -> Any:
+    """The state (xy, cov, box, peak_xy, peak_cov, f, i) with the tracks not ``near`` first,
+    then the ``near`` ones, and ``extra`` rows left for new tracks."""
+    xy, cov, box, pxy, pcov, fs, ints = state
+    t_n, n = xy.shape[0], xy.shape[1]
+    is_near = np.zeros(t_n, dtype=np.bool_)
+    is_near[near] = True
+    order = np.concatenate((np.flatnonzero(~is_near), near))
+    size = t_n + extra
+    out = (
+        np.empty((size, n, 2)), np.empty((size, n, 2, 2)), np.empty((size, 4)),
+        np.empty((size, n, 2)), np.empty((size, n, 2, 2)), np.empty((size, fs.shape[1])),
+        np.empty((size, ints.shape[1]), dtype=np.int64),
+    )  # fmt: skip
+    for r in range(t_n):
+        t = order[r]
+        out[0][r], out[1][r], out[2][r] = xy[t], cov[t], box[t]
+        out[3][r], out[4][r], out[5][r], out[6][r] = pxy[t], pcov[t], fs[t], ints[t]
+    return out
+
+
+@_jit
+def point_update(
+    xy: FloatArray, cov: FloatArray, box: FloatArray, pxy: FloatArray, pcov: FloatArray,
+    fs: FloatArray, ints: IntArray, near: IntArray, rows: IntArray, cols: IntArray,
+    resid: FloatArray, swapped: Any,
+    m_xy_all: FloatArray, m_cov_all: FloatArray, m_attr: FloatArray, row0: int, v0: int,
+    m_n: int, vrf: Any, edge_start: FloatArray, edge_unit: FloatArray, margin: float,
+    miss_any: bool, log_hit: FloatArray, log_fa: FloatArray, miss_inc: FloatArray,
+    t_ns: int, si: int, delete: float, confirm: float, cap: float, method: int, alpha: float,
+    l0: float, next_id: int, s: float, turn: float, sample_every: int,
+) -> Any:  # fmt: skip
+    """Second half of a PO/DL tracker cycle (after the association ``rows``/``cols`` of the
+    near tracks and the measurements, :func:`point_gate`): FOV test, SPRT increments,
+    innovation, attributes, LLR with cap, confirmation and peak values, new tracks.
+
+    The arithmetic is that of :meth:`lbl.tfm.TrackingModel._cycle_kind`: the hit increment is
+    ``(log_hit − r²/2) − log_fa`` with ``log_hit`` = ln P_D + ln(γ/2) and ``log_fa`` = ln β_FA
+    (per near track, or one constant), a miss adds ``miss_inc``.
+
+    Args:
+        m_attr: (3, R) width, diameter, height of the kind's measurement rows; the cycle's are
+            the m_n rows from ``row0``.
+        vrf, edge_start, edge_unit, margin, miss_any: the FOV test (:func:`vertices_in_fov`);
+            ``miss_any``: a miss needs a vertex inside rather than all vertices deep inside.
+        sample_every: flag the LLR changes of the tracks whose id is a multiple (0: none).
+
+    Returns:
+        ``(xy, cov, box, pxy, pcov, fs, ints, flags, counts)``: the new state, ordered as the
+        tracks not near, the near tracks, the new tracks; ``flags`` (T',) by ``FLAG_*``;
+        ``counts`` (8,) by the ``C_*`` indices.
+    """
+    n, k_n, p_n = xy.shape[1], near.shape[0], rows.shape[0]
+    m_xy, m_cov = _cycle_meas(m_xy_all, m_cov_all, v0, m_n, n)
+    counts = np.zeros(8, dtype=np.int64)
+    change, inc, counts[C_HITS], counts[C_MISSES] = _point_increments(
+        xy, near, rows, cols, resid, vrf, edge_start, edge_unit, margin, miss_any,
+        log_hit, log_fa, miss_inc,
+    )  # fmt: skip
+    if p_n:
+        sw = np.empty(p_n, dtype=np.bool_)
+        for p in range(p_n):
+            sw[p] = swapped[rows[p], cols[p]]
+        _point_innovate(
+            xy, cov, box, fs, ints, near[rows], cols, sw, m_xy, m_cov, m_attr, row0, t_ns, si,
+            method, alpha,
+        )  # fmt: skip
+    used = np.zeros(m_n, dtype=np.bool_)
+    used[cols] = True
+    out = _reordered((xy, cov, box, pxy, pcov, fs, ints), near, m_n - p_n)
+    o_n, r_out = xy.shape[0] - k_n, xy.shape[0]
+    for j in range(m_n):
+        if used[j]:
+            continue
+        _point_new(out, r_out, m_xy[j], m_cov[j], m_attr, row0 + j, t_ns, si, next_id, s, turn)
+        next_id += 1
+        r_out += 1
+    # LLR update, confirmation, deletion (the near tracks in order, then the new ones)
+    o_fs, o_ints = out[5], out[6]
+    flags = np.zeros(r_out, dtype=np.int64)
+    for r in range(o_n, r_out):
+        k = r - o_n
+        if k >= k_n or change[k]:
+            _set_llr(out, r, l0 if k >= k_n else o_fs[r, F_LLR] + inc[k], t_ns, confirm, cap,
+                     counts)  # fmt: skip
+            if sample_every and o_ints[r, I_ID] % sample_every == 0:
+                flags[r] |= FLAG_SAMPLED
+                counts[C_SAMPLED] += 1
+        if k < k_n and o_fs[r, F_LLR] <= delete:
+            flags[r] |= FLAG_DELETED
+            counts[C_DELETED] += 1
+    counts[C_CREATED] = m_n - p_n
+    return out[0], out[1], out[2], out[3], out[4], out[5], out[6], flags, counts
+
+
+#: Indices into the constants of :func:`point_cycle`.
+K_Q_POS, K_Q_ANG, K_STEP_M, K_STEP_RAD, K_RECT_LX, K_RECT_LY, K_GAMMA = range(7)
+K_MARGIN, K_DELETE, K_CONFIRM, K_CAP, K_ALPHA = range(7, 12)
+#: Indices into the options of :func:`point_cycle`.
+O_INNOVATION, O_RECT, O_MISS_ANY, O_METHOD, O_SAMPLE_EVERY = range(5)
+
+
+@_jit
+def point_cycle(
+    xy: FloatArray, cov: FloatArray, box: FloatArray, pxy: FloatArray, pcov: FloatArray,
+    fs: FloatArray, ints: IntArray, m_xy_all: FloatArray, m_cov_all: FloatArray,
+    m_attr: FloatArray, win_lo: FloatArray, win_hi: FloatArray, vrf: FloatArray,
+    edge_start: FloatArray, edge_unit: FloatArray, consts: FloatArray, opts: IntArray,
+    rates: FloatArray, s: float, turn: float, t_ns: int, si: int, row0: int, v0: int, m_n: int,
+    next_id: int,
+) -> Any:  # fmt: skip
+    """A whole PO/DL tracker cycle with greedy association and constant SPRT rates, in one
+    call: :func:`point_gate`, then :func:`point_update`.
+
+    Args:
+        consts: (12,) by the ``K_*`` indices; opts: (5,) by the ``O_*`` indices.
+        rates: (4,) ln P_D + ln(γ/2), ln β_FA, the miss increment and ln L0.
+        The others: as :func:`point_gate` and :func:`point_update`; the vehicle position for Q
+        is ``vrf[:2]``.
+
+    Returns:
+        As :func:`point_update`; ``counts[C_ACTIVE]`` is 0 when there were neither
+        measurements nor tracks near the FOV (nothing changed).
+    """
+    near, _, resid, swapped, rows, cols = point_gate(
+        xy, cov, box, fs, win_lo, win_hi, s, turn, consts[K_Q_POS], consts[K_Q_ANG],
+        vrf[0], vrf[1], consts[K_STEP_M], consts[K_STEP_RAD], m_xy_all, m_cov_all, v0, m_n,
+        opts[O_INNOVATION] != 0, opts[O_RECT] != 0, consts[K_RECT_LX], consts[K_RECT_LY],
+        consts[K_GAMMA], True,
+    )  # fmt: skip
+    out = point_update(
+        xy, cov, box, pxy, pcov, fs, ints, near, rows, cols, resid, swapped, m_xy_all,
+        m_cov_all, m_attr, row0, v0, m_n, vrf, edge_start, edge_unit, consts[K_MARGIN],
+        opts[O_MISS_ANY] != 0, rates[0:1], rates[1:2], rates[2:3], t_ns, si,
+        consts[K_DELETE], consts[K_CONFIRM], consts[K_CAP], opts[O_METHOD], consts[K_ALPHA],
+        rates[3], next_id, s, turn, opts[O_SAMPLE_EVERY],
+    )  # fmt: skip
+    out[8][C_ACTIVE] = m_n > 0 or near.shape[0] > 0
+    return out

@@ -34,18 +34,50 @@ from lbl.distances import (
 from lbl.frames import FloatArray, rotate_cov, se2_apply, se2_apply_inverse
 from lbl.innovation import UpdateRule, fuse_polylines
 from lbl.kernels import (
+    C_ACTIVE,
+    C_CAPPED,
+    C_CONFIRMED,
+    C_CREATED,
+    C_DELETED,
+    C_HITS,
+    C_MISSES,
+    C_SAMPLED,
+    F_DIAMETER,
+    F_HEIGHT,
+    F_LLR,
+    F_PEAK_LLR,
+    F_WIDTH,
+    FLAG_DELETED,
+    FLAG_SAMPLED,
+    I_CONFIRMED,
+    I_HITS,
+    I_ID,
+    I_PEAK_T_NS,
+    I_SEEN,
+    I_SOURCE,
+    I_T_NS,
+    K_ALPHA,
+    K_Q_ANG,
+    K_Q_POS,
+    K_RECT_LX,
+    K_RECT_LY,
+    O_INNOVATION,
+    O_METHOD,
+    O_MISS_ANY,
+    O_RECT,
     bbox,
     box_pairs,
     boxes_near,
     convex_clip_lengths,
-    fuse_point_tracks,
     greedy_dense,
     motion_noise,
     overhangs_continue,
-    point_cost_matrix,
+    point_cycle,
+    point_gate,
+    point_noise,
+    point_update,
     polygon_window,
     ragged_boxes,
-    vertices_in_fov,
     window_pieces,
     window_range,
 )
@@ -80,9 +112,14 @@ Q_STEP_M = 0.25
 Q_STEP_RAD = math.radians(0.5)
 
 
+#: Vertices per landmark of the kinds whose tracks are kept as arrays (:class:`_PointTracks`).
+POINT_VERTICES = {Kind.PO: 1, Kind.DL: 2}
+
+
 @dataclass
 class Track:
-    """One level-2 track (mutable: the TFM's working state).
+    """One level-2 PL track (mutable: the TFM's working state; PO and DL tracks are kept as
+    arrays, :class:`_PointTracks`).
 
     Positions are in the frame F of the motion buffer. ``peak_*`` hold the values at the highest
     LLR so far (ties: the later one, which has fused more measurements).
@@ -200,7 +237,10 @@ class TrackingModel:
         self.motion = motion
         self.thresholds = SprtThresholds.from_config(config.sprt)
         self.gamma = config.association.gamma
-        self.tracks: dict[Kind, list[Track]] = {k: [] for k in Kind}
+        self.tracks: list[Track] = []  # the PL tracks
+        self.points = {k: _PointTracks.empty(n) for k, n in POINT_VERTICES.items()}
+        if len(cycles.sensors) > 62:
+            raise ValueError("the tracker supports at most 62 sensors")
         self.finished: list[FinishedTrack] = []
         self.stats = TfmStats()
         self._next_id = 1
@@ -212,11 +252,22 @@ class TrackingModel:
         self._llr_every = llr_sample_every
         self._hist: list[tuple[int, int, float, str]] = []
         self._near_win: tuple[FloatArray, FloatArray] | None = None
-        self._vrf = (0.0, 0.0, 1.0, 0.0)  # the VRF of the current cycle, see _pose4
+        self._vrf = _pose4(np.zeros(3))  # the VRF of the current cycle
         self._rules = {
             k: UpdateRule(config.tfm.update_for(k), config.tfm.exponential_alpha) for k in Kind
         }
         self._fov_edges = [_edges(s.fov_vrf) for s in cycles.sensors]
+        self._q_pos = config.tfm.q_sigma_m_per_m**2
+        self._q_ang = math.radians(config.tfm.q_deg_per_deg) ** 2
+        self._const_rates: dict[SprtParams, tuple[FloatArray, FloatArray, FloatArray]] = {}
+        self._rate_vectors: dict[SprtParams, FloatArray] = {}
+        self._greedy = not config.association.optimal
+        self._consts, self._opts = self._point_options()
+        self._meas_offsets = {k: t.offsets for k, t in cycles.tables.items()}
+        self._attr = {
+            k: np.stack([t.width, t.diameter, t.height]).astype(np.float64)
+            for k, t in cycles.tables.items()
+        }
         # everything that does not depend on the tracks, for all cycles at once
         t_all = cycles.t_meas_ns
         self._pose = motion.pose_at(t_all) if len(cycles) else np.zeros((0, 3))
@@ -268,14 +319,23 @@ class TrackingModel:
 
     def finish(self) -> list[FinishedTrack]:
         """Hand every remaining confirmed track to the MML (the drive ended)."""
-        for kind, tracks in self.tracks.items():
-            for tr in tracks:
-                if tr.confirmed:
-                    self._to_map(tr)
+        for kind in Kind:
+            if kind is Kind.PL:
+                confirmed = [tr.confirmed for tr in self.tracks]
+            else:
+                confirmed = self.points[kind].i[:, I_CONFIRMED].astype(bool).tolist()
+            for r, conf in enumerate(confirmed):
+                if conf:
+                    self._to_map(kind, r)
                 else:
                     TfmStats.bump(self.stats.tentative_at_end, kind.value)
-            self.tracks[kind] = []
+        self.tracks = []
+        self.points = {k: _PointTracks.empty(n) for k, n in POINT_VERTICES.items()}
         return self.finished
+
+    def track_count(self, kind: Kind) -> int:
+        """Number of level-2 tracks of ``kind`` (tentative and confirmed)."""
+        return len(self.tracks) if kind is Kind.PL else len(self.points[kind])
 
     # ---- one cycle ------------------------------------------------------------------------
 
@@ -291,6 +351,11 @@ class TrackingModel:
         self._vrf = _pose4(pose)
         for kind, kind_cfg in sensor.kinds.items():
             lo, hi = self.cycles.rows(kind, c)
+            if kind is not Kind.PL:
+                self._cycle_points(
+                    kind, params=kind_cfg.sprt, sensor=sensor, si=si, rows=(lo, hi), pose=pose, t=t
+                )
+                continue
             meas = self.cycles.tables[kind]
             v0, v1 = meas.offsets[lo], meas.offsets[hi]
             rows = _Meas(
@@ -314,22 +379,32 @@ class TrackingModel:
             return
         self._s_pruned = self._s
         horizon = self.config.tfm.horizon_x_m
-        for kind, tracks in self.tracks.items():
-            if not tracks:
+        for kind in Kind:
+            if kind is Kind.PL:
+                boxes = np.array([tr.box for tr in self.tracks]).reshape(-1, 4)
+            else:
+                boxes = self.points[kind].box
+            if not boxes.shape[0]:
                 continue
-            boxes = np.array([tr.box for tr in tracks])
             corners = boxes[:, [[0, 1], [0, 3], [2, 1], [2, 3]]]  # (T, 4, 2)
             x_vrf = se2_apply_inverse(pose, corners.reshape(-1, 2))[:, 0].reshape(-1, 4)
             behind = np.all(x_vrf < horizon, axis=1)
             if not behind.any():
                 continue
-            for i in np.flatnonzero(behind):
-                tr = tracks[int(i)]
-                if tr.confirmed:
-                    self._to_map(tr)
+            for i in np.flatnonzero(behind).tolist():
+                if self._confirmed(kind, i):
+                    self._to_map(kind, i)
                 else:
                     TfmStats.bump(self.stats.deleted_tentative, kind.value)
-            self.tracks[kind] = [tr for tr, b in zip(tracks, behind, strict=True) if not b]
+            if kind is Kind.PL:
+                self.tracks = [tr for tr, b in zip(self.tracks, behind, strict=True) if not b]
+            else:
+                self.points[kind] = self.points[kind].take(~behind)
+
+    def _confirmed(self, kind: Kind, row: int) -> bool:
+        if kind is Kind.PL:
+            return self.tracks[row].confirmed
+        return bool(self.points[kind].i[row, I_CONFIRMED])
 
     def _apply_q(self, tracks: list[Track], packed: _Packed, pose: FloatArray) -> None:
         """Add the motion-step noise Q for the path travelled since each track last got it.
@@ -355,14 +430,166 @@ class TrackingModel:
             tr.q_s, tr.q_turn = self._s, self._turn
             tr.cov = packed.cov[off[i] : off[i + 1]]
 
+    def _window(self, si: int) -> tuple[FloatArray, FloatArray]:
+        """The bounding box ``(lo, hi)`` of sensor ``si``'s FOV grown by the association
+        margin, in frame F (once per cycle, for all its kinds)."""
+        if self._near_win is None:
+            fov = self.cycles.sensors[si].fov_vrf
+            self._near_win = polygon_window(fov, self._vrf, NEAR_MARGIN_M)
+        return self._near_win
+
     def _near(self, boxes: FloatArray, si: int) -> BoolArray:
         """Which tracks' bounding boxes (T, 4) come within the association margin of sensor
         ``si``'s FOV (a cheap pre-selection; the exact FOV test follows)."""
-        if self._near_win is None:  # once per cycle, for all its kinds
-            fov = self.cycles.sensors[si].fov_vrf
-            self._near_win = polygon_window(fov, self._vrf, NEAR_MARGIN_M)
-        lo, hi = self._near_win
+        lo, hi = self._window(si)
         return np.asarray(boxes_near(boxes, lo, hi), dtype=bool)
+
+    def _cycle_points(
+        self,
+        kind: Kind,
+        *,
+        params: SprtParams,
+        sensor: SensorConfig,
+        si: int,
+        rows: tuple[int, int],
+        pose: FloatArray,
+        t: int,
+    ) -> None:
+        """One cycle of the PO or DL tracks: :meth:`_cycle_kind` for the kinds of fixed vertex
+        count, compiled (:func:`lbl.kernels.point_cycle`; with optimal association or
+        distance-dependent rates :func:`~lbl.kernels.point_gate`, the assignment and the rates
+        here, then :func:`~lbl.kernels.point_update`)."""
+        st, (lo, hi) = self.points[kind], rows
+        m_n, v0 = hi - lo, int(self._meas_offsets[kind][lo])
+        if self._greedy and not (self.config.sprt.distance_dependent and params.p_d_bins):
+            win_lo, win_hi = self._window(si)
+            start, unit = self._fov_edges[si]
+            out = point_cycle(
+                st.xy, st.cov, st.box, st.peak_xy, st.peak_cov, st.f, st.i, self._xy_f[kind],
+                self._cov_f[kind], self._attr[kind], win_lo, win_hi, self._vrf, start, unit,
+                self._consts[kind], self._opts[kind], self._rate_vector(params), self._s,
+                self._turn, t, si, lo, v0, m_n, self._next_id,
+            )  # fmt: skip
+        else:
+            out = self._points_split(kind, params=params, si=si, meas=(lo, v0, m_n), pose=pose, t=t)
+        xy, cov, box, pxy, pcov, f, i, flags, counts = out
+        if not counts[C_ACTIVE]:
+            return
+        new = _PointTracks(xy, cov, box, pxy, pcov, f, i)
+        n_sampled, n_deleted = self._count_point_cycle(kind, sensor, counts)
+        if n_sampled:
+            for r in np.flatnonzero(flags & FLAG_SAMPLED).tolist():
+                self._hist.append((t, int(i[r, I_ID]), float(f[r, F_LLR]), kind.value))
+        if n_deleted:
+            keep = (flags & FLAG_DELETED) == 0
+            for r in np.flatnonzero(~keep).tolist():
+                if i[r, I_CONFIRMED]:
+                    self._point_to_map(kind, new, r)
+                    TfmStats.bump(self.stats.deleted_confirmed, kind.value)
+                else:
+                    TfmStats.bump(self.stats.deleted_tentative, kind.value)
+            new = new.take(keep)
+        self.points[kind] = new
+
+    def _points_split(
+        self,
+        kind: Kind,
+        *,
+        params: SprtParams,
+        si: int,
+        meas: tuple[int, int, int],
+        pose: FloatArray,
+        t: int,
+    ) -> tuple[FloatArray, ...]:
+        """:func:`lbl.kernels.point_cycle` in two halves, for optimal association or
+        distance-dependent SPRT rates; ``meas`` = (first row, first point, count)."""
+        st, assoc, (lo, v0, m_n) = self.points[kind], self.config.association, meas
+        c, o = self._consts[kind], self._opts[kind]
+        xy_all, cov_all = self._xy_f[kind], self._cov_f[kind]
+        win_lo, win_hi = self._window(si)
+        near, cost, resid, swapped, pt, pm = point_gate(
+            st.xy, st.cov, st.box, st.f, win_lo, win_hi, self._s, self._turn, c[K_Q_POS],
+            c[K_Q_ANG], float(pose[0]), float(pose[1]), Q_STEP_M, Q_STEP_RAD, xy_all, cov_all,
+            v0, m_n, bool(o[O_INNOVATION]), bool(o[O_RECT]), c[K_RECT_LX], c[K_RECT_LY],
+            self.gamma, not assoc.optimal,
+        )  # fmt: skip
+        if assoc.optimal and near.size and m_n:
+            pt, pm = (a.astype(np.int64) for a in optimal_assignment(cost))
+        log_hit, log_fa, miss_inc = self._rates(params, st, near, pose)
+        start, unit = self._fov_edges[si]
+        th = self.thresholds
+        out: tuple[FloatArray, ...] = point_update(
+            st.xy, st.cov, st.box, st.peak_xy, st.peak_cov, st.f, st.i, near, pt, pm, resid,
+            swapped, xy_all, cov_all, self._attr[kind], lo, v0, m_n, self._vrf, start, unit,
+            FOV_MISS_MARGIN_M, bool(o[O_MISS_ANY]), log_hit, log_fa, miss_inc, t, si,
+            th.delete, th.confirm, th.cap, int(o[O_METHOD]), c[K_ALPHA],
+            float(self._rate_vector(params)[3]), self._next_id, self._s, self._turn,
+            self._llr_every,
+        )  # fmt: skip
+        out[8][C_ACTIVE] = m_n > 0 or near.size > 0
+        return out
+
+    def _rate_vector(self, params: SprtParams) -> FloatArray:
+        """(4,) the constant SPRT terms of :func:`lbl.kernels.point_cycle`: ln P_D + ln(γ/2),
+        ln β_FA, the miss increment (:meth:`_rates`) and ln L0."""
+        if params not in self._rate_vectors:
+            log_hit, log_fa, miss_inc = self._rates(params, self.points[Kind.PO], _NONE, _POSE0)
+            l0 = initial_llr(params, self.config.sprt)
+            self._rate_vectors[params] = np.array([log_hit[0], log_fa[0], miss_inc[0], l0])
+        return self._rate_vectors[params]
+
+    def _point_options(self) -> tuple[dict[Kind, FloatArray], dict[Kind, IntArray]]:
+        """The constants and options of :func:`lbl.kernels.point_cycle` per kind."""
+        a, th, consts, opts = self.config.association, self.thresholds, {}, {}
+        for kind in POINT_VERTICES:
+            rule = self._rules[kind]
+            consts[kind] = np.array([
+                self._q_pos, self._q_ang, Q_STEP_M, Q_STEP_RAD, a.rect_lx_m, a.rect_ly_m,
+                self.gamma, FOV_MISS_MARGIN_M, th.delete, th.confirm, th.cap, float(rule.alpha),
+            ])  # fmt: skip
+            opts[kind] = np.array([
+                a.covariance is CovarianceMode.INNOVATION, a.gate is GateType.RECTANGULAR,
+                self.config.tfm.miss_rule is FovRule.ANY, rule.code, self._llr_every,
+            ], dtype=np.int64)  # fmt: skip
+        return consts, opts
+
+    def _count_point_cycle(
+        self, kind: Kind, sensor: SensorConfig, counts: IntArray
+    ) -> tuple[int, int]:
+        """The statistics of a :meth:`_cycle_points` (``counts`` by the kernels' ``C_*``);
+        returns the numbers of LLR changes to record and of deleted tracks."""
+        st, k, c = self.stats, kind.value, counts.tolist()
+        TfmStats.bump(st.hits, k, c[C_HITS])
+        TfmStats.bump(st.misses, k, c[C_MISSES])
+        st.llr_capped += c[C_CAPPED]
+        if c[C_CONFIRMED]:
+            TfmStats.bump(st.confirmed, k, c[C_CONFIRMED])
+        if c[C_CREATED]:
+            TfmStats.bump(st.created, k, c[C_CREATED])
+            TfmStats.bump(st.created_by_sensor, sensor.name, c[C_CREATED])
+            self._next_id += c[C_CREATED]
+        return c[C_SAMPLED], c[C_DELETED]
+
+    def _rates(
+        self, params: SprtParams, st: _PointTracks, near: IntArray, pose: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The SPRT terms of the PO/DL tracks ``near`` of ``st`` for
+        :func:`lbl.kernels.point_update`: ln P_D + ln(γ/2), ln β_FA and the miss increment,
+        per track with distance-dependent rates (at the track's VRF anchor x) or else one
+        constant each (the arithmetic of
+        :func:`lbl.sprt.hit_increment` and :func:`lbl.sprt.miss_increment`)."""
+        if self.config.sprt.distance_dependent and params.p_d_bins and near.size:
+            xy_near = st.xy[near]
+            x_vrf = se2_apply_inverse(pose, xy_near.reshape(-1, 2)).reshape(xy_near.shape)
+            x_anchor = x_vrf.mean(axis=1)[:, 0]
+            p_d = rate_at(params.p_d_bins, params.distance_bins_m, params.p_d, x_anchor)
+            b_fa = rate_at(params.beta_fa_bins, params.distance_bins_m, params.beta_fa, x_anchor)
+            return _log_rates(p_d, b_fa, params.p_g, self.gamma)
+        if params not in self._const_rates:
+            self._const_rates[params] = _log_rates(
+                np.array([params.p_d]), np.array([params.beta_fa]), params.p_g, self.gamma
+            )
+        return self._const_rates[params]
 
     def _cycle_kind(
         self,
@@ -375,7 +602,7 @@ class TrackingModel:
         pose: FloatArray,
         t: int,
     ) -> None:
-        every = self.tracks[kind]
+        every = self.tracks
         boxes = np.array([tr.box for tr in every]).reshape(-1, 4)
         near = self._near(boxes, si)
         near_l = near.tolist()
@@ -386,11 +613,10 @@ class TrackingModel:
         packed = _Packed.of(tracks, boxes[near])
         self._apply_q(tracks, packed, pose)
         n_meas = meas.n
-        pairs_t, pairs_m, resid = self._associate(kind, packed, meas)
-        swapped = resid.swapped
+        pairs_t, pairs_m, resid = self._associate(packed, meas)
         hit = np.zeros(len(tracks), dtype=bool)
         hit[pairs_t] = True
-        inside, inside_miss = self._inside_fov(kind, packed, si, hit)
+        inside, inside_miss = self._inside_fov(packed, si, hit)
         # SPRT: only tracks inside the processing sensor's FOV change their LLR
         miss = inside_miss & ~hit
         inc = self._increments(params, tracks, pose, hits=pairs_t, r=resid.r, miss=miss)
@@ -398,13 +624,9 @@ class TrackingModel:
         TfmStats.bump(self.stats.hits, kind.value, int(np.count_nonzero(hit & inside)))
         TfmStats.bump(self.stats.misses, kind.value, int(np.count_nonzero(miss)))
         # innovation of the associated tracks
-        if kind is Kind.PL:
-            for i, j in zip(pairs_t.tolist(), pairs_m.tolist(), strict=True):
-                self._innovate_pl(tracks[i], meas, j)
-        elif pairs_t.size:
-            self._innovate_points(tracks, packed, meas, rows=pairs_t, cols=pairs_m, swapped=swapped)
         for i, j in zip(pairs_t.tolist(), pairs_m.tolist(), strict=True):
             tr = tracks[i]
+            self._innovate_pl(tr, meas, j)
             _fuse_attributes(tr, meas, j)
             tr.t_ns = t
             tr.sensors_seen.add(si)
@@ -415,7 +637,7 @@ class TrackingModel:
                 self._set_llr(tr, tr.llr + d_llr, t)
             if tr.llr <= self.thresholds.delete:
                 if tr.confirmed:
-                    self._to_map(tr)
+                    self._track_to_map(tr)
                     TfmStats.bump(self.stats.deleted_confirmed, kind.value)
                 else:
                     TfmStats.bump(self.stats.deleted_tentative, kind.value)
@@ -428,7 +650,7 @@ class TrackingModel:
             l0 = initial_llr(params, self.config.sprt)
             for j in np.flatnonzero(~used).tolist():
                 survivors.append(self._new_track(kind, meas, j, l0=l0, si=si, sensor=sensor, t=t))
-        self.tracks[kind] = survivors
+        self.tracks = survivors
 
     def _increments(
         self,
@@ -520,101 +742,37 @@ class TrackingModel:
         tr.cov = np.concatenate([tr.cov[:lo], fused.cov, tr.cov[hi:]])
         tr.refresh()
 
-    def _innovate_points(
-        self,
-        tracks: list[Track],
-        packed: _Packed,
-        meas: _Meas,
-        *,
-        rows: IntArray,
-        cols: IntArray,
-        swapped: BoolArray,
-    ) -> None:
-        """Fuse the PO/DL tracks ``rows`` with the measurements ``cols`` (all pairs at once)."""
-        n, rule = packed.vertices, self._rules[tracks[0].kind]
-        hits = np.array([tracks[i].hits + 1 for i in rows.tolist()], dtype=np.float64)
-        xy, cov, box = fuse_point_tracks(
-            packed.xy.reshape(-1, n, 2)[rows], packed.cov.reshape(-1, n, 2, 2)[rows],
-            meas.xy.reshape(-1, n, 2), meas.cov.reshape(-1, n, 2, 2), cols, swapped,
-            hits, rule.code, float(rule.alpha),
-        )  # fmt: skip
-        for k, i in enumerate(rows.tolist()):
-            tr = tracks[i]
-            tr.hits += 1
-            tr.xy, tr.cov, tr.box = xy[k], cov[k], box[k]
-
     def _inside_fov(
-        self, kind: Kind, packed: _Packed, si: int, associated: BoolArray
+        self, packed: _Packed, si: int, associated: BoolArray
     ) -> tuple[BoolArray, BoolArray]:
-        """Which tracks are inside sensor ``si``'s FOV (spec §6.5): ``(any, for_miss)``.
+        """Which PL tracks are inside sensor ``si``'s FOV (spec §6.5): ``(any, for_miss)``.
 
-        The caller uses ``any`` only for the tracks ``associated`` in this cycle and
-        ``for_miss`` only for the others, and each is False elsewhere.
-
-        ``any``: a vertex inside (PO, DL) or any part of the line inside (PL, which may be
-        longer than the FOV). ``for_miss``: for PO/DL with ``tfm.miss_rule = all`` every vertex
-        inside by at least :data:`FOV_MISS_MARGIN_M` (a landmark on the border, which a
-        sensor reporting whole landmarks may or may not report, is not counted as missed — at
-        a standstill it would be missed every cycle), with ``any`` the spec's rule; for PL at
-        least :data:`PL_MISS_MIN_M` of the line inside the FOV shrunk by that margin (both for
-        the whole line, by clipping its segments against the convex FOV's edges).
+        ``any`` (used only for the tracks ``associated`` in this cycle, False elsewhere): any
+        part of the line inside (it may be longer than the FOV). ``for_miss`` (only for the
+        others): at least :data:`PL_MISS_MIN_M` of the line inside the FOV shrunk by
+        :data:`FOV_MISS_MARGIN_M` (both for the whole line, by clipping its segments against the
+        convex FOV's edges). PO/DL tracks: :func:`lbl.kernels.point_update`.
         """
         if packed.n == 0:
             empty = np.zeros(0, dtype=bool)
             return empty, empty
         start, unit = self._fov_edges[si]
-        vrf = self._vrf
-        if kind is Kind.PL:
-            touches, seen = convex_clip_lengths(
-                packed.xy, packed.offsets, vrf, start, unit, FOV_MISS_MARGIN_M
-            )
-            # ≥ 2 m inside the shrunk FOV implies touching the FOV itself
-            return touches & associated, (seen >= PL_MISS_MIN_M) & ~associated
-        n = packed.vertices
-        any_, deep = vertices_in_fov(packed.xy, n, vrf, start, unit, FOV_MISS_MARGIN_M)
-        if self.config.tfm.miss_rule is FovRule.ANY:
-            return any_, any_
-        return any_, deep
+        touches, seen = convex_clip_lengths(
+            packed.xy, packed.offsets, self._vrf, start, unit, FOV_MISS_MARGIN_M
+        )
+        # ≥ 2 m inside the shrunk FOV implies touching the FOV itself
+        return touches & associated, (seen >= PL_MISS_MIN_M) & ~associated
 
-    def _associate(
-        self, kind: Kind, packed: _Packed, meas: _Meas
-    ) -> tuple[IntArray, IntArray, _Residuals]:
+    def _associate(self, packed: _Packed, meas: _Meas) -> tuple[IntArray, IntArray, _Residuals]:
         if packed.n == 0 or meas.n == 0:
             return np.zeros(0, np.int64), np.zeros(0, np.int64), _Residuals.empty()
-        assoc = self.config.association
-        if kind is Kind.PL:
-            cost, resid, sw = self._pl_costs(packed, meas)
-        else:
-            cost, resid, sw = self._point_costs(kind, packed, meas)
-            if assoc.gate is GateType.ELLIPTIC:
-                cost = np.where(cost <= self.gamma, cost, np.inf)
-        rows, cols = optimal_assignment(cost) if assoc.optimal else greedy_dense(cost)
-        r = resid[rows, cols]
-        swapped = sw[rows, cols] if sw is not None else np.zeros(rows.size, dtype=bool)
-        return rows.astype(np.int64), cols.astype(np.int64), _Residuals(r, swapped)
+        cost, resid = self._pl_costs(packed, meas)
+        rows, cols = (
+            optimal_assignment(cost) if self.config.association.optimal else greedy_dense(cost)
+        )
+        return rows.astype(np.int64), cols.astype(np.int64), _Residuals(resid[rows, cols])
 
-    def _point_costs(
-        self, kind: Kind, packed: _Packed, meas: _Meas
-    ) -> tuple[FloatArray, FloatArray, BoolArray | None]:
-        mode = self.config.association.covariance
-        n = packed.vertices
-        t_xy = packed.xy.reshape(packed.n, n, 2)
-        t_cov = packed.cov.reshape(packed.n, n, 2, 2)
-        m_xy = meas.xy.reshape(meas.n, n, 2)
-        m_cov = meas.cov.reshape(meas.n, n, 2, 2)
-        # every track against every measurement (the arithmetic of po/dl_distance_sq)
-        d2, swapped = point_cost_matrix(t_xy, t_cov, m_xy, m_cov, mode is CovarianceMode.INNOVATION)
-        sw: BoolArray | None = None if kind is Kind.PO else swapped
-        if self.config.association.gate is GateType.RECTANGULAR:
-            a = self.config.association
-            dxy = np.abs(t_xy.mean(axis=1)[:, None, :] - m_xy.mean(axis=1)[None, :, :])
-            ok = (dxy[..., 0] < a.rect_lx_m) & (dxy[..., 1] < a.rect_ly_m)
-            d2 = np.where(ok, d2, np.inf)
-        return d2, np.sqrt(d2), sw
-
-    def _pl_costs(
-        self, packed: _Packed, meas: _Meas
-    ) -> tuple[FloatArray, FloatArray, BoolArray | None]:
+    def _pl_costs(self, packed: _Packed, meas: _Meas) -> tuple[FloatArray, FloatArray]:
         assoc = self.config.association
         nt, nm = packed.n, meas.n
         cost = np.full((nt, nm), np.inf)
@@ -624,7 +782,7 @@ class TrackingModel:
         m_boxes = ragged_boxes(meas.xy, off)
         pair_t, pair_m = box_pairs(packed.box, m_boxes, assoc.pl_gate_m)
         if pair_t.size == 0:
-            return cost, resid, None
+            return cost, resid
         # each track compared on its part near the measurement
         p_xy, p_cov, p_off = window_pieces(
             packed.xy, packed.cov, packed.offsets, pair_t, m_boxes[pair_m], PL_WINDOW_MARGIN_M
@@ -649,10 +807,16 @@ class TrackingModel:
         cost[pt, pm] = d[ok]
         r = res.residual[ok]
         resid[pt, pm] = np.where(np.isfinite(r), r, d[ok] / 0.1)
-        return cost, resid, None
+        return cost, resid
 
-    def _to_map(self, tr: Track) -> None:
-        names = tuple(sorted(self.cycles.sensors[i].name for i in tr.sensors_seen))
+    def _to_map(self, kind: Kind, row: int) -> None:
+        """Hand track ``row`` of ``kind`` (in :attr:`tracks` or :attr:`points`) to the MML."""
+        if kind is Kind.PL:
+            self._track_to_map(self.tracks[row])
+        else:
+            self._point_to_map(kind, self.points[kind], row)
+
+    def _track_to_map(self, tr: Track) -> None:
         self.finished.append(
             FinishedTrack(
                 id=tr.id,
@@ -662,13 +826,36 @@ class TrackingModel:
                 cov_f=tr.peak_cov,
                 belief=tr.peak_llr,
                 t_ns=tr.peak_t_ns,
-                sensors=names,
+                sensors=self._sensor_names(tr.sensors_seen),
                 hits=tr.hits,
                 width=tr.width,
                 diameter=tr.diameter,
                 height=tr.height,
             )
         )
+
+    def _point_to_map(self, kind: Kind, st: _PointTracks, row: int) -> None:
+        i, f = st.i[row], st.f[row]
+        seen = int(i[I_SEEN])
+        self.finished.append(
+            FinishedTrack(
+                id=int(i[I_ID]),
+                kind=kind,
+                subtype=str(self.cycles.tables[kind].subtype[i[I_SOURCE]]),
+                xy_f=st.peak_xy[row].copy(),
+                cov_f=st.peak_cov[row].copy(),
+                belief=float(f[F_PEAK_LLR]),
+                t_ns=int(i[I_PEAK_T_NS]),
+                sensors=self._sensor_names({b for b in range(62) if seen >> b & 1}),
+                hits=int(i[I_HITS]),
+                width=float(f[F_WIDTH]),
+                diameter=float(f[F_DIAMETER]),
+                height=float(f[F_HEIGHT]),
+            )
+        )
+
+    def _sensor_names(self, seen: set[int]) -> tuple[str, ...]:
+        return tuple(sorted(self.cycles.sensors[i].name for i in seen))
 
     # ---- outputs --------------------------------------------------------------------------
 
@@ -677,30 +864,49 @@ class TrackingModel:
         of the last processed cycle): one table per kind with belief = LLR."""
         t = self.time_ns if t_ns is None else t_ns
         pose = self.motion.pose_at(np.array([t]))[0]
-        out: dict[Kind, LandmarkTable] = {}
-        for kind, tracks in self.tracks.items():
+        return {kind: self._kind_vrf(kind, pose) for kind in Kind}
+
+    def _kind_vrf(self, kind: Kind, pose: FloatArray) -> LandmarkTable:
+        """:meth:`tracks_vrf` of one kind, after giving its tracks their motion noise Q."""
+        q = (self._s, self._turn, self._q_pos, self._q_ang, float(pose[0]), float(pose[1]))
+        if kind is Kind.PL:
+            tracks = self.tracks
             if not tracks:
-                out[kind] = LandmarkTable.empty(kind, Level.TRACK)
-                continue
+                return LandmarkTable.empty(kind, Level.TRACK)
             packed = _Packed.of(tracks)
             self._apply_q(tracks, packed, pose)
-            out[kind] = LandmarkTable(
-                kind=kind,
-                xy=se2_apply_inverse(pose, packed.xy),
-                cov=rotate_cov(packed.cov, -pose[2]),
-                offsets=packed.offsets,
-                ids=np.array([tr.id for tr in tracks], dtype=np.int64),
-                subtype=np.array([tr.subtype for tr in tracks], dtype=np.str_),
-                timestamp_ns=np.array([tr.t_ns for tr in tracks], dtype=np.int64),
-                sensor=np.array([""] * len(tracks), dtype=np.str_),
-                belief=np.array([tr.llr for tr in tracks]),
-                length=np.full(len(tracks), np.nan),
-                width=np.array([tr.width for tr in tracks]),
-                diameter=np.array([tr.diameter for tr in tracks]),
-                height=np.array([tr.height for tr in tracks]),
-                level=Level.TRACK,
-            )
-        return out
+            xy, cov, offsets = packed.xy, packed.cov, packed.offsets
+            ids = np.array([tr.id for tr in tracks], dtype=np.int64)
+            subtype = np.array([tr.subtype for tr in tracks], dtype=np.str_)
+            stamp = np.array([tr.t_ns for tr in tracks], dtype=np.int64)
+            belief = np.array([tr.llr for tr in tracks])
+            attr = np.array([[tr.width, tr.diameter, tr.height] for tr in tracks]).T
+        else:
+            st = self.points[kind]
+            if not len(st):
+                return LandmarkTable.empty(kind, Level.TRACK)
+            xy, cov = point_noise(st.xy, st.cov, st.f, np.arange(len(st)), *q, Q_STEP_M, Q_STEP_RAD)
+            offsets = np.arange(len(st) + 1) * st.xy.shape[1]
+            ids, stamp = st.i[:, I_ID].copy(), st.i[:, I_T_NS].copy()
+            subtype = np.asarray(self.cycles.tables[kind].subtype[st.i[:, I_SOURCE]], dtype=np.str_)
+            belief, attr = st.f[:, F_LLR].copy(), st.f[:, F_WIDTH : F_HEIGHT + 1].T.copy()
+        n = ids.shape[0]
+        return LandmarkTable(
+            kind=kind,
+            xy=se2_apply_inverse(pose, xy),
+            cov=rotate_cov(cov, -pose[2]),
+            offsets=offsets,
+            ids=ids,
+            subtype=subtype,
+            timestamp_ns=stamp,
+            sensor=np.array([""] * n, dtype=np.str_),
+            belief=belief,
+            length=np.full(n, np.nan),
+            width=attr[0],
+            diameter=attr[1],
+            height=attr[2],
+            level=Level.TRACK,
+        )
 
     def llr_history(self) -> LlrHistory:
         """The recorded LLR history of the sampled tracks."""
@@ -780,11 +986,66 @@ class _Packed:
 @dataclass(eq=False, slots=True)  # not frozen: built several times per cycle
 class _Residuals:
     r: FloatArray
-    swapped: BoolArray
 
     @classmethod
     def empty(cls) -> _Residuals:
-        return cls(np.zeros(0), np.zeros(0, dtype=bool))
+        return cls(np.zeros(0))
+
+
+@dataclass(eq=False, slots=True)  # not frozen: replaced every cycle
+class _PointTracks:
+    """The PO or DL tracks of one kind as arrays (struct of arrays), in track order, frame F.
+
+    Attributes:
+        xy, cov: (T, n, 2), (T, n, 2, 2) vertices and covariances (n = 1 for PO, 2 for DL).
+        box: (T, 4) bounding boxes.
+        peak_xy, peak_cov: the vertices and covariances at the highest LLR so far.
+        f: (T, 7) float state by the ``lbl.kernels.F_*`` columns: path length and turn angle at
+            the last Q, LLR, peak LLR, width, diameter, height.
+        i: (T, 8) int state by the ``lbl.kernels.I_*`` columns: hits, confirmed, stamp of the
+            last change, stamp of the peak (ns), id, creating sensor, the sensors that saw it
+            (bit mask), the measurement row that created it.
+    """
+
+    xy: FloatArray
+    cov: FloatArray
+    box: FloatArray
+    peak_xy: FloatArray
+    peak_cov: FloatArray
+    f: FloatArray
+    i: IntArray
+
+    @classmethod
+    def empty(cls, n: int) -> _PointTracks:
+        """No tracks of ``n`` vertices."""
+        z = np.zeros
+        return cls(
+            z((0, n, 2)), z((0, n, 2, 2)), z((0, 4)), z((0, n, 2)), z((0, n, 2, 2)),
+            z((0, 7)), z((0, 8), dtype=np.int64),
+        )  # fmt: skip
+
+    def __len__(self) -> int:
+        return int(self.f.shape[0])
+
+    def take(self, rows: BoolArray | IntArray) -> _PointTracks:
+        """The tracks ``rows`` (a mask or indices), copied."""
+        return _PointTracks(
+            self.xy[rows], self.cov[rows], self.box[rows], self.peak_xy[rows],
+            self.peak_cov[rows], self.f[rows], self.i[rows],
+        )  # fmt: skip
+
+
+_NONE = np.zeros(0, dtype=np.int64)
+_POSE0 = np.zeros(3)
+
+
+def _log_rates(
+    p_d: FloatArray, beta_fa: FloatArray, p_g: float, gamma: float
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """ln P_D + ln(γ/2), ln β_FA and ln(1 − P_D·P_G) (:func:`lbl.sprt.hit_increment`,
+    :func:`lbl.sprt.miss_increment`), element by element."""
+    log_hit = np.log(p_d) + np.log(0.5 * gamma)
+    return log_hit, np.log(beta_fa), miss_increment(p_d, p_g)
 
 
 def _edges(polygon: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -831,10 +1092,11 @@ def _fuse_attributes(tr: Track, meas: _Meas, j: int) -> None:
             setattr(tr, name, new if not math.isfinite(old) else old + (new - old) / tr.hits)
 
 
-def _pose4(pose: FloatArray) -> tuple[float, float, float, float]:
-    """(x, y, cos ψ, sin ψ) of a pose, for the kernels' frame changes (:func:`to_local`)."""
+def _pose4(pose: FloatArray) -> FloatArray:
+    """(4,) x, y, cos ψ, sin ψ of a pose, for the kernels' frame changes (:func:`to_local`; an
+    array, which numba takes in far less time than a tuple)."""
     yaw = float(pose[2])
-    return float(pose[0]), float(pose[1]), math.cos(yaw), math.sin(yaw)
+    return np.array([float(pose[0]), float(pose[1]), math.cos(yaw), math.sin(yaw)])
 
 
 def _take(x: FloatArray | float, idx: IntArray | BoolArray) -> FloatArray | float:

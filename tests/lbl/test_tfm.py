@@ -138,7 +138,7 @@ def test_horizon_removes_tracks_behind_the_car() -> None:
     tracking, _ = motion_buffers(drive, MotionSource.REFERENCE, sc.FRAME)
     tfm = TrackingModel(cfg, prepare_cycles(drive.detections, cfg), tracking)
     tfm.run_until(int(1e9) + int(5.0e9))
-    assert len(tfm.tracks[Kind.PO]) == 1
+    assert tfm.track_count(Kind.PO) == 1
     tfm.run_until(int(1e9) + int(7.9e9))  # car at 79 m: the pole is 29 m behind
-    assert tfm.tracks[Kind.PO] == []
+    assert tfm.track_count(Kind.PO) == 0
     assert len(tfm.finished) == 1
