@@ -1556,6 +1556,31 @@ def _pick(x: FloatArray, k: int) -> float:
 
 
 @_jit
+def _hit_increments(
+    k_n: int, rows: IntArray, cols: IntArray, resid: FloatArray, log_hit: FloatArray,
+    log_fa: FloatArray,
+) -> Any:  # fmt: skip
+    """Which of K tracks are associated (``rows``, with measurements ``cols``) and their LLR
+    increments ``(log_hit − r²/2) − log_fa`` (:func:`lbl.sprt.hit_increment`), 0 elsewhere."""
+    hit = np.zeros(k_n, dtype=np.bool_)
+    inc = np.zeros(k_n)
+    for p in range(rows.shape[0]):
+        k = rows[p]
+        hit[k] = True
+        r = resid[k, cols[p]]
+        inc[k] = (_pick(log_hit, k) - 0.5 * r * r) - _pick(log_fa, k)
+    return hit, inc
+
+
+@_jit
+def _add_misses(inc: FloatArray, miss: Any, miss_inc: FloatArray) -> None:
+    """Set the increment of the ``miss``ed tracks to ``miss_inc`` (in place)."""
+    for k in range(inc.shape[0]):
+        if miss[k]:
+            inc[k] = _pick(miss_inc, k)
+
+
+@_jit
 def _point_increments(
     xy: FloatArray, near: IntArray, rows: IntArray, cols: IntArray, resid: FloatArray,
     vrf: Any, edge_start: FloatArray, edge_unit: FloatArray, margin: float, miss_any: bool,
@@ -1567,21 +1592,13 @@ def _point_increments(
         ``(change, inc, n_hits, n_misses)``: (K,) whether each LLR changes and by how much.
     """
     n, k_n = xy.shape[1], near.shape[0]
-    hit = np.zeros(k_n, dtype=np.bool_)
-    inc = np.zeros(k_n)
-    for p in range(rows.shape[0]):
-        k = rows[p]
-        hit[k] = True
-        r = resid[k, cols[p]]
-        inc[k] = (_pick(log_hit, k) - 0.5 * r * r) - _pick(log_fa, k)
+    hit, inc = _hit_increments(k_n, rows, cols, resid, log_hit, log_fa)
     flat_xy = np.empty((k_n * n, 2))
     for k in range(k_n):
         flat_xy[k * n : (k + 1) * n] = xy[near[k]]
     any_in, deep = vertices_in_fov(flat_xy, n, vrf, edge_start, edge_unit, margin)
     miss = (any_in if miss_any else deep) & ~hit
-    for k in range(k_n):
-        if miss[k]:
-            inc[k] = _pick(miss_inc, k)
+    _add_misses(inc, miss, miss_inc)
     seen = hit & any_in
     return seen | miss, inc, np.count_nonzero(seen), np.count_nonzero(miss)
 
@@ -1606,14 +1623,7 @@ def _point_innovate(
         t, j = t_rows[p], cols[p]
         xy[t], cov[t], box[t] = f_xy[p], f_cov[p], f_box[p]
         ints[t, I_HITS] += 1
-        for a in range(3):
-            new, old = m_attr[a, row0 + j], fs[t, F_WIDTH + a]
-            if math.isfinite(new):
-                fs[t, F_WIDTH + a] = (
-                    new if not math.isfinite(old) else (old + (new - old) / ints[t, I_HITS])
-                )
-        ints[t, I_T_NS] = t_ns
-        ints[t, I_SEEN] |= np.int64(1) << si
+        _fuse_attributes(fs, ints, t, m_attr, row0 + j, t_ns, si)
 
 
 @_jit
@@ -1625,22 +1635,20 @@ def _point_new(
     ``r_out`` of the state ``out`` = (xy, cov, box, peak_xy, peak_cov, f, i)."""
     xy, cov, box, _, _, fs, ints = out
     xy[r_out], cov[r_out], box[r_out] = m_xy, m_cov, bbox(m_xy)
-    fs[r_out, F_Q_S], fs[r_out, F_Q_TURN] = s, turn
-    fs[r_out, F_LLR], fs[r_out, F_PEAK_LLR] = -np.inf, -np.inf
-    for a in range(3):
-        fs[r_out, F_WIDTH + a] = m_attr[a, row]
-    ints[r_out, I_HITS], ints[r_out, I_CONFIRMED] = 1, 0
-    ints[r_out, I_T_NS], ints[r_out, I_PEAK_T_NS] = t_ns, 0
-    ints[r_out, I_ID], ints[r_out, I_SENSOR] = track_id, si
-    ints[r_out, I_SEEN], ints[r_out, I_SOURCE] = np.int64(1) << si, row
+    _new_track_state(fs, ints, r_out, m_attr, row, t_ns, si, track_id, s, turn)
 
 
 @_jit
-def _set_llr(out: Any, r: int, llr: float, t_ns: int, confirm: float, cap: float,
-             counts: IntArray) -> None:  # fmt: skip
-    """:meth:`lbl.tfm.TrackingModel._set_llr` of row ``r`` of the state ``out``: the cap,
-    confirmation, the stamp and the values at the peak."""
-    xy, cov, _, pxy, pcov, fs, ints = out
+def _set_llr(fs: FloatArray, ints: IntArray, r: int, llr: float, t_ns: int, confirm: float,
+             cap: float, sample_every: int, counts: IntArray) -> Any:  # fmt: skip
+    """Set the LLR of track row ``r`` (state ``fs``, ``ints``) as
+    ``lbl.tfm.TrackingModel._set_llr`` did: the cap, confirmation, the stamp, the peak LLR
+    and its stamp.
+
+    Returns:
+        ``(at_peak, flags)``: whether the track's geometry is now kept as its peak values, and
+        ``FLAG_SAMPLED`` when its id is sampled for the LLR history (else 0).
+    """
     if llr > cap:
         llr = cap
         counts[C_CAPPED] += 1
@@ -1649,10 +1657,46 @@ def _set_llr(out: Any, r: int, llr: float, t_ns: int, confirm: float, cap: float
     if not ints[r, I_CONFIRMED] and llr >= confirm:
         ints[r, I_CONFIRMED] = 1
         counts[C_CONFIRMED] += 1
-    if llr >= fs[r, F_PEAK_LLR]:
+    at_peak = llr >= fs[r, F_PEAK_LLR]
+    if at_peak:
         fs[r, F_PEAK_LLR] = llr
-        pxy[r], pcov[r] = xy[r], cov[r]
         ints[r, I_PEAK_T_NS] = t_ns
+    flags = 0
+    if sample_every and ints[r, I_ID] % sample_every == 0:
+        flags = FLAG_SAMPLED
+        counts[C_SAMPLED] += 1
+    return at_peak, flags
+
+
+@_jit
+def _new_track_state(
+    fs: FloatArray, ints: IntArray, r: int, m_attr: FloatArray, row: int, t_ns: int, si: int,
+    track_id: int, s: float, turn: float,
+) -> None:  # fmt: skip
+    """The float and int state of a new track in row ``r``, from measurement ``row``."""
+    fs[r, F_Q_S], fs[r, F_Q_TURN] = s, turn
+    fs[r, F_LLR], fs[r, F_PEAK_LLR] = -np.inf, -np.inf
+    for a in range(3):
+        fs[r, F_WIDTH + a] = m_attr[a, row]
+    ints[r, I_HITS], ints[r, I_CONFIRMED] = 1, 0
+    ints[r, I_T_NS], ints[r, I_PEAK_T_NS] = t_ns, 0
+    ints[r, I_ID], ints[r, I_SENSOR] = track_id, si
+    ints[r, I_SEEN], ints[r, I_SOURCE] = np.int64(1) << si, row
+
+
+@_jit
+def _fuse_attributes(fs: FloatArray, ints: IntArray, t: int, m_attr: FloatArray, row: int,
+                     t_ns: int, si: int) -> None:  # fmt: skip
+    """Running means of track ``t``'s width, diameter and height with measurement ``row``'s
+    (over its hits, this one counted), its stamp and the sensors that saw it."""
+    for a in range(3):
+        new, old = m_attr[a, row], fs[t, F_WIDTH + a]
+        if math.isfinite(new):
+            fs[t, F_WIDTH + a] = (
+                new if not math.isfinite(old) else (old + (new - old) / ints[t, I_HITS])
+            )
+    ints[t, I_T_NS] = t_ns
+    ints[t, I_SEEN] |= np.int64(1) << si
 
 
 @_jit
@@ -1734,16 +1778,16 @@ def point_update(
         next_id += 1
         r_out += 1
     # LLR update, confirmation, deletion (the near tracks in order, then the new ones)
-    o_fs, o_ints = out[5], out[6]
+    o_xy, o_cov, _, o_pxy, o_pcov, o_fs, o_ints = out
     flags = np.zeros(r_out, dtype=np.int64)
     for r in range(o_n, r_out):
         k = r - o_n
         if k >= k_n or change[k]:
-            _set_llr(out, r, l0 if k >= k_n else o_fs[r, F_LLR] + inc[k], t_ns, confirm, cap,
-                     counts)  # fmt: skip
-            if sample_every and o_ints[r, I_ID] % sample_every == 0:
-                flags[r] |= FLAG_SAMPLED
-                counts[C_SAMPLED] += 1
+            llr = l0 if k >= k_n else o_fs[r, F_LLR] + inc[k]
+            at_peak, flags[r] = _set_llr(o_fs, o_ints, r, llr, t_ns, confirm, cap,
+                                         sample_every, counts)  # fmt: skip
+            if at_peak:
+                o_pxy[r], o_pcov[r] = o_xy[r], o_cov[r]
         if k < k_n and o_fs[r, F_LLR] <= delete:
             flags[r] |= FLAG_DELETED
             counts[C_DELETED] += 1
@@ -1795,3 +1839,274 @@ def point_cycle(
     )  # fmt: skip
     out[8][C_ACTIVE] = m_n > 0 or near.shape[0] > 0
     return out
+
+
+# ---- the PL tracker cycle (lbl.tfm._LineTracks) -----------------------------------------------
+
+#: Indices into the constants of :func:`line_gate` and :func:`line_update`.
+L_Q_POS, L_Q_ANG, L_STEP_M, L_STEP_RAD, L_GATE, L_WINDOW, L_OVERHANG, L_COS_TURN = range(8)
+L_MARGIN, L_MISS_MIN, L_DELETE, L_CONFIRM, L_CAP, L_ALPHA, L_RDP, L_SPACING = range(8, 16)
+L_CUT_EPS, L_MIN_OVERLAP = 16, 17
+
+
+@_jit
+def ragged_take(xy: FloatArray, cov: FloatArray, off: IntArray, rows: IntArray) -> Any:
+    """The polylines ``rows`` of a ragged set, concatenated: ``(xy, cov, offsets)``."""
+    k_n = rows.shape[0]
+    out_off = np.zeros(k_n + 1, dtype=np.int64)
+    for k in range(k_n):
+        out_off[k + 1] = out_off[k] + off[rows[k] + 1] - off[rows[k]]
+    out_xy = np.empty((out_off[k_n], 2))
+    out_cov = np.empty((out_off[k_n], 2, 2))
+    for k in range(k_n):
+        a, b = off[rows[k]], off[rows[k] + 1]
+        out_xy[out_off[k] : out_off[k + 1]] = xy[a:b]
+        out_cov[out_off[k] : out_off[k + 1]] = cov[a:b]
+    return out_xy, out_cov, out_off
+
+
+@_jit
+def line_noise(
+    xy: FloatArray, cov: FloatArray, off: IntArray, fs: FloatArray, rows: IntArray, s: float,
+    turn: float, q_pos: float, q_ang: float, px: float, py: float, step_m: float,
+    step_rad: float,
+) -> Any:  # fmt: skip
+    """:func:`motion_noise` of the PL tracks ``rows`` of a :class:`lbl.tfm._LineTracks` state,
+    in place (covariances and the Q bookkeeping of the due tracks).
+
+    Returns:
+        ``(xy, cov, offsets)``: the tracks ``rows`` after Q (:func:`ragged_take`).
+    """
+    p_xy, p_cov, p_off = ragged_take(xy, cov, off, rows)
+    k_n = rows.shape[0]
+    q_s, q_turn = np.empty(k_n), np.empty(k_n)
+    for k in range(k_n):
+        q_s[k], q_turn[k] = fs[rows[k], F_Q_S], fs[rows[k], F_Q_TURN]
+    due = motion_noise(p_xy, p_cov, p_off, q_s, q_turn, s, turn, q_pos, q_ang, px, py, step_m,
+                       step_rad)  # fmt: skip
+    for k in due:
+        t = rows[k]
+        cov[off[t] : off[t + 1]] = p_cov[p_off[k] : p_off[k + 1]]
+        fs[t, F_Q_S], fs[t, F_Q_TURN] = s, turn
+    return p_xy, p_cov, p_off
+
+
+@_jit
+def _line_costs(
+    p_xy: FloatArray, p_cov: FloatArray, p_off: IntArray, p_box: FloatArray,
+    m_xy: FloatArray, m_cov: FloatArray, m_off: IntArray, m_s: FloatArray, m_dir: FloatArray,
+    m_tan: FloatArray, m_len: FloatArray, consts: FloatArray, innovation: bool,
+) -> Any:  # fmt: skip
+    """``lbl.tfm.TrackingModel._pl_costs`` of the near tracks (packed) and the measurements:
+    box pre-selection, the PL distance on each track's part near the measurement, the gate
+    and the overhang rule. Returns ``(cost, resid)`` (K, M), ∞ where not a candidate."""
+    k_n, m_n = p_off.shape[0] - 1, m_off.shape[0] - 1
+    cost = np.full((k_n, m_n), np.inf)
+    resid = np.full((k_n, m_n), np.inf)
+    if k_n == 0 or m_n == 0:
+        return cost, resid
+    gate = consts[L_GATE]
+    m_boxes = ragged_boxes(m_xy, m_off)
+    pair_t, pair_m = box_pairs(p_box, m_boxes, gate)
+    if pair_t.shape[0] == 0:
+        return cost, resid
+    w_xy, w_cov, w_off = window_pieces(p_xy, p_cov, p_off, pair_t, m_boxes[pair_m],
+                                       consts[L_WINDOW])  # fmt: skip
+    group_v = np.array([w_off[0], w_off[-1]], dtype=np.int64)
+    w_s, w_len, w_dir, w_tan, _ = polyline_helpers(w_xy, w_off, group_v)
+    k = pair_t.shape[0]
+    s_t, s_m, _, overlap, lengths, sigmas, ring_xy, ring_off = pl_pair_geometry(
+        w_xy, w_cov, w_off, w_s, w_dir, w_tan, m_xy, m_cov, m_off, m_s, m_dir, m_tan,
+        np.arange(k), pair_m, consts[L_CUT_EPS], consts[L_MIN_OVERLAP],
+    )  # fmt: skip
+    area = ring_areas(ring_xy, ring_off)
+    dist, res, _ = pl_residuals(area, lengths, sigmas, overlap, innovation)
+    ok = dist <= gate
+    idx = np.flatnonzero(ok)
+    if idx.shape[0]:
+        ok[idx] = overhangs_continue(
+            w_xy, w_off, w_s, w_len, m_xy, m_off, m_s, m_len, idx, pair_m[idx],
+            s_t[idx].copy(), s_m[idx].copy(), consts[L_OVERHANG], consts[L_COS_TURN],
+        )  # fmt: skip
+    for p in range(k):
+        if ok[p]:
+            cost[pair_t[p], pair_m[p]] = dist[p]
+            resid[pair_t[p], pair_m[p]] = res[p] if np.isfinite(res[p]) else dist[p] / 0.1
+    return cost, resid
+
+
+@_jit
+def line_gate(
+    xy: FloatArray, cov: FloatArray, off: IntArray, box: FloatArray, fs: FloatArray,
+    win_lo: FloatArray, win_hi: FloatArray, vrf: FloatArray, s: float, turn: float,
+    consts: FloatArray, m_xy_all: FloatArray, m_cov_all: FloatArray, m_off_all: IntArray,
+    m_s_all: FloatArray, m_dir_all: FloatArray, m_tan_all: FloatArray, m_len_all: FloatArray,
+    row0: int, row1: int, innovation: bool, greedy: bool,
+) -> Any:  # fmt: skip
+    """First half of a PL tracker cycle: the tracks near the FOV, their Q (in place), their
+    costs against the cycle's measurements (rows ``row0:row1`` of the kind's table, with the
+    drive's :class:`lbl.distances.PolylineSet` helpers ``m_s_all`` … ``m_len_all``) and, with
+    ``greedy``, the greedy association.
+
+    Returns:
+        ``(near, cost, resid, rows, cols)``.
+    """
+    near = np.flatnonzero(boxes_near(box, win_lo, win_hi))
+    p_xy, p_cov, p_off = line_noise(
+        xy, cov, off, fs, near, s, turn, consts[L_Q_POS], consts[L_Q_ANG], vrf[0], vrf[1],
+        consts[L_STEP_M], consts[L_STEP_RAD],
+    )  # fmt: skip
+    v0, v1 = m_off_all[row0], m_off_all[row1]
+    m_off = m_off_all[row0 : row1 + 1] - v0
+    cost, resid = _line_costs(
+        p_xy, p_cov, p_off, box[near], m_xy_all[v0:v1], m_cov_all[v0:v1], m_off,
+        m_s_all[v0:v1], m_dir_all[v0:v1], m_tan_all[v0:v1], m_len_all[row0:row1], consts,
+        innovation,
+    )  # fmt: skip
+    if greedy and near.shape[0] and row1 > row0:
+        rows, cols = greedy_dense(cost)
+    else:
+        rows, cols = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    return near, cost, resid, rows, cols
+
+
+@_jit
+def _line_innovate(
+    g_xy: Any, g_cov: Any, box: FloatArray, fs: FloatArray, ints: IntArray, near: IntArray,
+    rows: IntArray, cols: IntArray, m_xy: FloatArray, m_cov: FloatArray, m_off: IntArray,
+    m_attr: FloatArray, row0: int, t_ns: int, si: int, method: int, consts: FloatArray,
+) -> None:  # fmt: skip
+    """``lbl.tfm.TrackingModel._innovate_pl`` and the attributes of every associated pair, in
+    place: ``g_xy``/``g_cov`` are the lists of the near tracks' geometries."""
+    for p in range(rows.shape[0]):
+        k, j = rows[p], cols[p]
+        t = near[k]
+        ints[t, I_HITS] += 1
+        b_xy, b_cov = m_xy[m_off[j] : m_off[j + 1]], m_cov[m_off[j] : m_off[j + 1]]
+        t_xy, t_cov = g_xy[k], g_cov[k]
+        a, b = window_range(t_xy, 0, t_xy.shape[0], bbox(b_xy), consts[L_WINDOW])
+        f_xy, f_cov = fuse_polyline_pair(
+            t_xy[a:b].copy(), t_cov[a:b].copy(), b_xy.copy(), b_cov.copy(), method,
+            consts[L_ALPHA], float(ints[t, I_HITS]), consts[L_RDP], consts[L_SPACING],
+        )  # fmt: skip
+        g_xy[k] = np.concatenate((t_xy[:a], f_xy, t_xy[b:]))
+        g_cov[k] = np.concatenate((t_cov[:a], f_cov, t_cov[b:]))
+        box[t] = bbox(g_xy[k])
+        _fuse_attributes(fs, ints, t, m_attr, row0 + j, t_ns, si)
+
+
+@_jit
+def _ragged_out(parts_xy: Any, parts_cov: Any) -> Any:
+    """Concatenate lists of (n_i, 2) and (n_i, 2, 2) arrays: ``(xy, cov, offsets)``."""
+    n = len(parts_xy)
+    off = np.zeros(n + 1, dtype=np.int64)
+    for r in range(n):
+        off[r + 1] = off[r] + parts_xy[r].shape[0]
+    xy, cov = np.empty((off[n], 2)), np.empty((off[n], 2, 2))
+    for r in range(n):
+        xy[off[r] : off[r + 1]] = parts_xy[r]
+        cov[off[r] : off[r + 1]] = parts_cov[r]
+    return xy, cov, off
+
+
+@_jit
+def _line_reordered(
+    xy: FloatArray, cov: FloatArray, off: IntArray, pxy: FloatArray, pcov: FloatArray,
+    poff: IntArray, box: FloatArray, fs: FloatArray, ints: IntArray, near: IntArray,
+    g_xy: Any, g_cov: Any, size: int,
+) -> Any:  # fmt: skip
+    """The PL state with the tracks not ``near`` first, then the ``near`` ones (their
+    geometries ``g_xy``/``g_cov``): lists of the current and the peak geometries and the box,
+    float and int state, with rows up to ``size`` left for new tracks."""
+    t_n = box.shape[0]
+    is_near = np.zeros(t_n, dtype=np.bool_)
+    is_near[near] = True
+    order = np.concatenate((np.flatnonzero(~is_near), near))
+    o_n = t_n - near.shape[0]
+    c_xy = [xy[off[t] : off[t + 1]] for t in order[:o_n]] + g_xy
+    c_cov = [cov[off[t] : off[t + 1]] for t in order[:o_n]] + g_cov
+    k_xy = [pxy[poff[t] : poff[t + 1]] for t in order]
+    k_cov = [pcov[poff[t] : poff[t + 1]] for t in order]
+    out_box, out_f = np.empty((size, 4)), np.empty((size, fs.shape[1]))
+    out_i = np.empty((size, ints.shape[1]), dtype=np.int64)
+    for r in range(t_n):
+        t = order[r]
+        out_box[r], out_f[r], out_i[r] = box[t], fs[t], ints[t]
+    return c_xy, c_cov, k_xy, k_cov, out_box, out_f, out_i
+
+
+@_jit
+def line_update(
+    xy: FloatArray, cov: FloatArray, off: IntArray, pxy: FloatArray, pcov: FloatArray,
+    poff: IntArray, box: FloatArray, fs: FloatArray, ints: IntArray, near: IntArray,
+    rows: IntArray, cols: IntArray, resid: FloatArray, m_xy_all: FloatArray,
+    m_cov_all: FloatArray, m_off_all: IntArray, m_attr: FloatArray, row0: int, row1: int,
+    vrf: FloatArray, edge_start: FloatArray, edge_unit: FloatArray, consts: FloatArray,
+    log_hit: FloatArray, log_fa: FloatArray, miss_inc: FloatArray, l0: float, method: int,
+    sample_every: int, t_ns: int, si: int, next_id: int, s: float, turn: float,
+) -> Any:  # fmt: skip
+    """Second half of a PL tracker cycle (after :func:`line_gate` and the association): the
+    FOV test (:func:`convex_clip_lengths`), SPRT increments, the PL innovation with overhangs
+    (:func:`fuse_polyline_pair` on the track's part near the measurement, spliced back),
+    attributes, LLR with cap, confirmation and peak values, new tracks — the arithmetic of
+    ``lbl.tfm.TrackingModel._cycle_kind``.
+
+    Returns:
+        ``(xy, cov, off, pxy, pcov, poff, box, fs, ints, flags, counts)``: the new state,
+        ordered as the tracks not near, the near tracks, the new tracks; ``flags`` by
+        ``FLAG_*``; ``counts`` (8,) by ``C_*``.
+    """
+    t_n, k_n, p_n = box.shape[0], near.shape[0], rows.shape[0]
+    v0, v1 = m_off_all[row0], m_off_all[row1]
+    m_n = row1 - row0
+    m_xy, m_cov, m_off = m_xy_all[v0:v1], m_cov_all[v0:v1], m_off_all[row0 : row1 + 1] - v0
+    counts = np.zeros(8, dtype=np.int64)
+    counts[C_ACTIVE] = m_n > 0 or k_n > 0
+    p_xy, p_cov, p_off = ragged_take(xy, cov, off, near)
+    touches, inner = convex_clip_lengths(p_xy, p_off, vrf, edge_start, edge_unit,
+                                         consts[L_MARGIN])  # fmt: skip
+    hit, inc = _hit_increments(k_n, rows, cols, resid, log_hit, log_fa)
+    seen = touches & hit
+    miss = (inner >= consts[L_MISS_MIN]) & ~hit
+    _add_misses(inc, miss, miss_inc)
+    counts[C_HITS], counts[C_MISSES] = np.count_nonzero(seen), np.count_nonzero(miss)
+    g_xy = [p_xy[p_off[k] : p_off[k + 1]] for k in range(k_n)]
+    g_cov = [p_cov[p_off[k] : p_off[k + 1]] for k in range(k_n)]
+    _line_innovate(g_xy, g_cov, box, fs, ints, near, rows, cols, m_xy, m_cov, m_off, m_attr,
+                   row0, t_ns, si, method, consts)  # fmt: skip
+    used = np.zeros(m_n, dtype=np.bool_)
+    used[cols] = True
+    o_n, size = t_n - k_n, t_n + m_n - p_n
+    c_xy, c_cov, k_xy, k_cov, out_box, out_f, out_i = _line_reordered(
+        xy, cov, off, pxy, pcov, poff, box, fs, ints, near, g_xy, g_cov, size
+    )
+    r = t_n
+    for j in range(m_n):
+        if used[j]:
+            continue
+        b_xy, b_cov = m_xy[m_off[j] : m_off[j + 1]], m_cov[m_off[j] : m_off[j + 1]]
+        c_xy.append(b_xy)
+        c_cov.append(b_cov)
+        k_xy.append(b_xy)
+        k_cov.append(b_cov)
+        out_box[r] = bbox(b_xy)
+        _new_track_state(out_f, out_i, r, m_attr, row0 + j, t_ns, si, next_id, s, turn)
+        next_id += 1
+        r += 1
+    # LLR update, confirmation, deletion (the near tracks in order, then the new ones)
+    flags = np.zeros(size, dtype=np.int64)
+    for r in range(o_n, size):
+        k = r - o_n
+        if k >= k_n or seen[k] or miss[k]:
+            llr = l0 if k >= k_n else out_f[r, F_LLR] + inc[k]
+            at_peak, flags[r] = _set_llr(out_f, out_i, r, llr, t_ns, consts[L_CONFIRM],
+                                         consts[L_CAP], sample_every, counts)  # fmt: skip
+            if at_peak:
+                k_xy[r], k_cov[r] = c_xy[r], c_cov[r]
+        if k < k_n and out_f[r, F_LLR] <= consts[L_DELETE]:
+            flags[r] |= FLAG_DELETED
+            counts[C_DELETED] += 1
+    counts[C_CREATED] = m_n - p_n
+    o_xy, o_cov, o_off = _ragged_out(c_xy, c_cov)
+    o_pxy, o_pcov, o_poff = _ragged_out(k_xy, k_cov)
+    return o_xy, o_cov, o_off, o_pxy, o_pcov, o_poff, out_box, out_f, out_i, flags, counts

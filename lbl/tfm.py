@@ -12,6 +12,11 @@ optimal) association, the SPRT update of the tracks inside the sensor's FOV, the
 the associated tracks, new tracks from unassociated measurements. Confirmed tracks go to the
 MML when they leave the tracking horizon, are deleted, or the drive ends — with the values they
 had at their highest LLR.
+
+The tracks of each kind are kept as arrays (:class:`_PointTracks` for PO and DL,
+:class:`_LineTracks` for PL), and each cycle of a kind is two compiled calls at most
+(:mod:`lbl.kernels`: ``point_cycle``; ``line_gate`` and ``line_update``) with the same
+arithmetic as the step-by-step NumPy it replaced.
 """
 
 from __future__ import annotations
@@ -19,20 +24,15 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from itertools import accumulate
 
 import numpy as np
 from numpy.typing import NDArray
 
 from lbl.association import optimal_assignment
 from lbl.config import CovarianceMode, FovRule, GateType, SensorConfig, SprtParams, VehicleConfig
-from lbl.distances import (
-    PlDistances,
-    PolylineSet,
-    pl_distances_sets,
-)
+from lbl.distances import CUT_EPS_M, MIN_OVERLAP_M, PolylineSet
 from lbl.frames import FloatArray, rotate_cov, se2_apply, se2_apply_inverse
-from lbl.innovation import UpdateRule, fuse_polylines
+from lbl.innovation import MIN_VERTEX_SPACING_M, UpdateRule
 from lbl.kernels import (
     C_ACTIVE,
     C_CAPPED,
@@ -65,26 +65,20 @@ from lbl.kernels import (
     O_METHOD,
     O_MISS_ANY,
     O_RECT,
-    bbox,
-    box_pairs,
-    boxes_near,
-    convex_clip_lengths,
-    greedy_dense,
-    motion_noise,
-    overhangs_continue,
+    line_gate,
+    line_noise,
+    line_update,
     point_cycle,
     point_gate,
     point_noise,
     point_update,
     polygon_window,
-    ragged_boxes,
-    window_pieces,
-    window_range,
+    ragged_take,
 )
 from lbl.landmarks import IntArray, Kind, LandmarkTable, Level
 from lbl.motion import MotionBuffer
 from lbl.sml import MeasurementCycles
-from lbl.sprt import SprtThresholds, hit_increment, initial_llr, miss_increment, rate_at
+from lbl.sprt import SprtThresholds, initial_llr, miss_increment, rate_at
 
 BoolArray = NDArray[np.bool_]
 
@@ -112,52 +106,8 @@ Q_STEP_M = 0.25
 Q_STEP_RAD = math.radians(0.5)
 
 
-#: Vertices per landmark of the kinds whose tracks are kept as arrays (:class:`_PointTracks`).
+#: Vertices per landmark of PO and DL.
 POINT_VERTICES = {Kind.PO: 1, Kind.DL: 2}
-
-
-@dataclass
-class Track:
-    """One level-2 PL track (mutable: the TFM's working state; PO and DL tracks are kept as
-    arrays, :class:`_PointTracks`).
-
-    Positions are in the frame F of the motion buffer. ``peak_*`` hold the values at the highest
-    LLR so far (ties: the later one, which has fused more measurements).
-    """
-
-    id: int
-    kind: Kind
-    subtype: str
-    xy: FloatArray
-    cov: FloatArray
-    llr: float
-    t_ns: int
-    sensor: int
-    hits: int = 1
-    confirmed: bool = False
-    sensors_seen: set[int] = field(default_factory=set)
-    width: float = float("nan")
-    diameter: float = float("nan")
-    height: float = float("nan")
-    peak_llr: float = -math.inf
-    peak_xy: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
-    peak_cov: FloatArray = field(default_factory=lambda: np.zeros((0, 2, 2)))
-    peak_t_ns: int = 0
-    box: FloatArray = field(default_factory=lambda: np.zeros(4))
-    q_s: float = 0.0
-    q_turn: float = 0.0
-
-    def refresh(self) -> None:
-        """Recompute the bounding box after the vertices changed."""
-        self.box = bbox(self.xy)
-
-    def remember_peak(self) -> None:
-        """Keep the current values if the LLR is at its highest so far."""
-        if self.llr >= self.peak_llr:
-            self.peak_llr = self.llr
-            self.peak_xy = self.xy.copy()
-            self.peak_cov = self.cov.copy()
-            self.peak_t_ns = self.t_ns
 
 
 @dataclass(frozen=True, eq=False)
@@ -232,15 +182,14 @@ class TrackingModel:
         *,
         llr_sample_every: int = 25,
     ) -> None:
+        if len(cycles.sensors) > MAX_SENSORS:
+            raise ValueError(f"the tracker supports at most {MAX_SENSORS} sensors")
         self.config = config
         self.cycles = cycles
         self.motion = motion
         self.thresholds = SprtThresholds.from_config(config.sprt)
         self.gamma = config.association.gamma
-        self.tracks: list[Track] = []  # the PL tracks
-        self.points = {k: _PointTracks.empty(n) for k, n in POINT_VERTICES.items()}
-        if len(cycles.sensors) > 62:
-            raise ValueError("the tracker supports at most 62 sensors")
+        self.tracks = _no_tracks()
         self.finished: list[FinishedTrack] = []
         self.stats = TfmStats()
         self._next_id = 1
@@ -259,10 +208,9 @@ class TrackingModel:
         self._fov_edges = [_edges(s.fov_vrf) for s in cycles.sensors]
         self._q_pos = config.tfm.q_sigma_m_per_m**2
         self._q_ang = math.radians(config.tfm.q_deg_per_deg) ** 2
-        self._const_rates: dict[SprtParams, tuple[FloatArray, FloatArray, FloatArray]] = {}
         self._rate_vectors: dict[SprtParams, FloatArray] = {}
         self._greedy = not config.association.optimal
-        self._consts, self._opts = self._point_options()
+        self._consts, self._opts = self._kernel_options()
         self._meas_offsets = {k: t.offsets for k, t in cycles.tables.items()}
         self._attr = {
             k: np.stack([t.width, t.diameter, t.height]).astype(np.float64)
@@ -281,7 +229,7 @@ class TrackingModel:
             self._xy_f[kind] = se2_apply(vert_pose, table.xy)
             self._cov_f[kind] = rotate_cov(table.cov, vert_pose[:, 2])
         # the PL measurements of every cycle as polyline sets (arc lengths per cycle, exactly as
-        # a set of that cycle alone), taken per cycle by PolylineSet.subset
+        # a set of that cycle alone), sliced per cycle by the PL kernels
         self._pl_meas: PolylineSet | None = None
         if Kind.PL in cycles.tables:
             self._pl_meas = PolylineSet.from_arrays(
@@ -320,22 +268,18 @@ class TrackingModel:
     def finish(self) -> list[FinishedTrack]:
         """Hand every remaining confirmed track to the MML (the drive ended)."""
         for kind in Kind:
-            if kind is Kind.PL:
-                confirmed = [tr.confirmed for tr in self.tracks]
-            else:
-                confirmed = self.points[kind].i[:, I_CONFIRMED].astype(bool).tolist()
-            for r, conf in enumerate(confirmed):
-                if conf:
-                    self._to_map(kind, r)
+            st = self.tracks[kind]
+            for r, confirmed in enumerate(st.i[:, I_CONFIRMED].tolist()):
+                if confirmed:
+                    self._to_map(kind, st, r)
                 else:
                     TfmStats.bump(self.stats.tentative_at_end, kind.value)
-        self.tracks = []
-        self.points = {k: _PointTracks.empty(n) for k, n in POINT_VERTICES.items()}
+        self.tracks = _no_tracks()
         return self.finished
 
     def track_count(self, kind: Kind) -> int:
         """Number of level-2 tracks of ``kind`` (tentative and confirmed)."""
-        return len(self.tracks) if kind is Kind.PL else len(self.points[kind])
+        return len(self.tracks[kind])
 
     # ---- one cycle ------------------------------------------------------------------------
 
@@ -345,34 +289,22 @@ class TrackingModel:
         si = int(self.cycles.sensor[c])
         sensor = self.cycles.sensors[si]
         pose = self._pose[c]
-        self._advance(t, pose, float(self._path_s[c]), float(self._path_turn[c]))
+        self._advance(pose, float(self._path_s[c]), float(self._path_turn[c]), t)
         self.stats.cycles += 1
         self._near_win = None
         self._vrf = _pose4(pose)
         for kind, kind_cfg in sensor.kinds.items():
-            lo, hi = self.cycles.rows(kind, c)
-            if kind is not Kind.PL:
-                self._cycle_points(
-                    kind, params=kind_cfg.sprt, sensor=sensor, si=si, rows=(lo, hi), pose=pose, t=t
+            rows = self.cycles.rows(kind, c)
+            if kind is Kind.PL:
+                out = self._cycle_lines(kind_cfg.sprt, si, rows, pose, t)
+            else:
+                out = self._cycle_points(
+                    kind, params=kind_cfg.sprt, si=si, rows=rows, pose=pose, t=t
                 )
-                continue
-            meas = self.cycles.tables[kind]
-            v0, v1 = meas.offsets[lo], meas.offsets[hi]
-            rows = _Meas(
-                xy=self._xy_f[kind][v0:v1],
-                cov=self._cov_f[kind][v0:v1],
-                offsets=meas.offsets[lo : hi + 1] - meas.offsets[lo],
-                subtype=meas.subtype[lo:hi],
-                width=meas.width[lo:hi],
-                diameter=meas.diameter[lo:hi],
-                height=meas.height[lo:hi],
-                rows=(lo, hi),
-            )
-            self._cycle_kind(
-                kind, params=kind_cfg.sprt, sensor=sensor, si=si, meas=rows, pose=pose, t=t
-            )
+            if out is not None:
+                self._end_cycle(kind, sensor, out, t)
 
-    def _advance(self, t: int, pose: FloatArray, s: float, turn: float) -> None:
+    def _advance(self, pose: FloatArray, s: float, turn: float, t: int) -> None:
         """Move the clock; every metre travelled, drop the tracks behind the horizon."""
         self._t_ns, self._s, self._turn = t, s, turn
         if self._s - self._s_pruned < HORIZON_CHECK_M:
@@ -380,86 +312,47 @@ class TrackingModel:
         self._s_pruned = self._s
         horizon = self.config.tfm.horizon_x_m
         for kind in Kind:
-            if kind is Kind.PL:
-                boxes = np.array([tr.box for tr in self.tracks]).reshape(-1, 4)
-            else:
-                boxes = self.points[kind].box
-            if not boxes.shape[0]:
+            st = self.tracks[kind]
+            if not len(st):
                 continue
-            corners = boxes[:, [[0, 1], [0, 3], [2, 1], [2, 3]]]  # (T, 4, 2)
+            corners = st.box[:, [[0, 1], [0, 3], [2, 1], [2, 3]]]  # (T, 4, 2)
             x_vrf = se2_apply_inverse(pose, corners.reshape(-1, 2))[:, 0].reshape(-1, 4)
             behind = np.all(x_vrf < horizon, axis=1)
             if not behind.any():
                 continue
             for i in np.flatnonzero(behind).tolist():
-                if self._confirmed(kind, i):
-                    self._to_map(kind, i)
+                if st.i[i, I_CONFIRMED]:
+                    self._to_map(kind, st, i)
                 else:
                     TfmStats.bump(self.stats.deleted_tentative, kind.value)
-            if kind is Kind.PL:
-                self.tracks = [tr for tr, b in zip(self.tracks, behind, strict=True) if not b]
-            else:
-                self.points[kind] = self.points[kind].take(~behind)
-
-    def _confirmed(self, kind: Kind, row: int) -> bool:
-        if kind is Kind.PL:
-            return self.tracks[row].confirmed
-        return bool(self.points[kind].i[row, I_CONFIRMED])
-
-    def _apply_q(self, tracks: list[Track], packed: _Packed, pose: FloatArray) -> None:
-        """Add the motion-step noise Q for the path travelled since each track last got it.
-
-        Q grows linearly in variance (a random walk, so it does not depend on how often it is
-        applied): σ² = q_s² per metre travelled on both axes, and (q_ψ·1°)² per degree turned
-        as a rotation about the vehicle (spec §15: 0.02 m per metre, 0.1° per degree).
-        ``packed`` holds the tracks' geometry; its covariances are updated with the tracks'.
-        """
-        if not tracks:
-            return
-        q = self.config.tfm
-        q_s = np.array([tr.q_s for tr in tracks])
-        q_turn = np.array([tr.q_turn for tr in tracks])
-        due = motion_noise(
-            packed.xy, packed.cov, packed.offsets, q_s, q_turn, self._s, self._turn,
-            q.q_sigma_m_per_m**2, math.radians(q.q_deg_per_deg) ** 2,
-            float(pose[0]), float(pose[1]), Q_STEP_M, Q_STEP_RAD,
-        )  # fmt: skip
-        off = packed.offsets
-        for i in due.tolist():
-            tr = tracks[i]
-            tr.q_s, tr.q_turn = self._s, self._turn
-            tr.cov = packed.cov[off[i] : off[i + 1]]
+            self.tracks[kind] = st.take(~behind)
 
     def _window(self, si: int) -> tuple[FloatArray, FloatArray]:
         """The bounding box ``(lo, hi)`` of sensor ``si``'s FOV grown by the association
-        margin, in frame F (once per cycle, for all its kinds)."""
+        margin, in frame F (once per cycle, for all its kinds): tracks whose boxes do not meet
+        it skip the cycle (a cheap pre-selection; the exact FOV test follows)."""
         if self._near_win is None:
             fov = self.cycles.sensors[si].fov_vrf
             self._near_win = polygon_window(fov, self._vrf, NEAR_MARGIN_M)
         return self._near_win
-
-    def _near(self, boxes: FloatArray, si: int) -> BoolArray:
-        """Which tracks' bounding boxes (T, 4) come within the association margin of sensor
-        ``si``'s FOV (a cheap pre-selection; the exact FOV test follows)."""
-        lo, hi = self._window(si)
-        return np.asarray(boxes_near(boxes, lo, hi), dtype=bool)
 
     def _cycle_points(
         self,
         kind: Kind,
         *,
         params: SprtParams,
-        sensor: SensorConfig,
         si: int,
         rows: tuple[int, int],
         pose: FloatArray,
         t: int,
-    ) -> None:
-        """One cycle of the PO or DL tracks: :meth:`_cycle_kind` for the kinds of fixed vertex
-        count, compiled (:func:`lbl.kernels.point_cycle`; with optimal association or
-        distance-dependent rates :func:`~lbl.kernels.point_gate`, the assignment and the rates
-        here, then :func:`~lbl.kernels.point_update`)."""
-        st, (lo, hi) = self.points[kind], rows
+    ) -> _CycleResult | None:
+        """One cycle of the PO or DL tracks: near-FOV pick, Q, costs, association, FOV test,
+        SPRT, innovation, attributes, LLR with peaks, new tracks — compiled
+        (:func:`lbl.kernels.point_cycle`; with optimal association or distance-dependent rates
+        :func:`~lbl.kernels.point_gate`, the assignment and the rates here, then
+        :func:`~lbl.kernels.point_update`). ``None`` when nothing was near and nothing seen."""
+        st, (lo, hi) = self.tracks[kind], rows
+        assert isinstance(st, _PointTracks)
         m_n, v0 = hi - lo, int(self._meas_offsets[kind][lo])
         if self._greedy and not (self.config.sprt.distance_dependent and params.p_d_bins):
             win_lo, win_hi = self._window(si)
@@ -472,24 +365,9 @@ class TrackingModel:
             )  # fmt: skip
         else:
             out = self._points_split(kind, params=params, si=si, meas=(lo, v0, m_n), pose=pose, t=t)
-        xy, cov, box, pxy, pcov, f, i, flags, counts = out
-        if not counts[C_ACTIVE]:
-            return
-        new = _PointTracks(xy, cov, box, pxy, pcov, f, i)
-        n_sampled, n_deleted = self._count_point_cycle(kind, sensor, counts)
-        if n_sampled:
-            for r in np.flatnonzero(flags & FLAG_SAMPLED).tolist():
-                self._hist.append((t, int(i[r, I_ID]), float(f[r, F_LLR]), kind.value))
-        if n_deleted:
-            keep = (flags & FLAG_DELETED) == 0
-            for r in np.flatnonzero(~keep).tolist():
-                if i[r, I_CONFIRMED]:
-                    self._point_to_map(kind, new, r)
-                    TfmStats.bump(self.stats.deleted_confirmed, kind.value)
-                else:
-                    TfmStats.bump(self.stats.deleted_tentative, kind.value)
-            new = new.take(keep)
-        self.points[kind] = new
+        if not out[8][C_ACTIVE]:
+            return None
+        return _PointTracks(*out[:7]), out[7], out[8]
 
     def _points_split(
         self,
@@ -503,7 +381,8 @@ class TrackingModel:
     ) -> tuple[FloatArray, ...]:
         """:func:`lbl.kernels.point_cycle` in two halves, for optimal association or
         distance-dependent SPRT rates; ``meas`` = (first row, first point, count)."""
-        st, assoc, (lo, v0, m_n) = self.points[kind], self.config.association, meas
+        st, (lo, v0, m_n) = self.tracks[kind], meas
+        assert isinstance(st, _PointTracks)
         c, o = self._consts[kind], self._opts[kind]
         xy_all, cov_all = self._xy_f[kind], self._cov_f[kind]
         win_lo, win_hi = self._window(si)
@@ -511,9 +390,9 @@ class TrackingModel:
             st.xy, st.cov, st.box, st.f, win_lo, win_hi, self._s, self._turn, c[K_Q_POS],
             c[K_Q_ANG], float(pose[0]), float(pose[1]), Q_STEP_M, Q_STEP_RAD, xy_all, cov_all,
             v0, m_n, bool(o[O_INNOVATION]), bool(o[O_RECT]), c[K_RECT_LX], c[K_RECT_LY],
-            self.gamma, not assoc.optimal,
+            self.gamma, self._greedy,
         )  # fmt: skip
-        if assoc.optimal and near.size and m_n:
+        if not self._greedy and near.size and m_n:
             pt, pm = (a.astype(np.int64) for a in optimal_assignment(cost))
         log_hit, log_fa, miss_inc = self._rates(params, st, near, pose)
         start, unit = self._fov_edges[si]
@@ -529,35 +408,46 @@ class TrackingModel:
         out[8][C_ACTIVE] = m_n > 0 or near.size > 0
         return out
 
-    def _rate_vector(self, params: SprtParams) -> FloatArray:
-        """(4,) the constant SPRT terms of :func:`lbl.kernels.point_cycle`: ln P_D + ln(γ/2),
-        ln β_FA, the miss increment (:meth:`_rates`) and ln L0."""
-        if params not in self._rate_vectors:
-            log_hit, log_fa, miss_inc = self._rates(params, self.points[Kind.PO], _NONE, _POSE0)
-            l0 = initial_llr(params, self.config.sprt)
-            self._rate_vectors[params] = np.array([log_hit[0], log_fa[0], miss_inc[0], l0])
-        return self._rate_vectors[params]
+    def _cycle_lines(
+        self, params: SprtParams, si: int, rows: tuple[int, int], pose: FloatArray, t: int
+    ) -> _CycleResult | None:
+        """One cycle of the PL tracks, compiled: :func:`lbl.kernels.line_gate` (near-FOV pick,
+        Q, the PL distance on each track's part near a measurement, gate and overhang rule,
+        greedy association), the optimal assignment and the rates here when asked, then
+        :func:`lbl.kernels.line_update` (FOV test, SPRT, the PL update with overhangs,
+        attributes, LLR with peaks, new tracks)."""
+        st, pl, (lo, hi) = self.tracks[Kind.PL], self._pl_meas, rows
+        assert isinstance(st, _LineTracks) and pl is not None
+        innovation = self.config.association.covariance is CovarianceMode.INNOVATION
+        win_lo, win_hi = self._window(si)
+        consts, off_all = self._consts[Kind.PL], self._meas_offsets[Kind.PL]
+        near, cost, resid, pt, pm = line_gate(
+            st.xy, st.cov, st.off, st.box, st.f, win_lo, win_hi, self._vrf, self._s,
+            self._turn, consts, pl.xy, pl.cov, off_all, pl.s_vert, pl.seg_dir, pl.tangent,
+            pl.length, lo, hi, innovation, self._greedy,
+        )  # fmt: skip
+        if hi == lo and near.size == 0:
+            return None
+        if not self._greedy and near.size and hi > lo:
+            pt, pm = (a.astype(np.int64) for a in optimal_assignment(cost))
+        if self.config.sprt.distance_dependent and params.p_d_bins:
+            log_hit, log_fa, miss_inc = self._rates(params, st, near, pose)
+        else:
+            rv = self._rate_vector(params)
+            log_hit, log_fa, miss_inc = rv[0:1], rv[1:2], rv[2:3]
+        start, unit = self._fov_edges[si]
+        out = line_update(
+            st.xy, st.cov, st.off, st.peak_xy, st.peak_cov, st.peak_off, st.box, st.f, st.i,
+            near, pt, pm, resid, pl.xy, pl.cov, off_all, self._attr[Kind.PL], lo, hi,
+            self._vrf, start, unit, consts, log_hit, log_fa, miss_inc,
+            float(self._rate_vector(params)[3]), int(self._opts[Kind.PL][O_METHOD]),
+            self._llr_every, t, si, self._next_id, self._s, self._turn,
+        )  # fmt: skip
+        return _LineTracks(*out[:9]), out[9], out[10]
 
-    def _point_options(self) -> tuple[dict[Kind, FloatArray], dict[Kind, IntArray]]:
-        """The constants and options of :func:`lbl.kernels.point_cycle` per kind."""
-        a, th, consts, opts = self.config.association, self.thresholds, {}, {}
-        for kind in POINT_VERTICES:
-            rule = self._rules[kind]
-            consts[kind] = np.array([
-                self._q_pos, self._q_ang, Q_STEP_M, Q_STEP_RAD, a.rect_lx_m, a.rect_ly_m,
-                self.gamma, FOV_MISS_MARGIN_M, th.delete, th.confirm, th.cap, float(rule.alpha),
-            ])  # fmt: skip
-            opts[kind] = np.array([
-                a.covariance is CovarianceMode.INNOVATION, a.gate is GateType.RECTANGULAR,
-                self.config.tfm.miss_rule is FovRule.ANY, rule.code, self._llr_every,
-            ], dtype=np.int64)  # fmt: skip
-        return consts, opts
-
-    def _count_point_cycle(
-        self, kind: Kind, sensor: SensorConfig, counts: IntArray
-    ) -> tuple[int, int]:
-        """The statistics of a :meth:`_cycle_points` (``counts`` by the kernels' ``C_*``);
-        returns the numbers of LLR changes to record and of deleted tracks."""
+    def _end_cycle(self, kind: Kind, sensor: SensorConfig, out: _CycleResult, t: int) -> None:
+        """Statistics, LLR history and deletions of a cycle of ``kind``; its new tracks."""
+        new, flags, counts = out
         st, k, c = self.stats, kind.value, counts.tolist()
         TfmStats.bump(st.hits, k, c[C_HITS])
         TfmStats.bump(st.misses, k, c[C_MISSES])
@@ -568,285 +458,86 @@ class TrackingModel:
             TfmStats.bump(st.created, k, c[C_CREATED])
             TfmStats.bump(st.created_by_sensor, sensor.name, c[C_CREATED])
             self._next_id += c[C_CREATED]
-        return c[C_SAMPLED], c[C_DELETED]
+        if c[C_SAMPLED]:
+            for r in np.flatnonzero(flags & FLAG_SAMPLED).tolist():
+                self._hist.append((t, int(new.i[r, I_ID]), float(new.f[r, F_LLR]), k))
+        if c[C_DELETED]:
+            keep = (flags & FLAG_DELETED) == 0
+            for r in np.flatnonzero(~keep).tolist():
+                if new.i[r, I_CONFIRMED]:
+                    self._to_map(kind, new, r)
+                    TfmStats.bump(st.deleted_confirmed, k)
+                else:
+                    TfmStats.bump(st.deleted_tentative, k)
+            new = new.take(keep)
+        self.tracks[kind] = new
+
+    def _kernel_options(self) -> tuple[dict[Kind, FloatArray], dict[Kind, IntArray]]:
+        """The constants (``lbl.kernels.K_*`` for PO/DL, ``L_*`` for PL) and options
+        (``O_*``) of the cycle kernels, per kind."""
+        a, th, tfm = self.config.association, self.thresholds, self.config.tfm
+        consts, opts = {}, {}
+        for kind in Kind:
+            rule = self._rules[kind]
+            opts[kind] = np.array([
+                a.covariance is CovarianceMode.INNOVATION, a.gate is GateType.RECTANGULAR,
+                tfm.miss_rule is FovRule.ANY, rule.code, self._llr_every,
+            ], dtype=np.int64)  # fmt: skip
+            consts[kind] = np.array([
+                self._q_pos, self._q_ang, Q_STEP_M, Q_STEP_RAD, a.rect_lx_m, a.rect_ly_m,
+                self.gamma, FOV_MISS_MARGIN_M, th.delete, th.confirm, th.cap, float(rule.alpha),
+            ])  # fmt: skip
+        consts[Kind.PL] = np.array([
+            self._q_pos, self._q_ang, Q_STEP_M, Q_STEP_RAD, a.pl_gate_m, PL_WINDOW_MARGIN_M,
+            PL_OVERHANG_MIN_M, math.cos(math.radians(PL_MAX_OVERHANG_TURN_DEG)),
+            FOV_MISS_MARGIN_M, PL_MISS_MIN_M, th.delete, th.confirm, th.cap,
+            float(self._rules[Kind.PL].alpha), tfm.rdp_tolerance_m, MIN_VERTEX_SPACING_M,
+            CUT_EPS_M, MIN_OVERLAP_M,
+        ])  # fmt: skip
+        return consts, opts
 
     def _rates(
-        self, params: SprtParams, st: _PointTracks, near: IntArray, pose: FloatArray
+        self, params: SprtParams, st: _PointTracks | _LineTracks, near: IntArray, pose: FloatArray
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """The SPRT terms of the PO/DL tracks ``near`` of ``st`` for
-        :func:`lbl.kernels.point_update`: ln P_D + ln(γ/2), ln β_FA and the miss increment,
-        per track with distance-dependent rates (at the track's VRF anchor x) or else one
-        constant each (the arithmetic of
-        :func:`lbl.sprt.hit_increment` and :func:`lbl.sprt.miss_increment`)."""
-        if self.config.sprt.distance_dependent and params.p_d_bins and near.size:
-            xy_near = st.xy[near]
-            x_vrf = se2_apply_inverse(pose, xy_near.reshape(-1, 2)).reshape(xy_near.shape)
-            x_anchor = x_vrf.mean(axis=1)[:, 0]
-            p_d = rate_at(params.p_d_bins, params.distance_bins_m, params.p_d, x_anchor)
-            b_fa = rate_at(params.beta_fa_bins, params.distance_bins_m, params.beta_fa, x_anchor)
-            return _log_rates(p_d, b_fa, params.p_g, self.gamma)
-        if params not in self._const_rates:
-            self._const_rates[params] = _log_rates(
+        """ln P_D + ln(γ/2), ln β_FA and the miss increment of the tracks ``near`` of ``st``
+        with distance-dependent rates, taken at each track's VRF anchor x (the mean of its
+        vertices): the arithmetic of :func:`lbl.sprt.hit_increment` and
+        :func:`lbl.sprt.miss_increment`."""
+        x_anchor = np.array(
+            [se2_apply_inverse(pose, st.vertices(int(t))).mean(axis=0)[0] for t in near]
+        )
+        p_d = rate_at(params.p_d_bins, params.distance_bins_m, params.p_d, x_anchor)
+        b_fa = rate_at(params.beta_fa_bins, params.distance_bins_m, params.beta_fa, x_anchor)
+        return _log_rates(p_d, b_fa, params.p_g, self.gamma)
+
+    def _rate_vector(self, params: SprtParams) -> FloatArray:
+        """(4,) the constant SPRT terms of the cycle kernels: ln P_D + ln(γ/2), ln β_FA, the
+        miss increment and ln L0."""
+        if params not in self._rate_vectors:
+            log_hit, log_fa, miss_inc = _log_rates(
                 np.array([params.p_d]), np.array([params.beta_fa]), params.p_g, self.gamma
             )
-        return self._const_rates[params]
-
-    def _cycle_kind(
-        self,
-        kind: Kind,
-        *,
-        params: SprtParams,
-        sensor: SensorConfig,
-        si: int,
-        meas: _Meas,
-        pose: FloatArray,
-        t: int,
-    ) -> None:
-        every = self.tracks
-        boxes = np.array([tr.box for tr in every]).reshape(-1, 4)
-        near = self._near(boxes, si)
-        near_l = near.tolist()
-        if meas.n == 0 and True not in near_l:
-            return
-        tracks = [tr for tr, n in zip(every, near_l, strict=True) if n]
-        others = [tr for tr, n in zip(every, near_l, strict=True) if not n]
-        packed = _Packed.of(tracks, boxes[near])
-        self._apply_q(tracks, packed, pose)
-        n_meas = meas.n
-        pairs_t, pairs_m, resid = self._associate(packed, meas)
-        hit = np.zeros(len(tracks), dtype=bool)
-        hit[pairs_t] = True
-        inside, inside_miss = self._inside_fov(packed, si, hit)
-        # SPRT: only tracks inside the processing sensor's FOV change their LLR
-        miss = inside_miss & ~hit
-        inc = self._increments(params, tracks, pose, hits=pairs_t, r=resid.r, miss=miss)
-        change = (inside & hit) | miss
-        TfmStats.bump(self.stats.hits, kind.value, int(np.count_nonzero(hit & inside)))
-        TfmStats.bump(self.stats.misses, kind.value, int(np.count_nonzero(miss)))
-        # innovation of the associated tracks
-        for i, j in zip(pairs_t.tolist(), pairs_m.tolist(), strict=True):
-            tr = tracks[i]
-            self._innovate_pl(tr, meas, j)
-            _fuse_attributes(tr, meas, j)
-            tr.t_ns = t
-            tr.sensors_seen.add(si)
-        # LLR update, confirmation, deletion
-        survivors: list[Track] = others
-        for tr, ch, d_llr in zip(tracks, change.tolist(), inc.tolist(), strict=True):
-            if ch:
-                self._set_llr(tr, tr.llr + d_llr, t)
-            if tr.llr <= self.thresholds.delete:
-                if tr.confirmed:
-                    self._track_to_map(tr)
-                    TfmStats.bump(self.stats.deleted_confirmed, kind.value)
-                else:
-                    TfmStats.bump(self.stats.deleted_tentative, kind.value)
-                continue
-            survivors.append(tr)
-        # new tracks from unassociated measurements
-        if n_meas > pairs_m.size:
-            used = np.zeros(n_meas, dtype=bool)
-            used[pairs_m] = True
             l0 = initial_llr(params, self.config.sprt)
-            for j in np.flatnonzero(~used).tolist():
-                survivors.append(self._new_track(kind, meas, j, l0=l0, si=si, sensor=sensor, t=t))
-        self.tracks = survivors
+            self._rate_vectors[params] = np.array([log_hit[0], log_fa[0], miss_inc[0], l0])
+        return self._rate_vectors[params]
 
-    def _increments(
-        self,
-        params: SprtParams,
-        tracks: list[Track],
-        pose: FloatArray,
-        *,
-        hits: IntArray,
-        r: FloatArray,
-        miss: BoolArray,
-    ) -> FloatArray:
-        """(T,) LLR increments of the tracks: the ``hits`` with residuals ``r``, the ``miss``ed.
-
-        P_D and β_FA are constants, or with distance-dependent rates taken at each track's
-        distance ahead (its VRF anchor x).
-        """
-        inc = np.zeros(len(tracks))
-        p_d: FloatArray | float = params.p_d
-        b_fa: FloatArray | float = params.beta_fa
-        if self.config.sprt.distance_dependent and params.p_d_bins and tracks:
-            x_anchor = np.array([se2_apply_inverse(pose, tr.xy).mean(axis=0)[0] for tr in tracks])
-            p_d = rate_at(params.p_d_bins, params.distance_bins_m, params.p_d, x_anchor)
-            b_fa = rate_at(params.beta_fa_bins, params.distance_bins_m, params.beta_fa, x_anchor)
-        if hits.size:
-            inc[hits] = hit_increment(r, _take(p_d, hits), _take(b_fa, hits), self.gamma)
-        if miss.any():
-            inc[miss] = miss_increment(_take(p_d, miss), params.p_g)
-        return inc
-
-    # ---- pieces ---------------------------------------------------------------------------
-
-    def _set_llr(self, tr: Track, llr: float, t: int) -> None:
-        cap = self.thresholds.cap
-        if llr > cap:
-            llr = cap
-            self.stats.llr_capped += 1
-        tr.llr = llr
-        tr.t_ns = t
-        if not tr.confirmed and llr >= self.thresholds.confirm:
-            tr.confirmed = True
-            TfmStats.bump(self.stats.confirmed, tr.kind.value)
-        tr.remember_peak()
-        if self._llr_every and tr.id % self._llr_every == 0:
-            self._hist.append((t, tr.id, llr, tr.kind.value))
-
-    def _new_track(
-        self, kind: Kind, meas: _Meas, j: int, *, l0: float, si: int, sensor: SensorConfig, t: int
-    ) -> Track:
-        lo, hi = int(meas.offsets[j]), int(meas.offsets[j + 1])
-        tr = Track(
-            id=self._next_id,
-            kind=kind,
-            subtype=str(meas.subtype[j]),
-            xy=meas.xy[lo:hi].copy(),
-            cov=meas.cov[lo:hi].copy(),
-            llr=-math.inf,
-            t_ns=t,
-            sensor=si,
-            sensors_seen={si},
-            width=float(meas.width[j]),
-            diameter=float(meas.diameter[j]),
-            height=float(meas.height[j]),
-        )
-        tr.q_s, tr.q_turn = self._s, self._turn
-        tr.refresh()
-        self._next_id += 1
-        TfmStats.bump(self.stats.created, kind.value)
-        TfmStats.bump(self.stats.created_by_sensor, sensor.name)
-        self._set_llr(tr, l0, t)
-        return tr
-
-    def _innovate_pl(self, tr: Track, meas: _Meas, j: int) -> None:
-        """Fuse a PL track with measurement ``j`` on the track's part near the measurement,
-        spliced back into the whole line."""
-        lo, hi = int(meas.offsets[j]), int(meas.offsets[j + 1])
-        b_xy, b_cov = meas.xy[lo:hi], meas.cov[lo:hi]
-        tr.hits += 1
-        lo, hi = window_range(tr.xy, 0, tr.xy.shape[0], bbox(b_xy), PL_WINDOW_MARGIN_M)
-        fused = fuse_polylines(
-            tr.xy[lo:hi],
-            tr.cov[lo:hi],
-            b_xy,
-            b_cov,
-            self._rules[Kind.PL],
-            sightings=tr.hits,
-            rdp_tolerance_m=self.config.tfm.rdp_tolerance_m,
-        )
-        tr.xy = np.concatenate([tr.xy[:lo], fused.xy, tr.xy[hi:]])
-        tr.cov = np.concatenate([tr.cov[:lo], fused.cov, tr.cov[hi:]])
-        tr.refresh()
-
-    def _inside_fov(
-        self, packed: _Packed, si: int, associated: BoolArray
-    ) -> tuple[BoolArray, BoolArray]:
-        """Which PL tracks are inside sensor ``si``'s FOV (spec §6.5): ``(any, for_miss)``.
-
-        ``any`` (used only for the tracks ``associated`` in this cycle, False elsewhere): any
-        part of the line inside (it may be longer than the FOV). ``for_miss`` (only for the
-        others): at least :data:`PL_MISS_MIN_M` of the line inside the FOV shrunk by
-        :data:`FOV_MISS_MARGIN_M` (both for the whole line, by clipping its segments against the
-        convex FOV's edges). PO/DL tracks: :func:`lbl.kernels.point_update`.
-        """
-        if packed.n == 0:
-            empty = np.zeros(0, dtype=bool)
-            return empty, empty
-        start, unit = self._fov_edges[si]
-        touches, seen = convex_clip_lengths(
-            packed.xy, packed.offsets, self._vrf, start, unit, FOV_MISS_MARGIN_M
-        )
-        # ≥ 2 m inside the shrunk FOV implies touching the FOV itself
-        return touches & associated, (seen >= PL_MISS_MIN_M) & ~associated
-
-    def _associate(self, packed: _Packed, meas: _Meas) -> tuple[IntArray, IntArray, _Residuals]:
-        if packed.n == 0 or meas.n == 0:
-            return np.zeros(0, np.int64), np.zeros(0, np.int64), _Residuals.empty()
-        cost, resid = self._pl_costs(packed, meas)
-        rows, cols = (
-            optimal_assignment(cost) if self.config.association.optimal else greedy_dense(cost)
-        )
-        return rows.astype(np.int64), cols.astype(np.int64), _Residuals(resid[rows, cols])
-
-    def _pl_costs(self, packed: _Packed, meas: _Meas) -> tuple[FloatArray, FloatArray]:
-        assoc = self.config.association
-        nt, nm = packed.n, meas.n
-        cost = np.full((nt, nm), np.inf)
-        resid = np.full((nt, nm), np.inf)
-        # candidate pairs: bounding boxes closer than the gate
-        off = meas.offsets
-        m_boxes = ragged_boxes(meas.xy, off)
-        pair_t, pair_m = box_pairs(packed.box, m_boxes, assoc.pl_gate_m)
-        if pair_t.size == 0:
-            return cost, resid
-        # each track compared on its part near the measurement
-        p_xy, p_cov, p_off = window_pieces(
-            packed.xy, packed.cov, packed.offsets, pair_t, m_boxes[pair_m], PL_WINDOW_MARGIN_M
-        )
-        t_lines = PolylineSet.from_arrays(p_xy, p_cov, p_off)
-        if self._pl_meas is not None and meas.rows[1] - meas.rows[0] == nm:
-            m_lines = self._pl_meas.subset(*meas.rows)
-        else:
-            m_lines = PolylineSet.from_arrays(meas.xy, meas.cov, off)
-        res = pl_distances_sets(
-            t_lines,
-            m_lines,
-            np.arange(pair_t.size, dtype=np.int64),
-            pair_m.astype(np.int64),
-            assoc.covariance,
-        )
-        d = res.distance_m
-        ok = d <= assoc.pl_gate_m
-        if ok.any():
-            ok[ok] = _overhangs_continue(t_lines, m_lines, np.flatnonzero(ok), pair_m[ok], res)
-        pt, pm = pair_t[ok], pair_m[ok]
-        cost[pt, pm] = d[ok]
-        r = res.residual[ok]
-        resid[pt, pm] = np.where(np.isfinite(r), r, d[ok] / 0.1)
-        return cost, resid
-
-    def _to_map(self, kind: Kind, row: int) -> None:
-        """Hand track ``row`` of ``kind`` (in :attr:`tracks` or :attr:`points`) to the MML."""
-        if kind is Kind.PL:
-            self._track_to_map(self.tracks[row])
-        else:
-            self._point_to_map(kind, self.points[kind], row)
-
-    def _track_to_map(self, tr: Track) -> None:
-        self.finished.append(
-            FinishedTrack(
-                id=tr.id,
-                kind=tr.kind,
-                subtype=tr.subtype,
-                xy_f=tr.peak_xy,
-                cov_f=tr.peak_cov,
-                belief=tr.peak_llr,
-                t_ns=tr.peak_t_ns,
-                sensors=self._sensor_names(tr.sensors_seen),
-                hits=tr.hits,
-                width=tr.width,
-                diameter=tr.diameter,
-                height=tr.height,
-            )
-        )
-
-    def _point_to_map(self, kind: Kind, st: _PointTracks, row: int) -> None:
+    def _to_map(self, kind: Kind, st: _PointTracks | _LineTracks, row: int) -> None:
+        """Hand track ``row`` of ``st`` to the MML with its values at the highest LLR."""
         i, f = st.i[row], st.f[row]
         seen = int(i[I_SEEN])
+        xy, cov = st.peak(row)
         self.finished.append(
             FinishedTrack(
                 id=int(i[I_ID]),
                 kind=kind,
                 subtype=str(self.cycles.tables[kind].subtype[i[I_SOURCE]]),
-                xy_f=st.peak_xy[row].copy(),
-                cov_f=st.peak_cov[row].copy(),
+                xy_f=xy,
+                cov_f=cov,
                 belief=float(f[F_PEAK_LLR]),
                 t_ns=int(i[I_PEAK_T_NS]),
-                sensors=self._sensor_names({b for b in range(62) if seen >> b & 1}),
+                sensors=tuple(
+                    sorted(s.name for b, s in enumerate(self.cycles.sensors) if seen >> b & 1)
+                ),
                 hits=int(i[I_HITS]),
                 width=float(f[F_WIDTH]),
                 diameter=float(f[F_DIAMETER]),
@@ -854,57 +545,45 @@ class TrackingModel:
             )
         )
 
-    def _sensor_names(self, seen: set[int]) -> tuple[str, ...]:
-        return tuple(sorted(self.cycles.sensors[i].name for i in seen))
-
     # ---- outputs --------------------------------------------------------------------------
 
     def tracks_vrf(self, t_ns: int | None = None) -> dict[Kind, LandmarkTable]:
         """The environment model (level 2) in the vehicle frame at ``t_ns`` (default: the time
-        of the last processed cycle): one table per kind with belief = LLR."""
+        of the last processed cycle): one table per kind with belief = LLR, after giving every
+        track its motion noise Q."""
         t = self.time_ns if t_ns is None else t_ns
         pose = self.motion.pose_at(np.array([t]))[0]
         return {kind: self._kind_vrf(kind, pose) for kind in Kind}
 
     def _kind_vrf(self, kind: Kind, pose: FloatArray) -> LandmarkTable:
-        """:meth:`tracks_vrf` of one kind, after giving its tracks their motion noise Q."""
+        st = self.tracks[kind]
+        n = len(st)
+        if not n:
+            return LandmarkTable.empty(kind, Level.TRACK)
         q = (self._s, self._turn, self._q_pos, self._q_ang, float(pose[0]), float(pose[1]))
-        if kind is Kind.PL:
-            tracks = self.tracks
-            if not tracks:
-                return LandmarkTable.empty(kind, Level.TRACK)
-            packed = _Packed.of(tracks)
-            self._apply_q(tracks, packed, pose)
-            xy, cov, offsets = packed.xy, packed.cov, packed.offsets
-            ids = np.array([tr.id for tr in tracks], dtype=np.int64)
-            subtype = np.array([tr.subtype for tr in tracks], dtype=np.str_)
-            stamp = np.array([tr.t_ns for tr in tracks], dtype=np.int64)
-            belief = np.array([tr.llr for tr in tracks])
-            attr = np.array([[tr.width, tr.diameter, tr.height] for tr in tracks]).T
+        rows = np.arange(n)
+        if isinstance(st, _LineTracks):
+            xy, cov, offsets = line_noise(st.xy, st.cov, st.off, st.f, rows, *q, Q_STEP_M,
+                                          Q_STEP_RAD)  # fmt: skip
         else:
-            st = self.points[kind]
-            if not len(st):
-                return LandmarkTable.empty(kind, Level.TRACK)
-            xy, cov = point_noise(st.xy, st.cov, st.f, np.arange(len(st)), *q, Q_STEP_M, Q_STEP_RAD)
-            offsets = np.arange(len(st) + 1) * st.xy.shape[1]
-            ids, stamp = st.i[:, I_ID].copy(), st.i[:, I_T_NS].copy()
-            subtype = np.asarray(self.cycles.tables[kind].subtype[st.i[:, I_SOURCE]], dtype=np.str_)
-            belief, attr = st.f[:, F_LLR].copy(), st.f[:, F_WIDTH : F_HEIGHT + 1].T.copy()
-        n = ids.shape[0]
+            xy, cov = point_noise(st.xy, st.cov, st.f, rows, *q, Q_STEP_M, Q_STEP_RAD)
+            offsets = np.arange(n + 1) * st.xy.shape[1]
+        table = self.cycles.tables.get(kind)
+        subtype = np.zeros(n, dtype=np.str_) if table is None else table.subtype[st.i[:, I_SOURCE]]
         return LandmarkTable(
             kind=kind,
             xy=se2_apply_inverse(pose, xy),
             cov=rotate_cov(cov, -pose[2]),
             offsets=offsets,
-            ids=ids,
-            subtype=subtype,
-            timestamp_ns=stamp,
+            ids=st.i[:, I_ID].copy(),
+            subtype=np.asarray(subtype, dtype=np.str_),
+            timestamp_ns=st.i[:, I_T_NS].copy(),
             sensor=np.array([""] * n, dtype=np.str_),
-            belief=belief,
+            belief=st.f[:, F_LLR].copy(),
             length=np.full(n, np.nan),
-            width=attr[0],
-            diameter=attr[1],
-            height=attr[2],
+            width=st.f[:, F_WIDTH].copy(),
+            diameter=st.f[:, F_DIAMETER].copy(),
+            height=st.f[:, F_HEIGHT].copy(),
             level=Level.TRACK,
         )
 
@@ -922,74 +601,10 @@ class TrackingModel:
         )
 
 
-# ---- small helpers ----------------------------------------------------------------------
+# ---- the tracks as arrays ---------------------------------------------------------------
 
-
-@dataclass(eq=False, slots=True)  # not frozen: built several times per cycle
-class _Meas:
-    """The measurements of one kind of one cycle, in frame F."""
-
-    xy: FloatArray
-    cov: FloatArray
-    offsets: IntArray
-    subtype: NDArray[np.str_]
-    width: FloatArray
-    diameter: FloatArray
-    height: FloatArray
-    rows: tuple[int, int] = (0, 0)  # rows of the cycle's table of this kind
-
-    @property
-    def n(self) -> int:
-        return int(self.offsets.shape[0] - 1)
-
-
-@dataclass(eq=False, slots=True)  # not frozen: built several times per cycle
-class _Packed:
-    """The geometry of a list of tracks, concatenated (frame F).
-
-    Attributes:
-        xy, cov: (V, 2), (V, 2, 2) vertices and their covariances.
-        offsets: (T + 1,) first vertex of each track.
-        box: (T, 4) bounding boxes.
-    """
-
-    xy: FloatArray
-    cov: FloatArray
-    offsets: IntArray
-    box: FloatArray
-
-    @classmethod
-    def of(cls, tracks: list[Track], box: FloatArray | None = None) -> _Packed:
-        """Pack ``tracks`` (``box``: their boxes, when already at hand)."""
-        if not tracks:
-            z = np.zeros
-            return cls(z((0, 2)), z((0, 2, 2)), z(1, dtype=np.int64), z((0, 4)))
-        offsets = np.array(list(accumulate([tr.xy.shape[0] for tr in tracks], initial=0)))
-        return cls(
-            np.concatenate([tr.xy for tr in tracks]),
-            np.concatenate([tr.cov for tr in tracks]),
-            offsets,
-            np.array([tr.box for tr in tracks]) if box is None else box,
-        )
-
-    @property
-    def n(self) -> int:
-        """Number of tracks T."""
-        return int(self.offsets.shape[0] - 1)
-
-    @property
-    def vertices(self) -> int:
-        """Vertices per track of a PO/DL pack (all tracks of a kind have the same number)."""
-        return int(self.offsets[1]) if self.n else 0
-
-
-@dataclass(eq=False, slots=True)  # not frozen: built several times per cycle
-class _Residuals:
-    r: FloatArray
-
-    @classmethod
-    def empty(cls) -> _Residuals:
-        return cls(np.zeros(0))
+#: Bits of the sensor mask of a track (``lbl.kernels.I_SEEN``).
+MAX_SENSORS = 62
 
 
 @dataclass(eq=False, slots=True)  # not frozen: replaced every cycle
@@ -1027,16 +642,85 @@ class _PointTracks:
     def __len__(self) -> int:
         return int(self.f.shape[0])
 
-    def take(self, rows: BoolArray | IntArray) -> _PointTracks:
-        """The tracks ``rows`` (a mask or indices), copied."""
+    def vertices(self, row: int) -> FloatArray:
+        """(n, 2) the vertices of track ``row``."""
+        return np.asarray(self.xy[row], dtype=np.float64)
+
+    def peak(self, row: int) -> tuple[FloatArray, FloatArray]:
+        """(n, 2), (n, 2, 2) copies of track ``row``'s vertices and covariances at its peak."""
+        return self.peak_xy[row].copy(), self.peak_cov[row].copy()
+
+    def take(self, rows: BoolArray) -> _PointTracks:
+        """The tracks where ``rows`` is True, copied."""
         return _PointTracks(
             self.xy[rows], self.cov[rows], self.box[rows], self.peak_xy[rows],
             self.peak_cov[rows], self.f[rows], self.i[rows],
         )  # fmt: skip
 
 
-_NONE = np.zeros(0, dtype=np.int64)
-_POSE0 = np.zeros(3)
+@dataclass(eq=False, slots=True)  # not frozen: replaced every cycle
+class _LineTracks:
+    """The PL tracks as ragged arrays, in track order, frame F.
+
+    Attributes:
+        xy, cov, off: (V, 2), (V, 2, 2) vertices and covariances; (T + 1,) first vertex of
+            every track.
+        peak_xy, peak_cov, peak_off: the same of the lines at their highest LLR so far.
+        box, f, i: as :class:`_PointTracks`.
+    """
+
+    xy: FloatArray
+    cov: FloatArray
+    off: IntArray
+    peak_xy: FloatArray
+    peak_cov: FloatArray
+    peak_off: IntArray
+    box: FloatArray
+    f: FloatArray
+    i: IntArray
+
+    @classmethod
+    def empty(cls) -> _LineTracks:
+        """No tracks."""
+        z, zi = np.zeros, np.zeros(1, dtype=np.int64)
+        return cls(
+            z((0, 2)), z((0, 2, 2)), zi, z((0, 2)), z((0, 2, 2)), zi.copy(), z((0, 4)),
+            z((0, 7)), z((0, 8), dtype=np.int64),
+        )  # fmt: skip
+
+    def __len__(self) -> int:
+        return int(self.f.shape[0])
+
+    def vertices(self, row: int) -> FloatArray:
+        """(n, 2) the vertices of track ``row``."""
+        return self.xy[self.off[row] : self.off[row + 1]]
+
+    def peak(self, row: int) -> tuple[FloatArray, FloatArray]:
+        """Copies of track ``row``'s vertices and covariances at its peak."""
+        a, b = self.peak_off[row], self.peak_off[row + 1]
+        return self.peak_xy[a:b].copy(), self.peak_cov[a:b].copy()
+
+    def take(self, rows: BoolArray) -> _LineTracks:
+        """The tracks where ``rows`` is True, copied."""
+        idx = np.flatnonzero(rows)
+        xy, cov, off = ragged_take(self.xy, self.cov, self.off, idx)
+        pxy, pcov, poff = ragged_take(self.peak_xy, self.peak_cov, self.peak_off, idx)
+        return _LineTracks(xy, cov, off, pxy, pcov, poff, self.box[idx], self.f[idx], self.i[idx])
+
+
+#: The result of a cycle of one kind: the new tracks, their ``FLAG_*`` and the ``C_*`` counts.
+_CycleResult = tuple[_PointTracks | _LineTracks, IntArray, IntArray]
+
+
+def _no_tracks() -> dict[Kind, _PointTracks | _LineTracks]:
+    tracks: dict[Kind, _PointTracks | _LineTracks] = {
+        k: _PointTracks.empty(n) for k, n in POINT_VERTICES.items()
+    }
+    tracks[Kind.PL] = _LineTracks.empty()
+    return tracks
+
+
+# ---- small helpers ----------------------------------------------------------------------
 
 
 def _log_rates(
@@ -1055,43 +739,6 @@ def _edges(polygon: FloatArray) -> tuple[FloatArray, FloatArray]:
     return start, d / np.hypot(d[:, 0], d[:, 1])[:, None]
 
 
-def _overhangs_continue(
-    t_lines: PolylineSet, m_lines: PolylineSet, ti: IntArray, mi: IntArray, res: PlDistances
-) -> BoolArray:
-    """(K,) whether each measurement's overhangs (its parts before and after the overlap with
-    the track, where ≥ :data:`PL_OVERHANG_MIN_M`) run within :data:`PL_MAX_OVERHANG_TURN_DEG`
-    of the track's direction over the overlap (widened to that length within the track): the
-    chord of each overhang against the chord of the track's overlap."""
-    return np.asarray(
-        overhangs_continue(
-            t_lines.xy,
-            t_lines.offsets,
-            t_lines.s_vert,
-            t_lines.length,
-            m_lines.xy,
-            m_lines.offsets,
-            m_lines.s_vert,
-            m_lines.length,
-            ti,
-            mi,
-            np.ascontiguousarray(res.s_track_m[ti]),
-            np.ascontiguousarray(res.s_meas_m[ti]),
-            PL_OVERHANG_MIN_M,
-            math.cos(math.radians(PL_MAX_OVERHANG_TURN_DEG)),
-        ),
-        dtype=bool,
-    )
-
-
-def _fuse_attributes(tr: Track, meas: _Meas, j: int) -> None:
-    """Running means of a track's width, diameter and height with measurement ``j``'s."""
-    for name in ("width", "diameter", "height"):
-        new = float(getattr(meas, name)[j])
-        old = getattr(tr, name)
-        if math.isfinite(new):
-            setattr(tr, name, new if not math.isfinite(old) else old + (new - old) / tr.hits)
-
-
 def _pose4(pose: FloatArray) -> FloatArray:
     """(4,) x, y, cos ψ, sin ψ of a pose, for the kernels' frame changes (:func:`to_local`; an
     array, which numba takes in far less time than a tuple)."""
@@ -1099,15 +746,9 @@ def _pose4(pose: FloatArray) -> FloatArray:
     return np.array([float(pose[0]), float(pose[1]), math.cos(yaw), math.sin(yaw)])
 
 
-def _take(x: FloatArray | float, idx: IntArray | BoolArray) -> FloatArray | float:
-    """``x[idx]`` of a per-track array; a constant stays a constant."""
-    return x if isinstance(x, float) else x[idx]
-
-
 __all__ = [
     "FinishedTrack",
     "LlrHistory",
     "TfmStats",
-    "Track",
     "TrackingModel",
 ]

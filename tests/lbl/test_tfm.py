@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
+from lbl.config import CovarianceMode, FovRule, GateType, KindConfig, VehicleConfig
 from lbl.frames import se2_apply, se2_apply_inverse, se2_compose, se2_inverse
-from lbl.landmarks import Kind, Landmark
+from lbl.landmarks import Kind, Landmark, LandmarkMap
 from lbl.mapping import MotionSource, build_map, motion_buffers
 from lbl.sml import prepare_cycles
 from lbl.tfm import TrackingModel
@@ -142,3 +145,91 @@ def test_horizon_removes_tracks_behind_the_car() -> None:
     tfm.run_until(int(1e9) + int(7.9e9))  # car at 79 m: the pole is 29 m behind
     assert tfm.track_count(Kind.PO) == 0
     assert len(tfm.finished) == 1
+
+
+def _world_cfg(**sprt_bins: object) -> VehicleConfig:
+    """One lidar seeing all kinds; ``sprt_bins`` are SprtParams fields for every kind."""
+    s = sc.sensor("lidar", [Kind.PO, Kind.DL, Kind.PL])
+    kinds = {
+        k: KindConfig(k, replace(c.sprt, **sprt_bins))  # type: ignore[arg-type]
+        for k, c in s.kinds.items()
+    }
+    return sc.config(replace(s, kinds=kinds))
+
+
+def _same_map(a: LandmarkMap, b: LandmarkMap) -> bool:
+    return all(
+        np.array_equal(a[k].xy, b[k].xy)
+        and np.array_equal(a[k].cov, b[k].cov)
+        and np.array_equal(a[k].belief, b[k].belief)
+        for k in Kind
+    )
+
+
+WORLD = sc.Scenario(
+    [POLE, DASH, SOLID],
+    noise_m=0.03,
+    clutter=[("lidar", 2.0, np.array([[8.0, -2.0]])), ("lidar", 3.0, np.array([[9.0, 4.0]]))],
+)
+
+
+def test_per_track_sprt_rates_equal_to_the_constants_give_the_same_map() -> None:
+    # distance-dependent rates take the cycle kernels' two-call path with per-track rates;
+    # with every bin at the constant value the map must be bitwise the constant rates' map
+    cfg = _world_cfg()
+    p = cfg.sensors[0].kinds[Kind.PO].sprt
+    binned = _world_cfg(
+        distance_bins_m=(0.0, 10.0, 20.0, 40.0),
+        p_d_bins=(p.p_d,) * 3,
+        beta_nt_bins=(p.beta_nt,) * 3,
+        beta_fa_bins=(p.beta_fa,) * 3,
+    )
+    binned = replace(binned, sprt=replace(binned.sprt, distance_dependent=True))
+    plain = build_map(WORLD.drive(cfg), cfg, frame=sc.FRAME)
+    per_track = build_map(WORLD.drive(binned), binned, frame=sc.FRAME)
+    assert plain.map.counts() == {"PO": 1, "DL": 1, "PL": 1}
+    assert _same_map(plain.map, per_track.map)
+    # and lower detection rates far ahead do change the LLRs on the way
+    low = replace(binned, sensors=(
+        replace(binned.sensors[0], kinds={
+            k: KindConfig(k, replace(c.sprt, p_d_bins=(p.p_d, p.p_d, 0.3)))
+            for k, c in binned.sensors[0].kinds.items()
+        }),
+    ))  # fmt: skip
+    assert not np.array_equal(_llr_history(cfg), _llr_history(low))
+    assert np.array_equal(_llr_history(cfg), _llr_history(binned))
+
+
+def _llr_history(cfg: VehicleConfig) -> np.ndarray:
+    drive = WORLD.drive(cfg)
+    tracking, _ = motion_buffers(drive, MotionSource.REFERENCE, sc.FRAME)
+    tfm = TrackingModel(cfg, prepare_cycles(drive.detections, cfg), tracking, llr_sample_every=1)
+    tfm.run()
+    return tfm.llr_history().llr
+
+
+def test_optimal_association_maps_an_unambiguous_world_as_greedy_does() -> None:
+    cfg = _world_cfg()
+    optimal = replace(cfg, association=replace(cfg.association, optimal=True))
+    greedy = build_map(WORLD.drive(cfg), cfg, frame=sc.FRAME)
+    opt = build_map(WORLD.drive(optimal), optimal, frame=sc.FRAME)
+    assert greedy.stats.created == opt.stats.created
+    assert _same_map(greedy.map, opt.map)
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        {"association": {"gate": GateType.RECTANGULAR}},
+        {"association": {"covariance": CovarianceMode.TRACK}},
+        {"tfm": {"miss_rule": FovRule.ANY}},
+    ],
+)
+def test_tracker_options_still_map_the_static_world(change: dict[str, dict[str, object]]) -> None:
+    cfg = _world_cfg()
+    for part, fields in change.items():
+        cfg = replace(cfg, **{part: replace(getattr(cfg, part), **fields)})
+    res = build_map(WORLD.drive(cfg), cfg, frame=sc.FRAME)
+    assert res.map.counts() == {"PO": 1, "DL": 1, "PL": 1}
+    assert np.allclose(res.map[Kind.PO].xy[0], [50.0, 2.0], atol=0.1)
+    assert res.stats.deleted_tentative.get("PO", 0) >= 2  # the two clutter poles
