@@ -751,7 +751,7 @@ def overhangs_continue(
     min_overhang: float,
     cos_max: float,
 ) -> Any:
-    """The overhang rule of the TFM's PL association (``lbl.tfm._overhangs_continue``).
+    """The overhang rule of the TFM's PL association (:func:`line_gate`; docs/tfm.md).
 
     Per pair k (track line ``ti[k]``, measurement line ``mi[k]``, overlaps ``s_track[k]`` and
     ``s_meas[k]`` (2,) in arc length): whether each overhang of the measurement of at least
@@ -1641,9 +1641,8 @@ def _point_new(
 @_jit
 def _set_llr(fs: FloatArray, ints: IntArray, r: int, llr: float, t_ns: int, confirm: float,
              cap: float, sample_every: int, counts: IntArray) -> Any:  # fmt: skip
-    """Set the LLR of track row ``r`` (state ``fs``, ``ints``) as
-    ``lbl.tfm.TrackingModel._set_llr`` did: the cap, confirmation, the stamp, the peak LLR
-    and its stamp.
+    """Set the LLR of track row ``r`` (state ``fs``, ``ints``) as the object version of the
+    tracker did (session 11): the cap, confirmation, the stamp, the peak LLR and its stamp.
 
     Returns:
         ``(at_peak, flags)``: whether the track's geometry is now kept as its peak values, and
@@ -1736,7 +1735,7 @@ def point_update(
     near tracks and the measurements, :func:`point_gate`): FOV test, SPRT increments,
     innovation, attributes, LLR with cap, confirmation and peak values, new tracks.
 
-    The arithmetic is that of :meth:`lbl.tfm.TrackingModel._cycle_kind`: the hit increment is
+    The arithmetic is that of the object version of the tracker (session 11): the hit increment is
     ``(log_hit − r²/2) − log_fa`` with ``log_hit`` = ln P_D + ln(γ/2) and ``log_fa`` = ln β_FA
     (per near track, or one constant), a miss adds ``miss_inc``.
 
@@ -1897,7 +1896,7 @@ def _line_costs(
     m_xy: FloatArray, m_cov: FloatArray, m_off: IntArray, m_s: FloatArray, m_dir: FloatArray,
     m_tan: FloatArray, m_len: FloatArray, consts: FloatArray, innovation: bool,
 ) -> Any:  # fmt: skip
-    """``lbl.tfm.TrackingModel._pl_costs`` of the near tracks (packed) and the measurements:
+    """The PL association costs of the near tracks (packed) and the measurements:
     box pre-selection, the PL distance on each track's part near the measurement, the gate
     and the overhang rule. Returns ``(cost, resid)`` (K, M), ∞ where not a candidate."""
     k_n, m_n = p_off.shape[0] - 1, m_off.shape[0] - 1
@@ -1976,8 +1975,9 @@ def _line_innovate(
     rows: IntArray, cols: IntArray, m_xy: FloatArray, m_cov: FloatArray, m_off: IntArray,
     m_attr: FloatArray, row0: int, t_ns: int, si: int, method: int, consts: FloatArray,
 ) -> None:  # fmt: skip
-    """``lbl.tfm.TrackingModel._innovate_pl`` and the attributes of every associated pair, in
-    place: ``g_xy``/``g_cov`` are the lists of the near tracks' geometries."""
+    """The PL innovation of every associated pair (:func:`fuse_polyline_pair` on the track's
+    part near the measurement, spliced back into the whole line) and its attributes, in place:
+    ``g_xy``/``g_cov`` are the lists of the near tracks' geometries."""
     for p in range(rows.shape[0]):
         k, j = rows[p], cols[p]
         t = near[k]
@@ -2048,8 +2048,8 @@ def line_update(
     """Second half of a PL tracker cycle (after :func:`line_gate` and the association): the
     FOV test (:func:`convex_clip_lengths`), SPRT increments, the PL innovation with overhangs
     (:func:`fuse_polyline_pair` on the track's part near the measurement, spliced back),
-    attributes, LLR with cap, confirmation and peak values, new tracks — the arithmetic of
-    ``lbl.tfm.TrackingModel._cycle_kind``.
+    attributes, LLR with cap, confirmation and peak values, new tracks — the arithmetic of the
+    object version of the tracker (session 11).
 
     Returns:
         ``(xy, cov, off, pxy, pcov, poff, box, fs, ints, flags, counts)``: the new state,

@@ -323,12 +323,8 @@ class LandmarkTable:
         idx = idx.astype(np.int64).reshape(-1)
         counts = self.counts[idx]
         offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-        if idx.size:
-            vert = np.concatenate(
-                [np.arange(self.offsets[i], self.offsets[i + 1]) for i in idx]
-            ).astype(np.int64)
-        else:
-            vert = np.zeros(0, dtype=np.int64)
+        # the vertex rows of every taken row, in order (a ragged arange)
+        vert = np.repeat(self.offsets[idx] - offsets[:-1], counts) + np.arange(offsets[-1])
         return LandmarkTable(
             kind=self.kind,
             xy=self.xy[vert].copy(),

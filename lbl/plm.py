@@ -319,6 +319,8 @@ class Observations:
             good_v &= np.isfinite(t.xy).all(axis=1)
             good = np.logical_and.reduceat(good_v, t.offsets[:-1]) if t.xy.shape[0] else good_v
             keep = good & (t.belief >= min_llr)
+            if keep.all():
+                return t  # tables are immutable: no copy needed
             return t.take(keep) if keep.any() else None
 
         def weight(t: LandmarkTable) -> FloatArray:

@@ -559,7 +559,7 @@ class TrackingModel:
         st = self.tracks[kind]
         n = len(st)
         if not n:
-            return LandmarkTable.empty(kind, Level.TRACK)
+            return _NO_TRACKS_VRF[kind]
         q = (self._s, self._turn, self._q_pos, self._q_ang, float(pose[0]), float(pose[1]))
         rows = np.arange(n)
         if isinstance(st, _LineTracks):
@@ -718,6 +718,10 @@ def _no_tracks() -> dict[Kind, _PointTracks | _LineTracks]:
     }
     tracks[Kind.PL] = _LineTracks.empty()
     return tracks
+
+
+#: The environment model of a kind without tracks (tables are immutable, so one serves all).
+_NO_TRACKS_VRF = {k: LandmarkTable.empty(k, Level.TRACK) for k in Kind}
 
 
 # ---- small helpers ----------------------------------------------------------------------

@@ -23,14 +23,17 @@ from lbl.kernels import (
     fuse_point_tracks,
     fuse_points,
     greedy_dense,
+    line_noise,
     motion_noise,
     overhangs_continue,
     particle_frames,
     pl_vertex_r2,
     point_cost_matrix,
+    point_noise,
     point_pairs_r2,
     polygon_window,
     ragged_boxes,
+    ragged_take,
     ring_areas,
     to_local,
     vertices_in_fov,
@@ -408,3 +411,47 @@ def test_point_pairs_r2_equals_the_numpy_sensor_model(seed: int, n: int) -> None
     else:
         want = np.minimum(0.5 * (k2(0, 0, 0) + k2(1, 1, 1)), 0.5 * (k2(2, 1, 0) + k2(3, 0, 1)))
     np.testing.assert_array_equal(got, want.astype(np.float64))
+
+
+def test_ragged_take_concatenates_the_rows() -> None:
+    rng = np.random.default_rng(5)
+    xy, off = _lines(rng, 9)
+    cov = _cov(rng, (xy.shape[0],))
+    rows = np.array([7, 0, 3, 3], dtype=np.int64)
+    t_xy, t_cov, t_off = ragged_take(xy, cov, off, rows)
+    assert np.array_equal(t_off, np.concatenate([[0], np.cumsum(np.diff(off)[rows])]))
+    assert np.array_equal(t_xy, np.concatenate([xy[off[r] : off[r + 1]] for r in rows]))
+    assert np.array_equal(t_cov, np.concatenate([cov[off[r] : off[r + 1]] for r in rows]))
+
+
+def test_track_state_noise_is_motion_noise_of_the_rows() -> None:
+    # point_noise / line_noise give the tracks `rows` of a track state Q in place, exactly as
+    # motion_noise on those tracks packed, and move the Q bookkeeping of the due ones only
+    rng = np.random.default_rng(8)
+    q = (5.0, 0.2, 0.02**2, math.radians(0.1) ** 2, 1.0, -2.0, 0.25, math.radians(0.5))
+    xy, off = _lines(rng, 6)
+    cov = _cov(rng, (xy.shape[0],))
+    fs = np.zeros((6, 7))
+    fs[:, 0] = [4.9, 0.0, 5.0, 1.0, 4.0, 4.99]  # path length at the last Q
+    rows = np.array([0, 2, 3, 5], dtype=np.int64)
+    p_xy, p_cov, p_off = ragged_take(xy, cov, off, rows)
+    due = motion_noise(p_xy, p_cov, p_off, fs[rows, 0].copy(), fs[rows, 1].copy(), *q)
+    l_cov, l_fs = cov.copy(), fs.copy()
+    _, n_cov, _ = line_noise(xy, l_cov, off, l_fs, rows, *q)
+    assert np.array_equal(n_cov, p_cov)
+    assert np.array_equal(np.concatenate([l_cov[off[r] : off[r + 1]] for r in rows]), p_cov)
+    assert np.array_equal(l_fs[rows[due], 0], np.full(due.size, q[0]))
+    untouched = np.setdiff1d(np.arange(6), rows[due])
+    assert np.array_equal(l_fs[untouched], fs[untouched])
+    # PO/DL: the same on (T, n, 2) tracks
+    pts, pcov = rng.normal(size=(6, 2, 2)), _cov(rng, (6, 2))
+    ref_cov = pcov[rows].reshape(-1, 2, 2).copy()
+    flat_xy, flat_cov = point_noise(pts, pcov, fs.copy(), rows, *q)
+    assert np.array_equal(flat_xy, pts[rows].reshape(-1, 2))
+    ref_due = motion_noise(
+        pts[rows].reshape(-1, 2), ref_cov, np.arange(rows.size + 1) * 2,
+        fs[rows, 0].copy(), fs[rows, 1].copy(), *q,
+    )  # fmt: skip
+    assert np.array_equal(flat_cov, ref_cov)
+    assert np.array_equal(pcov[rows].reshape(-1, 2, 2), ref_cov)
+    assert np.array_equal(ref_due, due)
