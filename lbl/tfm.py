@@ -31,6 +31,7 @@ from numpy.typing import NDArray
 from lbl.association import optimal_assignment
 from lbl.config import CovarianceMode, FovRule, GateType, SensorConfig, SprtParams, VehicleConfig
 from lbl.distances import CUT_EPS_M, MIN_OVERLAP_M, PolylineSet
+from lbl.errors import ConfigError
 from lbl.frames import FloatArray, rotate_cov, se2_apply, se2_apply_inverse
 from lbl.innovation import MIN_VERTEX_SPACING_M, UpdateRule
 from lbl.kernels import (
@@ -183,7 +184,10 @@ class TrackingModel:
         llr_sample_every: int = 25,
     ) -> None:
         if len(cycles.sensors) > MAX_SENSORS:
-            raise ValueError(f"the tracker supports at most {MAX_SENSORS} sensors")
+            raise ConfigError(
+                f"{len(cycles.sensors)} sensors configured; the tracker supports at most "
+                f"{MAX_SENSORS}"
+            )
         self.config = config
         self.cycles = cycles
         self.motion = motion
@@ -394,7 +398,7 @@ class TrackingModel:
         )  # fmt: skip
         if not self._greedy and near.size and m_n:
             pt, pm = (a.astype(np.int64) for a in optimal_assignment(cost))
-        log_hit, log_fa, miss_inc = self._rates(params, st, near, pose)
+        log_hit, log_fa, miss_inc = self._rate_arrays(params, st, near, pose)
         start, unit = self._fov_edges[si]
         th = self.thresholds
         out: tuple[FloatArray, ...] = point_update(
@@ -430,11 +434,7 @@ class TrackingModel:
             return None
         if not self._greedy and near.size and hi > lo:
             pt, pm = (a.astype(np.int64) for a in optimal_assignment(cost))
-        if self.config.sprt.distance_dependent and params.p_d_bins:
-            log_hit, log_fa, miss_inc = self._rates(params, st, near, pose)
-        else:
-            rv = self._rate_vector(params)
-            log_hit, log_fa, miss_inc = rv[0:1], rv[1:2], rv[2:3]
+        log_hit, log_fa, miss_inc = self._rate_arrays(params, st, near, pose)
         start, unit = self._fov_edges[si]
         out = line_update(
             st.xy, st.cov, st.off, st.peak_xy, st.peak_cov, st.peak_off, st.box, st.f, st.i,
@@ -496,13 +496,16 @@ class TrackingModel:
         ])  # fmt: skip
         return consts, opts
 
-    def _rates(
+    def _rate_arrays(
         self, params: SprtParams, st: _PointTracks | _LineTracks, near: IntArray, pose: FloatArray
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """ln P_D + ln(γ/2), ln β_FA and the miss increment of the tracks ``near`` of ``st``
-        with distance-dependent rates, taken at each track's VRF anchor x (the mean of its
-        vertices): the arithmetic of :func:`lbl.sprt.hit_increment` and
-        :func:`lbl.sprt.miss_increment`."""
+        """ln P_D + ln(γ/2), ln β_FA and the miss increment for the cycle kernels: with
+        distance-dependent rates per track ``near`` of ``st``, taken at its VRF anchor x (the
+        mean of its vertices), else one constant each (the arithmetic of
+        :func:`lbl.sprt.hit_increment` and :func:`lbl.sprt.miss_increment`)."""
+        if not (self.config.sprt.distance_dependent and params.p_d_bins):
+            rv = self._rate_vector(params)
+            return rv[0:1], rv[1:2], rv[2:3]
         x_anchor = np.array(
             [se2_apply_inverse(pose, st.vertices(int(t))).mean(axis=0)[0] for t in near]
         )
