@@ -1699,14 +1699,50 @@ def _fuse_attributes(fs: FloatArray, ints: IntArray, t: int, m_attr: FloatArray,
 
 
 @_jit
+def _near_last(t_n: int, near: IntArray) -> Any:
+    """(T,) the track order after a cycle: the T − K tracks not ``near`` as they were, then
+    the ``near`` ones in their order."""
+    is_near = np.zeros(t_n, dtype=np.bool_)
+    is_near[near] = True
+    return np.concatenate((np.flatnonzero(~is_near), near))
+
+
+@_jit
+def _llr_pass(
+    fs: FloatArray, ints: IntArray, o_n: int, change: Any, inc: FloatArray, l0: float,
+    t_ns: int, confirm: float, cap: float, delete: float, sample_every: int, counts: IntArray,
+) -> Any:  # fmt: skip
+    """The LLR update, confirmation and deletion after a cycle, on the state rows from
+    ``o_n`` (the K near tracks in order, then the new ones): a near track flagged in
+    ``change`` gets ``inc``, a new one ln L0 (:func:`_set_llr`); a near track at or below
+    the deletion threshold is flagged.
+
+    Returns:
+        ``(flags, at_peak)``: (T',) ``FLAG_*`` of every row, and whether its geometry is now
+        its peak (the caller copies it).
+    """
+    size, k_n = fs.shape[0], change.shape[0]
+    flags = np.zeros(size, dtype=np.int64)
+    at_peak = np.zeros(size, dtype=np.bool_)
+    for r in range(o_n, size):
+        k = r - o_n
+        if k >= k_n or change[k]:
+            llr = l0 if k >= k_n else fs[r, F_LLR] + inc[k]
+            at_peak[r], flags[r] = _set_llr(fs, ints, r, llr, t_ns, confirm, cap, sample_every,
+                                            counts)  # fmt: skip
+        if k < k_n and fs[r, F_LLR] <= delete:
+            flags[r] |= FLAG_DELETED
+            counts[C_DELETED] += 1
+    return flags, at_peak
+
+
+@_jit
 def _reordered(state: Any, near: IntArray, extra: int) -> Any:
     """The state (xy, cov, box, peak_xy, peak_cov, f, i) with the tracks not ``near`` first,
     then the ``near`` ones, and ``extra`` rows left for new tracks."""
     xy, cov, box, pxy, pcov, fs, ints = state
     t_n, n = xy.shape[0], xy.shape[1]
-    is_near = np.zeros(t_n, dtype=np.bool_)
-    is_near[near] = True
-    order = np.concatenate((np.flatnonzero(~is_near), near))
+    order = _near_last(t_n, near)
     size = t_n + extra
     out = (
         np.empty((size, n, 2)), np.empty((size, n, 2, 2)), np.empty((size, 4)),
@@ -1776,20 +1812,11 @@ def point_update(
         _point_new(out, r_out, m_xy[j], m_cov[j], m_attr, row0 + j, t_ns, si, next_id, s, turn)
         next_id += 1
         r_out += 1
-    # LLR update, confirmation, deletion (the near tracks in order, then the new ones)
     o_xy, o_cov, _, o_pxy, o_pcov, o_fs, o_ints = out
-    flags = np.zeros(r_out, dtype=np.int64)
-    for r in range(o_n, r_out):
-        k = r - o_n
-        if k >= k_n or change[k]:
-            llr = l0 if k >= k_n else o_fs[r, F_LLR] + inc[k]
-            at_peak, flags[r] = _set_llr(o_fs, o_ints, r, llr, t_ns, confirm, cap,
-                                         sample_every, counts)  # fmt: skip
-            if at_peak:
-                o_pxy[r], o_pcov[r] = o_xy[r], o_cov[r]
-        if k < k_n and o_fs[r, F_LLR] <= delete:
-            flags[r] |= FLAG_DELETED
-            counts[C_DELETED] += 1
+    flags, at_peak = _llr_pass(o_fs, o_ints, o_n, change, inc, l0, t_ns, confirm, cap, delete,
+                               sample_every, counts)  # fmt: skip
+    for r in np.flatnonzero(at_peak):
+        o_pxy[r], o_pcov[r] = o_xy[r], o_cov[r]
     counts[C_CREATED] = m_n - p_n
     return out[0], out[1], out[2], out[3], out[4], out[5], out[6], flags, counts
 
@@ -2019,9 +2046,7 @@ def _line_reordered(
     geometries ``g_xy``/``g_cov``): lists of the current and the peak geometries and the box,
     float and int state, with rows up to ``size`` left for new tracks."""
     t_n = box.shape[0]
-    is_near = np.zeros(t_n, dtype=np.bool_)
-    is_near[near] = True
-    order = np.concatenate((np.flatnonzero(~is_near), near))
+    order = _near_last(t_n, near)
     o_n = t_n - near.shape[0]
     c_xy = [xy[off[t] : off[t + 1]] for t in order[:o_n]] + g_xy
     c_cov = [cov[off[t] : off[t + 1]] for t in order[:o_n]] + g_cov
@@ -2093,19 +2118,12 @@ def line_update(
         _new_track_state(out_f, out_i, r, m_attr, row0 + j, t_ns, si, next_id, s, turn)
         next_id += 1
         r += 1
-    # LLR update, confirmation, deletion (the near tracks in order, then the new ones)
-    flags = np.zeros(size, dtype=np.int64)
-    for r in range(o_n, size):
-        k = r - o_n
-        if k >= k_n or seen[k] or miss[k]:
-            llr = l0 if k >= k_n else out_f[r, F_LLR] + inc[k]
-            at_peak, flags[r] = _set_llr(out_f, out_i, r, llr, t_ns, consts[L_CONFIRM],
-                                         consts[L_CAP], sample_every, counts)  # fmt: skip
-            if at_peak:
-                k_xy[r], k_cov[r] = c_xy[r], c_cov[r]
-        if k < k_n and out_f[r, F_LLR] <= consts[L_DELETE]:
-            flags[r] |= FLAG_DELETED
-            counts[C_DELETED] += 1
+    flags, at_peak = _llr_pass(
+        out_f, out_i, o_n, seen | miss, inc, l0, t_ns, consts[L_CONFIRM], consts[L_CAP],
+        consts[L_DELETE], sample_every, counts,
+    )  # fmt: skip
+    for r in np.flatnonzero(at_peak):
+        k_xy[r], k_cov[r] = c_xy[r], c_cov[r]
     counts[C_CREATED] = m_n - p_n
     o_xy, o_cov, o_off = _ragged_out(c_xy, c_cov)
     o_pxy, o_pcov, o_poff = _ragged_out(k_xy, k_cov)

@@ -476,13 +476,16 @@ class TrackingModel:
         """The constants (``lbl.kernels.K_*`` for PO/DL, ``L_*`` for PL) and options
         (``O_*``) of the cycle kernels, per kind."""
         a, th, tfm = self.config.association, self.thresholds, self.config.tfm
-        consts, opts = {}, {}
+        consts: dict[Kind, FloatArray] = {}
+        opts: dict[Kind, IntArray] = {}
         for kind in Kind:
             rule = self._rules[kind]
             opts[kind] = np.array([
                 a.covariance is CovarianceMode.INNOVATION, a.gate is GateType.RECTANGULAR,
                 tfm.miss_rule is FovRule.ANY, rule.code, self._llr_every,
             ], dtype=np.int64)  # fmt: skip
+            if kind is Kind.PL:
+                continue
             consts[kind] = np.array([
                 self._q_pos, self._q_ang, Q_STEP_M, Q_STEP_RAD, a.rect_lx_m, a.rect_ly_m,
                 self.gamma, FOV_MISS_MARGIN_M, th.delete, th.confirm, th.cap, float(rule.alpha),
