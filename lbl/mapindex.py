@@ -47,9 +47,17 @@ def segment_distance(q: ArrayLike, a: ArrayLike, b: ArrayLike) -> FloatArray:
     """
     from lbl.kernels import segment_distances  # compiled on first use
 
-    qq, aa, bb = np.broadcast_arrays(*(np.asarray(v, dtype=np.float64) for v in (q, a, b)))
-    flat = [np.ascontiguousarray(v.reshape(-1, 2)) for v in (qq, aa, bb)]
-    return np.asarray(segment_distances(*flat), dtype=np.float64).reshape(qq.shape[:-1])
+    arrays = [np.asarray(v, dtype=np.float64) for v in (q, a, b)]
+    shape = np.broadcast_shapes(*(v.shape for v in arrays))
+    # Own copies where broadcasting is needed: numba reads the flags of what it is given, and
+    # NumPy ≥ 2.4 warns when the writeable flag of a broadcast view is read.
+    flat = [
+        np.ascontiguousarray(
+            v if v.shape == shape else np.array(np.broadcast_to(v, shape))
+        ).reshape(-1, 2)
+        for v in arrays
+    ]
+    return np.asarray(segment_distances(*flat), dtype=np.float64).reshape(shape[:-1])
 
 
 @dataclass(frozen=True, eq=False)

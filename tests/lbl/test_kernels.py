@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import warnings
 
 import numpy as np
 import shapely
@@ -98,6 +99,17 @@ def test_rdp_drops_only_vertices_within_tolerance(seed: int, tol: float) -> None
     for a, b in itertools.pairwise(keep):
         if b - a > 1:  # every dropped vertex lies within tol of the chord that replaces it
             assert segment_distance(p[a + 1 : b], p[a], p[b]).max() <= tol
+
+
+def test_segment_distance_broadcasts_one_point_without_warnings() -> None:
+    a, b = np.array([[0.0, 0.0], [0.0, 2.0]]), np.array([[2.0, 0.0], [0.0, 4.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # NumPy 2.4 warns when numba reads a broadcast view
+        # first (numba reads the flags of an argument type it has not seen yet): a (1, 2) view
+        one = segment_distance(np.array([1.0, 1.0]), a[:1], b[:1])
+        d = segment_distance(np.array([1.0, 1.0]), a, b)
+    np.testing.assert_allclose(d, [1.0, math.hypot(1.0, 1.0)])
+    np.testing.assert_allclose(one, [1.0])
 
 
 def test_point_costs_equal_the_distance_functions() -> None:
