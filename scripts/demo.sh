@@ -10,6 +10,11 @@ SECONDS=0
 
 step() { printf '\n== %s\n' "$*"; }
 
+# The kernels of map/compare/localise compile on their first use after an installation (about 3
+# minutes). Pay that on the second core while the first steps, which need none of them, run.
+"$LBL" warm-up > "$OUT/warm-up.log" 2>&1 &
+WARM_UP=$!
+
 step "vehicle configuration"
 "$LBL" config check fixtures/vehicle/test-vehicle.xml
 
@@ -30,6 +35,7 @@ step "two simulated drives through the Karlsruhe map (different seeds), ingested
 "$LBL" ingest "$OUT/ka-2" -o "$OUT/ka-2.drive"
 
 step "map from the first drive (reference motion), compared with the ground truth"
+wait "$WARM_UP" || { cat "$OUT/warm-up.log"; exit 1; }
 "$LBL" map "$OUT/ka-1.drive" -o "$OUT/ka-map.gpkg" --report "$OUT/map-report.pdf"
 "$LBL" compare "$KA" "$OUT/ka-map.gpkg" --trajectory "$OUT/ka-1.drive" \
     -o "$OUT/compare-windows.csv" --report "$OUT/compare-report.pdf"
