@@ -231,7 +231,8 @@ def describe(cfg: VehicleConfig) -> list[str]:
         f"L0 = {l0}" + ("; distance-dependent rates" if sp.distance_dependent else ""),
         f"association: {a.gate.value} gate, P_G {_g(a.p_g)} (γ = {a.gamma:.3f}), "
         f"{a.covariance.value} covariance, {'optimal' if a.optimal else 'greedy'} assignment, "
-        f"PL gate {_g(a.pl_gate_m)} m",
+        f"PL gate {_g(a.pl_gate_m)} m, PL width gate "
+        + (f"{_g(a.pl_width_gate_m)} m" if a.pl_width_gate_m > 0 else "off"),
         f"seed {cfg.seed}; schema {schema_path()}",
     ]
     return lines

@@ -184,6 +184,7 @@ _ASSOCIATION = (
     _enum_attr("covariance", "covariance", CovarianceMode),
     _bool_attr("optimal", "optimal"),
     _Attr("plGate", "pl_gate_m"),
+    _Attr("plWidthGate", "pl_width_gate_m"),
 )
 _TFM = (
     _Attr("horizon", "horizon_x_m"),
@@ -209,6 +210,7 @@ _TFM_PL_MERGE = (
     _Attr("tangent", "tangent_m"),
     _Attr("minLength", "min_length_m"),
     _Attr("chainMaxAngleDeg", "chain_max_angle_deg"),
+    _Attr("maxWidthDiff", "max_width_diff_m"),
 )
 _TFM_PASS_CHECK = (
     _bool_attr("enabled", "enabled"),

@@ -424,7 +424,24 @@ class SprtConfig:
 
 @dataclass(frozen=True)
 class AssociationConfig:
-    """Gating and association (spec §6.3)."""
+    """Gating and association (spec §6.3).
+
+    Attributes:
+        gate: elliptic (χ² on d²) or rectangular gate.
+        p_g: gate probability P_G of the elliptic gate.
+        rect_lx_m, rect_ly_m: half sizes of the rectangular gate, metres.
+        covariance: which covariance normalises residuals (innovation S or the track's).
+        optimal: optimal (Hungarian) instead of greedy assignment.
+        pl_gate_m: metric gate of polylines on d_PL, metres.
+        pl_width_gate_m: the tracker associates no PL measurement whose reported width differs
+            from the track's mean width by more than this, metres (0: no width gate)
+            **[beyond]**. A thin (0.12 m) and a thick (0.25 m) solid line that meet end to
+            end are different markings (a lane border and a carriageway edge), but the d_PL
+            gate lets the one continue the other's track. 0.08 m is 4σ of a sensor's width error
+            (σ 0.02 m) and 2.5σ short of the 0.13 m between the two; a tighter gate (0.065 m)
+            rejected enough good measurements on the 20 km drive to leave two more duplicate
+            lines in its map. Map comparison has no width gate.
+    """
 
     gate: GateType = GateType.ELLIPTIC
     p_g: float = 0.99
@@ -433,10 +450,14 @@ class AssociationConfig:
     covariance: CovarianceMode = CovarianceMode.INNOVATION
     optimal: bool = False
     pl_gate_m: float = 0.75
+    pl_width_gate_m: float = 0.08
 
     def __post_init__(self) -> None:
         if not 0.0 < self.p_g < 1.0:
             raise ConfigError(f"association P_G = {self.p_g} must lie in (0, 1)")
+        w = self.pl_width_gate_m
+        if not (w >= 0 and math.isfinite(w)):
+            raise ConfigError(f"association pl_width_gate_m = {w} must be a finite width ≥ 0")
         for name in ("rect_lx_m", "rect_ly_m", "pl_gate_m"):
             v = getattr(self, name)
             if not (v > 0 and math.isfinite(v)):
@@ -482,6 +503,10 @@ class PlMergeConfig:
             sensor is its clutter or a misread dash (dashes are 3–6 m and are DL); a real short
             line beside the car is seen by several sensors. Map comparison joins pieces with
             the same settings but never drops any.
+        max_width_diff_m: two pieces whose (length-weighted mean) widths differ by more than
+            this are different markings and never joined, metres (0: widths not compared) —
+            a thin lane border and a thick carriageway edge meeting end to end (the tracker's
+            ``association.pl_width_gate_m``); a NaN width (not reported) joins anything.
     """
 
     enabled: bool = True
@@ -492,10 +517,13 @@ class PlMergeConfig:
     tangent_m: float = 2.0
     min_length_m: float = 5.0
     chain_max_angle_deg: float = 45.0
+    max_width_diff_m: float = 0.08
 
     def __post_init__(self) -> None:
         names = ("max_gap_m", "max_angle_deg", "max_lateral_m", "max_offset_m", "tangent_m")
-        _require_non_negative("PL merge", self, (*names, "min_length_m", "chain_max_angle_deg"))
+        _require_non_negative(
+            "PL merge", self, (*names, "min_length_m", "chain_max_angle_deg", "max_width_diff_m")
+        )
         if self.tangent_m <= 0 or max(self.max_angle_deg, self.chain_max_angle_deg) > 90.0:
             raise ConfigError(
                 "PL merge needs tangent_m > 0 and max_angle_deg, chain_max_angle_deg ≤ 90, got "

@@ -1872,7 +1872,7 @@ def point_cycle(
 #: Indices into the constants of :func:`line_gate` and :func:`line_update`.
 L_Q_POS, L_Q_ANG, L_STEP_M, L_STEP_RAD, L_GATE, L_WINDOW, L_OVERHANG, L_COS_TURN = range(8)
 L_MARGIN, L_MISS_MIN, L_DELETE, L_CONFIRM, L_CAP, L_ALPHA, L_RDP, L_SPACING = range(8, 16)
-L_CUT_EPS, L_MIN_OVERLAP = 16, 17
+L_CUT_EPS, L_MIN_OVERLAP, L_WIDTH_GATE = 16, 17, 18
 
 
 @_jit
@@ -1967,12 +1967,13 @@ def line_gate(
     win_lo: FloatArray, win_hi: FloatArray, vrf: FloatArray, s: float, turn: float,
     consts: FloatArray, m_xy_all: FloatArray, m_cov_all: FloatArray, m_off_all: IntArray,
     m_s_all: FloatArray, m_dir_all: FloatArray, m_tan_all: FloatArray, m_len_all: FloatArray,
-    row0: int, row1: int, innovation: bool, greedy: bool,
+    m_width_all: FloatArray, row0: int, row1: int, innovation: bool, greedy: bool,
 ) -> Any:  # fmt: skip
     """First half of a PL tracker cycle: the tracks near the FOV, their Q (in place), their
     costs against the cycle's measurements (rows ``row0:row1`` of the kind's table, with the
-    drive's :class:`lbl.distances.PolylineSet` helpers ``m_s_all`` … ``m_len_all``) and, with
-    ``greedy``, the greedy association.
+    drive's :class:`lbl.distances.PolylineSet` helpers ``m_s_all`` … ``m_len_all``, and their
+    widths ``m_width_all``, metres) after the width gate and, with ``greedy``, the greedy
+    association.
 
     Returns:
         ``(near, cost, resid, rows, cols)``.
@@ -1989,11 +1990,24 @@ def line_gate(
         m_s_all[v0:v1], m_dir_all[v0:v1], m_tan_all[v0:v1], m_len_all[row0:row1], consts,
         innovation,
     )  # fmt: skip
+    _width_gate(cost, fs[near, F_WIDTH], m_width_all[row0:row1], consts[L_WIDTH_GATE])
     if greedy and near.shape[0] and row1 > row0:
         rows, cols = greedy_dense(cost)
     else:
         rows, cols = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     return near, cost, resid, rows, cols
+
+
+@_jit
+def _width_gate(cost: FloatArray, w_track: FloatArray, w_meas: FloatArray, gate: float) -> None:
+    """Set to ∞ (in place) the costs of the pairs whose widths differ by more than ``gate``
+    (metres; 0: no gate). A NaN width (not reported) passes."""
+    if gate <= 0.0:
+        return
+    for k in range(w_track.shape[0]):
+        for j in range(w_meas.shape[0]):
+            if abs(w_meas[j] - w_track[k]) > gate:
+                cost[k, j] = np.inf
 
 
 @_jit

@@ -421,14 +421,20 @@ def _overlap_joins(
     return _Joins(pairs[ok, 0], pairs[ok, 1], none, none, score), overlapping
 
 
-def _end_joins(geo: LandmarkTable, ep: IntArray, alone: BoolArray, cfg: PlMergeConfig) -> _Joins:
+def _end_joins(
+    geo: LandmarkTable, ep: IntArray, alone: BoolArray, width: FloatArray, cfg: PlMergeConfig
+) -> _Joins:
     """End-to-end pairs: short gap, the same direction, small lateral offset mid-gap (or a
     shared node of two pieces alone, where the line may bend by ``chain_max_angle_deg``).
+    Ends whose centres lie within the two pieces' mean width of each other are the same paint
+    (the stripes touch: a vector map's pieces that jog by up to a line width at a border) and
+    need no small lateral offset; a double line's two lines lie two widths apart.
 
     Args:
         geo: the pieces.
         ep: (K, 2) pairs of end indices (2i = start of i, 2i + 1 = its end), lower piece first.
         alone: (2N,) whether exactly one other end lies within :data:`CHAIN_TOL_M` of an end.
+        width: (N,) the pieces' widths, metres (NaN: unknown).
         cfg: the thresholds.
     """
     ends = geo.ends.reshape(-1, 2)
@@ -447,31 +453,56 @@ def _end_joins(geo: LandmarkTable, ep: IntArray, alone: BoolArray, cfg: PlMergeC
     along = np.einsum("ki,ki->k", p2 - p1, t)
     d = (p2 + o2 * (0.5 * along)[:, None]) - (p1 + o1 * (0.5 * along)[:, None])
     lateral = np.abs(t[:, 0] * d[:, 1] - t[:, 1] * d[:, 0])
+    with np.errstate(invalid="ignore"):
+        touching = gap <= 0.5 * (width[e1 // 2] + width[e2 // 2])  # NaN: False
     ok = (
         aligned
         & (gap <= cfg.max_gap_m)
         & (along >= -MERGE_MIN_OVERLAP_M)
-        & (lateral <= cfg.max_lateral_m)
+        & ((lateral <= cfg.max_lateral_m) | touching)
     )
-    score = gap[ok] / max(cfg.max_gap_m, 1e-9) + lateral[ok] / max(cfg.max_lateral_m, 1e-9)
+    score = gap[ok] / max(cfg.max_gap_m, 1e-9) + np.minimum(lateral[ok], cfg.max_lateral_m) / max(
+        cfg.max_lateral_m, 1e-9
+    )
     return _Joins(e1[ok] // 2, e2[ok] // 2, e1[ok] % 2, e2[ok] % 2, score)
 
 
-def _find_joins(pieces: list[_Piece], subtype: list[str], cfg: PlMergeConfig) -> _Joins:
-    """All pairs of pieces that may be merged, end-to-end or overlapping (spatially indexed)."""
+def _piece_widths(table: LandmarkTable, lengths: FloatArray, pieces: list[_Piece]) -> FloatArray:
+    """(P,) the length-weighted mean width of each piece's input rows, metres (NaN: none)."""
+    out = np.full(len(pieces), np.nan)
+    for k, p in enumerate(pieces):
+        rows = np.asarray(p.rows, dtype=np.int64)
+        w, ln = table.width[rows], lengths[rows]
+        ok = np.isfinite(w)
+        if ok.any():
+            out[k] = float(np.average(w[ok], weights=np.maximum(ln[ok], 1e-9)))
+    return out
+
+
+def _find_joins(
+    pieces: list[_Piece], subtype: list[str], width: FloatArray, cfg: PlMergeConfig
+) -> _Joins:
+    """All pairs of pieces that may be merged, end-to-end or overlapping (spatially indexed):
+    of the same subtype and, with ``cfg.max_width_diff_m``, of about the same ``width``."""
     geo = _geometry_table(pieces)
     n = len(geo)
     sub = np.array(subtype)
+
+    def same(a: IntArray, b: IntArray) -> BoolArray:  # NaN widths compare False: joinable
+        gate = cfg.max_width_diff_m
+        wide = (gate > 0) & (np.abs(width[a] - width[b]) > gate)
+        return np.asarray((sub[a] == sub[b]) & ~wide, dtype=np.bool_)
+
     # candidates: ends within the gap (k-d tree) and lines within the offset (STR-tree)
     ends = geo.ends.reshape(-1, 2)
     tree = cKDTree(ends)
     ep = tree.query_pairs(cfg.max_gap_m, output_type="ndarray").astype(np.int64)
     ep = np.sort(ep, axis=1)  # the lower end index belongs to the lower piece
-    ep = ep[(ep[:, 0] // 2 != ep[:, 1] // 2) & (sub[ep[:, 0] // 2] == sub[ep[:, 1] // 2])]
+    ep = ep[(ep[:, 0] // 2 != ep[:, 1] // 2) & same(ep[:, 0] // 2, ep[:, 1] // 2)]
     geoms = polyline_geoms(geo)
     qa, qb = shapely.STRtree(geoms).query(geoms, predicate="dwithin", distance=cfg.max_offset_m)
     qa, qb = np.asarray(qa, dtype=np.int64), np.asarray(qb, dtype=np.int64)
-    keep = (qa < qb) & (sub[qa] == sub[qb])
+    keep = (qa < qb) & same(qa, qb)
     lo = np.concatenate([ep[:, 0] // 2, qa[keep]])
     hi = np.concatenate([ep[:, 1] // 2, qb[keep]])
     if lo.size == 0:
@@ -482,7 +513,7 @@ def _find_joins(pieces: list[_Piece], subtype: list[str], cfg: PlMergeConfig) ->
     at = np.searchsorted(pairs[:, 0] * n + pairs[:, 1], (ep[:, 0] // 2) * n + ep[:, 1] // 2)
     if ep.size:
         alone = np.asarray(tree.query_ball_point(ends, CHAIN_TOL_M, return_length=True)) == 2
-        end = _end_joins(geo, ep[~overlapping[at]], alone, cfg)
+        end = _end_joins(geo, ep[~overlapping[at]], alone, width, cfg)
     else:
         end = _no_joins()
     return _Joins(
@@ -907,9 +938,10 @@ def merge_polylines_grouped(
         for i in range(len(table))
     ]
     merged_any = False
+    lengths = table.geometric_length()
     while len(pieces) > 1:
         subtype = [str(table.subtype[p.rows[0]]) for p in pieces]
-        joins = _find_joins(pieces, subtype, config)
+        joins = _find_joins(pieces, subtype, _piece_widths(table, lengths, pieces), config)
         if joins.score.size == 0:
             break
         used = np.zeros(len(pieces), dtype=bool)

@@ -428,7 +428,7 @@ class TrackingModel:
         near, cost, resid, pt, pm = line_gate(
             st.xy, st.cov, st.off, st.box, st.f, win_lo, win_hi, self._vrf, self._s,
             self._turn, consts, pl.xy, pl.cov, off_all, pl.s_vert, pl.seg_dir, pl.tangent,
-            pl.length, lo, hi, innovation, self._greedy,
+            pl.length, self._attr[Kind.PL][0], lo, hi, innovation, self._greedy,
         )  # fmt: skip
         if hi == lo and near.size == 0:
             return None
@@ -495,7 +495,7 @@ class TrackingModel:
             PL_OVERHANG_MIN_M, math.cos(math.radians(PL_MAX_OVERHANG_TURN_DEG)),
             FOV_MISS_MARGIN_M, PL_MISS_MIN_M, th.delete, th.confirm, th.cap,
             float(self._rules[Kind.PL].alpha), tfm.rdp_tolerance_m, MIN_VERTEX_SPACING_M,
-            CUT_EPS_M, MIN_OVERLAP_M,
+            CUT_EPS_M, MIN_OVERLAP_M, a.pl_width_gate_m,
         ])  # fmt: skip
         return consts, opts
 

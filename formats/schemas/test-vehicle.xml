@@ -155,7 +155,7 @@
        0.69 (arithmetic mean) vs 0.95 (covariance-weighted), recall 0.99 vs 0.98. -->
   <sprt alpha="0.01" beta="0.01" l0="rates" llrMaxFactor="2" distanceDependent="false"/>
   <association gate="elliptic" P_G="0.99" rectX="1" rectY="1" covariance="innovation"
-               optimal="false" plGate="0.75"/>
+               optimal="false" plGate="0.75" plWidthGate="0.08"/>
   <tfm horizon="-10" rdpTolerance="0.05">
     <positionUpdate PO="covariance_weighted" DL="covariance_weighted" PL="exponential"
                     exponentialAlpha="0.5"/>

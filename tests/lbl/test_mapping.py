@@ -28,7 +28,13 @@ SIGMA = 0.05
 
 
 def _pl(
-    xy: object, lid: int, *, belief: float = 5.0, sensor: str = "lidar", sigma: float = SIGMA
+    xy: object,
+    lid: int,
+    *,
+    belief: float = 5.0,
+    sensor: str = "lidar",
+    sigma: float = SIGMA,
+    width: float = 0.12,
 ) -> Landmark:
     pts = np.asarray(xy, dtype=np.float64)
     cov = np.tile(np.eye(2) * sigma**2, (pts.shape[0], 1, 1))
@@ -42,7 +48,7 @@ def _pl(
         belief=belief,
         id=lid,
         level=Level.MAP,
-        width=0.12,
+        width=width,
     )
 
 
@@ -165,6 +171,21 @@ def test_reference_pieces_that_share_a_node_where_the_line_bends_are_one_line() 
 def test_a_lateral_step_at_the_gap_does_not_merge() -> None:
     t = _table(_pl(_line(0, 10), 1), _pl(_line(11, 20, 0.2), 2))
     assert len(merge_polylines(t, CFG, RDP)) == 2
+
+
+def test_pieces_that_jog_by_a_line_width_are_one_line_unless_their_widths_differ() -> None:
+    """A Lanelet2 map continues a thin line 0.12 m aside at a lanelet border (one line width:
+    the stripes touch): one line. A thick line continuing a thin one is another marking, and a
+    step of two widths is the other line of a double line."""
+    jog = _table(_pl(_line(0, 10), 1), _pl(_line(10, 20, 0.12), 2))
+    assert len(merge_polylines(jog, CFG, RDP)) == 1
+    thick = _table(_pl(_line(0, 10), 1), _pl(_line(10, 20, 0.12), 2, width=0.25))
+    assert len(merge_polylines(thick, CFG, RDP)) == 2
+    assert len(merge_polylines(thick, dataclasses.replace(CFG, max_width_diff_m=0.0), RDP)) == 1
+    step = _table(_pl(_line(0, 10), 1), _pl(_line(10, 20, 0.24), 2))
+    assert len(merge_polylines(step, CFG, RDP)) == 2
+    overlapping_thick = _table(_pl(_line(0, 20), 1), _pl(_line(5, 17, 0.05), 2, width=0.25))
+    assert len(merge_polylines(overlapping_thick, CFG, RDP)) == 2
 
 
 def test_overlapping_pieces_fuse() -> None:

@@ -83,6 +83,30 @@ def test_polyline_pieces_of_adjacent_fovs_continue_one_track() -> None:
     assert res.map[Kind.PL].sensor[0] == "far+near"
 
 
+def test_thin_line_is_not_continued_by_a_thick_one_under_the_width_gate() -> None:
+    # a thin lane border (0.12 m) that a thick carriageway edge (0.25 m) continues, side by
+    # side for 2 m, 0.2 m aside; the car sees the thin line until t = 4.5 s, the thick one
+    # after: d_PL (0.2 m on the overlap) lets the thick pieces continue the thin line's track,
+    # the width gate does not (and the MML does not join the two either)
+    thin = Landmark(Kind.PL, "solid", np.array([[30.0, 3.0], [60.0, 3.0]]), width=0.12)
+    thick = Landmark(Kind.PL, "solid", np.array([[58.0, 3.2], [90.0, 3.2]]), width=0.25)
+    cfg = sc.config(sc.sensor("lidar", [Kind.PL]))
+    scen = sc.Scenario([thin, thick], noise_m=0.01, visible=lambda _s, i, t: (t < 4.5) == (i == 0))
+    for gate in (0.08, 0.0):
+        merge = replace(cfg.tfm.pl_merge, max_width_diff_m=gate)
+        c = replace(
+            cfg,
+            association=replace(cfg.association, pl_width_gate_m=gate),
+            tfm=replace(cfg.tfm, pl_merge=merge),
+        )
+        pl = build_map(scen.drive(c), c, frame=sc.FRAME).map[Kind.PL]
+        if gate:
+            assert sorted(np.round(pl.width, 2).tolist()) == [0.12, 0.25]
+            assert sorted(np.round(pl.geometric_length()).tolist()) == [30.0, 32.0]
+        else:  # one line of both widths
+            assert len(pl) == 1 and 0.13 < pl.width[0] < 0.24
+
+
 def test_landmark_seen_by_two_sensors_becomes_one_track() -> None:
     a = sc.sensor("a", [Kind.PO], sensor_id=0)
     b = sc.sensor("b", [Kind.PO], sensor_id=1, rate_hz=30.0)

@@ -95,8 +95,11 @@ class Scenario:
                         continue
                     xy = xy + rng.normal(0.0, self.noise_m, xy.shape) if self.noise_m else xy
                     rows[lm.kind].append(
-                        Landmark(lm.kind, lm.subtype, xy, timestamp_ns=stamp, sensor=s.name)
-                    )
+                        Landmark(
+                            lm.kind, lm.subtype, xy, timestamp_ns=stamp, sensor=s.name,
+                            width=lm.width,
+                        )
+                    )  # fmt: skip
                 for name, tcl, xy in self.clutter:
                     if name == s.name and abs(tcl - tc) < 0.5 / s.rate_hz:
                         kind, sub = (Kind.PO, "pole") if len(xy) == 1 else (Kind.PL, "solid")
