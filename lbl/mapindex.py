@@ -91,6 +91,8 @@ class SegmentTree:
             q: (N, 2) query points, metres.
             radius: (N,) radii, metres.
         """
+        from lbl.kernels import segment_distances  # compiled on first use
+
         none = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
         if self.tree is None or q.shape[0] == 0:
             return none
@@ -100,7 +102,7 @@ class SegmentTree:
             return none
         qi = np.repeat(np.arange(q.shape[0], dtype=np.int64), counts)  # sorted by (i, j)
         mj = np.concatenate([np.asarray(x, dtype=np.int64) for x in lists if x])
-        keep = segment_distance(q[qi], self.a[mj], self.b[mj]) <= radius[qi]
+        keep = segment_distances(q[qi], self.a[mj], self.b[mj]) <= radius[qi]
         return qi[keep], mj[keep]
 
 
@@ -193,6 +195,10 @@ class MapIndex:
             cov[bad] = default_sigma_m**2 * np.eye(2)
             self.tables[kind] = table.with_vertices(table.xy, cov)
             self._index[kind] = self._build(self.tables[kind])
+        # the per-landmark arrays a section takes its rows of (built once, not at every step)
+        po, dl = self.tables[Kind.PO], self.tables[Kind.DL]
+        self._po_xy, self._po_cov = po.xy[po.offsets[:-1]], po.cov[po.offsets[:-1]]
+        self._dl_ends, self._dl_ends_cov = dl.ends, dl.ends_cov
 
     @staticmethod
     def _build(table: LandmarkTable) -> _KindIndex:
@@ -221,12 +227,16 @@ class MapIndex:
         idx = self._index[kind]
         if idx.tree is None:
             return np.zeros(0, dtype=np.int64)
+        from lbl.kernels import segment_distances  # compiled on first use
+
         cand = np.asarray(
             idx.tree.query_ball_point(center, radius + idx.max_extent), dtype=np.int64
         )
         if cand.size == 0:
             return cand
-        d = segment_distance(center, idx.item_a[cand], idx.item_b[cand])
+        q = np.empty((cand.size, 2))
+        q[:] = center
+        d = segment_distances(q, idx.item_a[cand], idx.item_b[cand])
         return np.sort(cand[d <= radius])
 
     def query_radius(self, center_xy: ArrayLike, radius: float) -> dict[Kind, IntArray]:
@@ -261,7 +271,6 @@ class MapIndex:
         for kind in (Kind.PO, Kind.DL):
             items = self._items_within(kind, c, r)
             rows[kind] = self._index[kind].item_row[items]
-        po, dl = self.tables[Kind.PO], self.tables[Kind.DL]
         po_rows, dl_rows = rows[Kind.PO], rows[Kind.DL]
         seg = self._items_within(Kind.PL, c, r)
         pl = self.tables[Kind.PL]
@@ -275,10 +284,10 @@ class MapIndex:
         last_vertex = pl.offsets[seg_row + 1] - 1
         return MapSection(
             rows={k: rows[k].astype(np.int64) for k in Kind},
-            po_xy=po.xy[po.offsets[po_rows]],
-            po_cov=po.cov[po.offsets[po_rows]],
-            dl_ends=dl.ends[dl_rows],
-            dl_cov=dl.ends_cov[dl_rows],
+            po_xy=self._po_xy[po_rows],
+            po_cov=self._po_cov[po_rows],
+            dl_ends=self._dl_ends[dl_rows],
+            dl_cov=self._dl_ends_cov[dl_rows],
             seg_a=pidx.item_a[seg],
             seg_b=pidx.item_b[seg],
             seg_cov=0.5 * (pl.cov[vertex] + pl.cov[vertex + 1]),

@@ -45,6 +45,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -596,6 +597,11 @@ class _Ctx:
     #: and the spreads only)
     cache: _Cache = field(default_factory=_Cache, compare=False)
 
+    @cached_property
+    def cos_sin(self) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        """cos ψ and sin ψ of the particles in the kernel precision (once per block)."""
+        return _cos_sin(self.poses)
+
     def radius(self, xy_vrf: FloatArray, lam: FloatArray) -> FloatArray:
         """Search radius of observation points (N, 2) with largest covariance eigenvalue λ."""
         rng = np.hypot(xy_vrf[:, 0], xy_vrf[:, 1])
@@ -659,11 +665,12 @@ def _point_r2(
     from lbl.kernels import particle_frames, point_pairs_r2  # compiled on first use
 
     u, inv = np.unique(mj, return_inverse=True)
-    c32, s32 = _cos_sin(ctx.poses)
+    c32, s32 = ctx.cos_sin
     frames = [particle_frames(ends[u, e], ctx.poses, c32, s32) for e in range(ends.shape[1])]
     mx = np.stack([x for x, _ in frames])
     my = np.stack([y for _, y in frames])
-    w = np.stack([np.hstack(_inv2(si)) for si in s])
+    s_all = np.stack(s)  # (P, K, 2, 2): the inverses of all vertex pairings in one pass
+    w = np.hstack(_inv2(s_all.reshape(-1, 2, 2))).reshape(s_all.shape[0], s_all.shape[1], 3)
     z32 = z.astype(KERNEL_DTYPE)
     return np.asarray(point_pairs_r2(mx, my, inv.astype(np.int64), z32, w), dtype=np.float64)
 
@@ -740,7 +747,7 @@ def _pl_r2(ctx: _Ctx, obs: Observations, sec: MapSection, plan: _PlPlan) -> Floa
     c = plan.cand
     pv, ps = c.pv, c.ps
     u, inv = np.unique(ps, return_inverse=True)
-    c32, s32 = _cos_sin(ctx.poses)
+    c32, s32 = ctx.cos_sin
     ax, ay = particle_frames(sec.seg_a[u], ctx.poses, c32, s32)
     bx, by = particle_frames(sec.seg_b[u], ctx.poses, c32, s32)
     s = obs.pl_cov[pv]
@@ -856,8 +863,7 @@ def _sog_block(
         starts = _group_starts(qi)
         with np.errstate(divide="ignore"):
             lq = np.log1p(-np.exp(-0.5 * r2))
-        s = np.add.reduceat(lq, starts, axis=0)
-        with np.errstate(divide="ignore"):
+            s = np.add.reduceat(lq, starts, axis=0)
             log_p = np.log(-np.expm1(s))
         log_p = np.maximum(log_p, log_nu)
         ll += weight[qi[starts]] @ log_p
