@@ -24,6 +24,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 import shapely
@@ -73,6 +74,14 @@ MIN_OVERLAP_M = 1e-9
 
 def _f(a: ArrayLike) -> FloatArray:
     return np.asarray(a, dtype=np.float64)
+
+
+def _writable(a: ArrayLike, dtype: type) -> NDArray[Any]:
+    """``a`` as a writable C-contiguous array (a copy only where it is not one). The tracker's
+    kernels call the PL kernels with such arrays; handing them the same types from Python
+    (not the read-only arrays of a file, or a strided view) reuses those compilations instead
+    of compiling each big kernel a second time on the first run after an install."""
+    return np.require(a, dtype=dtype, requirements=["C", "W"])
 
 
 # --------------------------------------------------------------------------------------------
@@ -375,7 +384,7 @@ class PolylineSet:
         off = np.ascontiguousarray(off, dtype=np.int64)
         group_v = off[[0, -1]] if groups is None else off[np.asarray(groups, dtype=np.int64)]
         s_vert, length, seg_dir, tan, line_of = polyline_helpers(
-            np.ascontiguousarray(xy, dtype=np.float64), off, np.ascontiguousarray(group_v)
+            _writable(xy, np.float64), _writable(off, np.int64), _writable(group_v, np.int64)
         )
         return cls(xy, cov, off, s_vert, length, seg_dir, tan, line_of)
 
@@ -485,10 +494,13 @@ def _pl_core(
     from lbl.kernels import pl_pair_geometry, pl_residuals, ring_areas  # compiled on first use
 
     k = ti.size
+    f, i = np.float64, np.int64
     s_t, s_m, rev, overlap, lengths, sigmas, ring_xy, ring_off = pl_pair_geometry(
-        lt.xy, lt.cov, lt.offsets, lt.s_vert, lt.seg_dir, lt.tangent,
-        lm.xy, lm.cov, lm.offsets, lm.s_vert, lm.seg_dir, lm.tangent,
-        ti, mi, CUT_EPS_M, MIN_OVERLAP_M,
+        _writable(lt.xy, f), _writable(lt.cov, f), _writable(lt.offsets, i),
+        _writable(lt.s_vert, f), _writable(lt.seg_dir, f), _writable(lt.tangent, f),
+        _writable(lm.xy, f), _writable(lm.cov, f), _writable(lm.offsets, i),
+        _writable(lm.s_vert, f), _writable(lm.seg_dir, f), _writable(lm.tangent, f),
+        _writable(ti, i), _writable(mi, i), CUT_EPS_M, MIN_OVERLAP_M,
     )  # fmt: skip
     area = ring_areas(ring_xy, ring_off)
     dist, res, sig = pl_residuals(area, lengths, sigmas, overlap, mode is CovarianceMode.INNOVATION)
