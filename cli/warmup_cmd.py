@@ -40,9 +40,18 @@ def warm_up() -> None:
       lbl warm-up && lbl map drive.drive -o map.gpkg
     """
     from cli.main import lbl  # the group this command belongs to (imported late: it imports us)
+    from lbl.errors import InputError
 
     start = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix="lbl-warm-up-") as tmp:
+    try:
+        scratch = tempfile.TemporaryDirectory(prefix="lbl-warm-up-")
+    except OSError as exc:
+        raise InputError(
+            f"cannot create a scratch folder: {exc.strerror or exc}",
+            where=tempfile.gettempdir(),
+            hint="set TMPDIR to a writable folder",
+        ) from exc
+    with scratch as tmp:
         for step in STEPS:
             args = ["-q", *(a.format(d=Path(tmp).as_posix()) for a in step)]
             status = lbl.main(args=args, prog_name="lbl", standalone_mode=False)

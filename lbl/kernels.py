@@ -1921,11 +1921,14 @@ def line_noise(
 def _line_costs(
     p_xy: FloatArray, p_cov: FloatArray, p_off: IntArray, p_box: FloatArray,
     m_xy: FloatArray, m_cov: FloatArray, m_off: IntArray, m_s: FloatArray, m_dir: FloatArray,
-    m_tan: FloatArray, m_len: FloatArray, consts: FloatArray, innovation: bool,
+    m_tan: FloatArray, m_len: FloatArray, p_width: FloatArray, m_width: FloatArray,
+    consts: FloatArray, innovation: bool,
 ) -> Any:  # fmt: skip
-    """The PL association costs of the near tracks (packed) and the measurements:
-    box pre-selection, the PL distance on each track's part near the measurement, the gate
-    and the overhang rule. Returns ``(cost, resid)`` (K, M), ∞ where not a candidate."""
+    """The PL association costs of the near tracks (packed, mean widths ``p_width``) and the
+    measurements (widths ``m_width``): box pre-selection, the width gate (pairs whose widths
+    differ by more than ``consts[L_WIDTH_GATE]``, if > 0; a NaN width passes), the PL distance
+    on each track's part near the measurement, the d_PL gate and the overhang rule.
+    Returns ``(cost, resid)`` (K, M), ∞ where not a candidate."""
     k_n, m_n = p_off.shape[0] - 1, m_off.shape[0] - 1
     cost = np.full((k_n, m_n), np.inf)
     resid = np.full((k_n, m_n), np.inf)
@@ -1934,6 +1937,9 @@ def _line_costs(
     gate = consts[L_GATE]
     m_boxes = ragged_boxes(m_xy, m_off)
     pair_t, pair_m = box_pairs(p_box, m_boxes, gate)
+    if consts[L_WIDTH_GATE] > 0.0:
+        wide = np.abs(m_width[pair_m] - p_width[pair_t]) > consts[L_WIDTH_GATE]
+        pair_t, pair_m = pair_t[~wide], pair_m[~wide]
     if pair_t.shape[0] == 0:
         return cost, resid
     w_xy, w_cov, w_off = window_pieces(p_xy, p_cov, p_off, pair_t, m_boxes[pair_m],
@@ -1972,7 +1978,7 @@ def line_gate(
     """First half of a PL tracker cycle: the tracks near the FOV, their Q (in place), their
     costs against the cycle's measurements (rows ``row0:row1`` of the kind's table, with the
     drive's :class:`lbl.distances.PolylineSet` helpers ``m_s_all`` … ``m_len_all``, and their
-    widths ``m_width_all``, metres) after the width gate and, with ``greedy``, the greedy
+    widths ``m_width_all``, metres: :func:`_line_costs`) and, with ``greedy``, the greedy
     association.
 
     Returns:
@@ -1987,27 +1993,14 @@ def line_gate(
     m_off = m_off_all[row0 : row1 + 1] - v0
     cost, resid = _line_costs(
         p_xy, p_cov, p_off, box[near], m_xy_all[v0:v1], m_cov_all[v0:v1], m_off,
-        m_s_all[v0:v1], m_dir_all[v0:v1], m_tan_all[v0:v1], m_len_all[row0:row1], consts,
-        innovation,
+        m_s_all[v0:v1], m_dir_all[v0:v1], m_tan_all[v0:v1], m_len_all[row0:row1],
+        fs[near, F_WIDTH], m_width_all[row0:row1], consts, innovation,
     )  # fmt: skip
-    _width_gate(cost, fs[near, F_WIDTH], m_width_all[row0:row1], consts[L_WIDTH_GATE])
     if greedy and near.shape[0] and row1 > row0:
         rows, cols = greedy_dense(cost)
     else:
         rows, cols = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     return near, cost, resid, rows, cols
-
-
-@_jit
-def _width_gate(cost: FloatArray, w_track: FloatArray, w_meas: FloatArray, gate: float) -> None:
-    """Set to ∞ (in place) the costs of the pairs whose widths differ by more than ``gate``
-    (metres; 0: no gate). A NaN width (not reported) passes."""
-    if gate <= 0.0:
-        return
-    for k in range(w_track.shape[0]):
-        for j in range(w_meas.shape[0]):
-            if abs(w_meas[j] - w_track[k]) > gate:
-                cost[k, j] = np.inf
 
 
 @_jit

@@ -568,11 +568,6 @@ def _inv2(cov: FloatArray) -> tuple[NDArray[np.float32], NDArray[np.float32], ND
     return _col(out[0]), _col(out[1]), _col(out[2])
 
 
-def _cos_sin(poses: FloatArray) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
-    """cos ψ and sin ψ of the particles (F, 3), in the kernel precision."""
-    return np.cos(poses[:, 2]).astype(KERNEL_DTYPE), np.sin(poses[:, 2]).astype(KERNEL_DTYPE)
-
-
 @dataclass
 class _Cache:
     """Candidate pairs of one particle group, computed by the first block that needs them."""
@@ -600,7 +595,8 @@ class _Ctx:
     @cached_property
     def cos_sin(self) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
         """cos ψ and sin ψ of the particles in the kernel precision (once per block)."""
-        return _cos_sin(self.poses)
+        yaw = self.poses[:, 2]
+        return np.cos(yaw).astype(KERNEL_DTYPE), np.sin(yaw).astype(KERNEL_DTYPE)
 
     def radius(self, xy_vrf: FloatArray, lam: FloatArray) -> FloatArray:
         """Search radius of observation points (N, 2) with largest covariance eigenvalue λ."""

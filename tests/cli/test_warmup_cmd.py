@@ -43,6 +43,16 @@ def test_a_failing_step_stops_with_its_exit_status(monkeypatch: pytest.MonkeyPat
     assert "kernels compiled" not in result.stdout
 
 
+def test_an_unwritable_scratch_place_is_one_line_and_exit_1(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    monkeypatch.setattr("tempfile.tempdir", str(tmp_path / "missing"))
+    result = CliRunner().invoke(lbl, ["warm-up"])
+    assert result.exit_code == 1
+    assert result.stderr.startswith(f"lbl: error: {tmp_path / 'missing'}: cannot create")
+    assert "TMPDIR" in result.stderr and "Traceback" not in result.output
+
+
 def test_the_pipeline_reads_only_files_an_earlier_step_wrote() -> None:
     written: set[str] = set()
     for step in warmup_cmd.STEPS:
