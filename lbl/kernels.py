@@ -961,220 +961,426 @@ def segment_distances(q: FloatArray, a: FloatArray, b: FloatArray) -> Any:
     return out
 
 
-# ---- the PLM's sensor model (float32, as lbl.plm does it in NumPy) ----------------------------
+# ---- the PLM's sensor model: one compiled pass per landmark kind -----------------------------
+#
+# For every particle group (a set of particles with the pose the candidate search is centred on
+# and its spreads), every observation and its map candidates, the kernels compute r² for every
+# particle of the group and fold it into ln ω with the closed form of spec §7 step 4:
+# ln max(ν, 1 − Π_j (1 − e^{−r²/2})), in log space (log1p / expm1). Terms with r² ≥ ``skip_r2``
+# are left out: each is below ν·e⁻¹⁵ (see :func:`lbl.plm.sog_log_likelihood`).
 
 
 @_jit
-def particle_frames(xy: FloatArray, poses: FloatArray, c32: Any, s32: Any) -> Any:
-    """ENU points (U, 2) in every particle's vehicle frame, (U, F) x and y in float32: the
-    offsets in double precision, then the rotation (``lbl.plm._frames``); ``c32``/``s32`` the
-    particles' cos ψ and sin ψ in float32."""
-    u_n, f_n = xy.shape[0], poses.shape[0]
-    x = np.empty((u_n, f_n), dtype=np.float32)
-    y = np.empty((u_n, f_n), dtype=np.float32)
-    for u in range(u_n):
-        for f in range(f_n):
-            dx = np.float32(xy[u, 0] - poses[f, 0])
-            dy = np.float32(xy[u, 1] - poses[f, 1])
-            x[u, f] = c32[f] * dx + s32[f] * dy
-            y[u, f] = c32[f] * dy - s32[f] * dx
-    return x, y
+def _eig_max(cxx: float, cxy: float, cyy: float) -> float:
+    """Largest eigenvalue of the symmetric 2×2 matrix [[cxx, cxy], [cxy, cyy]]."""
+    h = 0.5 * (cxx + cyy)
+    return h + math.sqrt(0.25 * (cxx - cyy) ** 2 + cxy * cxy)
 
 
 @_jit
-def _maha32(vx: Any, vy: Any, w: Any, k: int) -> Any:
-    """vᵀ W v in float32 with W = [[a, b], [b, c]] = ``w[k]`` (``lbl.plm._maha``)."""
-    return vx * (w[k, 0] * vx + w[k, 1] * vy) + vy * (w[k, 1] * vx + w[k, 2] * vy)
+def _rot_cov(cov: Any, c: float, s: float) -> tuple[float, float, float]:
+    """(xx, xy, yy) of R Σ Rᵀ for the 2×2 ``cov`` and R the rotation by (cos, sin) = (c, s)."""
+    a, b, d = cov[0, 0], 0.5 * (cov[0, 1] + cov[1, 0]), cov[1, 1]
+    xx = c * c * a - 2.0 * c * s * b + s * s * d
+    xy = c * s * (a - d) + (c * c - s * s) * b
+    yy = s * s * a + 2.0 * c * s * b + c * c * d
+    return xx, xy, yy
 
 
 @_jit
-def point_pairs_r2(mx: Any, my: Any, seg: IntArray, z: Any, w: Any) -> Any:
-    """The PLM's r² of (observation, map landmark) pairs of PO (n = 1) or DL (n = 2) per
-    particle, float32 in ``lbl.plm``'s NumPy order.
+def _inv_entries(xx: float, xy: float, yy: float) -> tuple[float, float, float]:
+    """(a, b, c) of [[xx, xy], [xy, yy]]⁻¹ = [[a, b], [b, c]]."""
+    det = xx * yy - xy * xy
+    return yy / det, -xy / det, xx / det
 
-    Args:
-        mx, my: (n, U, F) float32 the map landmarks' vertices in every particle's frame.
-        seg: (K,) the landmark (index into U) of every pair.
-        z: (K, n, 2) float32 the observed vertices.
-        w: (n·n, K, 3) float32 inverse covariances (a, b, c) of the vertex pairs: for PO the
-            one pair, for DL (map end, observed end) = (0, 0), (1, 1), (1, 0), (0, 1).
 
-    Returns:
-        (K, F) float64: PO the squared Mahalanobis distance; DL the smaller of the straight
-        and the crossed pairing's mean over both ends.
-    """
-    n, k_n, f_n = mx.shape[0], seg.shape[0], mx.shape[2]
-    out = np.empty((k_n, f_n))
-    half = np.float32(0.5)
-    for k in range(k_n):
-        u = seg[k]
-        for f in range(f_n):
-            if n == 1:
-                out[k, f] = _maha32(mx[0, u, f] - z[k, 0, 0], my[0, u, f] - z[k, 0, 1], w[0], k)
-                continue
-            x0, y0, x1, y1 = mx[0, u, f], my[0, u, f], mx[1, u, f], my[1, u, f]
-            d00 = _maha32(x0 - z[k, 0, 0], y0 - z[k, 0, 1], w[0], k)
-            d11 = _maha32(x1 - z[k, 1, 0], y1 - z[k, 1, 1], w[1], k)
-            d10 = _maha32(x1 - z[k, 0, 0], y1 - z[k, 0, 1], w[2], k)
-            d01 = _maha32(x0 - z[k, 1, 0], y0 - z[k, 1, 1], w[3], k)
-            out[k, f] = _nan_min(half * (d00 + d11), half * (d10 + d01))
+@_jit
+def _seg_dist(px: float, py: float, ax: float, ay: float, bx: float, by: float) -> float:
+    """Euclidean distance of (px, py) to the segment a–b (a point where a == b)."""
+    dx, dy = bx - ax, by - ay
+    dd = dx * dx + dy * dy
+    t = ((px - ax) * dx + (py - ay) * dy) / dd if dd > 0.0 else 0.0
+    t = min(max(t, 0.0), 1.0)
+    return math.hypot(px - (ax + t * dx), py - (ay + t * dy))
+
+
+@_jit
+def _centre_points(xy: Any, center: Any) -> Any:
+    """(n, 2) vehicle-frame points placed with the pose ``center``, and their ranges (n,)."""
+    c, s = math.cos(center[2]), math.sin(center[2])
+    q = np.empty((xy.shape[0], 2))
+    rng = np.empty(xy.shape[0])
+    for i in range(xy.shape[0]):
+        x, y = xy[i, 0], xy[i, 1]
+        q[i, 0] = center[0] + c * x - s * y
+        q[i, 1] = center[1] + s * x + c * y
+        rng[i] = math.hypot(x, y)
+    return q, rng
+
+
+@_jit
+def _base_radius(cov: Any, lam_extra: float, r_cut_sq: float) -> Any:
+    """√(r_cut² λ) + 1e-6 per covariance (n, 2, 2), λ its largest eigenvalue + ``lam_extra``:
+    the search radius of a point before the particles' spread."""
+    out = np.empty(cov.shape[0])
+    for i in range(cov.shape[0]):
+        lam = _eig_max(cov[i, 0, 0], 0.5 * (cov[i, 0, 1] + cov[i, 1, 0]), cov[i, 1, 1])
+        out[i] = math.sqrt(r_cut_sq * (lam + lam_extra)) + 1e-6
     return out
 
 
 @_jit
-def _nan_min(a: Any, b: Any) -> Any:
-    """``np.minimum`` of two scalars (NaN wins)."""
-    if math.isnan(a) or math.isnan(b):
-        return a + b
-    return a if a <= b else b
+def _max_eig(cov: Any) -> float:
+    """Largest eigenvalue over covariances (n, 2, 2); 0 without any."""
+    m = 0.0
+    for i in range(cov.shape[0]):
+        m = max(m, _eig_max(cov[i, 0, 0], 0.5 * (cov[i, 0, 1] + cov[i, 1, 0]), cov[i, 1, 1]))
+    return m
 
 
 @_jit
-def _pairwise_block32(x: Any, lo: int, hi: int) -> Any:
-    """NumPy's pairwise sum of float32 ``x[lo:hi]`` for hi − lo ≤ 128: below 8 in order, else
-    eight accumulators combined as a tree, then the remainder in order."""
-    n = hi - lo
-    if n < 8:
-        res = np.float32(0.0)
-        for i in range(lo, hi):
-            res += x[i]
-        return res
-    r = x[lo : lo + 8].copy()
-    i = lo + 8
-    while i < hi - n % 8:
-        for j in range(8):
-            r[j] += x[i + j]
-        i += 8
-    res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
-    while i < hi:
-        res += x[i]
-        i += 1
-    return res
+def _particle_trig(poses: Any, idx: Any) -> tuple[Any, Any]:
+    """cos ψ and sin ψ of the particles ``idx``."""
+    c = np.empty(idx.size)
+    s = np.empty(idx.size)
+    for t in range(idx.size):
+        c[t], s[t] = math.cos(poses[idx[t], 2]), math.sin(poses[idx[t], 2])
+    return c, s
 
 
 @_jit
-def _pairwise_sum32(x: Any, lo: int, hi: int) -> Any:
-    """NumPy's pairwise summation of float32 ``x[lo:hi]``, which its reductions use, repeated
-    so that sums come out bit for bit the same: longer than 128, the halves (the first a
-    multiple of 8) are summed and added. The recursion is unrolled on a stack (numba's cache
-    does not keep recursive functions)."""
-    if hi - lo <= 128:
-        return _pairwise_block32(x, lo, hi)
-    frames = np.empty((64, 3), dtype=np.int64)  # lo, hi, how many halves are done
-    values = np.empty(64, dtype=np.float32)
-    frames[0] = (lo, hi, 0)
-    top, v_n = 1, 0
-    while top > 0:
-        a, b, done = frames[top - 1]
-        n2 = (b - a) // 2
-        n2 -= n2 % 8
-        if b - a <= 128:
-            values[v_n] = _pairwise_block32(x, a, b)
-            v_n += 1
-            top -= 1
-        elif done == 0:
-            frames[top - 1, 2] = 1
-            frames[top] = (a, a + n2, 0)
-            top += 1
-        elif done == 1:
-            frames[top - 1, 2] = 2
-            frames[top] = (a + n2, b, 0)
-            top += 1
-        else:
-            values[v_n - 2] = values[v_n - 2] + values[v_n - 1]
-            v_n -= 1
-            top -= 1
-    return values[0]
+def _fold_term(acc: Any, r2: float, t: int, skip_r2: float) -> None:
+    """acc[t] += ln(1 − e^{−r²/2}) unless r² ≥ ``skip_r2`` (or NaN)."""
+    if r2 < skip_r2:
+        acc[t] += math.log1p(-math.exp(-0.5 * r2))
 
 
 @_jit
-def _reduceat_sum32(x: Any, n: int) -> Any:
-    """``np.add.reduceat`` of one run of n ≥ 1 float32 values: the first plus the pairwise sum
-    of the others (NumPy's order)."""
-    if n == 1:
-        return x[0]
-    return x[0] + _pairwise_sum32(x, 1, n)
+def _close_observation(acc: Any, idx: Any, weight: float, log_nu: float, ll: Any) -> None:
+    """ll[idx] += b_i ln max(ν, 1 − e^{acc}) (acc = Σ_j ln(1 − p_j) per particle)."""
+    for t in range(idx.size):
+        a = acc[t]
+        lp = math.log(-math.expm1(a)) if a < 0.0 else -math.inf
+        ll[idx[t]] += weight * max(lp, log_nu)
 
 
 @_jit
-def _group_d2(
-    ax: Any, ay: Any, bx: Any, by: Any, seg: IntArray, obs_xy: Any, w: Any, first: Any,
-    last: Any, k0: int, k1: int, d2: Any, clamped: Any, gmin: Any,
-) -> None:  # fmt: skip
-    """d² of the vertex of pairs k0…k1 − 1 (one vertex, its candidate segments) to each
-    segment for every particle, whether the foot is clamped off the line's end, and the minimum
-    over the segments (into the scratch arrays ``d2``, ``clamped``, ``gmin``)."""
-    zero, one = np.float32(0.0), np.float32(1.0)
-    for k in range(k0, k1):
-        u = seg[k]
-        wa, wb, wc = w[k, 0], w[k, 1], w[k, 2]
-        for f in range(ax.shape[1]):
-            ux, uy = obs_xy[k, 0] - ax[u, f], obs_xy[k, 1] - ay[u, f]
-            dx, dy = bx[u, f] - ax[u, f], by[u, f] - ay[u, f]
-            wdx, wdy = wa * dx + wb * dy, wb * dx + wc * dy
-            udw, dwd = ux * wdx + uy * wdy, dx * wdx + dy * wdy
-            t_raw = udw / dwd if dwd > zero else zero
-            t = min(max(t_raw, zero), one)
-            rx, ry = ux - t * dx, uy - t * dy
-            d2[k - k0, f] = rx * (wa * rx + wb * ry) + ry * (wb * rx + wc * ry)
-            clamped[k - k0, f] = (first[k] and t_raw < zero) or (last[k] and t_raw > one)
-            gmin[f] = d2[0, f] if k == k0 else _nan_min(gmin[f], d2[k - k0, f])
+def _point_pair_inverses(
+    zc: Any, i: int, mc: Any, j: int, cc: float, sc: float, innovation: bool, w: Any
+) -> None:
+    """Inverse covariances (a, b, c) of observation ``i``'s and map landmark ``j``'s vertex
+    pairings into ``w`` (P, 3): PO the one pair, DL (map end, observed end) = (0, 0), (1, 1),
+    (1, 0), (0, 1); map covariances rotated by (cos, sin) = (cc, sc) when ``innovation``."""
+    nv = zc.shape[1]
+    for p in range(1 if nv == 1 else 4):
+        a_end = (0, 1, 1, 0)[p] if nv == 2 else 0
+        b_end = (0, 1, 0, 1)[p] if nv == 2 else 0
+        xx = zc[i, b_end, 0, 0]
+        xy = 0.5 * (zc[i, b_end, 0, 1] + zc[i, b_end, 1, 0])
+        yy = zc[i, b_end, 1, 1]
+        if innovation:
+            mxx, mxy, myy = _rot_cov(mc[j, a_end], cc, sc)
+            xx, xy, yy = xx + mxx, xy + mxy, yy + myy
+        w[p, 0], w[p, 1], w[p, 2] = _inv_entries(xx, xy, yy)
 
 
 @_jit
-def pl_vertex_r2(
-    ax: Any, ay: Any, bx: Any, by: Any, seg: IntArray, obs_xy: Any, w: Any, first: Any,
-    last: Any, starts: IntArray, wv: Any, r_cut_sq: Any, starts2: IntArray,
-    far_num: FloatArray, far_den: FloatArray,
+def _maha(vx: float, vy: float, w: Any, p: int) -> Any:
+    """vᵀ W v with W = [[a, b], [b, c]] = ``w[p]``."""
+    return vx * (w[p, 0] * vx + w[p, 1] * vy) + vy * (w[p, 1] * vx + w[p, 2] * vy)
+
+
+@_jit
+def _point_r2(
+    m: Any, j: int, z: Any, i: int, w: Any, px: float, py: float, c: float, s: float
+) -> Any:
+    """r² of observation ``i`` against map landmark ``j`` for the particle (px, py, cos, sin):
+    PO the squared Mahalanobis distance, DL the smaller of the straight and the crossed
+    pairing's mean over both ends."""
+    dx, dy = m[j, 0, 0] - px, m[j, 0, 1] - py
+    x0, y0 = c * dx + s * dy, c * dy - s * dx
+    if m.shape[1] == 1:
+        return _maha(x0 - z[i, 0, 0], y0 - z[i, 0, 1], w, 0)
+    dx, dy = m[j, 1, 0] - px, m[j, 1, 1] - py
+    x1, y1 = c * dx + s * dy, c * dy - s * dx
+    d00 = _maha(x0 - z[i, 0, 0], y0 - z[i, 0, 1], w, 0)
+    d11 = _maha(x1 - z[i, 1, 0], y1 - z[i, 1, 1], w, 1)
+    d10 = _maha(x1 - z[i, 0, 0], y1 - z[i, 0, 1], w, 2)
+    d01 = _maha(x0 - z[i, 1, 0], y0 - z[i, 1, 1], w, 3)
+    return min(0.5 * (d00 + d11), 0.5 * (d10 + d01))
+
+
+@_jit
+def sog_points(
+    z: Any, zc: Any, weight: Any, m: Any, mc: Any, poses: Any, order: Any, gstart: Any,
+    spread: Any, center: Any, r_cut_sq: float, innovation: bool, log_nu: float,
+    skip_r2: float, ll: Any,
 ) -> Any:  # fmt: skip
-    """The PLM's polyline r² per (observation, map line) pair and particle, float32 in the
-    order ``lbl.plm`` computed it in NumPy (``tests/lbl/test_kernels.py`` keeps that as the
-    reference).
+    """The sum-of-Gaussians terms of the PO (n = 1) or DL (n = 2) observations, added to ``ll``.
 
     Args:
-        ax, ay, bx, by: (U, F) float32 segment ends in every particle's frame.
-        seg: (K,) the segment (row of ``ax`` …) of every candidate (vertex, segment) pair.
-        obs_xy: (K, 2) float32 the observed vertex of every pair; ``w`` (K, 3) float32 its
-            inverse covariance (a, b, c); ``first``/``last`` (K,) its segment ends a line.
-        starts: (G + 1,) pair runs of (observation, line, vertex) groups, closed by K.
-        wv: (G,) float32 length weight of each group's vertex; ``r_cut_sq`` float32.
-        starts2: (H + 1,) group runs of (observation, line) pairs, closed by G.
-        far_num, far_den: (H,) constant contributions of the far vertices.
+        z, zc: (N, n, 2) observed vertices in the vehicle frame and (N, n, 2, 2) their
+            covariances; ``weight`` (N,) b_i.
+        m, mc: (M, n, 2) the section's landmarks, ENU, and (M, n, 2, 2) their covariances.
+        poses: (F, 3) particles; ``order`` (F,) particle indices grouped, ``gstart`` (G + 1,)
+            the groups' starts in ``order``; ``spread`` (G, 2) each group's largest distance
+            (m) and heading difference (rad) from ``center`` (3,), the search's pose.
+        r_cut_sq: the cut-off r²; ``innovation``: S = Σ_obs + Σ_map (else Σ_obs).
+        log_nu: ln ν; ``skip_r2``: r² from which a term is left out.
+        ll: (F,) ln ω, added to in place.
 
     Returns:
-        (H, F) float64 r²: the weighted mean of min(d², r_cut²) over the vertices that fall on
-        the line, ∞ where none does.
+        ``(used, pairs)``: (G,) observations with a candidate per group, and Σ over the groups
+        of candidate pairs × group size.
     """
-    f_n = ax.shape[1]
-    h_n = starts2.shape[0] - 1
-    r2 = np.empty((h_n, f_n))
-    gmin = np.empty(f_n, dtype=np.float32)
-    k_max, g_max = 1, 1
-    for g in range(starts.shape[0] - 1):
-        k_max = max(k_max, starts[g + 1] - starts[g])
-    for h in range(h_n):
-        g_max = max(g_max, starts2[h + 1] - starts2[h])
-    d2 = np.empty((k_max, f_n), dtype=np.float32)
-    clamped = np.empty((k_max, f_n), dtype=np.bool_)
-    num = np.zeros((f_n, g_max), dtype=np.float32)  # per particle: the run's terms
-    den = np.zeros((f_n, g_max), dtype=np.float32)
-    for h in range(h_n):
-        g0 = starts2[h]
-        for g in range(g0, starts2[h + 1]):
-            k0, k1 = starts[g], starts[g + 1]
-            _group_d2(ax, ay, bx, by, seg, obs_xy, w, first, last, k0, k1, d2, clamped, gmin)
-            for f in range(f_n):
-                on = False
-                for k in range(k1 - k0):
-                    on = on or (d2[k, f] <= gmin[f] and not clamped[k, f])
-                num[f, g - g0] = wv[g] * _nan_min(gmin[f], r_cut_sq) if on else np.float32(0.0)
-                den[f, g - g0] = wv[g] if on else np.float32(0.0)
-        n = starts2[h + 1] - g0
-        for f in range(f_n):
-            n2 = np.float64(_reduceat_sum32(num[f], n)) + far_num[h]
-            d = np.float64(_reduceat_sum32(den[f], n)) + far_den[h]
-            r2[h, f] = n2 / d if d > 0.0 else np.inf
-    return r2
+    n_obs, nv, m_n, g_n = z.shape[0], z.shape[1], m.shape[0], gstart.shape[0] - 1
+    used = np.zeros(g_n, dtype=np.int64)
+    pairs = 0.0
+    q, reach = _centre_points(z.reshape(-1, 2), center)
+    lam_map = _max_eig(mc.reshape(-1, 2, 2)) if innovation else 0.0
+    base = _base_radius(zc.reshape(-1, 2, 2), lam_map, r_cut_sq)
+    cc, sc = math.cos(-center[2]), math.sin(-center[2])
+    cand = np.empty(m_n, dtype=np.int64)
+    w = np.empty((4, 3))
+    acc = np.empty(poses.shape[0])
+    for g in range(g_n):
+        idx = order[gstart[g] : gstart[g + 1]]
+        cos_f, sin_f = _particle_trig(poses, idx)
+        for i in range(n_obs):
+            k = 0
+            for j in range(m_n):
+                for e in range(nv):
+                    v = i * nv + e
+                    r = spread[g, 0] + spread[g, 1] * reach[v] + base[v]
+                    ax, ay, bx, by = m[j, 0, 0], m[j, 0, 1], m[j, nv - 1, 0], m[j, nv - 1, 1]
+                    if _seg_dist(q[v, 0], q[v, 1], ax, ay, bx, by) <= r:
+                        cand[k] = j
+                        k += 1
+                        break
+            if k == 0:
+                for t in range(idx.size):
+                    ll[idx[t]] += weight[i] * log_nu
+                continue
+            used[g] += 1
+            pairs += k * idx.size
+            acc[: idx.size] = 0.0
+            for c in range(k):
+                j = cand[c]
+                _point_pair_inverses(zc, i, mc, j, cc, sc, innovation, w)
+                for t in range(idx.size):
+                    p = poses[idx[t]]
+                    r2 = _point_r2(m, j, z, i, w, p[0], p[1], cos_f[t], sin_f[t])
+                    _fold_term(acc, r2, t, skip_r2)
+            _close_observation(acc, idx, weight[i], log_nu, ll)
+    return used, pairs
+
+
+@_jit
+def _length_weights_into(xy: Any, lo: int, hi: int, out: Any) -> None:
+    """Half the length of each vertex's neighbour segments, vertices lo … hi − 1 of one
+    polyline, into ``out[: hi − lo]``."""
+    out[: hi - lo] = 0.0
+    for v in range(lo, hi - 1):
+        half = 0.5 * math.hypot(xy[v + 1, 0] - xy[v, 0], xy[v + 1, 1] - xy[v, 1])
+        out[v - lo] += half
+        out[v + 1 - lo] += half
+
+
+@_jit
+def _on_polyline(px: float, py: float, xy: Any, lo: int, hi: int) -> bool:
+    """Whether (px, py) falls on the polyline ``xy[lo:hi]``: its closest point (the first
+    nearest segment) is not clamped to the first or the last vertex."""
+    best, off = math.inf, True
+    for k in range(lo, hi - 1):
+        ax, ay = xy[k, 0], xy[k, 1]
+        dx, dy = xy[k + 1, 0] - ax, xy[k + 1, 1] - ay
+        dd = dx * dx + dy * dy
+        t_raw = ((px - ax) * dx + (py - ay) * dy) / dd if dd > 0.0 else 0.0
+        t = min(max(t_raw, 0.0), 1.0)
+        d2 = (px - ax - t * dx) ** 2 + (py - ay - t * dy) ** 2
+        if d2 < best:
+            best = d2
+            off = (k == lo and t_raw < 0.0) or (k == hi - 2 and t_raw > 1.0)
+    return not off
+
+
+@_jit
+def _line_candidates(
+    q: Any, radius: Any, lo: int, hi: int, seg_a: Any, seg_b: Any, seg_line: Any
+) -> Any:
+    """Sorted keys (line · n + vertex) · S + segment of the (vertex, segment) pairs of one
+    observed polyline (vertices lo … hi − 1, n = hi − lo, centred points ``q``) whose distance
+    is within the vertex's ``radius``; a bounding-box test first."""
+    n, s_n = hi - lo, seg_a.shape[0]
+    x0, y0, x1, y1 = math.inf, math.inf, -math.inf, -math.inf
+    for v in range(lo, hi):
+        x0, x1 = min(x0, q[v, 0] - radius[v]), max(x1, q[v, 0] + radius[v])
+        y0, y1 = min(y0, q[v, 1] - radius[v]), max(y1, q[v, 1] + radius[v])
+    keys = np.empty(n * s_n, dtype=np.int64)
+    k = 0
+    for s in range(s_n):
+        ax, ay, bx, by = seg_a[s, 0], seg_a[s, 1], seg_b[s, 0], seg_b[s, 1]
+        if max(ax, bx) < x0 or min(ax, bx) > x1 or max(ay, by) < y0 or min(ay, by) > y1:
+            continue
+        for v in range(lo, hi):
+            if _seg_dist(q[v, 0], q[v, 1], ax, ay, bx, by) <= radius[v]:
+                keys[k] = (seg_line[s] * n + (v - lo)) * s_n + s
+                k += 1
+    return np.sort(keys[:k])
+
+
+@_jit
+def _vertex_best(
+    xy: Any, cov: Any, v: int, seg_a: Any, seg_b: Any, seg_cov: Any, first: Any, last: Any,
+    keys: Any, e0: int, e1: int, poses: Any, idx: Any, cos_f: Any, sin_f: Any, rot: Any,
+    innovation: bool, best: Any, on: Any,
+) -> None:  # fmt: skip
+    """Per particle, the squared Mahalanobis distance d² of observed vertex ``v`` to its
+    nearest candidate segment (keys e0 … e1 − 1) and whether it falls on the line there (the
+    nearest segment's foot is not clamped off the line's first or last vertex)."""
+    s_n = seg_a.shape[0]
+    best[: idx.size] = math.inf
+    on[: idx.size] = 0.0
+    zx, zy = xy[v, 0], xy[v, 1]
+    for e in range(e0, e1):
+        s = keys[e] % s_n
+        sxx = cov[v, 0, 0]
+        sxy = 0.5 * (cov[v, 0, 1] + cov[v, 1, 0])
+        syy = cov[v, 1, 1]
+        if innovation:
+            mxx, mxy, myy = _rot_cov(seg_cov[s], rot[0], rot[1])
+            sxx, sxy, syy = sxx + mxx, sxy + mxy, syy + myy
+        wa, wb, wc = _inv_entries(sxx, sxy, syy)
+        for t in range(idx.size):
+            p = poses[idx[t]]
+            c, sn = cos_f[t], sin_f[t]
+            dx, dy = seg_a[s, 0] - p[0], seg_a[s, 1] - p[1]
+            ax, ay = c * dx + sn * dy, c * dy - sn * dx
+            dx, dy = seg_b[s, 0] - p[0], seg_b[s, 1] - p[1]
+            bx, by = c * dx + sn * dy, c * dy - sn * dx
+            ux, uy, dx, dy = zx - ax, zy - ay, bx - ax, by - ay
+            wdx, wdy = wa * dx + wb * dy, wb * dx + wc * dy
+            dwd = dx * wdx + dy * wdy
+            t_raw = (ux * wdx + uy * wdy) / dwd if dwd > 0.0 else 0.0
+            tt = min(max(t_raw, 0.0), 1.0)
+            rx, ry = ux - tt * dx, uy - tt * dy
+            d2 = rx * (wa * rx + wb * ry) + ry * (wb * rx + wc * ry)
+            free = not ((first[s] and t_raw < 0.0) or (last[s] and t_raw > 1.0))
+            if d2 < best[t]:
+                best[t], on[t] = d2, 1.0 if free else 0.0
+            elif d2 == best[t] and free:
+                on[t] = 1.0
+
+
+@_jit
+def _fold_line(
+    keys: Any, a: int, lo: int, hi: int, xy: Any, cov: Any, q: Any, wlen: Any, seg_a: Any,
+    seg_b: Any, seg_cov: Any, first: Any, last: Any, line_xy: Any, line_lo: Any,
+    line_hi: Any, poses: Any, idx: Any, cos_f: Any, sin_f: Any, rot: Any, innovation: bool,
+    r_cut_sq: float, skip_r2: float, scratch: Any, acc: Any,
+) -> int:  # fmt: skip
+    """r² of one (observation, map line) pair per particle — the candidates ``keys[a:b]`` of
+    the line of ``keys[a]`` — folded into ``acc``; returns b."""
+    n, s_n = hi - lo, seg_a.shape[0]
+    j = keys[a] // (n * s_n)
+    has = np.zeros(n, dtype=np.bool_)
+    b = a
+    while b < keys.size and keys[b] // (n * s_n) == j:
+        has[(keys[b] // s_n) % n] = True
+        b += 1
+    far = 0.0  # vertices without a candidate on the line: r_cut² if they fall on it
+    for v in range(n if line_lo.size else 0):
+        if not has[v] and _on_polyline(q[lo + v, 0], q[lo + v, 1], line_xy, line_lo[j], line_hi[j]):
+            far += wlen[v]
+    num, den, best, on = scratch[0], scratch[1], scratch[2], scratch[3]
+    num[: idx.size] = far * r_cut_sq
+    den[: idx.size] = far
+    e = a
+    while e < b:
+        v = (keys[e] // s_n) % n
+        e1 = e
+        while e1 < b and (keys[e1] // s_n) % n == v:
+            e1 += 1
+        _vertex_best(
+            xy, cov, lo + v, seg_a, seg_b, seg_cov, first, last, keys, e, e1, poses, idx,
+            cos_f, sin_f, rot, innovation, best, on,
+        )  # fmt: skip
+        for t in range(idx.size):
+            if on[t] > 0.0:
+                num[t] += wlen[v] * min(best[t], r_cut_sq)
+                den[t] += wlen[v]
+        e = e1
+    for t in range(idx.size):
+        _fold_term(acc, num[t] / den[t] if den[t] > 0.0 else math.inf, t, skip_r2)
+    return b
+
+
+@_jit
+def sog_lines(
+    xy: Any, cov: Any, off: Any, weight: Any, seg_a: Any, seg_b: Any, seg_cov: Any,
+    seg_line: Any, seg_first: Any, seg_last: Any, line_xy: Any, line_lo: Any, line_hi: Any,
+    poses: Any, order: Any, gstart: Any, spread: Any, center: Any, r_cut_sq: float,
+    innovation: bool, log_nu: float, skip_r2: float, ll: Any,
+) -> Any:  # fmt: skip
+    """The sum-of-Gaussians terms of the PL observations, added to ``ll``.
+
+    r² of an (observation, map line) pair: the length-weighted mean of min(d², r_cut²) over
+    the observed vertices that fall on the line, ∞ where none does. Vertices without a
+    candidate segment on the line count with r_cut² if they fall on it under ``center`` (the
+    whole line ``line_xy[line_lo[j]:line_hi[j]]``; none without lines).
+
+    Args:
+        xy, cov, off: (V, 2) observed vertices (vehicle frame), (V, 2, 2) their covariances,
+            (N + 1,) the polylines' vertex offsets; ``weight`` (N,) b_i.
+        seg_a, seg_b, seg_cov: (S, 2) the section's segments, ENU, and (S, 2, 2) their
+            covariances; ``seg_line`` (S,) their line; ``seg_first``/``seg_last`` (S,) whether
+            a segment starts / ends its line.
+        line_xy, line_lo, line_hi: the section's whole lines, (L,) vertex ranges.
+        poses … ll: as :func:`sog_points`.
+
+    Returns:
+        ``(used, pairs)`` as :func:`sog_points` (pairs: (observation, map line) pairs).
+    """
+    n_obs, g_n = off.shape[0] - 1, gstart.shape[0] - 1
+    used = np.zeros(g_n, dtype=np.int64)
+    pairs = 0.0
+    q, reach = _centre_points(xy, center)
+    base = _base_radius(cov, _max_eig(seg_cov) if innovation else 0.0, r_cut_sq)
+    rot = np.array([math.cos(-center[2]), math.sin(-center[2])])
+    f_n = poses.shape[0]
+    acc = np.empty(f_n)
+    scratch = np.empty((4, f_n))  # num, den, best d², on the line
+    n_max = 1
+    for o in range(n_obs):
+        n_max = max(n_max, off[o + 1] - off[o])
+    wlen = np.empty(n_max)
+    radius = np.empty(xy.shape[0])
+    for g in range(g_n):
+        idx = order[gstart[g] : gstart[g + 1]]
+        cos_f, sin_f = _particle_trig(poses, idx)
+        for v in range(xy.shape[0]):
+            radius[v] = spread[g, 0] + spread[g, 1] * reach[v] + base[v]
+        for o in range(n_obs):
+            lo, hi = off[o], off[o + 1]
+            keys = _line_candidates(q, radius, lo, hi, seg_a, seg_b, seg_line)
+            if keys.size == 0:
+                for t in range(idx.size):
+                    ll[idx[t]] += weight[o] * log_nu
+                continue
+            used[g] += 1
+            _length_weights_into(xy, lo, hi, wlen)
+            acc[: idx.size] = 0.0
+            a = 0
+            while a < keys.size:
+                b = _fold_line(
+                    keys, a, lo, hi, xy, cov, q, wlen, seg_a, seg_b, seg_cov, seg_first,
+                    seg_last, line_xy, line_lo, line_hi, poses, idx, cos_f, sin_f, rot,
+                    innovation, r_cut_sq, skip_r2, scratch, acc,
+                )  # fmt: skip
+                pairs += idx.size
+                a = b
+            _close_observation(acc, idx, weight[o], log_nu, ll)
+    return used, pairs
 
 
 # ---- association ------------------------------------------------------------------------------

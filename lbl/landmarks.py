@@ -435,3 +435,20 @@ class LandmarkMap:
     def all_xy(self) -> FloatArray:
         """(P, 2) every vertex of every kind, metres ENU."""
         return np.concatenate([t.xy for t in self.tables.values()])
+
+
+@dataclass(frozen=True, eq=False)
+class TrackArrays:
+    """Level-2 tracks of one kind as plain arrays in the vehicle frame.
+
+    Attributes:
+        xy: (V, 2) vertices, metres; ``cov`` (V, 2, 2) their covariances, m².
+        offsets: (n + 1,) vertex offsets of the n tracks; ``belief`` (n,) their LLR.
+        nv: vertices per track (1 PO, 2 DL; 0 for polylines, which vary).
+    """
+
+    xy: FloatArray
+    cov: FloatArray
+    offsets: IntArray
+    belief: FloatArray
+    nv: int

@@ -678,8 +678,8 @@ class _Replay:
         tau = t - self.latency_ns
         a = time.perf_counter()
         self.tfm.run_until(tau)
-        obs = Observations.from_tracks(
-            self.tfm.tracks_vrf(tau),
+        obs = Observations.from_arrays(
+            self.tfm.observed_vrf(tau, self.min_llr),
             min_llr=self.min_llr,
             belief_weighting=self.config.plm.belief_weighting,
         )

@@ -7,13 +7,14 @@ landmarks on the earth.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from lbl.errors import InputError
-from lbl.frames import FloatArray, se2_interpolate, se2_relative, wrap_angle
+from lbl.frames import FloatArray, se2_interpolate, wrap_angle
 from lbl.landmarks import IntArray
 
 
@@ -69,9 +70,27 @@ class MotionBuffer:
 
     def relative(self, t_from_ns: int, t_to_ns: int) -> FloatArray:
         """The motion (3,) from the pose at ``t_from`` to the pose at ``t_to``, in the earlier
-        vehicle frame (so that ``T_to⁻¹ · T_from`` moves points, spec §2)."""
-        a, b = self.pose_at(np.array([t_from_ns, t_to_ns]))
-        return se2_relative(a, b)
+        vehicle frame (so that ``T_to⁻¹ · T_from`` moves points, spec §2).
+
+        :meth:`pose_at` and :func:`~lbl.frames.se2_relative` on two scalars, in plain floats
+        (called several times per particle-filter step)."""
+        ax, ay, ayaw = self._pose_scalar(float(t_from_ns))
+        bx, by, byaw = self._pose_scalar(float(t_to_ns))
+        c, s = math.cos(ayaw), math.sin(ayaw)
+        dx, dy = bx - ax, by - ay
+        return np.array([c * dx + s * dy, -s * dx + c * dy, _wrap(byaw - ayaw)])
+
+    def _pose_scalar(self, t: float) -> tuple[float, float, float]:
+        """:meth:`pose_at` of one stamp (ns, as float)."""
+        ts, ps = self._t, self.poses
+        if ts.shape[0] == 1:
+            return float(ps[0, 0]), float(ps[0, 1]), float(ps[0, 2])
+        i = min(max(int(np.searchsorted(ts, t, side="right")) - 1, 0), ts.shape[0] - 2)
+        t0, t1 = float(ts[i]), float(ts[i + 1])
+        w = min(max((t - t0) / (t1 - t0), 0.0), 1.0)
+        x0, y0, yaw0 = ps[i].tolist()
+        x1, y1, yaw1 = ps[i + 1].tolist()
+        return x0 + w * (x1 - x0), y0 + w * (y1 - y0), _wrap(yaw0 + w * _wrap(yaw1 - yaw0))
 
     def path_length(self, t_ns: ArrayLike) -> FloatArray:
         """Cumulative distance travelled (metres) at each stamp, linearly interpolated."""
@@ -89,3 +108,9 @@ class MotionBuffer:
         ds = self.path_length(hi) - self.path_length(lo)
         dt = np.maximum(hi - lo, 1.0) * 1e-9
         return np.asarray(ds / dt, dtype=np.float64)
+
+
+def _wrap(a: float) -> float:
+    """:func:`lbl.frames.wrap_angle` of one float."""
+    w = (a + math.pi) % (2.0 * math.pi) - math.pi
+    return math.pi if w == -math.pi else w

@@ -45,7 +45,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
-from functools import cached_property
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -53,10 +53,10 @@ from scipy import special
 from scipy.stats import qmc
 
 from lbl.config import CovarianceMode, PlmConfig
-from lbl.distances import largest_eigenvalue, point_polyline_mahalanobis_sq
+from lbl.distances import largest_eigenvalue
 from lbl.errors import ConfigError, LocalisationError
-from lbl.frames import FloatArray, rotate_cov, se2_apply, se2_compose, wrap_angle
-from lbl.landmarks import IntArray, Kind, LandmarkTable
+from lbl.frames import FloatArray, se2_compose, wrap_angle
+from lbl.landmarks import IntArray, Kind, LandmarkTable, TrackArrays
 from lbl.mapindex import MapIndex, MapSection
 
 BoolArray = NDArray[np.bool_]
@@ -310,40 +310,74 @@ class Observations:
             belief_weighting: weight each observation by P_T = 1 / (1 + e^−LLR).
         """
 
-        def select(kind: Kind) -> LandmarkTable | None:
-            t = tracks.get(kind)
-            if t is None or len(t) == 0:
-                return None
-            c = t.cov
-            det = c[:, 0, 0] * c[:, 1, 1] - c[:, 0, 1] * c[:, 1, 0]
-            good_v = np.isfinite(c).all(axis=(1, 2)) & (det > 0) & (c[:, 0, 0] > 0)
-            good_v &= np.isfinite(t.xy).all(axis=1)
-            good = np.logical_and.reduceat(good_v, t.offsets[:-1]) if t.xy.shape[0] else good_v
-            keep = good & (t.belief >= min_llr)
-            if keep.all():
-                return t  # tables are immutable: no copy needed
-            return t.take(keep) if keep.any() else None
+        arrays = {
+            kind: TrackArrays(
+                t.xy,
+                t.cov,
+                t.offsets,
+                t.belief,
+                1 if kind is Kind.PO else 2 if kind is Kind.DL else 0,
+            )
+            for kind, t in tracks.items()
+        }
+        return cls.from_arrays(arrays, min_llr=min_llr, belief_weighting=belief_weighting)
 
-        def weight(t: LandmarkTable) -> FloatArray:
+    @classmethod
+    def from_arrays(
+        cls,
+        tracks: Mapping[Kind, TrackArrays],
+        *,
+        min_llr: float,
+        belief_weighting: bool = False,
+    ) -> Observations:
+        """:meth:`from_tracks` from the TFM's plain arrays (``TrackingModel.observed_vrf``)."""
+        sel = {kind: _selected(tracks.get(kind), min_llr) for kind in Kind}
+
+        def weight(kind: Kind) -> FloatArray:
+            t = sel[kind]
+            if t is None:
+                return np.zeros(0)
             if belief_weighting:
                 return np.asarray(special.expit(t.belief), dtype=np.float64)
-            return np.ones(len(t))
+            return np.ones(t.belief.size)
 
-        po, dl, pl = select(Kind.PO), select(Kind.DL), select(Kind.PL)
+        po, dl, pl = sel[Kind.PO], sel[Kind.DL], sel[Kind.PL]
         po_xy, po_cov = (po.xy, po.cov) if po else (np.zeros((0, 2)), np.zeros((0, 2, 2)))
-        dl_ends, dl_cov = (dl.ends, dl.ends_cov) if dl else _empty_obs_arrays(2)
-        return cls(
-            po_xy=np.asarray(po_xy, dtype=np.float64),
-            po_cov=np.asarray(po_cov, dtype=np.float64),
-            po_weight=weight(po) if po else np.zeros(0),
-            dl_ends=np.asarray(dl_ends, dtype=np.float64),
-            dl_cov=np.asarray(dl_cov, dtype=np.float64),
-            dl_weight=weight(dl) if dl else np.zeros(0),
-            pl_xy=np.asarray(pl.xy if pl else np.zeros((0, 2)), dtype=np.float64),
-            pl_cov=np.asarray(pl.cov if pl else np.zeros((0, 2, 2)), dtype=np.float64),
-            pl_offsets=np.asarray(pl.offsets if pl else np.zeros(1), dtype=np.int64),
-            pl_weight=weight(pl) if pl else np.zeros(0),
+        dl_ends, dl_cov = (
+            (dl.xy.reshape(-1, 2, 2), dl.cov.reshape(-1, 2, 2, 2)) if dl else _empty_obs_arrays(2)
         )
+        return cls(
+            po_xy=np.ascontiguousarray(po_xy, dtype=np.float64),
+            po_cov=np.ascontiguousarray(po_cov, dtype=np.float64),
+            po_weight=weight(Kind.PO),
+            dl_ends=np.ascontiguousarray(dl_ends, dtype=np.float64),
+            dl_cov=np.ascontiguousarray(dl_cov, dtype=np.float64),
+            dl_weight=weight(Kind.DL),
+            pl_xy=np.ascontiguousarray(pl.xy if pl else np.zeros((0, 2)), dtype=np.float64),
+            pl_cov=np.ascontiguousarray(pl.cov if pl else np.zeros((0, 2, 2)), dtype=np.float64),
+            pl_offsets=np.asarray(pl.offsets if pl else np.zeros(1), dtype=np.int64),
+            pl_weight=weight(Kind.PL),
+        )
+
+
+def _selected(t: TrackArrays | None, min_llr: float) -> TrackArrays | None:
+    """The tracks with belief ≥ ``min_llr`` and finite, positive-definite covariances."""
+    if t is None or t.belief.size == 0:
+        return None
+    c = t.cov
+    det = c[:, 0, 0] * c[:, 1, 1] - c[:, 0, 1] * c[:, 1, 0]
+    good_v = np.isfinite(c).all(axis=(1, 2)) & (det > 0) & (c[:, 0, 0] > 0)
+    good_v &= np.isfinite(t.xy).all(axis=1)
+    good = np.logical_and.reduceat(good_v, t.offsets[:-1]) if t.xy.shape[0] else good_v
+    keep = good & (t.belief >= min_llr)
+    if keep.all():
+        return t
+    if not keep.any():
+        return None
+    counts = np.diff(t.offsets)[keep]
+    vert = np.repeat(keep, np.diff(t.offsets))
+    offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    return TrackArrays(t.xy[vert], t.cov[vert], offsets, t.belief[keep], t.nv)
 
 
 # --------------------------------------------------------------------------------------------
@@ -549,277 +583,6 @@ def motion_update(
 # The sensor model
 
 
-#: The (pairs × particles) arithmetic runs in single precision: twice as fast, and the points are
-#: relative to each particle (within the map radius) by then, so 4 µm resolution or better.
-KERNEL_DTYPE = np.float32
-
-
-def _col(v: FloatArray) -> NDArray[np.float32]:
-    """(K,) per-pair constants as a (K, 1) column in the kernel precision."""
-    return np.asarray(v, dtype=KERNEL_DTYPE)[:, None]
-
-
-def _inv2(cov: FloatArray) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]]:
-    """Entries (a, b, c) of S⁻¹ = [[a, b], [b, c]] for (K, 2, 2) covariances, each (K, 1)."""
-    sa, sb, sc = cov[:, 0, 0], 0.5 * (cov[:, 0, 1] + cov[:, 1, 0]), cov[:, 1, 1]
-    det = sa * sc - sb * sb
-    with np.errstate(divide="ignore", invalid="ignore"):
-        out = (sc / det, -sb / det, sa / det)
-    return _col(out[0]), _col(out[1]), _col(out[2])
-
-
-@dataclass
-class _Cache:
-    """Candidate pairs of one particle group, computed by the first block that needs them."""
-
-    po: tuple[IntArray, IntArray] | None = None
-    dl: tuple[IntArray, IntArray] | None = None
-    pl: _PlPlan | None = None
-    pl_done: bool = False
-
-
-@dataclass(frozen=True)
-class _Ctx:
-    """What every kind's kernel needs at one step."""
-
-    poses: FloatArray
-    center: FloatArray
-    spread_xy: float
-    spread_yaw: float
-    r_cut_sq: float
-    innovation: bool
-    #: candidate pairs, shared by the particle blocks of one group (they depend on the center
-    #: and the spreads only)
-    cache: _Cache = field(default_factory=_Cache, compare=False)
-
-    @cached_property
-    def cos_sin(self) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
-        """cos ψ and sin ψ of the particles in the kernel precision (once per block)."""
-        yaw = self.poses[:, 2]
-        return np.cos(yaw).astype(KERNEL_DTYPE), np.sin(yaw).astype(KERNEL_DTYPE)
-
-    def radius(self, xy_vrf: FloatArray, lam: FloatArray) -> FloatArray:
-        """Search radius of observation points (N, 2) with largest covariance eigenvalue λ."""
-        rng = np.hypot(xy_vrf[:, 0], xy_vrf[:, 1])
-        return np.asarray(
-            self.spread_xy + self.spread_yaw * rng + np.sqrt(self.r_cut_sq * lam) + 1e-6
-        )
-
-    def map_cov_vrf(self, cov_enu: FloatArray) -> FloatArray:
-        """Map covariances rotated into the vehicle frame of the mean pose."""
-        return rotate_cov(cov_enu, -float(self.center[2]))
-
-
-def _lam(cov: FloatArray, extra: FloatArray | None, innovation: bool) -> FloatArray:
-    lam = largest_eigenvalue(cov)
-    if innovation and extra is not None and extra.size:
-        lam = lam + float(np.max(largest_eigenvalue(extra)))
-    return np.asarray(lam, dtype=np.float64)
-
-
-def _po_pairs(ctx: _Ctx, obs: Observations, sec: MapSection) -> tuple[IntArray, FloatArray]:
-    if obs.po_xy.shape[0] == 0 or sec.po_xy.shape[0] == 0:
-        return np.zeros(0, dtype=np.int64), np.zeros((0, ctx.poses.shape[0]))
-    if ctx.cache.po is None:
-        radius = ctx.radius(obs.po_xy, _lam(obs.po_cov, sec.po_cov, ctx.innovation))
-        ctx.cache.po = sec.po_tree.pairs(se2_apply(ctx.center, obs.po_xy), radius)
-    qi, mj = ctx.cache.po
-    if qi.size == 0:
-        return qi, np.zeros((0, ctx.poses.shape[0]))
-    s = obs.po_cov[qi]
-    if ctx.innovation:
-        s = s + ctx.map_cov_vrf(sec.po_cov[mj])
-    return qi, _point_r2(ctx, sec.po_xy[:, None], mj, obs.po_xy[qi, None], [s])
-
-
-def _dl_pairs(ctx: _Ctx, obs: Observations, sec: MapSection) -> tuple[IntArray, FloatArray]:
-    f = ctx.poses.shape[0]
-    if obs.dl_ends.shape[0] == 0 or sec.dl_ends.shape[0] == 0:
-        return np.zeros(0, dtype=np.int64), np.zeros((0, f))
-    if ctx.cache.dl is None:
-        ctx.cache.dl = _dl_candidates(ctx, obs, sec)
-    qi, mj = ctx.cache.dl
-    if qi.size == 0:
-        return qi, np.zeros((0, f))
-    zc = obs.dl_cov[qi]
-    mc = ctx.map_cov_vrf(sec.dl_cov[mj].reshape(-1, 2, 2)).reshape(-1, 2, 2, 2)
-    # (map end, observed end): the straight pairing, then the crossed one
-    s = [zc[:, b] + mc[:, a] if ctx.innovation else zc[:, b] for a, b in _DL_PAIRINGS]
-    return qi.astype(np.int64), _point_r2(ctx, sec.dl_ends, mj, obs.dl_ends[qi], s)
-
-
-#: The (map end, observed end) pairs of the DL distance: straight (0, 0), (1, 1), crossed.
-_DL_PAIRINGS = ((0, 0), (1, 1), (1, 0), (0, 1))
-
-
-def _point_r2(
-    ctx: _Ctx, ends: FloatArray, mj: IntArray, z: FloatArray, s: list[FloatArray]
-) -> FloatArray:
-    """(K, F) r² of K (observation, map landmark ``mj``) pairs of PO or DL per particle: the
-    map vertices ``ends`` (M, n, 2) in every particle's frame against the observed ``z``
-    (K, n, 2), with the vertex pairs' covariances ``s`` (:func:`lbl.kernels.point_pairs_r2`)."""
-    from lbl.kernels import particle_frames, point_pairs_r2  # compiled on first use
-
-    u, inv = np.unique(mj, return_inverse=True)
-    c32, s32 = ctx.cos_sin
-    frames = [particle_frames(ends[u, e], ctx.poses, c32, s32) for e in range(ends.shape[1])]
-    mx = np.stack([x for x, _ in frames])
-    my = np.stack([y for _, y in frames])
-    s_all = np.stack(s)  # (P, K, 2, 2): the inverses of all vertex pairings in one pass
-    w = np.hstack(_inv2(s_all.reshape(-1, 2, 2))).reshape(s_all.shape[0], s_all.shape[1], 3)
-    z32 = z.astype(KERNEL_DTYPE)
-    return np.asarray(point_pairs_r2(mx, my, inv.astype(np.int64), z32, w), dtype=np.float64)
-
-
-def _dl_candidates(ctx: _Ctx, obs: Observations, sec: MapSection) -> tuple[IntArray, IntArray]:
-    """(observation, dash) pairs where some observed end comes near the dash."""
-    pts = obs.dl_ends.reshape(-1, 2)
-    lam = _lam(obs.dl_cov.reshape(-1, 2, 2), sec.dl_cov.reshape(-1, 2, 2), ctx.innovation)
-    radius = ctx.radius(pts, lam)
-    qv, mj = sec.dl_tree.pairs(se2_apply(ctx.center, pts), radius)
-    m = sec.dl_ends.shape[0] + 1
-    key = np.unique((qv // 2) * m + mj)
-    return (key // m).astype(np.int64), (key % m).astype(np.int64)
-
-
-def _length_weights(xy: FloatArray, offsets: IntArray) -> FloatArray:
-    """Half the length of each vertex's neighbour segments, per polyline (ragged)."""
-    v = xy.shape[0]
-    w = np.zeros(v)
-    if v < 2:
-        return w
-    seg = np.hypot(*np.diff(xy, axis=0).T)
-    inner = np.ones(v - 1, dtype=bool)
-    ends = offsets[1:-1] - 1
-    inner[ends[(ends >= 0) & (ends < v - 1)]] = False
-    seg = np.where(inner, seg, 0.0)
-    w[:-1] += 0.5 * seg
-    w[1:] += 0.5 * seg
-    return w
-
-
-def _group_starts(*keys: IntArray) -> IntArray:
-    """Start indices of runs of equal key tuples in sorted arrays."""
-    n = keys[0].size
-    change = np.zeros(n, dtype=bool)
-    change[0] = True
-    for k in keys:
-        change[1:] |= k[1:] != k[:-1]
-    return np.flatnonzero(change).astype(np.int64)
-
-
-@dataclass(frozen=True)
-class _PlCandidates:
-    """Candidate (vertex, segment) pairs of the polyline observations, sorted by (observation,
-    map line, vertex, segment), with the run starts of (observation, line, vertex) groups."""
-
-    pv: IntArray  # (K,) observation vertex
-    ps: IntArray  # (K,) section segment
-    po: IntArray  # (K,) observation
-    pj: IntArray  # (K,) map line (index into the section's PL rows)
-    starts: IntArray  # (G,) first pair of every (observation, line, vertex) group
-
-
-def _pl_candidates(ctx: _Ctx, obs: Observations, sec: MapSection) -> _PlCandidates | None:
-    radius = ctx.radius(obs.pl_xy, _lam(obs.pl_cov, sec.seg_cov, ctx.innovation))
-    pv, ps = sec.pl_tree.pairs(se2_apply(ctx.center, obs.pl_xy), radius)
-    if pv.size == 0:
-        return None
-    counts = np.diff(obs.pl_offsets)
-    vert_obs = np.repeat(np.arange(counts.size, dtype=np.int64), counts)
-    po, pj = vert_obs[pv], sec.seg_line[ps]
-    order = np.lexsort((ps, pv, pj, po))
-    pv, ps, po, pj = pv[order], ps[order], po[order], pj[order]
-    return _PlCandidates(pv, ps, po, pj, _group_starts(po, pj, pv))
-
-
-def _pl_r2(ctx: _Ctx, obs: Observations, sec: MapSection, plan: _PlPlan) -> FloatArray:
-    """(H, F) r² of every (observation, map line) pair of ``plan`` and particle: per vertex
-    the squared Mahalanobis distance d² to the nearest candidate segment, and whether it falls
-    on the line there; then the length-weighted mean of min(d², r_cut²) over the vertices on
-    the line, ∞ where none is (compiled: :func:`lbl.kernels.pl_vertex_r2`, float32)."""
-    from lbl.kernels import particle_frames, pl_vertex_r2  # compiled on first use
-
-    c = plan.cand
-    pv, ps = c.pv, c.ps
-    u, inv = np.unique(ps, return_inverse=True)
-    c32, s32 = ctx.cos_sin
-    ax, ay = particle_frames(sec.seg_a[u], ctx.poses, c32, s32)
-    bx, by = particle_frames(sec.seg_b[u], ctx.poses, c32, s32)
-    s = obs.pl_cov[pv]
-    if ctx.innovation:
-        s = s + ctx.map_cov_vrf(sec.seg_cov[ps])
-    w = np.hstack(_inv2(s))
-    return np.asarray(
-        pl_vertex_r2(
-            ax, ay, bx, by, inv.astype(np.int64), obs.pl_xy[pv].astype(KERNEL_DTYPE), w,
-            sec.seg_first[ps], sec.seg_last[ps], np.append(c.starts, pv.size),
-            plan.wlen[pv[c.starts]].astype(KERNEL_DTYPE), KERNEL_DTYPE(ctx.r_cut_sq),
-            np.append(plan.starts2, c.starts.size), plan.far_num, plan.far_den,
-        ),
-        dtype=np.float64,
-    )  # fmt: skip
-
-
-@dataclass(frozen=True)
-class _PlPlan:
-    """What the polyline kernel needs besides the particles: candidates, the (observation,
-    line) groups, the vertex length weights and the constant contributions of far vertices."""
-
-    cand: _PlCandidates
-    starts2: IntArray  # (H,) first vertex group of every (observation, line) pair
-    obs: IntArray  # (H,) observation of each pair
-    far_num: FloatArray  # (H,) Σ w r_cut² over the far vertices on the line
-    far_den: FloatArray  # (H,) Σ w over them
-    wlen: FloatArray  # (V,) length weight of every observed vertex
-
-
-def _pl_plan(
-    ctx: _Ctx, obs: Observations, sec: MapSection, index: MapIndex | None
-) -> _PlPlan | None:
-    c = _pl_candidates(ctx, obs, sec)
-    if c is None:
-        return None
-    g_v, g_o, g_j = c.pv[c.starts], c.po[c.starts], c.pj[c.starts]
-    wlen = _length_weights(obs.pl_xy, obs.pl_offsets)
-    starts2 = _group_starts(g_o, g_j)
-    o2, j2 = g_o[starts2], g_j[starts2]
-    ends2 = np.append(starts2[1:], g_v.size)
-    counts = np.diff(obs.pl_offsets)
-    far_num = np.zeros(starts2.size)
-    far_den = np.zeros(starts2.size)
-    if index is not None:
-        q = se2_apply(ctx.center, obs.pl_xy)
-        for k in np.flatnonzero((ends2 - starts2) < counts[o2]):
-            # vertices far from this map line for every particle count with the cut-off if they
-            # fall on the line (judged under the mean pose)
-            lo, hi = int(obs.pl_offsets[o2[k]]), int(obs.pl_offsets[o2[k] + 1])
-            far = np.setdiff1d(np.arange(lo, hi), g_v[starts2[k] : ends2[k]])
-            line = index.polyline(int(sec.rows[Kind.PL][j2[k]]))
-            _d2, on_far = point_polyline_mahalanobis_sq(q[far], np.eye(2), line)
-            wf = float(np.sum(wlen[far][on_far]))
-            far_num[k] = wf * ctx.r_cut_sq
-            far_den[k] = wf
-    return _PlPlan(c, starts2, o2.astype(np.int64), far_num, far_den, wlen)
-
-
-def _pl_pairs(
-    ctx: _Ctx, obs: Observations, sec: MapSection, index: MapIndex | None
-) -> tuple[IntArray, FloatArray]:
-    """(observation, map line) pairs of polylines and their r² per particle: the
-    length-weighted mean of min(d², r_cut²) over the vertices that fall on the line."""
-    f = ctx.poses.shape[0]
-    empty = (np.zeros(0, dtype=np.int64), np.zeros((0, f)))
-    if obs.pl_xy.shape[0] == 0 or sec.seg_a.shape[0] == 0:
-        return empty
-    if not ctx.cache.pl_done:
-        ctx.cache.pl, ctx.cache.pl_done = _pl_plan(ctx, obs, sec, index), True
-    plan = ctx.cache.pl
-    if plan is None:
-        return empty
-    return plan.obs, _pl_r2(ctx, obs, sec, plan)
-
-
 @dataclass(frozen=True)
 class SensorModelResult:
     """What the sensor model found at one step.
@@ -836,38 +599,9 @@ class SensorModelResult:
     pairs: int
 
 
-#: Particles evaluated together: keeps the (pairs × particles) arrays cache-sized.
-PARTICLE_BLOCK = 1024
-
-
-def _sog_block(
-    ctx: _Ctx, obs: Observations, section: MapSection, index: MapIndex | None, nu: float
-) -> tuple[FloatArray, int, int]:
-    """ln ω of the particles in ``ctx`` (one block), observations used, pairs evaluated."""
-    parts = [
-        (_po_pairs(ctx, obs, section), obs.po_weight),
-        (_dl_pairs(ctx, obs, section), obs.dl_weight),
-        (_pl_pairs(ctx, obs, section, index), obs.pl_weight),
-    ]
-    ll = np.zeros(ctx.poses.shape[0])
-    used = pairs = 0
-    log_nu = math.log(nu)
-    unexplained = float(obs.po_weight.sum() + obs.dl_weight.sum() + obs.pl_weight.sum())
-    for (qi, r2), weight in parts:
-        if qi.size == 0:
-            continue
-        starts = _group_starts(qi)
-        with np.errstate(divide="ignore"):
-            lq = np.log1p(-np.exp(-0.5 * r2))
-            s = np.add.reduceat(lq, starts, axis=0)
-            log_p = np.log(-np.expm1(s))
-        log_p = np.maximum(log_p, log_nu)
-        ll += weight[qi[starts]] @ log_p
-        unexplained -= float(weight[qi[starts]].sum())
-        used += int(starts.size)
-        pairs += int(qi.size)
-    # observations without any candidate: P_i = ν for every particle
-    return ll + unexplained * log_nu, used, pairs
+#: Terms e^{−r²/2} below ν·e^{−SKIP_MARGIN} are left out of the closed form (their r² need not
+#: go through exp and log1p): they change ln max(ν, P) by a relative 3·10⁻⁷ at most per term.
+SKIP_MARGIN = 15.0
 
 
 def sog_log_likelihood(
@@ -882,6 +616,11 @@ def sog_log_likelihood(
 ) -> SensorModelResult:
     """The sum-of-Gaussians sensor model (spec §7 step 4) for every particle.
 
+    The candidates of every observation come from one search around ``center`` per particle
+    group (:func:`_particle_groups`), widened by the group's spread; r² and the closed form
+    1 − Π(1 − p) run compiled (:func:`lbl.kernels.sog_points`, :func:`lbl.kernels.sog_lines`),
+    costing O(F·N·k) for k candidates per observation.
+
     Args:
         poses: (F, 3) particles, ENU.
         obs: the observations in the vehicle frame.
@@ -894,33 +633,61 @@ def sog_log_likelihood(
     Returns:
         The per-particle log likelihood and counts.
     """
+    from lbl.kernels import sog_lines, sog_points  # compiled on first use
+
     f = poses.shape[0]
+    poses = np.ascontiguousarray(poses, dtype=np.float64)
     if center is None:
         center = weighted_mean_pose(poses, np.ones(f))
-    c = np.asarray(center, dtype=np.float64)
+    c = np.ascontiguousarray(center, dtype=np.float64)
     dist = np.hypot(poses[:, 0] - c[0], poses[:, 1] - c[1])
     dyaw = np.abs(wrap_angle(poses[:, 2] - c[2]))
+    groups = _particle_groups(dist, dyaw, obs)
+    order = np.concatenate(groups)
+    gstart = np.concatenate([[0], np.cumsum([g.size for g in groups])]).astype(np.int64)
+    spread = np.array([[dist[g].max(), dyaw[g].max()] for g in groups])
+    common = (
+        poses, order, gstart, spread, c, options.r_cut_sq(nu),
+        options.covariance is CovarianceMode.INNOVATION, math.log(nu),
+        -2.0 * math.log(nu) + 2.0 * SKIP_MARGIN,
+    )  # fmt: skip
     ll = np.zeros(f)
-    used = 0
+    used = np.zeros(len(groups), dtype=np.int64)
     pairs = 0.0
-    for group in _particle_groups(dist, dyaw, obs):
-        ctx = _Ctx(
-            poses=poses[group],
-            center=c,
-            spread_xy=float(dist[group].max()),
-            spread_yaw=float(dyaw[group].max()),
-            r_cut_sq=options.r_cut_sq(nu),
-            innovation=options.covariance is CovarianceMode.INNOVATION,
+    if obs.po_weight.size:
+        u, p = sog_points(
+            obs.po_xy[:, None], obs.po_cov[:, None], obs.po_weight, section.po_xy[:, None],
+            section.po_cov[:, None], *common, ll,
+        )  # fmt: skip
+        used, pairs = used + u, pairs + p
+    if obs.dl_weight.size:
+        u, p = sog_points(
+            obs.dl_ends, obs.dl_cov, obs.dl_weight, section.dl_ends, section.dl_cov, *common, ll
         )
-        for lo in range(0, group.size, PARTICLE_BLOCK):
-            rows = group[lo : lo + PARTICLE_BLOCK]
-            ll_b, used_b, pairs_b = _sog_block(
-                replace(ctx, poses=poses[rows]), obs, section, index, nu
-            )
-            ll[rows] = ll_b
-            used = max(used, used_b)
-            pairs += pairs_b * rows.size / max(f, 1)
-    return SensorModelResult(ll, used, round(pairs))
+        used, pairs = used + u, pairs + p
+    if obs.pl_weight.size:
+        u, p = sog_lines(  # type: ignore[call-arg]  # (the section's arrays unpacked)
+            obs.pl_xy, obs.pl_cov, obs.pl_offsets, obs.pl_weight, *_section_lines(section, index),
+            *common, ll,
+        )  # fmt: skip
+        used, pairs = used + u, pairs + p
+    return SensorModelResult(ll, int(used.max(initial=0)), round(pairs / max(f, 1)))
+
+
+def _section_lines(section: MapSection, index: MapIndex | None) -> tuple[Any, ...]:
+    """The section's PL arrays for :func:`lbl.kernels.sog_lines`, with the vertex ranges of its
+    whole lines in the map's PL table (none without ``index``)."""
+    if index is None:
+        xy, lo, hi = np.zeros((0, 2)), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    else:
+        table = index.tables[Kind.PL]
+        rows = section.rows[Kind.PL]
+        xy, lo, hi = table.xy, table.offsets[rows], table.offsets[rows + 1]
+    return (
+        section.seg_a, section.seg_b, section.seg_cov, section.seg_line, section.seg_first,
+        section.seg_last, np.ascontiguousarray(xy, dtype=np.float64),
+        np.ascontiguousarray(lo, dtype=np.int64), np.ascontiguousarray(hi, dtype=np.int64),
+    )  # fmt: skip
 
 
 def _particle_groups(dist: FloatArray, dyaw: FloatArray, obs: Observations) -> list[IntArray]:
@@ -934,7 +701,11 @@ def _particle_groups(dist: FloatArray, dyaw: FloatArray, obs: Observations) -> l
         pts = np.concatenate([obs.po_xy, obs.dl_ends.reshape(-1, 2), obs.pl_xy])
         reach = float(np.max(np.hypot(pts[:, 0], pts[:, 1])))
     metric = dist + dyaw * reach
-    core = metric <= np.quantile(metric, 0.9)
+    # the 90 % quantile (NumPy's linear rule) from the two order statistics around it
+    pos = 0.9 * (f - 1)
+    lo = int(pos)
+    a, b = np.partition(metric, (lo, lo + 1))[[lo, lo + 1]]
+    core = metric <= a + (b - a) * (pos - lo)
     return [g for g in (np.flatnonzero(core), np.flatnonzero(~core)) if g.size]
 
 

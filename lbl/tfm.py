@@ -76,7 +76,7 @@ from lbl.kernels import (
     polygon_window,
     ragged_take,
 )
-from lbl.landmarks import IntArray, Kind, LandmarkTable, Level
+from lbl.landmarks import IntArray, Kind, LandmarkTable, Level, TrackArrays
 from lbl.motion import MotionBuffer
 from lbl.sml import MeasurementCycles
 from lbl.sprt import SprtThresholds, initial_llr, miss_increment, rate_at
@@ -561,31 +561,57 @@ class TrackingModel:
         pose = self.motion.pose_at(np.array([t]))[0]
         return {kind: self._kind_vrf(kind, pose) for kind in Kind}
 
+    def observed_vrf(self, t_ns: int, min_llr: float) -> dict[Kind, TrackArrays]:
+        """The tracks with LLR ≥ ``min_llr`` in the vehicle frame at ``t_ns``, with their
+        motion noise Q, as plain arrays per kind (what the particle filter reads each step;
+        :meth:`tracks_vrf` without building tables)."""
+        pose = self.motion.pose_at(np.array([t_ns]))[0]
+        out = {}
+        for kind in Kind:
+            st = self.tracks[kind]
+            rows = np.flatnonzero(st.f[:, F_LLR] >= min_llr) if len(st) else np.zeros(0, np.int64)
+            out[kind] = self._arrays_vrf(kind, pose, rows)
+        return out
+
+    def _arrays_vrf(self, kind: Kind, pose: FloatArray, rows: IntArray) -> TrackArrays:
+        st = self.tracks[kind]
+        if not rows.size:
+            nv = 1 if kind is Kind.PO else 2
+            return TrackArrays(
+                np.zeros((0, 2)), np.zeros((0, 2, 2)), np.zeros(1, np.int64), np.zeros(0), nv
+            )
+        q = (self._s, self._turn, self._q_pos, self._q_ang, float(pose[0]), float(pose[1]))
+        if isinstance(st, _LineTracks):
+            xy, cov, offsets = line_noise(st.xy, st.cov, st.off, st.f, rows, *q, Q_STEP_M,
+                                          Q_STEP_RAD)  # fmt: skip
+            nv = 0
+        else:
+            xy, cov = point_noise(st.xy, st.cov, st.f, rows, *q, Q_STEP_M, Q_STEP_RAD)
+            nv = st.xy.shape[1]
+            offsets = np.arange(rows.size + 1) * nv
+        return TrackArrays(
+            se2_apply_inverse(pose, xy), rotate_cov(cov, -pose[2]), offsets,
+            st.f[rows, F_LLR], nv,
+        )  # fmt: skip
+
     def _kind_vrf(self, kind: Kind, pose: FloatArray) -> LandmarkTable:
         st = self.tracks[kind]
         n = len(st)
         if not n:
             return _NO_TRACKS_VRF[kind]
-        q = (self._s, self._turn, self._q_pos, self._q_ang, float(pose[0]), float(pose[1]))
-        rows = np.arange(n)
-        if isinstance(st, _LineTracks):
-            xy, cov, offsets = line_noise(st.xy, st.cov, st.off, st.f, rows, *q, Q_STEP_M,
-                                          Q_STEP_RAD)  # fmt: skip
-        else:
-            xy, cov = point_noise(st.xy, st.cov, st.f, rows, *q, Q_STEP_M, Q_STEP_RAD)
-            offsets = np.arange(n + 1) * st.xy.shape[1]
+        a = self._arrays_vrf(kind, pose, np.arange(n))
         table = self.cycles.tables.get(kind)
         subtype = np.zeros(n, dtype=np.str_) if table is None else table.subtype[st.i[:, I_SOURCE]]
         return LandmarkTable(
             kind=kind,
-            xy=se2_apply_inverse(pose, xy),
-            cov=rotate_cov(cov, -pose[2]),
-            offsets=offsets,
+            xy=a.xy,
+            cov=a.cov,
+            offsets=a.offsets,
             ids=st.i[:, I_ID].copy(),
             subtype=np.asarray(subtype, dtype=np.str_),
             timestamp_ns=st.i[:, I_T_NS].copy(),
             sensor=np.array([""] * n, dtype=np.str_),
-            belief=st.f[:, F_LLR].copy(),
+            belief=a.belief,
             length=np.full(n, np.nan),
             width=st.f[:, F_WIDTH].copy(),
             diameter=st.f[:, F_DIAMETER].copy(),

@@ -147,3 +147,24 @@ def test_mounting_planar_and_tilted() -> None:
     assert np.allclose(xy, [[1.9 + d * np.cos(np.radians(10.0)), 0.0]], atol=1e-9)
     zyx = fr.rotation_zyx(0.1, 0.2, 0.3)
     assert np.allclose(zyx @ zyx.T, np.eye(3))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_motion_relative_equals_se2_relative_of_the_interpolated_poses(seed: int) -> None:
+    """The scalar fast path of ``MotionBuffer.relative``: inside, at the ends, beyond them
+    (clamped), with headings that cross ±π between samples."""
+    from lbl.motion import MotionBuffer
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 30))
+    t = np.cumsum(rng.integers(10_000_000, 50_000_000, n)).astype(np.int64)
+    poses = np.column_stack(
+        [rng.normal(0, 5, (n, 2)), fr.wrap_angle(3.0 + np.cumsum(rng.normal(0, 0.3, n)))]
+    )
+    buf = MotionBuffer(t, poses)
+    stamps = [int(t[0]) - 5, int(t[-1]) + 5, *rng.integers(int(t[0]), int(t[-1]) + 1, 6).tolist()]
+    for a in stamps:
+        for b in stamps[:4]:
+            want = fr.se2_relative(*buf.pose_at(np.array([a, b])))
+            np.testing.assert_allclose(buf.relative(a, b), want, rtol=1e-12, atol=1e-12)

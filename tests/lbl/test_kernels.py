@@ -13,8 +13,8 @@ from hypothesis import strategies as st
 
 from lbl.association import greedy_assignment
 from lbl.config import CovarianceMode, PositionUpdate
-from lbl.distances import PolylineSet, dl_distance_sq, po_distance_sq
-from lbl.frames import se2_apply, se2_apply_inverse
+from lbl.distances import PolylineSet, dl_distance_sq, pl_observation_distance_sq, po_distance_sq
+from lbl.frames import rotate_cov, se2_apply, se2_apply_inverse
 from lbl.geometry import points_in_convex_polygon, rdp_indices
 from lbl.innovation import UpdateRule
 from lbl.kernels import (
@@ -27,15 +27,14 @@ from lbl.kernels import (
     line_noise,
     motion_noise,
     overhangs_continue,
-    particle_frames,
-    pl_vertex_r2,
     point_cost_matrix,
     point_noise,
-    point_pairs_r2,
     polygon_window,
     ragged_boxes,
     ragged_take,
     ring_areas,
+    sog_lines,
+    sog_points,
     to_local,
     vertices_in_fov,
     window_pieces,
@@ -332,97 +331,95 @@ def test_ring_area_equals_the_area_make_valid_leaves(seed: int, n: int) -> None:
     assert math.isclose(got, _shapely_area(ring), rel_tol=1e-9, abs_tol=1e-9)
 
 
-def _pl_r2_numpy(  # noqa: PLR0917 (the kernel's arguments)
-    frames: tuple[np.ndarray, ...], seg: np.ndarray, obs_xy: np.ndarray, w: np.ndarray,
-    ends: tuple[np.ndarray, np.ndarray], starts: np.ndarray, wv: np.ndarray,
-    r_cut: np.float32, starts2: np.ndarray, far: tuple[np.ndarray, np.ndarray],
-) -> np.ndarray:  # fmt: skip
-    """The PLM's polyline r² as ``lbl.plm`` computed it in NumPy (float32, its reductions)."""
-    ax, ay, bx, by = (a[seg] for a in frames)
-    wa, wb, wc = w[:, :1], w[:, 1:2], w[:, 2:]
-    ux, uy = obs_xy[:, :1] - ax, obs_xy[:, 1:] - ay
-    dx, dy = bx - ax, by - ay
-    wdx, wdy = wa * dx + wb * dy, wb * dx + wc * dy
-    udw, dwd = ux * wdx + uy * wdy, dx * wdx + dy * wdy
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_raw = np.where(dwd > 0, udw / np.where(dwd > 0, dwd, 1.0), 0.0)
-    t = np.clip(t_raw, 0.0, 1.0)
-    rx, ry = ux - t * dx, uy - t * dy
-    d2 = rx * (wa * rx + wb * ry) + ry * (wb * rx + wc * ry)
-    clamped = (ends[0][:, None] & (t_raw < 0.0)) | (ends[1][:, None] & (t_raw > 1.0))
-    gmin = np.minimum.reduceat(d2, starts[:-1], axis=0)
-    group = np.repeat(np.arange(starts.size - 1), np.diff(starts))
-    on = np.logical_or.reduceat((d2 <= gmin[group]) & ~clamped, starts[:-1], axis=0)
-    num = np.where(on, wv[:, None] * np.minimum(gmin, r_cut), 0.0)
-    den = np.where(on, wv[:, None], 0.0)
-    num2 = np.add.reduceat(num, starts2[:-1], axis=0) + far[0][:, None]
-    den2 = np.add.reduceat(den, starts2[:-1], axis=0) + far[1][:, None]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.asarray(np.where(den2 > 0, num2 / np.where(den2 > 0, den2, 1.0), np.inf))
+def _spd(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+    a = rng.normal(0.0, 0.3, (*shape, 2, 2))
+    return np.asarray(a @ np.swapaxes(a, -1, -2) + 0.02 * np.eye(2))
 
 
-@settings(max_examples=40, deadline=None)
-@given(st.integers(0, 2**31 - 1))
-def test_pl_vertex_r2_equals_the_numpy_sensor_model(seed: int) -> None:
-    """Bit for bit, runs of up to 20 vertices (NumPy's pairwise sums from 9 on)."""
-    rng = np.random.default_rng(seed)
-    f32 = np.float32
-    poses = np.column_stack([rng.normal(0, 1, (37, 2)), rng.normal(0, 0.05, 37)])
-    c32, s32 = np.cos(poses[:, 2]).astype(f32), np.sin(poses[:, 2]).astype(f32)
-    seg_a = rng.uniform(-20, 20, (9, 2))
-    seg_b = seg_a + rng.normal(0, 3, (9, 2))
-    frames = (*particle_frames(seg_a, poses, c32, s32), *particle_frames(seg_b, poses, c32, s32))
-    runs = rng.integers(1, 21, 4)  # vertex groups per (observation, line) pair
-    per_group = rng.integers(1, 4, int(runs.sum()))  # candidate segments per vertex
-    k = int(per_group.sum())
-    starts = np.concatenate([[0], np.cumsum(per_group)]).astype(np.int64)
-    starts2 = np.concatenate([[0], np.cumsum(runs)]).astype(np.int64)
-    seg = rng.integers(0, 9, k).astype(np.int64)
-    obs_xy = rng.uniform(-20, 20, (k, 2)).astype(f32)
-    w = np.column_stack([rng.uniform(1, 50, k), rng.normal(0, 1, k), rng.uniform(1, 50, k)])
-    ends = (rng.random(k) < 0.3, rng.random(k) < 0.3)
-    wv, r_cut = rng.uniform(0.1, 2.0, runs.sum()).astype(f32), f32(23.03)
-    far = (rng.uniform(0, 5, 4), rng.uniform(0, 1, 4) * (rng.random(4) < 0.5))
-    ax, ay, bx, by = frames
-    got = pl_vertex_r2(ax, ay, bx, by, seg, obs_xy, w.astype(f32), ends[0], ends[1], starts, wv,
-                       r_cut, starts2, far[0], far[1])  # fmt: skip
-    want = _pl_r2_numpy(frames, seg, obs_xy, w.astype(f32), ends, starts, wv, r_cut, starts2, far)
-    np.testing.assert_array_equal(got, want)
-
-
-def _maha_numpy(vx: np.ndarray, vy: np.ndarray, w: np.ndarray) -> np.ndarray:
-    wa, wb, wc = w[:, :1], w[:, 1:2], w[:, 2:]
-    return np.asarray(vx * (wa * vx + wb * vy) + vy * (wb * vx + wc * vy))
+def _sog_groups(rng: np.random.Generator, f: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """All particles in two groups (shuffled), spreads wide enough for every pair."""
+    order = rng.permutation(f).astype(np.int64)
+    return order, np.array([0, f // 2, f], dtype=np.int64), np.array([[1e3, 3.0], [1e3, 3.0]])
 
 
 @settings(max_examples=30, deadline=None)
-@given(st.integers(0, 2**31 - 1), st.sampled_from([1, 2]))
-def test_point_pairs_r2_equals_the_numpy_sensor_model(seed: int, n: int) -> None:
-    """PO (n = 1) and DL (n = 2, the smaller of the straight and crossed pairing), bit for bit
-    against ``lbl.plm``'s NumPy form."""
+@given(st.integers(0, 2**31 - 1), st.sampled_from([1, 2]), st.booleans())
+def test_sog_points_equals_the_closed_form_over_the_reference_distances(
+    seed: int, n: int, innovation: bool
+) -> None:
+    """PO (n = 1) and DL (n = 2): Σ_i b_i ln max(ν, 1 − Π_j (1 − e^{−r²/2})) with r² from
+    :mod:`lbl.distances`; leaving out the terms below ν·e⁻¹⁵ changes it by less than 1e-5."""
     rng = np.random.default_rng(seed)
-    f32 = np.float32
-    poses = np.column_stack([rng.normal(0, 1, (23, 2)), rng.normal(0, 0.05, 23)])
-    c32, s32 = np.cos(poses[:, 2]).astype(f32), np.sin(poses[:, 2]).astype(f32)
-    ends = rng.uniform(-20, 20, (6, n, 2))
-    frames = [particle_frames(ends[:, e], poses, c32, s32) for e in range(n)]
-    mx, my = np.stack([x for x, _ in frames]), np.stack([y for _, y in frames])
-    seg = rng.integers(0, 6, 11).astype(np.int64)
-    z = rng.uniform(-20, 20, (11, n, 2)).astype(f32)
-    w = np.stack(
-        [np.column_stack([rng.uniform(1, 50, 11), rng.normal(0, 1, 11), rng.uniform(1, 50, 11)])
-         for _ in range(n * n)]
-    ).astype(f32)  # fmt: skip
-    got = point_pairs_r2(mx, my, seg, z, w)
+    f, n_obs, m_n, nu = 17, 5, 7, 1e-3
+    poses = np.column_stack([rng.normal(0, 1, (f, 2)), rng.normal(0, 0.1, f)])
+    center = np.array([0.3, -0.2, 0.05])
+    z, zc = rng.uniform(-6, 6, (n_obs, n, 2)), _spd(rng, (n_obs, n))
+    m, mc = rng.uniform(-6, 6, (m_n, n, 2)), _spd(rng, (m_n, n))
+    weight = rng.uniform(0.5, 1.0, n_obs)
+    mode = CovarianceMode.INNOVATION if innovation else CovarianceMode.TRACK
+    want = np.zeros(f)
+    for t in range(f):
+        mv = se2_apply_inverse(poses[t], m.reshape(-1, 2)).reshape(m.shape)
+        mcv = rotate_cov(mc, -center[2])
+        for i in range(n_obs):
+            zi = np.broadcast_to(z[i], m.shape)
+            ci = np.broadcast_to(zc[i], mc.shape)
+            if n == 1:
+                r2 = po_distance_sq(zi[:, 0], mv[:, 0], ci[:, 0], mcv[:, 0], mode)
+            else:
+                r2, _ = dl_distance_sq(zi, mv, ci, mcv, mode)
+            p = 1.0 - np.prod(1.0 - np.exp(-0.5 * r2))
+            want[t] += weight[i] * math.log(max(nu, p))
+    groups = _sog_groups(rng, f)
+    for skip, tol in ((math.inf, 1e-9), (-2 * math.log(nu) + 30.0, 1e-5)):
+        got = np.zeros(f)
+        used, _pairs = sog_points(
+            z, zc, weight, m, mc, poses, *groups, center, 1e9, innovation, math.log(nu), skip, got
+        )
+        np.testing.assert_allclose(got, want, rtol=tol, atol=tol)
+        assert used.tolist() == [n_obs, n_obs]
 
-    def k2(q: int, a: int, b: int) -> np.ndarray:
-        return _maha_numpy(mx[a][seg] - z[:, b, :1], my[a][seg] - z[:, b, 1:], w[q])
 
-    if n == 1:
-        want = k2(0, 0, 0)
-    else:
-        want = np.minimum(0.5 * (k2(0, 0, 0) + k2(1, 1, 1)), 0.5 * (k2(2, 1, 0) + k2(3, 0, 1)))
-    np.testing.assert_array_equal(got, want.astype(np.float64))
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_sog_lines_equals_the_reference_pl_distance(seed: int) -> None:
+    """Polylines whose every vertex has every segment of the line as a candidate:
+    ln ω = Σ_o b_o ln max(ν, 1 − Π_j (1 − e^{−r²/2})) with r² from
+    :func:`lbl.distances.pl_observation_distance_sq` (∞ where no vertex falls on a line)."""
+    rng = np.random.default_rng(seed)
+    f, nu = 11, 1e-3
+    poses = np.column_stack([rng.normal(0, 0.5, (f, 2)), rng.normal(0, 0.05, f)])
+    lines = [
+        np.column_stack([np.sort(rng.uniform(-8, 8, 4)), rng.uniform(-3, 3, 4)]) for _ in range(3)
+    ]
+    counts = rng.integers(2, 6, 3)
+    xy = np.vstack(
+        [np.column_stack([np.sort(rng.uniform(-9, 9, c)), rng.uniform(-3, 3, c)]) for c in counts]
+    )
+    cov = _spd(rng, (xy.shape[0],))
+    off = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    weight = rng.uniform(0.5, 1.0, 3)
+    want = np.zeros(f)
+    for t in range(f):
+        for o in range(3):
+            q = se2_apply(poses[t], xy[off[o] : off[o + 1]])
+            c = rotate_cov(cov[off[o] : off[o + 1]], poses[t, 2])
+            r2 = np.array([pl_observation_distance_sq(q, c, line) for line in lines])
+            p = 1.0 - np.prod(1.0 - np.exp(-0.5 * r2))
+            want[t] += weight[o] * math.log(max(nu, p))
+    seg_a = np.vstack([line[:-1] for line in lines])
+    seg_b = np.vstack([line[1:] for line in lines])
+    seg_line = np.repeat(np.arange(3), 3).astype(np.int64)
+    first, last = np.tile([True, False, False], 3), np.tile([False, False, True], 3)
+    line_xy = np.vstack(lines)
+    line_lo, line_hi = np.arange(0, 12, 4, dtype=np.int64), np.arange(4, 13, 4, dtype=np.int64)
+    got = np.zeros(f)
+    sog_lines(
+        xy, cov, off, weight, seg_a, seg_b, _spd(rng, (9,)), seg_line, first, last, line_xy,
+        line_lo, line_hi, poses, *_sog_groups(rng, f), np.zeros(3), 1e9, False, math.log(nu),
+        math.inf, got,
+    )  # fmt: skip
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
 
 
 def test_ragged_take_concatenates_the_rows() -> None:

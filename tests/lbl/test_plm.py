@@ -22,10 +22,7 @@ from lbl.plm import (
     Observations,
     ParticleFilter,
     PlmOptions,
-    _Ctx,
-    _dl_pairs,
-    _pl_pairs,
-    _po_pairs,
+    _section_lines,
     effective_sample_size,
     floored_covariance,
     low_variance_resample,
@@ -500,59 +497,100 @@ def test_motion_noise_only_along_the_car_and_on_heading() -> None:
 # the sensor model
 
 
+def _r2_of_one_pair(
+    kernel: str, poses: np.ndarray, obs: tuple, sec: tuple, innovation: bool
+) -> np.ndarray:
+    """r² per particle of one observation against one map landmark, through the compiled
+    sensor model: with ν → 0 and nothing left out, ln ω = −r²/2."""
+    from lbl import kernels
+
+    f = poses.shape[0]
+    ll = np.zeros(f)
+    group = (
+        np.arange(f, dtype=np.int64),
+        np.array([0, f], dtype=np.int64),
+        np.array([[100.0, 1.0]]),
+    )
+    rest = (np.zeros(3), 1e9, innovation, -math.inf, math.inf, ll)
+    getattr(kernels, kernel)(*obs, *sec, poses, *group, *rest)
+    return -2.0 * ll
+
+
+def _assert_r2(got: float, want: float) -> None:
+    """r² through ln ω: exact up to where e^{−r²/2} underflows (r² ≈ 1490), ∞ beyond."""
+    if want < 1400.0:
+        assert got == pytest.approx(want, rel=1e-7, abs=1e-9)
+    else:
+        assert got > 1400.0
+
+
 @pytest.mark.parametrize("mode", [CovarianceMode.TRACK, CovarianceMode.INNOVATION])
 def test_point_and_line_distances_equal_the_reference_functions(mode: CovarianceMode) -> None:
     rng = np.random.default_rng(11)
     lmap = _random_map(rng)
     sec = MapIndex(lmap).section([0.0, 0.0], 100.0)
     poses = np.column_stack([rng.normal(0, 0.5, 6), rng.normal(0, 0.5, 6), rng.normal(0, 0.05, 6)])
-    center = np.zeros(3)
     obs = _observed(lmap, poses[0], rng)
-    ctx = _Ctx(poses, center, 100.0, 1.0, 1e9, mode is CovarianceMode.INNOVATION)
-    qi, r2 = _po_pairs(ctx, obs, sec)
-    assert qi.size == obs.po_xy.shape[0] * sec.po_xy.shape[0]
-    for k in range(qi.size):
-        j = k % sec.po_xy.shape[0]  # pairs sorted by observation, then map landmark
-        for f in range(poses.shape[0]):
-            m = se2_apply_inverse(poses[f], sec.po_xy[j])[None]
-            mc = rotate_cov(sec.po_cov[j], -center[2])[None]
-            ref = po_distance_sq(obs.po_xy[qi[k]][None], m, obs.po_cov[qi[k]][None], mc, mode)
-            assert r2[k, f] == pytest.approx(ref[0], rel=1e-5, abs=1e-5)
-    qi, r2 = _dl_pairs(ctx, obs, sec)
-    m_dl = sec.dl_ends.shape[0]
-    assert qi.size == obs.dl_ends.shape[0] * m_dl
-    for k in range(qi.size):
-        j = k % m_dl
-        for f in range(poses.shape[0]):
-            m = se2_apply_inverse(poses[f], sec.dl_ends[j])[None]
-            mc = rotate_cov(sec.dl_cov[j], -center[2])[None]
-            ref, _ = dl_distance_sq(obs.dl_ends[qi[k]][None], m, obs.dl_cov[qi[k]][None], mc, mode)
-            assert r2[k, f] == pytest.approx(ref[0], rel=1e-5, abs=1e-5)
+    inn = mode is CovarianceMode.INNOVATION
+    for i in range(obs.po_xy.shape[0]):
+        for j in range(sec.po_xy.shape[0]):
+            one = (obs.po_xy[i : i + 1, None], obs.po_cov[i : i + 1, None], np.ones(1))
+            r2 = _r2_of_one_pair(
+                "sog_points",
+                poses,
+                one,
+                (sec.po_xy[j : j + 1, None], sec.po_cov[j : j + 1, None]),
+                inn,
+            )
+            for f in range(poses.shape[0]):
+                m = se2_apply_inverse(poses[f], sec.po_xy[j])[None]
+                ref = po_distance_sq(
+                    obs.po_xy[i][None], m, obs.po_cov[i][None], sec.po_cov[j][None], mode
+                )
+                _assert_r2(r2[f], ref[0])
+    for i in range(obs.dl_ends.shape[0]):
+        for j in range(sec.dl_ends.shape[0]):
+            one = (obs.dl_ends[i : i + 1], obs.dl_cov[i : i + 1], np.ones(1))
+            r2 = _r2_of_one_pair(
+                "sog_points", poses, one, (sec.dl_ends[j : j + 1], sec.dl_cov[j : j + 1]), inn
+            )
+            for f in range(poses.shape[0]):
+                m = se2_apply_inverse(poses[f], sec.dl_ends[j])[None]
+                ref, _ = dl_distance_sq(
+                    obs.dl_ends[i][None], m, obs.dl_cov[i][None], sec.dl_cov[j][None], mode
+                )
+                _assert_r2(r2[f], ref[0])
 
 
 def test_polyline_distance_equals_pl_observation_distance_sq() -> None:
     rng = np.random.default_rng(12)
     lmap = _random_map(rng)
-    index = MapIndex(lmap)
-    sec = index.section([0.0, 0.0], 100.0)
     poses = np.column_stack([rng.normal(0, 0.5, 5), rng.normal(0, 0.5, 5), rng.normal(0, 0.05, 5)])
     obs = _observed(lmap, poses[0], rng)
-    ctx = _Ctx(poses, np.zeros(3), 100.0, 1.0, 1e9, False)
-    oi, r2 = _pl_pairs(ctx, obs, sec, index)
     pl = lmap[Kind.PL]
-    n_pl = len(obs.pl_weight)
-    assert oi.size == n_pl * len(pl)
-    for k in range(oi.size):
-        o, j = int(oi[k]), k % len(pl)
-        lo, hi = obs.pl_offsets[o], obs.pl_offsets[o + 1]
-        for f in range(poses.shape[0]):
-            xy = se2_apply(poses[f], obs.pl_xy[lo:hi])
-            cov = rotate_cov(obs.pl_cov[lo:hi], poses[f, 2])
-            ref = pl_observation_distance_sq(xy, cov, pl.vertices(j))
-            if np.isfinite(ref):
-                assert r2[k, f] == pytest.approx(ref, rel=1e-5, abs=1e-5)
-            else:
-                assert not np.isfinite(r2[k, f])
+    checked = 0
+    for j in range(len(pl)):
+        # a map of line j alone; its section cut to a window that leaves part of the line out,
+        # so that vertices beyond the window are judged on the whole line
+        one_map = LandmarkMap({Kind.PL: pl.take(np.arange(len(pl)) == j)}, lmap.metadata)
+        index = MapIndex(one_map)
+        for radius in (100.0, 4.0):
+            sec = index.section([0.0, 0.0], radius)
+            if sec.seg_a.shape[0] == 0:
+                continue
+            for o in range(len(obs.pl_weight)):
+                lo, hi = obs.pl_offsets[o], obs.pl_offsets[o + 1]
+                one = (obs.pl_xy[lo:hi], obs.pl_cov[lo:hi], np.array([0, hi - lo]), np.ones(1))
+                r2 = _r2_of_one_pair("sog_lines", poses, one, _section_lines(sec, index), False)
+                for f in range(poses.shape[0]):
+                    xy = se2_apply(poses[f], obs.pl_xy[lo:hi])
+                    cov = rotate_cov(obs.pl_cov[lo:hi], poses[f, 2])
+                    ref = pl_observation_distance_sq(xy, cov, pl.vertices(j))
+                    if radius < 100.0:
+                        continue  # far vertices count with r_cut² = 1e9 here: only finite-ness
+                    _assert_r2(r2[f], ref)
+                    checked += 1
+    assert checked > 0
 
 
 def _naive_log_likelihood(
@@ -612,7 +650,9 @@ def test_sensor_model_equals_the_naive_sum_over_all_map_landmarks() -> None:
         poses, obs, index.section([0.0, 0.0], 200.0), nu=nu, options=opt, index=index
     )
     naive = _naive_log_likelihood(poses, obs, lmap, nu)
-    assert np.allclose(fast.log_likelihood, naive, atol=1e-3 * obs.n)
+    # PO and DL agree to rounding; a PL vertex's d² is cut at r_cut² (here ≈ 41) in the fast
+    # model only, which moves ln ω by < 1e-4 per observation here
+    assert np.allclose(fast.log_likelihood, naive, rtol=0.0, atol=1e-4 * obs.n)
     # only a few map landmarks per observation were evaluated, not all of them
     assert fast.pairs < 0.25 * obs.n * len(lmap)
 
