@@ -7,6 +7,7 @@ import math
 import warnings
 
 import numpy as np
+import pytest
 import shapely
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -368,7 +369,7 @@ def test_sog_points_equals_the_closed_form_over_the_reference_distances(
                 r2 = po_distance_sq(zi[:, 0], mv[:, 0], ci[:, 0], mcv[:, 0], mode)
             else:
                 r2, _ = dl_distance_sq(zi, mv, ci, mcv, mode)
-            p = 1.0 - np.prod(1.0 - np.exp(-0.5 * r2))
+            p = float(1.0 - np.prod(1.0 - np.exp(-0.5 * r2)))
             want[t] += weight[i] * math.log(max(nu, p))
     groups = _sog_groups(rng, f)
     for skip, tol in ((math.inf, 1e-9), (-2 * math.log(nu) + 30.0, 1e-5)):
@@ -405,7 +406,7 @@ def test_sog_lines_equals_the_reference_pl_distance(seed: int) -> None:
             q = se2_apply(poses[t], xy[off[o] : off[o + 1]])
             c = rotate_cov(cov[off[o] : off[o + 1]], poses[t, 2])
             r2 = np.array([pl_observation_distance_sq(q, c, line) for line in lines])
-            p = 1.0 - np.prod(1.0 - np.exp(-0.5 * r2))
+            p = float(1.0 - np.prod(1.0 - np.exp(-0.5 * r2)))
             want[t] += weight[o] * math.log(max(nu, p))
     seg_a = np.vstack([line[:-1] for line in lines])
     seg_b = np.vstack([line[1:] for line in lines])
@@ -464,3 +465,31 @@ def test_track_state_noise_is_motion_noise_of_the_rows() -> None:
     assert np.array_equal(flat_cov, ref_cov)
     assert np.array_equal(pcov[rows].reshape(-1, 2, 2), ref_cov)
     assert np.array_equal(ref_due, due)
+
+
+def test_sog_lines_counts_far_vertices_with_the_cut_off() -> None:
+    """A vertex 5 m beside the line has no candidate segment: it counts with r_cut² if it falls
+    on the line under the search pose, and not at all beyond the line's end; the others with
+    their d² (one particle at the search pose, a straight 20 m line of two segments)."""
+    r_cut_sq, nu = 23.0, 1e-3
+    line = np.array([[-10.0, 0.0], [0.0, 0.0], [10.0, 0.0]])
+    seg_a, seg_b = line[:-1].copy(), line[1:].copy()
+    cov = np.tile(np.eye(2) * 0.01, (4, 1, 1))
+    poses = np.zeros((1, 3))
+    for far_x, far_counts in ((3.0, True), (14.0, False)):
+        xy = np.array([[-4.0, 0.1], [-1.0, -0.05], [2.0, 0.2], [far_x, 5.0]])
+        got = np.zeros(1)
+        sog_lines(
+            xy, cov, np.array([0, 4]), np.ones(1), seg_a, seg_b, np.zeros((2, 2, 2)),
+            np.zeros(2, dtype=np.int64), np.array([True, False]), np.array([False, True]), line,
+            np.array([0]), np.array([3]), poses, np.zeros(1, dtype=np.int64),
+            np.array([0, 1]), np.zeros((1, 2)), np.zeros(3), r_cut_sq, False, math.log(nu),
+            math.inf, got,
+        )  # fmt: skip
+        seg = np.hypot(*np.diff(xy, axis=0).T)
+        w = np.concatenate([[0.0], seg]) / 2 + np.concatenate([seg, [0.0]]) / 2
+        d2 = (xy[:3, 1] ** 2) / 0.01
+        num, den = float(np.sum(w[:3] * d2)), float(np.sum(w[:3]))
+        if far_counts:
+            num, den = num + w[3] * r_cut_sq, den + w[3]
+        assert got[0] == pytest.approx(math.log(max(nu, math.exp(-0.5 * num / den))), rel=1e-9)

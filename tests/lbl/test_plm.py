@@ -498,7 +498,11 @@ def test_motion_noise_only_along_the_car_and_on_heading() -> None:
 
 
 def _r2_of_one_pair(
-    kernel: str, poses: np.ndarray, obs: tuple, sec: tuple, innovation: bool
+    kernel: str,
+    poses: np.ndarray,
+    obs: tuple[np.ndarray, ...],
+    sec: tuple[np.ndarray, ...],
+    innovation: bool,
 ) -> np.ndarray:
     """r² per particle of one observation against one map landmark, through the compiled
     sensor model: with ν → 0 and nothing left out, ln ω = −r²/2."""
@@ -570,26 +574,19 @@ def test_polyline_distance_equals_pl_observation_distance_sq() -> None:
     pl = lmap[Kind.PL]
     checked = 0
     for j in range(len(pl)):
-        # a map of line j alone; its section cut to a window that leaves part of the line out,
-        # so that vertices beyond the window are judged on the whole line
+        # a map of line j alone
         one_map = LandmarkMap({Kind.PL: pl.take(np.arange(len(pl)) == j)}, lmap.metadata)
         index = MapIndex(one_map)
-        for radius in (100.0, 4.0):
-            sec = index.section([0.0, 0.0], radius)
-            if sec.seg_a.shape[0] == 0:
-                continue
-            for o in range(len(obs.pl_weight)):
-                lo, hi = obs.pl_offsets[o], obs.pl_offsets[o + 1]
-                one = (obs.pl_xy[lo:hi], obs.pl_cov[lo:hi], np.array([0, hi - lo]), np.ones(1))
-                r2 = _r2_of_one_pair("sog_lines", poses, one, _section_lines(sec, index), False)
-                for f in range(poses.shape[0]):
-                    xy = se2_apply(poses[f], obs.pl_xy[lo:hi])
-                    cov = rotate_cov(obs.pl_cov[lo:hi], poses[f, 2])
-                    ref = pl_observation_distance_sq(xy, cov, pl.vertices(j))
-                    if radius < 100.0:
-                        continue  # far vertices count with r_cut² = 1e9 here: only finite-ness
-                    _assert_r2(r2[f], ref)
-                    checked += 1
+        sec = index.section([0.0, 0.0], 100.0)
+        for o in range(len(obs.pl_weight)):
+            lo, hi = obs.pl_offsets[o], obs.pl_offsets[o + 1]
+            one = (obs.pl_xy[lo:hi], obs.pl_cov[lo:hi], np.array([0, hi - lo]), np.ones(1))
+            r2 = _r2_of_one_pair("sog_lines", poses, one, _section_lines(sec, index), False)
+            for f in range(poses.shape[0]):
+                xy = se2_apply(poses[f], obs.pl_xy[lo:hi])
+                cov = rotate_cov(obs.pl_cov[lo:hi], poses[f, 2])
+                _assert_r2(r2[f], float(pl_observation_distance_sq(xy, cov, pl.vertices(j))))
+                checked += 1
     assert checked > 0
 
 
