@@ -74,15 +74,15 @@ class MotionBuffer:
 
         :meth:`pose_at` and :func:`~lbl.frames.se2_relative` on two scalars, in plain floats
         (called several times per particle-filter step)."""
-        ax, ay, ayaw = self._pose_scalar(float(t_from_ns))
-        bx, by, byaw = self._pose_scalar(float(t_to_ns))
+        ax, ay, ayaw = self.pose_of(float(t_from_ns))
+        bx, by, byaw = self.pose_of(float(t_to_ns))
         c, s = math.cos(ayaw), math.sin(ayaw)
         dx, dy = bx - ax, by - ay
         return np.array([c * dx + s * dy, -s * dx + c * dy, _wrap(byaw - ayaw)])
 
-    def _pose_scalar(self, t: float) -> tuple[float, float, float]:
-        """:meth:`pose_at` of one stamp (ns, as float)."""
-        ts, ps = self._t, self.poses
+    def pose_of(self, t_ns: float) -> tuple[float, float, float]:
+        """:meth:`pose_at` of one stamp, in plain floats."""
+        t, ts, ps = float(t_ns), self._t, self.poses
         if ts.shape[0] == 1:
             return float(ps[0, 0]), float(ps[0, 1]), float(ps[0, 2])
         i = min(max(int(np.searchsorted(ts, t, side="right")) - 1, 0), ts.shape[0] - 2)

@@ -73,7 +73,6 @@ from lbl.kernels import (
     point_gate,
     point_noise,
     point_update,
-    polygon_window,
     ragged_take,
 )
 from lbl.landmarks import IntArray, Kind, LandmarkTable, Level, TrackArrays
@@ -212,7 +211,7 @@ class TrackingModel:
         self._fov_edges = [_edges(s.fov_vrf) for s in cycles.sensors]
         self._q_pos = config.tfm.q_sigma_m_per_m**2
         self._q_ang = math.radians(config.tfm.q_deg_per_deg) ** 2
-        self._rate_vectors: dict[SprtParams, FloatArray] = {}
+        self._rate_vectors: dict[int, tuple[SprtParams, FloatArray]] = {}
         self._greedy = not config.association.optimal
         self._consts, self._opts = self._kernel_options()
         self._meas_offsets = {k: t.offsets for k, t in cycles.tables.items()}
@@ -232,6 +231,21 @@ class TrackingModel:
             vert_pose = self._pose[np.repeat(rows, table.counts)]
             self._xy_f[kind] = se2_apply(vert_pose, table.xy)
             self._cov_f[kind] = rotate_cov(table.cov, vert_pose[:, 2])
+        # the per-cycle values as Python scalars and each sensor's kinds with their SPRT
+        # parameters and row offsets (the loop over the cycles reads them without NumPy)
+        self._cyc_t: list[int] = cycles.t_meas_ns.tolist()
+        self._cyc_sensor: list[int] = cycles.sensor.tolist()
+        self._cyc_s: list[float] = np.asarray(self._path_s).tolist()
+        self._cyc_turn: list[float] = np.asarray(self._path_turn).tolist()
+        self._vrf_all = np.column_stack(
+            [self._pose[:, 0], self._pose[:, 1], np.cos(self._pose[:, 2]), np.sin(self._pose[:, 2])]
+        )
+        self._win_lo, self._win_hi = self._all_windows()
+        row_lists = {k: off.tolist() for k, off in cycles.row_offsets.items()}
+        self._plan = [
+            tuple((kind, kc.sprt, row_lists[kind]) for kind, kc in s.kinds.items())
+            for s in cycles.sensors
+        ]
         # the PL measurements of every cycle as polyline sets (arc lengths per cycle, exactly as
         # a set of that cycle alone), sliced per cycle by the PL kernels
         self._pl_meas: PolylineSet | None = None
@@ -289,22 +303,19 @@ class TrackingModel:
 
     def process_cycle(self, c: int) -> None:
         """Gating → distances → association → SPRT → innovation for cycle ``c``."""
-        t = int(self.cycles.t_meas_ns[c])
-        si = int(self.cycles.sensor[c])
+        t, si = self._cyc_t[c], self._cyc_sensor[c]
         sensor = self.cycles.sensors[si]
         pose = self._pose[c]
-        self._advance(pose, float(self._path_s[c]), float(self._path_turn[c]), t)
+        self._advance(pose, self._cyc_s[c], self._cyc_turn[c], t)
         self.stats.cycles += 1
-        self._near_win = None
-        self._vrf = _pose4(pose)
-        for kind, kind_cfg in sensor.kinds.items():
-            rows = self.cycles.rows(kind, c)
+        self._near_win = (self._win_lo[c], self._win_hi[c])
+        self._vrf = self._vrf_all[c]
+        for kind, params, off in self._plan[si]:
+            rows = (off[c], off[c + 1])
             if kind is Kind.PL:
-                out = self._cycle_lines(kind_cfg.sprt, si, rows, pose, t)
+                out = self._cycle_lines(params, si, rows, pose, t)
             else:
-                out = self._cycle_points(
-                    kind, params=kind_cfg.sprt, si=si, rows=rows, pose=pose, t=t
-                )
+                out = self._cycle_points(kind, params=params, si=si, rows=rows, pose=pose, t=t)
             if out is not None:
                 self._end_cycle(kind, sensor, out, t)
 
@@ -319,9 +330,11 @@ class TrackingModel:
             st = self.tracks[kind]
             if not len(st):
                 continue
-            corners = st.box[:, [[0, 1], [0, 3], [2, 1], [2, 3]]]  # (T, 4, 2)
-            x_vrf = se2_apply_inverse(pose, corners.reshape(-1, 2))[:, 0].reshape(-1, 4)
-            behind = np.all(x_vrf < horizon, axis=1)
+            # x_VRF = cos ψ (x − x₀) + sin ψ (y − y₀) of the box corner farthest ahead: the
+            # larger term of either x and of either y (the corners are all pairs)
+            dx, dy = st.box[:, 0::2] - float(pose[0]), st.box[:, 1::2] - float(pose[1])
+            c, sn = math.cos(float(pose[2])), math.sin(float(pose[2]))
+            behind = (c * dx).max(axis=1) + (sn * dy).max(axis=1) < horizon
             if not behind.any():
                 continue
             for i in np.flatnonzero(behind).tolist():
@@ -335,10 +348,26 @@ class TrackingModel:
         """The bounding box ``(lo, hi)`` of sensor ``si``'s FOV grown by the association
         margin, in frame F (once per cycle, for all its kinds): tracks whose boxes do not meet
         it skip the cycle (a cheap pre-selection; the exact FOV test follows)."""
-        if self._near_win is None:
-            fov = self.cycles.sensors[si].fov_vrf
-            self._near_win = polygon_window(fov, self._vrf, NEAR_MARGIN_M)
+        assert self._near_win is not None  # set by process_cycle (:meth:`_all_windows`)
         return self._near_win
+
+    def _all_windows(self) -> tuple[FloatArray, FloatArray]:
+        """:meth:`_window` of every cycle at once, (C, 2) lo and hi (the arithmetic of
+        :func:`lbl.kernels.polygon_window`)."""
+        n = len(self.cycles)
+        lo, hi = np.full((n, 2), np.inf), np.full((n, 2), -np.inf)
+        v = self._vrf_all
+        for si, sensor in enumerate(self.cycles.sensors):
+            c = np.flatnonzero(self.cycles.sensor == si)
+            fov = np.asarray(sensor.fov_vrf, dtype=np.float64)
+            if not (c.size and fov.size):
+                continue
+            px, py, co, sn = (v[c, k, None] for k in range(4))
+            x = px + co * fov[:, 0] - sn * fov[:, 1]
+            y = py + sn * fov[:, 0] + co * fov[:, 1]
+            lo[c] = np.column_stack([x.min(axis=1), y.min(axis=1)]) - NEAR_MARGIN_M
+            hi[c] = np.column_stack([x.max(axis=1), y.max(axis=1)]) + NEAR_MARGIN_M
+        return lo, hi
 
     def _cycle_points(
         self,
@@ -519,13 +548,15 @@ class TrackingModel:
     def _rate_vector(self, params: SprtParams) -> FloatArray:
         """(4,) the constant SPRT terms of the cycle kernels: ln P_D + ln(γ/2), ln β_FA, the
         miss increment and ln L0."""
-        if params not in self._rate_vectors:
-            log_hit, log_fa, miss_inc = _log_rates(
-                np.array([params.p_d]), np.array([params.beta_fa]), params.p_g, self.gamma
-            )
-            l0 = initial_llr(params, self.config.sprt)
-            self._rate_vectors[params] = np.array([log_hit[0], log_fa[0], miss_inc[0], l0])
-        return self._rate_vectors[params]
+        entry = self._rate_vectors.get(id(params))  # by identity: hashing the fields is slow
+        if entry is not None and entry[0] is params:
+            return entry[1]
+        log_hit, log_fa, miss_inc = _log_rates(
+            np.array([params.p_d]), np.array([params.beta_fa]), params.p_g, self.gamma
+        )
+        rv = np.array([log_hit[0], log_fa[0], miss_inc[0], initial_llr(params, self.config.sprt)])
+        self._rate_vectors[id(params)] = (params, rv)
+        return rv
 
     def _to_map(self, kind: Kind, st: _PointTracks | _LineTracks, row: int) -> None:
         """Hand track ``row`` of ``st`` to the MML with its values at the highest LLR."""
@@ -565,7 +596,7 @@ class TrackingModel:
         """The tracks with LLR ≥ ``min_llr`` in the vehicle frame at ``t_ns``, with their
         motion noise Q, as plain arrays per kind (what the particle filter reads each step;
         :meth:`tracks_vrf` without building tables)."""
-        pose = self.motion.pose_at(np.array([t_ns]))[0]
+        pose = np.array(self.motion.pose_of(t_ns))
         out = {}
         for kind in Kind:
             st = self.tracks[kind]

@@ -257,3 +257,31 @@ def test_tracker_options_still_map_the_static_world(change: dict[str, dict[str, 
     assert res.map.counts() == {"PO": 1, "DL": 1, "PL": 1}
     assert np.allclose(res.map[Kind.PO].xy[0], [50.0, 2.0], atol=0.1)
     assert res.stats.deleted_tentative.get("PO", 0) >= 2  # the two clutter poles
+
+
+def test_precomputed_windows_and_observed_arrays_match_their_references() -> None:
+    """The near-FOV window of every cycle equals :func:`lbl.kernels.polygon_window` of the
+    cycle's pose; ``observed_vrf`` equals ``tracks_vrf`` restricted to the belief threshold."""
+    from lbl.kernels import polygon_window
+    from lbl.tfm import NEAR_MARGIN_M, _pose4
+
+    cfg = sc.config(sc.sensor("lidar", [Kind.PO]))
+    drive = sc.Scenario([POLE], speed=5.0).drive(cfg)
+    tracking, _ = motion_buffers(drive, MotionSource.REFERENCE, sc.FRAME)
+    cycles = prepare_cycles(drive.detections, cfg)
+    tfm = TrackingModel(cfg, cycles, tracking)
+    poses = tracking.pose_at(cycles.t_meas_ns)
+    for c in range(0, len(cycles), 7):
+        fov = cycles.sensors[int(cycles.sensor[c])].fov_vrf
+        lo, hi = polygon_window(fov, _pose4(poses[c]), NEAR_MARGIN_M)
+        assert np.array_equal(tfm._win_lo[c], lo) and np.array_equal(tfm._win_hi[c], hi)
+    t = int(1e9) + int(6.2e9)
+    tfm.run_until(t)
+    table = tfm.tracks_vrf(t)[Kind.PO]
+    assert len(table) > 0
+    for threshold in (-np.inf, float(np.median(table.belief)), np.inf):
+        arrays = tfm.observed_vrf(t, threshold)[Kind.PO]
+        keep = table.belief >= threshold
+        assert np.array_equal(arrays.xy, table.xy[keep])
+        assert np.array_equal(arrays.cov, table.cov[keep])
+        assert np.array_equal(arrays.belief, table.belief[keep])
