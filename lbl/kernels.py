@@ -971,6 +971,51 @@ def segment_distances(q: FloatArray, a: FloatArray, b: FloatArray) -> Any:
 
 
 @_jit
+def particle_groups(poses: Any, center: Any, po: Any, dl: Any, pl: Any) -> Any:
+    """The particles split into a core (90 %) and the outliers (far recovery particles, say),
+    so that the core's candidate search radius is not widened by the outliers'
+    (``lbl.plm.sog_log_likelihood``): the metric is the distance from ``center`` plus the
+    heading difference times the reach of the observations (PO/DL/PL points (n, 2) in the
+    vehicle frame; 30 m without any); the core is the metric up to its 90 % quantile (NumPy's
+    linear rule). Fewer than 50 particles stay one group.
+
+    Returns:
+        ``(order, gstart, spread)``: (F,) particle indices grouped, (G + 1,) the groups'
+        starts, (G, 2) each group's largest distance (m) and heading difference (rad).
+    """
+    f = poses.shape[0]
+    dist, dyaw = np.empty(f), np.empty(f)
+    for t in range(f):
+        dist[t] = math.hypot(poses[t, 0] - center[0], poses[t, 1] - center[1])
+        w = (poses[t, 2] - center[2] + math.pi) % (2.0 * math.pi) - math.pi
+        dyaw[t] = math.pi if w == -math.pi else abs(w)
+    core = np.ones(f, dtype=np.bool_)
+    if f >= 50:
+        reach = -1.0
+        for pts in (po, dl, pl):
+            for i in range(pts.shape[0]):
+                reach = max(reach, math.hypot(pts[i, 0], pts[i, 1]))
+        reach = 30.0 if reach < 0.0 else reach
+        metric = dist + dyaw * reach
+        srt = np.sort(metric)
+        pos = 0.9 * (f - 1)
+        lo = int(pos)
+        q = srt[lo] + (srt[lo + 1] - srt[lo]) * (pos - lo)
+        core = metric <= q
+    n_core = int(core.sum())
+    order = np.concatenate((np.flatnonzero(core), np.flatnonzero(~core)))
+    sizes = [n for n in (n_core, f - n_core) if n > 0]
+    gstart = np.zeros(len(sizes) + 1, dtype=np.int64)
+    spread = np.zeros((len(sizes), 2))
+    for g in range(len(sizes)):
+        gstart[g + 1] = gstart[g] + sizes[g]
+        for k in range(gstart[g], gstart[g + 1]):
+            spread[g, 0] = max(spread[g, 0], dist[order[k]])
+            spread[g, 1] = max(spread[g, 1], dyaw[order[k]])
+    return order.astype(np.int64), gstart, spread
+
+
+@_jit
 def _eig_max(cxx: float, cxy: float, cyy: float) -> float:
     """Largest eigenvalue of the symmetric 2×2 matrix [[cxx, cxy], [cxy, cyy]]."""
     h = 0.5 * (cxx + cyy)

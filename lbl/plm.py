@@ -617,9 +617,9 @@ def sog_log_likelihood(
     """The sum-of-Gaussians sensor model (spec §7 step 4) for every particle.
 
     The candidates of every observation come from one search around ``center`` per particle
-    group (:func:`_particle_groups`), widened by the group's spread; r² and the closed form
-    1 − Π(1 − p) run compiled (:func:`lbl.kernels.sog_points`, :func:`lbl.kernels.sog_lines`),
-    costing O(F·N·k) for k candidates per observation.
+    group (:func:`lbl.kernels.particle_groups`), widened by the group's spread; r² and the
+    closed form 1 − Π(1 − p) run compiled (:func:`lbl.kernels.sog_points`,
+    :func:`lbl.kernels.sog_lines`), costing O(F·N·k) for k candidates per observation.
 
     Args:
         poses: (F, 3) particles, ENU.
@@ -633,26 +633,23 @@ def sog_log_likelihood(
     Returns:
         The per-particle log likelihood and counts.
     """
-    from lbl.kernels import sog_lines, sog_points  # compiled on first use
+    from lbl.kernels import particle_groups, sog_lines, sog_points  # compiled on first use
 
     f = poses.shape[0]
     poses = np.ascontiguousarray(poses, dtype=np.float64)
     if center is None:
         center = weighted_mean_pose(poses, np.ones(f))
     c = np.ascontiguousarray(center, dtype=np.float64)
-    dist = np.hypot(poses[:, 0] - c[0], poses[:, 1] - c[1])
-    dyaw = np.abs(wrap_angle(poses[:, 2] - c[2]))
-    groups = _particle_groups(dist, dyaw, obs)
-    order = np.concatenate(groups)
-    gstart = np.concatenate([[0], np.cumsum([g.size for g in groups])]).astype(np.int64)
-    spread = np.array([[dist[g].max(), dyaw[g].max()] for g in groups])
+    order, gstart, spread = particle_groups(
+        poses, c, obs.po_xy, obs.dl_ends.reshape(-1, 2), obs.pl_xy
+    )
     common = (
         poses, order, gstart, spread, c, options.r_cut_sq(nu),
         options.covariance is CovarianceMode.INNOVATION, math.log(nu),
         -2.0 * math.log(nu) + 2.0 * SKIP_MARGIN,
     )  # fmt: skip
     ll = np.zeros(f)
-    used = np.zeros(len(groups), dtype=np.int64)
+    used = np.zeros(gstart.size - 1, dtype=np.int64)
     pairs = 0.0
     if obs.po_weight.size:
         u, p = sog_points(
@@ -688,25 +685,6 @@ def _section_lines(section: MapSection, index: MapIndex | None) -> tuple[Any, ..
         section.seg_last, np.ascontiguousarray(xy, dtype=np.float64),
         np.ascontiguousarray(lo, dtype=np.int64), np.ascontiguousarray(hi, dtype=np.int64),
     )  # fmt: skip
-
-
-def _particle_groups(dist: FloatArray, dyaw: FloatArray, obs: Observations) -> list[IntArray]:
-    """The particles split into a core (90 %) and the outliers (far recovery particles, say),
-    so that the core's candidate search radius is not widened by the outliers'."""
-    f = dist.size
-    if f < 50:
-        return [np.arange(f, dtype=np.int64)]
-    reach = 30.0
-    if obs.n:
-        pts = np.concatenate([obs.po_xy, obs.dl_ends.reshape(-1, 2), obs.pl_xy])
-        reach = float(np.max(np.hypot(pts[:, 0], pts[:, 1])))
-    metric = dist + dyaw * reach
-    # the 90 % quantile (NumPy's linear rule) from the two order statistics around it
-    pos = 0.9 * (f - 1)
-    lo = int(pos)
-    a, b = np.partition(metric, (lo, lo + 1))[[lo, lo + 1]]
-    core = metric <= a + (b - a) * (pos - lo)
-    return [g for g in (np.flatnonzero(core), np.flatnonzero(~core)) if g.size]
 
 
 def gnss_log_likelihood(poses: FloatArray, fix: GnssFix, nu: float, scale: float) -> FloatArray:

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from lbl.association import greedy_assignment
 from lbl.config import CovarianceMode, PositionUpdate
 from lbl.distances import PolylineSet, dl_distance_sq, pl_observation_distance_sq, po_distance_sq
-from lbl.frames import rotate_cov, se2_apply, se2_apply_inverse
+from lbl.frames import rotate_cov, se2_apply, se2_apply_inverse, wrap_angle
 from lbl.geometry import points_in_convex_polygon, rdp_indices
 from lbl.innovation import UpdateRule
 from lbl.kernels import (
@@ -28,6 +28,7 @@ from lbl.kernels import (
     line_noise,
     motion_noise,
     overhangs_continue,
+    particle_groups,
     point_cost_matrix,
     point_noise,
     polygon_window,
@@ -493,3 +494,28 @@ def test_sog_lines_counts_far_vertices_with_the_cut_off() -> None:
         if far_counts:
             num, den = num + w[3] * r_cut_sq, den + w[3]
         assert got[0] == pytest.approx(math.log(max(nu, math.exp(-0.5 * num / den))), rel=1e-9)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(1, 300))
+def test_particle_groups_split_at_the_90_percent_quantile(seed: int, f: int) -> None:
+    """The core holds the particles up to NumPy's 90 % quantile of distance + heading × reach,
+    the outliers the rest; each group's spreads are its largest distance and heading."""
+    rng = np.random.default_rng(seed)
+    poses = np.column_stack([rng.normal(0, 2, (f, 2)), rng.uniform(-np.pi, np.pi, f)])
+    center = np.array([0.5, -0.3, 3.0])
+    po, dl, pl = rng.normal(0, 10, (3, 2)), np.zeros((0, 2)), rng.normal(0, 20, (5, 2))
+    order, gstart, spread = particle_groups(poses, center, po, dl, pl)
+    dist = np.hypot(poses[:, 0] - center[0], poses[:, 1] - center[1])
+    dyaw = np.abs(wrap_angle(poses[:, 2] - center[2]))
+    if f < 50:
+        groups = [np.arange(f)]
+    else:
+        reach = np.hypot(*np.vstack([po, pl]).T).max()
+        metric = dist + dyaw * reach
+        core = metric <= np.quantile(metric, 0.9)
+        groups = [g for g in (np.flatnonzero(core), np.flatnonzero(~core)) if g.size]
+    assert gstart.tolist() == np.cumsum([0] + [g.size for g in groups]).tolist()
+    for k, g in enumerate(groups):
+        assert order[gstart[k] : gstart[k + 1]].tolist() == g.tolist()
+        np.testing.assert_allclose(spread[k], [dist[g].max(), dyaw[g].max()], rtol=1e-12)
