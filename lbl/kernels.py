@@ -971,6 +971,40 @@ def segment_distances(q: FloatArray, a: FloatArray, b: FloatArray) -> Any:
 
 
 @_jit
+def grid_query(
+    keys: IntArray, start: IntArray, items: IntArray, origin: FloatArray, cell: float,
+    shape: IntArray, a: FloatArray, b: FloatArray, cx: float, cy: float, radius: float,
+) -> Any:  # fmt: skip
+    """Items (segments a–b, (M, 2) each) within ``radius`` of (cx, cy), sorted: the cells of
+    a uniform grid (``lbl.mapindex._Grid``: sorted cell ``keys`` = ix · ny + iy with their item
+    runs ``start`` into ``items``) that the query circle's box meets, then the exact
+    point-to-segment distance (:func:`segment_distances`' arithmetic)."""
+    nx, ny = shape[0], shape[1]
+    ix0 = max(math.floor((cx - radius - origin[0]) / cell), 0)
+    ix1 = min(math.floor((cx + radius - origin[0]) / cell), nx - 1)
+    iy0 = max(math.floor((cy - radius - origin[1]) / cell), 0)
+    iy1 = min(math.floor((cy + radius - origin[1]) / cell), ny - 1)
+    seen = np.zeros(a.shape[0], dtype=np.bool_)
+    out = np.empty(a.shape[0], dtype=np.int64)
+    n = 0
+    for ix in range(ix0, ix1 + 1):
+        for iy in range(iy0, iy1 + 1):
+            key = ix * ny + iy
+            p = np.searchsorted(keys, key)
+            if p >= keys.shape[0] or keys[p] != key:
+                continue
+            for q in range(start[p], start[p + 1]):
+                it = items[q]
+                if seen[it]:
+                    continue
+                seen[it] = True
+                if _seg_dist(cx, cy, a[it, 0], a[it, 1], b[it, 0], b[it, 1]) <= radius:
+                    out[n] = it
+                    n += 1
+    return np.sort(out[:n])
+
+
+@_jit
 def particle_groups(poses: Any, center: Any, po: Any, dl: Any, pl: Any) -> Any:
     """The particles split into a core (90 %) and the outliers (far recovery particles, say),
     so that the core's candidate search radius is not widened by the outliers'

@@ -1,9 +1,9 @@
 """A spatial index of a landmark map for window queries (spec §6.7, §7 step 3).
 
-Every landmark is indexed through *items*: the point of a PO, the midpoint of a DL, the midpoint of
-every segment of a PL; each item carries its extent (0, half the dash, half the segment). One
-k-d tree per kind (scipy's ``cKDTree``) over the items answers "which landmarks come within r of
-c": candidates within r + the largest extent, then the exact point-to-segment distance.
+Every landmark is indexed through *items*: the point of a PO, the dash of a DL, every segment of
+a PL. One uniform grid per kind (cells of ``GRID_CELL_M``, each listing the items whose bounding
+box meets it) answers "which landmarks come within r of c": the items of the cells the circle's
+box meets, then the exact point-to-segment distance, compiled (:func:`lbl.kernels.grid_query`).
 
 :meth:`MapIndex.section` cuts the map section the particle filter needs at one step as plain
 arrays per kind (:class:`MapSection`): points, dash ends and — for polylines — only the segments
@@ -14,11 +14,9 @@ inside the window, each marked with whether it is the first or the last segment 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial import cKDTree
 
 from lbl.errors import MapError
 from lbl.frames import FloatArray
@@ -26,7 +24,7 @@ from lbl.landmarks import IntArray, Kind, LandmarkMap, LandmarkTable
 
 BoolArray = NDArray[np.bool_]
 
-__all__ = ["MapIndex", "MapSection", "SegmentTree", "segment_distance"]
+__all__ = ["MapIndex", "MapSection", "segment_distance"]
 
 #: Covariance used where a map gives none (ground-truth maps often do not), σ in metres.
 DEFAULT_MAP_SIGMA_M = 0.1
@@ -58,52 +56,6 @@ def segment_distance(q: ArrayLike, a: ArrayLike, b: ArrayLike) -> FloatArray:
         for v in arrays
     ]
     return np.asarray(segment_distances(*flat), dtype=np.float64).reshape(shape[:-1])
-
-
-@dataclass(frozen=True, eq=False)
-class SegmentTree:
-    """Segments a–b (points where a == b) with a k-d tree over their midpoints, for "which come
-    within r of these points" queries.
-
-    Attributes:
-        a, b: (M, 2) segment ends, metres.
-        tree: the k-d tree over the midpoints (None without segments).
-        max_extent: half the longest segment, metres.
-    """
-
-    a: FloatArray
-    b: FloatArray
-    tree: cKDTree | None
-    max_extent: float
-
-    @classmethod
-    def of(cls, a: FloatArray, b: FloatArray) -> SegmentTree:
-        """The tree of segments a–b, (M, 2) each."""
-        if a.shape[0] == 0:
-            return cls(a, b, None, 0.0)
-        ext = 0.5 * np.hypot(*(b - a).T)
-        return cls(a, b, cKDTree(0.5 * (a + b)), float(ext.max()))
-
-    def pairs(self, q: FloatArray, radius: FloatArray) -> tuple[IntArray, IntArray]:
-        """Pairs (i, j) with distance(q_i, segment j) ≤ radius_i, sorted by (i, j).
-
-        Args:
-            q: (N, 2) query points, metres.
-            radius: (N,) radii, metres.
-        """
-        from lbl.kernels import segment_distances  # compiled on first use
-
-        none = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
-        if self.tree is None or q.shape[0] == 0:
-            return none
-        lists = self.tree.query_ball_point(q, radius + self.max_extent, return_sorted=True)
-        counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
-        if counts.sum() == 0:
-            return none
-        qi = np.repeat(np.arange(q.shape[0], dtype=np.int64), counts)  # sorted by (i, j)
-        mj = np.concatenate([np.asarray(x, dtype=np.int64) for x in lists if x])
-        keep = segment_distances(q[qi], self.a[mj], self.b[mj]) <= radius[qi]
-        return qi[keep], mj[keep]
 
 
 @dataclass(frozen=True, eq=False)
@@ -140,33 +92,53 @@ class MapSection:
         """Whether the window holds no landmark at all."""
         return len(self) == 0
 
-    @cached_property
-    def po_tree(self) -> SegmentTree:
-        """The poles as a :class:`SegmentTree` (built once, on first use)."""
-        return SegmentTree.of(self.po_xy, self.po_xy)
-
-    @cached_property
-    def dl_tree(self) -> SegmentTree:
-        """The dashes as segments between their ends."""
-        return SegmentTree.of(self.dl_ends[:, 0], self.dl_ends[:, 1])
-
-    @cached_property
-    def pl_tree(self) -> SegmentTree:
-        """The polyline segments of the window."""
-        return SegmentTree.of(self.seg_a, self.seg_b)
-
     def counts(self) -> dict[str, int]:
         """Landmarks per kind in the window."""
         return {k.value: int(r.size) for k, r in self.rows.items()}
 
 
+#: Cell size of the map index's grid, metres.
+GRID_CELL_M = 16.0
+
+
+@dataclass(frozen=True, eq=False)
+class _Grid:
+    """A uniform grid over segments: every cell their bounding boxes meet, as sorted keys
+    ix · ny + iy with the runs of their items (see :func:`lbl.kernels.grid_query`)."""
+
+    keys: IntArray  # (U,) sorted cell keys
+    start: IntArray  # (U + 1,) item runs
+    items: IntArray  # (K,) item of every (cell, item) entry
+    origin: FloatArray  # (2,) lower-left corner, metres
+    shape: IntArray  # (2,) nx, ny
+
+    @classmethod
+    def of(cls, a: FloatArray, b: FloatArray, cell: float = GRID_CELL_M) -> _Grid:
+        """The grid of segments a–b, (M, 2) each (M ≥ 1)."""
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        origin = lo.min(axis=0)
+        i0 = np.floor((lo - origin) / cell).astype(np.int64)
+        i1 = np.floor((hi - origin) / cell).astype(np.int64)
+        shape = i1.max(axis=0) + 1
+        span = i1 - i0 + 1
+        counts = span[:, 0] * span[:, 1]
+        item = np.repeat(np.arange(a.shape[0], dtype=np.int64), counts)
+        local = np.arange(item.size) - np.repeat(np.cumsum(counts) - counts, counts)
+        ix = i0[item, 0] + local // span[item, 1]
+        iy = i0[item, 1] + local % span[item, 1]
+        key = ix * shape[1] + iy
+        order = np.argsort(key, kind="stable")
+        keys, first = np.unique(key[order], return_index=True)
+        start = np.append(first, order.size).astype(np.int64)
+        return cls(keys.astype(np.int64), start, item[order], origin, shape.astype(np.int64))
+
+
 @dataclass(frozen=True, eq=False)
 class _KindIndex:
-    tree: cKDTree | None
+    grid: _Grid | None
     item_row: IntArray  # (I,) landmark row of every item
     item_a: FloatArray  # (I, 2) item as a segment a–b (a == b for points)
     item_b: FloatArray
-    max_extent: float
 
 
 class MapIndex:
@@ -199,6 +171,13 @@ class MapIndex:
         po, dl = self.tables[Kind.PO], self.tables[Kind.DL]
         self._po_xy, self._po_cov = po.xy[po.offsets[:-1]], po.cov[po.offsets[:-1]]
         self._dl_ends, self._dl_ends_cov = dl.ends, dl.ends_cov
+        # per PL item (segment): its covariance and whether it starts / ends its polyline
+        pl, pidx = self.tables[Kind.PL], self._index[Kind.PL]
+        first_item = np.searchsorted(pidx.item_row, pidx.item_row)
+        vertex = pl.offsets[pidx.item_row] + (np.arange(pidx.item_row.size) - first_item)
+        self._seg_cov = 0.5 * (pl.cov[vertex] + pl.cov[vertex + 1])
+        self._seg_first = np.asarray(vertex == pl.offsets[pidx.item_row], dtype=bool)
+        self._seg_last = np.asarray(vertex + 2 == pl.offsets[pidx.item_row + 1], dtype=bool)
 
     @staticmethod
     def _build(table: LandmarkTable) -> _KindIndex:
@@ -215,29 +194,26 @@ class MapIndex:
             item_row = np.arange(len(table), dtype=np.int64)
         a = np.asarray(a, dtype=np.float64).reshape(-1, 2)
         b = np.asarray(b, dtype=np.float64).reshape(-1, 2)
-        half = 0.5 * np.hypot(*(b - a).T) if a.size else np.zeros(0)
-        tree = cKDTree(0.5 * (a + b)) if a.shape[0] else None
-        ext = float(half.max()) if half.size else 0.0
-        return _KindIndex(tree, item_row.astype(np.int64), a, b, ext)
+        grid = _Grid.of(a, b) if a.shape[0] else None
+        return _KindIndex(grid, item_row.astype(np.int64), a, b)
 
     def __len__(self) -> int:
         return len(self.map)
 
     def _items_within(self, kind: Kind, center: FloatArray, radius: float) -> IntArray:
         idx = self._index[kind]
-        if idx.tree is None:
+        if idx.grid is None:
             return np.zeros(0, dtype=np.int64)
-        from lbl.kernels import segment_distances  # compiled on first use
+        from lbl.kernels import grid_query  # compiled on first use
 
-        cand = np.asarray(
-            idx.tree.query_ball_point(center, radius + idx.max_extent), dtype=np.int64
-        )
-        if cand.size == 0:
-            return cand
-        q = np.empty((cand.size, 2))
-        q[:] = center
-        d = segment_distances(q, idx.item_a[cand], idx.item_b[cand])
-        return np.sort(cand[d <= radius])
+        g = idx.grid
+        return np.asarray(
+            grid_query(
+                g.keys, g.start, g.items, g.origin, GRID_CELL_M, g.shape, idx.item_a,
+                idx.item_b, float(center[0]), float(center[1]), float(radius),
+            ),
+            dtype=np.int64,
+        )  # fmt: skip
 
     def query_radius(self, center_xy: ArrayLike, radius: float) -> dict[Kind, IntArray]:
         """Rows of every landmark that comes within ``radius`` of a point.
@@ -273,27 +249,23 @@ class MapIndex:
             rows[kind] = self._index[kind].item_row[items]
         po_rows, dl_rows = rows[Kind.PO], rows[Kind.DL]
         seg = self._items_within(Kind.PL, c, r)
-        pl = self.tables[Kind.PL]
         pidx = self._index[Kind.PL]
-        seg_row = pidx.item_row[seg]
-        pl_rows, seg_line = np.unique(seg_row, return_inverse=True)
-        rows[Kind.PL] = pl_rows.astype(np.int64)
-        # segment k of row i starts at vertex offsets[i] + (k - first item of row i)
-        first_item = np.searchsorted(pidx.item_row, seg_row)
-        vertex = pl.offsets[seg_row] + (seg - first_item)
-        last_vertex = pl.offsets[seg_row + 1] - 1
+        seg_row = pidx.item_row[seg]  # non-decreasing: items are numbered line by line
+        new = np.ones(seg.size, dtype=bool)
+        new[1:] = seg_row[1:] != seg_row[:-1]
+        rows[Kind.PL] = seg_row[new]
         return MapSection(
-            rows={k: rows[k].astype(np.int64) for k in Kind},
+            rows=rows,
             po_xy=self._po_xy[po_rows],
             po_cov=self._po_cov[po_rows],
             dl_ends=self._dl_ends[dl_rows],
             dl_cov=self._dl_ends_cov[dl_rows],
             seg_a=pidx.item_a[seg],
             seg_b=pidx.item_b[seg],
-            seg_cov=0.5 * (pl.cov[vertex] + pl.cov[vertex + 1]),
-            seg_line=seg_line.astype(np.int64).reshape(-1),
-            seg_first=np.asarray(vertex == pl.offsets[seg_row], dtype=bool),
-            seg_last=np.asarray(vertex + 1 == last_vertex, dtype=bool),
+            seg_cov=self._seg_cov[seg],
+            seg_line=np.cumsum(new, dtype=np.int64) - 1,
+            seg_first=self._seg_first[seg],
+            seg_last=self._seg_last[seg],
         )
 
     def polyline(self, row: int) -> FloatArray:
