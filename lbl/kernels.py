@@ -971,6 +971,30 @@ def segment_distances(q: FloatArray, a: FloatArray, b: FloatArray) -> Any:
 
 
 @_jit
+def valid_tracks(
+    xy: FloatArray, cov: FloatArray, offsets: IntArray, belief: FloatArray, min_llr: float
+) -> Any:
+    """(n,) bool: tracks with belief ≥ ``min_llr`` whose every vertex is finite with a finite,
+    positive-definite covariance (σ_xx > 0, det > 0): what the particle filter observes."""
+    n = belief.shape[0]
+    keep = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        ok = belief[i] >= min_llr
+        for v in range(offsets[i], offsets[i + 1]):
+            if not ok:
+                break
+            c = cov[v]
+            det = c[0, 0] * c[1, 1] - c[0, 1] * c[1, 0]
+            ok = (
+                math.isfinite(xy[v, 0]) and math.isfinite(xy[v, 1]) and math.isfinite(c[0, 0])
+                and math.isfinite(c[0, 1]) and math.isfinite(c[1, 0]) and math.isfinite(c[1, 1])
+                and det > 0.0 and c[0, 0] > 0.0
+            )  # fmt: skip
+        keep[i] = ok
+    return keep
+
+
+@_jit
 def grid_query(
     keys: IntArray, start: IntArray, items: IntArray, origin: FloatArray, cell: float,
     shape: IntArray, a: FloatArray, b: FloatArray, cx: float, cy: float, radius: float,

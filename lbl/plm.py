@@ -362,14 +362,17 @@ class Observations:
 
 def _selected(t: TrackArrays | None, min_llr: float) -> TrackArrays | None:
     """The tracks with belief ≥ ``min_llr`` and finite, positive-definite covariances."""
+    from lbl.kernels import valid_tracks  # compiled on first use
+
     if t is None or t.belief.size == 0:
         return None
-    c = t.cov
-    det = c[:, 0, 0] * c[:, 1, 1] - c[:, 0, 1] * c[:, 1, 0]
-    good_v = np.isfinite(c).all(axis=(1, 2)) & (det > 0) & (c[:, 0, 0] > 0)
-    good_v &= np.isfinite(t.xy).all(axis=1)
-    good = np.logical_and.reduceat(good_v, t.offsets[:-1]) if t.xy.shape[0] else good_v
-    keep = good & (t.belief >= min_llr)
+    keep = valid_tracks(
+        np.ascontiguousarray(t.xy, dtype=np.float64),
+        np.ascontiguousarray(t.cov, dtype=np.float64),
+        np.ascontiguousarray(t.offsets, dtype=np.int64),
+        np.ascontiguousarray(t.belief, dtype=np.float64),
+        float(min_llr),
+    )
     if keep.all():
         return t
     if not keep.any():

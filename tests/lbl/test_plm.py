@@ -693,3 +693,25 @@ def test_observations_keep_tracks_above_the_belief_threshold() -> None:
     assert obs.n == 1
     assert obs.po_xy.tolist() == [[1.0, 2.0]]
     assert obs.po_weight[0] == pytest.approx(1.0 / (1.0 + math.exp(-5.0)))
+
+
+def test_observations_drop_polylines_with_any_bad_vertex() -> None:
+    """A polyline with one vertex whose covariance is not positive definite or not finite is
+    left out whole; the others keep all their vertices."""
+    good = np.tile(np.eye(2) * 0.01, (3, 1, 1))
+    bad_det = good.copy()
+    bad_det[1] = [[0.01, 0.0], [0.0, -0.01]]
+    xy = np.array([[0.0, 0.0], [2.0, 0.0], [4.0, 0.1]])
+    bad_nan = good.copy()
+    bad_nan[2, 0, 1] = np.nan
+    lines = [
+        Landmark(Kind.PL, "solid", xy, good, belief=9.0),
+        Landmark(Kind.PL, "solid", xy + 1.0, bad_det, belief=9.0),
+        Landmark(Kind.PL, "solid", xy - 1.0, bad_nan, belief=9.0),
+        Landmark(Kind.PL, "solid", xy + 2.0, good, belief=9.0),
+    ]
+    obs = Observations.from_tracks(
+        {Kind.PL: LandmarkTable.from_landmarks(Kind.PL, lines)}, min_llr=4.6
+    )
+    assert obs.pl_offsets.tolist() == [0, 3, 6]
+    assert np.array_equal(obs.pl_xy, np.vstack([xy, xy + 2.0]))
