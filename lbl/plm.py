@@ -17,9 +17,12 @@ Cost. The sensor model never compares every particle with every map landmark. Un
 estimate it finds, per observation (per vertex for polylines), the map candidates within a radius
 that covers the whole particle cloud (largest position offset + largest heading offset × range)
 plus the distance beyond which a pair's p_ij is below ``cutoff_ratio · ν``; only those k pairs are
-evaluated per particle: O(F · N · k). Map candidates are moved into each particle's vehicle
-frame (rather than the observations into ENU) so that the observation covariances need no
-per-particle rotation.
+evaluated per particle: O(F · N · k). The candidate search itself runs over the map section once
+per particle group (the core of the cloud and its outliers), independent of F. Map candidates
+are moved into each particle's vehicle frame (rather than the observations into ENU) so that
+the observation covariances need no per-particle rotation. Search, r² and the closed form run
+compiled, one call per landmark kind and step (:func:`lbl.kernels.sog_points`,
+:func:`lbl.kernels.sog_lines`).
 
 **[beyond]** (all switchable in :class:`PlmOptions`): the GNSS fix as one more SoG term with the
 same ν floor (so that the filter is a GNSS + odometry filter where the map has nothing, and
