@@ -192,8 +192,10 @@ class MapIndex:
         else:
             a = b = table.xy
             item_row = np.arange(len(table), dtype=np.int64)
-        a = np.asarray(a, dtype=np.float64).reshape(-1, 2)
-        b = np.asarray(b, dtype=np.float64).reshape(-1, 2)
+        # own writable C copies: the window query then compiles for one array type, whatever
+        # the tables were read from (read-only arrays of a file, strided views of dash ends)
+        a = np.array(a, dtype=np.float64).reshape(-1, 2)
+        b = np.array(b, dtype=np.float64).reshape(-1, 2)
         grid = _Grid.of(a, b) if a.shape[0] else None
         return _KindIndex(grid, item_row.astype(np.int64), a, b)
 

@@ -34,18 +34,26 @@ step "two simulated drives through the Karlsruhe map (different seeds), ingested
 "$LBL" ingest "$OUT/ka-1" -o "$OUT/ka-1.drive"
 "$LBL" ingest "$OUT/ka-2" -o "$OUT/ka-2.drive"
 
-step "map from the first drive (reference motion), compared with the ground truth"
 wait "$WARM_UP" || { cat "$OUT/warm-up.log"; exit 1; }
+# the SPRT fit needs only the first drive and the ground truth: on the second core, beside the
+# map and the localisation; its output is shown after theirs
+"$LBL" sprt-fit "$OUT/ka-1.drive" --ground-truth "$KA" -o "$OUT/fitted-vehicle.xml" \
+    --report "$OUT/sprt-fit-report.pdf" > "$OUT/sprt-fit.log" 2>&1 &
+SPRT_FIT=$!
+
+step "map from the first drive (reference motion), compared with the ground truth"
 "$LBL" map "$OUT/ka-1.drive" -o "$OUT/ka-map.gpkg" --report "$OUT/map-report.pdf"
 "$LBL" compare "$KA" "$OUT/ka-map.gpkg" --trajectory "$OUT/ka-1.drive" \
     -o "$OUT/compare-windows.csv" --report "$OUT/compare-report.pdf"
 
-step "SPRT rates of every sensor estimated against the ground truth (spec §10)"
-"$LBL" sprt-fit "$OUT/ka-1.drive" --ground-truth "$KA" -o "$OUT/fitted-vehicle.xml" \
-    --report "$OUT/sprt-fit-report.pdf"
-
 step "localise the second drive in that map (GNSS + odometry + landmarks)"
 "$LBL" localise "$OUT/ka-2.drive" --map "$OUT/ka-map.gpkg" -o "$OUT/ka-2-poses.csv" \
     --report "$OUT/localise-report.pdf"
+
+step "SPRT rates of every sensor estimated against the ground truth (spec §10)"
+SPRT_STATUS=0
+wait "$SPRT_FIT" || SPRT_STATUS=$?
+cat "$OUT/sprt-fit.log"
+[ "$SPRT_STATUS" -eq 0 ] || exit "$SPRT_STATUS"
 
 printf '\nDemo outputs are in %s (%d s)\n' "$OUT" "$SECONDS"
