@@ -808,25 +808,6 @@ def ragged_boxes(xy: FloatArray, offsets: IntArray) -> Any:
 
 
 @_jit
-def polygon_window(polygon: FloatArray, pose: Any, margin: float) -> Any:
-    """Bounding box ``(lo, hi)`` ((2,) corners), grown by ``margin``, of a polygon (P, 2) given
-    in a pose's local frame, in the pose's parent frame (the arithmetic of
-    :func:`lbl.frames.se2_apply` for one pose; ``pose`` = (x, y, cos ψ, sin ψ))."""
-    px, py, co, si = pose
-    lo = np.full(2, np.inf)
-    hi = np.full(2, -np.inf)
-    for i in range(polygon.shape[0]):
-        x = px + co * polygon[i, 0] - si * polygon[i, 1]
-        y = py + si * polygon[i, 0] + co * polygon[i, 1]
-        lo[0], lo[1] = min(lo[0], x), min(lo[1], y)
-        hi[0], hi[1] = max(hi[0], x), max(hi[1], y)
-    for d in range(2):
-        lo[d] -= margin
-        hi[d] += margin
-    return lo, hi
-
-
-@_jit
 def boxes_near(box: FloatArray, lo: FloatArray, hi: FloatArray) -> Any:
     """(T,) bool: which boxes (T, 4) overlap the window [lo, hi] ((2,) corners)."""
     out = np.empty(box.shape[0], dtype=np.bool_)
@@ -953,11 +934,7 @@ def segment_distances(q: FloatArray, a: FloatArray, b: FloatArray) -> Any:
     point), the arithmetic of :func:`lbl.mapindex.segment_distance`."""
     out = np.empty(q.shape[0])
     for k in range(q.shape[0]):
-        dx, dy = b[k, 0] - a[k, 0], b[k, 1] - a[k, 1]
-        dd = dx * dx + dy * dy
-        t = ((q[k, 0] - a[k, 0]) * dx + (q[k, 1] - a[k, 1]) * dy) / dd if dd > 0.0 else 0.0
-        t = min(max(t, 0.0), 1.0)
-        out[k] = math.hypot(q[k, 0] - (a[k, 0] + t * dx), q[k, 1] - (a[k, 1] + t * dy))
+        out[k] = _seg_dist(q[k, 0], q[k, 1], a[k, 0], a[k, 1], b[k, 0], b[k, 1])
     return out
 
 
@@ -1002,7 +979,7 @@ def grid_query(
     """Items (segments a–b, (M, 2) each) within ``radius`` of (cx, cy), sorted: the cells of
     a uniform grid (``lbl.mapindex._Grid``: sorted cell ``keys`` = ix · ny + iy with their item
     runs ``start`` into ``items``) that the query circle's box meets, then the exact
-    point-to-segment distance (:func:`segment_distances`' arithmetic)."""
+    point-to-segment distance (:func:`_seg_dist`, as :func:`segment_distances`)."""
     nx, ny = shape[0], shape[1]
     ix0 = max(math.floor((cx - radius - origin[0]) / cell), 0)
     ix1 = min(math.floor((cx + radius - origin[0]) / cell), nx - 1)
@@ -1807,7 +1784,7 @@ def point_gate(
     Args:
         xy, cov, box, fs: the tracks' state (:class:`lbl.tfm._PointTracks`), (T, n, 2),
             (T, n, 2, 2), (T, 4), (T, 7).
-        win_lo, win_hi: the near-FOV window (:func:`polygon_window`).
+        win_lo, win_hi: the near-FOV window (``lbl.tfm.TrackingModel._all_windows``).
         s, turn, q_pos, q_ang, px, py, step_m, step_rad: as :func:`motion_noise`.
         m_xy_all, m_cov_all, v0, m_n: the kind's measurement points of the drive; the cycle's
             are the m_n landmarks from point v0.

@@ -444,11 +444,9 @@ class TrackArrays:
     Attributes:
         xy: (V, 2) vertices, metres; ``cov`` (V, 2, 2) their covariances, m².
         offsets: (n + 1,) vertex offsets of the n tracks; ``belief`` (n,) their LLR.
-        nv: vertices per track (1 PO, 2 DL; 0 for polylines, which vary).
     """
 
     xy: FloatArray
     cov: FloatArray
     offsets: IntArray
     belief: FloatArray
-    nv: int

@@ -313,16 +313,7 @@ class Observations:
             belief_weighting: weight each observation by P_T = 1 / (1 + e^−LLR).
         """
 
-        arrays = {
-            kind: TrackArrays(
-                t.xy,
-                t.cov,
-                t.offsets,
-                t.belief,
-                1 if kind is Kind.PO else 2 if kind is Kind.DL else 0,
-            )
-            for kind, t in tracks.items()
-        }
+        arrays = {k: TrackArrays(t.xy, t.cov, t.offsets, t.belief) for k, t in tracks.items()}
         return cls.from_arrays(arrays, min_llr=min_llr, belief_weighting=belief_weighting)
 
     @classmethod
@@ -383,7 +374,7 @@ def _selected(t: TrackArrays | None, min_llr: float) -> TrackArrays | None:
     counts = np.diff(t.offsets)[keep]
     vert = np.repeat(keep, np.diff(t.offsets))
     offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-    return TrackArrays(t.xy[vert], t.cov[vert], offsets, t.belief[keep], t.nv)
+    return TrackArrays(t.xy[vert], t.cov[vert], offsets, t.belief[keep])
 
 
 # --------------------------------------------------------------------------------------------

@@ -352,8 +352,9 @@ class TrackingModel:
         return self._near_win
 
     def _all_windows(self) -> tuple[FloatArray, FloatArray]:
-        """:meth:`_window` of every cycle at once, (C, 2) lo and hi (the arithmetic of
-        :func:`lbl.kernels.polygon_window`)."""
+        """:meth:`_window` of every cycle at once, (C, 2) lo and hi: the bounding box of the
+        sensor's FOV placed with the cycle's pose (the arithmetic of
+        :func:`lbl.frames.se2_apply`), grown by ``NEAR_MARGIN_M``."""
         n = len(self.cycles)
         lo, hi = np.full((n, 2), np.inf), np.full((n, 2), -np.inf)
         v = self._vrf_all
@@ -607,23 +608,19 @@ class TrackingModel:
     def _arrays_vrf(self, kind: Kind, pose: FloatArray, rows: IntArray) -> TrackArrays:
         st = self.tracks[kind]
         if not rows.size:
-            nv = 1 if kind is Kind.PO else 2
             return TrackArrays(
-                np.zeros((0, 2)), np.zeros((0, 2, 2)), np.zeros(1, np.int64), np.zeros(0), nv
+                np.zeros((0, 2)), np.zeros((0, 2, 2)), np.zeros(1, np.int64), np.zeros(0)
             )
         q = (self._s, self._turn, self._q_pos, self._q_ang, float(pose[0]), float(pose[1]))
         if isinstance(st, _LineTracks):
             xy, cov, offsets = line_noise(st.xy, st.cov, st.off, st.f, rows, *q, Q_STEP_M,
                                           Q_STEP_RAD)  # fmt: skip
-            nv = 0
         else:
             xy, cov = point_noise(st.xy, st.cov, st.f, rows, *q, Q_STEP_M, Q_STEP_RAD)
-            nv = st.xy.shape[1]
-            offsets = np.arange(rows.size + 1) * nv
+            offsets = np.arange(rows.size + 1) * st.xy.shape[1]
         return TrackArrays(
-            se2_apply_inverse(pose, xy), rotate_cov(cov, -pose[2]), offsets,
-            st.f[rows, F_LLR], nv,
-        )  # fmt: skip
+            se2_apply_inverse(pose, xy), rotate_cov(cov, -pose[2]), offsets, st.f[rows, F_LLR]
+        )
 
     def _kind_vrf(self, kind: Kind, pose: FloatArray) -> LandmarkTable:
         st = self.tracks[kind]

@@ -31,7 +31,6 @@ from lbl.kernels import (
     particle_groups,
     point_cost_matrix,
     point_noise,
-    polygon_window,
     ragged_boxes,
     ragged_take,
     ring_areas,
@@ -192,10 +191,6 @@ def test_frame_changes_repeat_se2_exactly(seed: int) -> None:
     pose = np.array([*rng.uniform(-5e3, 5e3, 2), rng.uniform(-4.0, 4.0)])
     xy = rng.uniform(-6e3, 6e3, size=(int(rng.integers(1, 30)), 2))
     np.testing.assert_array_equal(to_local(xy, _pose4(pose)), se2_apply_inverse(pose, xy))
-    lo, hi = polygon_window(xy, _pose4(pose), 3.0)
-    xy_f = se2_apply(pose, xy)
-    np.testing.assert_array_equal(lo, xy_f.min(axis=0) - 3.0)
-    np.testing.assert_array_equal(hi, xy_f.max(axis=0) + 3.0)
 
 
 def test_box_selections_equal_their_numpy_form() -> None:

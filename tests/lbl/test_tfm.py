@@ -260,10 +260,10 @@ def test_tracker_options_still_map_the_static_world(change: dict[str, dict[str, 
 
 
 def test_precomputed_windows_and_observed_arrays_match_their_references() -> None:
-    """The near-FOV window of every cycle equals :func:`lbl.kernels.polygon_window` of the
-    cycle's pose; ``observed_vrf`` equals ``tracks_vrf`` restricted to the belief threshold."""
-    from lbl.kernels import polygon_window
-    from lbl.tfm import NEAR_MARGIN_M, _pose4
+    """The near-FOV window of every cycle is the bounding box of the sensor's FOV placed with
+    the cycle's pose by :func:`lbl.frames.se2_apply`, grown by the margin (to the bit);
+    ``observed_vrf`` equals ``tracks_vrf`` restricted to the belief threshold."""
+    from lbl.tfm import NEAR_MARGIN_M
 
     cfg = sc.config(sc.sensor("lidar", [Kind.PO]))
     drive = sc.Scenario([POLE], speed=5.0).drive(cfg)
@@ -272,9 +272,9 @@ def test_precomputed_windows_and_observed_arrays_match_their_references() -> Non
     tfm = TrackingModel(cfg, cycles, tracking)
     poses = tracking.pose_at(cycles.t_meas_ns)
     for c in range(0, len(cycles), 7):
-        fov = cycles.sensors[int(cycles.sensor[c])].fov_vrf
-        lo, hi = polygon_window(fov, _pose4(poses[c]), NEAR_MARGIN_M)
-        assert np.array_equal(tfm._win_lo[c], lo) and np.array_equal(tfm._win_hi[c], hi)
+        fov_f = se2_apply(poses[c], cycles.sensors[int(cycles.sensor[c])].fov_vrf)
+        assert np.array_equal(tfm._win_lo[c], fov_f.min(axis=0) - NEAR_MARGIN_M)
+        assert np.array_equal(tfm._win_hi[c], fov_f.max(axis=0) + NEAR_MARGIN_M)
     t = int(1e9) + int(6.2e9)
     tfm.run_until(t)
     table = tfm.tracks_vrf(t)[Kind.PO]
