@@ -176,8 +176,23 @@ def wrap_angle(a: ArrayLike) -> FloatArray:
     -1.5707963267948966
     """
     x = _as_float(a)
-    w = np.mod(x + np.pi, 2.0 * np.pi) - np.pi
-    return np.where(w == -np.pi, np.pi, w)
+    if x.ndim == 0:
+        return np.asarray(wrap_angle_scalar(float(x)))
+    w = x + np.pi  # in place from here: the same operations, fewer temporaries
+    np.mod(w, 2.0 * np.pi, out=w)
+    w -= np.pi
+    w[w == -np.pi] = np.pi
+    return w
+
+
+def wrap_angle_scalar(a: float) -> float:
+    """:func:`wrap_angle` of one float, in plain floats (bit for bit the same result).
+
+    >>> wrap_angle_scalar(3 * math.pi / 2)
+    -1.5707963267948966
+    """
+    w = (a + math.pi) % (2.0 * math.pi) - math.pi
+    return math.pi if w == -math.pi else w
 
 
 def bearing_to_yaw(bearing_deg: ArrayLike) -> FloatArray:
@@ -238,6 +253,17 @@ def se2_compose(a: ArrayLike, b: ArrayLike) -> FloatArray:
     x = pa[..., 0] + c * pb[..., 0] - s * pb[..., 1]
     y = pa[..., 1] + s * pb[..., 0] + c * pb[..., 1]
     return _last_axis(x, y, wrap_angle(pa[..., 2] + pb[..., 2]))
+
+
+def se2_compose_scalar(
+    a: tuple[float, float, float], b: tuple[float, float, float]
+) -> tuple[float, float, float]:
+    """:func:`se2_compose` of two single poses (x, y metres, yaw radians), in plain floats (bit
+    for bit the same result; called several times per particle-filter step)."""
+    ax, ay, ayaw = a
+    bx, by, byaw = b
+    c, s = math.cos(ayaw), math.sin(ayaw)
+    return ax + c * bx - s * by, ay + s * bx + c * by, wrap_angle_scalar(ayaw + byaw)
 
 
 def se2_inverse(p: ArrayLike) -> FloatArray:

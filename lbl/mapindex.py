@@ -97,6 +97,12 @@ class MapSection:
         return {k.value: int(r.size) for k, r in self.rows.items()}
 
 
+def _rows(a: FloatArray, idx: IntArray) -> FloatArray:
+    """``a[idx]``: the rows ``idx`` (M,) of an (N, …) array, as a new C-contiguous array
+    (:func:`numpy.take` copies whole rows, several times faster than fancy indexing)."""
+    return np.take(a, idx, axis=0)
+
+
 #: Cell size of the map index's grid, metres.
 GRID_CELL_M = 16.0
 
@@ -258,13 +264,13 @@ class MapIndex:
         rows[Kind.PL] = seg_row[new]
         return MapSection(
             rows=rows,
-            po_xy=self._po_xy[po_rows],
-            po_cov=self._po_cov[po_rows],
-            dl_ends=self._dl_ends[dl_rows],
-            dl_cov=self._dl_ends_cov[dl_rows],
-            seg_a=pidx.item_a[seg],
-            seg_b=pidx.item_b[seg],
-            seg_cov=self._seg_cov[seg],
+            po_xy=_rows(self._po_xy, po_rows),
+            po_cov=_rows(self._po_cov, po_rows),
+            dl_ends=_rows(self._dl_ends, dl_rows),
+            dl_cov=_rows(self._dl_ends_cov, dl_rows),
+            seg_a=_rows(pidx.item_a, seg),
+            seg_b=_rows(pidx.item_b, seg),
+            seg_cov=_rows(self._seg_cov, seg),
             seg_line=np.cumsum(new, dtype=np.int64) - 1,
             seg_first=self._seg_first[seg],
             seg_last=self._seg_last[seg],

@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from lbl.errors import InputError
-from lbl.frames import FloatArray, se2_interpolate, wrap_angle
+from lbl.frames import FloatArray, se2_interpolate, wrap_angle, wrap_angle_scalar
 from lbl.landmarks import IntArray
 
 
@@ -74,11 +74,15 @@ class MotionBuffer:
 
         :meth:`pose_at` and :func:`~lbl.frames.se2_relative` on two scalars, in plain floats
         (called several times per particle-filter step)."""
+        return np.array(self.relative_of(t_from_ns, t_to_ns))
+
+    def relative_of(self, t_from_ns: int, t_to_ns: int) -> tuple[float, float, float]:
+        """:meth:`relative` as plain floats (dx, dy metres, dψ radians)."""
         ax, ay, ayaw = self.pose_of(float(t_from_ns))
         bx, by, byaw = self.pose_of(float(t_to_ns))
         c, s = math.cos(ayaw), math.sin(ayaw)
         dx, dy = bx - ax, by - ay
-        return np.array([c * dx + s * dy, -s * dx + c * dy, _wrap(byaw - ayaw)])
+        return c * dx + s * dy, -s * dx + c * dy, wrap_angle_scalar(byaw - ayaw)
 
     def pose_of(self, t_ns: float) -> tuple[float, float, float]:
         """:meth:`pose_at` of one stamp, in plain floats."""
@@ -90,7 +94,8 @@ class MotionBuffer:
         w = min(max((t - t0) / (t1 - t0), 0.0), 1.0)
         x0, y0, yaw0 = ps[i].tolist()
         x1, y1, yaw1 = ps[i + 1].tolist()
-        return x0 + w * (x1 - x0), y0 + w * (y1 - y0), _wrap(yaw0 + w * _wrap(yaw1 - yaw0))
+        yaw = wrap_angle_scalar(yaw0 + w * wrap_angle_scalar(yaw1 - yaw0))
+        return x0 + w * (x1 - x0), y0 + w * (y1 - y0), yaw
 
     def path_length(self, t_ns: ArrayLike) -> FloatArray:
         """Cumulative distance travelled (metres) at each stamp, linearly interpolated."""
@@ -109,8 +114,17 @@ class MotionBuffer:
         dt = np.maximum(hi - lo, 1.0) * 1e-9
         return np.asarray(ds / dt, dtype=np.float64)
 
+    def speed_of(self, t_ns: float, window_ns: int = 200_000_000) -> float:
+        """:meth:`speed_at` of one stamp, in plain floats (the same result bit for bit).
 
-def _wrap(a: float) -> float:
-    """:func:`lbl.frames.wrap_angle` of one float."""
-    w = (a + math.pi) % (2.0 * math.pi) - math.pi
-    return math.pi if w == -math.pi else w
+        Args:
+            t_ns: the stamp, nanoseconds.
+            window_ns: length of the centred window, nanoseconds.
+
+        Returns:
+            The speed, m/s.
+        """
+        t, half = float(t_ns), window_ns / 2.0
+        lo, hi = max(t - half, float(self._t[0])), min(t + half, float(self._t[-1]))
+        s_lo, s_hi = np.interp((lo, hi), self._t, self._s).tolist()
+        return float((s_hi - s_lo) / (max(hi - lo, 1.0) * 1e-9))

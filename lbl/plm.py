@@ -58,7 +58,7 @@ from scipy.stats import qmc
 from lbl.config import CovarianceMode, PlmConfig
 from lbl.distances import largest_eigenvalue
 from lbl.errors import ConfigError, LocalisationError
-from lbl.frames import FloatArray, se2_compose, wrap_angle
+from lbl.frames import FloatArray, wrap_angle
 from lbl.landmarks import IntArray, Kind, LandmarkTable, TrackArrays
 from lbl.mapindex import MapIndex, MapSection
 
@@ -412,7 +412,11 @@ def effective_sample_size(weights: ArrayLike) -> float:
     4.0
     """
     w = np.asarray(weights, dtype=np.float64)
-    w = w / w.sum()
+    return _ess_normalised(w / w.sum())
+
+
+def _ess_normalised(w: FloatArray) -> float:
+    """:func:`effective_sample_size` of (F,) weights that sum to 1."""
     return float(1.0 / np.sum(w * w))
 
 
@@ -432,13 +436,18 @@ def low_variance_resample(weights: ArrayLike, n: int, rng: np.random.Generator) 
     """
     w = np.asarray(weights, dtype=np.float64)
     total = float(w.sum())
-    if n < 0 or w.size == 0 or not total > 0.0 or not np.all(np.isfinite(w)) or np.any(w < 0):
+    # all finite and ≥ 0 ⟺ min ≥ 0 (False for NaN) and max < ∞
+    valid = w.size > 0 and total > 0.0 and w.min() >= 0.0 and w.max() < math.inf
+    if n < 0 or not valid:
         raise LocalisationError("cannot resample: weights must be finite, ≥ 0, not all zero")
-    c = np.cumsum(w / total)
+    c = np.divide(w, total)
+    np.cumsum(c, out=c)
     c[-1] = 1.0
-    u = (rng.random() + np.arange(n)) / n
-    idx = np.searchsorted(c, u, side="right")
-    return np.minimum(idx, w.size - 1).astype(np.int64)
+    u = np.arange(n, dtype=np.float64)  # (draw + k) / n, in place
+    u += rng.random()
+    u /= n
+    idx = np.searchsorted(c, u, side="right").astype(np.int64, copy=False)
+    return np.minimum(idx, w.size - 1, out=idx)
 
 
 def weighted_mean_pose(poses: FloatArray, weights: FloatArray) -> FloatArray:
@@ -451,18 +460,44 @@ def weighted_mean_pose(poses: FloatArray, weights: FloatArray) -> FloatArray:
     Returns:
         (3,) the mean pose.
     """
-    w = weights / weights.sum()
+    return _mean_pose_normalised(poses, weights / weights.sum(), _yaw_trig(poses))
+
+
+def _yaw_trig(poses: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """(sin ψ, cos ψ), (F,) each, of (F, 3) poses: what :func:`weighted_mean_pose` needs of
+    them whatever the weights (computed once for both means of a step)."""
+    yaw = poses[:, 2]
+    return np.sin(yaw), np.cos(yaw)
+
+
+def _mean_pose_normalised(
+    poses: FloatArray, w: FloatArray, trig: tuple[FloatArray, FloatArray]
+) -> FloatArray:
+    """:func:`weighted_mean_pose` with (F,) weights ``w`` that sum to 1 and the poses'
+    :func:`_yaw_trig`."""
     xy = w @ poses[:, :2]
-    yaw = math.atan2(float(w @ np.sin(poses[:, 2])), float(w @ np.cos(poses[:, 2])))
+    yaw = math.atan2(float(w @ trig[0]), float(w @ trig[1]))
     return np.array([xy[0], xy[1], yaw])
 
 
 def weighted_covariance(poses: FloatArray, weights: FloatArray, mean: FloatArray) -> FloatArray:
     """Weighted covariance of (x, y, ψ) about ``mean`` (yaw residuals wrapped): (3, 3)."""
-    w = weights / weights.sum()
-    r = poses - mean
+    return _covariance_normalised(poses, weights / weights.sum(), mean)
+
+
+def _covariance_normalised(poses: FloatArray, w: FloatArray, mean: FloatArray) -> FloatArray:
+    """:func:`weighted_covariance` with (F,) weights ``w`` that sum to 1."""
+    # column by column (NumPy is slow on rows of three), into the memory layout (C or F order)
+    # that ``r = poses - mean`` and ``r * w[:, None]`` would have: the same product (BLAS sums
+    # in an order that depends on it)
+    r = np.empty_like(poses, dtype=np.float64)
+    rw = np.empty_like(r)
+    for k in range(3):
+        np.subtract(poses[:, k], mean[k], out=r[:, k])
     r[:, 2] = wrap_angle(r[:, 2])
-    return np.asarray((r * w[:, None]).T @ r, dtype=np.float64)
+    for k in range(3):
+        np.multiply(r[:, k], w, out=rw[:, k])
+    return np.asarray(rw.T @ r, dtype=np.float64)
 
 
 def floored_covariance(cov: FloatArray, config: PlmConfig) -> FloatArray:
@@ -476,11 +511,24 @@ def floored_covariance(cov: FloatArray, config: PlmConfig) -> FloatArray:
     every direction is reported as it is.
     """
     out = np.array(cov, dtype=np.float64)
-    lam, vec = np.linalg.eigh(out[:2, :2])
-    raise_xy = np.maximum(config.s0_m**2 - lam, 0.0)
-    out[:2, :2] += (vec * raise_xy) @ vec.T
+    if not _clearly_above(out, config.s0_m**2):
+        lam, vec = np.linalg.eigh(out[:2, :2])
+        raise_xy = np.maximum(config.s0_m**2 - lam, 0.0)
+        out[:2, :2] += (vec * raise_xy) @ vec.T
     out[2, 2] = max(out[2, 2], math.radians(config.psi0_deg) ** 2)
     return out
+
+
+def _clearly_above(cov: FloatArray, floor: float) -> bool:
+    """Whether both eigenvalues of the position block of ``cov`` (3, 3) (its lower triangle,
+    as :func:`numpy.linalg.eigh` reads it) exceed ``floor`` by far more than any rounding
+    error, and its off-diagonal is not zero: :func:`floored_covariance` then adds exact zeros,
+    and its eigendecomposition can be skipped."""
+    a, b, c = float(cov[0, 0]), float(cov[1, 0]), float(cov[1, 1])
+    if b == 0.0 or cov[0, 1] == 0.0:  # a −0.0 would turn into +0.0
+        return False
+    margin = 1e-9 * (abs(a) + abs(c) + abs(b))
+    return 0.5 * (a + c) - math.hypot(0.5 * (a - c), b) - floor > margin
 
 
 def particle_count(cov_xy: ArrayLike, config: PlmConfig) -> int:
@@ -563,17 +611,31 @@ def motion_update(
     Returns:
         (F, 3) moved particles.
     """
-    d = np.asarray(delta, dtype=np.float64)
+    dx, dy, dpsi = np.asarray(delta, dtype=np.float64).tolist()
     f = poses.shape[0]
-    step = np.broadcast_to(d, (f, 3)).copy()
+    step_x: FloatArray | float = dx
+    step_psi: FloatArray | float = dpsi
     if moving and f:
-        ds = math.hypot(d[0], d[1])
-        sig_s = max(config.s0_m, config.k_s * ds)
-        sig_psi = max(math.radians(config.psi0_deg), config.k_psi * abs(float(d[2])))
+        sig_s = max(config.s0_m, config.k_s * math.hypot(dx, dy))
+        sig_psi = max(math.radians(config.psi0_deg), config.k_psi * abs(dpsi))
         z = rng.standard_normal((f, 2))
-        step[:, 0] += sig_s * z[:, 0]
-        step[:, 2] += sig_psi * z[:, 1]
-    return se2_compose(poses, step)
+        step_x = dx + sig_s * z[:, 0]
+        step_psi = dpsi + sig_psi * z[:, 1]
+    return _compose_steps(poses, step_x, dy, step_psi)
+
+
+def _compose_steps(
+    poses: FloatArray, dx: FloatArray | float, dy: float, dpsi: FloatArray | float
+) -> FloatArray:
+    """:func:`lbl.frames.se2_compose` of (F, 3) poses with the steps (dx, dy, dψ), dx and dψ
+    (F,) or one for all, dy one for all (the same operations, without the (F, 3) steps)."""
+    yaw = poses[:, 2]
+    c, s = np.cos(yaw), np.sin(yaw)
+    out = np.empty(poses.shape)
+    out[:, 0] = poses[:, 0] + c * dx - s * dy
+    out[:, 1] = poses[:, 1] + s * dx + c * dy
+    out[:, 2] = wrap_angle(yaw + dpsi)
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -696,9 +758,9 @@ def gnss_log_likelihood(poses: FloatArray, fix: GnssFix, nu: float, scale: float
     Returns:
         (F,) log likelihood.
     """
-    d = poses[:, :2] - fix.pose_enu[:2]
-    r2 = np.sum(d * d, axis=1) / (scale * fix.sigma_m) ** 2
-    return np.asarray(np.maximum(-0.5 * r2, math.log(nu)), dtype=np.float64)
+    d = _xy_difference(poses, fix.pose_enu)
+    half_r2 = -0.5 * (_row_norm_sq(d) / (scale * fix.sigma_m) ** 2)
+    return np.maximum(half_r2, math.log(nu), out=half_r2)
 
 
 # --------------------------------------------------------------------------------------------
@@ -821,7 +883,7 @@ class GnssBiasState:
             rejected = False
         if not rejected:
             self.rejected_since_ns = None
-            b[accept] += (var / s_var) * y[accept]
+            _add_masked(b, accept, var / s_var, y)
             var = var * (s_var - var) / s_var
         self.bias_enu, self.var_m2, self.stamp_ns = b, var, fix.stamp_ns
         return (None if rejected else ll), rejected
@@ -829,9 +891,15 @@ class GnssBiasState:
     def resampled(self, idx: IntArray, n_new: int, w: FloatArray) -> GnssBiasState:
         """The state after resampling: the kept particles' biases, and the weighted mean bias
         for ``n_new`` new (recovery) particles."""
-        new = np.broadcast_to(self.mean(w), (n_new, 2))
-        kept = np.concatenate([self.bias_enu[idx], new])
+        new = np.full((n_new, 2), self.mean(w))
+        kept = np.concatenate([np.take(self.bias_enu, idx, axis=0), new])  # take: fast rows
         return GnssBiasState(kept, self.var_m2, self.stamp_ns, self.rejected_since_ns)
+
+
+def _add_masked(b: FloatArray, mask: BoolArray, gain: float, y: FloatArray) -> None:
+    """``b[mask] += gain * y[mask]`` in place for (F, 2) ``b`` and ``y`` and an (F,) mask (the
+    same sums, without the gathers and the scatter)."""
+    np.add(b, gain * y, out=b, where=mask[:, None])
 
 
 def _bias_innovation(
@@ -839,11 +907,28 @@ def _bias_innovation(
 ) -> tuple[FloatArray, BoolArray, FloatArray, float]:
     """(log likelihoods (F,), accepted (F,), innovations (F, 2), S) of a fix, bias model."""
     s_var = var + opt.gnss_white_sigma_m**2
-    y = fix.pose_enu[:2] - poses[:, :2] - b
-    r2 = np.sum(y * y, axis=1) / (opt.gnss_sigma_scale**2 * s_var)
+    y = _xy_difference(fix.pose_enu, poses)
+    y -= b
+    half_r2 = -0.5 * (_row_norm_sq(y) / (opt.gnss_sigma_scale**2 * s_var))
     floor = math.log(nu)
-    accept = -0.5 * r2 > floor
-    return np.asarray(np.maximum(-0.5 * r2, floor), dtype=np.float64), accept, y, s_var
+    accept = half_r2 > floor
+    return np.maximum(half_r2, floor, out=half_r2), accept, y, s_var
+
+
+def _xy_difference(a: FloatArray, b: FloatArray) -> FloatArray:
+    """(F, 2) ``a[..., :2] - b[..., :2]`` of (F, ≥ 2) rows and one (≥ 2,) point, in either
+    order, computed per column (NumPy is slow on rows of two)."""
+    out = np.empty((a.shape[0] if a.ndim == 2 else b.shape[0], 2))
+    for k in range(2):
+        np.subtract(a[..., k], b[..., k], out=out[:, k])
+    return out
+
+
+def _row_norm_sq(v: FloatArray) -> FloatArray:
+    """(F,) squared length of each row of (F, 2) vectors, summed as ``np.sum(v * v, axis=1)``
+    sums them (x² + y²)."""
+    x, y = v[:, 0], v[:, 1]
+    return x * x + y * y
 
 
 class ParticleFilter:
@@ -944,7 +1029,8 @@ class ParticleFilter:
         self._require()
         cfg, opt = self.config, self.options
         w_prev = self.weights
-        center = weighted_mean_pose(self.poses, w_prev)
+        trig = _yaw_trig(self.poses)  # the same for both means of the step
+        center = _mean_pose_normalised(self.poses, w_prev / w_prev.sum(), trig)
         section = self.index.section(center[:2], cfg.map_radius_m)  # the one query per step
         ll = np.zeros(self.poses.shape[0])
         used = pairs = 0
@@ -968,10 +1054,11 @@ class ParticleFilter:
             w_new /= w_new.sum()
             w = cfg.smoothing_alpha * w_new + (1.0 - cfg.smoothing_alpha) * w_prev
         w = w / w.sum()
-        mean = weighted_mean_pose(self.poses, w)
-        cov = weighted_covariance(self.poses, w, mean)
+        wn = w / w.sum()  # as weighted_mean_pose, weighted_covariance and the ESS normalise
+        mean = _mean_pose_normalised(self.poses, wn, trig)
+        cov = _covariance_normalised(self.poses, wn, mean)
         n_now = self.poses.shape[0]
-        ess = effective_sample_size(w)
+        ess = _ess_normalised(wn)
         if fix is not None and not rejected and used >= opt.gnss_bias_min_obs:
             self._learn_bias(fix, mean, cov, t_ns)
         # the path rule is for landmarks seen again from almost the same place: a step without
@@ -1046,8 +1133,7 @@ class ParticleFilter:
         opt = self.options
         if opt.gnss_gate_m <= 0.0 or self._bias_t is None or opt.gnss_bias_tau_s <= 0.0:
             return False
-        d = self.poses[:, :2] - center[:2]
-        var_est = float(w @ np.sum(d * d, axis=1))
+        var_est = float(w @ _row_norm_sq(_xy_difference(self.poses, center)))
         dt = max((t_ns - self._bias_t) * 1e-9, 0.0)
         var_bias = fix.sigma_m**2 * (1.0 - math.exp(-2.0 * dt / opt.gnss_bias_tau_s))
         gate = max(opt.gnss_gate_m, 3.0 * math.sqrt(var_est + var_bias))
@@ -1089,7 +1175,7 @@ class ParticleFilter:
         around ``seed`` (a fix that is not a jump; None: no recovery particles)."""
         n_rec = round(self.config.kappa * n) if seed is not None else 0
         idx = low_variance_resample(w, n - n_rec, self.rng)
-        parts = [self.poses[idx]]
+        parts = [np.take(self.poses, idx, axis=0)]  # = poses[idx], faster on rows of three
         if n_rec:
             assert seed is not None
             parts.append(self.sample(seed, n_rec, yaw=yaw))

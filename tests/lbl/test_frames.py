@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -9,6 +11,7 @@ from hypothesis import strategies as st
 
 from lbl import frames as fr
 from lbl.errors import LblError
+from lbl.motion import MotionBuffer
 
 lon = st.floats(-179.0, 179.0)
 lat = st.floats(-84.0, 84.0)
@@ -149,22 +152,103 @@ def test_mounting_planar_and_tilted() -> None:
     assert np.allclose(zyx @ zyx.T, np.eye(3))
 
 
+def _random_buffer(rng: np.random.Generator, max_step_ns: int) -> tuple[MotionBuffer, np.ndarray]:
+    """A motion buffer of 1–29 random poses whose headings cross ±π, and its stamps."""
+    n = int(rng.integers(1, 30))
+    t = np.cumsum(rng.integers(10_000_000, max_step_ns, n)).astype(np.int64)
+    poses = np.column_stack(
+        [rng.normal(0, 5, (n, 2)), fr.wrap_angle(3.0 + np.cumsum(rng.normal(0, 0.3, n)))]
+    )
+    return MotionBuffer(t, poses), t
+
+
 @settings(max_examples=60, deadline=None)
 @given(st.integers(0, 2**31 - 1))
 def test_motion_relative_equals_se2_relative_of_the_interpolated_poses(seed: int) -> None:
     """The scalar fast path of ``MotionBuffer.relative``: inside, at the ends, beyond them
     (clamped), with headings that cross ±π between samples."""
-    from lbl.motion import MotionBuffer
-
     rng = np.random.default_rng(seed)
-    n = int(rng.integers(1, 30))
-    t = np.cumsum(rng.integers(10_000_000, 50_000_000, n)).astype(np.int64)
-    poses = np.column_stack(
-        [rng.normal(0, 5, (n, 2)), fr.wrap_angle(3.0 + np.cumsum(rng.normal(0, 0.3, n)))]
-    )
-    buf = MotionBuffer(t, poses)
+    buf, t = _random_buffer(rng, 50_000_000)
     stamps = [int(t[0]) - 5, int(t[-1]) + 5, *rng.integers(int(t[0]), int(t[-1]) + 1, 6).tolist()]
     for a in stamps:
         for b in stamps[:4]:
             want = fr.se2_relative(*buf.pose_at(np.array([a, b])))
             np.testing.assert_allclose(buf.relative(a, b), want, rtol=1e-12, atol=1e-12)
+
+
+# --------------------------------------------------------------------------------------------
+# Scalar twins: bit for bit the array functions
+
+
+def _wrap_reference(a: np.ndarray) -> np.ndarray:
+    """The array formula of :func:`lbl.frames.wrap_angle` (with its temporaries)."""
+    w = np.mod(a + np.pi, 2.0 * np.pi) - np.pi
+    return np.asarray(np.where(w == -np.pi, np.pi, w))
+
+
+def _same_bits(a: object, b: object) -> bool:
+    """Equal values, NaNs in the same places and zeros of the same sign."""
+    x, y = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    return bool(
+        np.array_equal(x, y, equal_nan=True) and np.array_equal(np.signbit(x), np.signbit(y))
+    )
+
+
+def _angles_at_the_seams() -> np.ndarray:
+    """Odd multiples of π (where (−π, π] wraps), their neighbouring floats, zeros, huge and
+    non-finite values."""
+    k = np.arange(-41, 42, 2) * np.pi
+    return np.concatenate(
+        [
+            k,
+            np.nextafter(k, np.inf),
+            np.nextafter(k, -np.inf),
+            [0.0, -0.0, 5e-324, -5e-324, 2 * np.pi, -2 * np.pi, 1e300, -1e300],
+            [np.nan, np.inf, -np.inf],
+        ]
+    )
+
+
+@given(st.floats(allow_nan=True, allow_infinity=True))
+def test_wrap_angle_scalar_is_wrap_angle_bit_for_bit(a: float) -> None:
+    with np.errstate(invalid="ignore"):
+        want = _wrap_reference(np.asarray(a))
+        assert _same_bits(fr.wrap_angle_scalar(a), want)
+        assert _same_bits(fr.wrap_angle(a), want)
+        assert isinstance(fr.wrap_angle(a), np.ndarray)
+
+
+def test_wrap_angle_at_the_seams_is_the_reference_formula() -> None:
+    a = _angles_at_the_seams()
+    with np.errstate(invalid="ignore"):
+        want = _wrap_reference(a)
+        assert _same_bits(fr.wrap_angle(a), want)
+        assert _same_bits(fr.wrap_angle(a[:, None].T), want[None])  # any shape
+        assert _same_bits(fr.wrap_angle(a[::3]), want[::3])  # strided input
+        assert _same_bits([fr.wrap_angle_scalar(float(v)) for v in a], want)
+    assert fr.wrap_angle_scalar(-math.pi) == math.pi and fr.wrap_angle_scalar(math.pi) == math.pi
+
+
+@given(poses, poses)
+def test_se2_compose_scalar_is_se2_compose_bit_for_bit(
+    a: tuple[float, float, float], b: tuple[float, float, float]
+) -> None:
+    assert _same_bits(fr.se2_compose_scalar(a, b), fr.se2_compose(a, b))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_motion_scalar_queries_are_the_array_queries_bit_for_bit(seed: int) -> None:
+    """``pose_of``, ``relative_of`` and ``speed_of`` of one stamp: inside, at the samples, at
+    and beyond the ends (clamped), with headings that cross ±π between samples."""
+    rng = np.random.default_rng(seed)
+    buf, t = _random_buffer(rng, 150_000_000)
+    n = t.shape[0]
+    inside = rng.integers(int(t[0]), int(t[-1]) + 1, 8).tolist()
+    stamps = [int(t[0]) - 5, int(t[-1]) + 5, int(t[0]), int(t[-1]), int(t[n // 2]), *inside]
+    for a in stamps:
+        assert _same_bits(buf.pose_of(a), buf.pose_at(np.array([a]))[0])
+        assert _same_bits(buf.speed_of(a), buf.speed_at(np.array([a]))[0])
+        assert _same_bits(buf.speed_of(a, 50_000_000), buf.speed_at([a], 50_000_000)[0])
+        for b in stamps[:4]:
+            assert _same_bits(buf.relative_of(a, b), buf.relative(a, b))

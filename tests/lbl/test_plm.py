@@ -13,7 +13,7 @@ from hypothesis.extra import numpy as hnp
 
 from lbl.config import CovarianceMode, PlmConfig
 from lbl.distances import dl_distance_sq, pl_observation_distance_sq, po_distance_sq
-from lbl.frames import rotate_cov, se2_apply, se2_apply_inverse, wrap_angle
+from lbl.frames import rotate_cov, se2_apply, se2_apply_inverse, se2_compose, wrap_angle
 from lbl.landmarks import Kind, Landmark, LandmarkMap, LandmarkTable, Level, MapMetadata
 from lbl.mapindex import MapIndex
 from lbl.plm import (
@@ -22,7 +22,10 @@ from lbl.plm import (
     Observations,
     ParticleFilter,
     PlmOptions,
+    _add_masked,
+    _row_norm_sq,
     _section_lines,
+    _xy_difference,
     effective_sample_size,
     floored_covariance,
     low_variance_resample,
@@ -140,6 +143,26 @@ def test_low_variance_resampling_rejects_bad_weights() -> None:
         low_variance_resample(np.zeros(3), 3, np.random.default_rng(0))
     with pytest.raises(LocalisationError):
         low_variance_resample(np.array([1.0, np.nan]), 3, np.random.default_rng(0))
+    for bad in ([1.0, -0.5, 1.0], [1.0, np.inf], [np.inf, np.inf]):
+        with pytest.raises(LocalisationError):
+            low_variance_resample(np.array(bad), 3, np.random.default_rng(0))
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    w=hnp.arrays(np.float64, st.integers(1, 60), elements=st.floats(0.0, 10.0)),
+    n=st.integers(0, 300),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_low_variance_resampling_is_its_reference_formula(w: np.ndarray, n: int, seed: int) -> None:
+    """The same draw, cumulative weights and pointers as the plain formulation."""
+    w = w + 1e-3
+    c = np.cumsum(w / float(w.sum()))
+    c[-1] = 1.0
+    u = (np.random.default_rng(seed).random() + np.arange(n)) / n
+    want = np.minimum(np.searchsorted(c, u, side="right"), w.size - 1)
+    got = low_variance_resample(w, n, np.random.default_rng(seed))
+    assert got.dtype == np.int64 and np.array_equal(got, want)
 
 
 # --------------------------------------------------------------------------------------------
@@ -179,6 +202,97 @@ def test_circular_mean_across_plus_minus_180() -> None:
     cov = weighted_covariance(poses, np.array([0.5, 0.5]), mean)
     assert cov[2, 2] == pytest.approx(math.radians(1.0) ** 2)
     assert cov[0, 0] == pytest.approx(1.0)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 400))
+def test_weighted_estimates_are_their_reference_formulas_bit_for_bit(seed: int, f: int) -> None:
+    """Mean, covariance and ESS, computed column by column, are the plain formulations."""
+    rng = np.random.default_rng(seed)
+    poses = np.column_stack([rng.normal(0, 50, (f, 2)), rng.uniform(-4.0, 4.0, f)])
+    w = rng.random(f) + 1e-6
+    wn = w / w.sum()
+    xy = wn @ poses[:, :2]
+    yaw = math.atan2(float(wn @ np.sin(poses[:, 2])), float(wn @ np.cos(poses[:, 2])))
+    mean = weighted_mean_pose(poses, w)
+    assert np.array_equal(mean, [xy[0], xy[1], yaw])
+    # in C and F order and as a view (the matrix product sums in an order that depends on it)
+    for p in (poses, np.asfortranarray(poses), np.column_stack([poses, poses])[:, :3]):
+        r = p - mean
+        r[:, 2] = wrap_angle(r[:, 2])
+        assert np.array_equal(weighted_covariance(p, w, mean), (r * wn[:, None]).T @ r)
+    assert effective_sample_size(w) == float(1.0 / np.sum(wn * wn))
+
+
+def _floored_reference(cov: np.ndarray, cfg: PlmConfig) -> np.ndarray:
+    """:func:`floored_covariance` without the shortcut: always through the eigenvalues."""
+    out = np.array(cov, dtype=np.float64)
+    lam, vec = np.linalg.eigh(out[:2, :2])
+    out[:2, :2] += (vec * np.maximum(cfg.s0_m**2 - lam, 0.0)) @ vec.T
+    out[2, 2] = max(out[2, 2], math.radians(cfg.psi0_deg) ** 2)
+    return out
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.floats(-6.0, 2.0),
+    st.floats(-6.0, 2.0),
+    st.floats(-1.0, 1.0),
+    st.floats(0.0, math.pi),
+    st.sampled_from([0.0, 0.02, 0.3]),
+)
+def test_floored_covariance_skips_the_eigenvalues_only_where_they_add_nothing(
+    log_a: float, log_b: float, rho: float, angle: float, s0_m: float
+) -> None:
+    """Wide clouds, thin ones and those right at the floor (eigenvalue s0²), at any angle."""
+    cfg = dataclasses.replace(PlmConfig(), s0_m=s0_m)
+    c, s = math.cos(angle), math.sin(angle)
+    rot = np.array([[c, -s], [s, c]])
+    xy = rot @ np.diag([10.0**log_a, 10.0**log_b]) @ rot.T
+    for lam in (s0_m**2, s0_m**2 * (1.0 + 1e-12)):  # an eigenvalue at the floor
+        edge = rot @ np.diag([lam, 10.0**log_b]) @ rot.T
+        for block in (xy, edge, np.diag(np.diag(xy)), xy * rho):
+            cov = np.eye(3) * 1e-3
+            cov[:2, :2] = block
+            cov[1, 0] += 1e-18 * rho  # not quite symmetric, as a weighted sum can be
+            assert np.array_equal(floored_covariance(cov, cfg), _floored_reference(cov, cfg))
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(0, 300), st.booleans())
+def test_motion_update_is_composing_the_noisy_steps_bit_for_bit(
+    seed: int, f: int, moving: bool
+) -> None:
+    """The same draws and the same :func:`se2_compose` of the (F, 3) steps, column by column."""
+    cfg = PlmConfig()
+    rng = np.random.default_rng(seed)
+    poses = np.column_stack([rng.normal(0, 50, (f, 2)), rng.uniform(-math.pi, math.pi, f)])
+    d = rng.normal(0.0, [1.0, 0.1, 0.05])
+    step = np.broadcast_to(d, (f, 3)).copy()
+    draws = np.random.default_rng(seed + 1)
+    if moving and f:
+        z = draws.standard_normal((f, 2))
+        step[:, 0] += max(cfg.s0_m, cfg.k_s * math.hypot(d[0], d[1])) * z[:, 0]
+        step[:, 2] += max(math.radians(cfg.psi0_deg), cfg.k_psi * abs(d[2])) * z[:, 1]
+    got = motion_update(poses, d, cfg, np.random.default_rng(seed + 1), moving=moving)
+    assert np.array_equal(got, se2_compose(poses, step))
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(0, 200))
+def test_gnss_helpers_are_their_row_formulations_bit_for_bit(seed: int, f: int) -> None:
+    rng = np.random.default_rng(seed)
+    poses = rng.normal(0, 100, (f, 3))
+    point = rng.normal(0, 100, 3)
+    d = _xy_difference(poses, point)
+    assert np.array_equal(d, poses[:, :2] - point[:2])
+    assert np.array_equal(_xy_difference(point, poses), point[:2] - poses[:, :2])
+    assert np.array_equal(_row_norm_sq(d), np.sum(d * d, axis=1))
+    b, y, mask = rng.normal(0, 1, (f, 2)), rng.normal(0, 1, (f, 2)), rng.random(f) < 0.7
+    want = b.copy()
+    want[mask] += 0.3 * y[mask]
+    _add_masked(b, mask, 0.3, y)
+    assert np.array_equal(b, want)
 
 
 def test_particle_count_follows_eq_4_63() -> None:
