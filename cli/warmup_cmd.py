@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import multiprocessing
 import tempfile
 import time
 from pathlib import Path
@@ -33,7 +34,8 @@ def warm_up() -> None:
     machine) and cached beside the installed package, or in NUMBA_CACHE_DIR. This command pays
     that once, ahead of time — in a container build, or in the background while a first
     simulation or ingest runs — by mapping and localising a short simulated drive in a scratch
-    folder that is removed afterwards. With the cache warm it takes a few seconds.
+    folder that is removed afterwards, with the particle filter's kernels compiled on a second
+    core beside the tracker's. With the cache warm it takes a few seconds.
 
     \b
     Example:
@@ -52,9 +54,33 @@ def warm_up() -> None:
             hint="set TMPDIR to a writable folder",
         ) from exc
     with scratch as tmp:
+        d, child = Path(tmp).as_posix(), None
         for step in STEPS:
-            args = ["-q", *(a.format(d=Path(tmp).as_posix()) for a in step)]
+            args = ["-q", *(a.format(d=d) for a in step)]
             status = lbl.main(args=args, prog_name="lbl", standalone_mode=False)
             if status:  # the step printed its one-line error
                 raise click.exceptions.Exit(status)
+            if step[0] == "ingest" and child is None:
+                child = multiprocessing.get_context("spawn").Process(
+                    target=_warm_particle_filter,
+                    args=(f"{d}/world.gpkg", f"{d}/warm.drive"),
+                    daemon=True,
+                )
+                child.start()
+        if child is not None:
+            child.join()
+            if child.exitcode:  # only time is lost: `localise` compiled what it needed
+                echo(f"warning: the particle filter's warm-up failed (exit {child.exitcode})")
     echo(f"kernels compiled and cached ({time.perf_counter() - start:.0f} s)")
+
+
+def _warm_particle_filter(world: str, drive: str) -> None:
+    """The particle filter's kernels, compiled in a child process beside the tracker's
+    (:func:`lbl.localisation.warm_particle_filter` on the warm-up's world and drive)."""
+    from cli.common import load_config
+    from cli.localise_cmd import load_map, read_any_drive
+    from lbl.localisation import warm_particle_filter
+
+    cfg = load_config(None, seed=0, sensors=None)
+    data = read_any_drive(Path(drive), cfg)
+    warm_particle_filter(data, load_map(Path(world), data), cfg)

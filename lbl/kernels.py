@@ -25,9 +25,21 @@ from lbl.landmarks import FloatArray, IntArray
 F = TypeVar("F", bound=Callable[..., Any])
 
 
+#: 0 as an int64 global: numba compiles a callee once more for every literal int it is given.
+INT0 = cast(int, np.int64(0))
+
+
 def _jit(f: F) -> F:
     """``numba.njit`` with the on-disk cache, typed for mypy."""
     return cast(F, numba.njit(cache=True, nogil=True)(f))
+
+
+def _jit_inline(f: F) -> F:
+    """:func:`_jit` whose body numba inlines into jitted callers (compiled standalone only when
+    called from Python). numba links and re-optimises every callee's machine code into each
+    caller, so the per-cycle kernels are inlined into the cycle loop rather than called: one
+    level less, which keeps the cold compile near what the per-cycle calls needed."""
+    return cast(F, numba.njit(cache=True, nogil=True, inline="always")(f))
 
 
 # ---- Ramer–Douglas–Peucker --------------------------------------------------------------------
@@ -366,7 +378,7 @@ def point_cost_matrix(
         for m in range(nm):
             if n == 1:
                 x, y = t_xy[t, 0, 0] - m_xy[m, 0, 0], t_xy[t, 0, 1] - m_xy[m, 0, 1]
-                d2[t, m] = _maha_sq(x, y, t_cov, t, 0, m_cov, m, 0, innovation)
+                d2[t, m] = _maha_sq(x, y, t_cov, t, INT0, m_cov, m, INT0, innovation)
                 continue
             k = np.empty((2, 2))
             for a in range(2):
@@ -1769,7 +1781,7 @@ def point_noise(
     return flat_xy, flat_cov
 
 
-@_jit
+@_jit_inline
 def point_gate(
     xy: FloatArray, cov: FloatArray, box: FloatArray, fs: FloatArray,
     win_lo: FloatArray, win_hi: FloatArray, s: float, turn: float, q_pos: float, q_ang: float,
@@ -2042,16 +2054,14 @@ def _reordered(state: Any, near: IntArray, extra: int) -> Any:
     return out
 
 
-@_jit
+@_jit_inline
 def point_update(
-    xy: FloatArray, cov: FloatArray, box: FloatArray, pxy: FloatArray, pcov: FloatArray,
-    fs: FloatArray, ints: IntArray, near: IntArray, rows: IntArray, cols: IntArray,
-    resid: FloatArray, swapped: Any,
-    m_xy_all: FloatArray, m_cov_all: FloatArray, m_attr: FloatArray, row0: int, v0: int,
-    m_n: int, vrf: Any, edge_start: FloatArray, edge_unit: FloatArray, margin: float,
-    miss_any: bool, log_hit: FloatArray, log_fa: FloatArray, miss_inc: FloatArray,
-    t_ns: int, si: int, delete: float, confirm: float, cap: float, method: int, alpha: float,
-    l0: float, next_id: int, s: float, turn: float, sample_every: int,
+    state: Any, near: IntArray, rows: IntArray, cols: IntArray, resid: FloatArray, swapped: Any,
+    meas: Any, row0: int, v0: int, m_n: int, vrf: Any, edge_start: FloatArray,
+    edge_unit: FloatArray, margin: float, miss_any: bool, log_hit: FloatArray,
+    log_fa: FloatArray, miss_inc: FloatArray, t_ns: int, si: int, thresholds: Any,
+    method: int, alpha: float, l0: float, next_id: int, s: float, turn: float,
+    sample_every: int,
 ) -> Any:  # fmt: skip
     """Second half of a PO/DL tracker cycle (after the association ``rows``/``cols`` of the
     near tracks and the measurements, :func:`point_gate`): FOV test, SPRT increments,
@@ -2062,8 +2072,11 @@ def point_update(
     (per near track, or one constant), a miss adds ``miss_inc``.
 
     Args:
-        m_attr: (3, R) width, diameter, height of the kind's measurement rows; the cycle's are
-            the m_n rows from ``row0``.
+        state: the tracks' (xy, cov, box, peak_xy, peak_cov, f, i) (:func:`point_gate`).
+        meas: (xy, cov, attributes) of the kind's measurements; the attributes (3, R) are the
+            width, diameter, height of the measurement rows; the cycle's are the m_n rows from
+            ``row0`` and its points start at ``v0``.
+        thresholds: the SPRT's deletion, confirmation and cap LLR.
         vrf, edge_start, edge_unit, margin, miss_any: the FOV test (:func:`vertices_in_fov`);
             ``miss_any``: a miss needs a vertex inside rather than all vertices deep inside.
         sample_every: flag the LLR changes of the tracks whose id is a multiple (0: none).
@@ -2073,6 +2086,9 @@ def point_update(
         tracks not near, the near tracks, the new tracks; ``flags`` (T',) by ``FLAG_*``;
         ``counts`` (8,) by the ``C_*`` indices.
     """
+    xy, cov, box, pxy, pcov, fs, ints = state
+    m_xy_all, m_cov_all, m_attr = meas
+    delete, confirm, cap = thresholds
     n, k_n, p_n = xy.shape[1], near.shape[0], rows.shape[0]
     m_xy, m_cov = _cycle_meas(m_xy_all, m_cov_all, v0, m_n, n)
     counts = np.zeros(8, dtype=np.int64)
@@ -2107,50 +2123,11 @@ def point_update(
     return out[0], out[1], out[2], out[3], out[4], out[5], out[6], flags, counts
 
 
-#: Indices into the constants of :func:`point_cycle`.
+#: Indices into the point constants of :func:`run_cycles` (per PO/DL kind).
 K_Q_POS, K_Q_ANG, K_STEP_M, K_STEP_RAD, K_RECT_LX, K_RECT_LY, K_GAMMA = range(7)
 K_MARGIN, K_DELETE, K_CONFIRM, K_CAP, K_ALPHA = range(7, 12)
-#: Indices into the options of :func:`point_cycle`.
+#: Indices into the options of :func:`run_cycles` (per kind).
 O_INNOVATION, O_RECT, O_MISS_ANY, O_METHOD, O_SAMPLE_EVERY = range(5)
-
-
-@_jit
-def point_cycle(
-    xy: FloatArray, cov: FloatArray, box: FloatArray, pxy: FloatArray, pcov: FloatArray,
-    fs: FloatArray, ints: IntArray, m_xy_all: FloatArray, m_cov_all: FloatArray,
-    m_attr: FloatArray, win_lo: FloatArray, win_hi: FloatArray, vrf: FloatArray,
-    edge_start: FloatArray, edge_unit: FloatArray, consts: FloatArray, opts: IntArray,
-    rates: FloatArray, s: float, turn: float, t_ns: int, si: int, row0: int, v0: int, m_n: int,
-    next_id: int,
-) -> Any:  # fmt: skip
-    """A whole PO/DL tracker cycle with greedy association and constant SPRT rates, in one
-    call: :func:`point_gate`, then :func:`point_update`.
-
-    Args:
-        consts: (12,) by the ``K_*`` indices; opts: (5,) by the ``O_*`` indices.
-        rates: (4,) ln P_D + ln(γ/2), ln β_FA, the miss increment and ln L0.
-        The others: as :func:`point_gate` and :func:`point_update`; the vehicle position for Q
-        is ``vrf[:2]``.
-
-    Returns:
-        As :func:`point_update`; ``counts[C_ACTIVE]`` is 0 when there were neither
-        measurements nor tracks near the FOV (nothing changed).
-    """
-    near, _, resid, swapped, rows, cols = point_gate(
-        xy, cov, box, fs, win_lo, win_hi, s, turn, consts[K_Q_POS], consts[K_Q_ANG],
-        vrf[0], vrf[1], consts[K_STEP_M], consts[K_STEP_RAD], m_xy_all, m_cov_all, v0, m_n,
-        opts[O_INNOVATION] != 0, opts[O_RECT] != 0, consts[K_RECT_LX], consts[K_RECT_LY],
-        consts[K_GAMMA], True,
-    )  # fmt: skip
-    out = point_update(
-        xy, cov, box, pxy, pcov, fs, ints, near, rows, cols, resid, swapped, m_xy_all,
-        m_cov_all, m_attr, row0, v0, m_n, vrf, edge_start, edge_unit, consts[K_MARGIN],
-        opts[O_MISS_ANY] != 0, rates[0:1], rates[1:2], rates[2:3], t_ns, si,
-        consts[K_DELETE], consts[K_CONFIRM], consts[K_CAP], opts[O_METHOD], consts[K_ALPHA],
-        rates[3], next_id, s, turn, opts[O_SAMPLE_EVERY],
-    )  # fmt: skip
-    out[8][C_ACTIVE] = m_n > 0 or near.shape[0] > 0
-    return out
 
 
 # ---- the PL tracker cycle (lbl.tfm._LineTracks) -----------------------------------------------
@@ -2253,7 +2230,7 @@ def _line_costs(
     return cost, resid
 
 
-@_jit
+@_jit_inline
 def line_gate(
     xy: FloatArray, cov: FloatArray, off: IntArray, box: FloatArray, fs: FloatArray,
     win_lo: FloatArray, win_hi: FloatArray, vrf: FloatArray, s: float, turn: float,
@@ -2304,7 +2281,7 @@ def _line_innovate(
         ints[t, I_HITS] += 1
         b_xy, b_cov = m_xy[m_off[j] : m_off[j + 1]], m_cov[m_off[j] : m_off[j + 1]]
         t_xy, t_cov = g_xy[k], g_cov[k]
-        a, b = window_range(t_xy, 0, t_xy.shape[0], bbox(b_xy), consts[L_WINDOW])
+        a, b = window_range(t_xy, INT0, t_xy.shape[0], bbox(b_xy), consts[L_WINDOW])
         f_xy, f_cov = fuse_polyline_pair(
             t_xy[a:b].copy(), t_cov[a:b].copy(), b_xy.copy(), b_cov.copy(), method,
             consts[L_ALPHA], float(ints[t, I_HITS]), consts[L_RDP], consts[L_SPACING],
@@ -2353,14 +2330,12 @@ def _line_reordered(
     return c_xy, c_cov, k_xy, k_cov, out_box, out_f, out_i
 
 
-@_jit
+@_jit_inline
 def line_update(
-    xy: FloatArray, cov: FloatArray, off: IntArray, pxy: FloatArray, pcov: FloatArray,
-    poff: IntArray, box: FloatArray, fs: FloatArray, ints: IntArray, near: IntArray,
-    rows: IntArray, cols: IntArray, resid: FloatArray, m_xy_all: FloatArray,
-    m_cov_all: FloatArray, m_off_all: IntArray, m_attr: FloatArray, row0: int, row1: int,
-    vrf: FloatArray, edge_start: FloatArray, edge_unit: FloatArray, consts: FloatArray,
-    log_hit: FloatArray, log_fa: FloatArray, miss_inc: FloatArray, l0: float, method: int,
+    state: Any, near: IntArray, rows: IntArray, cols: IntArray, resid: FloatArray, meas: Any,
+    row0: int, row1: int, vrf: FloatArray, edge_start: FloatArray, edge_unit: FloatArray,
+    consts: FloatArray, log_hit: FloatArray, log_fa: FloatArray, miss_inc: FloatArray, l0: float,
+    method: int,
     sample_every: int, t_ns: int, si: int, next_id: int, s: float, turn: float,
 ) -> Any:  # fmt: skip
     """Second half of a PL tracker cycle (after :func:`line_gate` and the association): the
@@ -2369,11 +2344,18 @@ def line_update(
     attributes, LLR with cap, confirmation and peak values, new tracks — the arithmetic of the
     object version of the tracker (session 11).
 
+    Args:
+        state: the PL tracks' (xy, cov, off, peak_xy, peak_cov, peak_off, box, f, i).
+        meas: (xy, cov, offsets, attributes (3, R)) of the drive's PL measurements; the
+            cycle's are rows ``row0:row1``.
+
     Returns:
         ``(xy, cov, off, pxy, pcov, poff, box, fs, ints, flags, counts)``: the new state,
         ordered as the tracks not near, the near tracks, the new tracks; ``flags`` by
         ``FLAG_*``; ``counts`` (8,) by ``C_*``.
     """
+    xy, cov, off, pxy, pcov, poff, box, fs, ints = state
+    m_xy_all, m_cov_all, m_off_all, m_attr = meas
     t_n, k_n, p_n = box.shape[0], near.shape[0], rows.shape[0]
     v0, v1 = m_off_all[row0], m_off_all[row1]
     m_n = row1 - row0
@@ -2421,3 +2403,260 @@ def line_update(
     o_xy, o_cov, o_off = _ragged_out(c_xy, c_cov)
     o_pxy, o_pcov, o_poff = _ragged_out(k_xy, k_cov)
     return o_xy, o_cov, o_off, o_pxy, o_pcov, o_poff, out_box, out_f, out_i, flags, counts
+
+
+# ---- the tracker's cycle loop (lbl.tfm.TrackingModel.run_until) -------------------------------
+
+#: Columns of the per-kind totals of :func:`run_cycles` beyond the ``C_*`` counts.
+T_DELETED_TENTATIVE, T_DELETED_CONFIRMED = 8, 9
+#: Why a track was handed to the map by :func:`run_cycles`.
+R_HORIZON, R_DELETED = 0, 1
+#: Kind codes of :func:`run_cycles` (the order of ``lbl.landmarks.Kind``).
+K_PO, K_DL, K_PL = 0, 1, 2
+
+
+@_jit
+def _out_lists() -> Any:
+    """Empty int and float lists (what a cycle loop hands back besides the tracks, flat)."""
+    ints, floats = [np.int64(0)], [0.0]
+    ints.pop()
+    floats.pop()
+    return ints, floats
+
+
+#: Ints per track of :func:`_finish` (kind, reason, vertex count, the ``I_*`` state) and floats
+#: before its vertices (the ``F_*`` state); each vertex adds 2 + 4 floats (xy, covariance).
+FIN_INTS, FIN_FLOATS = 11, 7
+
+
+@_jit
+def _finish(fin: Any, kind: Any, reason: Any, xy: Any, cov: Any, fs: Any, ints: Any) -> None:
+    """Append one track handed to the map to the flat lists ``fin``: its kind, the reason, its
+    int and float state rows, its peak vertices (n, 2) and covariances (n, 2, 2)."""
+    fi, ff = fin
+    n = xy.shape[0]
+    fi.append(kind)
+    fi.append(reason)
+    fi.append(np.int64(n))
+    for v in ints:
+        fi.append(v)
+    for v in fs:
+        ff.append(v)
+    for r in range(n):
+        ff.append(xy[r, 0])
+        ff.append(xy[r, 1])
+    for r in range(n):
+        for a in range(2):
+            for b in range(2):
+                ff.append(cov[r, a, b])
+
+
+@_jit
+def _behind(box: Any, px: float, py: float, c: float, sn: float, horizon: float) -> Any:
+    """(T,) whether each box lies behind the horizon: x_VRF of its corner farthest ahead
+    (cos ψ (x − x₀) + sin ψ (y − y₀), the larger term of either x and of either y) < horizon."""
+    out = np.zeros(box.shape[0], dtype=np.bool_)
+    for r in range(box.shape[0]):
+        ax, bx = c * (box[r, 0] - px), c * (box[r, 2] - px)
+        ay, by = sn * (box[r, 1] - py), sn * (box[r, 3] - py)
+        out[r] = max(ax, bx) + max(ay, by) < horizon
+    return out
+
+
+@_jit
+def _drop_points(st: Any, drop: Any, kind: Any, reason: Any, fin: Any, tot: Any) -> Any:
+    """Hand the confirmed tracks of ``drop`` to the map, count the tentative ones, and return
+    the PO/DL state without them."""
+    for r in np.flatnonzero(drop):
+        if st[6][r, I_CONFIRMED]:
+            _finish(fin, kind, reason, st[3][r], st[4][r], st[5][r], st[6][r])
+            if reason == R_DELETED:
+                tot[kind, T_DELETED_CONFIRMED] += 1
+        else:
+            tot[kind, T_DELETED_TENTATIVE] += 1
+    # the kept tracks first in their order (the reordering point_update compiles anyway)
+    out = _reordered(st, np.flatnonzero(drop), INT0)
+    keep = st[0].shape[0] - np.count_nonzero(drop)
+    return (out[0][:keep], out[1][:keep], out[2][:keep], out[3][:keep], out[4][:keep],
+            out[5][:keep], out[6][:keep])  # fmt: skip
+
+
+@_jit
+def _drop_lines(st: Any, drop: Any, reason: Any, fin: Any, tot: Any) -> Any:
+    """:func:`_drop_points` of the PL state."""
+    for r in np.flatnonzero(drop):
+        if st[8][r, I_CONFIRMED]:
+            a, b = st[5][r], st[5][r + 1]
+            _finish(fin, np.int64(K_PL), reason, st[3][a:b], st[4][a:b], st[7][r], st[8][r])
+            if reason == R_DELETED:
+                tot[K_PL, T_DELETED_CONFIRMED] += 1
+        else:
+            tot[K_PL, T_DELETED_TENTATIVE] += 1
+    idx = np.flatnonzero(~drop)
+    xy, cov, off = ragged_take(st[0], st[1], st[2], idx)
+    pxy, pcov, poff = ragged_take(st[3], st[4], st[5], idx)
+    k_n = idx.shape[0]
+    box, fs = np.empty((k_n, 4)), np.empty((k_n, st[7].shape[1]))
+    ints = np.empty((k_n, st[8].shape[1]), dtype=np.int64)
+    for k in range(k_n):
+        box[k], fs[k], ints[k] = st[6][idx[k]], st[7][idx[k]], st[8][idx[k]]
+    return xy, cov, off, pxy, pcov, poff, box, fs, ints
+
+
+@_jit
+def _record(fs: Any, ints: Any, flags: Any, counts: Any, kind: Any, t_ns: int, hist: Any,
+            tot: Any) -> Any:  # fmt: skip
+    """The counts and LLR history (stamp, id, kind; LLR in ``hist``) of one cycle of ``kind``
+    (``lbl.tfm.TrackingModel._end_cycle``); returns the rows it deleted (a bool mask)."""
+    tot[kind, : counts.shape[0]] += counts
+    for r in np.flatnonzero(flags & FLAG_SAMPLED):
+        hist[0].append(np.int64(t_ns))
+        hist[0].append(ints[r, I_ID])
+        hist[0].append(np.int64(kind))
+        hist[1].append(fs[r, F_LLR])
+    return (flags & FLAG_DELETED) != 0
+
+
+@_jit
+def _int_array(lst: Any) -> Any:
+    out = np.empty(len(lst), dtype=np.int64)
+    for r in range(len(lst)):
+        out[r] = lst[r]
+    return out
+
+
+@_jit
+def _float_array(lst: Any) -> Any:
+    out = np.empty(len(lst))
+    for r in range(len(lst)):
+        out[r] = lst[r]
+    return out
+
+
+@_jit
+def _prune(po: Any, dl: Any, pl: Any, pose: Any, horizon_x: float, fin: Any, tot: Any) -> Any:
+    """The tracks of every kind behind the horizon seen from ``pose`` (x, y, yaw in F) handed to
+    the map or counted, and dropped (``lbl.tfm.TrackingModel._advance``)."""
+    cp, sp = math.cos(pose[2]), math.sin(pose[2])
+    reason = np.int64(R_HORIZON)  # kind and reason as int64: a literal compiles another copy
+    if po[0].shape[0]:
+        drop = _behind(po[2], pose[0], pose[1], cp, sp, horizon_x)
+        if drop.any():
+            po = _drop_points(po, drop, np.int64(K_PO), reason, fin, tot)
+    if dl[0].shape[0]:
+        drop = _behind(dl[2], pose[0], pose[1], cp, sp, horizon_x)
+        if drop.any():
+            dl = _drop_points(dl, drop, np.int64(K_DL), reason, fin, tot)
+    if pl[6].shape[0]:
+        drop = _behind(pl[6], pose[0], pose[1], cp, sp, horizon_x)
+        if drop.any():
+            pl = _drop_lines(pl, drop, reason, fin, tot)
+    return po, dl, pl
+
+
+@_jit
+def run_cycles(
+    po: Any, dl: Any, pl: Any, c0: int, c1: int, drive: Any, horizon: Any, next_id: int,
+    by_sensor: Any,
+) -> Any:  # fmt: skip
+    """Tracker cycles ``c0`` … ``c1 − 1`` with greedy association and constant SPRT rates, in one
+    call: per cycle the horizon check (``lbl.tfm.TrackingModel._advance``), then per kind the
+    sensor observes :func:`point_gate` and :func:`point_update` or :func:`line_gate` and
+    :func:`line_update` (inlined), and the bookkeeping of ``lbl.tfm.TrackingModel._end_cycle``
+    — the same arithmetic in the same order as the per-cycle calls from Python
+    (``tests/lbl/test_tfm.py`` compares them to the bit).
+
+    Args:
+        po, dl, pl: the state tuples of the PO, DL and PL tracks (the fields of
+            ``lbl.tfm._PointTracks`` and ``_LineTracks`` in order).
+        drive: the drive's per-cycle values (``lbl.tfm.TrackingModel._loop_arrays``):
+            (C, 2) stamp and sensor, (C, 2) path length and turn, (C, 3) pose in F, (C, 4) the
+            VRF as (x, y, cos, sin), (C, 2) and (C, 2) the near-FOV window; (S, 3) the kind
+            codes each sensor observes in order (−1: none), (3, C + 1) row offsets, (S, 3, 4)
+            the constant SPRT terms; (E, 2) and (E, 2) every sensor's FOV edges (start, unit)
+            with (S + 1,) offsets; the PO and DL measurements (xy, cov, attributes, vertex
+            offsets) and the PL ones (xy, cov, offsets, arc lengths, directions, tangents,
+            lengths, attributes); the point constants (2, 12) by ``K_*``, the PL constants
+            (19,) by ``L_*`` and the options (3, 5) by ``O_*``.
+        horizon: (3,) the horizon x (m), the check step (m) and the path at the last check.
+        next_id: the id of the next new track; by_sensor (S,) tracks created per sensor, added
+            to in place.
+
+    Returns:
+        ``(po, dl, pl, next_id, last_check, totals, flat)``: totals (3, 10) per kind, the
+        ``C_*`` counts summed, then ``T_*``; flat: the sampled LLR changes as (stamp, id, kind)
+        ints and LLR floats, and the tracks handed to the map, in order, as the ints and floats
+        of :func:`_finish`.
+    """
+    tot = np.zeros((3, 10), dtype=np.int64)
+    fin, hist = _out_lists(), _out_lists()
+    (cyc, path, pose, vrf, win_lo, win_hi, plan, row_off, rates, e_start, e_unit, e_off, po_m,
+     dl_m, pl_m, consts_pt, consts_pl, opts) = drive  # fmt: skip
+    last = horizon[2]
+    for c in range(c0, c1):
+        t, si, s, turn = cyc[c, 0], cyc[c, 1], path[c, 0], path[c, 1]
+        if s - last >= horizon[1]:
+            last = s
+            po, dl, pl = _prune(po, dl, pl, pose[c], horizon[0], fin, tot)
+        edge_start, edge_unit = (
+            e_start[e_off[si] : e_off[si + 1]],
+            e_unit[e_off[si] : e_off[si + 1]],
+        )
+        for p in range(plan.shape[1]):
+            k = plan[si, p]
+            if k < 0:
+                break
+            lo, hi = row_off[k, c], row_off[k, c + 1]
+            rv = rates[si, k]
+            if k == K_PL:
+                m = pl_m
+                near, _, resid, pt, pm = line_gate(
+                    pl[0], pl[1], pl[2], pl[6], pl[7], win_lo[c], win_hi[c], vrf[c], s, turn,
+                    consts_pl, m[0], m[1], m[2], m[3], m[4], m[5], m[6], m[7][0], lo, hi,
+                    opts[K_PL, O_INNOVATION] != 0, True,
+                )  # fmt: skip
+                if hi == lo and near.shape[0] == 0:
+                    continue
+                out = line_update(
+                    pl, near, pt, pm, resid, (m[0], m[1], m[2], m[7]), lo, hi, vrf[c],
+                    edge_start, edge_unit,
+                    consts_pl, rv[0:1], rv[1:2], rv[2:3], rv[3], opts[K_PL, O_METHOD],
+                    opts[K_PL, O_SAMPLE_EVERY], t, si, next_id, s, turn,
+                )  # fmt: skip
+                pl = (out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], out[8])
+                flags, counts = out[9], out[10]
+                deleted = _record(pl[7], pl[8], flags, counts, np.int64(K_PL), t, hist, tot)
+                if counts[C_DELETED]:
+                    pl = _drop_lines(pl, deleted, np.int64(R_DELETED), fin, tot)
+            else:
+                st, m = (po, po_m) if k == K_PO else (dl, dl_m)
+                kc, ko = consts_pt[k], opts[k]
+                v0, m_n = m[3][lo], hi - lo
+                near, _, resid, swapped, pt, pm = point_gate(
+                    st[0], st[1], st[2], st[5], win_lo[c], win_hi[c], s, turn, kc[K_Q_POS],
+                    kc[K_Q_ANG], vrf[c][0], vrf[c][1], kc[K_STEP_M], kc[K_STEP_RAD], m[0], m[1],
+                    v0, m_n, ko[O_INNOVATION] != 0, ko[O_RECT] != 0, kc[K_RECT_LX],
+                    kc[K_RECT_LY], kc[K_GAMMA], True,
+                )  # fmt: skip
+                if not (m_n > 0 or near.shape[0] > 0):
+                    continue
+                out = point_update(
+                    st, near, pt, pm, resid, swapped, (m[0], m[1], m[2]), lo, v0, m_n, vrf[c],
+                    edge_start, edge_unit, kc[K_MARGIN], ko[O_MISS_ANY] != 0, rv[0:1], rv[1:2],
+                    rv[2:3], t, si, (kc[K_DELETE], kc[K_CONFIRM], kc[K_CAP]), ko[O_METHOD],
+                    kc[K_ALPHA], rv[3], next_id, s, turn, ko[O_SAMPLE_EVERY],
+                )  # fmt: skip
+                st = (out[0], out[1], out[2], out[3], out[4], out[5], out[6])
+                flags, counts = out[7], out[8]
+                counts[C_ACTIVE] = 1
+                deleted = _record(st[5], st[6], flags, counts, k, t, hist, tot)
+                if counts[C_DELETED]:
+                    st = _drop_points(st, deleted, k, np.int64(R_DELETED), fin, tot)
+                if k == K_PO:
+                    po = st
+                else:
+                    dl = st
+            next_id += counts[C_CREATED]
+            by_sensor[si] += counts[C_CREATED]
+    flat = (_int_array(hist[0]), _float_array(hist[1]), _int_array(fin[0]), _float_array(fin[1]))
+    return po, dl, pl, next_id, last, tot, flat

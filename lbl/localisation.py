@@ -38,12 +38,14 @@ from lbl.frames import (
     FloatArray,
     LocalFrame,
     bearing_to_yaw,
-    se2_compose,
+    se2_apply_inverse,
+    se2_compose_scalar,
     wgs84_to_ecef,
     wrap_angle,
+    wrap_angle_scalar,
     yaw_to_bearing,
 )
-from lbl.landmarks import IntArray, LandmarkMap, MapMetadata
+from lbl.landmarks import IntArray, Kind, LandmarkMap, MapMetadata, TrackArrays
 from lbl.mapindex import MapIndex
 from lbl.mapping import egomotion_buffer, place_tracks
 from lbl.motion import MotionBuffer
@@ -463,14 +465,15 @@ class _Gnss:
         i = int(np.searchsorted(self.t_ns, t_clock, side="right")) - 1
         if i < 0 or t_clock - int(self.t_ns[i]) > max_age_ns:
             return None
-        pose = np.array([self.xy[i, 0], self.xy[i, 1], self.yaw[i]])
-        rel = ego.relative(int(self.t_ns[i]) - self.latency_ns, tau)
-        if np.isfinite(pose[2]):
-            moved = se2_compose(pose, rel)
+        stamp = int(self.t_ns[i])
+        x, y = self.xy[i].tolist()
+        yaw = float(self.yaw[i])
+        if math.isfinite(yaw):
+            moved = se2_compose_scalar((x, y, yaw), ego.relative_of(stamp - self.latency_ns, tau))
         else:  # no heading: move the position along the odometry's direction is unknown
-            moved = np.array([pose[0], pose[1], np.nan])
+            moved = (x, y, math.nan)
         return GnssFix(
-            moved, float(self.sigma[i]), float(self.yaw_sigma[i]), stamp_ns=int(self.t_ns[i])
+            np.array(moved), float(self.sigma[i]), float(self.yaw_sigma[i]), stamp_ns=stamp
         )
 
 
@@ -567,7 +570,7 @@ class YawDrift:
     noise_deg2_s: float = 0.18
     outlier_deg: float = 3.0
     max_rate_dps: float = 0.3
-    _sums: FloatArray = field(default_factory=lambda: np.zeros(5))
+    _sums: tuple[float, ...] = (0.0,) * 5  # Σ dt·(1, x, y, x², xy), exponentially weighted
     _t0: int | None = None
     _last_t: int | None = None
     _offset: float = 0.0
@@ -578,10 +581,10 @@ class YawDrift:
         """One sample: the PLM heading and the odometry heading at ``t_ns``."""
         if self._t0 is None:
             self._t0 = t_ns
-            self._offset = float(wrap_angle(yaw_plm - yaw_odo))
+            self._offset = wrap_angle_scalar(yaw_plm - yaw_odo)
         assert self._t0 is not None
         x = (t_ns - self._t0) * 1e-9
-        y = self._offset + float(wrap_angle(yaw_plm - yaw_odo - self._offset))
+        y = self._offset + wrap_angle_scalar(yaw_plm - yaw_odo - self._offset)
         line = self._line_at(x)
         if line is not None and abs(y - line) > math.radians(self.outlier_deg):
             self._rejected += 1
@@ -590,17 +593,18 @@ class YawDrift:
                 self.add(t_ns, yaw_plm, yaw_odo)
             return
         self._rejected = 0
-        dt = YAW_DRIFT_SAMPLE_S
+        dt, sums = YAW_DRIFT_SAMPLE_S, self._sums
         if self._last_t is not None:
             gap = max(t_ns - self._last_t, 0) * 1e-9
-            self._sums *= math.exp(-gap / self.window_s)
+            decay = math.exp(-gap / self.window_s)
+            sums = tuple(v * decay for v in sums)
             dt = min(gap, 1.0)
         self._last_t = t_ns
-        self._sums += dt * np.array([1.0, x, y, x * x, x * y])
+        self._sums = tuple(v + dt * u for v, u in zip(sums, (1.0, x, y, x * x, x * y), strict=True))
         self._n += 1
 
     def _restart(self) -> None:
-        self._sums, self._t0, self._last_t = np.zeros(5), None, None
+        self._sums, self._t0, self._last_t = (0.0,) * 5, None, None
         self._offset, self._n, self._rejected = 0.0, 0, 0
 
     def _line_at(self, x: float) -> float | None:
@@ -609,11 +613,11 @@ class YawDrift:
         if not self._believed:
             return None
         w, sx, sy = self._sums[:3]
-        return float(sy / w + self.rate * (x - sx / w))
+        return sy / w + self.rate * (x - sx / w)
 
     @property
     def _believed(self) -> bool:
-        return self._n >= self.min_samples and bool(self._sums[0] > 0.0)
+        return self._n >= self.min_samples and self._sums[0] > 0.0
 
     @property
     def rate(self) -> float:
@@ -623,8 +627,10 @@ class YawDrift:
         w, sx, sy, sxx, sxy = self._sums
         sxx_c, sxy_c = sxx - sx * sx / w, sxy - sx * sy / w
         ridge = self.noise_deg2_s / self.prior_sigma_dps**2  # s³; the degrees cancel
-        limit = math.radians(self.max_rate_dps)
-        return float(np.clip(sxy_c / (max(sxx_c, 0.0) + ridge), -limit, limit))
+        limit, den = math.radians(self.max_rate_dps), max(sxx_c, 0.0) + ridge
+        if den == 0.0:  # no ridge: ±∞ or NaN as NumPy divides, clipped
+            return float(np.clip(np.float64(sxy_c) / den, -limit, limit))
+        return min(max(sxy_c / den, -limit), limit)
 
 
 class _Replay:
@@ -686,7 +692,7 @@ class _Replay:
         b = time.perf_counter()
         self.tfm_s += b - a
         fix = self.gnss.fix_at(t, tau, self.ego, int(self.opt.gnss_max_age_s * 1e9))
-        speed = float(self.ego.speed_at(np.array([tau]))[0])
+        speed = self.ego.speed_of(tau)
         if not self.pf.initialised:
             if fix is None or not fix.has_heading:
                 return
@@ -699,14 +705,16 @@ class _Replay:
             self.pf.predict(delta, moving=speed >= self.opt.standstill_mps)
         step = self.pf.update(tau, obs, fix, speed)
         if self.yaw_drift is not None and step.observations >= self.opt.gnss_bias_min_obs:
-            yaw_odo = float(self.ego.pose_at(np.array([tau]))[0, 2])
+            yaw_odo = self.ego.pose_of(tau)[2]
             if math.sqrt(step.cov[2, 2]) < math.radians(0.5):
                 self.yaw_drift.add(tau, float(step.pose_enu[2]), yaw_odo)
         self._tau_prev = tau
         self.steps.append(step)
         i = max(int(np.searchsorted(self.ego.t_ns, t, side="right")) - 1, 0)
         now = int(self.ego.t_ns[i])
-        self.preds.append((now, se2_compose(step.pose_enu, self.ego.relative(tau, now))))
+        x, y, yaw = step.pose_enu.tolist()
+        pred = se2_compose_scalar((x, y, yaw), self.ego.relative_of(tau, now))
+        self.preds.append((now, np.array(pred)))
         self.plm_s += time.perf_counter() - b
 
     def result(self, *, build_map: bool, rate_hz: float, wall_s: float) -> LocalisationResult:
@@ -805,3 +813,43 @@ def localise(
         if progress is not None and (k % 10 == 0 or k == clock.size - 1):
             progress((int(t) - int(clock[0])) * 1e-9, total_s)
     return replay.result(build_map=build_map, rate_hz=rate, wall_s=time.perf_counter() - wall0)
+
+
+def warm_particle_filter(drive: Drive, lmap: LandmarkMap, config: VehicleConfig) -> int:
+    """A few particle-filter steps with the map's own landmarks as observations, seen from the
+    drive's first GNSS fix, so that the PLM's compiled kernels (the map index's query, the
+    particle groups, the track check and the sensor model of every kind) compile and reach
+    their on-disk cache without the tracker (``lbl warm-up`` runs this on the second core
+    while the tracker's kernels compile on the first).
+
+    Returns:
+        The observations the last step used (> 0: the sensor model ran).
+    """
+    _check_inputs(drive, drive.egomotion)
+    opt = PlmOptions()
+    lmap = map_near_drive(lmap, drive)
+    frame = LocalFrame(lmap.metadata.lon0_deg, lmap.metadata.lat0_deg)
+    x, y = frame.to_enu(drive.gnss.lonlat_wgs84[:1])[0].tolist()
+    pose = np.array([x, y, 0.0])
+    index = MapIndex(lmap, default_sigma_m=opt.map_default_sigma_m)
+    pf = ParticleFilter(index, config.plm, np.random.default_rng(config.seed), opt)
+    fix = GnssFix(pose, opt.gnss_sigma_m, math.radians(config.plm.init_heading_sigma_deg))
+    pf.initialise(fix)
+    # fresh writable arrays with a covariance of their own (a map's may be unknown), as the
+    # tracker hands them over: kernels compile for the array types they are given
+    tracks = {
+        kind: TrackArrays(
+            se2_apply_inverse(pose, t.xy),
+            np.broadcast_to(np.eye(2) * 0.01, (t.xy.shape[0], 2, 2)).copy(),
+            np.array(t.offsets, dtype=np.int64),
+            np.full(len(t), 10.0),
+        )
+        for kind in Kind
+        if len(t := lmap[kind])
+    }
+    obs = Observations.from_arrays(tracks, min_llr=0.0)
+    used = 0
+    for k in range(3):
+        pf.predict(np.array([0.5, 0.0, 0.0]))
+        used = pf.update(k * 100_000_000, obs, fix, 5.0).observations
+    return used

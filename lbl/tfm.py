@@ -14,9 +14,12 @@ MML when they leave the tracking horizon, are deleted, or the drive ends — wit
 had at their highest LLR.
 
 The tracks of each kind are kept as arrays (:class:`_PointTracks` for PO and DL,
-:class:`_LineTracks` for PL), and each cycle of a kind is two compiled calls at most
-(:mod:`lbl.kernels`: ``point_cycle``; ``line_gate`` and ``line_update``) with the same
-arithmetic as the step-by-step NumPy it replaced.
+:class:`_LineTracks` for PL). With greedy association and constant SPRT rates (the default)
+the whole cycle loop runs compiled, many cycles per call (:func:`lbl.kernels.run_cycles`);
+otherwise each cycle of a kind is two compiled calls from Python (``point_gate`` and
+``point_update``, ``line_gate`` and ``line_update``), with the optimal assignment or the
+per-track rates in between. Both do the same arithmetic as the step-by-step NumPy they
+replaced, and give the same tracks to the bit (``tests/lbl/test_tfm.py``).
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -48,6 +52,8 @@ from lbl.kernels import (
     F_LLR,
     F_PEAK_LLR,
     F_WIDTH,
+    FIN_FLOATS,
+    FIN_INTS,
     FLAG_DELETED,
     FLAG_SAMPLED,
     I_CONFIRMED,
@@ -66,14 +72,16 @@ from lbl.kernels import (
     O_METHOD,
     O_MISS_ANY,
     O_RECT,
+    T_DELETED_CONFIRMED,
+    T_DELETED_TENTATIVE,
     line_gate,
     line_noise,
     line_update,
-    point_cycle,
     point_gate,
     point_noise,
     point_update,
     ragged_take,
+    run_cycles,
 )
 from lbl.landmarks import IntArray, Kind, LandmarkTable, Level, TrackArrays
 from lbl.motion import MotionBuffer
@@ -104,6 +112,8 @@ HORIZON_CHECK_M = 1.0
 #: got Q; Q is a random walk in variance, so the result does not depend on these steps.
 Q_STEP_M = 0.25
 Q_STEP_RAD = math.radians(0.5)
+#: The compiled cycle loop runs at most this many cycles per call (progress in between).
+LOOP_CHUNK = 4096
 
 
 #: Vertices per landmark of PO and DL.
@@ -248,14 +258,9 @@ class TrackingModel:
         ]
         # the PL measurements of every cycle as polyline sets (arc lengths per cycle, exactly as
         # a set of that cycle alone), sliced per cycle by the PL kernels
-        self._pl_meas: PolylineSet | None = None
-        if Kind.PL in cycles.tables:
-            self._pl_meas = PolylineSet.from_arrays(
-                self._xy_f[Kind.PL],
-                self._cov_f[Kind.PL],
-                cycles.tables[Kind.PL].offsets,
-                groups=cycles.row_offsets[Kind.PL],
-            )
+        self._pl_meas = self._line_set()
+        # the whole cycle loop compiled where the configuration allows it
+        self._loop = self._loop_arrays()
 
     # ---- driving --------------------------------------------------------------------------
 
@@ -272,11 +277,109 @@ class TrackingModel:
     def run_until(self, t_ns: int, progress: Callable[[int], None] | None = None) -> None:
         """Process every cycle with measurement time ≤ ``t_ns``."""
         c = self.cycles
+        if self._loop is not None:
+            end = int(np.searchsorted(c.t_meas_ns, t_ns, side="right"))
+            while self._cursor < end:
+                self._run_compiled(min(end, self._cursor + LOOP_CHUNK))
+                if progress is not None:
+                    progress(self._cursor)
+            return
         while self._cursor < len(c) and c.t_meas_ns[self._cursor] <= t_ns:
             self.process_cycle(self._cursor)
             self._cursor += 1
             if progress is not None:
                 progress(self._cursor)
+
+    def _run_compiled(self, end: int) -> None:
+        """Cycles ``_cursor`` … ``end − 1`` in one compiled call (:func:`run_cycles`): the
+        same work as :meth:`process_cycle` on each, for greedy association and constant SPRT
+        rates."""
+        assert self._loop is not None
+        tr = self.tracks
+        po, dl, pl = (_state_tuple(tr[k]) for k in Kind)
+        horizon = np.array([self.config.tfm.horizon_x_m, HORIZON_CHECK_M, self._s_pruned])
+        by_sensor = np.zeros(len(self.cycles.sensors), dtype=np.int64)
+        po, dl, pl, next_id, pruned, totals, flat = run_cycles(
+            po, dl, pl, self._cursor, end, self._loop, horizon, self._next_id, by_sensor
+        )
+        self.tracks = {Kind.PO: _PointTracks(*po), Kind.DL: _PointTracks(*dl),
+                       Kind.PL: _LineTracks(*pl)}  # fmt: skip
+        self._next_id, self._s_pruned = int(next_id), float(pruned)
+        last = end - 1
+        self._t_ns, self._s, self._turn = self._cyc_t[last], self._cyc_s[last], self._cyc_turn[last]
+        self.stats.cycles += end - self._cursor
+        self._cursor = end
+        self._add_totals(totals, by_sensor)
+        hist_i, hist_f, fin_i, fin_f = flat
+        kinds = list(Kind)
+        for (t, i, k), v in zip(hist_i.reshape(-1, 3).tolist(), hist_f.tolist(), strict=True):
+            self._hist.append((t, i, v, kinds[k].value))
+        self._finish_flat(fin_i, fin_f)
+
+    def _finish_flat(self, fin_i: IntArray, fin_f: FloatArray) -> None:
+        """Hand the tracks :func:`run_cycles` finished to the MML, decoding its flat ints and
+        floats (``lbl.kernels._finish``)."""
+        kinds, a, b = list(Kind), 0, 0
+        while a < fin_i.size:
+            kind, _, n = fin_i[a : a + 3].tolist()
+            ints = fin_i[a + 3 : a + FIN_INTS]
+            f = fin_f[b : b + FIN_FLOATS]
+            xy = fin_f[b + FIN_FLOATS : b + FIN_FLOATS + 2 * n].reshape(n, 2)
+            cov = fin_f[b + FIN_FLOATS + 2 * n : b + FIN_FLOATS + 6 * n].reshape(n, 2, 2)
+            self._finish_track(kinds[kind], xy, cov, f, ints)
+            a, b = a + FIN_INTS, b + FIN_FLOATS + 6 * n
+
+    def _add_totals(self, totals: IntArray, by_sensor: IntArray) -> None:
+        """Add the per-kind totals of :func:`run_cycles` to the statistics (the bumps of
+        :meth:`_end_cycle`, in kind order)."""
+        st = self.stats
+        for kind, row in zip(Kind, totals.tolist(), strict=True):
+            k = kind.value
+            if row[C_ACTIVE]:
+                TfmStats.bump(st.hits, k, row[C_HITS])
+                TfmStats.bump(st.misses, k, row[C_MISSES])
+            st.llr_capped += row[C_CAPPED]
+            named = ((st.confirmed, C_CONFIRMED), (st.created, C_CREATED),
+                     (st.deleted_tentative, T_DELETED_TENTATIVE),
+                     (st.deleted_confirmed, T_DELETED_CONFIRMED))  # fmt: skip
+            for d, col in named:
+                if row[col]:
+                    TfmStats.bump(d, k, row[col])
+        for sensor, n in zip(self.cycles.sensors, by_sensor.tolist(), strict=True):
+            if n:
+                TfmStats.bump(st.created_by_sensor, sensor.name, n)
+
+    def _loop_arrays(self) -> tuple[Any, ...] | None:
+        """The drive's arguments of :func:`run_cycles` (None: the configuration needs the
+        per-cycle path: optimal association or distance-dependent SPRT rates)."""
+        cycles, kinds = self.cycles, list(Kind)
+        dd = self.config.sprt.distance_dependent
+        if not self._greedy or any(dd and p.p_d_bins for plan in self._plan for _, p, _ in plan):
+            return None
+        n_s, n_c = len(cycles.sensors), len(cycles)
+        plan = np.full((n_s, len(kinds)), -1, dtype=np.int64)
+        rates = np.zeros((n_s, len(kinds), 4))
+        for si, entries in enumerate(self._plan):
+            for p, (kind, params, _) in enumerate(entries):
+                plan[si, p] = kinds.index(kind)
+                rates[si, kinds.index(kind)] = self._rate_vector(params)
+        row_off = np.zeros((len(kinds), n_c + 1), dtype=np.int64)
+        for kind, off in cycles.row_offsets.items():
+            row_off[kinds.index(kind)] = off
+        start = [e[0] for e in self._fov_edges]
+        edge_off = np.concatenate([[0], np.cumsum([len(e) for e in start])]).astype(np.int64)
+        cyc = np.column_stack([cycles.t_meas_ns, cycles.sensor]).astype(np.int64)
+        path = np.column_stack([self._path_s, self._path_turn]).astype(np.float64)
+        pts = [self._meas_arrays(k) for k in (Kind.PO, Kind.DL)]
+        consts_pt = np.stack([self._consts[Kind.PO], self._consts[Kind.DL]])
+        opts = np.stack([self._opts[k] for k in kinds])
+        return (
+            cyc, path, np.ascontiguousarray(self._pose, dtype=np.float64), self._vrf_all,
+            self._win_lo, self._win_hi, plan, row_off, rates,
+            np.concatenate([np.zeros((0, 2)), *start]),
+            np.concatenate([np.zeros((0, 2)), *(e[1] for e in self._fov_edges)]), edge_off,
+            *pts, self._line_meas_arrays(), consts_pt, self._consts[Kind.PL], opts,
+        )  # fmt: skip
 
     def run(self, progress: Callable[[int], None] | None = None) -> list[FinishedTrack]:
         """Process the whole drive and flush the MML; returns every finished track."""
@@ -380,43 +483,15 @@ class TrackingModel:
         pose: FloatArray,
         t: int,
     ) -> _CycleResult | None:
-        """One cycle of the PO or DL tracks: near-FOV pick, Q, costs, association, FOV test,
-        SPRT, innovation, attributes, LLR with peaks, new tracks — compiled
-        (:func:`lbl.kernels.point_cycle`; with optimal association or distance-dependent rates
-        :func:`~lbl.kernels.point_gate`, the assignment and the rates here, then
-        :func:`~lbl.kernels.point_update`). ``None`` when nothing was near and nothing seen."""
+        """One cycle of the PO or DL tracks, called from Python (optimal association or
+        distance-dependent SPRT rates; :func:`lbl.kernels.run_cycles` runs the others):
+        :func:`~lbl.kernels.point_gate` (near-FOV pick, Q, costs, greedy association), the
+        optimal assignment and the rates here, then :func:`~lbl.kernels.point_update` (FOV
+        test, SPRT, innovation, attributes, LLR with peaks, new tracks). ``None`` when nothing
+        was near and nothing seen."""
         st, (lo, hi) = self.tracks[kind], rows
         assert isinstance(st, _PointTracks)
         m_n, v0 = hi - lo, int(self._meas_offsets[kind][lo])
-        if self._greedy and not (self.config.sprt.distance_dependent and params.p_d_bins):
-            win_lo, win_hi = self._window(si)
-            start, unit = self._fov_edges[si]
-            out = point_cycle(
-                st.xy, st.cov, st.box, st.peak_xy, st.peak_cov, st.f, st.i, self._xy_f[kind],
-                self._cov_f[kind], self._attr[kind], win_lo, win_hi, self._vrf, start, unit,
-                self._consts[kind], self._opts[kind], self._rate_vector(params), self._s,
-                self._turn, t, si, lo, v0, m_n, self._next_id,
-            )  # fmt: skip
-        else:
-            out = self._points_split(kind, params=params, si=si, meas=(lo, v0, m_n), pose=pose, t=t)
-        if not out[8][C_ACTIVE]:
-            return None
-        return _PointTracks(*out[:7]), out[7], out[8]
-
-    def _points_split(
-        self,
-        kind: Kind,
-        *,
-        params: SprtParams,
-        si: int,
-        meas: tuple[int, int, int],
-        pose: FloatArray,
-        t: int,
-    ) -> tuple[FloatArray, ...]:
-        """:func:`lbl.kernels.point_cycle` in two halves, for optimal association or
-        distance-dependent SPRT rates; ``meas`` = (first row, first point, count)."""
-        st, (lo, v0, m_n) = self.tracks[kind], meas
-        assert isinstance(st, _PointTracks)
         c, o = self._consts[kind], self._opts[kind]
         xy_all, cov_all = self._xy_f[kind], self._cov_f[kind]
         win_lo, win_hi = self._window(si)
@@ -426,26 +501,27 @@ class TrackingModel:
             v0, m_n, bool(o[O_INNOVATION]), bool(o[O_RECT]), c[K_RECT_LX], c[K_RECT_LY],
             self.gamma, self._greedy,
         )  # fmt: skip
+        if m_n == 0 and near.size == 0:
+            return None
         if not self._greedy and near.size and m_n:
             pt, pm = (a.astype(np.int64) for a in optimal_assignment(cost))
         log_hit, log_fa, miss_inc = self._rate_arrays(params, st, near, pose)
         start, unit = self._fov_edges[si]
         th = self.thresholds
-        out: tuple[FloatArray, ...] = point_update(
-            st.xy, st.cov, st.box, st.peak_xy, st.peak_cov, st.f, st.i, near, pt, pm, resid,
-            swapped, xy_all, cov_all, self._attr[kind], lo, v0, m_n, self._vrf, start, unit,
-            FOV_MISS_MARGIN_M, bool(o[O_MISS_ANY]), log_hit, log_fa, miss_inc, t, si,
-            th.delete, th.confirm, th.cap, int(o[O_METHOD]), c[K_ALPHA],
-            float(self._rate_vector(params)[3]), self._next_id, self._s, self._turn,
+        out = point_update(
+            _state_tuple(st), near, pt, pm, resid, swapped, (xy_all, cov_all, self._attr[kind]),
+            lo, v0, m_n, self._vrf, start, unit, FOV_MISS_MARGIN_M, bool(o[O_MISS_ANY]),
+            log_hit, log_fa, miss_inc, t, si, (th.delete, th.confirm, th.cap), int(o[O_METHOD]),
+            c[K_ALPHA], float(self._rate_vector(params)[3]), self._next_id, self._s, self._turn,
             self._llr_every,
         )  # fmt: skip
-        out[8][C_ACTIVE] = m_n > 0 or near.size > 0
-        return out
+        return _PointTracks(*out[:7]), out[7], out[8]
 
     def _cycle_lines(
         self, params: SprtParams, si: int, rows: tuple[int, int], pose: FloatArray, t: int
     ) -> _CycleResult | None:
-        """One cycle of the PL tracks, compiled: :func:`lbl.kernels.line_gate` (near-FOV pick,
+        """One cycle of the PL tracks, called from Python (as :meth:`_cycle_points`):
+        :func:`lbl.kernels.line_gate` (near-FOV pick,
         Q, the PL distance on each track's part near a measurement, gate and overhang rule,
         greedy association), the optimal assignment and the rates here when asked, then
         :func:`lbl.kernels.line_update` (FOV test, SPRT, the PL update with overhangs,
@@ -467,9 +543,8 @@ class TrackingModel:
         log_hit, log_fa, miss_inc = self._rate_arrays(params, st, near, pose)
         start, unit = self._fov_edges[si]
         out = line_update(
-            st.xy, st.cov, st.off, st.peak_xy, st.peak_cov, st.peak_off, st.box, st.f, st.i,
-            near, pt, pm, resid, pl.xy, pl.cov, off_all, self._attr[Kind.PL], lo, hi,
-            self._vrf, start, unit, consts, log_hit, log_fa, miss_inc,
+            _state_tuple(st), near, pt, pm, resid, (pl.xy, pl.cov, off_all, self._attr[Kind.PL]),
+            lo, hi, self._vrf, start, unit, consts, log_hit, log_fa, miss_inc,
             float(self._rate_vector(params)[3]), int(self._opts[Kind.PL][O_METHOD]),
             self._llr_every, t, si, self._next_id, self._s, self._turn,
         )  # fmt: skip
@@ -559,11 +634,47 @@ class TrackingModel:
         self._rate_vectors[id(params)] = (params, rv)
         return rv
 
+    def _line_set(self) -> PolylineSet | None:
+        """The PL measurements of every cycle in F as one polyline set (arc lengths per cycle,
+        exactly as a set of that cycle alone; None without PL measurements)."""
+        if Kind.PL not in self.cycles.tables:
+            return None
+        return PolylineSet.from_arrays(
+            self._xy_f[Kind.PL],
+            self._cov_f[Kind.PL],
+            self.cycles.tables[Kind.PL].offsets,
+            groups=self.cycles.row_offsets[Kind.PL],
+        )
+
+    def _meas_arrays(self, kind: Kind) -> tuple[FloatArray, FloatArray, FloatArray, IntArray]:
+        """The measurements of a PO or DL kind for :func:`run_cycles`: vertices and
+        covariances in F, attributes (3, R) and vertex offsets (empty without the kind)."""
+        if kind not in self._xy_f:
+            return np.zeros((0, 2)), np.zeros((0, 2, 2)), np.zeros((3, 0)), np.zeros(1, np.int64)
+        return self._xy_f[kind], self._cov_f[kind], self._attr[kind], self._meas_offsets[kind]
+
+    def _line_meas_arrays(self) -> tuple[Any, ...]:
+        """The PL measurements for :func:`run_cycles`: the polyline set's vertices,
+        covariances, offsets, arc lengths, directions, tangents, lengths, and the attributes."""
+        pl = self._pl_meas
+        if pl is None:
+            z2 = np.zeros((0, 2))
+            return (z2, np.zeros((0, 2, 2)), np.zeros(1, np.int64), np.zeros(0), z2, z2,
+                    np.zeros(0), np.zeros((3, 0)))  # fmt: skip
+        off = self._meas_offsets[Kind.PL]
+        return (pl.xy, pl.cov, off, pl.s_vert, pl.seg_dir, pl.tangent, pl.length,
+                self._attr[Kind.PL])  # fmt: skip
+
     def _to_map(self, kind: Kind, st: _PointTracks | _LineTracks, row: int) -> None:
         """Hand track ``row`` of ``st`` to the MML with its values at the highest LLR."""
-        i, f = st.i[row], st.f[row]
-        seen = int(i[I_SEEN])
         xy, cov = st.peak(row)
+        self._finish_track(kind, xy, cov, st.f[row], st.i[row])
+
+    def _finish_track(
+        self, kind: Kind, xy: FloatArray, cov: FloatArray, f: FloatArray, i: IntArray
+    ) -> None:
+        """Hand a track to the MML: its peak vertices and covariances, float and int state."""
+        seen = int(i[I_SEEN])
         self.finished.append(
             FinishedTrack(
                 id=int(i[I_ID]),
@@ -598,36 +709,52 @@ class TrackingModel:
         motion noise Q, as plain arrays per kind (what the particle filter reads each step;
         :meth:`tracks_vrf` without building tables)."""
         pose = np.array(self.motion.pose_of(t_ns))
-        out = {}
-        for kind in Kind:
-            st = self.tracks[kind]
-            rows = np.flatnonzero(st.f[:, F_LLR] >= min_llr) if len(st) else np.zeros(0, np.int64)
-            out[kind] = self._arrays_vrf(kind, pose, rows)
+        picked = []
+        for kind, st in self.tracks.items():  # items: no enum hashing (a few µs each)
+            if len(st):
+                rows = np.flatnonzero(st.f[:, F_LLR] >= min_llr)
+                if rows.size:
+                    picked.append((kind, rows))
+        return self._arrays_vrf(pose, picked)
+
+    def _arrays_vrf(
+        self, pose: FloatArray, picked: list[tuple[Kind, IntArray]]
+    ) -> dict[Kind, TrackArrays]:
+        """The tracks ``rows`` of each picked kind after Q, moved into the vehicle frame at
+        ``pose`` (one frame change for all kinds: the arithmetic is per vertex)."""
+        out = _NO_TRACKS_OBSERVED.copy()
+        if not picked:
+            return out
+        noised = [self._noised(kind, pose, rows) for kind, rows in picked]
+        xy = se2_apply_inverse(pose, _joined([n[0] for n in noised]))
+        cov = rotate_cov(_joined([n[1] for n in noised]), -pose[2])
+        v = 0
+        for (kind, rows), (k_xy, _, offsets) in zip(picked, noised, strict=True):
+            n = k_xy.shape[0]
+            belief = self.tracks[kind].f[rows, F_LLR]
+            out[kind] = TrackArrays(xy[v : v + n], cov[v : v + n], offsets, belief)
+            v += n
         return out
 
-    def _arrays_vrf(self, kind: Kind, pose: FloatArray, rows: IntArray) -> TrackArrays:
+    def _noised(
+        self, kind: Kind, pose: FloatArray, rows: IntArray
+    ) -> tuple[FloatArray, FloatArray, IntArray]:
+        """The vertices, covariances and vertex offsets of the tracks ``rows`` of ``kind`` in
+        frame F after their motion noise Q (given in place)."""
         st = self.tracks[kind]
-        if not rows.size:
-            return TrackArrays(
-                np.zeros((0, 2)), np.zeros((0, 2, 2)), np.zeros(1, np.int64), np.zeros(0)
-            )
         q = (self._s, self._turn, self._q_pos, self._q_ang, float(pose[0]), float(pose[1]))
         if isinstance(st, _LineTracks):
-            xy, cov, offsets = line_noise(st.xy, st.cov, st.off, st.f, rows, *q, Q_STEP_M,
-                                          Q_STEP_RAD)  # fmt: skip
-        else:
-            xy, cov = point_noise(st.xy, st.cov, st.f, rows, *q, Q_STEP_M, Q_STEP_RAD)
-            offsets = np.arange(rows.size + 1) * st.xy.shape[1]
-        return TrackArrays(
-            se2_apply_inverse(pose, xy), rotate_cov(cov, -pose[2]), offsets, st.f[rows, F_LLR]
-        )
+            xy, cov, off = line_noise(st.xy, st.cov, st.off, st.f, rows, *q, Q_STEP_M, Q_STEP_RAD)
+            return xy, cov, off
+        xy, cov = point_noise(st.xy, st.cov, st.f, rows, *q, Q_STEP_M, Q_STEP_RAD)
+        return xy, cov, np.arange(rows.size + 1) * st.xy.shape[1]
 
     def _kind_vrf(self, kind: Kind, pose: FloatArray) -> LandmarkTable:
         st = self.tracks[kind]
         n = len(st)
         if not n:
             return _NO_TRACKS_VRF[kind]
-        a = self._arrays_vrf(kind, pose, np.arange(n))
+        a = self._arrays_vrf(pose, [(kind, np.arange(n))])[kind]
         table = self.cycles.tables.get(kind)
         subtype = np.zeros(n, dtype=np.str_) if table is None else table.subtype[st.i[:, I_SOURCE]]
         return LandmarkTable(
@@ -780,6 +907,20 @@ def _no_tracks() -> dict[Kind, _PointTracks | _LineTracks]:
     return tracks
 
 
+#: The tracks of a kind when none is observed (arrays are not written to, so one serves all).
+_NO_TRACK_ARRAYS = TrackArrays(
+    np.zeros((0, 2)), np.zeros((0, 2, 2)), np.zeros(1, np.int64), np.zeros(0)
+)
+
+#: :meth:`TrackingModel.observed_vrf` when no kind has tracks above the threshold.
+_NO_TRACKS_OBSERVED = dict.fromkeys(Kind, _NO_TRACK_ARRAYS)
+
+
+def _joined(parts: list[FloatArray]) -> FloatArray:
+    """The arrays concatenated along their first axis (the one array itself when alone)."""
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+
 #: The environment model of a kind without tracks (tables are immutable, so one serves all).
 _NO_TRACKS_VRF = {k: LandmarkTable.empty(k, Level.TRACK) for k in Kind}
 
@@ -801,6 +942,14 @@ def _edges(polygon: FloatArray) -> tuple[FloatArray, FloatArray]:
     start = np.roll(polygon, 1, axis=0)
     d = polygon - start
     return start, d / np.hypot(d[:, 0], d[:, 1])[:, None]
+
+
+def _state_tuple(st: _PointTracks | _LineTracks) -> tuple[Any, ...]:
+    """The state arrays of a kind's tracks in field order (the state tuples of
+    :func:`run_cycles`)."""
+    if isinstance(st, _LineTracks):
+        return (st.xy, st.cov, st.off, st.peak_xy, st.peak_cov, st.peak_off, st.box, st.f, st.i)
+    return (st.xy, st.cov, st.box, st.peak_xy, st.peak_cov, st.f, st.i)
 
 
 def _pose4(pose: FloatArray) -> FloatArray:

@@ -12,11 +12,12 @@ from formats.vehicle_config import default_vehicle_config
 from lbl.config import VehicleConfig
 from lbl.drive import Detections, Drive, EgoMotion, GnssTrack
 from lbl.errors import LocalisationError
-from lbl.frames import bearing_to_yaw, wrap_angle
+from lbl.frames import bearing_to_yaw, se2_compose, wrap_angle
 from lbl.landmarks import Kind, LandmarkMap, MapMetadata
 from lbl.localisation import (
     LocalisationResult,
     YawDrift,
+    _Gnss,
     corrected_egomotion,
     estimate_gnss_latency,
     gnss_headings,
@@ -449,3 +450,64 @@ def test_yaw_drift_from_ten_wobbly_seconds_is_held_near_zero() -> None:
     ls_slope = float(np.polyfit(ts, wobble, 1)[0])  # deg/s
     assert abs(math.degrees(yd.rate)) < abs(ls_slope) / 3
     assert np.sign(yd.rate) == np.sign(ls_slope)
+
+
+def test_gnss_fix_at_moves_the_latest_fix_with_the_odometry_bit_for_bit() -> None:
+    """The fix of a step: the latest one not older than the age limit, moved from its (latency
+    corrected) stamp to τ as ``se2_compose`` of the odometry's relative motion; a fix without a
+    heading keeps its position."""
+    rng = np.random.default_rng(3)
+    t = np.cumsum(rng.integers(90_000_000, 110_000_000, 50)).astype(np.int64)
+    ego = MotionBuffer(
+        t,
+        np.column_stack(
+            [
+                np.cumsum(rng.normal(1, 0.1, (50, 2)), axis=0),
+                wrap_angle(np.cumsum(rng.normal(0.3, 0.2, 50))),
+            ]
+        ),
+    )
+    g_t = t[::5] + 7
+    yaw = rng.uniform(-np.pi, np.pi, g_t.size)
+    yaw[3] = np.nan
+    gnss = _Gnss(g_t, rng.normal(0, 50, (g_t.size, 2)), yaw, np.full(g_t.size, 1.5),
+                 np.full(g_t.size, 0.1), latency_ns=30_000_000)  # fmt: skip
+    for k in (0, 3, 6):
+        clock = int(g_t[k]) + 40_000_000
+        tau = clock - 20_000_000
+        fix = gnss.fix_at(clock, tau, ego, 1_000_000_000)
+        assert fix is not None and fix.stamp_ns == int(g_t[k])
+        pose = np.array([*gnss.xy[k], yaw[k]])
+        if k == 3:
+            assert np.array_equal(fix.pose_enu, [*gnss.xy[k], np.nan], equal_nan=True)
+        else:
+            want = se2_compose(pose, ego.relative(int(g_t[k]) - 30_000_000, tau))
+            assert np.array_equal(fix.pose_enu, want)
+    assert gnss.fix_at(int(g_t[0]) - 1, int(g_t[0]) - 1, ego, 1_000_000_000) is None
+    assert gnss.fix_at(int(g_t[-1]) + 2_000_000_000, int(g_t[-1]), ego, 1_000_000_000) is None
+
+
+def test_yaw_drift_sums_are_the_weighted_sums_of_its_samples() -> None:
+    """The five running sums: Σ dt·(1, x, y, x², xy), decayed by e^(−gap/window) per sample."""
+    yd = _drift_samples(0.02, 20.0, 0.1, seed=4)
+    rng = np.random.default_rng(4)
+    want = np.zeros(5)
+    for k in range(200):
+        x = k * 0.1
+        y = math.radians(0.02 * x + 0.1 * float(rng.standard_normal()))
+        dt = 0.1
+        if k:
+            want *= math.exp(-0.1 / yd.window_s)
+        want += dt * np.array([1.0, x, y, x * x, x * y])
+    np.testing.assert_allclose(yd._sums, want, rtol=1e-12, atol=1e-15)
+
+
+def test_the_warm_up_of_the_particle_filter_runs_the_sensor_model(
+    cfg: VehicleConfig, world: ls.World
+) -> None:
+    from lbl.localisation import warm_particle_filter
+
+    sd = ls.make_drive(world, cfg, ls.DriveSpec(seed=4, duration_s=2.0, sensors=("lidar",)))
+    gt = world.ground_truth_map()
+    assert {k: len(gt[k]) > 0 for k in Kind} == dict.fromkeys(Kind, True)
+    assert warm_particle_filter(sd.drive, gt, cfg) > 0

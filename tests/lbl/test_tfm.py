@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from lbl.config import CovarianceMode, FovRule, GateType, KindConfig, VehicleConfig
+from lbl.drive import Drive
 from lbl.frames import se2_apply, se2_apply_inverse, se2_compose, se2_inverse
 from lbl.landmarks import Kind, Landmark, LandmarkMap
 from lbl.mapping import MotionSource, build_map, motion_buffers
@@ -285,3 +286,74 @@ def test_precomputed_windows_and_observed_arrays_match_their_references() -> Non
         assert np.array_equal(arrays.xy, table.xy[keep])
         assert np.array_equal(arrays.cov, table.cov[keep])
         assert np.array_equal(arrays.belief, table.belief[keep])
+
+
+def _busy_world() -> tuple[VehicleConfig, Drive]:
+    """Two sensors over a 150 m street of poles, dashes and solid lines, with noise, clutter
+    and landmarks that stop being reported: tracks are created, confirmed, deleted as
+    tentative and as confirmed, and dropped behind the horizon."""
+    lidar = sc.sensor("lidar", [Kind.PO, Kind.DL, Kind.PL], rate_hz=10.0)
+    camera = sc.sensor(
+        "camera", [Kind.PL, Kind.DL], [[2.0, -6.0], [25.0, -8.0], [25.0, 8.0], [2.0, 6.0]],
+        sensor_id=1, rate_hz=30.0,
+    )  # fmt: skip
+    world = [Landmark(Kind.PO, "pole", np.array([[x, 4.0 * (-1) ** i]])) for i, x in
+             enumerate(np.arange(20.0, 160.0, 13.0))]  # fmt: skip
+    world += [Landmark(Kind.DL, "dashed", np.array([[x, -1.5], [x + 3.0, -1.5]]))
+              for x in np.arange(10.0, 160.0, 9.0)]  # fmt: skip
+    world += [Landmark(Kind.PL, "solid", np.array([[0.0, 3.0], [80.0, 3.1], [170.0, 2.9]])),
+              Landmark(Kind.PL, "solid", np.array([[40.0, -4.0], [120.0, -4.0]]))]  # fmt: skip
+    clutter = [("lidar", t, np.array([[9.0, 3.0 - t]])) for t in (1.0, 2.5, 6.0, 9.5)]
+    clutter += [("camera", 4.0, np.array([[8.0, 1.0], [12.0, 2.5]]))]
+    scen = sc.Scenario(
+        world, speed=10.0, duration=15.0, noise_m=0.04, clutter=clutter, seed=3,
+        visible=lambda s, i, t: not (i % 3 == 0 and 5.0 < t < 9.0),
+    )  # fmt: skip
+    return sc.config(lidar, camera), scen.drive(sc.config(lidar, camera))
+
+
+@pytest.mark.parametrize("chunk", [4096, 5])
+def test_compiled_cycle_loop_equals_the_per_cycle_path(
+    chunk: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The compiled cycle loop (``lbl.kernels.run_cycles``) leaves every track, finished track,
+    count and LLR history as the per-cycle calls do, to the bit, at uneven stops and across
+    its chunks."""
+    import lbl.tfm
+
+    monkeypatch.setattr(lbl.tfm, "LOOP_CHUNK", chunk)
+    cfg, drive = _busy_world()
+    tracking, _ = motion_buffers(drive, MotionSource.REFERENCE, sc.FRAME)
+    cycles = prepare_cycles(drive.detections, cfg)
+    fast, slow = (TrackingModel(cfg, cycles, tracking, llr_sample_every=3) for _ in range(2))
+    assert fast._loop is not None
+    slow._loop = None
+    for t in np.arange(int(1e9), int(17e9), int(0.37e9)):
+        fast.run_until(int(t))
+        slow.run_until(int(t))
+        for kind in Kind:
+            a, b = fast.tracks[kind], slow.tracks[kind]
+            for name in a.__slots__:
+                assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), name
+    assert (fast.time_ns, fast._s_pruned, fast._next_id) == (slow.time_ns, slow._s_pruned,
+                                                            slow._next_id)  # fmt: skip
+    assert fast.stats == slow.stats
+    ha, hb = fast.llr_history(), slow.llr_history()
+    assert ha.t_ns.size > 100
+    for name in ("t_ns", "track_id", "llr", "kind"):
+        assert np.array_equal(getattr(ha, name), getattr(hb, name))
+    s = slow.stats
+    assert s.deleted_confirmed and s.deleted_tentative and sum(s.confirmed.values()) > 10
+    assert len(fast.finished) == len(slow.finished) > sum(s.deleted_confirmed.values())
+    for fa, fb in zip(fast.finished, slow.finished, strict=True):
+        assert np.array_equal(fa.xy_f, fb.xy_f) and np.array_equal(fa.cov_f, fb.cov_f)
+        assert (fa.id, fa.kind, fa.belief, fa.t_ns, fa.sensors, fa.hits) == (
+            fb.id, fb.kind, fb.belief, fb.t_ns, fb.sensors, fb.hits)  # fmt: skip
+
+
+def test_compiled_cycle_loop_is_left_to_the_optimal_association() -> None:
+    cfg, drive = _busy_world()
+    cfg = replace(cfg, association=replace(cfg.association, optimal=True))
+    tracking, _ = motion_buffers(drive, MotionSource.REFERENCE, sc.FRAME)
+    tfm = TrackingModel(cfg, prepare_cycles(drive.detections, cfg), tracking)
+    assert tfm._loop is None
