@@ -353,8 +353,7 @@ class TrackingModel:
         """The drive's arguments of :func:`run_cycles` (None: the configuration needs the
         per-cycle path: optimal association or distance-dependent SPRT rates)."""
         cycles, kinds = self.cycles, list(Kind)
-        dd = self.config.sprt.distance_dependent
-        if not self._greedy or any(dd and p.p_d_bins for plan in self._plan for _, p, _ in plan):
+        if not self._greedy or any(self._rates_per_track(p) for e in self._plan for _, p, _ in e):
             return None
         n_s, n_c = len(cycles.sensors), len(cycles)
         plan = np.full((n_s, len(kinds)), -1, dtype=np.int64)
@@ -611,7 +610,7 @@ class TrackingModel:
         distance-dependent rates per track ``near`` of ``st``, taken at its VRF anchor x (the
         mean of its vertices), else one constant each (the arithmetic of
         :func:`lbl.sprt.hit_increment` and :func:`lbl.sprt.miss_increment`)."""
-        if not (self.config.sprt.distance_dependent and params.p_d_bins):
+        if not self._rates_per_track(params):
             rv = self._rate_vector(params)
             return rv[0:1], rv[1:2], rv[2:3]
         x_anchor = np.array(
@@ -620,6 +619,11 @@ class TrackingModel:
         p_d = rate_at(params.p_d_bins, params.distance_bins_m, params.p_d, x_anchor)
         b_fa = rate_at(params.beta_fa_bins, params.distance_bins_m, params.beta_fa, x_anchor)
         return _log_rates(p_d, b_fa, params.p_g, self.gamma)
+
+    def _rates_per_track(self, params: SprtParams) -> bool:
+        """Whether the SPRT rates of ``params`` depend on each track's distance (else they are
+        one constant vector, :meth:`_rate_vector`)."""
+        return bool(self.config.sprt.distance_dependent and params.p_d_bins)
 
     def _rate_vector(self, params: SprtParams) -> FloatArray:
         """(4,) the constant SPRT terms of the cycle kernels: ln P_D + ln(γ/2), ln β_FA, the
