@@ -7,18 +7,23 @@ OUT    ?= out/demo
 SHARED ?= ../shared
 
 .DEFAULT_GOAL := help
-.PHONY: help install demo test lint type bench golden clean check
+.PHONY: help install lock demo test lint type bench golden clean check
 
 help: ## show this list of targets
 	@grep -E '^[a-z]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*## "}; {printf "  make %-8s %s\n", $$1, $$2}'
 
-$(STAMP): setup.cfg pyproject.toml
+# Every dependency, the build tools and pip itself come from the exact pins in constraints.txt,
+# so a fresh machine installs what CI tested; `make lock` refreshes the pins on purpose.
+$(STAMP): setup.cfg pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[dev]'
+	$(BIN)/pip install --quiet -c constraints.txt pip setuptools wheel
+	$(BIN)/pip install --quiet --no-build-isolation -c constraints.txt -e '.[dev]'
 	@touch $(STAMP)
 
-install: $(STAMP) ## create .venv and install lbl with its dev tools
+install: $(STAMP) ## create .venv and install lbl with its dev tools, from the pins in constraints.txt
+
+lock: ## re-resolve the newest versions setup.cfg admits and pin them all in constraints.txt
+	PYTHON=$(PYTHON) bash scripts/lock.sh
 
 demo: $(STAMP) ## install, then run the bundled example end to end (writes into out/demo)
 	OUT=$(OUT) BIN=$(BIN) bash scripts/demo.sh

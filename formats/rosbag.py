@@ -631,7 +631,8 @@ def _ranges(starts: NDArray[np.int64], counts: NDArray[np.int64]) -> NDArray[np.
     if total == 0:
         return np.zeros(0, dtype=np.int64)
     shift = starts - (np.cumsum(counts) - counts)
-    return (np.repeat(shift, counts) + np.arange(total)).astype(np.int64)
+    out: NDArray[np.int64] = (np.repeat(shift, counts) + np.arange(total)).astype(np.int64)
+    return out
 
 
 def _read_errors() -> tuple[type[BaseException], ...]:

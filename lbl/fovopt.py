@@ -258,7 +258,8 @@ class GridAxis:
         [10.0, 10.5, 11.0]
         """
         n = math.floor((self.stop - self.start) / self.step + 1e-9) + 1
-        return np.round(self.start + self.step * np.arange(n), 9)
+        values = self.start + self.step * np.arange(n, dtype=np.float64)
+        return np.round(values, 9).astype(np.float64)
 
     def spec(self) -> str:
         """``start:stop:step``."""

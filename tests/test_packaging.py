@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from packaging.requirements import Requirement
+
 import lbl
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -48,3 +50,35 @@ def test_import_lbl_does_not_import_click_or_matplotlib() -> None:
 
 def test_version() -> None:
     assert lbl.__version__.count(".") == 2
+
+
+def _pins() -> dict[str, str]:
+    """The exact pins of constraints.txt, by normalised distribution name."""
+    pins: dict[str, str] = {}
+    for raw in (ROOT / "constraints.txt").read_text().splitlines():
+        line = raw.split("#")[0].strip()
+        if line:
+            name, _, version = line.partition("==")
+            assert version, f"constraints.txt: {line!r} is not an exact pin"
+            pins[_normalise(name)] = version
+    return pins
+
+
+def _normalise(name: str) -> str:
+    return name.lower().replace("_", "-").replace(".", "-")
+
+
+def test_installed_versions_equal_the_pins() -> None:
+    pins = _pins()
+    installed = {
+        _normalise(d.metadata["Name"]): d.version for d in importlib.metadata.distributions()
+    }
+    wrong = {n: (installed.get(n), v) for n, v in pins.items() if installed.get(n) != v}
+    assert not wrong, f"installed (got, pinned) differ from constraints.txt: {wrong}"
+
+
+def test_every_declared_dependency_is_pinned() -> None:
+    pins = _pins()
+    requires = importlib.metadata.requires("lbl") or []
+    names = {_normalise(Requirement(r).name) for r in requires}
+    assert names <= set(pins), f"not pinned: {sorted(names - set(pins))}"

@@ -452,7 +452,9 @@ def _detect_lines(
     keep = rng.random(cyc.size) < p_d
     cyc, lin = cyc[keep], lin[keep]
     counts = table.counts[lin]
-    vidx = np.concatenate([np.arange(table.offsets[i], table.offsets[i + 1]) for i in lin])
+    vidx = np.concatenate(
+        [np.arange(int(table.offsets[i]), int(table.offsets[i + 1])) for i in lin]
+    )
     pair_of_v = np.repeat(np.arange(cyc.size), counts)
     vrf = se2_apply_inverse(poses[cyc[pair_of_v]], table.xy[vidx])
     geoms = shapely.linestrings(vrf, indices=pair_of_v)

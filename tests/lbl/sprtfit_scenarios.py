@@ -44,7 +44,7 @@ from lbl.config import (
 )
 from lbl.error_models import sensor_covariance
 from lbl.frames import FloatArray, LocalFrame, Mounting, se2_apply_inverse
-from lbl.landmarks import Kind, Landmark, LandmarkMap, LandmarkTable, MapMetadata
+from lbl.landmarks import IntArray, Kind, Landmark, LandmarkMap, LandmarkTable, MapMetadata
 from lbl.simulation.drive import SimResult, simulate
 from lbl.simulation.params import (
     OcclusionParams,
@@ -252,7 +252,7 @@ def _ratio_moments(
 
 
 def _estimate(
-    e1: FloatArray, e2: FloatArray, d: FloatArray, b: FloatArray, n_bins: int
+    e1: FloatArray, e2: FloatArray, d: FloatArray, b: IntArray, n_bins: int
 ) -> tuple[FloatArray, FloatArray]:
     """Per bin Σ E[g] / Σ P(data) and its delta-method standard error."""
     s1 = np.bincount(b, weights=e1, minlength=n_bins)

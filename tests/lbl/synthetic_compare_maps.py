@@ -33,7 +33,8 @@ def centreline(length_m: float, winding: bool, step_m: float = 1.0) -> FloatArra
 def _offset(line: FloatArray, d: float) -> FloatArray:
     t = np.gradient(line, axis=0)
     t /= np.linalg.norm(t, axis=1, keepdims=True)
-    return line + d * np.column_stack([-t[:, 1], t[:, 0]])
+    out: FloatArray = line + d * np.column_stack([-t[:, 1], t[:, 0]])
+    return out
 
 
 def _cov(rng: np.random.Generator, n: int) -> FloatArray:
