@@ -2,7 +2,9 @@
 
 Each ``benchmarks/bench_*.py`` defines ``run() -> list[str]`` returning report lines. Speed
 figures are ratios measured within one run, since the machines are shared and noisy.
-``python -m benchmarks NAME …`` runs only the named modules (``formats``, ``compare``, …).
+``python -m benchmarks NAME …`` runs only the named modules (``formats``, ``compare``, …);
+``python -m benchmarks battery …`` runs the localisation battery (:mod:`benchmarks.battery`,
+not part of ``make bench``: it takes an hour).
 """
 
 from __future__ import annotations
@@ -16,6 +18,10 @@ import benchmarks
 
 
 def main(argv: list[str]) -> int:
+    if argv[:1] == ["battery"]:
+        from benchmarks.battery import main as battery
+
+        return battery(argv[1:])
     names = sorted(
         m.name[len("bench_") :]
         for m in pkgutil.iter_modules(benchmarks.__path__)

@@ -13,13 +13,12 @@ from tqdm import tqdm
 T = TypeVar("T")
 F = TypeVar("F", bound=Callable[..., Any])
 
-#: :data:`lbl.plm.GNSS_MODELS` and the default of ``PlmOptions.gnss_model`` (the core is imported
-#: lazily, when a command runs; a test checks that they agree).
-GNSS_MODELS = ("offset", "bias")
-DEFAULT_GNSS_MODEL = "bias"
-#: The defaults of ``PlmOptions.resample_min_m`` and ``gnss_bias_hold_s`` (same test).
+#: :data:`lbl.gnss.GNSS_MODELS` and the default of ``PlmOptions.gnss_model`` (the core is
+#: imported lazily, when a command runs; a test checks that they agree).
+GNSS_MODELS = ("robust", "none")
+DEFAULT_GNSS_MODEL = "robust"
+#: The default of ``PlmOptions.resample_min_m`` (same test).
 DEFAULT_RESAMPLE_MIN_M = 2.0
-DEFAULT_GNSS_BIAS_HOLD_S = 30.0
 
 
 def gnss_model_option(command: F) -> F:
@@ -29,24 +28,11 @@ def gnss_model_option(command: F) -> F:
         type=click.Choice(GNSS_MODELS),
         default=DEFAULT_GNSS_MODEL,
         show_default=True,
-        help="GNSS error model of the particle weights. bias: a Gauss–Markov bias (30 s) per "
-        "particle, so a fix tells how far the car moved and a jump is rejected, while landmarks "
-        "fixed the pose within --gnss-bias-hold (else as offset). offset: independent fixes, "
-        "less one offset learnt while landmarks fix the pose (docs/acceptance.md).",
-    )(command)
-
-
-def gnss_bias_hold_option(command: F) -> F:
-    """The ``--gnss-bias-hold`` option of ``lbl localise``."""
-    return click.option(
-        "--gnss-bias-hold",
-        "gnss_bias_hold_s",
-        type=click.FloatRange(min=0.0, min_open=True),
-        default=DEFAULT_GNSS_BIAS_HOLD_S,
-        show_default=True,
-        help="Seconds after the last landmarks for which the bias model holds; without "
-        "landmarks the odometry drifts as much as the GNSS bias, so the fixes are then weighed "
-        "as independent. 'inf': always the bias model, also before the first landmark.",
+        help="How the GNSS enters the particle weights. robust: every fix is tested against "
+        "the cloud first (a χ² gate; multipath runs are rejected as runs) and what passes "
+        "weighs with a heavy-tailed likelihood, decorrelated so that the fixes of 2τ count "
+        "as one. none: not at all (spec §7: GNSS only for the first sampling, the map section "
+        "and the recovery particles).",
     )(command)
 
 

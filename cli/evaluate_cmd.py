@@ -12,6 +12,8 @@ from cli.common import echo, echo_json
 
 #: Optional diagnostic columns a pose track may carry (``lbl localise`` writes them).
 DIAGNOSTIC_COLUMNS = ("particles", "ess", "observations")
+#: The integrity columns of `lbl localise` (spec §8 **[beyond]**), read when present.
+INTEGRITY_COLUMNS = ("hpl_m", "supported")
 
 
 @click.command("evaluate")
@@ -44,7 +46,8 @@ def evaluate(
     """Evaluate POSES against the reference of a drive (spec §8), raw GNSS beside them.
 
     POSES is a pose track (spec §13.1): CSV with t_ns, lat, lon, heading_deg and optionally
-    cov_xx, cov_xy, cov_yy, cov_hh — written by `lbl localise` or by any other localiser — or
+    cov_xx, cov_xy, cov_yy, cov_hh and hpl_m, supported (the protection level and whether
+    landmarks supported the pose) — written by `lbl localise` or by any other localiser — or
     the same columns as Parquet. Every pose is compared with the reference interpolated at its
     stamp; errors are split into longitudinal and lateral in the reference's vehicle frame.
 
@@ -80,6 +83,8 @@ def evaluate(
         lonlat_wgs84=track.lonlat_wgs84,
         heading_deg=track.heading_deg,
         cov4=track.cov,
+        hpl_m=extras.get("hpl_m"),
+        supported=None if "supported" not in extras else extras["supported"] > 0.5,
     )
     ref = pose_track_buffer(drive.reference, frame, "reference")
     g = drive.gnss
@@ -121,7 +126,7 @@ def read_poses(path: Path) -> tuple[Any, dict[str, np.ndarray]]:
     if suffix == ".csv":
         track = read_posetrack(path)
         header = pd.read_csv(path, nrows=0).columns
-        cols = [c for c in DIAGNOSTIC_COLUMNS if c in header]
+        cols = [c for c in DIAGNOSTIC_COLUMNS + INTEGRITY_COLUMNS if c in header]
         df = pd.read_csv(path, usecols=cols) if cols else pd.DataFrame()
     elif suffix == ".parquet":
         try:
@@ -151,7 +156,9 @@ def read_poses(path: Path) -> tuple[Any, dict[str, np.ndarray]]:
             where=str(path),
             hint="use .csv or .parquet",
         )
-    extras = {c: df[c].to_numpy(float) for c in DIAGNOSTIC_COLUMNS if c in df.columns}
+    extras = {
+        c: df[c].to_numpy(float) for c in DIAGNOSTIC_COLUMNS + INTEGRITY_COLUMNS if c in df.columns
+    }
     return track, extras
 
 

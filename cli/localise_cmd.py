@@ -16,7 +16,6 @@ from cli.common import (
     DriveTimeBar,
     echo,
     echo_json,
-    gnss_bias_hold_option,
     gnss_model_option,
     load_config,
 )
@@ -77,14 +76,19 @@ POSE_SUFFIXES = (".csv", ".parquet")
     type=click.FloatRange(min=0.0, min_open=True, max=100.0),
     default=1.0,
     show_default=True,
-    help="Factor on the GNSS σ in the particle weights (> 1 weakens the GNSS). The fixes' "
-    "errors are correlated over seconds, but the offset weighting (--gnss-model offset, and "
-    "the bias model outside --gnss-bias-hold) weighs every fix as independent, so the filter "
-    "follows the GNSS error where no landmark is seen; with the offset model, 3 met the 20 km "
-    "targets (docs/acceptance.md).",
+    help="Factor on the GNSS σ in the particle weights (> 1 weakens the GNSS further).",
+)
+@click.option(
+    "--gnss-tau",
+    "gnss_tau_s",
+    type=click.FloatRange(min=0.0, max=3600.0),
+    default=30.0,
+    show_default=True,
+    help="Correlation time of the GNSS error, seconds (single-point receivers: tens of "
+    "seconds; 0: white noise). The fixes are decorrelated with it, and multipath runs are told "
+    "from its drift.",
 )
 @gnss_model_option
-@gnss_bias_hold_option
 @click.option(
     "--resample-min",
     "resample_min_m",
@@ -119,8 +123,8 @@ def localise(
     rate: float | None,
     gnss_latency: float | None,
     gnss_sigma_scale: float,
+    gnss_tau_s: float,
     gnss_model: str,
-    gnss_bias_hold_s: float,
     resample_min_m: float,
     map_out: Path | None,
     report: Path | None,
@@ -176,8 +180,8 @@ def localise(
             options=PlmOptions(
                 gnss_latency_s=gnss_latency,
                 gnss_sigma_scale=gnss_sigma_scale,
+                gnss_tau_s=gnss_tau_s,
                 gnss_model=gnss_model,
-                gnss_bias_hold_s=gnss_bias_hold_s,
                 resample_min_m=resample_min_m,
             ),
         )
@@ -213,6 +217,7 @@ def localise(
         "wall_s": {k: round(v, 3) for k, v in result.timing_s.items()},
         "real_time_factor": _num(result.real_time_factor),
         "map_out": str(map_out) if map_out else None,
+        "integrity": integrity_summary(result),
         "evaluation": evaluation.as_dict() if evaluation is not None else None,
     }
     if as_json:
@@ -285,7 +290,6 @@ def output_metadata(result: Any, drive_id: str, map_path: Path | None, cfg: Any)
     from lbl import __version__
 
     opt = result.options
-    hold = opt.gnss_bias_hold_s  # JSON has no infinity
     return {
         "tool": f"lbl {__version__} localise",
         "drive": drive_id,
@@ -300,10 +304,34 @@ def output_metadata(result: Any, drive_id: str, map_path: Path | None, cfg: Any)
         "gnss_latency_auto": result.gnss_latency_auto,
         "gnss_sigma_scale": opt.gnss_sigma_scale,
         "gnss_model": opt.gnss_model,
+        "gnss_tau_s": opt.gnss_tau_s,
+        "gnss_heading_tau_s": opt.gnss_heading_tau_s,
+        "gnss_speed_sigma_mps": opt.gnss_speed_sigma_mps,
         "resample_min_m": opt.resample_min_m,
-        "gnss_bias_hold_s": hold if math.isfinite(hold) else "inf",
+        "systematic_sigma_m": opt.systematic_sigma_m,
         "origin_lon_deg": result.frame.lon0_deg,
         "origin_lat_deg": result.frame.lat0_deg,
+    }
+
+
+def integrity_summary(result: Any) -> dict[str, Any]:
+    """What the poses claim about themselves, with or without a reference: the share with
+    landmark support and the protection level's distribution (``inf``: none claimed)."""
+    import numpy as np
+
+    hpl = np.asarray(result.hpl_m, dtype=np.float64)
+    n = max(hpl.size, 1)
+    finite = hpl[np.isfinite(hpl)]
+
+    def q(p: float) -> float | None:
+        return _num(float(np.quantile(finite, p))) if finite.size else None
+
+    return {
+        "supported_share": _num(float(np.mean(result.supported))) if hpl.size else None,
+        "hpl_m": {"median": q(0.5), "q95": q(0.95), "max_finite": q(1.0)},
+        "hpl_none_share": float(np.sum(~np.isfinite(hpl)) / n),
+        "hpl_le_1m_share": float(np.sum(hpl <= 1.0) / n),
+        "hpl_le_lane_share": float(np.sum(hpl <= 0.725) / n),
     }
 
 
@@ -327,6 +355,9 @@ def pose_columns(result: Any) -> dict[str, Any]:
         "ess": result.ess,
         "observations": result.observations,
         "gnss_used": result.gnss_used.astype(np.int8),
+        "gnss_rejected": result.gnss_rejected.astype(np.int8),
+        "hpl_m": result.hpl_m,
+        "supported": result.supported.astype(np.int8),
         "pred_t_ns": result.pred_t_ns,
         "pred_lat": pl[:, 1],
         "pred_lon": pl[:, 0],
@@ -396,7 +427,10 @@ def evaluate_result(result: Any, drive: Any) -> Any:
     from lbl.mapping import pose_track_buffer
 
     ref = pose_track_buffer(drive.reference, result.frame, "reference")
-    lbl_series = PoseSeries.build("LbL", result.t_ns, result.pose_enu, result.cov)
+    lbl_series = PoseSeries.build(
+        "LbL", result.t_ns, result.pose_enu, result.cov,
+        hpl_m=result.hpl_m, supported=result.supported,
+    )  # fmt: skip
     g = drive.gnss
     gnss = gnss_series(
         result.frame,

@@ -274,6 +274,15 @@ class _Bar:
     "view (not hidden) in ≥ 3 cycles: the fair reference for mapping scores.",
 )
 @click.option("--drive-id", default=None, help="Drive id [default: the output folder's name].")
+@click.option(
+    "--scenario",
+    default=None,
+    metavar="NAME",
+    help="Write a whole scenario of the localisation battery into the -o folder instead of "
+    "one drive: its world, a mapping and a localisation drive (NAME.drive datasets), the "
+    "vehicle config and scenario.json (`lbl simulate scenarios` lists them; --map only for "
+    "karlsruhe).",
+)
 @click.pass_context
 def simulate(
     ctx: click.Context,
@@ -292,6 +301,7 @@ def simulate(
     params_path: Path | None,
     seen_map: Path | None,
     drive_id: str | None,
+    scenario: str | None,
 ) -> None:
     """Simulate a drive through a map: reference, GNSS, odometry and landmark detections.
 
@@ -307,8 +317,14 @@ def simulate(
       lbl simulate --map out/world.gpkg --seed 1 -o out/sim-1
       lbl simulate --map fixtures/karlsruhe-lanelet2/mapping_example.osm \\
           --route all-patches --weather rain --seed 2 -o out/ka-rain --bag out/ka-rain.mcap
+      lbl simulate --scenario multipath --seed 3 -o out/multipath-3
     """
     if ctx.invoked_subcommand is not None:
+        return
+    if scenario is not None:
+        if output is None:
+            raise click.UsageError("--scenario needs -o/--output (the scenario folder)")
+        _scenario(scenario, seed=seed, output=output, map_path=map_path, params_path=params_path)
         return
     if map_path is None or output is None:
         raise click.UsageError("--map and -o/--output are required (or use: world, params)")
@@ -416,6 +432,72 @@ def _drive(
     )
     if bag is not None:
         echo(f"  ROS 2 bag: {bag}")
+
+
+def _scenario(
+    name: str, *, seed: int, output: Path, map_path: Path | None, params_path: Path | None
+) -> None:
+    """``lbl simulate --scenario NAME``: world, both drives, vehicle and scenario.json."""
+    from formats.drive import write_drive
+    from formats.io import atomic_path
+    from formats.maps import read_map, write_map
+    from formats.vehicle_config import bundled_vehicle_config, bundled_vehicle_text
+    from lbl.simulation import scenarios as sc
+    from lbl.simulation.drive import seen_map
+
+    scn = sc.get_scenario(name)
+    params = _params(params_path, None, False)
+    config = bundled_vehicle_config(scn.vehicle)
+    if scn.world is not None:
+        truth, path = sc.scenario_world(scn, seed)
+        desc = f"procedural world of {scn.world.length_km:g} km"
+    elif map_path is None:
+        raise click.UsageError(
+            f"scenario {scn.name} drives a given map: pass --map "
+            "(e.g. fixtures/karlsruhe-lanelet2/mapping_example.osm)"
+        )
+    else:
+        truth = read_map(map_path)
+        path, desc = _route(
+            scn.route, map_path, truth, params, keep_timing=False, laps=1, reverse=False
+        )
+    echo(f"scenario {scn.name} ({scn.letter}), seed {seed}: {scn.summary}")
+    res = sc.run_scenario(scn, truth, path, config, params, seed=seed)
+    enabled = [s.name for s in config.enabled_sensors if s.name in res.mapping.sensors]
+    files = {"vehicle.xml": "vehicle", "truth.gpkg": "world", "truth-seen.gpkg": "seen world"}
+    with atomic_path(output, directory=True) as tmp:
+        (tmp / "vehicle.xml").write_bytes(bundled_vehicle_text(scn.vehicle))
+        write_map(res.truth, tmp / "truth.gpkg")
+        write_map(seen_map(res.mapping, res.truth, enabled or None), tmp / "truth-seen.gpkg")
+        if scn.changes is not None:
+            write_map(res.later, tmp / "truth-later.gpkg")
+            _write_changes(res.changes, tmp / "changes.csv")
+            files.update({"truth-later.gpkg": "changed world", "changes.csv": "changes"})
+        for label, sim in (("mapping", res.mapping), ("localisation", res.localisation)):
+            write_drive(sim.drive, tmp / f"{label}.drive", config=config)
+            files[f"{label}.drive"] = f"{label} drive"
+        meta = {**res.metadata(desc), "files": files}
+        (tmp / "scenario.json").write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
+    for file, what in files.items():
+        echo(f"  {what}: {output / file}")
+
+
+def _write_changes(changes: list[Any], path: Path) -> None:
+    rows = ["change,kind,row,x_m,y_m,dx_m,dy_m"]
+    rows += [
+        f"{c.change},{c.kind.value},{c.row},{c.x_m:.3f},{c.y_m:.3f},{c.dx_m:.3f},{c.dy_m:.3f}"
+        for c in changes
+    ]
+    path.write_text("\n".join(rows) + "\n", encoding="utf-8")
+
+
+@simulate.command("scenarios")
+def scenarios_cmd() -> None:
+    """List the scenarios of the localisation battery (`lbl simulate --scenario NAME`)."""
+    from lbl.simulation.scenarios import SCENARIOS
+
+    for s in SCENARIOS.values():
+        click.echo(f"{s.letter}  {s.name:<14} {s.summary}  [vehicle {s.vehicle}]")
 
 
 @simulate.command("params")

@@ -69,7 +69,6 @@ FORMAT_VERSION = "1"
 _T = TypeVar("_T")
 _XS = "{http://www.w3.org/2001/XMLSchema}"
 _SCHEMA = "schemas/vehicle.xsd"
-_TEST_VEHICLE = "schemas/test-vehicle.xml"
 
 
 # --------------------------------------------------------------------------------------------
@@ -745,6 +744,27 @@ def write_vehicle_config(config: VehicleConfig, path: Path | str) -> None:
 @functools.cache
 def default_vehicle_config() -> VehicleConfig:
     """The bundled test vehicle of the dissertation (spec §4.1), from the package data."""
-    resource = importlib.resources.files("formats").joinpath(_TEST_VEHICLE)
+    return bundled_vehicle_config("test-vehicle")
+
+
+#: The vehicle configs shipped as package data (``formats/schemas/NAME.xml``; the same files as
+#: ``fixtures/vehicle/``): the dissertation's test vehicle, and a poles-only car with one 360°
+#: lidar (the battery's scenario ``poles-lidar``).
+BUNDLED_VEHICLES = ("test-vehicle", "poles-lidar360")
+
+
+def bundled_vehicle_text(name: str) -> bytes:
+    """The bytes of a bundled vehicle config (:data:`BUNDLED_VEHICLES`)."""
+    if name not in BUNDLED_VEHICLES:
+        raise ConfigError(
+            f"no bundled vehicle config {name!r}", hint=f"known: {', '.join(BUNDLED_VEHICLES)}"
+        )
+    return importlib.resources.files("formats").joinpath(f"schemas/{name}.xml").read_bytes()
+
+
+def bundled_vehicle_config(name: str) -> VehicleConfig:
+    """A bundled vehicle config (:data:`BUNDLED_VEHICLES`), from the package data."""
+    bundled_vehicle_text(name)  # the name check
+    resource = importlib.resources.files("formats").joinpath(f"schemas/{name}.xml")
     with importlib.resources.as_file(resource) as path:
         return load_vehicle_config(path)

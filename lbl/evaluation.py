@@ -13,6 +13,14 @@ the recovery time after each GNSS jump; and **[beyond]** the consistency of the 
 covariance: the position NEES e_xyᵀ Σ_xy⁻¹ e_xy (2 degrees of freedom, ideally 2 on average and
 inside χ²₂(0.95) = 5.99 for 95 % of the outputs).
 
+**[beyond]** integrity (spec §8): where the localiser reports a horizontal protection level
+HPL (the radius it claims holds the true position with probability 1 − 10⁻³) and a flag
+``supported`` (landmarks observed in the last 2 s), the share of outputs whose error exceeds the
+HPL (the integrity risk), the availability (share with HPL within the lane bound and within
+1 m), the four regions of the Stanford diagram against the 1 m alert limit, the figures on the
+supported outputs, and the re-convergence after every stretch without landmarks. Figures
+"after convergence" leave out the cold start (the outputs before the first convergence).
+
 GNSS jumps are found in the GNSS error series (the reference is known): a change of the error
 vector between consecutive fixes larger than ``jump_m``. Without a reference,
 :func:`detect_gnss_jumps_odometry` finds them in the GNSS itself, as fix-to-fix displacements
@@ -40,6 +48,7 @@ __all__ = [
     "BoxStats",
     "ErrorStats",
     "Evaluation",
+    "Integrity",
     "PoseErrors",
     "PoseSeries",
     "Recovery",
@@ -49,6 +58,7 @@ __all__ = [
     "detect_gnss_jumps_odometry",
     "evaluate",
     "gnss_series",
+    "landmark_returns",
     "pose_errors",
 ]
 
@@ -61,6 +71,14 @@ CONVERGED_M = 0.5
 CONVERGED_S = 5.0
 #: A GNSS error (or unexplained displacement) change above this between fixes is a jump.
 JUMP_M = 1.5
+#: Alert limit of the Stanford diagram and the availability, metres (the lane bound is the
+#: other availability figure).
+ALERT_LIMIT_M = 1.0
+#: A stretch without ``supported`` outputs at least this long counts as a landmark gap whose
+#: re-convergence is measured, seconds; re-converged = error below :data:`CONVERGED_M` for
+#: :data:`RECONVERGED_HOLD_S`.
+GAP_MIN_S = 5.0
+RECONVERGED_HOLD_S = 2.0
 
 
 # --------------------------------------------------------------------------------------------
@@ -76,17 +94,25 @@ class PoseSeries:
         t_ns: (N,) int64 stamps, strictly increasing.
         pose_enu: (N, 3) x, y metres and yaw radians (NaN yaw: no heading).
         cov: (N, 3, 3) covariance of (x, y, ψ) in m², m·rad, rad²; NaN where unknown.
+        hpl_m: (N,) horizontal protection level, metres (None: not reported).
+        supported: (N,) whether landmarks were observed in the last 2 s (None: not reported).
     """
 
     name: str
     t_ns: IntArray
     pose_enu: FloatArray
     cov: FloatArray
+    hpl_m: FloatArray | None = None
+    supported: BoolArray | None = None
 
     def __post_init__(self) -> None:
         n = self.t_ns.shape[0]
         if self.pose_enu.shape != (n, 3) or self.cov.shape != (n, 3, 3):
             raise InputError(f"{self.name}: poses and covariances must have {n} rows")
+        for name in ("hpl_m", "supported"):
+            v = getattr(self, name)
+            if v is not None and v.shape != (n,):
+                raise InputError(f"{self.name}: {name} must have {n} rows")
         if np.any(np.diff(self.t_ns) <= 0):
             raise InputError(f"{self.name}: stamps not strictly increasing")
 
@@ -100,13 +126,21 @@ class PoseSeries:
         t_ns: ArrayLike,
         pose_enu: ArrayLike,
         cov: ArrayLike | None = None,
+        *,
+        hpl_m: ArrayLike | None = None,
+        supported: ArrayLike | None = None,
     ) -> PoseSeries:
         """Build with unknown covariances as NaN."""
         t = np.asarray(t_ns, dtype=np.int64).reshape(-1)
         n = t.shape[0]
         c = np.full((n, 3, 3), np.nan) if cov is None else np.asarray(cov, dtype=np.float64)
         return cls(
-            name, t, np.asarray(pose_enu, dtype=np.float64).reshape(n, 3), c.reshape(n, 3, 3)
+            name,
+            t,
+            np.asarray(pose_enu, dtype=np.float64).reshape(n, 3),
+            c.reshape(n, 3, 3),
+            None if hpl_m is None else np.asarray(hpl_m, dtype=np.float64).reshape(n),
+            None if supported is None else np.asarray(supported, dtype=bool).reshape(n),
         )
 
     @classmethod
@@ -119,9 +153,12 @@ class PoseSeries:
         lonlat_wgs84: ArrayLike,
         heading_deg: ArrayLike,
         cov4: ArrayLike | None = None,
+        hpl_m: ArrayLike | None = None,
+        supported: ArrayLike | None = None,
     ) -> PoseSeries:
         """From file columns: WGS84 degrees, compass bearing, and optionally the pose-track
-        covariance columns (N, 4) ``cov_xx, cov_xy, cov_yy`` (m²) and ``cov_hh`` (deg²)."""
+        covariance columns (N, 4) ``cov_xx, cov_xy, cov_yy`` (m²) and ``cov_hh`` (deg²), the
+        protection level (m) and the ``supported`` flags."""
         xy = frame.to_enu(np.asarray(lonlat_wgs84, dtype=np.float64))
         yaw = bearing_to_yaw(np.asarray(heading_deg, dtype=np.float64))
         n = xy.shape[0]
@@ -136,7 +173,9 @@ class PoseSeries:
             )
             cov[:, 2, 2] = c[:, 3] * (math.pi / 180.0) ** 2
             cov[:, :2, 2] = cov[:, 2, :2] = 0.0
-        return cls.build(name, t_ns, np.column_stack([xy, yaw]), cov)
+        return cls.build(
+            name, t_ns, np.column_stack([xy, yaw]), cov, hpl_m=hpl_m, supported=supported
+        )
 
 
 def gnss_series(
@@ -177,6 +216,8 @@ class PoseErrors:
         absolute: (K,) |e|, metres.
         heading_deg: (K,) heading error wrapped to (−180°, 180°], NaN where unknown.
         nees: (K,) position NEES e_xyᵀ Σ_xy⁻¹ e_xy, NaN where no covariance was reported.
+        hpl_m: (K,) the reported protection level (NaN where none).
+        supported: (K,) the reported ``supported`` flag (True where none was reported).
     """
 
     name: str
@@ -188,6 +229,8 @@ class PoseErrors:
     absolute: FloatArray
     heading_deg: FloatArray
     nees: FloatArray
+    hpl_m: FloatArray = field(default_factory=lambda: np.zeros(0))
+    supported: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
     def __len__(self) -> int:
         return int(self.t_ns.shape[0])
@@ -223,6 +266,9 @@ def pose_errors(series: PoseSeries, reference: MotionBuffer) -> PoseErrors:
     with np.errstate(invalid="ignore", divide="ignore"):
         nees = (d * e[:, 0] ** 2 - 2 * b * e[:, 0] * e[:, 1] + a * e[:, 1] ** 2) / det
     nees = np.where(np.isfinite(det) & (det > 0), nees, np.nan)
+    n = t.shape[0]
+    hpl = np.full(n, np.nan) if series.hpl_m is None else series.hpl_m[inside]
+    sup = np.ones(n, dtype=bool) if series.supported is None else series.supported[inside]
     return PoseErrors(
         name=series.name,
         t_ns=t,
@@ -233,6 +279,8 @@ def pose_errors(series: PoseSeries, reference: MotionBuffer) -> PoseErrors:
         absolute=np.asarray(np.hypot(e[:, 0], e[:, 1])),
         heading_deg=head,
         nees=np.asarray(nees, dtype=np.float64),
+        hpl_m=np.asarray(hpl, dtype=np.float64),
+        supported=np.asarray(sup, dtype=bool),
     )
 
 
@@ -438,6 +486,64 @@ class Recovery:
     peak_m: float
 
 
+@dataclass(frozen=True)
+class Integrity:
+    """How well a protection level bounds the error (spec §8 **[beyond]**).
+
+    The Stanford diagram against the alert limit AL: *nominal* error ≤ HPL ≤ AL; *misleading*
+    HPL < error ≤ AL; *hazardous* HPL ≤ AL < error (and HPL < error); *unavailable* HPL > AL.
+
+    Attributes:
+        n: outputs with a protection level.
+        risk: share with error > HPL (claimed: ≤ 10⁻³).
+        availability_lane: share with HPL ≤ 0.725 m (the lane bound).
+        availability: share with HPL ≤ the alert limit.
+        alert_limit_m: the alert limit, metres.
+        nominal, misleading, hazardous, unavailable: counts of the four regions.
+    """
+
+    n: int
+    risk: float
+    availability_lane: float
+    availability: float
+    alert_limit_m: float
+    nominal: int
+    misleading: int
+    hazardous: int
+    unavailable: int
+
+    @classmethod
+    def of(
+        cls, absolute: ArrayLike, hpl_m: ArrayLike, alert_limit_m: float = ALERT_LIMIT_M
+    ) -> Integrity | None:
+        """The figures of (K,) errors and protection levels (NaN HPL left out; None if none;
+        an infinite HPL — no protection claimed — is unavailable).
+
+        >>> i = Integrity.of([0.1, 0.5, 2.0, 0.1], [0.3, 0.4, 0.5, 3.0])
+        >>> i.risk, i.nominal, i.misleading, i.hazardous, i.unavailable
+        (0.5, 1, 1, 1, 1)
+        """
+        e = np.asarray(absolute, dtype=np.float64)
+        h = np.asarray(hpl_m, dtype=np.float64)
+        ok = ~np.isnan(h) & np.isfinite(e)
+        e, h = e[ok], h[ok]
+        if e.size == 0:
+            return None
+        avail = h <= alert_limit_m
+        over = e > h
+        return cls(
+            n=int(e.size),
+            risk=float(np.mean(over)),
+            availability_lane=float(np.mean(h <= LANE_BOUND_M)),
+            availability=float(np.mean(avail)),
+            alert_limit_m=alert_limit_m,
+            nominal=int(np.sum(avail & ~over)),
+            misleading=int(np.sum(avail & over & (e <= alert_limit_m))),
+            hazardous=int(np.sum(avail & over & (e > alert_limit_m))),
+            unavailable=int(np.sum(~avail)),
+        )
+
+
 @dataclass(frozen=True, eq=False)
 class SourceEvaluation:
     """Everything spec §8 reports for one source.
@@ -451,6 +557,18 @@ class SourceEvaluation:
         recoveries: one per GNSS jump.
         nees_mean: mean position NEES (NaN without covariances).
         nees_in95: share of outputs with NEES ≤ χ²₂(0.95).
+        nees_supported: mean NEES of the supported outputs.
+        converged_ns: stamp of the first convergence (None: never).
+        after: absolute error after the first convergence (all outputs if it never converged).
+        after_lateral: lateral error after the first convergence.
+        supported_share: share of outputs with ``supported``.
+        supported_absolute, supported_lateral: the errors of the supported outputs after the
+            first convergence.
+        unsupported_absolute: the absolute error of the outputs without ``supported``.
+        integrity: the protection level's figures (None: none reported).
+        reconvergence: after every stretch of at least :data:`GAP_MIN_S` without
+            ``supported``, from its first supported output: the time until the error stays
+            below :data:`CONVERGED_M` for :data:`RECONVERGED_HOLD_S`.
     """
 
     errors: PoseErrors
@@ -466,6 +584,27 @@ class SourceEvaluation:
     recoveries: tuple[Recovery, ...] = ()
     nees_mean: float = math.nan
     nees_in95: float = math.nan
+    nees_supported: float = math.nan
+    converged_ns: int | None = None
+    after: ErrorStats = field(default_factory=lambda: ErrorStats.of([]))
+    after_lateral: ErrorStats = field(default_factory=lambda: ErrorStats.of([]))
+    supported_share: float = math.nan
+    supported_absolute: ErrorStats = field(default_factory=lambda: ErrorStats.of([]))
+    supported_lateral: ErrorStats = field(default_factory=lambda: ErrorStats.of([]))
+    unsupported_absolute: ErrorStats = field(default_factory=lambda: ErrorStats.of([]))
+    integrity: Integrity | None = None
+    reconvergence: tuple[Recovery, ...] = ()
+
+    @property
+    def recovery_max_s(self) -> float:
+        """The longest recovery after a GNSS jump, seconds (∞ if one never recovered, 0 if none
+        left the bound or there was no jump)."""
+        return _longest(self.recoveries)
+
+    @property
+    def reconvergence_max_s(self) -> float:
+        """The longest re-convergence after a landmark gap, seconds (∞: one never did)."""
+        return _longest(self.reconvergence)
 
     @property
     def name(self) -> str:
@@ -501,6 +640,26 @@ class SourceEvaluation:
             ],
             "nees_mean": _clean(self.nees_mean),
             "nees_in95": _clean(self.nees_in95),
+            "nees_supported": _clean(self.nees_supported),
+            "converged_ns": self.converged_ns,
+            "after_convergence": {"absolute": st(self.after), "lateral": st(self.after_lateral)},
+            "supported_share": _clean(self.supported_share),
+            "supported": {
+                "absolute": st(self.supported_absolute),
+                "lateral": st(self.supported_lateral),
+            },
+            "unsupported": {"absolute": st(self.unsupported_absolute)},
+            "integrity": (
+                {k: _clean(v) for k, v in self.integrity.__dict__.items()}
+                if self.integrity is not None
+                else None
+            ),
+            "reconvergence": [
+                {"t_ns": r.t_ns, "recovery_s": r.recovery_s, "peak_m": _clean(r.peak_m)}
+                for r in self.reconvergence
+            ],
+            "recovery_max_s": _clean(self.recovery_max_s),
+            "reconvergence_max_s": _clean(self.reconvergence_max_s),
         }
 
 
@@ -510,17 +669,47 @@ def _clean(v: object) -> object:
     return v
 
 
-def _recoveries(err: PoseErrors, jumps: IntArray) -> tuple[Recovery, ...]:
+def _finite_mean(v: FloatArray) -> float:
+    v = v[np.isfinite(v)]
+    return float(v.mean()) if v.size else math.nan
+
+
+def _longest(recoveries: tuple[Recovery, ...]) -> float:
+    times = [math.inf if r.recovery_s is None else r.recovery_s for r in recoveries]
+    return max(times, default=0.0)
+
+
+def _recoveries(
+    err: PoseErrors, starts: IntArray, hold_s: float = CONVERGED_S
+) -> tuple[Recovery, ...]:
     out = []
-    for tj in jumps:
+    for tj in starts:
         after = err.t_ns >= tj
         if not after.any():
             continue
         window = after & (err.t_ns <= tj + 10_000_000_000)
         peak = float(err.absolute[window].max()) if window.any() else math.nan
-        rec = convergence_time(err.t_ns, err.absolute, start_ns=int(tj))
+        rec = convergence_time(err.t_ns, err.absolute, start_ns=int(tj), hold_s=hold_s)
         out.append(Recovery(int(tj), rec, peak))
     return tuple(out)
+
+
+def landmark_returns(
+    t_ns: IntArray, supported: BoolArray, min_gap_s: float = GAP_MIN_S
+) -> IntArray:
+    """Stamps of the first supported output after every stretch of at least ``min_gap_s``
+    without one (landmarks back after a gap; the cold start does not count).
+
+    >>> t = np.arange(0, 20) * 1_000_000_000
+    >>> sup = np.r_[[True] * 5, [False] * 8, [True] * 7]
+    >>> landmark_returns(t, sup).tolist()
+    [13000000000]
+    """
+    if t_ns.size == 0 or not supported.any():
+        return np.zeros(0, dtype=np.int64)
+    idx = np.flatnonzero(supported)
+    gaps = np.diff(t_ns[idx]) >= int(min_gap_s * 1e9)
+    return np.asarray(t_ns[idx[1:][gaps]], dtype=np.int64)
 
 
 def evaluate_source(
@@ -539,6 +728,12 @@ def evaluate_source(
         )
     nees = err.nees[np.isfinite(err.nees)]
     bound = float(stats.chi2.ppf(0.95, df=2))
+    conv = convergence_time(err.t_ns, err.absolute)
+    conv_ns = None if conv is None else int(err.t_ns[0]) + round(conv * 1e9)
+    after = err.t_ns >= (conv_ns if conv_ns is not None else err.t_ns[0])
+    sup = err.supported
+    reported = series.supported is not None
+    returns = landmark_returns(err.t_ns, sup) if reported else np.zeros(0, dtype=np.int64)
     return SourceEvaluation(
         errors=err,
         absolute=ErrorStats.of(err.absolute),
@@ -553,6 +748,16 @@ def evaluate_source(
         recoveries=_recoveries(err, jumps) if jumps is not None else (),
         nees_mean=float(nees.mean()) if nees.size else math.nan,
         nees_in95=float(np.mean(nees <= bound)) if nees.size else math.nan,
+        nees_supported=_finite_mean(err.nees[sup]),
+        converged_ns=conv_ns,
+        after=ErrorStats.of(err.absolute[after]),
+        after_lateral=ErrorStats.of(err.lateral[after]),
+        supported_share=float(np.mean(sup)) if reported else math.nan,
+        supported_absolute=ErrorStats.of(err.absolute[after & sup]),
+        supported_lateral=ErrorStats.of(err.lateral[after & sup]),
+        unsupported_absolute=ErrorStats.of(err.absolute[~sup]),
+        integrity=Integrity.of(err.absolute, err.hpl_m),
+        reconvergence=_recoveries(err, returns, hold_s=RECONVERGED_HOLD_S),
     )
 
 
@@ -617,6 +822,17 @@ class Evaluation:
             ("convergence [s]", lambda s: nan if s.convergence_s is None else s.convergence_s),
             ("NEES mean (ideal 2)", lambda s: s.nees_mean),
             ("NEES ≤ χ²₂(95 %) [share]", lambda s: s.nees_in95),
+            ("after convergence: mean [m]", lambda s: s.after.mean),
+            ("after convergence: 99.7 % [m]", lambda s: s.after.q997),
+            ("after convergence: max [m]", lambda s: s.after.max_abs),
+            ("after conv.: lateral 99.7 % [m]", lambda s: s.after_lateral.q997),
+            ("supported [share]", lambda s: s.supported_share),
+            ("error > HPL [share]", lambda s: s.integrity.risk if s.integrity else nan),
+            ("HPL ≤ 1 m [share]", lambda s: s.integrity.availability if s.integrity else nan),
+            (
+                "HPL ≤ 0.725 m [share]",
+                lambda s: s.integrity.availability_lane if s.integrity else nan,
+            ),
         ]
         return [(name, *pair(f)) for name, f in rows]
 

@@ -93,6 +93,9 @@ LATENCY_MIN_AGREEMENT = 0.65  # two of three
 LATENCY_WINDOW_CHANGE = 0.02
 #: The time the first sample of a :class:`YawDrift` stands for (one step at 10 Hz), seconds.
 YAW_DRIFT_SAMPLE_S = 0.1
+#: A step teaches the yaw drift only if the cloud explains this many observations (one
+#: landmark fixes the position, two the heading).
+YAW_DRIFT_MIN_EXPLAINED = 2.0
 #: A map whose ENU origin lies farther than this from the drive is re-projected into a frame at
 #: the drive: a tangent plane thousands of kilometres away distorts (and past ~10,000 km folds)
 #: the drive's coordinates, metres.
@@ -379,9 +382,11 @@ class LocalisationResult:
         timing_s: wall seconds spent in ``tfm``, ``plm`` and ``total``.
         speed_scale: (M,) odometry speed factor at every ego-motion stamp.
         rate_hz: the output rate.
-        gnss_bias: (K, 2) GNSS offset compensated at each output, metres ENU.
         gnss_latency_s: the GNSS latency compensated, seconds.
         options: the PLM settings the drive was localised with.
+        hpl_m: (K,) horizontal protection level of each output, metres.
+        supported: (K,) whether landmarks supported the output (within 2 s).
+        explained: (K,) how many observations the cloud explained.
     """
 
     t_ns: IntArray
@@ -403,10 +408,12 @@ class LocalisationResult:
     timing_s: dict[str, float] = field(default_factory=dict)
     speed_scale: FloatArray = field(default_factory=lambda: np.ones(0))
     rate_hz: float = 10.0
-    gnss_bias: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
     gnss_latency_s: float = 0.0
     options: PlmOptions = field(default_factory=PlmOptions)
     gnss_rejected: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    hpl_m: FloatArray = field(default_factory=lambda: np.zeros(0))
+    supported: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    explained: FloatArray = field(default_factory=lambda: np.zeros(0))
 
     def __len__(self) -> int:
         return int(self.t_ns.shape[0])
@@ -460,6 +467,7 @@ class _Gnss:
     sigma: FloatArray
     yaw_sigma: FloatArray
     latency_ns: int = 0
+    measured: BoolArray | None = None  # (N,) the yaw is the receiver's (None: none is)
 
     def fix_at(self, t_clock: int, tau: int, ego: MotionBuffer, max_age_ns: int) -> GnssFix | None:
         i = int(np.searchsorted(self.t_ns, t_clock, side="right")) - 1
@@ -472,9 +480,31 @@ class _Gnss:
             moved = se2_compose_scalar((x, y, yaw), ego.relative_of(stamp - self.latency_ns, tau))
         else:  # no heading: move the position along the odometry's direction is unknown
             moved = (x, y, math.nan)
+        measured = self.measured is not None and bool(self.measured[i]) and math.isfinite(yaw)
         return GnssFix(
-            np.array(moved), float(self.sigma[i]), float(self.yaw_sigma[i]), stamp_ns=stamp
-        )
+            np.array(moved), float(self.sigma[i]), float(self.yaw_sigma[i]), stamp_ns=stamp,
+            heading_measured=measured,
+        )  # fmt: skip
+
+
+def receiver_heading_sigma(speed_mps: FloatArray, floor_deg: float, opt: PlmOptions) -> FloatArray:
+    """σ of a receiver's heading at its speed, radians: √(σ₀² + (σ_v / v)²).
+
+    A receiver's heading is the direction of its Doppler velocity, whose error σ_v
+    (``opt.gnss_speed_sigma_mps``) turns the course by σ_v / v: 0.6° at 10 m/s, 5.7° at 1 m/s
+    for 0.1 m/s. σ₀ (``floor_deg``: ``opt.gnss_heading_floor_deg``, 1°) bounds it from below
+    for what the speed model leaves out — above all the sideslip, the angle between the
+    velocity the receiver measures and the car's yaw (below 1° in normal driving); an unknown
+    speed (NaN) gives σ₀.
+
+    >>> opt = PlmOptions()
+    >>> [round(math.degrees(float(s)), 2) for s in receiver_heading_sigma(
+    ...     np.array([1.0, 10.0, np.nan]), 2.0, opt)]
+    [6.05, 2.08, 2.0]
+    """
+    v = np.asarray(speed_mps, dtype=np.float64)
+    turn = np.where(np.isfinite(v), opt.gnss_speed_sigma_mps / np.maximum(v, 0.1), 0.0)
+    return np.asarray(np.hypot(math.radians(floor_deg), np.arctan(turn)), dtype=np.float64)
 
 
 def _prepare_gnss(
@@ -489,9 +519,10 @@ def _prepare_gnss(
     ysig = np.where(
         from_cog,
         math.radians(opt.cog_heading_sigma_deg),
-        math.radians(config.plm.init_heading_sigma_deg),
+        receiver_heading_sigma(g.speed_mps, opt.gnss_heading_floor_deg, opt),
     )
-    return _Gnss(g.t_ns, xy, yaw, np.asarray(sigma, dtype=np.float64), ysig)
+    measured = np.isfinite(yaw) & ~from_cog
+    return _Gnss(g.t_ns, xy, yaw, np.asarray(sigma, dtype=np.float64), ysig, measured=measured)
 
 
 def _ego_buffer(
@@ -704,7 +735,7 @@ class _Replay:
                 delta[2] += self.yaw_drift.rate * (tau - self._tau_prev) * 1e-9
             self.pf.predict(delta, moving=speed >= self.opt.standstill_mps)
         step = self.pf.update(tau, obs, fix, speed)
-        if self.yaw_drift is not None and step.observations >= self.opt.gnss_bias_min_obs:
+        if self.yaw_drift is not None and step.explained >= YAW_DRIFT_MIN_EXPLAINED:
             yaw_odo = self.ego.pose_of(tau)[2]
             if math.sqrt(step.cov[2, 2]) < math.radians(0.5):
                 self.yaw_drift.add(tau, float(step.pose_enu[2]), yaw_odo)
@@ -746,10 +777,12 @@ class _Replay:
             timing_s={"tfm": self.tfm_s, "plm": self.plm_s, "total": wall_s},
             speed_scale=self.scale,
             rate_hz=rate_hz,
-            gnss_bias=np.array([s.gnss_bias for s in steps]).reshape(-1, 2),
             gnss_latency_s=self.gnss_latency_s,
             options=self.opt,
             gnss_rejected=np.array([s.gnss_rejected for s in steps], dtype=bool),
+            hpl_m=np.array([s.hpl_m for s in steps]),
+            supported=np.array([s.supported for s in steps], dtype=bool),
+            explained=np.array([s.explained for s in steps]),
         )
 
     def _built_map(self) -> LandmarkMap:

@@ -24,17 +24,19 @@ the observation covariances need no per-particle rotation. Search, r² and the c
 compiled, one call per landmark kind and step (:func:`lbl.kernels.sog_points`,
 :func:`lbl.kernels.sog_lines`).
 
-**[beyond]** (all switchable in :class:`PlmOptions`): the GNSS fix as one more SoG term with the
-same ν floor (so that the filter is a GNSS + odometry filter where the map has nothing, and
-robust to multipath jumps): by default with the GNSS error as a Gauss–Markov bias carried by
-every particle as a Kalman estimate (:class:`GnssBiasState`, a Rao–Blackwellised filter: a fix
-weighs how far a particle moved, and a fix no bias drift explains is rejected), while landmarks
-fixed the pose within ``gnss_bias_hold_s``; before the first landmark and after such a gap, or
-always with ``gnss_model="offset"``, each fix as independent, compensated by the offset GNSS −
-estimate learnt while landmarks fix the pose and decaying with the GNSS error's correlation
-time; resampling only once the car has moved ``resample_min_m`` (while landmarks are seen);
-belief weighting (each ln P_i multiplied by the track's P_T);
-the innovation covariance Σ_i + Σ_m instead of Σ_i alone.
+**[beyond]** (all switchable in :class:`PlmOptions`): the GNSS fix as one more term of the
+weights, robust (:mod:`lbl.gnss`: tested against the cloud before it may weigh anything, multipath
+runs rejected as runs, decorrelated and heavy-tailed), or not at all (``gnss_model="none"``, spec
+§7: GNSS for the first sampling, the map section and the recovery particles only); resampling
+only once the car has moved ``resample_min_m`` (while landmarks are seen); belief weighting (each
+ln P_i multiplied by the track's P_T); the innovation covariance Σ_i + Σ_m instead of Σ_i alone.
+
+**[beyond]** Integrity. Every step reports whether landmarks *support* the cloud (the cloud
+explains at least one observation and half of those with map candidates, within the last
+``supported_hold_s``), a covariance that adds the systematic error no particle can see (map
+registration and sensor calibration, ``systematic_sigma_m``) to the cloud's own spread, and a
+horizontal protection level HPL: the radius that holds the true position with probability
+1 − 10⁻³ (:func:`protection_level`).
 
 **[deviation]** At standstill no motion noise is added (the car does not move, and resampling
 is suspended, so a diffusing cloud would only be wrong). The PL distance is the length-weighted
@@ -47,7 +49,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -59,13 +61,21 @@ from lbl.config import CovarianceMode, PlmConfig
 from lbl.distances import largest_eigenvalue
 from lbl.errors import ConfigError, LocalisationError
 from lbl.frames import FloatArray, wrap_angle
+from lbl.gnss import (
+    GNSS_MODELS,
+    GnssFix,
+    GnssMonitor,
+    GnssVerdict,
+    gnss_log_likelihood,
+    heading_log_likelihood,
+)
 from lbl.landmarks import IntArray, Kind, LandmarkTable, TrackArrays
 from lbl.mapindex import MapIndex, MapSection
 
 BoolArray = NDArray[np.bool_]
 
 __all__ = [
-    "GnssBiasState",
+    "GNSS_MODELS",
     "GnssFix",
     "Observations",
     "ParticleFilter",
@@ -77,6 +87,7 @@ __all__ = [
     "low_variance_resample",
     "motion_update",
     "particle_count",
+    "protection_level",
     "sample_poses",
     "sog_log_likelihood",
     "union_probability",
@@ -89,7 +100,30 @@ __all__ = [
 # --------------------------------------------------------------------------------------------
 # Options and inputs
 
-GNSS_MODELS = ("bias", "offset")
+#: K with P(|e| > K·σ) = 10⁻³ for a 2-D Gaussian of isotropic σ: √χ²₂⁻¹(1 − 10⁻³).
+HPL_K = math.sqrt(-2.0 * math.log(1e-3))
+#: The integrity risk the protection level is for.
+HPL_RISK = 1e-3
+#: Landmarks refute a fix if they are explained at the fix worse by this log-likelihood than at
+#: the cloud (a likelihood ratio of 20: one observation clearly unexplained).
+ALIAS_MARGIN = 3.0
+#: A fix agrees with a supported cloud if its d² is within χ²₂(95 %) (the consistency gate, at
+#: 1 − 10⁻³, lets a fix 5.6 m off a 1.5 m receiver through).
+AGREE_D2 = 5.991
+#: Below this speed a receiver's heading does not weigh (a course is undefined at standstill), m/s.
+HEADING_MIN_SPEED_MPS = 2.0
+#: Poses probed around a rejected fix for an alias of the cloud.
+ALIAS_PROBES = 32
+#: An alias is admitted only at fixes this far from the cloud, metres: beyond the multipath
+#: jumps and canyon biases of single-point receivers (metres to 10 m), where the GNSS must
+#: have the say.
+ALIAS_MIN_OFFSET_M = 15.0
+#: Share of recovery particles while the cloud is lost (landmarks contradict it and the fix
+#: disagrees) or the GNSS is trusted over it (an alias the landmarks cannot refute, a lasting
+#: disagreement): the evidence says the cloud may be wrong, so half the particles look around
+#: the fix (or at the alias found there) instead of κ (spec §7 step 10), enough for that mode to
+#: converge beside the cloud's while the fixes choose between them.
+LOST_RECOVERY_SHARE = 0.5
 
 
 @dataclass(frozen=True)
@@ -100,19 +134,23 @@ class PlmOptions:
         gnss_sigma_m: position σ per axis of a fix that reports none (``sigma_m`` NaN), metres.
         min_llr: tracks with belief (LLR) ≥ this are observations; None = the SPRT's
             confirmation threshold A (tracks the TFM currently holds as real).
-        gnss_weighting: add the GNSS fix as one more SoG term (beyond the dissertation).
+        gnss_model: ``"robust"`` (default): the GNSS term of :mod:`lbl.gnss`; ``"none"``: no
+            GNSS in the weights (spec §7: sampling, map section and recovery particles only).
         gnss_sigma_scale: factor on the GNSS σ in that term (> 1 weakens it).
-        gnss_model: how that term treats the GNSS error. ``"offset"``: every fix is
-            independent with σ the fix's, compensated by one offset learnt while landmarks fix
-            the pose (``gnss_bias_learn_s``, ``gnss_bias_max_sigma_m``, ``gnss_gate_m`` apply to
-            this weighting only). ``"bias"`` (default): the error is a
-            first-order Gauss–Markov bias (σ the fix's, correlation time ``gnss_bias_tau_s``)
-            plus white noise (``gnss_white_sigma_m``); every particle carries its own Kalman
-            estimate of the bias (a Rao–Blackwellised filter), so a fix weighs a particle by how
-            well the fix's *change* matches the particle's motion, and its absolute position only
-            as fast as the bias decorrelates; a fix that no bias drift explains is a jump. It
-            falls back to the offset weighting outside ``gnss_bias_hold_s``.
-        gnss_white_sigma_m: σ per axis of the fix-to-fix white noise of the bias model, metres.
+        gnss_tau_s: correlation time of the GNSS error, seconds (single-point receivers: tens of
+            seconds; 0 = white noise): the fixes are decorrelated with it and multipath runs are
+            told from its drift.
+        gnss_white_sigma_m: σ per axis of the fix-to-fix white noise of the GNSS, metres.
+        gnss_gate_prob: α of the GNSS consistency gate and run test (χ²₂, 10⁻³: γ = 13.8).
+        gnss_run_max_s: a run of off-level fixes lasting longer is believed, seconds (longer than
+            a multipath event lasts).
+        gnss_outlier: ε, the uniform share of the heavy-tailed GNSS likelihood.
+        gnss_heading_tau_s: correlation time of the receiver's heading error, seconds (its
+            velocity filter: about a second); the headings are decorrelated with it.
+        gnss_speed_sigma_mps: σ of the receiver's Doppler velocity, m/s: its heading's σ grows
+            as σ_v / v at low speed (:func:`lbl.localisation.receiver_heading_sigma`).
+        gnss_heading_floor_deg: the least σ of a receiver's heading, degrees: the sideslip
+            between the velocity it measures and the car's yaw (below 1° in normal driving).
         covariance: ``INNOVATION`` = Σ_i + Σ_m (default, **[deviation]**, for the reason of spec
             §6.3: fused tracks and map landmarks are over-confident, Σ_i alone makes the weights
             collapse onto a few particles), ``TRACK`` = the observation's Σ_i alone (spec §7).
@@ -125,37 +163,26 @@ class PlmOptions:
             but the same landmarks seen again from almost the same place are not multiplied in
             again and again: creeping off at 0.2 m/s, 10 Hz resampling on one ambiguous dash
             collapses the cloud onto one of its modes within a second. A step without landmark
-            observations resamples regardless (it has none to multiply in again, and the bias
-            model needs its fixes one by one). 0: every moving step. Default 2 m.
+            observations resamples regardless. 0: every moving step. Default 2 m.
+        resample_ess: resample only when the effective sample size is below this share of the
+            particles.
+        regularise: jitter the resampled particles with the regularised particle filter's
+            kernel (:meth:`ParticleFilter._kernel_jitter`), so that a resampling keeps the
+            cloud's spread instead of collapsing it onto copies of a few particles.
         cog_heading_sigma_deg: heading σ of a start pose whose heading is the course over
             ground (no GNSS heading), degrees.
         map_default_sigma_m: σ of map vertices without covariance, metres.
         gnss_max_age_s: a fix older than this (at the step) is not used, seconds.
         speed_correction: scale the odometry speed by the GNSS speed (spec §4.1, diss. §3.1.3).
         speed_window_s: trailing window of that scale estimate, seconds.
-        gnss_bias_tau_s: correlation time of the GNSS error, seconds: the offset GNSS − estimate
-            learnt while landmarks fix the pose decays with it (0: no bias compensation).
-        gnss_bias_hold_s: the bias model weighs the fixes by their bias only while landmarks
-            fixed the pose (``gnss_bias_min_obs`` observations at a step) within this time,
-            seconds; beyond it, and before any landmark, the fixes weigh as in the offset model
-            (each fix independent, compensated by the decayed offset). Without landmarks to
-            calibrate it, the odometry drifts (1 % of scale is 1.2 m in 10 s at 12 m/s) by as
-            much as a bias with a correlation time of tens of seconds, so the bias model would
-            follow the odometry's drift instead of the fixes. ∞: always, also before the
-            first landmark. Default 30 s, the default correlation time.
-        gnss_bias_learn_s: time constant of learning that offset, seconds.
-        gnss_bias_min_obs: landmark observations a step needs to teach the offset.
-        gnss_bias_max_sigma_m: the estimate's √λ_max must be below this to teach it, metres.
         gnss_latency_s: how late the GNSS stamps are: a fix stamped t is valid at t − latency,
             seconds (a receiver's output delay; the comma2k19 u-blox shows ≈0.1 s); None:
             estimated from the drive (:func:`lbl.localisation.estimate_gnss_latency`).
-        gnss_gate_m: once the GNSS offset has been learnt, a fix whose compensated position is
-            farther than max(this, 3σ) from the estimate (σ: the estimate's spread and how much
-            the offset may have changed since) is a jump (multipath) and neither weighs nor
-            seeds particles — but only at steps with at least ``gnss_bias_min_obs`` landmark
-            observations (without them the estimate is dead reckoning); metres, 0 = no gate.
-        gnss_gate_max_s: fixes are rejected for at most this long in a row, seconds (then the
-            GNSS is believed again, so that a wrong estimate can still recover).
+        systematic_sigma_m: σ per axis of the errors every observation shares and no particle
+            can see — the map's registration and the sensors' calibration (a few centimetres
+            each) — added to the reported position covariance, metres.
+        supported_hold_s: a step is *supported* if landmarks supported the cloud within this
+            time, seconds.
         yaw_drift: correct the odometry's heading drift, learnt while landmarks fix the heading
             (:class:`lbl.localisation.YawDrift`).
         yaw_drift_window_s: time constant of that estimate, seconds.
@@ -163,27 +190,30 @@ class PlmOptions:
 
     gnss_sigma_m: float = 1.5
     min_llr: float | None = None
-    gnss_weighting: bool = True
+    gnss_model: str = "robust"
     gnss_sigma_scale: float = 1.0
-    gnss_model: str = "bias"
+    gnss_tau_s: float = 30.0
     gnss_white_sigma_m: float = 0.2
+    gnss_gate_prob: float = 1e-3
+    gnss_run_max_s: float = 20.0
+    gnss_outlier: float = 1e-3
+    gnss_heading_tau_s: float = 1.0
+    gnss_speed_sigma_mps: float = 0.1
+    gnss_heading_floor_deg: float = 1.0
     covariance: CovarianceMode = CovarianceMode.INNOVATION
     cutoff_ratio: float = 1e-2
     standstill_mps: float = 0.1
     resample_min_m: float = 2.0
+    resample_ess: float = 0.5
+    regularise: bool = True
     cog_heading_sigma_deg: float = 5.0
     map_default_sigma_m: float = 0.1
     gnss_max_age_s: float = 1.0
     speed_correction: bool = True
     speed_window_s: float = 30.0
-    gnss_bias_tau_s: float = 30.0
-    gnss_bias_hold_s: float = 30.0
-    gnss_bias_learn_s: float = 5.0
-    gnss_bias_min_obs: int = 2
-    gnss_bias_max_sigma_m: float = 0.5
     gnss_latency_s: float | None = None
-    gnss_gate_m: float = 2.0
-    gnss_gate_max_s: float = 15.0
+    systematic_sigma_m: float = 0.05
+    supported_hold_s: float = 2.0
     yaw_drift: bool = True
     yaw_drift_window_s: float = 60.0
 
@@ -192,13 +222,14 @@ class PlmOptions:
             "gnss_sigma_m",
             "gnss_sigma_scale",
             "gnss_white_sigma_m",
+            "gnss_run_max_s",
+            "gnss_speed_sigma_mps",
+            "gnss_heading_floor_deg",
             "cog_heading_sigma_deg",
             "map_default_sigma_m",
             "gnss_max_age_s",
             "speed_window_s",
-            "gnss_bias_learn_s",
-            "gnss_bias_max_sigma_m",
-            "gnss_gate_max_s",
+            "supported_hold_s",
             "yaw_drift_window_s",
         )
         for name in positive:
@@ -211,21 +242,35 @@ class PlmOptions:
             )
         if not 0.0 < self.cutoff_ratio <= 1.0:
             raise ConfigError(f"PLM option cutoff_ratio = {self.cutoff_ratio} not in (0, 1]")
-        for name in ("standstill_mps", "resample_min_m", "gnss_bias_tau_s", "gnss_gate_m"):
+        for name in ("gnss_gate_prob", "gnss_outlier"):
+            v = getattr(self, name)
+            if not 0.0 < v < 1.0:
+                raise ConfigError(f"PLM option {name} = {v} must lie in (0, 1)")
+        for name in (
+            "standstill_mps", "resample_min_m", "gnss_tau_s", "systematic_sigma_m",
+            "gnss_heading_tau_s",
+        ):  # fmt: skip
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ConfigError(f"PLM option {name} = {v} must be a finite number ≥ 0")
-        if not self.gnss_bias_hold_s > 0.0:  # ∞ allowed
-            raise ConfigError(f"PLM option gnss_bias_hold_s = {self.gnss_bias_hold_s} must be > 0")
-        if self.gnss_bias_min_obs < 1:
-            raise ConfigError(
-                f"PLM option gnss_bias_min_obs = {self.gnss_bias_min_obs} must be ≥ 1"
-            )
         lat = self.gnss_latency_s
         if lat is not None and not (math.isfinite(lat) and 0.0 <= lat <= 1.0):
             raise ConfigError(f"PLM option gnss_latency_s = {lat} must lie in [0, 1] s")
         if self.min_llr is not None and not math.isfinite(self.min_llr):
             raise ConfigError(f"PLM option min_llr = {self.min_llr} must be finite")
+
+    def gnss_monitor(self) -> GnssMonitor:
+        """A fresh :class:`lbl.gnss.GnssMonitor` with these settings."""
+        return GnssMonitor(
+            gate_prob=self.gnss_gate_prob,
+            tau_s=self.gnss_tau_s,
+            white_sigma_m=self.gnss_white_sigma_m,
+            run_max_s=self.gnss_run_max_s,
+            outlier=self.gnss_outlier,
+            sigma_scale=self.gnss_sigma_scale,
+            heading_tau_s=self.gnss_heading_tau_s,
+            heading_min_speed_mps=HEADING_MIN_SPEED_MPS,
+        )
 
     def r_cut_sq(self, nu: float) -> float:
         """The squared normalised distance beyond which p_ij < cutoff_ratio · ν.
@@ -234,29 +279,6 @@ class PlmOptions:
         23.026
         """
         return -2.0 * math.log(self.cutoff_ratio * nu)
-
-
-@dataclass(frozen=True)
-class GnssFix:
-    """A GNSS pose at the step's stamp.
-
-    Attributes:
-        pose_enu: (3,) x, y metres and yaw radians (NaN yaw: no heading known).
-        sigma_m: position σ per axis, metres.
-        heading_sigma_rad: σ of the yaw, radians.
-        stamp_ns: the receiver's stamp of the fix (None: unknown, every step's fix counts as a
-            new one). The bias model uses a fix once, however many steps it is the latest.
-    """
-
-    pose_enu: FloatArray
-    sigma_m: float
-    heading_sigma_rad: float
-    stamp_ns: int | None = None
-
-    @property
-    def has_heading(self) -> bool:
-        """Whether the fix carries a usable yaw."""
-        return bool(np.isfinite(self.pose_enu[2]))
 
 
 def _empty_obs_arrays(nvert: int) -> tuple[FloatArray, FloatArray]:
@@ -746,23 +768,6 @@ def _section_lines(section: MapSection, index: MapIndex | None) -> tuple[Any, ..
     )  # fmt: skip
 
 
-def gnss_log_likelihood(poses: FloatArray, fix: GnssFix, nu: float, scale: float) -> FloatArray:
-    """The GNSS fix as one SoG term: ln max(ν, exp(−r²/2)), r² = |p_f − g|² / (scale·σ)².
-
-    Args:
-        poses: (F, 3) particles.
-        fix: the fix (σ per axis).
-        nu: the floor.
-        scale: factor on σ.
-
-    Returns:
-        (F,) log likelihood.
-    """
-    d = _xy_difference(poses, fix.pose_enu)
-    half_r2 = -0.5 * (_row_norm_sq(d) / (scale * fix.sigma_m) ** 2)
-    return np.maximum(half_r2, math.log(nu), out=half_r2)
-
-
 # --------------------------------------------------------------------------------------------
 # The filter
 
@@ -774,17 +779,23 @@ class PlmStep:
     Attributes:
         t_ns: the TFM stamp of the step.
         pose_enu: (3,) weighted mean x, y (metres) and circular-mean yaw (radians).
-        cov: (3, 3) weighted covariance of (x, y, ψ), floored by :func:`floored_covariance`:
-            m², m·rad, rad².
+        cov: (3, 3) the reported covariance of (x, y, ψ): the cloud's weighted covariance,
+            floored by :func:`floored_covariance`, plus the systematic σ on the position: m²,
+            m·rad, rad².
         particles: particles behind this estimate.
         ess: effective sample size of the weights.
         observations: landmark observations that had map candidates.
-        gnss_used: whether a GNSS fix weighted the particles.
+        gnss_used: whether a GNSS fix weighed the particles.
         resampled: whether the cloud was resampled after this step.
         section: map landmarks in the section.
         pairs: (observation, map) pairs evaluated per particle.
-        gnss_bias: (2,) the GNSS offset compensated at this step, metres ENU.
-        gnss_rejected: whether the fix was rejected as a jump.
+        gnss_rejected: whether a new fix was kept out of the weights (inconsistent with a
+            cloud the landmarks support, or part of a multipath run).
+        explained: how many observations the cloud explains (Σ_i of (ln P_i − ln ν)/(−ln ν),
+            weighted over the particles: 1 for an observation on its map landmark, 0 for one at
+            the ν floor).
+        supported: whether landmarks supported the cloud within ``supported_hold_s``.
+        hpl_m: the horizontal protection level, metres (:func:`protection_level`).
     """
 
     t_ns: int
@@ -797,138 +808,42 @@ class PlmStep:
     resampled: bool
     section: int
     pairs: int
-    gnss_bias: FloatArray = field(default_factory=lambda: np.zeros(2))
     gnss_rejected: bool = False
+    explained: float = 0.0
+    supported: bool = False
+    hpl_m: float = math.nan
 
 
-@dataclass
-class GnssBiasState:
-    """The GNSS bias of every particle (the bias model of :class:`PlmOptions`), **[beyond]**.
+def protection_level(
+    cov_xy: FloatArray,
+    poses: FloatArray,
+    w: FloatArray,
+    mean: FloatArray,
+    systematic_sigma_m: float,
+) -> float:
+    """The horizontal protection level: a radius that holds the true position with probability
+    1 − 10⁻³ (:data:`HPL_RISK`), metres **[beyond]**.
 
-    A fix is z = p + b + v: the particle's position p, a first-order Gauss–Markov bias b (σ_b
-    per axis, the fix's σ; correlation time τ) and white noise v (σ_v per axis). Given a
-    particle's path, b is linear-Gaussian, so each particle carries a Kalman estimate of it (a
-    Rao–Blackwellised particle filter). Its variance is the same for every particle and
-    isotropic: one number.
+    The larger of two bounds: the Gaussian one of the reported covariance, K·√λ_max with
+    K = √χ²₂⁻¹(1 − 10⁻³) = 3.72 (exact for an isotropic error, conservative otherwise); and the
+    radius around the mean that holds 1 − 10⁻³ of the particles' weight plus K times the
+    systematic σ (a cloud of several modes, which its covariance understates).
 
-    Attributes:
-        bias_enu: (F, 2) each particle's bias estimate, metres ENU.
-        var_m2: the variance per axis of those estimates, m².
-        stamp_ns: stamp of the last fix taken in (None: none yet).
-        rejected_since_ns: stamp of the first fix of the current run of rejected fixes.
+    Args:
+        cov_xy: (2, 2) the reported position covariance, m².
+        poses: (F, 3) the particles; ``w`` (F,) their normalised weights.
+        mean: (3,) the weighted mean.
+        systematic_sigma_m: σ per axis of the errors no particle sees, metres.
+
+    >>> round(protection_level(np.eye(2) * 0.01, np.zeros((1, 3)), np.ones(1), np.zeros(3), 0.0), 3)
+    0.372
     """
-
-    bias_enu: FloatArray
-    var_m2: float
-    stamp_ns: int | None
-    rejected_since_ns: int | None = None
-
-    @classmethod
-    def start(cls, poses: FloatArray, fix: GnssFix, sigma_v: float) -> GnssBiasState:
-        """The state after the first fix, for particles sampled around it: b = z − p, the
-        posterior of b given p and the fix (for σ_v ≪ σ_b)."""
-        var_b = fix.sigma_m**2
-        var = var_b * sigma_v**2 / (var_b + sigma_v**2)
-        return cls(fix.pose_enu[:2] - poses[:, :2], var, fix.stamp_ns)
-
-    def mean(self, w: FloatArray) -> FloatArray:
-        """(2,) the weighted mean bias, metres ENU."""
-        return np.asarray(w @ self.bias_enu, dtype=np.float64)
-
-    def weigh(
-        self,
-        poses: FloatArray,
-        fix: GnssFix,
-        w: FloatArray,
-        opt: PlmOptions,
-        *,
-        nu: float,
-        t_ns: int,
-    ) -> tuple[FloatArray | None, bool]:
-        """Take in a fix: the particles' log likelihoods, and whether it was rejected as a jump.
-
-        The bias is first predicted to the fix (b ← φb, P ← φ²P + σ_b²(1 − φ²), φ = e^(−Δt/τ)).
-        The predictive likelihood of a particle is ln max(ν, exp(−r²/2)), r² = |z − p − b|² /
-        (scale² S), S = P + σ_v². A particle whose r² reaches the ν floor takes the fix for a
-        jump and keeps its bias; the others update it with the gain P/S. If the particles that
-        take it for a jump hold most of the weight, the fix is rejected (no likelihood) and P is
-        not reduced, so it grows until a lasting change of the GNSS error is believed; after
-        ``gnss_gate_max_s`` of rejected fixes the bias restarts from 0 with P = σ_b² (the GNSS is
-        believed again, so that a filter that lost its way can recover; that time runs on the
-        fix stamps, or on the step stamp ``t_ns`` for fixes without one). Updates the state.
-
-        Returns:
-            ((F,) log likelihoods, or None when the fix was taken in before or is rejected;
-            rejected).
-        """
-        if fix.stamp_ns is not None and fix.stamp_ns == self.stamp_ns:
-            return None, False
-        var_b = fix.sigma_m**2
-        dt = 0.1
-        if self.stamp_ns is not None and fix.stamp_ns is not None:
-            dt = max((fix.stamp_ns - self.stamp_ns) * 1e-9, 0.0)
-        tau = opt.gnss_bias_tau_s
-        phi = math.exp(-dt / tau) if tau > 0.0 else 0.0
-        b = self.bias_enu * phi
-        var = phi**2 * self.var_m2 + var_b * (1.0 - phi**2)
-        now = fix.stamp_ns if fix.stamp_ns is not None else t_ns
-        ll, accept, y, s_var = _bias_innovation(poses, fix, b, var, opt=opt, nu=nu)
-        rejected = float(w[accept].sum()) < 0.5
-        since = self.rejected_since_ns
-        if rejected and since is None:
-            self.rejected_since_ns = now
-        elif rejected and since is not None and (now - since) * 1e-9 > opt.gnss_gate_max_s:
-            b, var = np.zeros_like(b), var_b
-            ll, accept, y, s_var = _bias_innovation(poses, fix, b, var, opt=opt, nu=nu)
-            rejected = False
-        if not rejected:
-            self.rejected_since_ns = None
-            _add_masked(b, accept, var / s_var, y)
-            var = var * (s_var - var) / s_var
-        self.bias_enu, self.var_m2, self.stamp_ns = b, var, fix.stamp_ns
-        return (None if rejected else ll), rejected
-
-    def resampled(self, idx: IntArray, n_new: int, w: FloatArray) -> GnssBiasState:
-        """The state after resampling: the kept particles' biases, and the weighted mean bias
-        for ``n_new`` new (recovery) particles."""
-        new = np.full((n_new, 2), self.mean(w))
-        kept = np.concatenate([np.take(self.bias_enu, idx, axis=0), new])  # take: fast rows
-        return GnssBiasState(kept, self.var_m2, self.stamp_ns, self.rejected_since_ns)
-
-
-def _add_masked(b: FloatArray, mask: BoolArray, gain: float, y: FloatArray) -> None:
-    """``b[mask] += gain * y[mask]`` in place for (F, 2) ``b`` and ``y`` and an (F,) mask (the
-    same sums, without the gathers and the scatter)."""
-    np.add(b, gain * y, out=b, where=mask[:, None])
-
-
-def _bias_innovation(
-    poses: FloatArray, fix: GnssFix, b: FloatArray, var: float, *, opt: PlmOptions, nu: float
-) -> tuple[FloatArray, BoolArray, FloatArray, float]:
-    """(log likelihoods (F,), accepted (F,), innovations (F, 2), S) of a fix, bias model."""
-    s_var = var + opt.gnss_white_sigma_m**2
-    y = _xy_difference(fix.pose_enu, poses)
-    y -= b
-    half_r2 = -0.5 * (_row_norm_sq(y) / (opt.gnss_sigma_scale**2 * s_var))
-    floor = math.log(nu)
-    accept = half_r2 > floor
-    return np.maximum(half_r2, floor, out=half_r2), accept, y, s_var
-
-
-def _xy_difference(a: FloatArray, b: FloatArray) -> FloatArray:
-    """(F, 2) ``a[..., :2] - b[..., :2]`` of (F, ≥ 2) rows and one (≥ 2,) point, in either
-    order, computed per column (NumPy is slow on rows of two)."""
-    out = np.empty((a.shape[0] if a.ndim == 2 else b.shape[0], 2))
-    for k in range(2):
-        np.subtract(a[..., k], b[..., k], out=out[:, k])
-    return out
-
-
-def _row_norm_sq(v: FloatArray) -> FloatArray:
-    """(F,) squared length of each row of (F, 2) vectors, summed as ``np.sum(v * v, axis=1)``
-    sums them (x² + y²)."""
-    x, y = v[:, 0], v[:, 1]
-    return x * x + y * y
+    gauss = HPL_K * math.sqrt(max(float(largest_eigenvalue(cov_xy)), 0.0))
+    r = np.hypot(poses[:, 0] - mean[0], poses[:, 1] - mean[1])
+    order = np.argsort(r)
+    cum = np.cumsum(w[order])
+    k = min(int(np.searchsorted(cum, (1.0 - HPL_RISK) * cum[-1])), r.size - 1)
+    return max(gauss, float(r[order[k]]) + HPL_K * systematic_sigma_m)
 
 
 class ParticleFilter:
@@ -954,15 +869,17 @@ class ParticleFilter:
         self.rng = rng
         self.poses: FloatArray = np.zeros((0, 3))
         self.log_weight: FloatArray = np.zeros(0)
+        self._gnss_acc: FloatArray = np.zeros(0)  # the GNSS log weights since the resampling
         self._halton = (
             qmc.Halton(d=3, scramble=True, rng=rng) if config.sampler == "halton" else None
         )
-        self._bias: FloatArray = np.zeros(2)
-        self._bias_t: int | None = None
-        self._rejected_since: int | None = None
         self._moved_m = 0.0  # path since the last resampling
-        self._fixed_t: int | None = None  # last step at which landmarks fixed the pose
-        self.bias_state = GnssBiasState(np.zeros((0, 2)), 0.0, None)
+        self._supported_t: int | None = None  # last step at which landmarks supported the cloud
+        self._contradicted_since: int | None = None  # first step of observations contradicting it
+        self._alias: FloatArray | None = None  # poses of an alias found at the fix, to seed
+        self._ambiguous = False  # landmarks cannot refute the inconsistent fixes (an alias)
+        self._agreed = False  # the GNSS agreed with the cloud while landmarks supported it
+        self.gnss = self.options.gnss_monitor()
 
     @property
     def initialised(self) -> bool:
@@ -972,7 +889,9 @@ class ParticleFilter:
     @property
     def weights(self) -> FloatArray:
         """(F,) normalised weights."""
-        return np.asarray(np.exp(self.log_weight))
+        full = self.log_weight + self._gnss_acc
+        w = np.exp(full - full.max())
+        return np.asarray(w / w.sum())
 
     def sample(self, fix: GnssFix, n: int, yaw: float | None = None) -> FloatArray:
         """``n`` particles around a GNSS pose (its yaw, or ``yaw`` where it has none)."""
@@ -985,14 +904,11 @@ class ParticleFilter:
         return sample_poses(center, fix.sigma_m, sigma_yaw, n, rng=self.rng, halton=self._halton)
 
     def initialise(self, fix: GnssFix) -> None:
-        """Sample F_max particles around the fix with uniform weights (spec §7 step 1).
-
-        In the bias model each particle's GNSS bias starts as the one that explains the fix from
-        where the particle stands (the fix's absolute information is the sample's spread).
-        """
+        """Sample F_max particles around the fix with uniform weights (spec §7 step 1)."""
         self.poses = self.sample(fix, self.config.f_max)
         self.log_weight = np.full(self.config.f_max, -math.log(self.config.f_max))
-        self.bias_state = GnssBiasState.start(self.poses, fix, self.options.gnss_white_sigma_m)
+        self._gnss_acc = np.zeros(self.config.f_max)
+        self.gnss.start(fix)
 
     def predict(self, delta: ArrayLike, *, moving: bool = True) -> None:
         """Move every particle by an ego-motion increment (spec §7 step 2)."""
@@ -1029,7 +945,7 @@ class ParticleFilter:
         self._require()
         cfg, opt = self.config, self.options
         w_prev = self.weights
-        trig = _yaw_trig(self.poses)  # the same for both means of the step
+        trig = _yaw_trig(self.poses)  # the same for every mean of the step
         center = _mean_pose_normalised(self.poses, w_prev / w_prev.sum(), trig)
         section = self.index.section(center[:2], cfg.map_radius_m)  # the one query per step
         ll = np.zeros(self.poses.shape[0])
@@ -1041,44 +957,63 @@ class ParticleFilter:
             used, pairs = sm.used, sm.pairs
             if used:
                 ll += sm.log_likelihood
-        if used >= opt.gnss_bias_min_obs:
-            self._fixed_t = t_ns
-        gnss_ll, bias, rejected = self._gnss_term(t_ns, fix, used, center, w_prev)
-        gnss_used = gnss_ll is not None
-        if gnss_ll is not None:
-            ll += gnss_ll
+        w_land, explained = self._landmark_posterior(ll, w_prev, obs, used)
+        supported, contradicted = self._support(t_ns, obs, section, used, explained)
+        if contradicted and fix is not None:
+            # the cloud is in doubt only if the fix is the better place: at the end of the map,
+            # unmapped landmarks contradict every place alike
+            contradicted = self._explained_at(fix, obs, section, w_land)
+        verdict = self._assess(
+            fix, w_land, trig, supported=supported, contradicted=contradicted, t_ns=t_ns
+        )
+        self._agreed = self._agreed and supported  # a stretch without support breaks it
+        if verdict is not None and verdict.new:
+            if verdict.consistent:
+                self._ambiguous = False
+                # agreement: within the fix's 95 % region, not just inside the wide gate
+                self._agreed = self._agreed or (supported and verdict.d2 <= AGREE_D2)
+            elif fix is not None and used and supported:  # the landmarks must refute it
+                verdict = self._unless_alias(
+                    verdict, fix, obs, section, best_ll=float(ll.max()), w=w_land
+                )
+        if (
+            verdict is not None
+            and verdict.trusted
+            and supported
+            and (self._agreed or not self._ambiguous)
+        ):
+            # the landmarks support the cloud and either refute every alias at the fixes or
+            # have carried it, without a break, since the GNSS last agreed with it (the car
+            # cannot jump): the GNSS has a lasting bias (an urban canyon), however long it
+            # disagrees, and is not trusted
+            verdict = self.gnss.distrust(verdict)
+        gnss_used = verdict is not None and verdict.weighs and opt.gnss_model == "robust"
+        ll_gnss = np.zeros(self.poses.shape[0])
+        if gnss_used and fix is not None and verdict is not None:
+            ll_gnss += gnss_log_likelihood(self.poses, fix, verdict.sigma_eff_m, opt.gnss_outlier)
+        if fix is not None and opt.gnss_model == "robust":
+            gnss_used = (
+                self._weigh_heading(ll_gnss, fix, w_land, trig, speed_mps=speed_mps, t_ns=t_ns)
+                or gnss_used
+            )
         informative = used > 0 or gnss_used
-        w = w_prev
+        w_post = w_prev
         if informative:
-            w_new = np.exp(ll - ll.max())
-            w_new /= w_new.sum()
-            w = cfg.smoothing_alpha * w_new + (1.0 - cfg.smoothing_alpha) * w_prev
-        w = w / w.sum()
-        wn = w / w.sum()  # as weighted_mean_pose, weighted_covariance and the ESS normalise
-        mean = _mean_pose_normalised(self.poses, wn, trig)
-        cov = _covariance_normalised(self.poses, wn, mean)
+            total = ll + ll_gnss
+            w_post = w_prev * np.exp(total - total.max())
+            w_post /= w_post.sum()
+        w = self._smoothed(ll if used else None, ll_gnss if gnss_used else None)
+        mean, cov, reported, hpl = self._posterior(w_post, trig, supported, verdict, fix)
+        ess = _ess_normalised(w_post / w_post.sum())
         n_now = self.poses.shape[0]
-        ess = _ess_normalised(wn)
-        if fix is not None and not rejected and used >= opt.gnss_bias_min_obs:
-            self._learn_bias(fix, mean, cov, t_ns)
-        # the path rule is for landmarks seen again from almost the same place: a step without
-        # them has nothing to multiply in again
-        far = self._moved_m >= opt.resample_min_m or used == 0
-        resample = informative and speed_mps >= opt.standstill_mps and far
-        if resample:
-            self._moved_m = 0.0
-            # recovery particles (spec §7) around a fix that is not a jump; in the bias model
-            # they take the cloud's mean bias, so they survive only where landmarks or the
-            # next fixes support them
-            seed = None if fix is None or rejected else fix
-            self._resample(w, particle_count(cov[:2, :2], cfg), seed, float(mean[2]))
-        else:
-            with np.errstate(divide="ignore"):
-                self.log_weight = np.log(w)
+        resample = self._resample_if_due(
+            w, w_post, mean, cov, verdict=verdict, fix=fix, informative=informative, used=used,
+            speed_mps=speed_mps, supported=supported,
+        )  # fmt: skip
         return PlmStep(
             t_ns=int(t_ns),
             pose_enu=mean,
-            cov=floored_covariance(cov, cfg),
+            cov=reported,
             particles=n_now,
             ess=ess,
             observations=used,
@@ -1086,106 +1021,291 @@ class ParticleFilter:
             resampled=resample,
             section=len(section),
             pairs=pairs,
-            gnss_bias=bias.copy(),
-            gnss_rejected=rejected,
+            gnss_rejected=verdict is not None and verdict.rejected,
+            explained=explained,
+            supported=supported,
+            hpl_m=hpl,
         )
 
-    def _gnss_term(
-        self, t_ns: int, fix: GnssFix | None, used: int, center: FloatArray, w: FloatArray
-    ) -> tuple[FloatArray | None, FloatArray, bool]:
-        """The GNSS term of the step's log weights (None: no fix weighs this step), the bias
-        compensated (2,) metres ENU, and whether the fix was rejected as a jump."""
-        opt = self.options
-        if opt.gnss_model == "bias":
-            if fix is None or not opt.gnss_weighting:
-                return None, self.bias_state.mean(w), False
-            ll, rejected = self.bias_state.weigh(
-                self.poses, fix, w, opt, nu=self.config.nu, t_ns=t_ns
-            )
-            if self._bias_held(t_ns):
-                return ll, self.bias_state.mean(w), rejected
-        bias = self._decayed_bias(t_ns)
-        # only landmarks seen at this step can outvote the GNSS: without them the estimate is
-        # dead reckoning and a fix far from it is as likely the estimate's error as a jump
-        supported = used >= opt.gnss_bias_min_obs
-        if not supported:
-            self._rejected_since = None
-        rejected = fix is not None and supported and self._gnss_jumped(fix, bias, center, w, t_ns)
-        if fix is None or rejected or not opt.gnss_weighting:
-            return None, bias, rejected
-        ll = gnss_log_likelihood(
-            self.poses, _shifted(fix, -bias), self.config.nu, opt.gnss_sigma_scale
+    def _smoothed(self, ll_land: FloatArray | None, ll_gnss: FloatArray | None) -> FloatArray:
+        """The weights the particles keep (normalised (F,)), updating the two parts they are
+        stored in: the landmark part is smoothed (spec §7 step 6: α of this step's landmark
+        likelihood, 1 − α of the previous weights), because consecutive steps see the same
+        fused tracks and their likelihoods repeat one another; the GNSS part accumulates as
+        importance weights do, until the next resampling, because the GNSS terms are
+        decorrelated already (:mod:`lbl.gnss`: each carries only its share of information, too
+        little to show at any one step, and smoothing would throw it away)."""
+        alpha = self.config.smoothing_alpha
+        if ll_land is not None:
+            part = np.exp(self.log_weight - self.log_weight.max())
+            part /= part.sum()
+            new = np.exp(ll_land - ll_land.max())
+            part = alpha * new / new.sum() + (1.0 - alpha) * part
+            with np.errstate(divide="ignore"):
+                self.log_weight = np.log(part / part.sum())
+        if ll_gnss is not None:
+            self._gnss_acc = self._gnss_acc + ll_gnss
+            self._gnss_acc -= self._gnss_acc.max()
+        return self.weights
+
+    def _posterior(
+        self,
+        w_post: FloatArray,
+        trig: tuple[FloatArray, FloatArray],
+        supported: bool,
+        verdict: GnssVerdict | None,
+        fix: GnssFix | None,
+    ) -> tuple[FloatArray, FloatArray, FloatArray, float]:
+        """(mean (3,), covariance (3, 3), reported covariance (3, 3), HPL m) of the posterior.
+
+        The estimate is the posterior of the particles (prior weights × likelihood); the
+        smoothing (spec §7 step 6) only shapes the resampling, so that the particles the
+        likelihood rejects now — the recovery particles among them — survive in part.
+        Without landmarks supporting it the pose is a GNSS (and odometry) solution, whose error
+        a multipath run or a wrong start can take anywhere: no protection is claimed."""
+        cfg, opt = self.config, self.options
+        wn = w_post / w_post.sum()
+        mean = _mean_pose_normalised(self.poses, wn, trig)
+        cov = _covariance_normalised(self.poses, wn, mean)
+        reported = floored_covariance(cov, cfg)
+        reported[:2, :2] += opt.systematic_sigma_m**2 * np.eye(2)
+        hpl = (
+            protection_level(reported[:2, :2], self.poses, wn, mean, opt.systematic_sigma_m)
+            if supported
+            else math.inf
         )
-        return ll, bias, False
+        if verdict is not None and fix is not None and (verdict.trusted or self._ambiguous):
+            # either may be right: the protection covers the fix, and the covariance is the
+            # second moment, about the reported mean, of the two places with equal weights
+            hpl = max(hpl, verdict.offset_m + HPL_K * fix.sigma_m)
+            nu = np.asarray(fix.pose_enu[:2], dtype=np.float64) - mean[:2]
+            alias = fix.sigma_m**2 * np.eye(2) + np.outer(nu, nu)
+            reported[:2, :2] = 0.5 * (reported[:2, :2] + alias)
+        return mean, cov, reported, hpl
 
-    def _bias_held(self, t_ns: int) -> bool:
-        """Whether landmarks fixed the pose within ``gnss_bias_hold_s`` (the bias model's
-        weighting holds)."""
-        hold, fixed = self.options.gnss_bias_hold_s, self._fixed_t
-        if math.isinf(hold):
-            return True
-        return fixed is not None and (t_ns - fixed) * 1e-9 <= hold
-
-    def _gnss_jumped(
-        self, fix: GnssFix, bias: FloatArray, center: FloatArray, w: FloatArray, t_ns: int
+    def _resample_if_due(
+        self,
+        w: FloatArray,
+        w_post: FloatArray,
+        mean: FloatArray,
+        cov: FloatArray,
+        *,
+        verdict: GnssVerdict | None,
+        fix: GnssFix | None,
+        informative: bool,
+        used: int,
+        speed_mps: float,
+        supported: bool,
     ) -> bool:
-        """Whether the (offset-compensated) fix is too far from the estimate to be believed."""
-        opt = self.options
-        if opt.gnss_gate_m <= 0.0 or self._bias_t is None or opt.gnss_bias_tau_s <= 0.0:
+        """Resample when due (spec §7 steps 8–10); whether it resampled.
+
+        Due means: the weights ``w`` have degenerated (ESS below ``resample_ess`` of the
+        particles), the car moved ``resample_min_m`` since the last
+        resampling (the path rule is for landmarks seen again from almost the same place: a
+        step without them has nothing to multiply in again), and it is not standing; or the
+        cloud is lost (to seed its recovery particles, informative or not). ``w`` are the
+        weights of :meth:`_smoothed`; ``w_post`` (the posterior) is not used.
+        """
+        cfg, opt = self.config, self.options
+        far = self._moved_m >= opt.resample_min_m or used == 0
+        far = far and _ess_normalised(w) < opt.resample_ess * w.size
+        lost = verdict is not None and verdict.lost
+        resample = ((informative and far) or lost) and speed_mps >= opt.standstill_mps
+        if resample:
+            self._moved_m = 0.0
+            # a cloud that observes landmarks but is not supported by them may sit on a wrong
+            # mode: recovery particles, judged by the same landmarks, may find the right one
+            doubt = used > 0 and not supported
+            seeds = verdict is not None and (verdict.seeds or doubt)
+            seed = fix if seeds or self._alias is not None else None
+            share = LOST_RECOVERY_SHARE if lost or self._alias is not None else cfg.kappa
+            self._resample(w, particle_count(cov[:2, :2], cfg), seed, float(mean[2]), share)
+        return resample
+
+    def _weigh_heading(
+        self,
+        ll: FloatArray,
+        fix: GnssFix,
+        w: FloatArray,
+        trig: tuple[FloatArray, FloatArray],
+        *,
+        speed_mps: float,
+        t_ns: int,
+    ) -> bool:
+        """Add the fix's heading term to ``ll`` in place if the monitor lets it weigh
+        (:meth:`lbl.gnss.GnssMonitor.assess_heading`); whether it did."""
+        if not fix.heading_measured:
             return False
-        var_est = float(w @ _row_norm_sq(_xy_difference(self.poses, center)))
-        dt = max((t_ns - self._bias_t) * 1e-9, 0.0)
-        var_bias = fix.sigma_m**2 * (1.0 - math.exp(-2.0 * dt / opt.gnss_bias_tau_s))
-        gate = max(opt.gnss_gate_m, 3.0 * math.sqrt(var_est + var_bias))
-        innovation = float(np.hypot(*(fix.pose_enu[:2] - bias - center[:2])))
-        if innovation <= gate:
-            self._rejected_since = None
+        mean_yaw = math.atan2(float(w @ trig[0]), float(w @ trig[1]))
+        var_yaw = float(w @ np.square(np.angle(np.exp(1j * (self.poses[:, 2] - mean_yaw)))))
+        sigma = self.gnss.assess_heading(fix, mean_yaw, var_yaw, speed_mps=speed_mps, t_ns=t_ns)
+        if sigma is None:
             return False
-        if self._rejected_since is None:
-            self._rejected_since = t_ns
-        return (t_ns - self._rejected_since) * 1e-9 < opt.gnss_gate_max_s
+        ll += heading_log_likelihood(
+            self.poses[:, 2], float(fix.pose_enu[2]), sigma, self.options.gnss_outlier
+        )
+        return True
 
-    def _decayed_bias(self, t_ns: int) -> FloatArray:
-        """The learnt GNSS offset, decayed with the GNSS correlation time since it was last
-        taught (spec §7 beyond: in landmark gaps the GNSS keeps the offset it had)."""
-        tau = self.options.gnss_bias_tau_s
-        if tau <= 0.0 or self._bias_t is None:
-            return np.zeros(2)
-        dt = max((t_ns - self._bias_t) * 1e-9, 0.0)
-        return np.asarray(self._bias * math.exp(-dt / tau), dtype=np.float64)
+    def _explained_at(
+        self, fix: GnssFix, obs: Observations, section: MapSection, w: FloatArray
+    ) -> bool:
+        """Whether :data:`ALIAS_PROBES` particles drawn around the fix as recovery particles
+        would explain the observations better than as many particles of the cloud, by
+        :data:`ALIAS_MARGIN` (of the best of each)."""
+        if not obs.n or section.empty:
+            return False
+        idx = self.rng.choice(self.poses.shape[0], size=ALIAS_PROBES, p=w)
+        yaw = math.atan2(float(w @ np.sin(self.poses[:, 2])), float(w @ np.cos(self.poses[:, 2])))
+        probes = np.concatenate([self.poses[idx], self.sample(fix, ALIAS_PROBES, yaw=yaw)])
+        sm = sog_log_likelihood(
+            probes, obs, section, nu=self.config.nu, options=self.options, index=self.index
+        )
+        ll = sm.log_likelihood
+        return float(ll[ALIAS_PROBES:].max()) > float(ll[:ALIAS_PROBES].max()) + ALIAS_MARGIN
 
-    def _learn_bias(self, fix: GnssFix, mean: FloatArray, cov: FloatArray, t_ns: int) -> None:
-        opt = self.options
-        if opt.gnss_bias_tau_s <= 0.0:
-            return
-        if math.sqrt(max(float(largest_eigenvalue(cov[:2, :2])), 0.0)) > opt.gnss_bias_max_sigma_m:
-            return
-        current = self._decayed_bias(t_ns)
-        dt = 0.1 if self._bias_t is None else max((t_ns - self._bias_t) * 1e-9, 0.0)
-        gain = 1.0 - math.exp(-dt / opt.gnss_bias_learn_s)
-        bias = current + gain * ((fix.pose_enu[:2] - mean[:2]) - current)
-        limit = 3.0 * fix.sigma_m
-        norm = float(np.hypot(*bias))
-        if norm > limit:
-            bias *= limit / norm
-        self._bias, self._bias_t = bias, t_ns
+    def _unless_alias(
+        self,
+        verdict: GnssVerdict,
+        fix: GnssFix,
+        obs: Observations,
+        section: MapSection,
+        *,
+        best_ll: float,
+        w: FloatArray,
+    ) -> GnssVerdict:
+        """The verdict on a fix inconsistent with a supported cloud, admitted if the landmarks
+        cannot refute it and it lies farther than :data:`ALIAS_MIN_OFFSET_M` (:mod:`lbl.gnss`,
+        4.): the best of :data:`ALIAS_PROBES` copies of the cloud moved towards the fix explains
+        the observations within :data:`ALIAS_MARGIN` of the cloud's best particle
+        (``best_ll``). Periodic markings alias along the road: the copies move by the fix's
+        offset along the cloud's heading (over ± 3σ of the fix, evenly), half of them also by
+        its lateral offset. The copies that explain the observations are kept to seed the next
+        resampling, so that the alias has particles for the GNSS to choose.
 
-    def _resample(self, w: FloatArray, n: int, seed: GnssFix | None, yaw: float) -> None:
-        """Low-variance resampling to ``n`` particles; a share κ of them are recovery particles
-        around ``seed`` (a fix that is not a jump; None: no recovery particles)."""
-        n_rec = round(self.config.kappa * n) if seed is not None else 0
+        Nearer fixes are not admitted once the GNSS has agreed with the cloud under landmark
+        support: a GNSS error of that size is then a multipath or a canyon's bias as likely as
+        a cloud on an alias, and the cloud's continuity (the car cannot jump) speaks for it.
+        The landmarks cannot tell either: the protection level covers the fix until one agrees
+        with the cloud again. A cloud that has never agreed with the GNSS (a start on the wrong
+        dash of a dashed line) has no continuity to speak for it: the fix is admitted."""
+        idx = self.rng.choice(self.poses.shape[0], size=ALIAS_PROBES, p=w)
+        probes = self.poses[idx].copy()
+        nu = np.asarray(fix.pose_enu[:2]) - w @ self.poses[:, :2]
+        yaw = math.atan2(float(w @ np.sin(self.poses[:, 2])), float(w @ np.cos(self.poses[:, 2])))
+        along = np.array([math.cos(yaw), math.sin(yaw)])
+        a = float(nu @ along)
+        half = ALIAS_PROBES // 2
+        # the fix's 3σ along the road, evenly: a dash of a dashed line is found wherever in
+        # the fix's error it lies (random offsets of σ missed one 2.3σ away)
+        grid = np.linspace(-3.0, 3.0, half) * fix.sigma_m
+        step = a + np.concatenate([grid, grid])
+        probes[:, :2] += step[:, None] * along
+        probes[half:, :2] += nu - a * along
+        sm = sog_log_likelihood(
+            probes, obs, section, nu=self.config.nu, options=self.options, index=self.index
+        )
+        ll = sm.log_likelihood
+        if float(ll.max()) < best_ll - ALIAS_MARGIN:
+            return verdict
+        self._ambiguous = True
+        near = verdict.offset_m < ALIAS_MIN_OFFSET_M and self._agreed
+        if near or not verdict.rejected:
+            return verdict
+        self._alias = probes[ll >= ll.max() - ALIAS_MARGIN]
+        return self.gnss.admit(verdict)
+
+    def _support(
+        self, t_ns: int, obs: Observations, section: MapSection, used: int, explained: float
+    ) -> tuple[bool, bool]:
+        """(supported, contradicted) at this step: whether landmarks supported the cloud within
+        ``supported_hold_s``, and whether the observations have contradicted it for as long —
+        at least two of them, of kinds the map section has, and the cloud explains fewer than
+        half (a single unexplained observation is no evidence: a clutter track, an unmapped
+        pole)."""
+        hold = self.options.supported_hold_s
+        if used and explained >= max(1.0, 0.5 * used):
+            self._supported_t = t_ns
+        relevant = sum(
+            n
+            for n, m in (
+                (obs.po_weight.size, section.po_xy.shape[0]),
+                (obs.dl_weight.size, section.dl_ends.shape[0]),
+                (obs.pl_weight.size, section.seg_a.shape[0]),
+            )
+            if m
+        )
+        if relevant >= 2 and explained < 0.5 * relevant:
+            if self._contradicted_since is None:
+                self._contradicted_since = t_ns
+        else:
+            self._contradicted_since = None
+        since = self._contradicted_since
+        supported = self._supported_t is not None and (t_ns - self._supported_t) * 1e-9 <= hold
+        return supported, since is not None and (t_ns - since) * 1e-9 >= hold
+
+    def _landmark_posterior(
+        self, ll: FloatArray, w_prev: FloatArray, obs: Observations, used: int
+    ) -> tuple[FloatArray, float]:
+        """The weights given this step's landmarks (``w_prev`` without any), and how many
+        observations the cloud explains under them (:attr:`PlmStep.explained`)."""
+        if not used:
+            return w_prev, 0.0
+        w = w_prev * np.exp(ll - ll.max())
+        w /= w.sum()
+        b = float(obs.po_weight.sum() + obs.dl_weight.sum() + obs.pl_weight.sum())
+        log_nu = math.log(self.config.nu)
+        return w, max(float(w @ ll) - b * log_nu, 0.0) / -log_nu
+
+    def _assess(
+        self,
+        fix: GnssFix | None,
+        w: FloatArray,
+        trig: tuple[FloatArray, FloatArray],
+        *,
+        supported: bool,
+        contradicted: bool,
+        t_ns: int,
+    ) -> GnssVerdict | None:
+        """The GNSS monitor's verdict on the fix against the cloud under the weights ``w``."""
+        if fix is None:
+            return None
+        mean = _mean_pose_normalised(self.poses, w, trig)
+        cov = _covariance_normalised(self.poses, w, mean)
+        return self.gnss.assess(
+            fix, mean[:2], cov[:2, :2], supported=supported, contradicted=contradicted, t_ns=t_ns
+        )
+
+    def _kernel_jitter(self, w: FloatArray, n: int) -> FloatArray:
+        """(n, 3) draws of the regularised particle filter's kernel: N(0, h² Σ), Σ the cloud's
+        weighted covariance under ``w`` (x, y, ψ), h = (4 / ((d + 2) n))^(1/(d + 4)) the
+        Gaussian kernel's optimal bandwidth for d = 3 (Musso, Oudjane & Le Gland 2001)."""
+        wn = w / w.sum()
+        mean = _mean_pose_normalised(self.poses, wn, _yaw_trig(self.poses))
+        sigma = _covariance_normalised(self.poses, wn, mean)
+        h2 = (4.0 / (5.0 * n)) ** (2.0 / 7.0)
+        lam, vec = np.linalg.eigh(0.5 * (sigma + sigma.T))
+        root = vec * np.sqrt(np.maximum(lam, 0.0) * h2)
+        return np.asarray(self.rng.standard_normal((n, 3)) @ root.T, dtype=np.float64)
+
+    def _resample(
+        self, w: FloatArray, n: int, seed: GnssFix | None, yaw: float, share: float
+    ) -> None:
+        """Low-variance resampling to ``n`` particles; a ``share`` of them are recovery
+        particles around ``seed`` (a fix the GNSS monitor lets seed; None: none)."""
+        n_rec = round(share * n) if seed is not None else 0
         idx = low_variance_resample(w, n - n_rec, self.rng)
-        parts = [np.take(self.poses, idx, axis=0)]  # = poses[idx], faster on rows of three
-        if n_rec:
+        kept = np.take(self.poses, idx, axis=0)  # = poses[idx], faster on rows of three
+        if self.options.regularise and kept.shape[0] > 1:
+            kept += self._kernel_jitter(w, kept.shape[0])
+        parts = [kept]
+        alias, self._alias = self._alias, None
+        if n_rec and alias is not None:  # the alias found at the fix, its copies jittered
+            pick = alias[self.rng.integers(0, alias.shape[0], n_rec)]
+            pick[:, :2] += self.rng.normal(0.0, self.config.s0_m, (n_rec, 2))
+            parts.append(pick)
+        elif n_rec:
             assert seed is not None
             parts.append(self.sample(seed, n_rec, yaw=yaw))
-        self.bias_state = self.bias_state.resampled(idx, n_rec, w)
         self.poses = np.concatenate(parts)
         self.log_weight = np.full(n, -math.log(n))
-
-
-def _shifted(fix: GnssFix, offset: FloatArray) -> GnssFix:
-    """The fix moved by ``offset`` (2,) metres ENU."""
-    pose = np.array(fix.pose_enu, dtype=np.float64)
-    pose[:2] += offset
-    return replace(fix, pose_enu=pose)
+        self._gnss_acc = np.zeros(n)

@@ -2,15 +2,19 @@
 
 Pages, the localiser (LbL) and raw GNSS side by side wherever both exist:
 
-1. the summary table (every figure of spec §8, the improvement over GNSS, the settings);
-2. the error in the reference's vehicle frame (longitudinal × lateral scatter, lane bound);
-3. the trajectory coloured by the absolute error over the map's landmarks (green < 0.6 m,
+1. at a glance: the verdict and the key figures, the trajectory coloured by the error and the
+   error over time with the protection level, shaded where landmarks supported the pose;
+2. the summary table (every figure of spec §8, the improvement over GNSS, the settings);
+3. the error in the reference's vehicle frame (longitudinal × lateral scatter, lane bound);
+4. the trajectory coloured by the absolute error over the map's landmarks (green < 0.6 m,
    yellow 0.6–0.7 m, orange 0.7–1.3 m, dark red above; the spec leaves 0.6–0.7 m open);
-4. the error over time (absolute, longitudinal, lateral, heading) with the GNSS jumps and the
-   convergence time marked;
-5. histograms and CDFs of the absolute and lateral error with the 68.3/95.5/99.7 % lines;
-6. boxplots (quartiles, median, whiskers at 2.5/97.5 %);
-7. particles, effective sample size and observations used over time, and the NEES.
+5. the error over time (absolute, longitudinal, lateral, heading) with the GNSS jumps, the
+   convergence time, the protection level and the supported stretches marked;
+6. the Stanford diagram (error against protection level, the four regions counted);
+7. histograms and CDFs of the absolute and lateral error with the 68.3/95.5/99.7 % lines;
+8. boxplots (quartiles, median, whiskers at 2.5/97.5 %);
+9. particles, effective sample size and observations used over time, and the NEES;
+10. the recovery after every GNSS jump.
 """
 
 from __future__ import annotations
@@ -26,7 +30,8 @@ from matplotlib import colors
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_pdf import PdfPages
 from matplotlib.collections import LineCollection
-from matplotlib.patches import Circle
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Rectangle
 
 from lbl.evaluation import LANE_BOUND_M, SIGMA_LEVELS, Evaluation, SourceEvaluation
 from lbl.frames import FloatArray
@@ -69,6 +74,121 @@ def _t0(ev: Evaluation) -> int:
 
 # --------------------------------------------------------------------------------------------
 # Pages
+
+
+def _glance(pdf: PdfPages, ev: Evaluation, lmap: LandmarkMap | None, title: str) -> None:
+    """Page 1: what a reader needs to judge the run, without turning the page."""
+    fig = new_page(f"{title}: at a glance")
+    text = fig.add_axes((0.03, 0.06, 0.30, 0.84))
+    text.axis("off")
+    text.text(0, 1, _key_figures(ev), va="top", family="monospace", fontsize=8.5)
+    track = fig.add_axes((0.38, 0.47, 0.60, 0.43))
+    e = ev.lbl.errors
+    if lmap is not None:
+        _draw_map(track, lmap, _box(e.ref_enu), legend_total=True)
+    _error_track(fig, track, ev.lbl, colorbar=True)
+    track.set_title(f"{ev.lbl.name}: trajectory coloured by the absolute error", fontsize=9)
+    over = fig.add_axes((0.38, 0.07, 0.60, 0.32))
+    t0 = _t0(ev)
+    for i, src in enumerate(_sources(ev)[::-1]):
+        over.plot(_seconds(src.errors.t_ns, t0), src.errors.absolute, lw=0.6,
+                  color=_colour(src, 1 - i), label=src.name)  # fmt: skip
+    _mark_integrity(over, ev, t0)
+    over.set_ylim(0.0, _error_ylim(ev))
+    over.set_xlabel("time [s]")
+    over.set_ylabel("absolute error [m]")
+    over.grid(True, lw=0.3)
+    over.legend(fontsize=7, loc="upper right", ncol=4)
+    save_page(pdf, fig)
+
+
+def _key_figures(ev: Evaluation) -> str:
+    s = ev.lbl
+    lines = [_verdict(ev), ""]
+    if s.converged_ns is not None:
+        lines.append(f"after convergence ({s.convergence_s:.1f} s):")
+        lines.append(f"  mean {s.after.mean:.3f} m, 99.7 % {s.after.q997:.3f} m")
+        lines.append(f"  lateral 99.7 % {s.after_lateral.q997:.3f} m, max {s.after.max_abs:.2f} m")
+    else:
+        lines.append("never converged (< 0.5 m for 5 s)")
+    if math.isfinite(s.supported_share):
+        lines.append(f"landmarks supported {100 * s.supported_share:.1f} % of the poses")
+        if s.supported_absolute.n:
+            lines.append(
+                f"  supported: mean {s.supported_absolute.mean:.3f} m, "
+                f"99.7 % {s.supported_absolute.q997:.3f} m"
+            )
+    if math.isfinite(s.nees_mean):
+        lines.append(
+            f"NEES mean {s.nees_mean:.2f} (ideal 2), {100 * s.nees_in95:.1f} % in χ²₂(95 %)"
+        )
+    i = s.integrity
+    if i is not None:
+        lines += [
+            f"error > HPL: {100 * i.risk:.2f} % of {i.n} (claimed ≤ 0.1 %)",
+            f"HPL ≤ {i.alert_limit_m:g} m: {100 * i.availability:.1f} %, "
+            f"≤ {LANE_BOUND_M} m: {100 * i.availability_lane:.1f} %",
+        ]
+    if s.recoveries:
+        lines.append(f"{len(s.recoveries)} GNSS jumps, longest recovery {_fmt(s.recovery_max_s)} s")
+    if s.reconvergence:
+        lines.append(
+            f"{len(s.reconvergence)} landmark gaps, longest re-convergence "
+            f"{_fmt(s.reconvergence_max_s)} s"
+        )
+    return "\n".join(lines)
+
+
+def _error_ylim(ev: Evaluation) -> float:
+    top = max(float(np.quantile(src.errors.absolute, 0.999)) for src in _sources(ev))
+    return max(1.1 * top, 1.0)
+
+
+def _mark_integrity(ax: Axes, ev: Evaluation, t0: int) -> None:
+    """Shade where landmarks supported the pose, draw the protection level and the
+    convergence time on an absolute-error axis."""
+    e = ev.lbl.errors
+    t = _seconds(e.t_ns, t0)
+    if e.supported.size and not e.supported.all():
+        ax.fill_between(t, 0, 1, where=e.supported, transform=ax.get_xaxis_transform(),
+                        color="#2ca02c", alpha=0.12, lw=0, label="landmarks seen")  # fmt: skip
+    if e.hpl_m.size and np.isfinite(e.hpl_m).any():
+        ax.plot(t, np.where(np.isfinite(e.hpl_m), e.hpl_m, np.nan), lw=0.6, ls="--",
+                color="k", label="protection level")  # fmt: skip
+    if ev.lbl.convergence_s is not None:
+        tc = (int(e.t_ns[0]) - t0) * 1e-9 + ev.lbl.convergence_s
+        ax.axvline(tc, color="g", lw=1.0, label=f"converged at {tc:.1f} s")
+
+
+def _box(ref_enu: FloatArray, pad: float = 20.0) -> tuple[float, float, float, float]:
+    return (
+        float(ref_enu[:, 0].min()) - pad,
+        float(ref_enu[:, 1].min()) - pad,
+        float(ref_enu[:, 0].max()) + pad,
+        float(ref_enu[:, 1].max()) + pad,
+    )
+
+
+def _error_track(fig: Figure, ax: Axes, s: SourceEvaluation, *, colorbar: bool) -> None:
+    """The reference track coloured by the error classes, on axes fitted to the track."""
+    cmap = colors.ListedColormap(list(ERROR_COLOURS))
+    norm = colors.BoundaryNorm([0.0, 0.6, 0.7, 1.3, 1e9], cmap.N)
+    e = s.errors
+    order = np.argsort(e.absolute)  # worst drawn last, on top
+    sc = ax.scatter(e.ref_enu[order, 0], e.ref_enu[order, 1], c=e.absolute[order], cmap=cmap,
+                    norm=norm, s=4, lw=0)  # fmt: skip
+    x0, y0, x1, y1 = _box(e.ref_enu)
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_xlabel("east [m]")
+    ax.set_ylabel("north [m]")
+    ax.grid(True, lw=0.3, alpha=0.5)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=6, loc="best")
+    if colorbar:
+        cb = fig.colorbar(sc, ax=ax, shrink=0.8, ticks=[0.3, 0.65, 1.0, 1.6])
+        cb.ax.set_yticklabels(list(_names()), fontsize=7)
 
 
 def _summary(pdf: PdfPages, ev: Evaluation, settings: Mapping[str, object], title: str) -> None:
@@ -156,8 +276,15 @@ def _circle(r: float, ls: str, label: str) -> Circle:
     return Circle((0, 0), r, fill=False, ls=ls, lw=0.9, color="k", label=label)
 
 
-def _draw_map(ax: Axes, lmap: LandmarkMap, box: tuple[float, float, float, float]) -> None:
-    """The map's landmarks inside a box (x0, y0, x1, y1), faint, one collection per kind."""
+def _draw_map(
+    ax: Axes,
+    lmap: LandmarkMap,
+    box: tuple[float, float, float, float],
+    *,
+    legend_total: bool = True,
+) -> None:
+    """The map's landmarks inside a box (x0, y0, x1, y1), faint, one collection per kind; the
+    legend counts those shown and the map's (``legend_total``)."""
     x0, y0, x1, y1 = box
     for kind in Kind:
         t = lmap[kind]
@@ -169,7 +296,8 @@ def _draw_map(ax: Axes, lmap: LandmarkMap, box: tuple[float, float, float, float
         if rows.size == 0:
             continue
         col = KIND_COLOURS[kind]
-        label = f"map {kind.value} ({rows.size})"
+        shown = f"{rows.size} of {len(t)} shown" if legend_total and rows.size < len(t) else ""
+        label = f"map {kind.value} ({shown or rows.size})"
         if kind is Kind.PO:
             ax.plot(a[rows, 0], a[rows, 1], "o", ms=1.5, color=col, alpha=0.5, label=label)
         else:
@@ -180,45 +308,20 @@ def _draw_map(ax: Axes, lmap: LandmarkMap, box: tuple[float, float, float, float
 def _trajectory(pdf: PdfPages, ev: Evaluation, lmap: LandmarkMap | None) -> None:
     srcs = _sources(ev)
     fig = new_page("Trajectory coloured by the absolute error")
-    cmap = colors.ListedColormap(list(ERROR_COLOURS))
-    norm = colors.BoundaryNorm([0.0, 0.6, 0.7, 1.3, 1e9], cmap.N)
-    ref = ev.lbl.errors.ref_enu
-    pad = 20.0
-    box = (
-        float(ref[:, 0].min()) - pad,
-        float(ref[:, 1].min()) - pad,
-        float(ref[:, 0].max()) + pad,
-        float(ref[:, 1].max()) + pad,
-    )
+    box = _box(ev.lbl.errors.ref_enu)
+    wide = (box[2] - box[0]) > 1.5 * (box[3] - box[1])  # a wide track: panels one above another
     for i, s in enumerate(srcs):
-        ax = fig.add_subplot(1, len(srcs), i + 1)
+        ax = fig.add_subplot(len(srcs), 1, i + 1) if wide else fig.add_subplot(1, len(srcs), i + 1)
         if lmap is not None:
             _draw_map(ax, lmap, box)
+        _error_track(fig, ax, s, colorbar=True)
         e = s.errors
-        order = np.argsort(e.absolute)  # worst drawn last, on top
-        sc = ax.scatter(
-            e.ref_enu[order, 0],
-            e.ref_enu[order, 1],
-            c=e.absolute[order],
-            cmap=cmap,
-            norm=norm,
-            s=4,
-            lw=0,
-        )
         shares = [np.mean((e.absolute >= lo) & (e.absolute < hi)) for lo, hi in _classes()]
         ax.set_title(
             f"{s.name}: "
             + ", ".join(f"{n} {100 * v:.1f} %" for n, v in zip(_names(), shares, strict=True)),
             fontsize=8,
         )
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.set_xlabel("east [m]")
-        ax.set_ylabel("north [m]")
-        ax.grid(True, lw=0.3, alpha=0.5)
-        if i == 0 and ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=6, loc="best")
-        cb = fig.colorbar(sc, ax=ax, shrink=0.6, ticks=[0.3, 0.65, 1.0, 1.6])
-        cb.ax.set_yticklabels(list(_names()), fontsize=7)
     save_page(pdf, fig)
 
 
@@ -257,15 +360,63 @@ def _over_time(pdf: PdfPages, ev: Evaluation) -> None:
         if attr == "lateral":
             ax.axhline(LANE_BOUND_M, color="r", lw=0.8, ls="--")
             ax.axhline(-LANE_BOUND_M, color="r", lw=0.8, ls="--")
-        if attr == "absolute" and ev.lbl.convergence_s is not None:
-            tc = (int(ev.lbl.errors.t_ns[0]) - t0) * 1e-9 + ev.lbl.convergence_s
-            ax.axvline(tc, color="g", lw=1.0, label=f"converged ({ev.lbl.convergence_s:.1f} s)")
+        if attr == "absolute":
+            _mark_integrity(ax, ev, t0)
+            ax.set_ylim(0.0, _error_ylim(ev))
         ax.set_ylabel(label, fontsize=8)
         ax.grid(True, lw=0.3)
         if k == 0:
             ax.legend(fontsize=7, loc="upper right", ncol=3)
-            ax.set_title("red lines: GNSS jumps", fontsize=8)
+            ax.set_title("red lines: GNSS jumps; green: landmarks seen", fontsize=8)
     axes[-1].set_xlabel("time [s]")
+    save_page(pdf, fig)
+
+
+def _stanford(pdf: PdfPages, ev: Evaluation) -> None:
+    """Error against protection level, log–log, the four regions of the alert limit counted."""
+    i = ev.lbl.integrity
+    assert i is not None
+    e = ev.lbl.errors
+    ok = np.isfinite(e.hpl_m) & ~np.isnan(e.hpl_m)
+    fig = new_page("Stanford diagram: error against protection level")
+    ax = fig.add_axes((0.08, 0.09, 0.55, 0.8))
+    al = i.alert_limit_m
+    err = np.maximum(e.absolute[ok], 1e-3)
+    hpl = np.maximum(e.hpl_m[ok], 1e-3)
+    lo = min(float(err.min()), float(hpl.min()), 0.01) if err.size else 0.01
+    hi = max(float(err.max()) if err.size else 1.0, float(hpl.max()) if hpl.size else 1.0, 3 * al)
+    ax.add_patch(Rectangle((lo, lo), al - lo, al - lo, color="#2ca02c", alpha=0.08))
+    ax.add_patch(Rectangle((lo, al), al - lo, hi - al, color="#d62728", alpha=0.08))
+    ax.add_patch(Rectangle((al, lo), hi - al, hi - lo, color="#7f7f7f", alpha=0.08))
+    ax.scatter(hpl, err, s=3, lw=0, alpha=0.4, color="C0")
+    ax.plot([lo, hi], [lo, hi], color="k", lw=0.8, label="error = HPL")
+    ax.axvline(al, color="r", lw=0.8, ls="--", label=f"alert limit {al:g} m")
+    ax.axhline(al, color="r", lw=0.8, ls="--")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlim(lo, hi)
+    ax.set_ylim(lo, hi)
+    ax.set_xlabel("horizontal protection level [m]")
+    ax.set_ylabel("absolute error [m]")
+    ax.grid(True, which="both", lw=0.3)
+    ax.legend(fontsize=7, loc="upper left")
+    none = int(np.sum(np.isinf(e.hpl_m)))
+    lines = [
+        f"{i.n} outputs with a protection level",
+        f"({none} without landmarks claim none: unavailable)",
+        "",
+        f"nominal (error ≤ HPL ≤ AL):    {i.nominal}",
+        f"misleading (HPL < error ≤ AL): {i.misleading}",
+        f"hazardous (HPL ≤ AL < error):  {i.hazardous}",
+        f"unavailable (HPL > AL):        {i.unavailable}",
+        "",
+        f"error > HPL: {100 * i.risk:.2f} % (claimed ≤ 0.1 %)",
+        f"availability: HPL ≤ {al:g} m {100 * i.availability:.1f} %,",
+        f"  ≤ {LANE_BOUND_M} m {100 * i.availability_lane:.1f} %",
+    ]
+    side = fig.add_axes((0.67, 0.09, 0.3, 0.8))
+    side.axis("off")
+    side.text(0, 1, "\n".join(lines), va="top", family="monospace", fontsize=8.5)
     save_page(pdf, fig)
 
 
@@ -362,7 +513,7 @@ def _recovery_table(pdf: PdfPages, ev: Evaluation, t0: int) -> None:
     ]
     table_page(
         pdf,
-        f"{ev.lbl.name} after the GNSS jumps (first 40 of {len(ev.lbl.recoveries)})",
+        f"{ev.lbl.name} after the GNSS jumps ({len(rows)} of {len(ev.lbl.recoveries)})",
         ["jump at [s]", "recovery [s]", "peak error within 10 s [m]"],
         rows,
     )
@@ -388,10 +539,13 @@ def write_localisation_report(
         title: the report's title.
     """
     with pdf_report(path, title=title, subject="lbl localisation evaluation (spec §8)") as pdf:
+        _glance(pdf, evaluation, lmap, title)
         _summary(pdf, evaluation, settings or {}, title)
         _scatter(pdf, evaluation)
         _trajectory(pdf, evaluation, lmap)
         _over_time(pdf, evaluation)
+        if evaluation.lbl.integrity is not None:
+            _stanford(pdf, evaluation)
         _distributions(pdf, evaluation)
         _boxplots(pdf, evaluation)
         if diagnostics is not None and diagnostics.t_ns.size:

@@ -29,9 +29,8 @@ done
 
 step "drive 2 localised in the map of drive 1 (1000 particles)"
 "$L" localise d2.drive --map map-1.gpkg --particles 1000 --seed 2 -o loc-2.csv --report loc-2.pdf
-# the offset model with resampling at every step (the default of session 8) and drive 1 in map 2
-"$L" localise d2.drive --map map-1.gpkg --particles 1000 --seed 2 --gnss-model offset \
-    --resample-min 0 -o loc-2o.csv
+# spec §7's GNSS (sampling, section and recovery only) and drive 1 in map 2
+"$L" localise d2.drive --map map-1.gpkg --particles 1000 --seed 2 --gnss-model none -o loc-2n.csv
 "$L" localise d1.drive --map map-2.gpkg --particles 1000 --seed 2 -o loc-1in2.csv
 
 step "Karlsruhe, all patches: map of drive 1 vs the ground truth, drive 2 localised in it"
@@ -43,13 +42,12 @@ step "Karlsruhe, all patches: map of drive 1 vs the ground truth, drive 2 locali
 "$L" compare "$KA" ka-map-1.gpkg --trajectory ka-1.drive -o cmp-ka-gt.csv --report cmp-ka-gt.pdf
 "$L" localise ka-2.drive --map ka-map-1.gpkg --particles 1000 --seed 2 -o ka-loc-2.csv \
     --report ka-loc-2.pdf
-"$L" localise ka-2.drive --map ka-map-1.gpkg --particles 1000 --seed 2 --gnss-model offset \
-    --resample-min 0 -o ka-loc-2o.csv
+"$L" localise ka-2.drive --map ka-map-1.gpkg --particles 1000 --seed 2 --gnss-model none \
+    -o ka-loc-2n.csv
 
 step "comma2k19 (real; no landmarks): GNSS + odometry against raw GNSS"
 "$L" ingest "$ROOT/fixtures/comma2k19-example-1" -o c2k.drive
 "$L" localise c2k.drive --map "$KA" -o c2k-poses.csv --report c2k.pdf
-"$L" localise c2k.drive --map "$KA" --gnss-bias-hold inf -o c2k-poses-inf.csv
 
 step "fov-opt: 1 km world, 4 drives per weather (2 training, 2 held out), front camera only"
 mkdir -p fov/raw && cd fov

@@ -161,6 +161,17 @@ def _multipath(
     return off, events
 
 
+def _scheduled_offsets(
+    rel_s: FloatArray, windows: tuple[tuple[float, float, float, float], ...]
+) -> FloatArray:
+    """(M, 2) the constant offsets of ``GnssParams.offset_windows`` at fix times ``rel_s``."""
+    off = np.zeros((rel_s.shape[0], 2))
+    for start, duration, east, north in windows:
+        inside = (rel_s >= start) & (rel_s < start + duration)
+        off[inside] += (east, north)
+    return off
+
+
 def _outages(t_end_s: float, p: GnssParams, rng: np.random.Generator) -> FloatArray:
     starts: FloatArray = _poisson_events(t_end_s, p.outages_per_h, np.array([0.0, t_end_s]), rng)
     dur = np.asarray(
@@ -186,7 +197,7 @@ def simulate_gnss(traj: Trajectory, p: GnssParams, rng: np.random.Generator) -> 
     white = rng.standard_normal((n, 2)) * p.white_sigma_m
     rel = (t_nom - traj.t_ns[0]) / 1e9
     mp, events = _multipath(traj, rel, p, rng)
-    xy = truth[:, :2] + gm + white + mp
+    xy = truth[:, :2] + gm + white + mp + _scheduled_offsets(rel, p.offset_windows)
     t_rel = (traj.t_ns - traj.t_ns[0]).astype(np.float64)
     v = np.interp((valid - traj.t_ns[0]).astype(np.float64), t_rel, traj.speed_mps)
     speed = np.maximum(v + rng.standard_normal(n) * p.speed_sigma_mps, 0.0)
@@ -194,6 +205,8 @@ def simulate_gnss(traj: Trajectory, p: GnssParams, rng: np.random.Generator) -> 
     yaw = wrap_angle(truth[:, 2] + rng.standard_normal(n) * cog_sigma)
     yaw = np.where(v >= p.heading_min_speed_mps, yaw, np.nan)
     outages = _outages(float(rel[-1]) if n else 0.0, p, rng)
+    if p.outage_windows_s:
+        outages = np.concatenate([outages, np.asarray(p.outage_windows_s, dtype=np.float64)])
     keep = np.ones(n, dtype=bool)
     lo = np.searchsorted(rel, outages[:, 0], side="left")
     hi = np.searchsorted(rel, outages[:, 0] + outages[:, 1], side="left")

@@ -171,6 +171,10 @@ class GnssParams:
         stamp_jitter_s: σ of a white jitter on the fix stamps, seconds.
         report_sigma: write the nominal σ (``sigma_m``) into the ``sigma_m`` column; a receiver
             does not know about its multipath, so the reported σ stays nominal.
+        outage_windows_s: scheduled outages on top of the random ones: [start, duration] pairs,
+            seconds after the drive's first sample (a tunnel; the scenario ``outage``).
+        offset_windows: scheduled constant errors on top of the others: [start s, duration s,
+            east m, north m] (an urban canyon's bias, a wrong start).
     """
 
     rate_hz: float = 10.0
@@ -188,9 +192,17 @@ class GnssParams:
     latency_s: float = 0.0
     stamp_jitter_s: float = 0.0
     report_sigma: bool = True
+    outage_windows_s: tuple[tuple[float, float], ...] = ()
+    offset_windows: tuple[tuple[float, float, float, float], ...] = ()
 
     def __post_init__(self) -> None:
         _check_range("gnss", "rate_hz", self.rate_hz, 0.1, 100.0)
+        for start, duration in self.outage_windows_s:
+            _check_interval("gnss", "outage_windows_s", (0.0, start))
+            _check_interval("gnss", "outage_windows_s", (0.0, duration))
+        for start, duration, *_offset in self.offset_windows:
+            _check_interval("gnss", "offset_windows", (0.0, start))
+            _check_interval("gnss", "offset_windows", (0.0, duration))
         _check_range("gnss", "tau_s", self.tau_s, 1e-3, 1e6)
         for name in ("multipath_jump_m", "multipath_duration_s", "outage_duration_s"):
             _check_interval("gnss", name, getattr(self, name))

@@ -210,3 +210,48 @@ def test_installed_command_prints_params() -> None:
     exe = shutil.which("lbl") or str(Path(sys.executable).parent / "lbl")
     out = subprocess.run([exe, "simulate", "params"], capture_output=True, text=True, check=True)
     assert json.loads(out.stdout)["reference"]["rate_hz"] == 200.0
+
+
+def test_scenarios_are_listed_with_their_letters() -> None:
+    out = run("scenarios")
+    lines = out.strip().splitlines()
+    assert [ln.split()[0] for ln in lines] == list("abcdefgh")
+    assert "poles-lidar360" in lines[0] and "karlsruhe" in lines[-1]
+
+
+def test_a_scenario_writes_its_world_both_drives_and_its_changes(tmp_path: Path) -> None:
+    from formats.drive import read_drive
+
+    out_dir = tmp_path / "stale"
+    out = run("--scenario", "f", "--seed", "2", "-o", str(out_dir))
+    assert "scenario stale-map (f), seed 2" in out
+    meta = json.loads((out_dir / "scenario.json").read_text())
+    assert meta["scenario"] == "stale-map" and meta["seed"] == 2
+    assert meta["changes"]["removed"] > 0 and meta["changes"]["moved"] > 0
+    for name in meta["files"]:
+        assert (out_dir / name).exists(), name
+        assert str(out_dir / name) in out  # every file written is named
+    changes = (out_dir / "changes.csv").read_text().splitlines()
+    assert changes[0].startswith("change,kind") and len(changes) > 100
+    later, mapped = read_map(out_dir / "truth-later.gpkg"), read_map(out_dir / "truth.gpkg")
+    assert len(later) != len(mapped)
+    drive = read_drive(out_dir / "localisation.drive")
+    assert drive.reference is not None
+    assert len(drive.gnss) > 100 and len(drive.reference) > 100
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--scenario", "nope", "-o", "X"], "unknown scenario 'nope'"),
+    ],
+)
+def test_a_bad_scenario_is_one_line(tmp_path: Path, args: list[str], message: str) -> None:
+    line = fails(*[a.replace("X", str(tmp_path / "x")) for a in args])
+    assert message in line
+    assert not (tmp_path / "x").exists()
+
+
+def test_the_karlsruhe_scenario_asks_for_its_map(tmp_path: Path) -> None:
+    r = CliRunner().invoke(lbl, ["simulate", "--scenario", "karlsruhe", "-o", str(tmp_path / "k")])
+    assert r.exit_code == 2 and "pass --map" in r.output

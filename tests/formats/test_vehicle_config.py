@@ -90,6 +90,23 @@ def test_packaged_copy_is_byte_identical_to_the_fixture() -> None:
     assert PACKAGED.read_bytes() == FIXTURE.read_bytes()
 
 
+def test_every_bundled_vehicle_is_its_fixture_and_loads() -> None:
+    from formats.vehicle_config import (
+        BUNDLED_VEHICLES,
+        bundled_vehicle_config,
+        bundled_vehicle_text,
+    )
+
+    assert "poles-lidar360" in BUNDLED_VEHICLES and "test-vehicle" in BUNDLED_VEHICLES
+    for name in BUNDLED_VEHICLES:
+        fixture = ROOT / "fixtures" / "vehicle" / f"{name}.xml"
+        assert bundled_vehicle_text(name) == fixture.read_bytes(), name
+        assert bundled_vehicle_config(name).name == name
+    poles = bundled_vehicle_config("poles-lidar360")
+    (lidar,) = poles.enabled_sensors
+    assert set(lidar.kinds) == {Kind.PO}
+
+
 def test_bundled_vehicle_has_the_spec_values() -> None:
     cfg = load_vehicle_config(FIXTURE)
     assert cfg.name == "test-vehicle"

@@ -13,12 +13,14 @@ from lbl.errors import InputError
 from lbl.evaluation import (
     BoxStats,
     ErrorStats,
+    Integrity,
     PoseSeries,
     convergence_time,
     detect_gnss_jumps,
     detect_gnss_jumps_odometry,
     evaluate,
     gnss_series,
+    landmark_returns,
     pose_errors,
 )
 from lbl.frames import LocalFrame, yaw_to_bearing
@@ -206,3 +208,50 @@ def test_no_overlap_with_the_reference_is_an_input_error() -> None:
     series = PoseSeries.build("x", [100 * S], np.zeros((1, 3)))
     with pytest.raises(InputError, match="time span"):
         evaluate(series, ref)
+
+
+def test_integrity_counts_the_stanford_regions_and_treats_no_hpl_as_unavailable() -> None:
+    err = np.array([0.1, 0.5, 2.0, 0.1, 3.0, 0.2])
+    hpl = np.array([0.3, 0.4, 0.5, 3.0, np.inf, np.nan])  # NaN: not reported, left out
+    i = Integrity.of(err, hpl)
+    assert i is not None and i.n == 5
+    assert (i.nominal, i.misleading, i.hazardous, i.unavailable) == (1, 1, 1, 2)
+    assert i.risk == pytest.approx(2 / 5)
+    assert i.availability == pytest.approx(3 / 5) and i.availability_lane == pytest.approx(3 / 5)
+    assert Integrity.of(err, np.full(6, np.nan)) is None
+
+
+def test_figures_after_convergence_on_supported_poses_and_the_reconvergence() -> None:
+    """A localiser that starts 3 m off (2 s), loses its landmarks for 10 s (error 0.8 m) and
+    needs 1.5 s to converge again once they are back."""
+    ref = _reference()
+    t = ref.t_ns
+    ts = (t - t[0]) * 1e-9
+    est = ref.pose_at(t)
+    est[ts < 2.0, 1] += 3.0
+    gap = (ts >= 20.0) & (ts < 30.0)
+    est[gap, 1] += 0.8
+    back = (ts >= 30.0) & (ts < 31.5)
+    est[back, 1] += 0.6
+    est[~(gap | back | (ts < 2.0)), 1] += 0.05
+    supported = ~gap
+    hpl = np.where(supported, 0.7, np.inf)
+    ev = evaluate(PoseSeries.build("LbL", t, est, hpl_m=hpl, supported=supported), ref)
+    s = ev.lbl
+    assert s.convergence_s == pytest.approx(2.0)
+    assert s.after.max_abs == pytest.approx(0.8) and s.absolute.max_abs == pytest.approx(3.0)
+    assert s.supported_absolute.max_abs == pytest.approx(0.6)
+    assert s.unsupported_absolute.mean == pytest.approx(0.8)
+    assert s.supported_share == pytest.approx(1.0 - 100 / 600)
+    assert [r.recovery_s for r in s.reconvergence] == [pytest.approx(1.5)]
+    assert s.reconvergence_max_s == pytest.approx(1.5)
+    assert s.integrity is not None and s.integrity.risk == pytest.approx(20 / 600)  # the start
+    d = ev.as_dict()["lbl"]
+    assert d["integrity"]["unavailable"] == 100 and d["reconvergence_max_s"] == pytest.approx(1.5)
+
+
+def test_landmark_returns_after_gaps_only() -> None:
+    t = np.arange(0, 40) * S
+    sup = np.r_[[False] * 3, [True] * 10, [False] * 8, [True] * 10, [False] * 2, [True] * 7]
+    assert landmark_returns(t, sup).tolist() == [21 * S]  # the 2 s dropout is no gap
+    assert landmark_returns(t, np.zeros(40, dtype=bool)).size == 0

@@ -91,7 +91,7 @@ def test_a_car_with_perfect_sensors_converges_from_a_2_m_offset(
     assert np.median(res.particles[converged]) < 0.5 * cfg.plm.f_max  # the cloud shrank
 
 
-def test_gnss_jumps_are_rejected_once_the_offset_is_known(
+def test_gnss_jumps_are_rejected_while_landmarks_hold_the_pose(
     cfg: VehicleConfig, world: ls.World
 ) -> None:
     spec = ls.DriveSpec(
@@ -102,28 +102,21 @@ def test_gnss_jumps_are_rejected_once_the_offset_is_known(
     )
     sd = ls.make_drive(world, cfg, spec)
     gt = world.ground_truth_map()
-    offset = PlmOptions(gnss_model="offset")
-    for opt in (offset, PlmOptions(gnss_model="bias")):
-        res = localise(sd.drive, gt, cfg, rng=np.random.default_rng(5), options=opt)
-        t = (res.t_ns - ls.T0_NS) * 1e-9
-        during = (t > 5.5) & (t < 9.0)
-        assert res.gnss_rejected[during].mean() > 0.9, opt.gnss_model
-        assert not res.gnss_rejected[t < 4.5].any(), opt.gnss_model
-        assert np.max(_errors(sd, res)[t > 2.0]) < 0.4, opt.gnss_model
-    no_gate = localise(
-        sd.drive, gt, cfg, rng=np.random.default_rng(5), options=replace(offset, gnss_gate_m=0.0)
-    )
-    assert not no_gate.gnss_rejected.any()
+    res = localise(sd.drive, gt, cfg, rng=np.random.default_rng(5))
+    t = (res.t_ns - ls.T0_NS) * 1e-9
+    during = (t > 5.5) & (t < 9.0)
+    assert res.gnss_rejected[during].mean() > 0.9
+    assert not res.gnss_rejected[(t > 1.0) & (t < 4.5)].any()
+    assert np.max(_errors(sd, res)[t > 2.0]) < 0.4
+    assert res.supported[t > 2.0].mean() > 0.9
 
 
-def test_gnss_is_not_rejected_where_no_landmark_supports_the_estimate(
+def test_a_gnss_jump_past_the_end_of_the_map_is_rejected_as_a_run(
     cfg: VehicleConfig, world: ls.World
 ) -> None:
-    """The offset model: past the end of the map the estimate is dead reckoning, a fix far from
-    it may as well be right, so it is believed (the gate needs landmark observations at that
-    step)."""
-    from lbl.landmarks import LandmarkMap
-
+    """Past the end of the map the estimate is dead reckoning: a 4 m jump is consistent with
+    the widening cloud, but it is a step in the GNSS error, which drifts by centimetres between
+    fixes: the run is rejected and dead reckoning holds the pose through its 3 s."""
     spec = ls.DriveSpec(
         seed=11,
         gnss_sigma_m=0.5,
@@ -136,19 +129,11 @@ def test_gnss_is_not_rejected_where_no_landmark_supports_the_estimate(
     start = sd.truth.pose_at(np.array([ls.T0_NS]))[0, :2]
     ahead = end - start
     mapped = {k: t.take((t.anchor - end) @ ahead < -10.0) for k, t in gt.tables.items()}
-    part = LandmarkMap(mapped, gt.metadata)
-    offset = PlmOptions(gnss_model="offset")
-    res = localise(sd.drive, part, cfg, rng=np.random.default_rng(5), options=offset)
+    res = localise(sd.drive, LandmarkMap(mapped, gt.metadata), cfg, rng=np.random.default_rng(5))
     t = (res.t_ns - ls.T0_NS) * 1e-9
-    assert res.observations[t < 3.0].max() >= 2  # the offset was learnt on the mapped part
+    assert res.supported[t < 3.0].any()
     during = (t > 7.5) & (t < 10.0)
-    assert not res.gnss_rejected[during & (res.observations < 2)].any()
-    assert res.gnss_used[during].mean() > 0.9
-    # the bias model rejects it anyway: a 4 m change of the GNSS error within 0.1 s is no
-    # bias drift, and dead reckoning holds the pose through the 3 s
-    res = localise(
-        sd.drive, part, cfg, rng=np.random.default_rng(5), options=PlmOptions(gnss_model="bias")
-    )
+    assert not res.supported[during].any() and np.isinf(res.hpl_m[during]).all()
     assert res.gnss_rejected[during].mean() > 0.9
     assert np.max(_errors(sd, res)[during]) < 0.5
 
@@ -199,9 +184,12 @@ def test_without_a_map_the_output_is_gnss_plus_odometry(
     g = drive.gnss
     g_err = ls.truth_error(sd.truth, g.t_ns, ls.FRAME.to_enu(g.lonlat_wgs84))
     assert np.all(res.observations == 0)
-    assert np.all(res.gnss_used)
-    assert np.mean(err) < np.mean(g_err)  # the odometry smooths the GNSS noise
+    assert np.mean(res.gnss_used) > 0.9  # the rest: fixes the run test took for jumps
+    # the odometry smooths the GNSS noise, and the output is never worse than raw GNSS at
+    # 99.7 % (issue [integrity]); its mean need not beat the GNSS's over 10 s: the fixes of a
+    # correlated error carry little more than the first one (lbl.gnss, the information budget)
     assert np.std(err) < np.std(g_err)
+    assert np.quantile(err, 0.997) <= np.quantile(g_err, 0.997)
 
 
 def test_a_map_far_from_the_drive_is_reprojected_not_folded(
@@ -511,3 +499,49 @@ def test_the_warm_up_of_the_particle_filter_runs_the_sensor_model(
     gt = world.ground_truth_map()
     assert {k: len(gt[k]) > 0 for k in Kind} == dict.fromkeys(Kind, True)
     assert warm_particle_filter(sd.drive, gt, cfg) > 0
+
+
+def _nees(sd: ls.SyntheticDrive, res: LocalisationResult) -> np.ndarray:
+    """The position NEES of every output against the truth."""
+    truth = sd.truth.pose_at(res.t_ns)[:, :2]
+    e = res.pose_enu[:, :2] - truth
+    inv = np.linalg.inv(res.cov[:, :2, :2])
+    return np.asarray(np.einsum("ni,nij,nj->n", e, inv, e), dtype=np.float64)
+
+
+def test_the_covariance_is_honest_on_a_straight_road(cfg: VehicleConfig) -> None:
+    """A straight road with its markings and poles mapped exactly (issue [integrity], 5.): after
+    the first convergence the mean position NEES of three seeded drives lies within [1, 3]
+    (ideal 2) and ≥ 90 % of the outputs fall inside χ²₂(95 %). The map is exact, so its
+    absolute error (``systematic_sigma_m``) is zero: the covariance is the cloud's alone."""
+    nees = []
+    for seed in (21, 22, 23):
+        world = ls.make_world(400.0, seed=seed, curvy=False)
+        spec = ls.DriveSpec(seed=seed, duration_s=25.0, sensors=("lidar", "fisheye_right"))
+        sd = ls.make_drive(world, cfg, spec)
+        res = localise(
+            sd.drive, world.ground_truth_map(), cfg, rng=np.random.default_rng(seed),
+            options=PlmOptions(systematic_sigma_m=0.0),
+        )  # fmt: skip
+        t = (res.t_ns - ls.T0_NS) * 1e-9
+        nees.append(_nees(sd, res)[t > 5.0])
+    pooled = np.concatenate(nees)
+    assert 1.0 <= float(np.mean(pooled)) <= 3.0
+    assert float(np.mean(pooled <= 5.991)) >= 0.9
+
+
+def test_the_protection_level_bounds_the_error_on_a_seeded_drive(
+    cfg: VehicleConfig, world: ls.World
+) -> None:
+    """HPL (10⁻³) bounds the error of every supported output of a drive with multipath jumps;
+    the outputs without landmark support claim no protection at all."""
+    spec = ls.DriveSpec(
+        seed=23, gnss_jumps=((3.0, 2.0, 6.0, 0.0), (7.0, 1.5, 0.0, -5.0)),
+        sensors=("lidar", "fisheye_right"),
+    )  # fmt: skip
+    sd = ls.make_drive(world, cfg, spec)
+    res = localise(sd.drive, world.ground_truth_map(), cfg, rng=np.random.default_rng(23))
+    err = _errors(sd, res)
+    assert res.supported.mean() > 0.8
+    assert np.all(err[res.supported] <= res.hpl_m[res.supported])
+    assert np.all(np.isinf(res.hpl_m[~res.supported]))

@@ -17,20 +17,18 @@ from lbl.frames import rotate_cov, se2_apply, se2_apply_inverse, se2_compose, wr
 from lbl.landmarks import Kind, Landmark, LandmarkMap, LandmarkTable, Level, MapMetadata
 from lbl.mapindex import MapIndex
 from lbl.plm import (
-    GnssBiasState,
+    HPL_K,
     GnssFix,
     Observations,
     ParticleFilter,
     PlmOptions,
-    _add_masked,
-    _row_norm_sq,
     _section_lines,
-    _xy_difference,
     effective_sample_size,
     floored_covariance,
     low_variance_resample,
     motion_update,
     particle_count,
+    protection_level,
     sample_poses,
     sog_log_likelihood,
     union_probability,
@@ -278,23 +276,6 @@ def test_motion_update_is_composing_the_noisy_steps_bit_for_bit(
     assert np.array_equal(got, se2_compose(poses, step))
 
 
-@settings(max_examples=100, deadline=None)
-@given(st.integers(0, 2**32 - 1), st.integers(0, 200))
-def test_gnss_helpers_are_their_row_formulations_bit_for_bit(seed: int, f: int) -> None:
-    rng = np.random.default_rng(seed)
-    poses = rng.normal(0, 100, (f, 3))
-    point = rng.normal(0, 100, 3)
-    d = _xy_difference(poses, point)
-    assert np.array_equal(d, poses[:, :2] - point[:2])
-    assert np.array_equal(_xy_difference(point, poses), point[:2] - poses[:, :2])
-    assert np.array_equal(_row_norm_sq(d), np.sum(d * d, axis=1))
-    b, y, mask = rng.normal(0, 1, (f, 2)), rng.normal(0, 1, (f, 2)), rng.random(f) < 0.7
-    want = b.copy()
-    want[mask] += 0.3 * y[mask]
-    _add_masked(b, mask, 0.3, y)
-    assert np.array_equal(b, want)
-
-
 def test_particle_count_follows_eq_4_63() -> None:
     cfg = PlmConfig()
     assert particle_count(np.eye(2) * 0.1**2, cfg) == cfg.f_min
@@ -324,12 +305,14 @@ def test_weights_normalise_and_the_estimate_moves_to_the_truth() -> None:
     pf = _filter(lmap)
     fix = GnssFix(np.array([0.0, 0.0, 0.0]), 1.0, math.radians(2.0))
     pf.initialise(fix)
+    resampled = []
     for _ in range(8):
         step = pf.update(0, obs, fix, speed_mps=5.0)
+        resampled.append(step.resampled)
         assert np.exp(pf.log_weight).sum() == pytest.approx(1.0)
         assert np.all(np.isfinite(pf.log_weight))
         pf.predict(np.zeros(3))
-    assert step.resampled
+    assert resampled[0]  # the first landmarks concentrate the weights: ESS < F/2
     assert step.observations == obs.n
     assert np.hypot(*(step.pose_enu[:2] - truth[:2])) < 0.15
 
@@ -354,13 +337,13 @@ def test_no_resampling_at_standstill() -> None:
 
 def test_resampling_waits_until_the_car_has_moved_resample_min_m() -> None:
     """Creeping at 0.2 m/s, the same landmarks seen step after step are weighed (a running
-    mean) but the cloud is resampled only every ``resample_min_m`` of travel."""
+    mean) but the cloud is resampled only every ``resample_min_m`` of travel (the ESS rule
+    off: any ESS below F allows it)."""
     rng = np.random.default_rng(4)
     lmap = _random_map(rng)
     obs = _observed(lmap, np.zeros(3), rng)
-    pf = ParticleFilter(
-        MapIndex(lmap), PlmConfig(), np.random.default_rng(0), PlmOptions(resample_min_m=0.99)
-    )
+    opts = PlmOptions(resample_min_m=0.99, resample_ess=1.0)
+    pf = ParticleFilter(MapIndex(lmap), PlmConfig(), np.random.default_rng(0), opts)
     fix = GnssFix(np.zeros(3), 1.0, math.radians(2.0))
     pf.initialise(fix)
     resampled = []
@@ -390,6 +373,8 @@ def test_a_collapsed_cloud_reports_the_covariance_floor() -> None:
     pf.poses[:] = [0.2, 0.1, 0.05]  # every particle in one place
     step = pf.update(0, Observations.empty(), None, speed_mps=0.0)
     floor = np.diag([cfg.s0_m**2, cfg.s0_m**2, math.radians(cfg.psi0_deg) ** 2])
+    # the reported covariance adds the systematic σ (map registration, calibration)
+    floor[:2, :2] += pf.options.systematic_sigma_m**2 * np.eye(2)
     assert np.allclose(step.cov, floor)
     # a cloud thin in one direction only is raised in that direction only
     thin = np.array([[0.04, 0.0, 0.001], [0.0, 1e-12, 0.0], [0.001, 0.0, 1e-4]])
@@ -421,134 +406,137 @@ def test_empty_map_section_leaves_only_gnss() -> None:
     pf.initialise(far)
     step = pf.update(0, obs, far, speed_mps=10.0)
     assert step.section == 0 and step.observations == 0
-    assert step.gnss_used and step.resampled
+    assert step.gnss_used and not step.supported and math.isinf(step.hpl_m)
 
 
-def test_recovery_particles_are_drawn_around_gnss() -> None:
+def test_recovery_particles_are_drawn_around_gnss_once_the_cloud_is_lost() -> None:
+    """The car is 30 m from the cloud: its observations do not support the cloud and the
+    fixes disagree with it. A cloud the landmarks it observes do not support gets κ recovery
+    particles around the fix at its resamplings (spec §7 step 10); judged by the same
+    landmarks, they take the cloud over within a second."""
     rng = np.random.default_rng(7)
+    lmap = _random_map(rng, extent=40.0)
+    truth = np.array([30.0, 0.0, 0.0])
+    obs = _observed(lmap, truth, rng)
+    pf = _filter(lmap, f_min=400, f_max=400)
+    pf.initialise(GnssFix(np.zeros(3), 0.5, 0.03, stamp_ns=0))
+    near = []
+    for k in range(1, 30):
+        fix = GnssFix(truth, 0.5, 0.03, stamp_ns=k * 100_000_000)
+        pf.update(k * 100_000_000, obs, fix, speed_mps=10.0)
+        near.append(int((np.hypot(pf.poses[:, 0] - 30.0, pf.poses[:, 1]) < 3.0).sum()))
+    assert near[0] == 0  # the first step: not yet resampled
+    assert 0 < near[2] <= round(pf.config.kappa * 400)  # κ·F of them at the first resampling
+    assert min(near[9:]) >= 200  # the landmarks chose them
+
+
+def test_a_multipath_run_does_not_move_a_converged_cloud() -> None:
+    """[integrity] Ten fixes 8 m off (10 Hz) move a cloud the landmarks hold by < 0.2 m."""
+    rng = np.random.default_rng(11)
+    lmap = _random_map(rng)
+    truth = np.zeros(3)
+    obs = _observed(lmap, truth, rng)
+    pf = _filter(lmap)
+    pf.initialise(GnssFix(truth, 1.5, 0.03, stamp_ns=0))
+    for k in range(1, 31):
+        step = pf.update(k * 100_000_000, obs, GnssFix(truth, 1.5, 0.03, k * 100_000_000), 5.0)
+    before = step.pose_enu.copy()
+    assert step.supported
+    moved, rejected = [], []
+    for k in range(31, 41):
+        jump = GnssFix(np.array([8.0, 0.0, 0.0]), 1.5, 0.03, stamp_ns=k * 100_000_000)
+        step = pf.update(k * 100_000_000, obs, jump, 5.0)
+        moved.append(float(np.hypot(*(step.pose_enu[:2] - before[:2]))))
+        rejected.append(step.gnss_rejected)
+    assert max(moved) < 0.2
+    assert all(rejected)
+
+
+def test_an_urban_canyon_does_not_move_a_supported_cloud_however_long() -> None:
+    """[integrity] A 5 m GNSS bias for 40 s — twice as long as a run is believed — moves a
+    cloud the landmarks hold, and held since the GNSS last agreed with it, by < 0.2 m: the trust
+    a believed run earns is withdrawn (the car cannot jump), and the covariance stays the
+    cloud's."""
+    rng = np.random.default_rng(14)
+    lmap = _random_map(rng)
+    truth = np.zeros(3)
+    obs = _observed(lmap, truth, rng)
+    pf = _filter(lmap)
+    pf.initialise(GnssFix(truth, 1.5, 0.03, stamp_ns=0))
+    for k in range(1, 31):
+        step = pf.update(k * 100_000_000, obs, GnssFix(truth, 1.5, 0.03, k * 100_000_000), 5.0)
+    before = step.pose_enu.copy()
+    moved = []
+    for k in range(31, 431):
+        biased = GnssFix(np.array([3.0, 4.0, 0.0]), 1.5, 0.03, stamp_ns=k * 100_000_000)
+        step = pf.update(k * 100_000_000, obs, biased, 5.0)
+        moved.append(float(np.hypot(*(step.pose_enu[:2] - before[:2]))))
+    assert step.supported and max(moved) < 0.2
+    assert np.sqrt(np.trace(step.cov[:2, :2])) < 0.5
+
+
+def test_a_multipath_run_without_landmarks_is_rejected_as_a_run() -> None:
+    """Without landmarks a 3 m jump passes the consistency gate (the cloud is wide), but it
+    leaves the level of the innovations: the run is rejected and dead reckoning holds."""
+    rng = np.random.default_rng(12)
+    lmap = _random_map(rng)
+    truth = np.zeros(3)
+    pf = _filter(lmap)
+    pf.initialise(GnssFix(truth, 1.5, 0.03, stamp_ns=0))
+    for k in range(1, 21):
+        pf.update(
+            k * 100_000_000, Observations.empty(), GnssFix(truth, 1.5, 0.03, k * 100_000_000), 5.0
+        )
+    before, _ = pf.estimate()
+    for k in range(21, 41):
+        jump = GnssFix(np.array([3.0, 0.0, 0.0]), 1.5, 0.03, stamp_ns=k * 100_000_000)
+        step = pf.update(k * 100_000_000, Observations.empty(), jump, 5.0)
+        assert step.gnss_rejected and not step.gnss_used
+    assert np.hypot(*(step.pose_enu[:2] - before[:2])) < 0.05
+
+
+def test_gnss_model_none_never_weighs_with_the_gnss() -> None:
+    """Two runs that differ only in where the fixes are give identical clouds and weights."""
+    rng = np.random.default_rng(13)
     lmap = _random_map(rng)
     obs = _observed(lmap, np.zeros(3), rng)
-    for model in ("offset", "bias"):
-        pf = _filter(lmap, f_min=400, f_max=400, kappa=0.25)
-        pf.options = PlmOptions(gnss_model=model, gnss_gate_max_s=0.25, resample_min_m=0.0)
-        pf.initialise(GnssFix(np.zeros(3), 0.5, 0.03, stamp_ns=0))
-        # the bias model takes a fix 30 m off for a jump until the gate time has passed
-        for k in range(1, 5 if model == "bias" else 2):
-            gnss = GnssFix(np.array([30.0, 0.0, 0.0]), 0.5, 0.03, stamp_ns=k * 100_000_000)
-            step = pf.update(0, obs, gnss, speed_mps=10.0)
-            assert step.gnss_rejected == (model == "bias" and k < 4)
-        assert pf.poses.shape == (400, 3)
-        near_gnss = np.hypot(pf.poses[:, 0] - 30.0, pf.poses[:, 1]) < 3.0
-        assert int(near_gnss.sum()) == 100, model
+
+    def run(model: str, fix_x: float) -> tuple[np.ndarray, np.ndarray]:
+        pf = ParticleFilter(
+            MapIndex(lmap), PlmConfig(), np.random.default_rng(3),
+            PlmOptions(gnss_model=model, resample_min_m=0.0),
+        )  # fmt: skip
+        pf.initialise(GnssFix(np.zeros(3), 1.0, 0.03, stamp_ns=0))
+        for k in range(1, 15):
+            fix = GnssFix(np.array([fix_x, 0.0, 0.0]), 1.0, 0.03, stamp_ns=k * 100_000_000)
+            step = pf.update(k * 100_000_000, obs, fix, 5.0)
+            assert not step.gnss_used or model == "robust"
+            pf.predict(np.zeros(3))  # the observations are seen from the origin
+        return pf.poses, pf.log_weight
+
+    a, b = run("none", 0.0), run("none", 0.4)
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+    c, d = run("robust", 0.0), run("robust", 0.4)
+    # the robust model does weigh them (0.4 m off is on the level; 2.5 m would be a jump)
+    assert not (np.array_equal(c[0], d[0]) and np.array_equal(c[1], d[1]))
 
 
-# --------------------------------------------------------------------------------------------
-# the GNSS bias model
-
-
-def _bias_fix(x: float, stamp_s: float, sigma: float = 1.5) -> GnssFix:
-    return GnssFix(np.array([x, 0.0, 0.0]), sigma, 0.03, stamp_ns=round(stamp_s * 1e9))
-
-
-def test_bias_state_starts_where_it_explains_the_fix() -> None:
-    poses = np.array([[0.5, 0.0, 0.0], [-1.0, 2.0, 0.0]])
-    st0 = GnssBiasState.start(poses, _bias_fix(1.0, 0.0), sigma_v=0.2)
-    assert np.allclose(st0.bias_enu, [[0.5, 0.0], [2.0, -2.0]])
-    assert st0.var_m2 == pytest.approx(2.25 * 0.04 / 2.29)
-
-
-def test_bias_state_kalman_step_by_hand() -> None:
-    """Predict b ← φb, P ← φ²P + σ_b²(1 − φ²); weigh by |z − p − b|²/S; update with P/S."""
-    opt = PlmOptions(gnss_white_sigma_m=0.2, gnss_bias_tau_s=30.0)
-    poses = np.array([[0.0, 0.0, 0.0], [0.3, 0.0, 0.0]])
-    st0 = GnssBiasState(np.array([[1.0, 0.0], [1.0, 0.0]]), 0.05, 0)
-    w = np.array([0.5, 0.5])
-    ll, rejected = st0.weigh(poses, _bias_fix(1.2, 0.1), w, opt, nu=1e-3, t_ns=0)
-    phi = math.exp(-0.1 / 30.0)
-    p_pred = phi**2 * 0.05 + 2.25 * (1.0 - phi**2)
-    s_var = p_pred + 0.04
-    y = np.array([1.2 - phi, 1.2 - 0.3 - phi])
-    assert not rejected and ll is not None
-    assert np.allclose(ll, -0.5 * y**2 / s_var)
-    assert np.allclose(st0.bias_enu[:, 0], phi + p_pred / s_var * y)
-    assert st0.var_m2 == pytest.approx(p_pred * 0.04 / s_var)
-    again, _ = st0.weigh(poses, _bias_fix(1.2, 0.1), w, opt, nu=1e-3, t_ns=0)
-    assert again is None  # the same fix is taken in once
-
-
-def test_bias_state_rejects_a_jump_until_the_gate_time_runs_out() -> None:
-    opt = PlmOptions(gnss_gate_max_s=2.0)
-    poses = np.zeros((3, 3))
-    st0 = GnssBiasState(np.zeros((3, 2)), 0.01, 0)
-    w = np.full(3, 1.0 / 3.0)
-    var = [st0.var_m2]
-    for k in range(1, 21):  # a 4 m jump, 10 Hz, 2 s
-        ll, rejected = st0.weigh(poses, _bias_fix(4.0, 0.1 * k), w, opt, nu=1e-3, t_ns=0)
-        assert rejected and ll is None
-        assert np.allclose(st0.bias_enu, 0.0)
-        var.append(st0.var_m2)
-    assert np.all(np.diff(var) > 0)  # the bias may have changed more and more
-    ll, rejected = st0.weigh(poses, _bias_fix(4.0, 2.2), w, opt, nu=1e-3, t_ns=0)
-    assert not rejected and ll is not None  # believed again: the bias restarts from 0
-    assert np.all(st0.bias_enu[:, 0] > 3.5)
-    # fixes without a stamp: the gate time runs on the step stamps
-    st1 = GnssBiasState(np.zeros((3, 2)), 0.01, None)
-    jump = GnssFix(np.array([4.0, 0.0, 0.0]), 1.5, 0.03)
-    steps = [st1.weigh(poses, jump, w, opt, nu=1e-3, t_ns=k * 100_000_000)[1] for k in range(23)]
-    assert all(steps[:21]) and not steps[22]
-
-
-def test_bias_state_resampling_gives_recovery_particles_the_mean_bias() -> None:
-    st0 = GnssBiasState(np.array([[1.0, 0.0], [3.0, 0.0]]), 0.01, 0)
-    out = st0.resampled(np.array([1, 1]), 2, np.array([0.25, 0.75]))
-    assert np.allclose(out.bias_enu[:, 0], [3.0, 3.0, 2.5, 2.5])
-
-
-def _drift_run(options: PlmOptions, landmark_steps: int = 0) -> np.ndarray:
-    """(40,) errors while the GNSS error ramps from 0 to 1.2 m over 2 s (steps 10 to 30, 10 Hz,
-    1 m per step), landmarks seen at the first ``landmark_steps`` steps only."""
-    rng = np.random.default_rng(9)
-    lmap = _random_map(rng)
-    pf = ParticleFilter(MapIndex(lmap), PlmConfig(f_min=500), rng, options)
-    pf.initialise(_bias_fix(0.0, 0.0, sigma=1.0))
-    err = []
-    for k in range(1, 41):
-        pf.predict(np.array([1.0, 0.0, 0.0]))
-        gnss_error = float(np.clip(0.06 * (k - 10), 0.0, 1.2))
-        obs = Observations.empty()
-        if k <= landmark_steps:
-            obs = _observed(lmap, np.array([float(k), 0.0, 0.0]), rng)
-        fix = _bias_fix(k + gnss_error, 0.1 * k, 1.0)
-        step = pf.update(round(0.1 * k * 1e9), obs, fix, 10.0)
-        err.append(step.pose_enu[0] - k)
-    return np.abs(err)
-
-
-EVERY_STEP = {"resample_min_m": 0.0}  # the models compared, not the resampling
-
-
-def test_the_bias_model_does_not_follow_a_drifting_gnss_error() -> None:
-    """Each fix tells the bias model how far the car moved; a 1.2 m drift of the GNSS error over
-    2 s is mostly the bias (σ_b·√(2Δt/τ) per fix), not the car. Independent fixes follow it."""
-    bias = PlmOptions(gnss_model="bias", gnss_bias_hold_s=math.inf, **EVERY_STEP)  # type: ignore[arg-type]
-    assert _drift_run(bias).max() < 0.6
-    assert _drift_run(PlmOptions(gnss_model="offset", **EVERY_STEP)).max() > 0.9  # type: ignore[arg-type]
-
-
-def test_the_bias_model_holds_only_while_landmarks_fix_the_pose() -> None:
-    """With a finite ``gnss_bias_hold_s`` the fixes weigh by their bias only within that time of
-    the last step with landmarks; before the first one and after it, as in the offset model."""
-
-    def run(model: str, hold: float, landmark_steps: int) -> np.ndarray:
-        opt = PlmOptions(gnss_model=model, gnss_bias_hold_s=hold, **EVERY_STEP)  # type: ignore[arg-type]
-        return _drift_run(opt, landmark_steps)
-
-    # no landmark at all: exactly the offset model
-    assert np.array_equal(run("bias", 3.0, 0), run("offset", 3.0, 0))
-    # landmarks until 0.5 s: held for 3 s, the ramp (1 … 3 s) is taken for the bias ...
-    assert run("bias", 3.0, 5).max() < 0.6
-    # ... held for 0.2 s only: from 0.8 s on the fixes are followed
-    assert run("bias", 0.2, 5)[25:].max() > 0.9
+def test_the_protection_level_covers_the_covariance_and_a_split_cloud() -> None:
+    cov = np.diag([0.04, 0.01])
+    one = protection_level(cov, np.zeros((1, 3)), np.ones(1), np.zeros(3), 0.0)
+    assert one == pytest.approx(HPL_K * 0.2)
+    # two modes 6 m apart, the second with 1 % of the weight: the covariance says ~0.6 m,
+    # the particles say the truth may be 6 m away
+    poses = np.zeros((100, 3))
+    poses[99, 0] = 6.0
+    w = np.full(100, 0.99 / 99)
+    w[99] = 0.01
+    mean = np.array([0.06, 0.0, 0.0])
+    assert protection_level(np.eye(2) * 0.36, poses, w, mean, 0.05) > 5.9
+    # a cloud no landmark supports claims no protection
+    pf = _filter(_random_map(np.random.default_rng(2)))
+    pf.initialise(GnssFix(np.zeros(3), 1.0, 0.03))
+    assert math.isinf(pf.update(0, Observations.empty(), None, 5.0).hpl_m)
 
 
 def test_identical_output_for_equal_seeds() -> None:
@@ -829,3 +817,51 @@ def test_observations_drop_polylines_with_any_bad_vertex() -> None:
     )
     assert obs.pl_offsets.tolist() == [0, 3, 6]
     assert np.array_equal(obs.pl_xy, np.vstack([xy, xy + 2.0]))
+
+
+def test_weak_gnss_evidence_accumulates_between_resamplings() -> None:
+    """Without landmarks, fixes that each count with a tenth of their information (σ_eff =
+    σ√10) move a cloud as far as one full fix would after ten of them: the GNSS part of the
+    weights accumulates instead of being smoothed away (spec §7 step 6 smooths the landmark
+    part only), while no step resamples (ESS rule) in between."""
+    lmap = _random_map(np.random.default_rng(2))
+    pf = ParticleFilter(
+        MapIndex(lmap), PlmConfig(f_min=2000, f_max=2000), np.random.default_rng(4),
+        PlmOptions(resample_ess=0.01),
+    )  # fmt: skip
+    pf.initialise(GnssFix(np.zeros(3), 1.0, 0.03))
+    pf.gnss.tau_s = 0.45  # refills a tenth of a fix per 0.1 s step: σ_eff = √10 σ
+    pf.gnss.level = None  # no level: the run test lets the (steady) fixes through
+    for k in range(1, 11):
+        fix = GnssFix(np.array([1.0, 0.0, 0.0]), 1.0, 0.03, stamp_ns=k * 100_000_000)
+        step = pf.update(k * 100_000_000, Observations.empty(), fix, 10.0)
+        assert step.gnss_used and not step.resampled
+    # a prior N(0, 1) and ten tenths of a fix at x = 1 (σ 1): the posterior mean is 0.5
+    assert step.pose_enu[0] == pytest.approx(0.5, abs=0.1)
+
+
+def test_the_resampling_keeps_the_spread_the_weights_claim() -> None:
+    """Regularised resampling: a cloud whose weights sit on a handful of particles is resampled
+    into copies jittered by N(0, h²Σ) — distinct particles with about the weighted covariance
+    (× (1 + h²)), not a few repeated poses; without the kernel the copies repeat."""
+    lmap = _random_map(np.random.default_rng(2))
+    for regularise in (True, False):
+        pf = ParticleFilter(
+            MapIndex(lmap), PlmConfig(f_min=400, f_max=400), np.random.default_rng(5),
+            PlmOptions(regularise=regularise),
+        )  # fmt: skip
+        pf.initialise(GnssFix(np.zeros(3), 1.0, math.radians(2.0)))
+        w = np.zeros(400)
+        w[:8] = 1.0 / 8  # eight particles carry all the weight
+        wn = w / w.sum()
+        mean = weighted_mean_pose(pf.poses, wn)
+        target = weighted_covariance(pf.poses, wn, mean)
+        pf._resample(w, 400, None, 0.0, 0.0)
+        distinct = np.unique(pf.poses, axis=0).shape[0]
+        if regularise:
+            assert distinct == 400
+            got = np.cov(pf.poses.T)
+            h2 = (4.0 / (5.0 * 400)) ** (2.0 / 7.0)
+            assert np.allclose(np.diag(got), (1 + h2) * np.diag(target), rtol=0.35)
+        else:
+            assert distinct <= 8

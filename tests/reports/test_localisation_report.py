@@ -37,7 +37,13 @@ def _evaluation(with_gnss: bool = True, with_cov: bool = True) -> tuple[Evaluati
     cov = np.zeros((n, 3, 3))
     cov[:, 0, 0] = cov[:, 1, 1] = 0.15**2
     cov[:, 2, 2] = math.radians(0.5) ** 2
-    lbl = PoseSeries.build("LbL", t, est, cov if with_cov else None)
+    supported = np.ones(n, dtype=bool)
+    supported[600:700] = False  # a landmark gap: no protection claimed
+    hpl = np.where(supported, 0.6, np.inf)
+    lbl = PoseSeries.build(
+        "LbL", t, est, cov if with_cov else None,
+        hpl_m=hpl if with_cov else None, supported=supported if with_cov else None,
+    )  # fmt: skip
     gnss = None
     if with_gnss:
         g = poses.copy()
@@ -61,9 +67,13 @@ def test_the_report_has_every_page(tmp_path: Path) -> None:
         ev, out, lmap=world.ground_truth_map(), diagnostics=diag, settings={"seed": 3}
     )
     assert out.read_bytes().startswith(b"%PDF")
-    # summary, scatter, trajectory, over time, distributions, boxplots, internals, recoveries
-    assert _pages(out) == 8
+    # at a glance, summary, scatter, trajectory, over time, Stanford diagram, distributions,
+    # boxplots, internals, recoveries
+    assert _pages(out) == 10
     assert ev.lbl.recoveries and ev.jumps_t_ns.size == 2
+    i = ev.lbl.integrity
+    assert i is not None and i.unavailable == 100 and i.n == len(ev.lbl.errors)
+    assert i.nominal + i.misleading + i.hazardous + i.unavailable == i.n
 
 
 def test_the_report_without_gnss_covariance_or_internals(tmp_path: Path) -> None:
@@ -71,7 +81,25 @@ def test_the_report_without_gnss_covariance_or_internals(tmp_path: Path) -> None
     assert ev.gnss is None and not ev.lbl.recoveries
     out = tmp_path / "loc.pdf"
     write_localisation_report(ev, out)
-    assert _pages(out) == 6
+    assert _pages(out) == 7  # no Stanford diagram, internals or recoveries
+
+
+def test_the_map_legend_counts_the_shown_and_the_map_landmarks() -> None:
+    import matplotlib.pyplot as plt
+
+    from lbl.landmarks import Kind
+    from reports.localisation_report import _draw_map
+
+    lmap = ls.make_world(400.0, seed=1).ground_truth_map()
+    n = len(lmap[Kind.PO])
+    a = lmap[Kind.PO].anchor
+    fig, ax = plt.subplots()
+    x_mid = float(np.median(a[:, 0]))
+    _draw_map(ax, lmap, (float(a[:, 0].min()) - 1, -1e6, x_mid, 1e6))
+    shown = int(np.sum(a[:, 0] <= x_mid))
+    labels = ax.get_legend_handles_labels()[1]
+    plt.close(fig)
+    assert f"map PO ({shown} of {n} shown)" in labels
 
 
 def test_a_failed_report_leaves_no_file(tmp_path: Path) -> None:
