@@ -744,7 +744,7 @@ def evaluate_source(
         box_longitudinal=BoxStats.of(err.longitudinal),
         box_lateral=BoxStats.of(err.lateral),
         lane_share=float(np.mean(np.abs(err.lateral) <= LANE_BOUND_M)),
-        convergence_s=convergence_time(err.t_ns, err.absolute),
+        convergence_s=conv,
         recoveries=_recoveries(err, jumps) if jumps is not None else (),
         nees_mean=float(nees.mean()) if nees.size else math.nan,
         nees_in95=float(np.mean(nees <= bound)) if nees.size else math.nan,

@@ -75,6 +75,7 @@ decorrelation reaches.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, replace
 
@@ -244,7 +245,7 @@ class GnssMonitor:
     @property
     def gamma(self) -> float:
         """The χ²₂ gate γ = χ²₂⁻¹(1 − α)."""
-        return float(stats.chi2.isf(self.gate_prob, df=2))
+        return _chi2_gate(self.gate_prob, 2)
 
     def assess(
         self,
@@ -320,14 +321,14 @@ class GnssMonitor:
             return None
         var = fix.heading_sigma_rad**2
         d = math.remainder(float(fix.pose_enu[2]) - mean_yaw, math.tau)
-        if d * d / (var + var_yaw) > float(stats.chi2.isf(self.gate_prob, df=1)):
+        if d * d / (var + var_yaw) > _chi2_gate(self.gate_prob, 1):
             return None
-        full = 1.0 / var
-        refill = dt * full / (2.0 * self.heading_tau_s) if self.heading_tau_s > 0 else full
-        budget = full if self.heading_budget is None else min(self.heading_budget + refill, full)
-        budget = max(budget, full - 1.0 / max(var_yaw, 1e-12))
-        self.heading_budget = 0.0
-        return self.sigma_scale / math.sqrt(max(budget, full * 1e-9))
+        _, sigma = _budgeted(
+            self.heading_budget, var, dt, tau_s=self.heading_tau_s,
+            cloud_var=max(var_yaw, 1e-12), scale=self.sigma_scale,
+        )  # fmt: skip
+        self.heading_budget = 0.0  # a heading that weighs spends the budget
+        return sigma
 
     def start(self, fix: GnssFix) -> None:
         """The fix the cloud was sampled around: its information is in the cloud already (the
@@ -370,14 +371,13 @@ class GnssMonitor:
         weighs spends the budget. The budget refills with the GNSS error's decorrelation, and
         is at least what would bring a cloud of variance ``cloud_var`` (m² per axis) to one
         fix's: earlier fixes the cloud has forgotten (odometry drift) do not count."""
-        full = 1.0 / var_fix
         if self.tau_s <= 0.0:  # white noise: every fix is independent
             return self.sigma_scale * math.sqrt(var_fix)
-        refill = dt * full / (2 * self.tau_s)
-        budget = full if self.budget is None else min(self.budget + refill, full)
-        budget = max(budget, full - 1.0 / cloud_var)
+        budget, sigma = _budgeted(
+            self.budget, var_fix, dt, tau_s=self.tau_s, cloud_var=cloud_var, scale=self.sigma_scale
+        )
         self.budget = 0.0 if weighs else budget
-        return self.sigma_scale / math.sqrt(max(budget, full * 1e-9))
+        return sigma
 
     def _on_level(
         self, nu: FloatArray, grown: float, var_fix: float, dt: float, stamp: int
@@ -410,6 +410,27 @@ class GnssMonitor:
         # the level is not updated during a run; its uncertainty grows with the time
         self.level, self.level_var = level, var
         return False, False
+
+
+@functools.lru_cache(maxsize=8)
+def _chi2_gate(prob: float, df: int) -> float:
+    """χ²_df⁻¹(1 − prob), the gate of a test at level ``prob`` (cached: every fix is tested)."""
+    return float(stats.chi2.isf(prob, df=df))
+
+
+def _budgeted(
+    budget: float | None, var: float, dt: float, *, tau_s: float, cloud_var: float, scale: float
+) -> tuple[float, float]:
+    """(the information available to a new measurement of variance ``var``, the σ it weighs
+    with): the ``budget`` left after the last one that weighed (None: full), refilled by the
+    error's decorrelation over ``dt`` seconds, 1/(2τ) of one measurement per second (τ ≤ 0:
+    white, full at once), at most one measurement's 1/var, and at least what brings a cloud of
+    variance ``cloud_var`` to one measurement's (module docstring, 3.); σ = scale/√budget."""
+    full = 1.0 / var
+    refill = dt * full / (2 * tau_s) if tau_s > 0.0 else full
+    have = full if budget is None else min(budget + refill, full)
+    have = max(have, full - 1.0 / cloud_var)
+    return have, scale / math.sqrt(max(have, full * 1e-9))
 
 
 def _maha_sq(v: FloatArray, s: FloatArray) -> float:

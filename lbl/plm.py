@@ -959,13 +959,18 @@ class ParticleFilter:
                 ll += sm.log_likelihood
         w_land, explained = self._landmark_posterior(ll, w_prev, obs, used)
         supported, contradicted = self._support(t_ns, obs, section, used, explained)
-        if contradicted and fix is not None:
-            # the cloud is in doubt only if the fix is the better place: at the end of the map,
-            # unmapped landmarks contradict every place alike
-            contradicted = self._explained_at(fix, obs, section, w_land)
-        verdict = self._assess(
-            fix, w_land, trig, supported=supported, contradicted=contradicted, t_ns=t_ns
-        )
+        verdict = None
+        if fix is not None:  # the cloud under this step's landmarks, for all the GNSS tests
+            mean_l = _mean_pose_normalised(self.poses, w_land, trig)
+            cov_l = _covariance_normalised(self.poses, w_land, mean_l)
+            if contradicted:
+                # the cloud is in doubt only if the fix is the better place: at the end of the
+                # map, unmapped landmarks contradict every place alike
+                contradicted = self._explained_at(fix, obs, section, w_land, mean_l)
+            verdict = self.gnss.assess(
+                fix, mean_l[:2], cov_l[:2, :2], supported=supported, contradicted=contradicted,
+                t_ns=t_ns,
+            )  # fmt: skip
         self._agreed = self._agreed and supported  # a stretch without support breaks it
         if verdict is not None and verdict.new:
             if verdict.consistent:
@@ -974,7 +979,7 @@ class ParticleFilter:
                 self._agreed = self._agreed or (supported and verdict.d2 <= AGREE_D2)
             elif fix is not None and used and supported:  # the landmarks must refute it
                 verdict = self._unless_alias(
-                    verdict, fix, obs, section, best_ll=float(ll.max()), w=w_land
+                    verdict, fix, obs, section, best_ll=float(ll.max()), w=w_land, mean=mean_l
                 )
         if (
             verdict is not None
@@ -992,10 +997,10 @@ class ParticleFilter:
         if gnss_used and fix is not None and verdict is not None:
             ll_gnss += gnss_log_likelihood(self.poses, fix, verdict.sigma_eff_m, opt.gnss_outlier)
         if fix is not None and opt.gnss_model == "robust":
-            gnss_used = (
-                self._weigh_heading(ll_gnss, fix, w_land, trig, speed_mps=speed_mps, t_ns=t_ns)
-                or gnss_used
+            weighed = self._weigh_heading(
+                ll_gnss, fix, w_land, float(mean_l[2]), speed_mps=speed_mps, t_ns=t_ns
             )
+            gnss_used = weighed or gnss_used
         informative = used > 0 or gnss_used
         w_post = w_prev
         if informative:
@@ -1127,16 +1132,16 @@ class ParticleFilter:
         ll: FloatArray,
         fix: GnssFix,
         w: FloatArray,
-        trig: tuple[FloatArray, FloatArray],
+        mean_yaw: float,
         *,
         speed_mps: float,
         t_ns: int,
     ) -> bool:
         """Add the fix's heading term to ``ll`` in place if the monitor lets it weigh
-        (:meth:`lbl.gnss.GnssMonitor.assess_heading`); whether it did."""
+        (:meth:`lbl.gnss.GnssMonitor.assess_heading`) against the cloud's yaw (weights ``w``,
+        circular mean ``mean_yaw``); whether it did."""
         if not fix.heading_measured:
             return False
-        mean_yaw = math.atan2(float(w @ trig[0]), float(w @ trig[1]))
         var_yaw = float(w @ np.square(np.angle(np.exp(1j * (self.poses[:, 2] - mean_yaw)))))
         sigma = self.gnss.assess_heading(fix, mean_yaw, var_yaw, speed_mps=speed_mps, t_ns=t_ns)
         if sigma is None:
@@ -1147,16 +1152,22 @@ class ParticleFilter:
         return True
 
     def _explained_at(
-        self, fix: GnssFix, obs: Observations, section: MapSection, w: FloatArray
+        self,
+        fix: GnssFix,
+        obs: Observations,
+        section: MapSection,
+        w: FloatArray,
+        mean: FloatArray,
     ) -> bool:
         """Whether :data:`ALIAS_PROBES` particles drawn around the fix as recovery particles
-        would explain the observations better than as many particles of the cloud, by
-        :data:`ALIAS_MARGIN` (of the best of each)."""
+        would explain the observations better than as many particles of the cloud (weights
+        ``w``, mean pose ``mean``), by :data:`ALIAS_MARGIN` (of the best of each)."""
         if not obs.n or section.empty:
             return False
         idx = self.rng.choice(self.poses.shape[0], size=ALIAS_PROBES, p=w)
-        yaw = math.atan2(float(w @ np.sin(self.poses[:, 2])), float(w @ np.cos(self.poses[:, 2])))
-        probes = np.concatenate([self.poses[idx], self.sample(fix, ALIAS_PROBES, yaw=yaw)])
+        probes = np.concatenate(
+            [self.poses[idx], self.sample(fix, ALIAS_PROBES, yaw=float(mean[2]))]
+        )
         sm = sog_log_likelihood(
             probes, obs, section, nu=self.config.nu, options=self.options, index=self.index
         )
@@ -1172,6 +1183,7 @@ class ParticleFilter:
         *,
         best_ll: float,
         w: FloatArray,
+        mean: FloatArray,
     ) -> GnssVerdict:
         """The verdict on a fix inconsistent with a supported cloud, admitted if the landmarks
         cannot refute it and it lies farther than :data:`ALIAS_MIN_OFFSET_M` (:mod:`lbl.gnss`,
@@ -1190,9 +1202,8 @@ class ParticleFilter:
         dash of a dashed line) has no continuity to speak for it: the fix is admitted."""
         idx = self.rng.choice(self.poses.shape[0], size=ALIAS_PROBES, p=w)
         probes = self.poses[idx].copy()
-        nu = np.asarray(fix.pose_enu[:2]) - w @ self.poses[:, :2]
-        yaw = math.atan2(float(w @ np.sin(self.poses[:, 2])), float(w @ np.cos(self.poses[:, 2])))
-        along = np.array([math.cos(yaw), math.sin(yaw)])
+        nu = np.asarray(fix.pose_enu[:2]) - mean[:2]
+        along = np.array([math.cos(mean[2]), math.sin(mean[2])])
         a = float(nu @ along)
         half = ALIAS_PROBES // 2
         # the fix's 3σ along the road, evenly: a dash of a dashed line is found wherever in
@@ -1255,25 +1266,6 @@ class ParticleFilter:
         b = float(obs.po_weight.sum() + obs.dl_weight.sum() + obs.pl_weight.sum())
         log_nu = math.log(self.config.nu)
         return w, max(float(w @ ll) - b * log_nu, 0.0) / -log_nu
-
-    def _assess(
-        self,
-        fix: GnssFix | None,
-        w: FloatArray,
-        trig: tuple[FloatArray, FloatArray],
-        *,
-        supported: bool,
-        contradicted: bool,
-        t_ns: int,
-    ) -> GnssVerdict | None:
-        """The GNSS monitor's verdict on the fix against the cloud under the weights ``w``."""
-        if fix is None:
-            return None
-        mean = _mean_pose_normalised(self.poses, w, trig)
-        cov = _covariance_normalised(self.poses, w, mean)
-        return self.gnss.assess(
-            fix, mean[:2], cov[:2, :2], supported=supported, contradicted=contradicted, t_ns=t_ns
-        )
 
     def _kernel_jitter(self, w: FloatArray, n: int) -> FloatArray:
         """(n, 3) draws of the regularised particle filter's kernel: N(0, h² Σ), Σ the cloud's

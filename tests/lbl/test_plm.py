@@ -22,6 +22,7 @@ from lbl.plm import (
     Observations,
     ParticleFilter,
     PlmOptions,
+    PlmStep,
     _section_lines,
     effective_sample_size,
     floored_covariance,
@@ -430,9 +431,10 @@ def test_recovery_particles_are_drawn_around_gnss_once_the_cloud_is_lost() -> No
     assert min(near[9:]) >= 200  # the landmarks chose them
 
 
-def test_a_multipath_run_does_not_move_a_converged_cloud() -> None:
-    """[integrity] Ten fixes 8 m off (10 Hz) move a cloud the landmarks hold by < 0.2 m."""
-    rng = np.random.default_rng(11)
+def _converged(seed: int) -> tuple[ParticleFilter, Observations, PlmStep]:
+    """A filter whose cloud 3 s of landmarks and agreeing fixes (10 Hz) have converged at the
+    origin of a random map; the observations seen there, and the last step."""
+    rng = np.random.default_rng(seed)
     lmap = _random_map(rng)
     truth = np.zeros(3)
     obs = _observed(lmap, truth, rng)
@@ -440,6 +442,12 @@ def test_a_multipath_run_does_not_move_a_converged_cloud() -> None:
     pf.initialise(GnssFix(truth, 1.5, 0.03, stamp_ns=0))
     for k in range(1, 31):
         step = pf.update(k * 100_000_000, obs, GnssFix(truth, 1.5, 0.03, k * 100_000_000), 5.0)
+    return pf, obs, step
+
+
+def test_a_multipath_run_does_not_move_a_converged_cloud() -> None:
+    """[integrity] Ten fixes 8 m off (10 Hz) move a cloud the landmarks hold by < 0.2 m."""
+    pf, obs, step = _converged(11)
     before = step.pose_enu.copy()
     assert step.supported
     moved, rejected = [], []
@@ -457,14 +465,7 @@ def test_an_urban_canyon_does_not_move_a_supported_cloud_however_long() -> None:
     cloud the landmarks hold, and held since the GNSS last agreed with it, by < 0.2 m: the trust
     a believed run earns is withdrawn (the car cannot jump), and the covariance stays the
     cloud's."""
-    rng = np.random.default_rng(14)
-    lmap = _random_map(rng)
-    truth = np.zeros(3)
-    obs = _observed(lmap, truth, rng)
-    pf = _filter(lmap)
-    pf.initialise(GnssFix(truth, 1.5, 0.03, stamp_ns=0))
-    for k in range(1, 31):
-        step = pf.update(k * 100_000_000, obs, GnssFix(truth, 1.5, 0.03, k * 100_000_000), 5.0)
+    pf, obs, step = _converged(14)
     before = step.pose_enu.copy()
     moved = []
     for k in range(31, 431):
