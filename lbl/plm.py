@@ -47,6 +47,7 @@ cut-off, and more tolerant only for particles whose likelihood is near the ν fl
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -281,6 +282,13 @@ class PlmOptions:
         return -2.0 * math.log(self.cutoff_ratio * nu)
 
 
+def _kernel_array(a: ArrayLike) -> FloatArray:
+    """A C-contiguous, writeable float64 array (a copy only where needed): the compiled
+    kernels take the three kinds' arrays as one tuple, which numba types only if their flags
+    agree (a read-only table of one kind beside fresh arrays of the others would not)."""
+    return np.require(a, dtype=np.float64, requirements=["C", "W"])
+
+
 def _empty_obs_arrays(nvert: int) -> tuple[FloatArray, FloatArray]:
     return np.zeros((0, nvert, 2)), np.zeros((0, nvert, 2, 2))
 
@@ -363,14 +371,14 @@ class Observations:
             (dl.xy.reshape(-1, 2, 2), dl.cov.reshape(-1, 2, 2, 2)) if dl else _empty_obs_arrays(2)
         )
         return cls(
-            po_xy=np.ascontiguousarray(po_xy, dtype=np.float64),
-            po_cov=np.ascontiguousarray(po_cov, dtype=np.float64),
+            po_xy=_kernel_array(po_xy),
+            po_cov=_kernel_array(po_cov),
             po_weight=weight(Kind.PO),
-            dl_ends=np.ascontiguousarray(dl_ends, dtype=np.float64),
-            dl_cov=np.ascontiguousarray(dl_cov, dtype=np.float64),
+            dl_ends=_kernel_array(dl_ends),
+            dl_cov=_kernel_array(dl_cov),
             dl_weight=weight(Kind.DL),
-            pl_xy=np.ascontiguousarray(pl.xy if pl else np.zeros((0, 2)), dtype=np.float64),
-            pl_cov=np.ascontiguousarray(pl.cov if pl else np.zeros((0, 2, 2)), dtype=np.float64),
+            pl_xy=_kernel_array(pl.xy if pl else np.zeros((0, 2))),
+            pl_cov=_kernel_array(pl.cov if pl else np.zeros((0, 2, 2))),
             pl_offsets=np.asarray(pl.offsets if pl else np.zeros(1), dtype=np.int64),
             pl_weight=weight(Kind.PL),
         )
@@ -879,6 +887,8 @@ class ParticleFilter:
         self._alias: FloatArray | None = None  # poses of an alias found at the fix, to seed
         self._ambiguous = False  # landmarks cannot refute the inconsistent fixes (an alias)
         self._agreed = False  # the GNSS agreed with the cloud while landmarks supported it
+        self._agree_since: int | None = None  # first of the consistent fixes since the last not
+        self._confirmed = False  # the start survived the longest GNSS error run (``_posterior``)
         self.gnss = self.options.gnss_monitor()
 
     @property
@@ -908,6 +918,7 @@ class ParticleFilter:
         self.poses = self.sample(fix, self.config.f_max)
         self.log_weight = np.full(self.config.f_max, -math.log(self.config.f_max))
         self._gnss_acc = np.zeros(self.config.f_max)
+        self._agree_since, self._confirmed = None, False
         self.gnss.start(fix)
 
     def predict(self, delta: ArrayLike, *, moving: bool = True) -> None:
@@ -971,16 +982,13 @@ class ParticleFilter:
                 fix, mean_l[:2], cov_l[:2, :2], supported=supported, contradicted=contradicted,
                 t_ns=t_ns,
             )  # fmt: skip
-        self._agreed = self._agreed and supported  # a stretch without support breaks it
-        if verdict is not None and verdict.new:
-            if verdict.consistent:
-                self._ambiguous = False
-                # agreement: within the fix's 95 % region, not just inside the wide gate
-                self._agreed = self._agreed or (supported and verdict.d2 <= AGREE_D2)
-            elif fix is not None and used and supported:  # the landmarks must refute it
-                verdict = self._unless_alias(
-                    verdict, fix, obs, section, best_ll=float(ll.max()), w=w_land, mean=mean_l
-                )
+        self._agreement(t_ns, verdict, supported)
+        refute = verdict is not None and verdict.new and not verdict.consistent
+        if refute and verdict is not None and fix is not None and used and supported:
+            # the landmarks must refute it
+            verdict = self._unless_alias(
+                verdict, fix, obs, section, best_ll=float(ll.max()), w=w_land, mean=mean_l
+            )
         if (
             verdict is not None
             and verdict.trusted
@@ -1067,7 +1075,8 @@ class ParticleFilter:
         smoothing (spec §7 step 6) only shapes the resampling, so that the particles the
         likelihood rejects now — the recovery particles among them — survive in part.
         Without landmarks supporting it the pose is a GNSS (and odometry) solution, whose error
-        a multipath run or a wrong start can take anywhere: no protection is claimed."""
+        a multipath run or a wrong start can take anywhere: no protection is claimed. Nor is it
+        before the start is confirmed (:meth:`_confirm`)."""
         cfg, opt = self.config, self.options
         wn = w_post / w_post.sum()
         mean = _mean_pose_normalised(self.poses, wn, trig)
@@ -1076,7 +1085,7 @@ class ParticleFilter:
         reported[:2, :2] += opt.systematic_sigma_m**2 * np.eye(2)
         hpl = (
             protection_level(reported[:2, :2], self.poses, wn, mean, opt.systematic_sigma_m)
-            if supported
+            if supported and self._confirmed
             else math.inf
         )
         if verdict is not None and fix is not None and (verdict.trusted or self._ambiguous):
@@ -1174,6 +1183,36 @@ class ParticleFilter:
         ll = sm.log_likelihood
         return float(ll[ALIAS_PROBES:].max()) > float(ll[:ALIAS_PROBES].max()) + ALIAS_MARGIN
 
+    def _agreement(self, t_ns: int, verdict: GnssVerdict | None, supported: bool) -> None:
+        """Keep account of the GNSS agreeing with the cloud: ``_agreed`` (a fix within its
+        95 % region of a supported cloud, not just inside the wide gate; a stretch without
+        support breaks it), the end of an ambiguity, the start's confirmation."""
+        self._agreed = self._agreed and supported
+        if verdict is None or not verdict.new:
+            return
+        self._confirm(t_ns, verdict.consistent)
+        if verdict.consistent:
+            self._ambiguous = False
+            self._agreed = self._agreed or (supported and verdict.d2 <= AGREE_D2)
+
+    def _confirm(self, t_ns: int, consistent: bool) -> None:
+        """Confirm the start once the fixes have agreed with the cloud for ``gnss_run_max_s``.
+
+        The cloud starts where the GNSS puts it, and landmarks on a dashed line, a row of
+        poles, fix it as readily on an alias one period away as at the truth: a start inside
+        a GNSS error run (a wrong start, multipath) puts it there, confidently, and nothing can
+        tell until the run ends. The monitor's model lets a run last up to
+        ``gnss_run_max_s`` (a longer one is believed); one ongoing at the start has ended by
+        then, and a cloud the fixes still agree with is not on an alias of it. Until then the
+        pose claims no protection (an inconsistent fix restarts the wait)."""
+        if not consistent:
+            self._agree_since = None
+            return
+        if self._agree_since is None:
+            self._agree_since = t_ns
+        held = (t_ns - self._agree_since) * 1e-9 >= self.options.gnss_run_max_s
+        self._confirmed = self._confirmed or held
+
     def _unless_alias(
         self,
         verdict: GnssVerdict,
@@ -1191,8 +1230,9 @@ class ParticleFilter:
         the observations within :data:`ALIAS_MARGIN` of the cloud's best particle
         (``best_ll``). Periodic markings alias along the road: the copies move by the fix's
         offset along the cloud's heading (over ± 3σ of the fix, evenly), half of them also by
-        its lateral offset. The copies that explain the observations are kept to seed the next
-        resampling, so that the alias has particles for the GNSS to choose.
+        its lateral offset, then again, finer, around the best of each. The copies that explain
+        the observations are kept to seed the next resampling, so that the alias has particles
+        for the GNSS to choose.
 
         Nearer fixes are not admitted once the GNSS has agreed with the cloud under landmark
         support: a GNSS error of that size is then a multipath or a canyon's bias as likely as
@@ -1201,7 +1241,7 @@ class ParticleFilter:
         with the cloud again. A cloud that has never agreed with the GNSS (a start on the wrong
         dash of a dashed line) has no continuity to speak for it: the fix is admitted."""
         idx = self.rng.choice(self.poses.shape[0], size=ALIAS_PROBES, p=w)
-        probes = self.poses[idx].copy()
+        probes = self.poses[idx]
         nu = np.asarray(fix.pose_enu[:2]) - mean[:2]
         along = np.array([math.cos(mean[2]), math.sin(mean[2])])
         a = float(nu @ along)
@@ -1209,13 +1249,17 @@ class ParticleFilter:
         # the fix's 3σ along the road, evenly: a dash of a dashed line is found wherever in
         # the fix's error it lies (random offsets of σ missed one 2.3σ away)
         grid = np.linspace(-3.0, 3.0, half) * fix.sigma_m
-        step = a + np.concatenate([grid, grid])
-        probes[:, :2] += step[:, None] * along
-        probes[half:, :2] += nu - a * along
-        sm = sog_log_likelihood(
-            probes, obs, section, nu=self.config.nu, options=self.options, index=self.index
+        lateral = np.repeat([0.0, 1.0], half)
+        probe = functools.partial(
+            self._probe, lateral=lateral, nu=nu, along=along, obs=obs, section=section
         )
-        ll = sm.log_likelihood
+        probes, ll = probe(probes, a + np.concatenate([grid, grid]))
+        # and finer around the best of each half: the grid's step (0.4σ of the fix) is wider
+        # than a dash end's σ, and a probe that far off the alias looks refuted
+        fine = np.linspace(-0.5, 0.5, half) * (grid[1] - grid[0])
+        best = [a + grid[int(np.argmax(ll[:half]))], a + grid[int(np.argmax(ll[half:]))]]
+        more, ll_more = probe(self.poses[idx], np.concatenate([best[0] + fine, best[1] + fine]))
+        probes, ll = np.concatenate([probes, more]), np.concatenate([ll, ll_more])
         if float(ll.max()) < best_ll - ALIAS_MARGIN:
             return verdict
         self._ambiguous = True
@@ -1224,6 +1268,27 @@ class ParticleFilter:
             return verdict
         self._alias = probes[ll >= ll.max() - ALIAS_MARGIN]
         return self.gnss.admit(verdict)
+
+    def _probe(
+        self,
+        poses: FloatArray,
+        along_m: FloatArray,
+        *,
+        lateral: FloatArray,
+        nu: FloatArray,
+        along: FloatArray,
+        obs: Observations,
+        section: MapSection,
+    ) -> tuple[FloatArray, FloatArray]:
+        """(moved copies (P, 3), their landmark log-likelihoods (P,)) of ``poses`` moved by
+        ``along_m`` along the unit vector ``along`` and by ``lateral`` times the rest of the
+        offset ``nu`` (2,) (:meth:`_unless_alias`)."""
+        probes = poses.copy()
+        probes[:, :2] += along_m[:, None] * along + lateral[:, None] * (nu - (nu @ along) * along)
+        sm = sog_log_likelihood(
+            probes, obs, section, nu=self.config.nu, options=self.options, index=self.index
+        )
+        return probes, np.asarray(sm.log_likelihood)
 
     def _support(
         self, t_ns: int, obs: Observations, section: MapSection, used: int, explained: float

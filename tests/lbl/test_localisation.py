@@ -530,18 +530,23 @@ def test_the_covariance_is_honest_on_a_straight_road(cfg: VehicleConfig) -> None
     assert float(np.mean(pooled <= 5.991)) >= 0.9
 
 
-def test_the_protection_level_bounds_the_error_on_a_seeded_drive(
-    cfg: VehicleConfig, world: ls.World
-) -> None:
+def test_the_protection_level_bounds_the_error_on_a_seeded_drive(cfg: VehicleConfig) -> None:
     """HPL (10⁻³) bounds the error of every supported output of a drive with multipath jumps;
-    the outputs without landmark support claim no protection at all."""
+    the outputs without landmark support claim no protection at all, nor do those before the
+    start is confirmed (the fixes agreeing with the cloud for ``gnss_run_max_s``: a start
+    inside a GNSS error run may sit on an alias, which nothing can tell before the run ends)."""
+    world = ls.make_world(500.0, seed=2)
     spec = ls.DriveSpec(
-        seed=23, gnss_jumps=((3.0, 2.0, 6.0, 0.0), (7.0, 1.5, 0.0, -5.0)),
+        seed=23, gnss_jumps=((24.0, 2.0, 6.0, 0.0), (29.0, 1.5, 0.0, -5.0)), duration_s=36.0,
         sensors=("lidar", "fisheye_right"),
     )  # fmt: skip
     sd = ls.make_drive(world, cfg, spec)
     res = localise(sd.drive, world.ground_truth_map(), cfg, rng=np.random.default_rng(23))
     err = _errors(sd, res)
+    t = (res.t_ns - ls.T0_NS) * 1e-9
     assert res.supported.mean() > 0.8
+    assert np.all(np.isinf(res.hpl_m[t < 19.9]))  # not confirmed yet
+    later = (t > 21.0) & res.supported
+    assert np.isfinite(res.hpl_m[later]).mean() > 0.9  # then protected, through the jumps
     assert np.all(err[res.supported] <= res.hpl_m[res.supported])
     assert np.all(np.isinf(res.hpl_m[~res.supported]))

@@ -866,3 +866,71 @@ def test_the_resampling_keeps_the_spread_the_weights_claim() -> None:
             assert np.allclose(np.diag(got), (1 + h2) * np.diag(target), rtol=0.35)
         else:
             assert distinct <= 8
+
+
+def _dashed_road(period_m: float = 9.0) -> LandmarkMap:
+    """Two dashed lines (3 m dashes) along x at y = 0 and 3.5 m: every place repeats one period
+    along the road."""
+    dl = [
+        Landmark(
+            Kind.DL,
+            "dashed",
+            np.array([[x, y], [x + 3.0, y]]),
+            np.eye(2)[None].repeat(2, 0) * 0.05**2,
+            level=Level.MAP,
+        )
+        for x in np.arange(-90.0, 90.0, period_m)
+        for y in (0.0, 3.5)
+    ]
+    tables = {k: LandmarkTable.empty(k, level=Level.MAP) for k in Kind}
+    tables[Kind.DL] = LandmarkTable.from_landmarks(Kind.DL, dl)
+    return LandmarkMap(tables, MapMetadata(0.0, 0.0))
+
+
+def _dashes_seen(lmap: LandmarkMap, pose: np.ndarray, rng: np.random.Generator) -> Observations:
+    dl = lmap[Kind.DL]
+    near = [i for i in range(len(dl)) if np.all(np.abs(dl.vertices(i)[:, 0] - pose[0]) < 20.0)]
+    obs = [
+        Landmark(
+            Kind.DL,
+            "dashed",
+            se2_apply_inverse(pose, dl.vertices(i)) + rng.normal(0, 0.03, (2, 2)),
+            np.eye(2)[None].repeat(2, 0) * 0.05**2,
+            belief=9,
+        )
+        for i in near
+    ]
+    tracks = {k: LandmarkTable.empty(k) for k in Kind}
+    tracks[Kind.DL] = LandmarkTable.from_landmarks(Kind.DL, obs)
+    return Observations.from_tracks(tracks, min_llr=0.0)
+
+
+def test_a_start_on_the_wrong_dash_is_left_when_the_fixes_return() -> None:
+    """A start inside a 27 m GNSS error on a dashed road locks the cloud onto the dash three
+    periods back (nothing can tell). When the fixes return — 1.8 m off the truth, halfway between
+    two points of the probe's coarse grid — the probe finds the alias at them and the cloud moves
+    there within a few seconds; the start is not confirmed meanwhile (no protection claimed)."""
+    rng = np.random.default_rng(4)
+    lmap = _dashed_road()
+    truth = np.array([0.0, 0.0, 0.0])
+    obs = _dashes_seen(lmap, truth, rng)
+    pf = _filter(lmap)
+    wrong = GnssFix(np.array([-27.4, 0.0, 0.0]), 1.5, math.radians(1.0))
+    pf.initialise(wrong)
+    t = 0
+    for _ in range(30):
+        step = pf.update(t, obs, wrong, speed_mps=5.0)
+        pf.predict(np.zeros(3))
+        t += 100_000_000
+    assert abs(step.pose_enu[0] + 27.0) < 0.3 and math.isinf(step.hpl_m)
+    right = GnssFix(np.array([1.8, 0.0, 0.0]), 1.5, math.radians(1.0))
+    moved_at = None
+    for k in range(60):
+        step = pf.update(t, obs, right, speed_mps=5.0)
+        pf.predict(np.zeros(3))
+        t += 100_000_000
+        assert math.isinf(step.hpl_m) or abs(step.pose_enu[0]) <= step.hpl_m
+        if moved_at is None and abs(step.pose_enu[0]) < 0.3:
+            moved_at = k
+    assert moved_at is not None and moved_at <= 30, moved_at
+    assert abs(step.pose_enu[0]) < 0.3
