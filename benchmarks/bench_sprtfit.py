@@ -3,7 +3,9 @@
 1. **Speed**: one simulated drive through a procedural world with the bundled test vehicle
    (lidar + four fisheyes enabled), fitted whole and one kind at a time; cycles per second
    (sensor cycles of the drive; each cycle is fitted for every kind its sensor observes).
-2. **Experiment** (spec §10 [beyond]): the rates are fitted on training drives (pooled), then
+2. **P_D recovery**: a drive whose simulator detects every landmark in view with the configured
+   P_D (flat range curve, no wear, no occlusion) is fitted; fitted against configured P_D.
+3. **Experiment** (spec §10 [beyond]): the rates are fitted on training drives (pooled), then
    held-out drives are mapped three times — with the bundled config's rates (dissertation
    Table 5.1), with the fitted constants, and with the fitted per-bin rates
    (``sprt.distance_dependent = true``) — and each map is compared with the truth
@@ -98,13 +100,52 @@ def _score(truth: LandmarkMap, drive: Drive, config: VehicleConfig) -> dict[str,
 
 
 def _rates_lines(fit: SprtFit) -> list[str]:
-    lines = ["fitted rates (pooled training drives): sensor/kind P_D β_NT β_FA, P_D per bin"]
+    lines = [
+        "fitted rates (pooled training drives): sensor/kind status (cycles with truth in view) "
+        "P_D precision β_NT β_FA, P_D per bin"
+    ]
     for (sensor, kind), counts in fit.counts.items():
-        r = fitted_rates(counts)
+        r = fitted_rates(counts, fit.config)
         bins = " ".join("  – " if not np.isfinite(v) else f"{v:.2f}" for v in r.p_d_bins)
+        state = "kept" if r.kept else "fitted"
         lines.append(
-            f"  {sensor}/{kind.value}: {r.p_d:.3f} {r.beta_nt:.3f} {r.beta_fa:.3f} | {bins}"
+            f"  {sensor}/{kind.value}: {state} ({r.truth_cycles}) {r.p_d:.3f} {r.precision:.3f} "
+            f"{r.beta_nt:.3f} {r.beta_fa:.3f} | {bins}"
         )
+    return lines
+
+
+def _recovery(world: World, config: VehicleConfig) -> list[str]:
+    """Fitted P_D against the simulator's configured detection probability, on a drive whose
+    simulator makes that the probability of detecting a landmark in view: a flat range curve,
+    no worn markings, no parked cars (the fit cannot know what they hide), exact reported
+    sizes (a noisy diameter drops some thin poles at the static filter: misses the SPRT sees,
+    but not the simulator's P_D)."""
+    base = SimParams()
+    sp = dataclasses.replace(
+        base.sensors, range_curve=((0.0, 1.0), (1.0, 1.0)), worn_share=0.0, size_sigma_m=0.0
+    )
+    occ = dataclasses.replace(base.occlusion, rows_per_km_urban=0.0, rows_per_km_rural=0.0)
+    res = simulate(
+        world.map, world.route, config, dataclasses.replace(base, sensors=sp, occlusion=occ),
+        np.random.default_rng(31), drive_id="bench-pd",
+    )  # fmt: skip
+    fit = fit_drive(res.drive, world.map, config)
+    lines = ["P_D recovery (flat range curve, no wear, no occlusion, exact sizes): sensor/kind "
+             "configured, fitted, difference (cycles with truth in view)"]  # fmt: skip
+    worst = 0.0
+    for (sensor, kind), counts in fit.counts.items():
+        r = fitted_rates(counts, fit.config)
+        want = config.sensor(sensor).kinds[kind].sprt.p_d
+        if r.kept:
+            lines.append(f"  {sensor}/{kind.value}: {want:.3f} kept ({r.truth_cycles})")
+            continue
+        worst = max(worst, abs(r.p_d - want))
+        lines.append(
+            f"  {sensor}/{kind.value}: {want:.3f} {r.p_d:.3f} {r.p_d - want:+.3f} "
+            f"({r.truth_cycles})"
+        )
+    lines.append(f"  worst |fitted − configured| = {worst:.3f}")
     return lines
 
 
@@ -153,6 +194,7 @@ def run() -> list[str]:
         f"frame {frame_for(drive).as_dict()}",
         *_speed(world, drive, config),
     ]
+    lines.extend(_recovery(world, config))
     lines.extend(_experiment(world, config))
     fit_cfg = SprtFitConfig()
     cc = CompareConfig()

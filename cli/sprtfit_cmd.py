@@ -43,28 +43,37 @@ class CycleBar:
         self._bar.close()
 
 
-def _summary(fit: Any, output: Path, fitted: Any) -> dict[str, Any]:
-    from lbl.sprtfit import fitted_rates
+def _summary(fit: Any, output: Path, prior: Any, fitted: Any) -> dict[str, Any]:
+    from lbl.sprtfit import degenerate_kinds, fitted_rates
+    from reports.sprtfit_report import status
 
     def num(v: float) -> float | None:
         return round(float(v), 6) if math.isfinite(v) else None  # NaN → null
 
+    bad = {line.split(":")[0] for line in degenerate_kinds(fitted)}
     entries = []
     for (sensor, kind), counts in fit.counts.items():
-        r = fitted_rates(counts, fit.config.smoothing)
+        r = fitted_rates(counts, fit.config)
         s = r.summary
+        old = prior.sensor(sensor).kinds[kind].sprt
         entries.append(
             {
                 "sensor": sensor,
                 "kind": kind.value,
+                "status": status(r, f"{sensor}/{kind.value}" in bad),
+                "truth_cycles": r.truth_cycles,
+                "unidentified": list(r.unidentified),
                 "p_d": num(r.p_d),
+                "precision": num(r.precision),
                 "beta_nt": num(r.beta_nt),
                 "beta_fa": num(r.beta_fa),
+                "prior": {"p_d": old.p_d, "beta_nt": old.beta_nt, "beta_fa": old.beta_fa},
                 "cycles": counts.cycles,
                 "bin_edges_m": [round(float(e), 6) for e in s.edges_m],
+                "evident": [bool(v) for v in r.evident],
                 "bins": {
                     name: [num(v) for v in getattr(r, f"{name}_bins")]
-                    for name in ("p_d", "beta_nt", "beta_fa")
+                    for name in ("p_d", "precision", "beta_nt", "beta_fa")
                 },
                 "spline": {
                     name: [num(v) for v in getattr(r, f"{name}_spline")]
@@ -74,6 +83,9 @@ def _summary(fit: Any, output: Path, fitted: Any) -> dict[str, Any]:
                     name: [int(v) for v in getattr(s, name)]
                     for name in (
                         "pd_cycles",
+                        "truth",
+                        "truth_detected",
+                        "prec_cycles",
                         "detections",
                         "real",
                         "nt_cycles",
@@ -91,17 +103,27 @@ def _summary(fit: Any, output: Path, fitted: Any) -> dict[str, Any]:
         "drives": list(fit.drives),
         "bins": fit.config.bins,
         "horizon": fit.config.horizon,
+        "definition": fit.config.definition,
+        "min_evidence": fit.config.min_evidence,
+        "min_events": fit.config.min_events,
         "distance_dependent": fitted.sprt.distance_dependent,
+        "degenerate": degenerate_kinds(fitted),
         "skipped_cycles": dict(fit.skipped_cycles),
         "rates": entries,
     }
 
 
-def _print_table(fit: Any) -> None:
+#: The columns of the printed table (the report has all of them).
+_TABLE = ("sensor", "kind", "status", "cycles in view", "P_D prior", "P_D fit", "precision",
+          "β_NT prior", "β_NT fit", "β_FA prior", "β_FA fit")  # fmt: skip
+
+
+def _print_table(fit: Any, prior: Any, fitted: Any) -> None:
     from reports.sprtfit_report import SUMMARY_HEADER, summary_rows
 
-    rows = [[str(c) for c in r] for r in summary_rows(fit)]
-    header = list(SUMMARY_HEADER)
+    pick = [SUMMARY_HEADER.index(h) for h in _TABLE]
+    rows = [[str(r[i]) for i in pick] for r in summary_rows(fit, prior, fitted)]
+    header = list(_TABLE)
     widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(header)]
     echo("  ".join(h.ljust(w) for h, w in zip(header, widths, strict=True)))
     for r in rows:
@@ -156,6 +178,37 @@ def _print_table(fit: Any) -> None:
 @click.option(
     "--sensors", help="Comma-separated sensors to fit (default: those enabled in the config)."
 )
+@click.option(
+    "--definition",
+    type=click.Choice(["detection", "dissertation"]),
+    default="detection",
+    show_default=True,
+    help="What P_D is: detection = truth landmarks in view that were detected / truth in view "
+    "(what the SPRT's hit and miss terms mean); dissertation = share of detections that are "
+    "real, rp/(rp+fp) (diss. §4.4.1, to compare with its Table 5.1; not for mapping).",
+)
+@click.option(
+    "--min-evidence",
+    type=click.IntRange(min=0),
+    default=200,
+    show_default=True,
+    help="Cycles with truth in view a kind (and a distance bin) needs to be fitted; with fewer "
+    "it keeps the values of --config (reported as 'kept (no evidence)').",
+)
+@click.option(
+    "--min-events",
+    type=click.IntRange(min=0),
+    default=10,
+    show_default=True,
+    help="Events of either outcome (real and false) β_NT or β_FA needs to be fitted; with "
+    "fewer it keeps the value of --config (e.g. 2 false among 400 re-detections).",
+)
+@click.option(
+    "--allow-degenerate",
+    is_flag=True,
+    help="Write a fitted config even if a kind can never confirm a track (ln L0 ≤ B, or a hit "
+    "that lowers the belief); refused by default.",
+)
 @click.option("--report", type=click.Path(path_type=Path), help="Write a PDF report.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 def sprt_fit(
@@ -169,16 +222,24 @@ def sprt_fit(
     distance_dependent: bool,
     default_sigma: str,
     sensors: str | None,
+    definition: str,
+    min_evidence: int,
+    min_events: int,
+    allow_degenerate: bool,
     report: Path | None,
     as_json: bool,
 ) -> None:
     """Estimate SPRT parameters from DRIVE… (ingested NAME.drive folders with a reference).
 
-    For every sensor cycle the detections are matched with the ground-truth map moved into the
-    vehicle frame with the reference pose (spec §10). Per sensor, kind and distance bin: P_D =
-    share of detections that are real, β_NT = share of new detections that are real, β_FA =
-    share of re-detections that are false. Several drives pool their counts. Writes a copy of
-    the vehicle config with the fitted constants and per-bin values, so that
+    For every sensor cycle the ground-truth map is moved into the vehicle frame with the
+    reference pose and matched with the detections (spec §10). Per sensor, kind and distance
+    bin (Euclidean distance from the sensor's mounting point): P_D = share of the truth
+    landmarks in view that were detected (the precision rp/(rp+fp) beside it), β_NT = share
+    of new detections that are real, β_FA = share of re-detections that are false. Several
+    drives pool their counts. A kind with too little truth in view keeps the values of
+    --config, and so does a β resting on too few events; a fit that could never confirm a
+    track is refused. Writes a copy of the vehicle
+    config with the fitted constants and per-bin values, so that
     `lbl map --config FITTED.xml` uses them.
 
     \b
@@ -190,12 +251,19 @@ def sprt_fit(
     from formats.drive import read_drive
     from formats.maps import read_map
     from formats.vehicle_config import write_vehicle_config
-    from lbl.sprtfit import SprtFitConfig, apply_fit, fit_drive, pool
+    from lbl.sprtfit import SprtFitConfig, apply_fit, degenerate_kinds, fit_drive, pool
     from reports.sprtfit_report import write_sprtfit_report
 
     base = load_config(config_path)  # what is written back: --sensors only selects the fit
     cfg = load_config(config_path, sensors=sensors)
-    fit_cfg = SprtFitConfig(bins=bins, horizon=horizon, default_sigma_m=parse_sigma(default_sigma))
+    fit_cfg = SprtFitConfig(
+        bins=bins,
+        horizon=horizon,
+        default_sigma_m=parse_sigma(default_sigma),
+        definition=definition,
+        min_evidence=min_evidence,
+        min_events=min_events,
+    )
     truth = read_map(truth_path)
     bar = CycleBar()
     fits = []
@@ -209,16 +277,32 @@ def sprt_fit(
     finally:
         bar.close()
     fit = pool(fits)
-    fitted = apply_fit(base, fit, distance_dependent=True if distance_dependent else None)
+    fitted = apply_fit(
+        base,
+        fit,
+        distance_dependent=True if distance_dependent else None,
+        allow_degenerate=allow_degenerate,
+    )
+    for line in degenerate_kinds(fitted):
+        log.warning("written although degenerate (--allow-degenerate): %s", line)
+    if definition == "dissertation":
+        log.warning(
+            "P_D by the dissertation's counting (a precision) is written into %s: the SPRT "
+            "takes it for a detection probability",
+            output,
+        )
     write_vehicle_config(fitted, output)
     if report is not None:
-        write_sprtfit_report(fit, report, title=f"SPRT fit of {len(drives)} drive(s)")
+        title = f"SPRT fit of {len(drives)} drive(s)"
+        write_sprtfit_report(fit, report, title=title, prior=base, fitted=fitted)
     if as_json:
-        echo_json(_summary(fit, output, fitted))
+        echo_json(_summary(fit, output, base, fitted))
         return
-    _print_table(fit)
+    _print_table(fit, base, fitted)
     skipped = sum(fit.skipped_cycles.values())
     if skipped:
         echo(f"skipped {skipped} cycles outside the reference's time span")
     mode = "distance-dependent" if fitted.sprt.distance_dependent else "constant"
     echo(f"fitted config: {output} ({mode} rates; per-bin values written for every fit)")
+    if report is not None:
+        echo(f"report: {report}")

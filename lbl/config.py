@@ -89,11 +89,13 @@ class SprtParams:
     """SPRT parameters of one sensor for one landmark kind (spec §4.3, Table 5.1).
 
     Attributes:
-        p_d: detection probability P_D.
+        p_d: detection probability P_D: the probability that a landmark in view is detected
+            (the SPRT's hit term ln(P_D·g/β_FA) and miss term ln(1 − P_D·P_G), spec §6.4).
         p_g: gate probability P_G (the gate's χ² mass).
-        beta_nt: share of new detections that are real, β_NT.
+        beta_nt: share of new detections that are real, β_NT (ln L0 = ln(β_NT/β_FA)).
         beta_fa: share of repeated detections that are false, β_FA.
-        distance_bins_m: optional (I + 1,) bin edges along VRF x for distance-dependent rates.
+        distance_bins_m: optional (I + 1,) bin edges for distance-dependent rates: Euclidean
+            distance from the sensor's mounting point, metres.
         p_d_bins, beta_nt_bins, beta_fa_bins: optional (I,) per-bin values (spec §10 beyond).
     """
 

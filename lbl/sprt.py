@@ -82,10 +82,11 @@ def miss_increment(p_d: ArrayLike, p_g: ArrayLike) -> FloatArray:
 def rate_at(
     values: tuple[float, ...], edges: tuple[float, ...], constant: float, x: ArrayLike
 ) -> FloatArray:
-    """A distance-dependent SPRT rate at VRF distances ``x`` (spec §10 beyond).
+    """A distance-dependent SPRT rate at distances ``x`` from the sensor (spec §10 beyond).
 
-    Per-bin values with bin ``edges`` along VRF x; outside the bins the nearest bin's value; with
-    no bins the constant.
+    Per-bin values with bin ``edges`` (Euclidean distance from the sensor's mounting point,
+    metres), linear between the bin centres; outside them the nearest bin's value; with no
+    bins the constant.
     """
     xx = np.asarray(x, dtype=np.float64)
     if not values:

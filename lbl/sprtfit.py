@@ -5,12 +5,18 @@ SML (:func:`lbl.sml.prepare_cycles`, in the VRF of its measurement time) is comp
 ground-truth map G moved into the same VRF with the reference pose at that time:
 
 * G's landmarks inside the sensor's FOV are kept by the rule of spec §6.5 (a point inside; a
-  line with its start or end inside); polylines are clipped to the FOV.
-* The FOV is split into I distance bins of equal length along VRF x, from the FOV's smallest to
-  its largest x (default 10). Detections are binned by their anchor's x (PO: the point, DL: the
-  midpoint of the ends); detections beyond the outer edges fall into the outer bins. Polylines
-  — detections and truth — are cut at the bin borders first, so each piece lies in one bin;
-  pieces shorter than ``min_piece_m`` are dropped.
+  line with its start or end inside) for the matching; polylines are clipped to the FOV. The
+  truth *in view* — the denominator of P_D — is what the SPRT's miss term counts as missed
+  when nothing matches it: the TFM's ``miss_rule`` (default ``ALL``: every vertex of a PO/DL
+  inside) with its margin from the FOV border, polylines with enough of them inside, and only
+  what the sensor's static limits let through (:func:`_truth_in_fov`).
+* Distance is the Euclidean distance from the sensor's mounting point (whatever its yaw: a
+  rear camera's bins run backwards); the bins split the FOV's range of distances, from its
+  nearest point to its farthest corner, into I equal parts (default 10). Detections and truth
+  are binned by their anchor (PO: the point, DL: the midpoint of the ends); beyond the outer
+  edges they fall into the outer bins. Polylines — detections and truth — are cut at the bin
+  borders (circles around the sensor) first, so each piece lies in one bin; pieces shorter
+  than ``min_piece_m`` are dropped.
 * B_τ is matched one-to-one with G (greedy nearest neighbour, or optimal if the association
   config says so) with the distances and gates of spec §6.3 (:func:`lbl.distances.pair_costs`,
   the truth in the role of the tracks). Truth without covariances gets σ²·I with a default σ per
@@ -26,13 +32,29 @@ ground-truth map G moved into the same VRF with the reference pose at that time:
   new. Cycles with fewer than k − 1 earlier cycles of their sensor have no complete history
   and do not count for β_NT and β_FA.
 
-Per cycle τ and bin the counts give P_D,τ = rp/(rp + fp) over all detections, β_NT,τ = rp/(rp +
-fp) over the new ones and β_FA,τ = (false re-detections)/(all re-detections) (spec §10
-deviation). Per bin each rate is the mean over the cycles that had data for it (bins without
-data are skipped, never counted as 0); each constant is the mean over the bins that have a value
-(diss. eq. 4.69). The counts behind every value are kept, one row per (drive, cycle, bin) with
-at least one detection (:class:`CycleBinCounts`); several drives pool by concatenating those
-rows, so that a pooled bin value is the mean over the cycles of all drives.
+Per cycle τ and bin the counts give P_D,τ = (truth in view that a detection matched) / (truth
+in view) — the probability that a landmark in view is detected, which the SPRT's hit term
+ln(P_D·g/β_FA) and miss term ln(1 − P_D·P_G) both mean (spec §6.4, §10 deviation) — beside the
+precision rp/(rp + fp) over all detections (the dissertation's P_D, diss. §4.4.1, used instead
+with ``definition="dissertation"``), β_NT,τ = rp/(rp + fp) over the new detections and β_FA,τ =
+(false re-detections)/(all re-detections) (spec §10 deviation). Per bin each rate is the mean
+over the cycles that had data for it (bins without data are skipped, never counted as 0); each
+constant is the mean over the bins that have a value (diss. eq. 4.69). The counts behind every
+value are kept, one row per (drive, cycle, bin) with a detection or truth in view
+(:class:`CycleBinCounts`); several drives pool by concatenating those rows, so that a pooled
+bin value is the mean over the cycles of all drives. For P_D a polyline in view counts once
+per cycle, in the bin of the mean of its vertices in view, detected if any of its pieces was
+matched: the SPRT hits or misses a polyline track as a whole (its pieces would make the
+borders of the FOV and of the bins look like misses).
+
+Evidence: a kind with fewer than ``min_evidence`` cycles with truth in view keeps the prior
+config's values (a sensor that never saw a pole cannot say how well it detects poles, and its
+clutter alone would make β_NT → 0: no pole could ever be confirmed); a bin with fewer is left
+out of P_D's constant and spline and keeps the prior's value. β_NT and β_FA are shares of
+events (real or false new detections, false or real re-detections); one resting on fewer than
+``min_events`` of either outcome — in all, or in a bin — keeps the prior's value too. A
+fitted config in which a kind could never confirm a track (ln L0 ≤ B, or a hit that lowers
+the belief) is refused (:func:`degenerate_kinds`).
 
 **[beyond]** Distance-dependent rates: the per-bin values and a smoothing spline over the bin
 centres (:func:`scipy.interpolate.make_smoothing_spline`, weights = number of cycles behind each
@@ -60,6 +82,7 @@ from scipy.spatial import cKDTree
 from lbl.association import greedy_pairs, optimal_pairs
 from lbl.config import (
     AssociationConfig,
+    FovRule,
     GateType,
     KindConfig,
     SensorConfig,
@@ -81,7 +104,9 @@ from lbl.geometry import points_in_convex_polygon
 from lbl.landmarks import IntArray, Kind, LandmarkMap, LandmarkTable
 from lbl.mapping import pose_track_buffer
 from lbl.motion import MotionBuffer
-from lbl.sml import MeasurementCycles, prepare_cycles
+from lbl.sml import MeasurementCycles, passes_limits, prepare_cycles
+from lbl.sprt import hit_increment, initial_llr, rate_at
+from lbl.tfm import FOV_MISS_MARGIN_M, PL_MISS_MIN_M
 
 __all__ = [
     "BinSummary",
@@ -92,6 +117,7 @@ __all__ = [
     "SprtFitConfig",
     "apply_fit",
     "bin_edges",
+    "degenerate_kinds",
     "fit_cycles",
     "fit_drive",
     "fit_drives",
@@ -106,6 +132,8 @@ Progress = Callable[[int, int], None]
 
 #: Cycles processed at once (bounds the memory of the vectorised pair searches).
 CHUNK_CYCLES = 2048
+#: What P_D means (:class:`SprtFitConfig`).
+DEFINITIONS = ("detection", "dissertation")
 
 
 def _default_sigma() -> dict[Kind, float]:
@@ -117,7 +145,7 @@ class SprtFitConfig:
     """Settings of the SPRT-parameter fit (spec §10, §15).
 
     Attributes:
-        bins: number I of distance bins along VRF x.
+        bins: number I of distance bins (Euclidean distance from the sensor's mounting point).
         horizon: k: a detection is a re-detection if it matches one of the previous k − 1
             cycles of its sensor.
         default_sigma_m: σ per kind, metres, for truth vertices without covariance.
@@ -125,6 +153,17 @@ class SprtFitConfig:
             dropped, metres.
         rate_floor: smallest rate written into a vehicle config (rates there lie in (0, 1]).
         smoothing: λ of the smoothing spline; None = chosen by generalised cross-validation.
+        definition: what P_D is: ``detection`` (default) the probability that a truth
+            landmark in view is detected, as the SPRT's hit and miss terms use it;
+            ``dissertation`` the share of detections that are real, rp/(rp + fp) (diss.
+            §4.4.1), for comparison with the dissertation's Table 5.1.
+        min_evidence: a kind (and a bin) needs this many cycles with truth in view for its
+            rates to count; a kind with fewer keeps the prior config's values.
+        min_events: a β (a share of new or of repeated detections) needs this many events
+            of either outcome, real and false, else it keeps the prior's value: a share of
+            2 false among 400 re-detections says little more than "small", and written as
+            β_FA = 0.005 it makes one re-detection confirm a track (the usual rule for a
+            binomial share: n·p ≥ 10 and n·(1 − p) ≥ 10).
     """
 
     bins: int = 10
@@ -133,6 +172,9 @@ class SprtFitConfig:
     min_piece_m: float = 0.1
     rate_floor: float = 1e-3
     smoothing: float | None = None
+    definition: str = "detection"
+    min_evidence: int = 200
+    min_events: int = 10
 
     def __post_init__(self) -> None:
         if not 1 <= self.bins <= 1000:
@@ -152,16 +194,37 @@ class SprtFitConfig:
             raise ConfigError(f"sprt-fit: rate_floor = {self.rate_floor} must lie in (0, 0.5)")
         if self.smoothing is not None and not self.smoothing >= 0:
             raise ConfigError(f"sprt-fit: smoothing λ = {self.smoothing} must be ≥ 0")
+        if self.definition not in DEFINITIONS:
+            raise ConfigError(
+                f"sprt-fit: P_D definition {self.definition!r} is unknown",
+                hint=f"use one of {', '.join(DEFINITIONS)}",
+            )
+        if self.min_evidence < 0 or self.min_events < 0:
+            raise ConfigError(
+                f"sprt-fit: min_evidence = {self.min_evidence} and min_events = "
+                f"{self.min_events} must be ≥ 0"
+            )
 
 
-def bin_edges(fov_vrf: FloatArray, bins: int) -> FloatArray:
-    """(I + 1,) equal-length distance bins along VRF x over a FOV's x range, metres.
+def bin_edges(fov_vrf: FloatArray, bins: int, origin_vrf: FloatArray | None = None) -> FloatArray:
+    """(I + 1,) equal-length distance bins over the distances of a FOV from a sensor, metres.
 
-    >>> bin_edges(np.array([[4.0, -1.0], [24.0, -1.0], [24.0, 1.0], [4.0, 1.0]]), 4).tolist()
-    [4.0, 9.0, 14.0, 19.0, 24.0]
+    The distance is Euclidean, from the sensor's mounting point ``origin_vrf`` (2,) (default
+    the VRF origin), whatever the sensor's yaw; the bins run from the FOV's nearest point (0 if
+    the sensor lies inside it) to its farthest corner.
+
+    >>> front = np.array([[4.0, -3.0], [24.0, -3.0], [24.0, 3.0], [4.0, 3.0]])
+    >>> bin_edges(front, 2).round(3).tolist()
+    [4.0, 14.093, 24.187]
+    >>> rear = np.array([[-20.0, -3.0], [-4.0, -3.0], [-4.0, 3.0], [-20.0, 3.0]])
+    >>> bin_edges(rear, 2, np.array([-1.0, 0.0])).round(3).tolist()
+    [3.0, 11.118, 19.235]
     """
-    x = np.asarray(fov_vrf, dtype=np.float64)[:, 0]
-    return np.linspace(float(x.min()), float(x.max()), bins + 1)
+    fov = np.asarray(fov_vrf, dtype=np.float64)
+    o = np.zeros(2) if origin_vrf is None else np.asarray(origin_vrf, dtype=np.float64)
+    near = float(shapely.Polygon(fov).distance(shapely.Point(o)))
+    far = float(np.max(np.hypot(*(fov - o).T)))
+    return np.linspace(near, far, bins + 1)
 
 
 # --------------------------------------------------------------------------------------------
@@ -170,12 +233,17 @@ def bin_edges(fov_vrf: FloatArray, bins: int) -> FloatArray:
 
 @dataclass(frozen=True, eq=False)
 class CycleBinCounts:
-    """The counts of one sensor and kind: one row per (drive, cycle, bin) with a detection.
+    """The counts of one sensor and kind: one row per (drive, cycle, bin) with a detection or
+    a truth landmark in view.
 
     Attributes:
         drive: (R,) index of the drive (into :attr:`SprtFit.drives`).
         cycle: (R,) ordinal of the cycle among its sensor's cycles in that drive.
         bin: (R,) distance bin.
+        truth: (R,) truth landmarks in view (:func:`_truth_in_fov`: where the SPRT's miss
+            term would count a miss), binned by their anchor (a polyline: once, by the mean
+            of its vertices in view).
+        truth_detected: (R,) of which a detection matched.
         detections: (R,) detections (polyline pieces) in the cell.
         real: (R,) of which matched the ground truth (rp; fp = detections − real).
         history: (R,) whether the cycle had k − 1 earlier cycles (only those count for β_NT
@@ -189,6 +257,8 @@ class CycleBinCounts:
     drive: IntArray
     cycle: IntArray
     bin: IntArray
+    truth: IntArray
+    truth_detected: IntArray
     detections: IntArray
     real: IntArray
     history: BoolArray
@@ -204,7 +274,7 @@ class CycleBinCounts:
     def empty(cls) -> CycleBinCounts:
         """No rows."""
         z = np.zeros(0, dtype=np.int64)
-        return cls(z, z, z, z, z, np.zeros(0, dtype=bool), z, z, z, z)
+        return cls(z, z, z, z, z, z, z, np.zeros(0, dtype=bool), z, z, z, z)
 
     @staticmethod
     def concat(parts: Sequence[CycleBinCounts]) -> CycleBinCounts:
@@ -228,12 +298,18 @@ class BinSummary:
     """Per-bin sums behind the rates of one sensor and kind; every array is (I,).
 
     ``*_cycles`` count the cycles that had data for a rate in the bin, ``*_sum`` the sum of
-    their per-cycle ratios; the rate of a bin is their quotient (NaN without data).
+    their per-cycle ratios; the rate of a bin is their quotient (NaN without data). ``pd_*``
+    are those of the detection probability (cycles with truth in view), ``prec_*`` of the
+    precision (cycles with detections).
     """
 
     edges_m: FloatArray
     pd_cycles: IntArray
     pd_sum: FloatArray
+    truth: IntArray
+    truth_detected: IntArray
+    prec_cycles: IntArray
+    prec_sum: FloatArray
     detections: IntArray
     real: IntArray
     nt_cycles: IntArray
@@ -247,7 +323,7 @@ class BinSummary:
 
     @property
     def centres_m(self) -> FloatArray:
-        """(I,) bin centres along VRF x, metres."""
+        """(I,) bin centres (distance from the sensor), metres."""
         return np.asarray(0.5 * (self.edges_m[:-1] + self.edges_m[1:]), dtype=np.float64)
 
     @staticmethod
@@ -257,8 +333,15 @@ class BinSummary:
 
     @property
     def p_d(self) -> FloatArray:
-        """(I,) P_D per bin: mean over cycles of rp/(rp + fp); NaN where no cycle had data."""
+        """(I,) P_D per bin: mean over the cycles with truth in view of the share of it that
+        was detected; NaN where no cycle had truth in view."""
         return self._mean(self.pd_sum, self.pd_cycles)
+
+    @property
+    def precision(self) -> FloatArray:
+        """(I,) mean over the cycles with detections of rp/(rp + fp) (the dissertation's
+        P_D); NaN where no cycle had a detection."""
+        return self._mean(self.prec_sum, self.prec_cycles)
 
     @property
     def beta_nt(self) -> FloatArray:
@@ -290,7 +373,8 @@ def summarise(cells: CycleBinCounts, edges_m: FloatArray) -> BinSummary:
     n = edges_m.shape[0] - 1
     b = cells.bin
     every = np.ones(len(cells), dtype=bool)
-    pd_c, pd_s = _ratio_sums(cells.real, cells.detections, b, n, every)
+    pd_c, pd_s = _ratio_sums(cells.truth_detected, cells.truth, b, n, every)
+    prec_c, prec_s = _ratio_sums(cells.real, cells.detections, b, n, every)
     nt_c, nt_s = _ratio_sums(cells.new_real, cells.new, b, n, cells.history)
     fa_c, fa_s = _ratio_sums(cells.redetections_false, cells.redetections, b, n, cells.history)
 
@@ -302,6 +386,10 @@ def summarise(cells: CycleBinCounts, edges_m: FloatArray) -> BinSummary:
         edges_m=np.asarray(edges_m, dtype=np.float64),
         pd_cycles=pd_c,
         pd_sum=pd_s,
+        truth=total(cells.truth),
+        truth_detected=total(cells.truth_detected),
+        prec_cycles=prec_c,
+        prec_sum=prec_s,
         detections=total(cells.detections),
         real=total(cells.real),
         nt_cycles=nt_c,
@@ -360,24 +448,44 @@ class FittedRates:
     """The fitted rates of one sensor and kind.
 
     Attributes:
-        p_d, beta_nt, beta_fa: constants = mean over the bins that have a value (NaN: no data).
+        definition: what ``p_d`` is (:attr:`SprtFitConfig.definition`).
+        p_d, beta_nt, beta_fa: constants = mean over the bins (eq. 4.69) with evidence (P_D:
+            truth in view; the βs: events), or over all bins with data if none has enough
+            (NaN: no data, or a β not identified).
+        precision: the same constant of rp/(rp + fp), reported beside P_D.
+        truth_cycles: cycles with a truth landmark in view (all bins).
         centres_m: (I,) bin centres, metres.
-        p_d_bins, beta_nt_bins, beta_fa_bins: (I,) raw per-bin values (NaN: no data).
-        p_d_spline, beta_nt_spline, beta_fa_spline: (I,) smoothing spline at the bin centres
-            (NaN everywhere when the rate has no data at all).
+        p_d_bins, beta_nt_bins, beta_fa_bins, precision_bins: (I,) raw per-bin values (NaN:
+            no data).
+        evident: (I,) whether a bin had ``min_evidence`` cycles with truth in view.
+        fitted_bins: per rate (``p_d``, ``beta_nt``, ``beta_fa``) the (I,) bins whose values
+            the fit sets (evident, and for the βs identified); the others keep the prior's.
+        p_d_spline, beta_nt_spline, beta_fa_spline: (I,) smoothing spline over the fitted
+            bins, at every bin centre (NaN everywhere when there is none).
+        unidentified: the βs whose counts hold fewer than ``min_events`` events of either
+            outcome: they keep the prior's values.
+        kept: fewer than ``min_evidence`` cycles had truth in view: the prior values stay.
         summary: the per-bin sums behind the values.
     """
 
+    definition: str
     p_d: float
     beta_nt: float
     beta_fa: float
+    precision: float
+    truth_cycles: int
     centres_m: FloatArray
     p_d_bins: FloatArray
     beta_nt_bins: FloatArray
     beta_fa_bins: FloatArray
+    precision_bins: FloatArray
+    evident: BoolArray
+    fitted_bins: Mapping[str, BoolArray]
     p_d_spline: FloatArray
     beta_nt_spline: FloatArray
     beta_fa_spline: FloatArray
+    unidentified: tuple[str, ...]
+    kept: bool
     summary: BinSummary
 
 
@@ -424,24 +532,72 @@ def smooth_over_distance(
     return np.asarray(spline(xq), dtype=np.float64)
 
 
-def fitted_rates(counts: SensorKindCounts, lam: float | None = None) -> FittedRates:
-    """Per-bin values, constants (eq. 4.69) and splines of one sensor and kind."""
+def fitted_rates(counts: SensorKindCounts, fit: SprtFitConfig | None = None) -> FittedRates:
+    """Per-bin values, constants (eq. 4.69) and splines of one sensor and kind, under the
+    evidence rules of :class:`SprtFitConfig`: P_D's bins with fewer than ``min_evidence``
+    cycles with truth in view are left out of its constant and spline; a β whose counts hold
+    fewer than ``min_events`` events of either outcome (real or false) is not identified by
+    them — in all (no constant, :attr:`FittedRates.unidentified`) or in a bin (left out of
+    its constant and spline)."""
+    fit = fit or SprtFitConfig()
     s = counts.summary()
     c = s.centres_m
-    pd, nt, fa = s.p_d, s.beta_nt, s.beta_fa
+    pd = s.precision if fit.definition == "dissertation" else s.p_d
+    nt, fa = s.beta_nt, s.beta_fa
+    evident = s.pd_cycles >= fit.min_evidence  # min_evidence 0: every bin
+    use = evident if evident.any() else np.ones(c.size, dtype=bool)
+    cells = counts.cells
+    seen = cells.truth > 0
+    truth_cycles = np.unique(cells.drive[seen] * (1 << 32) + cells.cycle[seen]).size
+    m = fit.min_events
+    # a β's evidence is its own events (its bins are those of the detections, which for
+    # polylines are not those of the truth instances): bins with enough of both outcomes
+    nt_bins = _identified(s.new_real, s.new, m)
+    fa_bins = _identified(s.redetections_false, s.redetections, m)
+    nt_ok = bool(_identified(s.new_real.sum(), s.new.sum(), m))
+    fa_ok = bool(_identified(s.redetections_false.sum(), s.redetections.sum(), m))
+
+    def spline(values: FloatArray, cycles: IntArray, bins: BoolArray, ok: bool) -> FloatArray:
+        if not ok:
+            return np.full(c.shape, np.nan)
+        w = np.where(bins, cycles, 0).astype(np.float64)
+        return smooth_over_distance(c, values, w, fit.smoothing)
+
+    def const(values: FloatArray, bins: BoolArray, ok: bool) -> float:
+        return _bin_mean(values[bins] if bins.any() else values) if ok else math.nan
+
+    pd_cycles = s.prec_cycles if fit.definition == "dissertation" else s.pd_cycles
     return FittedRates(
-        p_d=_bin_mean(pd),
-        beta_nt=_bin_mean(nt),
-        beta_fa=_bin_mean(fa),
+        definition=fit.definition,
+        p_d=_bin_mean(pd[use]),
+        beta_nt=const(nt, nt_bins, nt_ok),
+        beta_fa=const(fa, fa_bins, fa_ok),
+        precision=_bin_mean(s.precision[use]),
+        truth_cycles=int(truth_cycles),
         centres_m=c,
         p_d_bins=pd,
         beta_nt_bins=nt,
         beta_fa_bins=fa,
-        p_d_spline=smooth_over_distance(c, pd, s.pd_cycles.astype(float), lam),
-        beta_nt_spline=smooth_over_distance(c, nt, s.nt_cycles.astype(float), lam),
-        beta_fa_spline=smooth_over_distance(c, fa, s.fa_cycles.astype(float), lam),
+        precision_bins=s.precision,
+        evident=np.asarray(evident, dtype=np.bool_),
+        fitted_bins={
+            "p_d": np.asarray(evident, dtype=np.bool_),
+            "beta_nt": np.asarray(nt_bins & nt_ok, dtype=np.bool_),
+            "beta_fa": np.asarray(fa_bins & fa_ok, dtype=np.bool_),
+        },
+        p_d_spline=spline(pd, pd_cycles, evident, True),
+        beta_nt_spline=spline(nt, s.nt_cycles, nt_bins, nt_ok),
+        beta_fa_spline=spline(fa, s.fa_cycles, fa_bins, fa_ok),
+        unidentified=tuple(n for n, ok in (("beta_nt", nt_ok), ("beta_fa", fa_ok)) if not ok),
+        kept=bool(truth_cycles < fit.min_evidence),
         summary=s,
     )
+
+
+def _identified(k: IntArray | int, n: IntArray | int, m: int) -> BoolArray:
+    """Whether a share k/n rests on at least ``m`` events of either outcome (k and n − k)."""
+    kk, nn = np.asarray(k), np.asarray(n)
+    return np.asarray(np.minimum(kk, nn - kk) >= m, dtype=np.bool_)
 
 
 # --------------------------------------------------------------------------------------------
@@ -493,23 +649,31 @@ def _clipped(value: float, floor: float) -> float:
 
 
 def _fitted_params(old: SprtParams, rates: FittedRates, floor: float) -> SprtParams:
-    """New SPRT parameters: constants where there was data, the spline at the bin centres as
-    per-bin values (old values where a rate had no data)."""
+    """New SPRT parameters: the fitted constants where there was data, the spline at the bin
+    centres as per-bin values in the bins with evidence and the old values in the others
+    (:func:`lbl.sprt.rate_at` of the old parameters at the bin centre); a kind without
+    evidence keeps its old parameters altogether."""
+    if rates.kept:
+        return old
 
     def const(v: float, fallback: float) -> float:
         return _clipped(v, floor) if math.isfinite(v) else fallback
 
-    def per_bin(spline: FloatArray) -> tuple[float, ...]:
-        if not np.all(np.isfinite(spline)):
-            return ()
-        return tuple(_clipped(float(v), floor) for v in spline)
+    def per_bin(name: str, old_bins: tuple[float, ...], old_const: float) -> tuple[float, ...]:
+        spline = getattr(rates, f"{name}_spline")
+        prior = rate_at(old_bins, old.distance_bins_m, old_const, rates.centres_m)
+        ok = rates.fitted_bins[name] & np.isfinite(spline)
+        return tuple(float(v) for v in np.where(ok, np.clip(spline, floor, 1.0), prior))
 
-    bins = (
-        per_bin(rates.p_d_spline),
-        per_bin(rates.beta_nt_spline),
-        per_bin(rates.beta_fa_spline),
-    )
-    edges = tuple(float(e) for e in rates.summary.edges_m) if any(bins) else ()
+    if not rates.evident.any():  # no bin to fit: the old per-bin values stay as they are
+        edges, bins = old.distance_bins_m, (old.p_d_bins, old.beta_nt_bins, old.beta_fa_bins)
+    else:
+        edges = tuple(float(e) for e in rates.summary.edges_m)
+        bins = (
+            per_bin("p_d", old.p_d_bins, old.p_d),
+            per_bin("beta_nt", old.beta_nt_bins, old.beta_nt),
+            per_bin("beta_fa", old.beta_fa_bins, old.beta_fa),
+        )
     return SprtParams(
         p_d=const(rates.p_d, old.p_d),
         beta_nt=const(rates.beta_nt, old.beta_nt),
@@ -522,22 +686,70 @@ def _fitted_params(old: SprtParams, rates: FittedRates, floor: float) -> SprtPar
     )
 
 
+def degenerate_kinds(config: VehicleConfig) -> list[str]:
+    """The enabled (sensor, kind) whose SPRT rates cannot work, one line each: ln L0 ≤ B (a
+    track is deleted at birth, nothing is ever confirmed) or a hit that lowers the belief
+    even with a zero residual, ln(P_D·γ/2 / β_FA) ≤ 0 (spec §6.4); the constants and, where
+    the config uses them, every per-bin value are checked."""
+    b = config.sprt.threshold_b
+    gamma = config.association.gamma
+    out: list[str] = []
+    for s in config.sensors:
+        if not s.enabled:
+            continue
+        for kind, kc in s.kinds.items():
+            p = kc.sprt
+            pairs = [(p.p_d, p.beta_nt, p.beta_fa)]
+            if config.sprt.distance_dependent and p.distance_bins_m:
+                n = len(p.distance_bins_m) - 1
+                pairs += zip(
+                    p.p_d_bins or (p.p_d,) * n,
+                    p.beta_nt_bins or (p.beta_nt,) * n,
+                    p.beta_fa_bins or (p.beta_fa,) * n,
+                    strict=True,
+                )
+            l0 = min(initial_llr(SprtParams(p_d, nt, fa), config.sprt) for p_d, nt, fa in pairs)
+            hit = min(float(hit_increment(0.0, p_d, fa, gamma)) for p_d, _nt, fa in pairs)
+            where = f"{s.name}/{kind.value}"
+            if l0 <= b:
+                out.append(
+                    f"{where}: ln L0 = ln(β_NT/β_FA) = {l0:.2f} ≤ B = {b:.2f} "
+                    "(every track is deleted at birth)"
+                )
+            if hit <= 0.0:
+                out.append(
+                    f"{where}: a perfect hit changes the belief by ln(P_D·γ/2/β_FA) = {hit:.2f} "
+                    "≤ 0 (no track can be confirmed)"
+                )
+    return out
+
+
 def apply_fit(
-    config: VehicleConfig, fit: SprtFit, *, distance_dependent: bool | None = None
+    config: VehicleConfig,
+    fit: SprtFit,
+    *,
+    distance_dependent: bool | None = None,
+    allow_degenerate: bool = False,
 ) -> VehicleConfig:
     """A copy of the vehicle config with the fitted SPRT parameters.
 
-    Every (sensor, kind) with data gets the fitted constants and the per-bin values (the
-    spline at the bin centres); rates without data keep their old values. Values are clipped
-    to [``rate_floor``, 1].
+    Every (sensor, kind) with evidence gets the fitted constants and per-bin values (the
+    spline at the bin centres where the bins have evidence, :func:`_fitted_params`); kinds
+    without evidence and rates without data keep their old values. Values are clipped to
+    [``rate_floor``, 1].
 
     Args:
         config: the vehicle config the fit was made with.
         fit: the (pooled) fit.
         distance_dependent: set ``sprt.distance_dependent`` (None: keep the config's).
+        allow_degenerate: return a config :func:`degenerate_kinds` finds fault with instead of
+            refusing it.
 
     Returns:
         The new config (``source`` and ``sha256`` cleared: it has no file yet).
+
+    Raises:
+        ConfigError: the fitted config is degenerate (and ``allow_degenerate`` is not set).
     """
     floor = fit.config.rate_floor
     sensors: list[SensorConfig] = []
@@ -547,14 +759,22 @@ def apply_fit(
             counts = fit.counts.get((s.name, kind))
             params = kc.sprt
             if counts is not None and len(counts.cells):
-                rates = fitted_rates(counts, fit.config.smoothing)
-                params = _fitted_params(kc.sprt, rates, floor)
+                params = _fitted_params(kc.sprt, fitted_rates(counts, fit.config), floor)
             kinds[kind] = KindConfig(kind, params)
         sensors.append(dataclasses.replace(s, kinds=kinds))
     sprt = config.sprt
     if distance_dependent is not None:
         sprt = dataclasses.replace(sprt, distance_dependent=distance_dependent)
-    return dataclasses.replace(config, sensors=tuple(sensors), sprt=sprt, source="", sha256="")
+    out = dataclasses.replace(config, sensors=tuple(sensors), sprt=sprt, source="", sha256="")
+    bad = degenerate_kinds(out)
+    if bad and not allow_degenerate:
+        more = f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""
+        raise ConfigError(
+            f"sprt-fit: the fitted config is degenerate: {bad[0]}{more}",
+            hint="fit on a drive with more of this kind in view, raise --min-evidence, or "
+            "pass --allow-degenerate to write it anyway",
+        )
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -674,7 +894,10 @@ class _SensorContext:
     sensor: SensorConfig
     poses: FloatArray  # (C, 3) reference poses (ENU) at the cycles' measurement times
     path_m: FloatArray  # (C,) distance travelled at those times, metres
-    edges: FloatArray  # (I + 1,)
+    origin: FloatArray  # (2,) the sensor's mounting point in VRF, metres
+    edges: FloatArray  # (I + 1,) distance-bin edges (from ``origin``)
+    miss_all: bool  # a truth PO/DL is in view only with every vertex inside (TFM miss rule)
+    fov_inner: FloatArray  # (K, 2) the FOV shrunk by the TFM's miss margin, counter-clockwise
     assoc: AssociationConfig
     q_var_per_m: float  # m² per metre travelled
     q_var_ang_per_rad: float  # rad² per radian turned
@@ -694,11 +917,15 @@ class _SensorContext:
     ) -> _SensorContext:
         t = cycles.t_meas_ns[idx]
         q = config.tfm
+        origin = np.array([sensor.mounting.x, sensor.mounting.y])
         return cls(
             sensor=sensor,
             poses=motion.pose_at(t).reshape(-1, 3),
             path_m=np.asarray(motion.path_length(t), dtype=np.float64).reshape(-1),
-            edges=bin_edges(sensor.fov_vrf, fit.bins),
+            origin=origin,
+            edges=bin_edges(sensor.fov_vrf, fit.bins, origin),
+            miss_all=q.miss_rule is FovRule.ALL,
+            fov_inner=_shrunk(sensor.fov_vrf, FOV_MISS_MARGIN_M),
             assoc=config.association,
             q_var_per_m=q.q_sigma_m_per_m**2,
             q_var_ang_per_rad=math.radians(q.q_deg_per_deg) ** 2 * math.degrees(1.0),
@@ -717,10 +944,25 @@ class _SensorContext:
         pose = self.poses[rows.cycle]
         return t.with_vertices(se2_apply(pose[vr], t.xy), rotate_cov(t.cov, pose[vr, 2]))
 
-    def bin_of(self, x: FloatArray) -> IntArray:
-        """Bin of VRF x positions; beyond the outer edges the outer bins."""
-        n = self.edges.shape[0] - 1
-        return np.clip(np.searchsorted(self.edges, x, side="right") - 1, 0, n - 1).astype(np.int64)
+    def bin_of(self, xy_vrf: FloatArray) -> IntArray:
+        """Distance bin of (N, 2) VRF points; beyond the outer edges the outer bins."""
+        return _bin_of(self.edges, np.hypot(*(np.asarray(xy_vrf) - self.origin).T))
+
+
+def _shrunk(fov: FloatArray, margin_m: float) -> FloatArray:
+    """(K, 2) a convex FOV shrunk by ``margin_m`` on every side, counter-clockwise (the FOV
+    itself if nothing would remain)."""
+    poly = shapely.Polygon(fov).buffer(-margin_m, join_style="mitre")
+    if poly.is_empty or poly.geom_type != "Polygon":
+        return np.asarray(fov, dtype=np.float64)
+    ring = np.asarray(shapely.geometry.polygon.orient(poly, 1.0).exterior.coords)[:-1]
+    return np.asarray(ring, dtype=np.float64)
+
+
+def _bin_of(edges: FloatArray, r: FloatArray) -> IntArray:
+    """Bin of distances ``r``; beyond the outer edges the outer bins."""
+    n = edges.shape[0] - 1
+    return np.clip(np.searchsorted(edges, r, side="right") - 1, 0, n - 1).astype(np.int64)
 
 
 @dataclass(frozen=True, eq=False)
@@ -800,50 +1042,64 @@ def _count_span(
     c0, c1 = span
     lo, hi = (int(i) for i in np.searchsorted(det.cycle, [c0, c1]))
     h0 = int(np.searchsorted(det.cycle, max(c0 - (ctx.fit.horizon - 1), 0)))
-    if hi == lo:
-        return CycleBinCounts.empty()
+    gt = _truth_in_fov(ctx, kind, truth, span)
     current = _Rows(_take(det.table, np.arange(lo, hi)), det.cycle[lo:hi])
     # earlier cycles' whole detections (and the current ones, never compared with themselves)
     history = _Rows(_take(det.table, np.arange(h0, hi)), det.cycle[h0:hi])
     if kind is Kind.PL:
-        cut = _cut_at_bins(current.table, ctx.edges, ctx.fit.min_piece_m)
+        cut = _cut_at_bins(current.table, ctx.edges, ctx.fit.min_piece_m, ctx.origin)
         dets = _Rows(cut.table, current.cycle[cut.parent], cut.bin)
-        real = _match_truth(ctx, kind, dets, truth, span)
         again = _redetected_pieces(ctx, current, history, cut)
     else:
-        dets = _Rows(current.table, current.cycle, ctx.bin_of(current.table.anchor[:, 0]))
-        real = _match_truth(ctx, kind, dets, truth, span)
-        again = _redetected(ctx, dets, history)
-    return _cells(dets, real, again, ctx.fit.horizon, ctx.edges.shape[0] - 1)
+        dets = _Rows(current.table, current.cycle, ctx.bin_of(current.table.anchor))
+        again = _redetected(ctx, dets, history) if hi > lo else np.zeros(0, dtype=bool)
+    real, detected = _match_truth(ctx, kind, dets, gt)
+    return _cells(dets, real, again, gt=gt, detected=detected, ctx=ctx)
 
 
 def _cells(
-    dets: _Rows, real: BoolArray, again: BoolArray, horizon: int, bins: int
+    dets: _Rows,
+    real: BoolArray,
+    again: BoolArray,
+    *,
+    gt: _InView,
+    detected: BoolArray,
+    ctx: _SensorContext,
 ) -> CycleBinCounts:
-    """Per-detection flags → counts per (cycle, bin)."""
-    cycle = dets.cycle
-    if cycle.size == 0 or dets.bin is None:
-        return CycleBinCounts.empty()
-    history = cycle >= horizon - 1
-    key = cycle * bins + dets.bin
-    uk, inv = np.unique(key, return_inverse=True)
+    """Per-detection and per-truth flags → counts per (cycle, bin)."""
+    bins = ctx.edges.shape[0] - 1
+    assert dets.bin is not None
+    # one truth per instance in view (a polyline's pieces together): detected if any matched
+    view = np.flatnonzero(gt.in_view)
+    inst, first = np.unique(gt.instance[view], return_index=True)
+    hit = np.zeros(inst.size, dtype=bool)
+    np.logical_or.at(hit, np.searchsorted(inst, gt.instance[view]), detected[view])
+    rows = view[first]
+    key_d = dets.cycle * bins + dets.bin
+    key_t = gt.cycle[rows] * bins + gt.view_bin[rows]
+    uk, inv = np.unique(np.concatenate([key_d, key_t]), return_inverse=True)
     inv = inv.reshape(-1)
+    inv_d, inv_t = inv[: key_d.size], inv[key_d.size :]
 
-    def count(mask: BoolArray) -> IntArray:
-        return np.bincount(inv, weights=mask.astype(np.float64), minlength=uk.size).astype(np.int64)
+    def count(where: IntArray, mask: BoolArray) -> IntArray:
+        w = mask.astype(np.float64)
+        return np.bincount(where, weights=w, minlength=uk.size).astype(np.int64)
 
-    every = np.ones(cycle.size, dtype=bool)
+    every = np.ones(key_d.size, dtype=bool)
+    cycle = (uk // bins).astype(np.int64)
     return CycleBinCounts(
         drive=np.zeros(uk.size, dtype=np.int64),
-        cycle=(uk // bins).astype(np.int64),
+        cycle=cycle,
         bin=(uk % bins).astype(np.int64),
-        detections=count(every),
-        real=count(real),
-        history=np.asarray(count(history) > 0, dtype=np.bool_),
-        new=count(~again),
-        new_real=count(~again & real),
-        redetections=count(again),
-        redetections_false=count(again & ~real),
+        truth=count(inv_t, np.ones(rows.size, dtype=bool)),
+        truth_detected=count(inv_t, hit),
+        detections=count(inv_d, every),
+        real=count(inv_d, real),
+        history=np.asarray(cycle >= ctx.fit.horizon - 1, dtype=np.bool_),
+        new=count(inv_d, ~again),
+        new_real=count(inv_d, ~again & real),
+        redetections=count(inv_d, again),
+        redetections_false=count(inv_d, again & ~real),
     )
 
 
@@ -873,49 +1129,66 @@ class _Pieces:
 
 
 def _split_params(
-    a: FloatArray, d: FloatArray, x_cuts: FloatArray, fov: FloatArray | None
+    a: FloatArray, d: FloatArray, radii: FloatArray, origin: FloatArray, fov: FloatArray | None
 ) -> tuple[IntArray, FloatArray]:
-    """Where segments a → a + d cross the vertical lines x = ``x_cuts`` and (if given) the
-    lines of the FOV's edges: (segment, t) with 0 < t < 1, plus t = 0 and 1 of every segment."""
+    """Where segments a → a + d cross the circles of ``radii`` around ``origin`` and (if given)
+    the lines of the FOV's edges: (segment, t) with 0 < t < 1, plus t = 0 and 1 of every
+    segment."""
     n = a.shape[0]
     segs = [np.arange(n), np.arange(n)]
     ts = [np.zeros(n), np.ones(n)]
-    lines: list[tuple[FloatArray, FloatArray]] = [
-        (np.array([x, 0.0]), np.array([0.0, 1.0])) for x in x_cuts
-    ]
+    rel = a - origin
+    qa = np.einsum("ij,ij->i", d, d)
+    qb = 2.0 * np.einsum("ij,ij->i", rel, d)
+    qc0 = np.einsum("ij,ij->i", rel, rel)
+    for r in radii:  # |rel + t·d|² = r²
+        disc = qb * qb - 4.0 * qa * (qc0 - r * r)
+        ok = (qa > 0.0) & (disc > 0.0)
+        root = np.sqrt(np.where(ok, disc, 0.0))
+        for sign in (-1.0, 1.0):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = (-qb + sign * root) / (2.0 * qa)
+            hit = np.flatnonzero(ok & (t > 0.0) & (t < 1.0))
+            segs.append(hit)
+            ts.append(t[hit])
     if fov is not None:
-        lines += [(p, q - p) for p, q in zip(fov, np.roll(fov, -1, axis=0), strict=True)]
-    for p, e in lines:
-        normal = np.array([-e[1], e[0]])
-        den = d @ normal
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = ((p - a) @ normal) / den
-        ok = np.flatnonzero((den != 0.0) & (t > 0.0) & (t < 1.0))
-        segs.append(ok)
-        ts.append(t[ok])
+        for p, q in zip(fov, np.roll(fov, -1, axis=0), strict=True):
+            e = q - p
+            normal = np.array([-e[1], e[0]])
+            den = d @ normal
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = ((p - a) @ normal) / den
+            hit = np.flatnonzero((den != 0.0) & (t > 0.0) & (t < 1.0))
+            segs.append(hit)
+            ts.append(t[hit])
     return np.concatenate(segs).astype(np.int64), np.concatenate(ts)
 
 
 def _cut_at_bins(
-    table: LandmarkTable, edges: FloatArray, min_piece_m: float, fov: FloatArray | None = None
+    table: LandmarkTable,
+    edges: FloatArray,
+    min_piece_m: float,
+    origin: FloatArray,
+    fov: FloatArray | None = None,
 ) -> _Pieces:
-    """Cut every polyline at the inner bin borders x = edges[1:-1]; with ``fov`` also drop what
-    lies outside that convex polygon (the truth is clipped to the FOV), without it the parts
-    beyond the outer edges belong to the outer bins. Covariances of new vertices are
-    interpolated along the segment. Pieces shorter than ``min_piece_m`` are dropped."""
+    """Cut every polyline at the inner bin borders, the circles of radius edges[1:-1] around
+    the sensor's ``origin``; with ``fov`` also drop what lies outside that convex polygon (the
+    truth is clipped to the FOV), without it the parts beyond the outer edges belong to the
+    outer bins. Covariances of new vertices are interpolated along the segment. Pieces
+    shorter than ``min_piece_m`` are dropped."""
     if len(table) == 0:
         return _Pieces.empty(table.kind)
     row = table.row_of_vertex
     seg = np.flatnonzero(row[:-1] == row[1:])
     a, d = table.xy[seg], table.xy[seg + 1] - table.xy[seg]
-    s_seg, t = _split_params(a, d, edges[1:-1], fov)
+    origin = np.asarray(origin, dtype=np.float64)
+    s_seg, t = _split_params(a, d, edges[1:-1], origin, fov)
     order = np.lexsort((t, s_seg))
     s_seg, t = s_seg[order], t[order]
     same = np.flatnonzero((s_seg[1:] == s_seg[:-1]) & (t[1:] - t[:-1] > 1e-12))
     sub, t0, t1 = s_seg[same], t[same], t[same + 1]
     mid = a[sub] + (0.5 * (t0 + t1))[:, None] * d[sub]
-    n_bins = edges.shape[0] - 1
-    label = np.clip(np.searchsorted(edges, mid[:, 0], side="right") - 1, 0, n_bins - 1)
+    label = _bin_of(edges, np.hypot(*(mid - origin).T))
     if fov is not None:
         label = np.where(points_in_convex_polygon(mid, fov), label, -1)
     sub_row = row[seg[sub]]
@@ -981,16 +1254,46 @@ class _TruthIndex:
         return cls(table, cKDTree(table.anchor), None, reach)
 
 
+@dataclass(frozen=True, eq=False)
+class _InView:
+    """Truth instances near the FOV of the cycles of a span, in each cycle's VRF.
+
+    Attributes:
+        table: for PO/DL one row per (cycle, landmark) with a vertex inside the FOV (spec
+            §6.5: what a detection may match); for PL one row per piece clipped to the FOV and
+            cut at the bins.
+        cycle: (N,) cycle ordinal of every row.
+        bin: (N,) distance bin of its anchor (PL: of the piece; pieces match within it).
+        in_view: (N,) whether its instance counts as in view for P_D: where the TFM would
+            count a miss if nothing matched it (:func:`_truth_in_fov`).
+        instance: (N,) the (cycle, landmark) instance a row belongs to (PO/DL: the row).
+        view_bin: (N,) the bin its instance counts in for P_D: PO/DL their anchor's, PL the
+            mean of the instance's vertices in view (the SPRT hits or misses a polyline track
+            as a whole, at the mean of its vertices).
+    """
+
+    table: LandmarkTable
+    cycle: IntArray
+    bin: IntArray
+    in_view: BoolArray
+    instance: IntArray
+    view_bin: IntArray
+
+
 def _truth_in_fov(
     ctx: _SensorContext, kind: Kind, truth: _TruthIndex, span: tuple[int, int]
-) -> tuple[LandmarkTable, IntArray, IntArray]:
-    """Truth instances in the FOV of each cycle of ``span``, in that cycle's VRF.
+) -> _InView:
+    """The truth instances of the cycles of ``span`` (:class:`_InView`).
 
-    Returns:
-        (table, cycle, bin): for PO/DL one row per (cycle, landmark) inside by the §6.5 rule
-        (bin −1: not used); for PL one row per piece clipped to the FOV's bins.
+    In view (the denominator of P_D) is what the SPRT's miss term would count as missed had
+    nothing matched it (:mod:`lbl.tfm`): a PO/DL whose vertices (``ALL``; one for ``ANY``)
+    lie inside the FOV at least ``FOV_MISS_MARGIN_M`` from its border, a PL instance with at
+    least ``PL_MISS_MIN_M`` inside that shrunk FOV (then all its pieces); and one the sensor
+    can report at all — within its static limits by the truth's own size (a 1.2 m pillar
+    for a sensor that drops poles over 1 m never gets a track to miss).
     """
-    none = (LandmarkTable.empty(kind), np.zeros(0, np.int64), np.zeros(0, np.int64))
+    z = np.zeros(0, np.int64)
+    none = _InView(LandmarkTable.empty(kind), z, z, np.zeros(0, dtype=bool), z, z)
     if len(truth.table) == 0:
         return none
     poses = ctx.poses[span[0] : span[1]]
@@ -1000,8 +1303,31 @@ def _truth_in_fov(
         polys = shapely.polygons(se2_apply(poses[:, None, :], fov[None, :, :]))
         ic, ig = truth.strtree.query(polys, predicate="intersects")
         inst = _moved(truth.table, ig, None, poses[ic])
-        cut = _cut_at_bins(inst, ctx.edges, ctx.fit.min_piece_m, fov)
-        return cut.table, span[0] + ic[cut.parent].astype(np.int64), cut.bin
+        cut = _cut_at_bins(inst, ctx.edges, ctx.fit.min_piece_m, ctx.origin, fov)
+        cycle = span[0] + ic[cut.parent].astype(np.int64)
+        inner = _cut_at_bins(inst, ctx.edges[[0, -1]], 0.0, ctx.origin, ctx.fov_inner)
+        inner_m = np.bincount(inner.parent, weights=inner.table.length, minlength=len(inst))
+        lim = ctx.sensor.limits
+        w = inst.width
+        width_ok = np.isnan(w) | ((w >= lim.pl_min_width) & (w <= lim.pl_max_width))
+        seen = (inner_m >= max(PL_MISS_MIN_M, lim.pl_min_length)) & width_ok
+        vr = cut.table.row_of_vertex
+        n_inst = len(inst)
+        cnt = np.bincount(cut.parent[vr], minlength=n_inst).astype(np.float64)
+        mean = (
+            np.column_stack(
+                [
+                    np.bincount(cut.parent[vr], weights=cut.table.xy[:, i], minlength=n_inst)
+                    for i in (0, 1)
+                ]
+            )
+            / np.maximum(cnt, 1.0)[:, None]
+        )
+        inst_bin = ctx.bin_of(mean)
+        return _InView(
+            cut.table, cycle, cut.bin, np.asarray(seen[cut.parent], dtype=np.bool_),
+            cut.parent.astype(np.int64), inst_bin[cut.parent],
+        )  # fmt: skip
     assert truth.tree is not None
     centre = fov.mean(axis=0)
     radius = float(np.max(np.hypot(*(fov - centre).T))) + truth.reach_m + 1e-6
@@ -1012,9 +1338,14 @@ def _truth_in_fov(
     order = np.lexsort((ig, ic))
     ic, ig = ic[order], ig[order]
     inst = _moved(truth.table, ig, None, poses[ic])
-    inside = points_in_convex_polygon(inst.ends.reshape(-1, 2), fov).reshape(-1, 2).any(axis=1)
-    keep = np.flatnonzero(inside)
-    return _take(inst, keep), span[0] + ic[keep], np.full(keep.size, -1, dtype=np.int64)
+    ends = points_in_convex_polygon(inst.ends.reshape(-1, 2), fov).reshape(-1, 2)
+    keep = np.flatnonzero(ends.any(axis=1))
+    table = _take(inst, keep)
+    well = points_in_convex_polygon(table.ends.reshape(-1, 2), ctx.fov_inner).reshape(-1, 2)
+    inside = well.all(axis=1) if ctx.miss_all else well.any(axis=1)
+    in_view = np.asarray(inside & passes_limits(table, ctx.sensor.limits), dtype=np.bool_)
+    b = ctx.bin_of(table.anchor)
+    return _InView(table, span[0] + ic[keep], b, in_view, np.arange(keep.size), b)
 
 
 def _same_key_pairs(key_a: IntArray, key_b: IntArray) -> tuple[IntArray, IntArray]:
@@ -1055,27 +1386,29 @@ def _near(
 
 
 def _match_truth(
-    ctx: _SensorContext, kind: Kind, dets: _Rows, truth: _TruthIndex, span: tuple[int, int]
-) -> BoolArray:
-    """Which detections (pieces) match the ground truth one-to-one within their cycle."""
+    ctx: _SensorContext, kind: Kind, dets: _Rows, gt: _InView
+) -> tuple[BoolArray, BoolArray]:
+    """(which detections, which truth instances) are matched one-to-one within their cycle
+    (PL pieces: within their cycle and bin)."""
     real = np.zeros(len(dets.table), dtype=bool)
-    gt, gt_cycle, gt_bin = _truth_in_fov(ctx, kind, truth, span)
-    if len(gt) == 0 or len(dets.table) == 0:
-        return real
+    detected = np.zeros(len(gt.table), dtype=bool)
+    if len(gt.table) == 0 or len(dets.table) == 0:
+        return real, detected
     n_bins = ctx.edges.shape[0] - 1
     if kind is Kind.PL:
         assert dets.bin is not None
-        ig, idet = _same_key_pairs(gt_cycle * n_bins + gt_bin, dets.cycle * n_bins + dets.bin)
+        ig, idet = _same_key_pairs(gt.cycle * n_bins + gt.bin, dets.cycle * n_bins + dets.bin)
     else:
-        ig, idet = _same_key_pairs(gt_cycle, dets.cycle)
-        lam = _row_lambda(gt)[ig] + _row_lambda(dets.table)[idet]
-        ok = _near(gt, dets.table, ig, idet, _gate_radius(lam, ctx.assoc))
+        ig, idet = _same_key_pairs(gt.cycle, dets.cycle)
+        lam = _row_lambda(gt.table)[ig] + _row_lambda(dets.table)[idet]
+        ok = _near(gt.table, dets.table, ig, idet, _gate_radius(lam, ctx.assoc))
         ig, idet = ig[ok], idet[ok]
-    cost = pair_costs(gt, dets.table, ig, idet, ctx.assoc)
+    cost = pair_costs(gt.table, dets.table, ig, idet, ctx.assoc)
     solve = optimal_pairs if ctx.assoc.optimal else greedy_pairs
-    _r, matched = solve(cost.rows, cost.cols, cost.pair_distance)
+    rows, matched = solve(cost.rows, cost.cols, cost.pair_distance)
     real[matched] = True
-    return real
+    detected[rows] = True
+    return real, detected
 
 
 # ---- re-detections ----------------------------------------------------------------------------

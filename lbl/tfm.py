@@ -504,7 +504,7 @@ class TrackingModel:
             return None
         if not self._greedy and near.size and m_n:
             pt, pm = (a.astype(np.int64) for a in optimal_assignment(cost))
-        log_hit, log_fa, miss_inc = self._rate_arrays(params, st, near, pose)
+        log_hit, log_fa, miss_inc = self._rate_arrays(params, st, near, pose, si)
         start, unit = self._fov_edges[si]
         th = self.thresholds
         out = point_update(
@@ -539,7 +539,7 @@ class TrackingModel:
             return None
         if not self._greedy and near.size and hi > lo:
             pt, pm = (a.astype(np.int64) for a in optimal_assignment(cost))
-        log_hit, log_fa, miss_inc = self._rate_arrays(params, st, near, pose)
+        log_hit, log_fa, miss_inc = self._rate_arrays(params, st, near, pose, si)
         start, unit = self._fov_edges[si]
         out = line_update(
             _state_tuple(st), near, pt, pm, resid, (pl.xy, pl.cov, off_all, self._attr[Kind.PL]),
@@ -604,20 +604,28 @@ class TrackingModel:
         return consts, opts
 
     def _rate_arrays(
-        self, params: SprtParams, st: _PointTracks | _LineTracks, near: IntArray, pose: FloatArray
+        self,
+        params: SprtParams,
+        st: _PointTracks | _LineTracks,
+        near: IntArray,
+        pose: FloatArray,
+        si: int,
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """ln P_D + ln(γ/2), ln β_FA and the miss increment for the cycle kernels: with
-        distance-dependent rates per track ``near`` of ``st``, taken at its VRF anchor x (the
-        mean of its vertices), else one constant each (the arithmetic of
+        distance-dependent rates per track ``near`` of ``st``, taken at the distance of its
+        anchor (the mean of its vertices) from the mounting point of sensor ``si`` (the bins
+        of :mod:`lbl.sprtfit`), else one constant each (the arithmetic of
         :func:`lbl.sprt.hit_increment` and :func:`lbl.sprt.miss_increment`)."""
         if not self._rates_per_track(params):
             rv = self._rate_vector(params)
             return rv[0:1], rv[1:2], rv[2:3]
-        x_anchor = np.array(
-            [se2_apply_inverse(pose, st.vertices(int(t))).mean(axis=0)[0] for t in near]
-        )
-        p_d = rate_at(params.p_d_bins, params.distance_bins_m, params.p_d, x_anchor)
-        b_fa = rate_at(params.beta_fa_bins, params.distance_bins_m, params.beta_fa, x_anchor)
+        m = self.cycles.sensors[si].mounting
+        anchor = np.array(
+            [se2_apply_inverse(pose, st.vertices(int(t))).mean(axis=0) for t in near]
+        ).reshape(-1, 2)
+        r = np.hypot(anchor[:, 0] - m.x, anchor[:, 1] - m.y)
+        p_d = rate_at(params.p_d_bins, params.distance_bins_m, params.p_d, r)
+        b_fa = rate_at(params.beta_fa_bins, params.distance_bins_m, params.beta_fa, r)
         return _log_rates(p_d, b_fa, params.p_g, self.gamma)
 
     def _rates_per_track(self, params: SprtParams) -> bool:

@@ -48,17 +48,25 @@ def save_page(pdf: PdfPages, fig: Figure) -> None:
 
 
 def table_page(
-    pdf: PdfPages, title: str, header: Sequence[str], rows: Sequence[Sequence[object]]
+    pdf: PdfPages,
+    title: str,
+    header: Sequence[str],
+    rows: Sequence[Sequence[object]],
+    note: str | None = None,
 ) -> None:
-    """A page holding one table (values formatted by ``str``/``:.3g``)."""
+    """A page holding one table (values formatted by ``str``/``:.3g``), with an optional
+    ``note`` in small print at the foot of the page (what the columns mean, settings)."""
     fig = new_page(title)
+    if note:
+        fig.text(0.05, 0.04, note, fontsize=8, va="bottom", wrap=True)
     ax = fig.add_subplot(111)
     ax.axis("off")
     cells = [[f"{v:.3g}" if isinstance(v, float) else str(v) for v in r] for r in rows]
     if cells:
         tab = ax.table(cellText=cells, colLabels=list(header), loc="upper center", cellLoc="center")
         tab.auto_set_font_size(False)
-        tab.set_fontsize(9)
+        tab.set_fontsize(9 if len(header) <= 12 else 7)
+        tab.auto_set_column_width(list(range(len(header))))  # whole names, nothing cut
         tab.scale(1.0, 1.3)
     else:
         ax.text(0.5, 0.5, "(no data)", ha="center", va="center")

@@ -61,6 +61,7 @@ def test_fit_writes_a_valid_config_with_the_fitted_rates(
 ) -> None:
     out, report = tmp_path / "fitted.xml", tmp_path / "sprt.pdf"
     args = [*_args(files, out, "a", "b"), "--distance-dependent", "--report", str(report)]
+    args += ["--min-events", "0"]  # this short drive has few false events: count them all
     r = CliRunner().invoke(lbl, [*args, "--json", "--bins", "8", "--horizon", "4"])
     assert r.exit_code == 0, r.output
     summary = json.loads(r.output)
@@ -77,10 +78,19 @@ def test_fit_writes_a_valid_config_with_the_fitted_rates(
         assert sprt.beta_nt == pytest.approx(e["beta_nt"], abs=1e-6)
         assert sprt.beta_fa == pytest.approx(max(e["beta_fa"], 1e-3), abs=1e-6)
         assert len(sprt.distance_bins_m) == 9 and len(sprt.p_d_bins) == 8
-        np.testing.assert_allclose(sprt.p_d_bins, np.clip(e["spline"]["p_d"], 1e-3, 1), atol=1e-6)
-        assert sum(e["counts"]["detections"]) > 100
-    # PO and DL have clutter, so their P_D is below 1; PL has none
-    assert entries[("lidar", "PO")]["p_d"] < 0.99 and entries[("lidar", "PL")]["p_d"] == 1.0
+        ev = np.array(e["evident"])
+        np.testing.assert_allclose(
+            np.array(sprt.p_d_bins)[ev], np.clip(e["spline"]["p_d"], 1e-3, 1)[ev], atol=1e-6
+        )
+        assert sum(e["counts"]["detections"]) > 100 and e["truth_cycles"] >= 200
+        assert e["status"] == "fitted" and e["prior"]["p_d"] == 0.8
+    # P_D is the detection probability the simulator was given (0.8, 0.7, 0.9); PO and DL have
+    # clutter, so their precision is below 1, PL has none
+    for name, want in (("PO", 0.8), ("DL", 0.7), ("PL", 0.9)):
+        assert abs(entries[("lidar", name)]["p_d"] - want) < 0.06, name
+    assert entries[("lidar", "PO")]["precision"] < 0.99
+    assert entries[("lidar", "PL")]["precision"] == 1.0
+    assert summary["definition"] == "detection" and summary["degenerate"] == []
     assert report.read_bytes()[:4] == b"%PDF"
     # the fitted config drives the mapping
     m = tmp_path / "map.geojson"
@@ -94,8 +104,10 @@ def test_fit_prints_a_table(files: dict[str, Path], tmp_path: Path) -> None:
     r = CliRunner().invoke(lbl, _args(files, out, "a"))
     assert r.exit_code == 0, r.output
     lines = r.output.splitlines()
-    assert lines[0].split()[:5] == ["sensor", "kind", "P_D", "β_NT", "β_FA"]
+    assert lines[0].split()[:4] == ["sensor", "kind", "status", "cycles"]
+    assert "P_D prior" in lines[0] and "precision" in lines[0]
     assert sum(line.startswith("lidar") for line in lines) == 3
+    assert all(" fitted" in line for line in lines if line.startswith("lidar"))
     assert "fitted config" in lines[-1]
     assert not load_vehicle_config(out).sprt.distance_dependent  # kept from --config
 
@@ -133,6 +145,54 @@ def test_errors_are_one_line_and_write_nothing(files: dict[str, Path], tmp_path:
     assert r.exit_code == 1 and "unknown sensor" in r.output
     r = CliRunner().invoke(lbl, [*_args(files, out, "a"), "--horizon", "1"])
     assert r.exit_code == 2  # a usage error
+
+
+def test_too_little_evidence_keeps_the_prior_and_degenerate_fits_are_refused(
+    files: dict[str, Path], tmp_path: Path
+) -> None:
+    out = tmp_path / "fitted.xml"
+    prior = load_vehicle_config(files["config"])
+    r = CliRunner().invoke(lbl, [*_args(files, out, "a"), "--min-evidence", "100000", "--json"])
+    assert r.exit_code == 0, r.output
+    assert {e["status"] for e in json.loads(r.output)["rates"]} == {"kept (no evidence)"}
+    for kind in (Kind.PO, Kind.DL, Kind.PL):
+        assert load_vehicle_config(out).sensor("lidar").kinds[kind].sprt == (
+            prior.sensor("lidar").kinds[kind].sprt
+        )
+    # a prior whose PO can never confirm a track (β_NT/β_FA < e^B): refused, nothing written
+    lidar = prior.sensors[0]
+    bad = dataclasses.replace(
+        lidar.kinds[Kind.PO], sprt=dataclasses.replace(lidar.kinds[Kind.PO].sprt, beta_nt=0.001)
+    )
+    broken = tmp_path / "broken.xml"
+    write_vehicle_config(
+        dataclasses.replace(
+            prior, sensors=(dataclasses.replace(lidar, kinds={**lidar.kinds, Kind.PO: bad}),)
+        ),
+        broken,
+    )
+    args = _args(files, out := tmp_path / "refused.xml", "a")
+    args[args.index("--config") + 1] = str(broken)
+    r = CliRunner().invoke(lbl, [*args, "--min-evidence", "100000"])
+    assert r.exit_code == 1 and r.output.count("\n") == 1, r.output
+    assert "degenerate" in r.output and "lidar/PO" in r.output and not out.exists()
+    r = CliRunner().invoke(lbl, [*args, "--min-evidence", "100000", "--allow-degenerate"])
+    assert r.exit_code == 0 and out.exists()
+
+
+def test_the_dissertation_definition_writes_the_precision(
+    files: dict[str, Path], tmp_path: Path
+) -> None:
+    out = tmp_path / "fitted.xml"
+    r = CliRunner().invoke(lbl, [*_args(files, out, "a"), "--definition", "dissertation", "--json"])
+    assert r.exit_code == 0, r.output
+    summary = json.loads(r.output)
+    assert summary["definition"] == "dissertation"
+    po = next(e for e in summary["rates"] if e["kind"] == "PO")
+    assert po["p_d"] == po["precision"]
+    assert load_vehicle_config(out).sensor("lidar").kinds[Kind.PO].sprt.p_d == pytest.approx(
+        po["precision"], abs=1e-6
+    )
 
 
 def test_installed_command_runs(files: dict[str, Path], tmp_path: Path) -> None:

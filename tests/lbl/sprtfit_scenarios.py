@@ -10,8 +10,11 @@ detection with probability P_D · f(r / r_max) of every landmark in view — PO:
 the FOV, DL: both ends inside; transient clutter Poisson per cycle, uniform in the FOV; ghosts
 born Poisson per cycle uniform in the FOV, fixed in the world, living an exponential time,
 reported at birth and then with ``ghost_p_d`` per cycle while inside) and the true geometry of
-every cycle, the expected per-bin P_D, β_NT and β_FA that :mod:`lbl.sprtfit` should estimate:
+every cycle, the expected per-bin P_D, precision, β_NT and β_FA that :mod:`lbl.sprtfit` should
+estimate, with its bins over the distance from the sensor (at the VRF origin here):
 
+* P_D per cycle and bin is the mean detection probability of the landmarks in view whose true
+  anchor lies in the bin (the truth is binned without noise);
 * per cycle and bin the real detections R are Poisson-binomial over the landmarks in view, the
   false ones F Poisson (thinning of the Poisson clutter and ghost processes);
 * a detection is a re-detection iff the same object was reported in one of the previous k − 1
@@ -54,6 +57,7 @@ from lbl.simulation.params import (
 )
 from lbl.simulation.trajectory import Trajectory
 from lbl.sprtfit import CycleBinCounts
+from lbl.tfm import FOV_MISS_MARGIN_M
 
 FRAME = LocalFrame(10.67, 52.33)
 FOV = np.array([[0.0, -5.0], [20.0, -5.0], [20.0, 5.0], [0.0, 5.0]])
@@ -120,6 +124,52 @@ def vehicle(kinds: tuple[Kind, ...] = (Kind.PO, Kind.DL), rate_hz: float = 25.0)
     )
 
 
+#: Three sensors looking three ways (name, mounting x, y, yaw°, FOV box x0, x1, y0, y1, rate
+#: Hz, kinds): the rear one's distances run backwards, the left one never sees the solid line
+#: on the right (its PL has clutter and no truth: nothing to fit).
+MULTI = (
+    ("lidar", 0.0, 0.0, 0.0, (0.0, 20.0, -5.0, 5.0), 25.0, (Kind.PO, Kind.DL, Kind.PL)),
+    ("rear", -1.0, 0.0, 180.0, (-16.0, -1.0, -5.0, 5.0), 20.0, (Kind.PO, Kind.DL)),
+    ("left", 0.0, 1.0, 90.0, (-4.0, 6.0, 1.0, 8.0), 15.0, (Kind.PO, Kind.PL)),
+)
+
+
+def multi_vehicle(prior: SprtParams | None = None) -> VehicleConfig:
+    """The three sensors of :data:`MULTI`, every kind with the same ``prior`` rates."""
+    params = prior or SprtParams(p_d=0.8, beta_nt=0.6, beta_fa=0.2)
+    sensors = []
+    for i, (name, mx, my, yaw, (x0, x1, y0, y1), rate, kinds) in enumerate(MULTI):
+        sensors.append(
+            SensorConfig(
+                id=i + 1,
+                name=name,
+                latency_s=0.02,
+                rate_hz=rate,
+                mounting=Mounting(x=mx, y=my, yaw_deg=yaw),
+                fov_vrf=np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]),
+                error_model=ErrorModel("lidar", sigma_d_m=0.05, sigma_alpha_deg=0.3),
+                kinds={k: KindConfig(k, params) for k in kinds},
+            )
+        )
+    return VehicleConfig(
+        name="sprtfit-multi", sensors=tuple(sensors), association=AssociationConfig(p_g=0.999)
+    )
+
+
+def multi_params(p_d: dict[str, float], clutter_per_cycle: float = 0.3) -> SimParams:
+    """Simulator parameters for :func:`multi_vehicle`: the given P_D per ``sensor/KIND``, a
+    flat range curve (so the detection probability of a landmark in view *is* that P_D),
+    transient clutter of every kind, no ghosts, wear, occlusion or bias."""
+    base = sim_params({})
+    sensors = dataclasses.replace(
+        base.sensors,
+        p_d_override=dict(p_d),
+        clutter_per_cycle={k.value: clutter_per_cycle for k in Kind},
+        ghosts_per_min={k.value: 0.0 for k in Kind},
+    )
+    return dataclasses.replace(base, sensors=sensors)
+
+
 @dataclass(frozen=True)
 class Rates:
     """Simulator settings of one kind (per sensor cycle / per minute)."""
@@ -183,9 +233,11 @@ class Expected:
     """Expected per-bin rates and their standard errors (independent-cycle approximation)."""
 
     p_d: FloatArray
+    precision: FloatArray
     beta_nt: FloatArray
     beta_fa: FloatArray
     se_p_d: FloatArray
+    se_precision: FloatArray
     se_beta_nt: FloatArray
     se_beta_fa: FloatArray
 
@@ -195,27 +247,28 @@ DL_CLUTTER_LENGTH_M = (0.5, 4.0)
 DL_CLUTTER_HEADING_SIGMA_DEG = 15.0
 
 
-def clutter_anchor_density(kind: Kind, x: FloatArray) -> FloatArray:
-    """Relative density (mean 1 over the FOV's x range) of the VRF x of clutter anchors.
+def clutter_anchors(kind: Kind, n: int = 200_000) -> FloatArray:
+    """(M, 2) VRF anchors of clutter shapes, a Monte Carlo sample of their distribution.
 
     The simulator draws every clutter shape wholly inside the FOV (rejection sampling of
-    uniform anchors), so a dash's midpoint keeps half its length away from the borders: a
-    Monte Carlo estimate from the documented shape distribution. Points (PO) are uniform.
+    uniform anchors), so a dash's midpoint keeps half its length away from the borders (the
+    documented shape distribution). Points (PO) are uniform in the FOV box.
     """
-    if kind is not Kind.DL:
-        return np.ones_like(x)
     rng = np.random.default_rng(20240601)
-    n = 400_000
     lo, hi = FOV.min(axis=0), FOV.max(axis=0)
+    a = lo + rng.random((n, 2)) * (hi - lo)
+    if kind is not Kind.DL:
+        return np.asarray(a, dtype=np.float64)
     half = rng.uniform(*DL_CLUTTER_LENGTH_M, n) / 2.0
     h = rng.standard_normal(n) * math.radians(DL_CLUTTER_HEADING_SIGMA_DEG)
-    a = lo + rng.random((n, 2)) * (hi - lo)
     d = np.column_stack([np.cos(h), np.sin(h)]) * half[:, None]
     ok = np.all((a - np.abs(d) >= lo) & (a + np.abs(d) <= hi), axis=1)
-    grid = np.linspace(lo[0], hi[0], 201)
-    hist, _ = np.histogram(a[ok, 0], bins=grid, density=True)
-    centres = 0.5 * (grid[:-1] + grid[1:])
-    return np.asarray(np.interp(x, centres, hist) * (hi[0] - lo[0]), dtype=np.float64)
+    return np.asarray(a[ok], dtype=np.float64)
+
+
+def _bin(edges: FloatArray, r: FloatArray) -> IntArray:
+    n_bins = edges.shape[0] - 1
+    return np.clip(np.searchsorted(edges, r, side="right") - 1, 0, n_bins - 1).astype(np.int64)
 
 
 def _pb_pmf(p: FloatArray) -> FloatArray:
@@ -259,15 +312,17 @@ def _estimate(
     sd = np.bincount(b, weights=d, minlength=n_bins)
     mean = s1 / sd
     var = e2 - 2 * mean[b] * e1 + mean[b] ** 2 * d - (e1 - mean[b] * d) ** 2
-    se = np.sqrt(np.bincount(b, weights=var, minlength=n_bins)) / sd
+    se = np.sqrt(np.maximum(np.bincount(b, weights=var, minlength=n_bins), 0.0)) / sd
     return mean, se
 
 
 def _landmark_probabilities(
     res: SimResult, truth: LandmarkMap, kind: Kind, params: SimParams
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """(C, N) detection probability of every landmark in every cycle, (C, N) the VRF x of its
-    anchor (PO point, DL midpoint) and (C, N) the σ of the detected anchor's x (error model)."""
+) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.bool_]]:
+    """(C, N) detection probability of every landmark in every cycle (0 out of view), (C, N)
+    the distance of its anchor (PO point, DL midpoint) from the sensor and (C, N) the σ of the
+    detected anchor's distance (error model), and (C, N) whether it counts as in view for P_D
+    (both ends inside the FOV by the TFM's miss margin, as :mod:`lbl.sprtfit` counts it)."""
     run_ = res.sensors["lidar"]
     poses = res.trajectory.at(run_.meas_t_ns)
     ends = truth[kind].ends  # (N, 2, 2)
@@ -283,18 +338,24 @@ def _landmark_probabilities(
         )
 
     vis = inside(a) & inside(e)
+    lo, hi = FOV.min(axis=0) + FOV_MISS_MARGIN_M, FOV.max(axis=0) - FOV_MISS_MARGIN_M
+    well = np.all((a >= lo) & (a <= hi) & (e >= lo) & (e <= hi), axis=-1)
     mid = 0.5 * (a + e)
+    r = np.hypot(mid[..., 0], mid[..., 1])
     r_max = float(np.max(np.hypot(FOV[:, 0], FOV[:, 1])))
     knots = np.array(params.sensors.range_curve)
-    f = np.interp(np.hypot(mid[..., 0], mid[..., 1]) / r_max, knots[:, 0], knots[:, 1])
+    f = np.interp(r / r_max, knots[:, 0], knots[:, 1])
     p = params.sensors.p_d_override[f"lidar/{kind.value}"] * f * vis
     sensor = run_.sensor
-    var = [
-        sensor_covariance(sensor, q.reshape(-1, 2))[:, 0, 0].reshape(q.shape[:2]) for q in (a, e)
-    ]
+    u = mid / np.maximum(r, 1e-9)[..., None]  # radial unit vector
+
+    def radial_var(q: FloatArray) -> FloatArray:
+        cov = sensor_covariance(sensor, q.reshape(-1, 2)).reshape(*q.shape[:2], 2, 2)
+        return np.asarray(np.einsum("cni,cnij,cnj->cn", u, cov, u), dtype=np.float64)
+
     n_pts = 1.0 if kind is Kind.PO else 2.0
-    sigma = np.sqrt((var[0] + var[1]) / 2.0 / n_pts) * params.sensors.noise_scale
-    return np.clip(p, 0.0, 1.0), mid[..., 0], sigma
+    sigma = np.sqrt((radial_var(a) + radial_var(e)) / 2.0 / n_pts) * params.sensors.noise_scale
+    return np.clip(p, 0.0, 1.0), r, sigma, well
 
 
 def _ghost_means(
@@ -311,27 +372,26 @@ def _ghost_means(
     mu = sp.ghosts_per_min[kind.value] / 60.0 / rate_hz
     n_bins = edges.shape[0] - 1
     x_lo, x_hi = FOV[:, 0].min(), FOV[:, 0].max()
-    x0 = np.linspace(x_lo, x_hi, 4001)[:-1] + (x_hi - x_lo) / 8000.0
-    dens = clutter_anchor_density(kind, x0)
-    dens = dens / dens.sum()
+    born = clutter_anchors(kind, 40_000)  # where ghosts are born, in the VRF of their birth
+    w0 = np.full(born.shape[0], 1.0 / born.shape[0])
     step = speed_mps / rate_hz
     m_max = math.ceil((x_hi - x_lo) / step) + 2
     tot, new, rep = (np.zeros(n_bins) for _ in range(3))
     q = sp.ghost_p_d
     for m in range(m_max):
         surv = math.exp(-m / (rate_hz * sp.ghost_lifetime_s))
-        xm = x0 - step * m
+        xm = born[:, 0] - step * m
         ok = xm >= x_lo
         rho = 1.0 if m == 0 else q
-        none_before = np.ones(x0.size)
+        none_before = np.ones(born.shape[0])
         for j in range(1, min(horizon - 1, m) + 1):
             age = m - j
             if age == 0:
                 none_before[:] = 0.0
             else:
-                none_before *= 1.0 - q * ((x0 - step * age) >= x_lo)
-        b = np.clip(np.searchsorted(edges, xm, side="right") - 1, 0, n_bins - 1)
-        w = mu * surv * rho * ok * dens
+                none_before *= 1.0 - q * ((born[:, 0] - step * age) >= x_lo)
+        b = _bin(edges, np.hypot(xm, born[:, 1]))
+        w = mu * surv * rho * ok * w0
         tot += np.bincount(b, weights=w, minlength=n_bins)
         new += np.bincount(b, weights=w * none_before, minlength=n_bins)
         rep += np.bincount(b, weights=w * (1 - none_before), minlength=n_bins)
@@ -340,7 +400,7 @@ def _ghost_means(
 
 def _padded(p: FloatArray, x: FloatArray, sigma: FloatArray, edges: FloatArray) -> FloatArray:
     """(C·I, M) probabilities that each landmark is detected with its anchor in each
-    (cycle, bin) — the detected x is normal around the true one — 0-padded."""
+    (cycle, bin) — the detected distance is normal around the true one — 0-padded."""
     n_bins = edges.shape[0] - 1
     c_idx, l_idx = np.nonzero(p > 0)
     xs, sg, pv = x[c_idx, l_idx], np.maximum(sigma[c_idx, l_idx], 1e-9), p[c_idx, l_idx]
@@ -379,23 +439,19 @@ def expected_rates(
     """The per-bin rates the simulator's settings imply for one kind (see the module notes)."""
     rate_hz = res.sensors["lidar"].sensor.rate_hz
     n_bins = edges.shape[0] - 1
-    p, x, sigma = _landmark_probabilities(res, truth, kind, params)
+    p, x, sigma, well = _landmark_probabilities(res, truth, kind, params)
     c = p.shape[0]
     miss_before = np.ones_like(p)
     for j in range(1, horizon):
         shifted = np.zeros_like(p)
         shifted[j:] = p[:-j]
         miss_before *= 1.0 - shifted
-    fine = np.linspace(edges[0], edges[-1], 4001)
-    dens = clutter_anchor_density(kind, 0.5 * (fine[1:] + fine[:-1]))
-    fine_bin = np.clip(
-        np.searchsorted(edges, 0.5 * (fine[1:] + fine[:-1]), side="right") - 1, 0, n_bins - 1
-    )
-    share = np.bincount(fine_bin, weights=dens, minlength=n_bins) / dens.sum()  # box FOV
+    anchors = clutter_anchors(kind)
+    share = np.bincount(_bin(edges, np.hypot(*anchors.T)), minlength=n_bins) / anchors.shape[0]
     lam = params.sensors.clutter_per_cycle[kind.value] * share
     g_all, g_new, g_rep = _ghost_means(rate_hz, speed_mps, horizon, params, kind=kind, edges=edges)
     hist = np.repeat(np.arange(c) >= horizon - 1, n_bins)
-    out = []
+    out = [_detection_probability(p, well, x, edges)]
     for p_real, mu, false_share, use in (
         (p, lam + g_all, False, np.ones(c * n_bins, dtype=bool)),
         (p * miss_before, lam + g_new, False, hist),
@@ -405,7 +461,31 @@ def expected_rates(
         cell_bin = np.tile(np.arange(n_bins), c)
         e1, e2, d = _ratio_moments(pad, np.tile(mu, c), false_share=false_share)
         out.append(_estimate(e1[use], e2[use], d[use], cell_bin[use], n_bins))
-    return Expected(out[0][0], out[1][0], out[2][0], out[0][1], out[1][1], out[2][1])
+    (pd, se_pd), (prec, se_prec), (nt, se_nt), (fa, se_fa) = out
+    return Expected(pd, prec, nt, fa, se_pd, se_prec, se_nt, se_fa)
+
+
+def _detection_probability(
+    p: FloatArray, in_view: NDArray[np.bool_], r: FloatArray, edges: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Per bin: the mean over the cycles with a landmark in view of the mean detection
+    probability of the landmarks in view there (the truth binned by its true distance), and
+    its standard error (independent cycles)."""
+    n_bins = edges.shape[0] - 1
+    c_idx, l_idx = np.nonzero(in_view)
+    key = c_idx * n_bins + _bin(edges, r[c_idx, l_idx])
+    pv = p[c_idx, l_idx]
+    n_cells = p.shape[0] * n_bins
+    n = np.bincount(key, minlength=n_cells).astype(np.float64)
+    mean = np.bincount(key, weights=pv, minlength=n_cells) / np.maximum(n, 1)
+    var = np.bincount(key, weights=pv * (1 - pv), minlength=n_cells) / np.maximum(n, 1) ** 2
+    have = n > 0
+    cell_bin = np.tile(np.arange(n_bins), p.shape[0])
+    cycles = np.bincount(cell_bin[have], minlength=n_bins).astype(np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        pd = np.bincount(cell_bin[have], weights=mean[have], minlength=n_bins) / cycles
+        se = np.sqrt(np.bincount(cell_bin[have], weights=var[have], minlength=n_bins)) / cycles
+    return np.where(cycles > 0, pd, np.nan), np.where(cycles > 0, se, np.nan)
 
 
 def with_rates(params: SimParams, kind: Kind, **changes: float) -> SimParams:
@@ -428,11 +508,13 @@ def batch_se(
 
     Args:
         cells: the fit's counts per (drive, cycle, bin).
-        rate: ``p_d``, ``beta_nt`` or ``beta_fa``.
+        rate: ``p_d``, ``precision``, ``beta_nt`` or ``beta_fa``.
         n_bins: number of bins.
         block: cycles per batch.
     """
     if rate == "p_d":
+        num, den, use = cells.truth_detected, cells.truth, np.ones(len(cells), dtype=bool)
+    elif rate == "precision":
         num, den, use = cells.real, cells.detections, np.ones(len(cells), dtype=bool)
     elif rate == "beta_nt":
         num, den, use = cells.new_real, cells.new, cells.history
