@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Collection, Iterable, Iterator, Mapping
+from pathlib import Path
 from typing import Any, TypeVar
 
 import click
@@ -19,6 +21,23 @@ GNSS_MODELS = ("robust", "none")
 DEFAULT_GNSS_MODEL = "robust"
 #: The default of ``PlmOptions.resample_min_m`` (same test).
 DEFAULT_RESAMPLE_MIN_M = 2.0
+
+
+class FiniteRange(click.FloatRange):
+    """:class:`click.FloatRange` that refuses NaN and ±∞ (every bound lets NaN through: NaN
+    compares false), a usage error (exit status 2) naming the option."""
+
+    name = "finite float"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        rv = super().convert(value, param, ctx)
+        if not math.isfinite(rv):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        return rv
+
+
+#: The seed option's type: numpy's generators take seeds ≥ 0.
+SEED = click.IntRange(min=0)
 
 
 def gnss_model_option(command: F) -> F:
@@ -105,3 +124,63 @@ class DriveTimeBar:
     def close(self) -> None:
         """Remove the bar."""
         self._bar.close()
+
+
+def sidecars(path: Path) -> list[Path]:
+    """The files a writer or reader keeps beside ``path``: a CSV's ``.meta.json``."""
+    return [path.with_name(path.name + ".meta.json")] if path.suffix.lower() == ".csv" else []
+
+
+def check_paths(
+    *,
+    inputs: Mapping[str, Path | str | None],
+    outputs: Mapping[str, Path | str | None],
+    folders: Collection[str] = (),
+) -> None:
+    """Refuse, before any work, outputs that would destroy an input or one another.
+
+    Every output (and a CSV's sidecar) must resolve, after symlinks, to none of the inputs
+    (nor to a file inside an input folder, nor be a folder output holding an input) and to no
+    other output;
+    its location must be writable as :func:`formats.io.check_output` asks (a parent folder that
+    exists, no device or FIFO to replace); every input must be a regular file or a folder.
+
+    Args:
+        inputs: option name (as the user typed it: ``"DRIVE"``, ``"--map"``) → path.
+        outputs: option name → path; None entries (options not given) are skipped.
+        folders: the output names that are folders (``ingest -o X.drive``).
+
+    Raises:
+        UsageError: an output collides with an input or another output (exit status 2).
+        FormatError: an output location cannot be written, or an input is not a regular file
+            or folder.
+    """
+    from formats.io import check_input, check_output
+    from lbl.errors import UsageError
+
+    ins: list[tuple[str, Path]] = []
+    for name, p in inputs.items():
+        if p is None or str(p) == "-":
+            continue
+        check_input(p)
+        for q in (Path(p), *sidecars(Path(p))):
+            ins.append((name, q.resolve()))
+    outs: list[tuple[str, Path]] = []
+    for name, p in outputs.items():
+        if p is None or str(p) == "-":
+            continue
+        check_output(p, directory=name in folders)
+        for q in (Path(p), *sidecars(Path(p))):
+            outs.append((name, q.resolve()))
+    for i, (name, out) in enumerate(outs):
+        for in_name, inp in ins:
+            inside_input = inp in out.parents and out.exists()  # a file of an input folder
+            holds_input = name in folders and out in inp.parents  # a folder replaced whole
+            if out == inp or inside_input or holds_input:
+                raise UsageError(
+                    f"{name} {out} would overwrite the input {in_name} ({inp})",
+                    hint="write the output elsewhere",
+                )
+        for other, out2 in outs[:i]:
+            if out == out2 and other != name:
+                raise UsageError(f"{name} and {other} are the same file ({out})")

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 import click
 import numpy as np
 
-from cli.common import echo, echo_json
+from cli.common import FiniteRange, check_paths, echo, echo_json
 from lbl.errors import ConfigError, InputError
 from lbl.landmarks import Kind, LandmarkMap
 
@@ -161,14 +161,14 @@ def write_window_gpkg(result: CompareResult, path: Path) -> None:
 )
 @click.option(
     "--step",
-    type=click.FloatRange(min=0.1),
+    type=FiniteRange(min=0.1),
     default=50.0,
     show_default=True,
     help="Window spacing, metres of travelled distance.",
 )
 @click.option(
     "--radius",
-    type=click.FloatRange(min=0.1),
+    type=FiniteRange(min=0.1),
     default=75.0,
     show_default=True,
     help="Window radius, metres.",
@@ -187,7 +187,7 @@ def write_window_gpkg(result: CompareResult, path: Path) -> None:
 )
 @click.option(
     "--p-g",
-    type=click.FloatRange(0.5, 1.0, max_open=True),
+    type=FiniteRange(0.5, 1.0, max_open=True),
     default=0.99,
     show_default=True,
     help="Gate probability P_G (γ = χ²₂⁻¹(P_G) on d²).",
@@ -201,7 +201,7 @@ def write_window_gpkg(result: CompareResult, path: Path) -> None:
 )
 @click.option(
     "--pl-gate",
-    type=click.FloatRange(min=0.0, min_open=True),
+    type=FiniteRange(min=0.0, min_open=True),
     default=0.75,
     show_default=True,
     help="Polyline gate on d_PL, metres.",
@@ -282,9 +282,10 @@ def compare(
         raise InputError("the window table is .csv or .parquet", where=str(output))
     if report is not None and report.suffix.lower() != ".pdf":
         raise InputError("the report is a .pdf", where=str(report))
-    for out in (output, report):
-        if out is not None and not out.resolve().parent.is_dir():
-            raise InputError("output folder does not exist", where=str(out.parent))
+    check_paths(
+        inputs={"MAP_A": map_a, "MAP_B": map_b, "--trajectory": trajectory},
+        outputs={"-o": output, "-o (its .gpkg)": output.with_suffix(".gpkg"), "--report": report},
+    )
     assoc = dataclasses.replace(
         AssociationConfig(),
         p_g=p_g,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from cli.common import is_quiet
+from cli.common import check_paths, is_quiet
 from formats.maps import READ_FORMATS, STDOUT, WRITE_FORMATS
 from lbl.errors import LblError
 
@@ -44,6 +44,7 @@ def convert(*, src: str, dst: str, to_fmt: str | None, from_fmt: str | None) -> 
             "OUT '-' is standard output and needs a format", hint="give --to gml, geojson or csv"
         )
     out_fmt = map_format(dst, to_fmt, writing=True)  # fail before reading a large input
+    check_paths(inputs={"IN": src}, outputs={"OUT": None if dst == STDOUT else dst})
     lmap = read_map(src, fmt=from_fmt)
     write_map(lmap, dst, fmt=out_fmt)
     if not is_quiet():

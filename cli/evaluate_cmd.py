@@ -8,7 +8,7 @@ from typing import Any
 import click
 import numpy as np
 
-from cli.common import echo, echo_json
+from cli.common import check_paths, echo, echo_json
 
 #: Optional diagnostic columns a pose track may carry (``lbl localise`` writes them).
 DIAGNOSTIC_COLUMNS = ("particles", "ess", "observations")
@@ -65,6 +65,10 @@ def evaluate(
     from lbl.mapping import pose_track_buffer
     from reports.localisation_report import write_localisation_report
 
+    check_paths(
+        inputs={"POSES": poses, "--drive": drive_path, "--map": map_path},
+        outputs={"--report": report},
+    )
     track, extras = read_poses(poses)
     drive = read_any_drive(drive_path, default_vehicle_config())
     if drive.reference is None or len(drive.reference) == 0:

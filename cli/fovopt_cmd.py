@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from cli.common import echo, echo_json, gnss_model_option, is_quiet, load_config
+from cli.common import SEED, echo, echo_json, gnss_model_option, is_quiet, load_config
 
 if TYPE_CHECKING:
     from cli.fovopt_engine import Experiment, OnDone
@@ -92,7 +92,7 @@ FRONT_CAMERA = "front_camera"
     help="Local worker processes (default: the cores; 0 = serial, no Dask); with --scheduler, "
     "wait for that many workers.",
 )
-@click.option("--seed", type=int, help="Seed of every run (default: the config's).")
+@click.option("--seed", type=SEED, help="Seed of every run (default: the config's).")
 @click.option(
     "--camera", default=FRONT_CAMERA, show_default=True, help="The sensor whose FOV is optimised."
 )

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import click
 
-from cli.common import echo, echo_json, load_config, progress
+from cli.common import check_paths, echo, echo_json, load_config, progress
 from lbl.drive import WEATHER
 from lbl.errors import InputError
 
@@ -120,6 +120,11 @@ def ingest(
 
     if output.suffix != SUFFIX:
         raise InputError("the output must be a NAME.drive folder", where=str(output))
+    check_paths(
+        inputs={"SOURCE": source, "--config": config_path},
+        outputs={"-o": output},
+        folders=("-o",),
+    )
     config = load_config(config_path)
     bar = _MessageBar()
     try:

@@ -13,7 +13,10 @@ import numpy as np
 
 from cli.common import (
     DEFAULT_RESAMPLE_MIN_M,
+    SEED,
     DriveTimeBar,
+    FiniteRange,
+    check_paths,
     echo,
     echo_json,
     gnss_model_option,
@@ -52,13 +55,14 @@ POSE_SUFFIXES = (".csv", ".parquet")
 )
 @click.option(
     "--particles",
-    type=click.IntRange(min=1),
-    help="Largest particle count F_max (F_min becomes min(F_min, N)).",
+    type=click.IntRange(min=1, max=1_000_000),
+    help="Largest particle count F_max (F_min becomes min(F_min, N)); at most 10⁶, which "
+    "already takes gigabytes (the sensor model keeps particles × observations × landmarks).",
 )
-@click.option("--seed", type=int, help="Seed of every random draw (default: the config's).")
+@click.option("--seed", type=SEED, help="Seed of every random draw (default: the config's).")
 @click.option(
     "--rate",
-    type=click.FloatRange(min=0.1, max=1000.0),
+    type=FiniteRange(min=0.1, max=1000.0),
     help="Output rate, Hz (default: the config's PLM rate, 10 Hz).",
 )
 @click.option(
@@ -73,7 +77,7 @@ POSE_SUFFIXES = (".csv", ".parquet")
 )
 @click.option(
     "--gnss-sigma-scale",
-    type=click.FloatRange(min=0.0, min_open=True, max=100.0),
+    type=FiniteRange(min=0.0, min_open=True, max=100.0),
     default=1.0,
     show_default=True,
     help="Factor on the GNSS σ in the particle weights (> 1 weakens the GNSS further).",
@@ -81,7 +85,7 @@ POSE_SUFFIXES = (".csv", ".parquet")
 @click.option(
     "--gnss-tau",
     "gnss_tau_s",
-    type=click.FloatRange(min=0.0, max=3600.0),
+    type=FiniteRange(min=0.0, max=3600.0),
     default=30.0,
     show_default=True,
     help="Correlation time of the GNSS error, seconds (single-point receivers: tens of "
@@ -92,7 +96,7 @@ POSE_SUFFIXES = (".csv", ".parquet")
 @click.option(
     "--resample-min",
     "resample_min_m",
-    type=click.FloatRange(min=0.0, max=1000.0),
+    type=FiniteRange(min=0.0, max=1000.0),
     default=DEFAULT_RESAMPLE_MIN_M,
     show_default=True,
     help="Resample the particles only once the car has moved this far since the last time, "
@@ -156,6 +160,11 @@ def localise(
         )
     if map_out is not None:
         map_format(map_out, writing=True)
+    check_paths(
+        inputs={"DRIVE": drive, "--map": map_path, "--config": config_path},
+        outputs={"-o": output, "-o (its .gpkg)": output.with_suffix(".gpkg"),
+                 "--map-out": map_out, "--report": report},
+    )  # fmt: skip
     cfg = load_config(config_path, seed=seed, sensors=sensors)
     if particles is not None:
         plm = dataclasses.replace(cfg.plm, f_max=particles, f_min=min(cfg.plm.f_min, particles))

@@ -1,13 +1,18 @@
 """The ``lbl`` click group with its central error handler.
 
-An :class:`~lbl.errors.LblError` is printed as one line on stderr and exits with status 1; click
-usage errors exit with 2. Anything else escaping is a bug and shows its traceback.
+An :class:`~lbl.errors.LblError` is printed as one line on stderr and exits with status 1
+(:class:`~lbl.errors.UsageError` and click's usage errors with 2). Anything else escaping is a
+bug and shows its traceback.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import sys
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import click
@@ -18,6 +23,12 @@ from lbl.errors import LblError
 log = logging.getLogger("lbl")
 
 
+def _printable(text: str) -> str:
+    """One line, whatever a file name or a parser's message holds (newlines, control
+    characters shown escaped)."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
 class LblGroup(click.Group):
     """A click group that turns :class:`LblError` into one line and exit status 1."""
 
@@ -25,8 +36,8 @@ class LblGroup(click.Group):
         try:
             return super().invoke(ctx)
         except LblError as exc:
-            click.echo(f"lbl: error: {exc.one_line()}", err=True)
-            ctx.exit(1)
+            click.echo(f"lbl: error: {_printable(exc.one_line())}", err=True)
+            ctx.exit(exc.exit_code)
         except KeyboardInterrupt:
             click.echo("lbl: interrupted", err=True)
             ctx.exit(130)
@@ -48,9 +59,50 @@ def lbl(ctx: click.Context, verbose: int, quiet: bool) -> None:
         logging.ERROR if quiet else (logging.WARNING, logging.INFO, logging.DEBUG)[min(verbose, 2)]
     )
     logging.basicConfig(level=level, format="lbl: %(levelname)s: %(message)s", stream=sys.stderr)
+    for notice in _NOTICES:
+        log.info("%s", notice)
     ctx.ensure_object(dict)
     ctx.obj["quiet"] = quiet
     ctx.obj["verbose"] = verbose
+
+
+#: One-line notices of the start-up, logged (at INFO) once logging is set up.
+_NOTICES: list[str] = []
+
+
+def numba_cache_dir(package: Path, env: Mapping[str, str]) -> Path | None:
+    """Where the compiled kernels are cached when numba's own choice would fail, else None.
+
+    numba caches next to the sources (``lbl/__pycache__``); a read-only install (a container
+    image, a shared site-packages, a user other than the installer) cannot write there, and
+    ``cache=True`` then stops every command with "cannot cache function …: no locator
+    available". The cache then goes to ``$XDG_CACHE_HOME/lbl/numba`` (``~/.cache/lbl/numba``),
+    or beside the temporary files if that cannot be made either. ``NUMBA_CACHE_DIR`` set by
+    the user is kept.
+    """
+    if env.get("NUMBA_CACHE_DIR") or os.access(package, os.W_OK):
+        return None
+    base = Path(env.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    for candidate in (
+        base / "lbl" / "numba",
+        Path(tempfile.gettempdir()) / f"lbl-numba-{os.getuid()}",
+    ):
+        try:
+            candidate.mkdir(parents=True, exist_ok=True)
+        except OSError:
+            continue
+        if os.access(candidate, os.W_OK):
+            return candidate
+    return None
+
+
+def _use_writable_numba_cache() -> None:
+    import lbl as package
+
+    where = numba_cache_dir(Path(package.__file__).parent, os.environ)
+    if where is not None:
+        os.environ["NUMBA_CACHE_DIR"] = str(where)
+        _NOTICES.append(f"the package folder is read-only: compiled kernels are cached in {where}")
 
 
 def _register() -> None:
@@ -91,6 +143,7 @@ def _register() -> None:
     lbl.add_command(warmup_cmd.warm_up)
 
 
+_use_writable_numba_cache()
 _register()
 
 

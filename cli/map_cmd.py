@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from cli.common import DriveTimeBar, echo, echo_json, load_config
+from cli.common import SEED, DriveTimeBar, FiniteRange, check_paths, echo, echo_json, load_config
 
 
 def mml_line(mml: dict[str, dict[str, int]]) -> str:
@@ -54,13 +54,13 @@ def mml_line(mml: dict[str, dict[str, int]]) -> str:
 )
 @click.option(
     "--tracks-rate",
-    type=click.FloatRange(min=0.1),
+    type=FiniteRange(min=0.1, max=1000.0),
     default=10.0,
     show_default=True,
     help="Rate of the track stream, Hz.",
 )
 @click.option("--report", type=click.Path(path_type=Path), help="Write a PDF report.")
-@click.option("--seed", type=int, help="Seed recorded in the outputs (default: the config's).")
+@click.option("--seed", type=SEED, help="Seed recorded in the outputs (default: the config's).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def map_(
     *,
@@ -97,6 +97,10 @@ def map_(
     from reports.map_report import write_map_report
 
     map_format(output, writing=True)  # fail on a bad extension before the work
+    check_paths(
+        inputs={"DRIVE": drive, "--config": config_path},
+        outputs={"-o": output, "--tracks": tracks, "--report": report},
+    )
     cfg = load_config(config_path, seed=seed, sensors=sensors)
     data = read_drive(drive)
     bar = DriveTimeBar("mapping")

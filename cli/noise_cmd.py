@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from cli.common import echo
+from cli.common import SEED, FiniteRange, check_paths, echo
 
 
 @click.command("noise")
@@ -21,21 +21,21 @@ from cli.common import echo
 )
 @click.option(
     "--sigma-long",
-    type=click.FloatRange(min=0),
+    type=FiniteRange(min=0),
     default=0.75,
     show_default=True,
     help="Longitudinal σ, metres.",
 )
 @click.option(
     "--sigma-lat",
-    type=click.FloatRange(min=0),
+    type=FiniteRange(min=0),
     default=0.75,
     show_default=True,
     help="Lateral σ, metres.",
 )
 @click.option(
     "--sigma-heading",
-    type=click.FloatRange(min=0),
+    type=FiniteRange(min=0),
     default=0.5,
     show_default=True,
     help="Heading σ, degrees.",
@@ -49,12 +49,12 @@ from cli.common import echo
 )
 @click.option(
     "--gnss-rate",
-    type=click.FloatRange(min=0.1),
+    type=FiniteRange(min=0.1),
     default=10.0,
     show_default=True,
     help="Rate of the noised GNSS, Hz.",
 )
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the noise.")
+@click.option("--seed", type=SEED, default=0, show_default=True, help="Seed of the noise.")
 def noise(
     *,
     drive: Path,
@@ -83,6 +83,7 @@ def noise(
     from lbl.noising import NoiseParams, noise_drive
 
     params = NoiseParams(sigma_long, sigma_lat, sigma_heading, interval)
+    check_paths(inputs={"DRIVE": drive}, outputs={"-o": output}, folders=("-o",))
     src = read_drive(drive)
     noised = noise_drive(src, params, np.random.default_rng(seed), gnss_rate_hz=gnss_rate)
     extra = dict(noised.extra)

@@ -17,7 +17,8 @@ from typing import Any
 import click
 import numpy as np
 
-from cli.common import echo, echo_json, is_quiet
+from cli.common import SEED, FiniteRange, check_paths, echo, echo_json, is_quiet
+from formats.io import json_loads
 from lbl.drive import WEATHER
 from lbl.errors import InputError
 
@@ -43,7 +44,7 @@ def _params(path: Path | None, weather: str | None, write_cov: bool) -> Any:
     params = SimParams()
     if path is not None:
         try:
-            data = json.loads(path.read_text(encoding="utf-8"))
+            data = json_loads(path.read_text(encoding="utf-8"))
         except OSError as exc:
             raise InputError(
                 f"cannot read simulation parameters: {exc.strerror}", where=str(path)
@@ -224,7 +225,7 @@ class _Bar:
 )
 @click.option(
     "--laps",
-    type=click.IntRange(min=1),
+    type=click.IntRange(min=1, max=1000),
     default=1,
     show_default=True,
     help="Drive the route this many times (the way back between laps through the "
@@ -240,7 +241,7 @@ class _Bar:
 )
 @click.option(
     "--seed",
-    type=int,
+    type=SEED,
     default=0,
     show_default=True,
     help="Seed of every random draw; equal seeds give byte-identical output.",
@@ -373,6 +374,13 @@ def _drive(
         storage = {".db3": "sqlite3", ".mcap": "mcap"}.get(bag.suffix.lower())
         if storage is None:
             raise InputError("--bag must end in .db3 or .mcap", where=str(bag))
+    route_file = Path(route) if Path(route).exists() else None
+    check_paths(
+        inputs={"--map": map_path, "--config": config_path, "--params": params_path,
+                "--route": route_file},
+        outputs={"-o": output, "--seen-map": seen_map},
+        folders=("-o",),
+    )  # fmt: skip
     params = _params(params_path, weather, write_cov)
     config = _config(config_path)
     lmap = read_map(map_path)
@@ -519,11 +527,11 @@ def params_cmd() -> None:
 )
 @click.option(
     "--length-km",
-    type=click.FloatRange(min=0.2),
+    type=FiniteRange(min=0.2),
     default=None,
     help="Length of the road [default: 20, or --params world.length_km].",
 )
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the world.")
+@click.option("--seed", type=SEED, default=0, show_default=True, help="Seed of the world.")
 @click.option(
     "--params",
     "params_path",

@@ -11,7 +11,7 @@ from typing import Any
 import click
 from tqdm import tqdm
 
-from cli.common import echo, echo_json, is_quiet, load_config
+from cli.common import check_paths, echo, echo_json, is_quiet, load_config
 
 log = logging.getLogger("lbl")
 
@@ -159,7 +159,7 @@ def _print_table(fit: Any, prior: Any, fitted: Any) -> None:
 )
 @click.option(
     "--horizon",
-    type=click.IntRange(min=2),
+    type=click.IntRange(min=2, max=100),
     default=5,
     show_default=True,
     help="k: a detection matching one of the previous k−1 cycles is a re-detection.",
@@ -254,6 +254,14 @@ def sprt_fit(
     from lbl.sprtfit import SprtFitConfig, apply_fit, degenerate_kinds, fit_drive, pool
     from reports.sprtfit_report import write_sprtfit_report
 
+    check_paths(
+        inputs={
+            **{f"DRIVE {p}": p for p in drives},
+            "--ground-truth": truth_path,
+            "--config": config_path,
+        },
+        outputs={"-o": output, "--report": report},
+    )
     base = load_config(config_path)  # what is written back: --sensors only selects the fit
     cfg = load_config(config_path, sensors=sensors)
     fit_cfg = SprtFitConfig(

@@ -31,7 +31,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
-from formats.io import atomic_path, sha256_file
+from formats.io import atomic_path, json_loads, sha256_file
 from lbl import __version__
 from lbl.config import VehicleConfig
 from lbl.drive import Detections, Drive, EgoMotion, GnssTrack
@@ -303,7 +303,7 @@ def read_manifest(path: Path | str) -> dict[str, Any]:
             hint="re-run lbl ingest",
         )
     try:
-        manifest = json.loads((root / MANIFEST).read_text(encoding="utf-8"))
+        manifest = json_loads((root / MANIFEST).read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise FormatError(f"damaged manifest: {exc}", where=where) from None
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:

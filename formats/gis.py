@@ -33,7 +33,7 @@ import pandas as pd
 import shapely
 from numpy.typing import NDArray
 
-from formats.io import atomic_path
+from formats.io import atomic_path, json_loads
 from formats.maps import (
     COORD_DECIMALS,
     MapBuilder,
@@ -307,7 +307,7 @@ def read_geojson(path: Path | str) -> LandmarkMap:
     check_readable(p)
     where = str(p)
     try:
-        doc = json.loads(p.read_bytes())
+        doc = json_loads(p.read_bytes())
     except UnicodeDecodeError:
         raise FormatError("not a GeoJSON file: not UTF-8 text", where=where) from None
     except json.JSONDecodeError as exc:
@@ -501,7 +501,7 @@ def _read_sidecar(path: Path) -> dict[str, Any] | None:
     if not side.exists():
         return None
     try:
-        doc = json.loads(side.read_text(encoding="utf-8"))
+        doc = json_loads(side.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise FormatError(f"unreadable metadata sidecar: {exc}", where=str(side)) from None
     meta = doc.get("lbl_metadata") if isinstance(doc, dict) else None

@@ -1,16 +1,64 @@
-"""Small file helpers shared by all writers: atomic output, hashing."""
+"""Small file helpers shared by all readers and writers: atomic output, safe JSON, hashing."""
 
 from __future__ import annotations
 
 import contextlib
 import hashlib
+import json
 import os
 import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 from lbl.errors import FormatError
+
+#: Characters of the target's name kept in a temporary's name (names stay below 255 bytes).
+_TMP_NAME_CHARS = 60
+
+
+def check_output(path: Path | str, *, directory: bool = False) -> Path:
+    """Refuse an output location that cannot be written safely, before any work is done.
+
+    Raises:
+        FormatError: the parent is missing or not a folder; the output exists and is a folder
+            (for a file output), a file (for a folder output), or neither a regular file nor a
+            folder (a device, a FIFO, a socket: an atomic rename would replace it).
+    """
+    target = Path(path)
+    parent = target.parent if str(target.parent) else Path(".")
+    if not parent.exists():
+        raise FormatError("output folder does not exist", where=str(parent))
+    if not parent.is_dir():
+        raise FormatError("the output's folder is a file", where=str(parent))
+    if target.exists() or target.is_symlink():
+        if target.is_dir() and not directory:
+            raise FormatError("output is an existing folder, not a file", where=str(target))
+        if directory and not target.is_dir():
+            raise FormatError("output is an existing file, not a folder", where=str(target))
+        if not (target.is_dir() or target.is_file()):
+            raise FormatError(
+                "output exists and is not a regular file (a device, FIFO or socket): "
+                "refusing to replace it",
+                where=str(target),
+            )
+    return target
+
+
+def check_input(path: Path | str) -> Path:
+    """Refuse an input that is neither a regular file nor a folder (a FIFO would block for
+    ever, a device never end).
+
+    Raises:
+        FormatError: it is missing or not a regular file or folder.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise FormatError("no such file or folder", where=str(p))
+    if not (p.is_file() or p.is_dir()):
+        raise FormatError("not a regular file or folder (a device, FIFO or socket)", where=str(p))
+    return p
 
 
 @contextlib.contextmanager
@@ -19,16 +67,16 @@ def atomic_path(path: Path | str, *, directory: bool = False) -> Iterator[Path]:
 
     A failing write therefore never leaves a half-written output (and never destroys an older
     file of the same name). With ``directory=True`` the temporary is a directory that replaces a
-    directory at ``path``.
+    directory at ``path``: the old one is first renamed aside and removed only once the new one
+    is in place, so that an interruption leaves one of them whole. An output that exists and is
+    not a regular file (a device, a FIFO) is refused, never replaced (:func:`check_output`).
 
     Raises:
-        FormatError: the parent folder does not exist or is not writable.
+        FormatError: the output location cannot be written (:func:`check_output`).
     """
-    target = Path(path)
+    target = check_output(path, directory=directory)
     parent = target.parent if str(target.parent) else Path(".")
-    if not parent.is_dir():
-        raise FormatError("output folder does not exist", where=str(parent))
-    prefix = f".{target.name}.tmp-"
+    prefix = f".{target.name[:_TMP_NAME_CHARS]}.tmp-"
     try:
         if directory:
             tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
@@ -39,18 +87,31 @@ def atomic_path(path: Path | str, *, directory: bool = False) -> Iterator[Path]:
             tmp.unlink()
     except OSError as exc:
         raise FormatError(f"cannot write here: {exc.strerror}", where=str(parent)) from None
+    aside: Path | None = None
     try:
         yield tmp
         if tmp.exists():  # mkstemp/mkdtemp create owner-only entries: honour the umask
             os.chmod(tmp, (0o777 if tmp.is_dir() else 0o666) & ~_umask())
+        check_output(target, directory=directory)  # it may have changed meanwhile
         if directory and target.is_dir():
-            shutil.rmtree(target)
-        os.replace(tmp, target)
+            aside = Path(
+                tempfile.mkdtemp(prefix=f".{target.name[:_TMP_NAME_CHARS]}.old-", dir=parent)
+            )
+            os.replace(target, aside / target.name)
+            try:
+                os.replace(tmp, target)
+            except OSError:
+                os.replace(aside / target.name, target)  # the old one back
+                raise
+        else:
+            os.replace(tmp, target)
     finally:
         if tmp.is_dir():
             shutil.rmtree(tmp, ignore_errors=True)
         elif tmp.exists():
             tmp.unlink()
+        if aside is not None:
+            shutil.rmtree(aside, ignore_errors=True)
 
 
 def _umask() -> int:
@@ -66,3 +127,35 @@ def sha256_file(path: Path | str, chunk: int = 1 << 20) -> str:
         while block := fh.read(chunk):
             h.update(block)
     return h.hexdigest()
+
+
+#: The range of the int64 columns every id and stamp ends up in.
+_INT64 = (-(2**63), 2**63 - 1)
+
+
+def json_loads(data: str | bytes) -> Any:
+    """:func:`json.loads` for untrusted files: integers beyond int64 (ids, stamps) and nesting
+    deeper than the interpreter can follow raise :class:`json.JSONDecodeError` — which every
+    reader already turns into a one-line error — instead of an OverflowError later or a
+    RecursionError now.
+
+    >>> json_loads('{"a": [1, 2]}')
+    {'a': [1, 2]}
+    >>> json_loads("[" * 100_000 + "]" * 100_000)
+    Traceback (most recent call last):
+    json.decoder.JSONDecodeError: nested too deeply: line 1 column 1 (char 0)
+    """
+
+    def parse_int(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:  # more digits than Python converts
+            raise json.JSONDecodeError("integer too long", "", 0) from None
+        if not _INT64[0] <= value <= _INT64[1]:
+            raise json.JSONDecodeError(f"integer {text[:24]} beyond the 64-bit range", "", 0)
+        return value
+
+    try:
+        return json.loads(data, parse_int=parse_int)
+    except RecursionError:
+        raise json.JSONDecodeError("nested too deeply", "", 0) from None

@@ -205,6 +205,8 @@ def check_readable(path: Path) -> None:
         raise FormatError("no such file", where=str(path))
     if path.is_dir():
         raise FormatError("is a folder, not a map file", where=str(path))
+    if not path.is_file():  # a FIFO would block for ever, a device never end
+        raise FormatError("not a regular file (a device, FIFO or socket)", where=str(path))
     if not os.access(path, os.R_OK):
         raise FormatError("file is not readable", where=str(path))
 

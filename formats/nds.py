@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from formats.io import atomic_path
+from formats.io import atomic_path, json_loads
 from formats.maps import (
     MapBuilder,
     check_readable,
@@ -522,7 +522,7 @@ def _parse_meta(
 
     def load(key: str) -> Any:
         try:
-            return json.loads(meta[key])
+            return json_loads(meta[key])
         except (KeyError, TypeError, json.JSONDecodeError):
             raise FormatError(f"meta table: {key!r} missing or not JSON", where=where) from None
 

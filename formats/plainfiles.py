@@ -41,7 +41,7 @@ import pyarrow.parquet as pq
 import shapely
 from numpy.typing import NDArray
 
-from formats.io import atomic_path
+from formats.io import atomic_path, json_loads
 from lbl.config import VehicleConfig
 from lbl.drive import (
     WEATHER,
@@ -404,7 +404,7 @@ def _read_detections(table: _Table, config: VehicleConfig | None) -> tuple[Detec
 
 def _read_meta(path: Path) -> dict[str, Any]:
     try:
-        meta = json.loads(path.read_text(encoding="utf-8"))
+        meta = json_loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"cannot read: {exc}", where=str(path)) from None
     except json.JSONDecodeError as exc:

@@ -45,7 +45,7 @@ from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from formats.io import atomic_path
+from formats.io import atomic_path, json_loads
 from lbl.config import VehicleConfig
 from lbl.drive import (
     WEATHER,
@@ -308,7 +308,7 @@ class _Collector:
 
     def _metadata(self, topic: _Topic, text: str, i: int) -> None:
         try:
-            meta = json.loads(text)
+            meta = json_loads(text)
         except json.JSONDecodeError as exc:
             raise InputError(
                 f"drive metadata is not JSON: {exc.msg}",

@@ -637,6 +637,8 @@ def load_vehicle_config(path: Path | str) -> VehicleConfig:
             line and element.
     """
     p = Path(path)
+    if p.exists() and not p.is_file():  # a folder; a FIFO would block for ever
+        raise FormatError("not a regular file: no vehicle config", where=str(p))
     tree = _parse_file(p)
     root = tree.getroot()
     qname = etree.QName(root)

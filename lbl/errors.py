@@ -11,11 +11,16 @@ from __future__ import annotations
 class LblError(Exception):
     """Base of every error a user can cause.
 
+    Attributes:
+        exit_code: the command line's exit status for it (1; usage mistakes 2).
+
     Args:
         message: what went wrong, one sentence without a trailing full stop.
         where: the place: ``file:line``, ``file: topic /x, stamp 123``, record number, …
         hint: what to do about it, optional.
     """
+
+    exit_code = 1
 
     def __init__(self, message: str, *, where: str | None = None, hint: str | None = None) -> None:
         self.message = message
@@ -51,3 +56,10 @@ class MapError(LblError):
 
 class LocalisationError(LblError):
     """Localisation cannot run or was given inconsistent inputs."""
+
+
+class UsageError(LblError):
+    """The command was called wrongly: options that contradict each other, an output that would
+    overwrite an input (exit status 2, as click's usage errors)."""
+
+    exit_code = 2

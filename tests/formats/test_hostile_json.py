@@ -1,0 +1,78 @@
+"""JSON from untrusted files: deep nesting and integers beyond int64 give one-line errors
+(issue [hostile] 3.), in every reader that parses JSON."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from formats.drive import read_drive
+from formats.io import json_loads
+from formats.maps import read_map, write_map
+from lbl.errors import FormatError, LblError
+from lbl.landmarks import Kind, Landmark, LandmarkMap, LandmarkTable, MapMetadata
+
+DEEP = "[" * 100_000 + "]" * 100_000
+
+
+def _map() -> LandmarkMap:
+    pole = Landmark(Kind.PO, "pole", np.array([[1.0, 2.0]]))
+    return LandmarkMap(
+        {Kind.PO: LandmarkTable.from_landmarks(Kind.PO, [pole])}, MapMetadata(8.4, 49.0)
+    )
+
+
+@pytest.mark.parametrize(
+    "text",
+    [DEEP, '{"a": 99999999999999999999}', '{"a": -9223372036854775809}', "[" + "9" * 5000 + "]"],
+)
+def test_json_loads_refuses_what_later_code_cannot_hold(text: str) -> None:
+    with pytest.raises(json.JSONDecodeError):
+        json_loads(text)
+    assert json_loads('{"a": 9223372036854775807}') == {"a": 2**63 - 1}
+
+
+def _one_line(exc: LblError) -> str:
+    line = exc.one_line()
+    assert "\n" not in line
+    return line
+
+
+def test_a_geojson_map_nested_too_deep_or_with_a_huge_id(tmp_path: Path) -> None:
+    deep = tmp_path / "deep.geojson"
+    deep.write_text(DEEP)
+    with pytest.raises(FormatError) as e:
+        read_map(deep)
+    assert "nested too deeply" in _one_line(e.value) and "deep.geojson" in _one_line(e.value)
+    ok = tmp_path / "ok.geojson"
+    write_map(_map(), ok)
+    doc = json.loads(ok.read_text())
+    doc["features"][0]["properties"]["id"] = 10**20
+    huge = tmp_path / "huge.geojson"
+    huge.write_text(json.dumps(doc))
+    with pytest.raises(FormatError) as e:
+        read_map(huge)
+    assert "64-bit" in _one_line(e.value)
+
+
+def test_a_csv_maps_sidecar_nested_too_deep(tmp_path: Path) -> None:
+    path = tmp_path / "m.csv"
+    write_map(_map(), path)
+    (tmp_path / "m.csv.meta.json").write_text(DEEP)
+    with pytest.raises(FormatError) as e:
+        read_map(path)
+    assert "m.csv.meta.json" in _one_line(e.value)
+
+
+def test_a_drive_manifest_nested_too_deep(tmp_path: Path) -> None:
+    from formats.drive import MANIFEST
+
+    folder = tmp_path / "x.drive"
+    folder.mkdir()
+    (folder / MANIFEST).write_text(DEEP)
+    with pytest.raises(FormatError) as e:
+        read_drive(folder)
+    assert "nested too deeply" in _one_line(e.value)
