@@ -87,7 +87,7 @@ def load_config(path: str | None, *, seed: int | None = None, sensors: str | Non
     import dataclasses
 
     from formats.vehicle_config import default_vehicle_config, load_vehicle_config
-    from lbl.errors import ConfigError
+    from lbl.errors import UsageError
 
     cfg = load_vehicle_config(path) if path else default_vehicle_config()
     if seed is not None:
@@ -96,7 +96,7 @@ def load_config(path: str | None, *, seed: int | None = None, sensors: str | Non
         wanted = [s.strip() for s in sensors.split(",") if s.strip()]
         unknown = sorted(set(wanted) - set(cfg.sensor_names))
         if unknown:
-            raise ConfigError(
+            raise UsageError(
                 f"--sensors names unknown sensor(s) {unknown}",
                 hint=f"known: {', '.join(cfg.sensor_names)}",
             )

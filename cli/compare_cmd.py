@@ -10,7 +10,7 @@ import click
 import numpy as np
 
 from cli.common import FiniteRange, check_paths, echo, echo_json
-from lbl.errors import ConfigError, InputError
+from lbl.errors import InputError, LblError, UsageError
 from lbl.landmarks import Kind, LandmarkMap
 
 if TYPE_CHECKING:
@@ -26,11 +26,14 @@ _METRICS = ("n_a", "n_b", "rp", "fp", "fn", "precision", "recall", "f1", "count_
 
 def parse_kinds(text: str) -> tuple[Kind, ...]:
     """``PO,DL,PL`` → kinds in the given order (no duplicates)."""
-    kinds = tuple(Kind.parse(t) for t in text.split(",") if t.strip())
+    try:
+        kinds = tuple(Kind.parse(t) for t in text.split(",") if t.strip())
+    except LblError as exc:
+        raise UsageError(f"--kinds: {exc.message}", hint=exc.hint) from None
     if not kinds:
-        raise ConfigError("--kinds names no kind", hint="e.g. --kinds PO,DL,PL")
+        raise UsageError("--kinds names no kind", hint="e.g. --kinds PO,DL,PL")
     if len(set(kinds)) != len(kinds):
-        raise ConfigError(f"--kinds {text!r} names a kind twice")
+        raise UsageError(f"--kinds {text!r} names a kind twice")
     return kinds
 
 
@@ -47,7 +50,7 @@ def parse_sigma(text: str) -> dict[Kind, float]:
             name, _, value = item.partition("=")
             out[Kind.parse(name)] = float(value)
     except ValueError:
-        raise ConfigError(
+        raise UsageError(
             f"--default-sigma {text!r} is not KIND=METRES,…", hint="e.g. PO=0.1,DL=0.1,PL=0.1"
         ) from None
     return out
@@ -279,9 +282,9 @@ def compare(
     from lbl.config import AssociationConfig, CovarianceMode, PlMergeConfig
 
     if output.suffix.lower() not in TABLE_SUFFIXES:
-        raise InputError("the window table is .csv or .parquet", where=str(output))
+        raise UsageError("the window table is .csv or .parquet", where=str(output))
     if report is not None and report.suffix.lower() != ".pdf":
-        raise InputError("the report is a .pdf", where=str(report))
+        raise UsageError("the report is a .pdf", where=str(report))
     check_paths(
         inputs={"MAP_A": map_a, "MAP_B": map_b, "--trajectory": trajectory},
         outputs={"-o": output, "-o (its .gpkg)": output.with_suffix(".gpkg"), "--report": report},

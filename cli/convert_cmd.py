@@ -6,7 +6,7 @@ import click
 
 from cli.common import check_paths, is_quiet
 from formats.maps import READ_FORMATS, STDOUT, WRITE_FORMATS
-from lbl.errors import LblError
+from lbl.errors import UsageError
 
 
 @click.command("convert")
@@ -40,7 +40,7 @@ def convert(*, src: str, dst: str, to_fmt: str | None, from_fmt: str | None) -> 
     from formats.maps import map_format, read_map, write_map
 
     if dst == STDOUT and to_fmt is None:
-        raise LblError(
+        raise UsageError(
             "OUT '-' is standard output and needs a format", hint="give --to gml, geojson or csv"
         )
     out_fmt = map_format(dst, to_fmt, writing=True)  # fail before reading a large input

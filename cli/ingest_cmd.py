@@ -11,7 +11,7 @@ import click
 
 from cli.common import check_paths, echo, echo_json, load_config, progress
 from lbl.drive import WEATHER
-from lbl.errors import InputError
+from lbl.errors import UsageError
 
 
 class _MessageBar:
@@ -41,7 +41,7 @@ def _topics(items: tuple[str, ...]) -> dict[str, str]:
     for item in items:
         stream, sep, topic = item.partition("=")
         if not sep or not stream.strip() or not topic.strip():
-            raise InputError(f"--topic {item!r} is not STREAM=TOPIC", hint="e.g. gnss=/ublox/fix")
+            raise UsageError(f"--topic {item!r} is not STREAM=TOPIC", hint="e.g. gnss=/ublox/fix")
         key = stream.strip()
         # several --topic landmarks=… add patterns; other streams take the last one
         value = topic.strip()
@@ -55,7 +55,7 @@ def _origin(text: str | None) -> tuple[float, float] | None:
     try:
         lon, lat = (float(v) for v in text.split(","))
     except ValueError:
-        raise InputError(f"--reference-origin {text!r} is not LON,LAT in degrees") from None
+        raise UsageError(f"--reference-origin {text!r} is not LON,LAT in degrees") from None
     return lon, lat
 
 
@@ -119,7 +119,7 @@ def ingest(
     from formats.ingest import ingest as run_ingest
 
     if output.suffix != SUFFIX:
-        raise InputError("the output must be a NAME.drive folder", where=str(output))
+        raise UsageError("the output must be a NAME.drive folder", where=str(output))
     check_paths(
         inputs={"SOURCE": source, "--config": config_path},
         outputs={"-o": output},

@@ -147,13 +147,13 @@ def localise(
       lbl localise out/sim-2 --map out/map-1.gpkg -o out/poses-2.csv --report out/loc-2.pdf
     """
     from formats.maps import map_format, write_map
-    from lbl.errors import InputError
+    from lbl.errors import InputError, UsageError
     from lbl.localisation import localise as run_localise
     from lbl.plm import PlmOptions
     from reports.localisation_report import write_localisation_report
 
     if output.suffix.lower() not in POSE_SUFFIXES:
-        raise InputError(
+        raise UsageError(
             f"unknown pose-track extension {output.suffix!r}",
             where=str(output),
             hint="use .csv or .parquet",

@@ -20,7 +20,7 @@ import numpy as np
 from cli.common import SEED, FiniteRange, check_paths, echo, echo_json, is_quiet
 from formats.io import json_loads
 from lbl.drive import WEATHER
-from lbl.errors import InputError
+from lbl.errors import InputError, UsageError
 
 _WAYPOINTS = re.compile(
     r"^\s*-?\d+(\.\d+)?\s*,\s*-?\d+(\.\d+)?(\s*;\s*-?\d+(\.\d+)?\s*,\s*-?\d+(\.\d+)?)+\s*;?\s*$"
@@ -105,7 +105,7 @@ def _waypoints(text: str, frame: Any) -> Any:
     pts = [tuple(float(v) for v in pair.split(",")) for pair in text.strip().strip(";").split(";")]
     ll = np.array([[lon, lat] for lat, lon in pts], dtype=np.float64)
     if np.any(np.abs(ll[:, 1]) > 90) or np.any(np.abs(ll[:, 0]) > 180):
-        raise InputError(f"--route: waypoint out of range in {text!r}", hint="LAT,LON;LAT,LON")
+        raise UsageError(f"--route: waypoint out of range in {text!r}", hint="LAT,LON;LAT,LON")
     return frame.to_enu(ll)
 
 
@@ -132,13 +132,13 @@ def _route(
         track_src = str(world_csv)
     elif route not in ("auto", "all-patches") and not _WAYPOINTS.match(route):
         if not Path(route).exists():
-            raise InputError(
+            raise UsageError(
                 f"--route {route!r} is neither auto, all-patches, waypoints nor an existing file",
                 hint="e.g. --route auto, --route '49.01,8.42;49.00,8.43' or --route track.csv",
             )
         track_src = route
     if keep_timing and (track_src is None or reverse or laps > 1):
-        raise InputError("--keep-timing needs a track route, without --reverse or --laps")
+        raise UsageError("--keep-timing needs a track route, without --reverse or --laps")
     if track_src is not None:
         (t_ns, xy), extra = _track(track_src, frame)
         far = float(np.max(np.hypot(xy[:, 0], xy[:, 1]))) / 1000.0
@@ -373,7 +373,7 @@ def _drive(
     if bag is not None:
         storage = {".db3": "sqlite3", ".mcap": "mcap"}.get(bag.suffix.lower())
         if storage is None:
-            raise InputError("--bag must end in .db3 or .mcap", where=str(bag))
+            raise UsageError("--bag must end in .db3 or .mcap", where=str(bag))
     route_file = Path(route) if Path(route).exists() else None
     check_paths(
         inputs={"--map": map_path, "--config": config_path, "--params": params_path,

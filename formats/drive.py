@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterable, Mapping
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -32,11 +31,12 @@ import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
 from formats.io import atomic_path, json_loads, sha256_file
+from formats.maps import creation_stamp
 from lbl import __version__
 from lbl.config import VehicleConfig
 from lbl.drive import Detections, Drive, EgoMotion, GnssTrack
 from lbl.errors import FormatError, LblError
-from lbl.landmarks import Kind, LandmarkTable, Level
+from lbl.landmarks import Kind, LandmarkTable, Level, MapMetadata
 
 FORMAT = "lbl.drive"
 SCHEMA_VERSION = 1
@@ -197,6 +197,12 @@ def _json_extra(extra: Mapping[str, object]) -> dict[str, Any]:
     return out
 
 
+def _created(drive: Drive) -> str:
+    """The manifest's creation time: ``SOURCE_DATE_EPOCH`` if set, else the drive's last stamp
+    (equal inputs give a byte-identical dataset)."""
+    return creation_stamp(MapMetadata(0.0, 0.0, created_utc=drive.recorded_utc()))
+
+
 def write_drive(
     drive: Drive,
     path: Path | str,
@@ -249,7 +255,7 @@ def write_drive(
         "notes": drive.notes,
         "vehicle_config": _vehicle(drive, config),
         "sources": _sources(sources),
-        "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+        "created_utc": _created(drive),
         "lbl_version": __version__,
         "time_span_ns": summary["time_span_ns"],
         "duration_s": summary["duration_s"],

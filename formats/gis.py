@@ -336,8 +336,11 @@ def _features(doc: Any, where: str) -> list[Any]:
         raise FormatError("not a GeoJSON FeatureCollection", where=where)
     crs = doc.get("crs")
     if crs is not None:
-        name = (crs.get("properties") or {}).get("name") if isinstance(crs, dict) else None
-        if name not in _CRS84 and not str(name).endswith(("EPSG::4326", "CRS84")):
+        props = crs.get("properties") if isinstance(crs, dict) else None
+        name = props.get("name") if isinstance(props, dict) else None
+        if not isinstance(name, str):
+            raise FormatError("GeoJSON crs without a name string", where=where)
+        if name not in _CRS84 and not name.endswith(("EPSG::4326", "CRS84")):
             raise FormatError(f"GeoJSON in CRS {name!r}; lbl reads WGS84 lon/lat", where=where)
     if doc["type"] == "Feature":
         return [doc]
@@ -562,6 +565,9 @@ def write_gpkg(lmap: LandmarkMap, path: Path | str) -> None:
     _warn_degenerate(lmap, str(path))
     md = stamp_metadata(lmap.metadata)
     frame = frame_of(lmap)
+    # GDAL stamps gpkg_contents.last_change with the clock unless told the date
+    date = {"OGR_CURRENT_DATE": md.created_utc.replace("Z", ".000Z")} if md.created_utc else {}
+    pyogrio.set_gdal_config_options(date)
     with atomic_path(path) as tmp:
         try:
             for kind, table in lmap.tables.items():
@@ -572,6 +578,8 @@ def write_gpkg(lmap: LandmarkMap, path: Path | str) -> None:
             pyogrio.write_dataframe(_metadata_frame(md), tmp, layer=METADATA_LAYER, driver="GPKG")
         except (pyogrio.errors.DataSourceError, pyogrio.errors.DataLayerError, OSError) as exc:
             raise FormatError(f"cannot write the GeoPackage: {exc}", where=str(path)) from None
+        finally:
+            pyogrio.set_gdal_config_options(dict.fromkeys(date))
 
 
 def _metadata_frame(md: MapMetadata) -> pd.DataFrame:

@@ -18,6 +18,7 @@ import datetime as dt
 import logging
 import math
 import os
+import re
 import sys
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, replace
@@ -28,7 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 import lbl
-from lbl.errors import FormatError, LblError
+from lbl.errors import FormatError, LblError, UnknownFormatError
 from lbl.frames import LocalFrame
 from lbl.landmarks import Kind, LandmarkMap, LandmarkTable, Level, MapMetadata, polyline_length
 
@@ -81,24 +82,24 @@ def map_format(path: Path | str, fmt: str | None = None, *, writing: bool = Fals
     """
     known = WRITE_FORMATS if writing else READ_FORMATS
     if not writing and str(path) == STDOUT:
-        raise FormatError(
+        raise UnknownFormatError(
             "maps cannot be read from standard input", where=STDOUT, hint="give a file name"
         )
     if fmt is not None:
         name = fmt.strip().lower().lstrip(".")
         if name not in known:
-            raise FormatError(
+            raise UnknownFormatError(
                 f"unknown map format {fmt!r}", where=str(path), hint=f"known: {', '.join(known)}"
             )
         if writing and str(path) == STDOUT and name not in TEXT_FORMATS:
-            raise FormatError(
+            raise UnknownFormatError(
                 f"{name} is a binary format and cannot go to standard output",
                 where=STDOUT,
                 hint=f"use one of {', '.join(TEXT_FORMATS)} or a file name",
             )
         return name
     if str(path) == STDOUT:
-        raise FormatError(
+        raise UnknownFormatError(
             "standard output needs an explicit format",
             where=STDOUT,
             hint=f"give one of {', '.join(TEXT_FORMATS)}",
@@ -108,7 +109,7 @@ def map_format(path: Path | str, fmt: str | None = None, *, writing: bool = Fals
     if name not in known:
         suffixes = [s for s, f in MAP_SUFFIXES.items() if f in known]
         what = "cannot write" if writing and name else "unknown map file extension"
-        raise FormatError(
+        raise UnknownFormatError(
             f"{what} {suffix or '(none)'!r}", where=str(path), hint=f"use {' '.join(suffixes)}"
         )
     return name
@@ -215,15 +216,42 @@ def check_readable(path: Path) -> None:
 # Metadata
 
 
+#: A creation stamp kept as it is: ISO-8601 UTC with seconds and ``Z``.
+_ISO_UTC = re.compile(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\dZ")
+#: The range of the int64 columns ids and stamps are stored in.
+_INT64_MIN, _INT64_MAX = -(2**63), 2**63 - 1
+
+
 def utc_now_iso() -> str:
     """The current UTC time as ISO-8601 with seconds and a ``Z``, e.g. ``2025-01-31T12:00:00Z``."""
     now = dt.datetime.now(dt.UTC).replace(microsecond=0)
     return now.isoformat().replace("+00:00", "Z")
 
 
+def creation_stamp(metadata: MapMetadata) -> str:
+    """The creation time a writer stores: ``SOURCE_DATE_EPOCH`` if set (the reproducible-builds
+    convention), else the map's own if it is one (``lbl map`` sets the drive's last stamp),
+    else now — so that equal inputs give byte-identical files.
+
+    Raises:
+        FormatError: ``SOURCE_DATE_EPOCH`` is not a whole number of seconds.
+    """
+    epoch = os.environ.get("SOURCE_DATE_EPOCH", "").strip()
+    if epoch:
+        try:
+            when = dt.datetime.fromtimestamp(int(epoch), dt.UTC)
+        except (ValueError, OverflowError, OSError):
+            raise FormatError(
+                f"SOURCE_DATE_EPOCH = {epoch!r} is not a time in seconds since 1970"
+            ) from None
+        return when.isoformat().replace("+00:00", "Z")
+    own = metadata.created_utc
+    return own if _ISO_UTC.fullmatch(own) else utc_now_iso()
+
+
 def stamp_metadata(metadata: MapMetadata) -> MapMetadata:
-    """The metadata a writer stores: this lbl's version and the creation time set now."""
-    return replace(metadata, lbl_version=lbl.__version__, created_utc=utc_now_iso())
+    """The metadata a writer stores: this lbl's version and :func:`creation_stamp`."""
+    return replace(metadata, lbl_version=lbl.__version__, created_utc=creation_stamp(metadata))
 
 
 def metadata_to_dict(metadata: MapMetadata) -> dict[str, Any]:
@@ -355,6 +383,9 @@ class MapBuilder:
             FormatError: the wrong number of vertices for the kind, non-finite or out-of-range
                 coordinates, or a covariance that does not match the vertices.
         """
+        for field_name, number in (("id", id), ("timestamp_ns", timestamp_ns)):
+            if not _INT64_MIN <= int(number) <= _INT64_MAX:
+                raise FormatError(f"{field_name} {number} beyond the 64-bit range", where=where)
         ll = np.asarray(lonlat_wgs84, dtype=np.float64).reshape(-1, 2)
         n = ll.shape[0]
         hi = kind.max_points

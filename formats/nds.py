@@ -151,6 +151,10 @@ class Cursor:
         """The next zig-zag-coded signed varint."""
         return unzigzag(self.uvarint())
 
+    def remaining(self) -> int:
+        """Bytes not read yet."""
+        return len(self.data) - self.pos
+
     def at_end(self) -> bool:
         """Whether every byte has been read."""
         return self.pos == len(self.data)
@@ -602,6 +606,10 @@ def _decode_landmark(
     n = {Kind.PO: 1, Kind.DL: 2}.get(kind) or cur.uvarint()
     if n < 2 and kind is Kind.PL:
         raise FormatError(f"a PL landmark with {n} points", where=where)
+    if n > cur.remaining() // 2:  # every vertex takes two varints of a byte at least
+        raise FormatError(
+            f"a {kind.value} landmark claims {n} points, more than the tile holds", where=where
+        )
     units = np.empty((n, 2), dtype=np.int64)
     x, y = corner
     for v in range(n):

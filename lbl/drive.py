@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
+from datetime import UTC, datetime
 
 import numpy as np
 import pyproj
@@ -475,6 +476,13 @@ class Drive:
         if not nonempty:
             return (0, 0)
         return (int(min(s[0] for s in nonempty)), int(max(s[-1] for s in nonempty)))
+
+    def recorded_utc(self) -> str:
+        """The drive's last stamp as ISO-8601 UTC (``2020-09-13T12:26:40Z``): what outputs made
+        from it record as their creation time, so that equal inputs give equal files."""
+        end_ns = self.time_span_ns()[1]
+        when = datetime.fromtimestamp(end_ns // 1_000_000_000, UTC)
+        return when.strftime("%Y-%m-%dT%H:%M:%SZ")
 
     def duration_s(self) -> float:
         """Seconds from the earliest to the latest stamp over all streams."""

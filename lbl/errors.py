@@ -58,6 +58,13 @@ class LocalisationError(LblError):
     """Localisation cannot run or was given inconsistent inputs."""
 
 
+class UnknownFormatError(FormatError):
+    """A file name whose extension names no format lbl reads or writes (a usage mistake:
+    exit status 2)."""
+
+    exit_code = 2
+
+
 class UsageError(LblError):
     """The command was called wrongly: options that contradict each other, an output that would
     overwrite an input (exit status 2, as click's usage errors)."""

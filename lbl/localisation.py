@@ -24,7 +24,6 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from datetime import UTC, datetime
 
 import numpy as np
 from numpy.typing import NDArray
@@ -796,7 +795,7 @@ class _Replay:
             lon0_deg=self.frame.lon0_deg,
             lat0_deg=self.frame.lat0_deg,
             source=f"lbl localise of drive {self.drive.drive_id} (placed with the PLM poses)",
-            created_utc=datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+            created_utc=self.drive.recorded_utc(),
             lbl_version=__version__,
             config_hash=self.config.sha256,
             seed=self.config.seed,

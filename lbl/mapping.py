@@ -13,7 +13,6 @@ from __future__ import annotations
 import enum
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from datetime import UTC, datetime
 
 import numpy as np
 import shapely
@@ -216,7 +215,7 @@ def build_map(
         lon0_deg=frame.lon0_deg,
         lat0_deg=frame.lat0_deg,
         source=f"lbl map of drive {drive.drive_id} (motion: {source.value})",
-        created_utc=datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        created_utc=drive.recorded_utc(),
         lbl_version=__version__,
         config_hash=config.sha256,
         seed=config.seed,

@@ -21,7 +21,7 @@ from formats.drive import write_drive
 from formats.maps import write_map
 from formats.posetrack import PoseTrack, write_posetrack
 from lbl.compare import CompareConfig, compare_maps, reproject_map, sample_path
-from lbl.errors import ConfigError
+from lbl.errors import UsageError
 from lbl.frames import LocalFrame
 from lbl.landmarks import Kind
 from tests.formats.drive_testing import make_drive, vehicle_config
@@ -162,23 +162,23 @@ def test_drive_trajectory(files: dict[str, Path], tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(
-    ("extra", "message"),
+    ("extra", "message", "status"),
     [
-        (["-o", "w.txt"], "window table is .csv or .parquet"),
-        (["-o", "no-such-folder/w.csv"], "output folder does not exist"),
-        (["-o", "w.csv", "--report", "r.png"], "report is a .pdf"),
-        (["-o", "w.csv", "--kinds", "PO,XX"], "unknown landmark kind 'XX'"),
-        (["-o", "w.csv", "--kinds", "PO,PO"], "names a kind twice"),
-        (["-o", "w.csv", "--default-sigma", "PO=abc"], "--default-sigma"),
-        (["-o", "w.csv", "--default-sigma", "PO=0"], "default σ for PO must be > 0"),
+        (["-o", "w.txt"], "window table is .csv or .parquet", 2),
+        (["-o", "no-such-folder/w.csv"], "output folder does not exist", 1),
+        (["-o", "w.csv", "--report", "r.png"], "report is a .pdf", 2),
+        (["-o", "w.csv", "--kinds", "PO,XX"], "unknown landmark kind 'XX'", 2),
+        (["-o", "w.csv", "--kinds", "PO,PO"], "names a kind twice", 2),
+        (["-o", "w.csv", "--default-sigma", "PO=abc"], "--default-sigma", 2),
+        (["-o", "w.csv", "--default-sigma", "PO=0"], "default σ for PO must be > 0", 1),
     ],
 )
 def test_bad_options_are_one_line_errors(
-    files: dict[str, Path], tmp_path: Path, extra: list[str], message: str
+    files: dict[str, Path], tmp_path: Path, extra: list[str], message: str, status: int
 ) -> None:
     args = [str(tmp_path / e) if e.startswith(("w.", "r.")) else e for e in extra]
     code, text = run("compare", str(files["a"]), str(files["b"]), *args)
-    assert code == 1, text
+    assert code == status, text  # usage mistakes 2, data errors 1
     assert message in text
     assert "Traceback" not in text
     assert not list(tmp_path.iterdir())
@@ -217,7 +217,7 @@ def test_option_parsers() -> None:
     assert parse_sigma("0.3") == {Kind.PO: 0.3, Kind.DL: 0.3, Kind.PL: 0.3}
     assert parse_sigma("DL=0.2")[Kind.DL] == 0.2
     assert parse_sigma("DL=0.2")[Kind.PO] == 0.1
-    with pytest.raises(ConfigError):
+    with pytest.raises(UsageError):
         parse_kinds(",")
 
 

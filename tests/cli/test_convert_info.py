@@ -30,8 +30,8 @@ def _run(*args: str) -> tuple[int, str, str]:
     return result.exit_code, result.stdout, result.stderr
 
 
-def _one_line_error(code: int, err: str) -> str:
-    assert code == 1
+def _one_line_error(code: int, err: str, status: int = 1) -> str:
+    assert code == status, err
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("lbl: error: "), err
     return lines[0]
@@ -85,7 +85,7 @@ def test_convert_explicit_formats(tmp_path: Path, gml: Path) -> None:
 )
 def test_convert_usage_errors(gml: Path, args: list[str], message: str) -> None:
     code, stdout, err = _run("convert", str(gml), *args)
-    assert message in _one_line_error(code, err)
+    assert message in _one_line_error(code, err, status=2)  # usage mistakes exit 2
     assert stdout == ""
 
 
@@ -188,7 +188,7 @@ def test_info_on_an_empty_drive_folder_is_one_line(tmp_path: Path) -> None:
 
 def test_info_on_a_plain_folder(tmp_path: Path) -> None:
     code, _out, err = _run("info", str(tmp_path))
-    assert "unknown map file extension" in _one_line_error(code, err)
+    assert "unknown map file extension" in _one_line_error(code, err, status=2)
 
 
 def _lbl_executable() -> str:

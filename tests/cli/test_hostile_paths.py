@@ -253,3 +253,27 @@ def test_option_values_out_of_range_are_usage_errors(
     assert r.exit_code == 2, r.output
     assert "Traceback" not in r.output and "Invalid value" in r.output
     assert _snapshot(files["dir"]) == before
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["compare", "{csv}", "{gpkg}", "-o", "{dir}/w.csv", "--kinds", "XX"],
+        ["compare", "{csv}", "{gpkg}", "-o", "{dir}/w.csv", "--default-sigma", "banana"],
+        ["compare", "{csv}", "{gpkg}", "-o", "{dir}/w.txt"],
+        ["ingest", "{drive}", "-o", "{dir}/x.drive", "--topic", "gnss"],
+        ["ingest", "{drive}", "-o", "{dir}/x.folder"],
+        ["convert", "{csv}", "{dir}/m.xyz"],
+        ["convert", "{csv}", "-"],
+        ["localise", "{drive}", "--map", "{gpkg}", "-o", "{dir}/p.txt"],
+        ["map", "{drive}", "-o", "{dir}/x.shp"],
+        ["map", "{drive}", "-o", "{dir}/x.gpkg", "--sensors", "nope"],
+    ],
+)
+def test_usage_mistakes_exit_2_with_one_line(files: dict[str, Path], args: list[str]) -> None:
+    before = _snapshot(files["dir"])
+    cmd = [a.format(**{k: str(v) for k, v in files.items()}) for a in args]
+    r = CliRunner().invoke(lbl, cmd)
+    assert r.exit_code == 2, r.output
+    assert _one_line(r.output).startswith("lbl: error:")
+    assert _snapshot(files["dir"]) == before

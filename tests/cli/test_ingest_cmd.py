@@ -190,21 +190,21 @@ def test_bad_input_one_line_exit_1(tmp_path: Path, bad: Callable[[Path], tuple[P
 
 
 @pytest.mark.parametrize(
-    ("args", "expect"),
+    ("args", "expect", "status"),
     [
-        (["--topic", "gnss"], "--topic 'gnss' is not STREAM=TOPIC"),
-        (["--topic", "gps=/x"], "topic mappings apply to bags only"),
-        (["--reference-origin", "8.4"], "is not LON,LAT"),
+        (["--topic", "gnss"], "--topic 'gnss' is not STREAM=TOPIC", 2),
+        (["--topic", "gps=/x"], "topic mappings apply to bags only", 1),
+        (["--reference-origin", "8.4"], "is not LON,LAT", 2),
     ],
 )
-def test_bad_options(tmp_path: Path, args: list[str], expect: str) -> None:
+def test_bad_options(tmp_path: Path, args: list[str], expect: str, status: int) -> None:
     r = _run("ingest", COMMA, "-o", tmp_path / "x.drive", *args)
-    assert r.exit_code == 1 and expect in r.output, r.output
+    assert r.exit_code == status and expect in r.output, r.output
 
 
 def test_bad_output_and_source(tmp_path: Path) -> None:
     r = _run("ingest", COMMA, "-o", tmp_path / "x.parquet")
-    assert r.exit_code == 1 and "must be a NAME.drive folder" in r.output
+    assert r.exit_code == 2 and "must be a NAME.drive folder" in r.output
     r = _run("ingest", tmp_path / "nothing", "-o", tmp_path / "x.drive")
     assert r.exit_code == 1 and "no such file or folder" in r.output
     (tmp_path / "empty").mkdir()

@@ -140,7 +140,7 @@ def test_evaluate_any_localiser_against_the_reference(data: dict[str, Path]) -> 
 def test_bad_input_is_one_line_with_exit_1(data: dict[str, Path]) -> None:
     root = data["root"]
     code, _, err = _run("localise", str(data["drive"]), "-o", str(root / "x.txt"))
-    assert code == 1 and err.count("\n") == 1 and "x.txt" in err and ".csv or .parquet" in err
+    assert code == 2 and err.count("\n") == 1 and "x.txt" in err and ".csv or .parquet" in err
     code, _, err = _run(
         "localise", str(data["noref"]), "--map", str(data["map"]), "-o", str(root / "n.csv"),
         "--report", str(root / "n.pdf"),

@@ -60,7 +60,7 @@ def test_map_errors_are_one_line(drive_and_config: tuple[Path, Path], tmp_path: 
     drive, _ = drive_and_config
     # the bundled vehicle does not know the sensor "lidar"? it does: use a bad extension instead
     r = CliRunner().invoke(lbl, ["map", str(drive), "-o", str(tmp_path / "m.xyz")])
-    assert r.exit_code == 1 and r.output.count("\n") == 1 and "lbl: error" in r.output
+    assert r.exit_code == 2 and r.output.count("\n") == 1 and "lbl: error" in r.output
     assert not (tmp_path / "m.xyz").exists()
     r = CliRunner().invoke(lbl, ["map", str(tmp_path), "-o", str(tmp_path / "m.gml")])
     assert r.exit_code == 1 and "lbl: error" in r.output

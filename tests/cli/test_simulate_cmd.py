@@ -27,9 +27,9 @@ def run(*args: str) -> str:
     return r.output
 
 
-def fails(*args: str) -> str:
+def fails(*args: str, status: int = 1) -> str:
     r = CliRunner().invoke(lbl, ["simulate", *args])
-    assert r.exit_code == 1, r.output
+    assert r.exit_code == status, r.output
     lines = [ln for ln in r.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("lbl: error:"), r.output
     return lines[0]
@@ -165,17 +165,23 @@ def test_keep_timing_replays_a_track(world: Path, tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(
-    ("args", "message"),
+    ("args", "message", "status"),
     [
-        (["--route", "nowhere"], "neither auto, all-patches, waypoints nor an existing file"),
-        (["--bag", "x.bag"], "--bag must end in .db3 or .mcap"),
-        (["--keep-timing", "--laps", "2"], "--keep-timing needs a track route"),
-        (["--route", "52.0,10.0;52.001,10.001"], "from the nearest lane"),
-        (["--route", str(ROOT / "fixtures" / "comma2k19-example-1")], "km from the map's origin"),
+        (["--route", "nowhere"], "neither auto, all-patches, waypoints nor an existing file", 2),
+        (["--bag", "x.bag"], "--bag must end in .db3 or .mcap", 2),
+        (["--keep-timing", "--laps", "2"], "--keep-timing needs a track route", 2),
+        (["--route", "52.0,10.0;52.001,10.001"], "from the nearest lane", 1),
+        (
+            ["--route", str(ROOT / "fixtures" / "comma2k19-example-1")],
+            "km from the map's origin",
+            1,
+        ),
     ],
 )
-def test_bad_input_is_one_line(world: Path, tmp_path: Path, args: list[str], message: str) -> None:
-    line = fails("--map", str(world), "-o", str(tmp_path / "x"), *args)
+def test_bad_input_is_one_line(
+    world: Path, tmp_path: Path, args: list[str], message: str, status: int
+) -> None:
+    line = fails("--map", str(world), "-o", str(tmp_path / "x"), *args, status=status)
     assert message in line
 
 

@@ -140,9 +140,9 @@ def test_errors_are_one_line_and_write_nothing(files: dict[str, Path], tmp_path:
     bad = [*_args(files, out, "a")]
     bad[bad.index("--ground-truth") + 1] = str(files["config"])  # an .xml is not a map
     r = CliRunner().invoke(lbl, bad)
-    assert r.exit_code == 1 and "lbl: error" in r.output and not out.exists()
+    assert r.exit_code == 2 and "lbl: error" in r.output and not out.exists()
     r = CliRunner().invoke(lbl, [*_args(files, out, "a"), "--sensors", "nope"])
-    assert r.exit_code == 1 and "unknown sensor" in r.output
+    assert r.exit_code == 2 and "unknown sensor" in r.output
     r = CliRunner().invoke(lbl, [*_args(files, out, "a"), "--horizon", "1"])
     assert r.exit_code == 2  # a usage error
 

@@ -76,3 +76,55 @@ def test_a_drive_manifest_nested_too_deep(tmp_path: Path) -> None:
     with pytest.raises(FormatError) as e:
         read_drive(folder)
     assert "nested too deeply" in _one_line(e.value)
+
+
+def test_ids_and_stamps_beyond_int64_in_a_csv_map(tmp_path: Path) -> None:
+    path = tmp_path / "m.csv"
+    write_map(_map(), path)
+    lines = path.read_text().splitlines()
+    header = lines[0].split(",")
+    for column in ("id", "timestamp_ns"):
+        cells = lines[1].split(",")
+        cells[header.index(column)] = "99999999999999999999"
+        bad = tmp_path / f"{column}.csv"
+        bad.write_text("\n".join([lines[0], ",".join(cells), *lines[2:]]) + "\n")
+        (tmp_path / f"{column}.csv.meta.json").write_bytes(
+            (tmp_path / "m.csv.meta.json").read_bytes()
+        )
+        with pytest.raises(FormatError) as e:
+            read_map(bad)
+        assert f"{column} 99999999999999999999 beyond the 64-bit range" in _one_line(e.value)
+        assert f"{column}.csv:2" in _one_line(e.value)
+
+
+@pytest.mark.parametrize(
+    "crs", [{"type": "name", "properties": [1, 2]}, {"properties": {"name": [1]}}]
+)
+def test_a_geojson_crs_of_the_wrong_shape(tmp_path: Path, crs: object) -> None:
+    ok = tmp_path / "ok.geojson"
+    write_map(_map(), ok)
+    doc = json.loads(ok.read_text())
+    doc["crs"] = crs
+    bad = tmp_path / "bad.geojson"
+    bad.write_text(json.dumps(doc))
+    with pytest.raises(FormatError, match="crs without a name"):
+        read_map(bad)
+
+
+def test_an_nds_polyline_claiming_more_points_than_its_blob_holds() -> None:
+    from formats import nds
+    from formats.maps import MapBuilder
+
+    blob = bytearray()
+    nds.put_uvarint(blob, 1)  # one landmark
+    nds.put_uvarint(blob, nds.KIND_CODES[Kind.PL] | nds.F_NO_BELIEF)
+    nds.put_uvarint(blob, 0)  # subtype
+    nds.put_svarint(blob, 1)  # id
+    nds.put_svarint(blob, 0)  # stamp
+    nds.put_uvarint(blob, 2**31)  # points: 32 GiB if believed
+    blob += b"\x00" * 8
+    with pytest.raises(FormatError, match="claims 2147483648 points"):
+        nds._decode_tile(
+            bytes(blob), 0, nds.TILE_LEVEL, subtypes=["solid"], sensors=[], builder=MapBuilder(),
+            where="t.nds: tile 0",
+        )  # fmt: skip

@@ -131,6 +131,7 @@ def test_reading_standard_input_is_refused() -> None:
 
 
 def test_writers_stamp_the_metadata(tmp_path: Path) -> None:
+    """This lbl's version; a creation stamp that is not one is replaced by now."""
     m = random_map(0, (1, 1, 1))
     old = LandmarkMap(m.tables, MapMetadata(8.43, 49.005, lbl_version="0.0.1", created_utc="x"))
     for fmt in WRITE_FORMATS:
