@@ -630,6 +630,8 @@ def _read_gpkg_layer(path: Path, kind: Kind, builder: MapBuilder) -> None:
         )
     except (pyogrio.errors.DataSourceError, pyogrio.errors.DataLayerError, OSError) as exc:
         raise FormatError(f"cannot read: {str(exc).splitlines()[0]}", where=lwhere) from None
+    except shapely.errors.GEOSException as exc:  # a damaged geometry blob
+        raise FormatError(f"damaged geometry: {str(exc).splitlines()[0]}", where=lwhere) from None
     if gdf.crs is None:
         log.warning("%s has no CRS; taken as EPSG:4326", lwhere)
     elif gdf.crs.to_epsg() != 4326:

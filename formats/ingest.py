@@ -14,6 +14,7 @@ message counts, rates, duration, distance driven, gaps longer than a second.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -24,9 +25,11 @@ import numpy as np
 from formats import drive as drive_format
 from formats import plainfiles, rosbag
 from lbl.config import VehicleConfig
-from lbl.drive import Drive, StreamInput, check_sensor_kinds, gaps
+from lbl.drive import Drive, StreamInput, check_sensor_kinds, gaps, validate_drive
 from lbl.errors import InputError
 from lbl.landmarks import LandmarkTable
+
+log = logging.getLogger("lbl")
 
 __all__ = ["GAP_S", "IngestReport", "SensorReport", "StreamReport", "ingest", "source_kind"]
 
@@ -248,6 +251,8 @@ def ingest(
             config_name=drive.config_name or Path(config.source).name or config.name,
             config_sha256=drive.config_sha256 or config.sha256,
         )
+    for warning in validate_drive(drive, str(path)):
+        log.warning("%s", warning)
     return drive, _report(path, kind, drive, inputs, sources)
 
 

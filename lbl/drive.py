@@ -502,3 +502,115 @@ class Drive:
     def with_(self, **changes: object) -> Drive:
         """A copy with some fields replaced."""
         return replace(self, **changes)  # type: ignore[arg-type]
+
+
+# --------------------------------------------------------------------------------------------
+# Plausibility of a whole drive (issue [hostile] 4.)
+
+#: Largest plausible |altitude|, metres (the Dead Sea to the highest passes, with margin).
+MAX_ALTITUDE_M = 10_000.0
+#: Largest plausible speed of a car, m/s (540 km/h).
+MAX_SPEED_MPS = 150.0
+#: Largest plausible distance of a detection from its sensor, metres.
+MAX_RANGE_M = 1_000.0
+#: Fixes closer than this in time, in the median, mean the stamps are not nanoseconds.
+MIN_FIX_INTERVAL_NS = 1_000_000
+
+
+def validate_drive(drive: Drive, where: str) -> list[str]:
+    """Refuse values no real drive holds; return warnings for the suspicious ones.
+
+    Errors (one line, naming the stream and the stamp): a negative GNSS/reference σ or speed,
+    a speed beyond :data:`MAX_SPEED_MPS`, a heading outside ±360°, an altitude beyond
+    :data:`MAX_ALTITUDE_M`, stamps that cannot be nanoseconds (fixes under a millisecond apart
+    in the median: microseconds?), GNSS and odometry that do not overlap in time, detection
+    covariances that are not symmetric positive semi-definite. Warnings: detections beyond
+    :data:`MAX_RANGE_M` of their sensor.
+
+    Args:
+        drive: the drive as read.
+        where: the source, for the messages.
+
+    Raises:
+        InputError: the first implausible value.
+    """
+    for name, track in (("gnss", drive.gnss), ("reference", drive.reference)):
+        if track is None or len(track) == 0:
+            continue
+        _check_track(name, track, where)
+    _check_overlap(drive, where)
+    return _check_detections(drive, where)
+
+
+def _first(mask: BoolArray) -> int | None:
+    rows = np.flatnonzero(mask)
+    return int(rows[0]) if rows.size else None
+
+
+def _check_track(name: str, track: GnssTrack, where: str) -> None:
+    t = track.t_ns
+    checks = (
+        ("sigma_m", track.sigma_m, track.sigma_m < 0, "is negative"),
+        ("speed_mps", track.speed_mps, track.speed_mps < 0, "is negative"),
+        ("speed_mps", track.speed_mps, track.speed_mps > MAX_SPEED_MPS,
+         f"is beyond {MAX_SPEED_MPS:g} m/s"),
+        ("heading_deg", track.heading_deg, np.abs(track.heading_deg) > 360.0,
+         "is outside ±360°"),
+        ("alt", track.alt_m, np.abs(track.alt_m) > MAX_ALTITUDE_M,
+         f"is beyond ±{MAX_ALTITUDE_M:g} m"),
+    )  # fmt: skip
+    for column, values, bad, what in checks:
+        i = _first(bad)
+        if i is not None:
+            raise InputError(
+                f"{name} {column} {float(values[i])!r} {what}",
+                where=f"{where}: {name}, stamp {t[i]}",
+            )
+    if t.size >= 3 and np.median(np.diff(t)) < MIN_FIX_INTERVAL_NS:
+        gap = float(np.median(np.diff(t)))
+        raise InputError(
+            f"{name} fixes {gap / 1e3:g} µs apart in the median: the stamps are not nanoseconds",
+            where=f"{where}: {name}",
+            hint="write t_ns in nanoseconds since the epoch (microseconds × 1000)",
+        )
+
+
+def _check_overlap(drive: Drive, where: str) -> None:
+    g, e = drive.gnss.t_ns, drive.egomotion.t_ns
+    if g.size and e.size and (g[-1] < e[0] or e[-1] < g[0]):
+        raise InputError(
+            f"GNSS ({g[0]}–{g[-1]} ns) and odometry ({e[0]}–{e[-1]} ns) do not overlap in time",
+            where=where,
+            hint="are both streams from the same drive, in the same time base?",
+        )
+
+
+def _check_detections(drive: Drive, where: str) -> list[str]:
+    warnings: list[str] = []
+    for kind, table in drive.detections.tables.items():
+        if len(table) == 0:
+            continue
+        c = table.cov
+        known = np.isfinite(c).all(axis=(1, 2))
+        a, b, b2, d = c[:, 0, 0], c[:, 0, 1], c[:, 1, 0], c[:, 1, 1]
+        tol = 1e-9 * np.maximum(np.abs(a) + np.abs(d), 1e-12)
+        with np.errstate(invalid="ignore"):
+            bad = known & (
+                (np.abs(b - b2) > tol) | (a < -tol) | (d < -tol) | (a * d - b * b < -tol * tol)
+            )
+        i = _first(bad)
+        if i is not None:
+            row = int(table.row_of_vertex[i])
+            raise InputError(
+                f"{kind.value} detection covariance {c[i].tolist()} is not symmetric positive "
+                "semi-definite",
+                where=f"{where}: detections, sensor {table.sensor[row]}, stamp "
+                f"{table.timestamp_ns[row]}",
+            )
+        far = np.hypot(table.xy[:, 0], table.xy[:, 1]) > MAX_RANGE_M
+        if far.any():
+            warnings.append(
+                f"{where}: {int(far.sum())} {kind.value} detection vertices lie beyond "
+                f"{MAX_RANGE_M:g} m of their sensor"
+            )
+    return warnings

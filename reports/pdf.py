@@ -31,6 +31,8 @@ def pdf_report(path: Path | str, *, title: str, subject: str = "") -> Iterator[P
         info["Title"] = title
         info["Subject"] = subject
         info["Creator"] = "lbl"
+        # no clock in the file: equal inputs give equal bytes (SOURCE_DATE_EPOCH still sets one)
+        info["CreationDate"] = None
         yield pdf
 
 

@@ -128,3 +128,19 @@ def test_an_nds_polyline_claiming_more_points_than_its_blob_holds() -> None:
             bytes(blob), 0, nds.TILE_LEVEL, subtypes=["solid"], sensors=[], builder=MapBuilder(),
             where="t.nds: tile 0",
         )  # fmt: skip
+
+
+def test_a_geopackage_with_a_damaged_geometry_blob(tmp_path: Path) -> None:
+    import sqlite3
+
+    path = tmp_path / "m.gpkg"
+    write_map(_map(), path)
+    con = sqlite3.connect(path)
+    for (name,) in con.execute("select name from sqlite_master where type='trigger'").fetchall():
+        con.execute(f'drop trigger "{name}"')
+    con.execute("update PO set geom = X'47500001E6100000DEADBEEFDEADBEEF'")
+    con.commit()
+    con.close()
+    with pytest.raises(FormatError) as e:
+        read_map(path)
+    assert "damaged geometry" in _one_line(e.value) and "layer PO" in _one_line(e.value)
