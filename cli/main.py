@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
 import sys
 import tempfile
 from collections.abc import Mapping
@@ -147,6 +148,13 @@ _use_writable_numba_cache()
 _register()
 
 
+def _terminated(signum: int, _frame: object) -> None:
+    """SIGTERM ends the command as an exception would: the writers' ``finally`` blocks remove
+    their temporaries, no half-written output stays (exit status 128 + 15)."""
+    raise SystemExit(128 + signum)
+
+
 def main() -> None:
     """Console-script entry point."""
+    signal.signal(signal.SIGTERM, _terminated)
     lbl(prog_name="lbl")

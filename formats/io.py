@@ -66,17 +66,21 @@ def atomic_path(path: Path | str, *, directory: bool = False) -> Iterator[Path]:
     """Yield a temporary sibling of ``path``; rename it onto ``path`` only if the block succeeds.
 
     A failing write therefore never leaves a half-written output (and never destroys an older
-    file of the same name). With ``directory=True`` the temporary is a directory that replaces a
-    directory at ``path``: the old one is first renamed aside and removed only once the new one
-    is in place, so that an interruption leaves one of them whole. An output that exists and is
-    not a regular file (a device, a FIFO) is refused, never replaced (:func:`check_output`).
+    file of the same name). The temporary's name holds the writer's process id: temporaries
+    of a writer that died without cleaning up (``kill -9``) are removed by the next write of
+    the same output (:func:`_sweep`). With ``directory=True`` the temporary is a directory
+    that replaces a directory at ``path``: the old one is first renamed aside and removed only
+    once the new one is in place, so that an interruption leaves one of them whole. An output
+    that exists and is not a regular file (a device, a FIFO) is refused, never replaced
+    (:func:`check_output`).
 
     Raises:
         FormatError: the output location cannot be written (:func:`check_output`).
     """
     target = check_output(path, directory=directory)
     parent = target.parent if str(target.parent) else Path(".")
-    prefix = f".{target.name[:_TMP_NAME_CHARS]}.tmp-"
+    _sweep(parent, target.name)
+    prefix = f".{target.name[:_TMP_NAME_CHARS]}.tmp{os.getpid()}-"
     try:
         if directory:
             tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
@@ -95,7 +99,9 @@ def atomic_path(path: Path | str, *, directory: bool = False) -> Iterator[Path]:
         check_output(target, directory=directory)  # it may have changed meanwhile
         if directory and target.is_dir():
             aside = Path(
-                tempfile.mkdtemp(prefix=f".{target.name[:_TMP_NAME_CHARS]}.old-", dir=parent)
+                tempfile.mkdtemp(
+                    prefix=f".{target.name[:_TMP_NAME_CHARS]}.old{os.getpid()}-", dir=parent
+                )
             )
             os.replace(target, aside / target.name)
             try:
@@ -112,6 +118,39 @@ def atomic_path(path: Path | str, *, directory: bool = False) -> Iterator[Path]:
             tmp.unlink()
         if aside is not None:
             shutil.rmtree(aside, ignore_errors=True)
+
+
+def _sweep(parent: Path, name: str) -> None:
+    """Remove the temporaries (and renamed-aside folders) of ``name`` left in ``parent`` by
+    writers that no longer run (a ``kill -9``; the live ones of other processes stay)."""
+    stem = f".{name[:_TMP_NAME_CHARS]}."
+    try:
+        entries = [p for p in parent.iterdir() if p.name.startswith(stem)]
+    except OSError:
+        return
+    for p in entries:
+        rest = p.name[len(stem) :]
+        for tag in ("tmp", "old"):
+            pid = rest[len(tag) :].split("-", 1)[0] if rest.startswith(tag) else ""
+            if pid.isdigit() and not _alive(int(pid)):
+                if p.is_dir():
+                    shutil.rmtree(p, ignore_errors=True)
+                else:
+                    with contextlib.suppress(OSError):
+                        p.unlink()
+
+
+def _alive(pid: int) -> bool:
+    """Whether a process of that id runs (here: os.kill with signal 0)."""
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process
+        return True
+    return True
 
 
 def _umask() -> int:

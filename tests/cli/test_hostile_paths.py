@@ -277,3 +277,43 @@ def test_usage_mistakes_exit_2_with_one_line(files: dict[str, Path], args: list[
     assert r.exit_code == 2, r.output
     assert _one_line(r.output).startswith("lbl: error:")
     assert _snapshot(files["dir"]) == before
+
+
+_WRITER = """
+import signal, sys, time
+from pathlib import Path
+from cli.main import _terminated
+from formats.io import atomic_path
+signal.signal(signal.SIGTERM, _terminated)
+with atomic_path(Path(sys.argv[1])) as tmp:
+    tmp.write_text("half")
+    print("writing", flush=True)
+    time.sleep(60)
+"""
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGKILL"])
+def test_an_interrupted_write_leaves_no_temporary_behind(tmp_path: Path, sig: str) -> None:
+    """SIGTERM: the writer removes its temporary and exits 143. SIGKILL: the temporary stays,
+    and the next write of the same output removes it (its writer no longer runs)."""
+    import signal
+
+    target = tmp_path / "out.gml"
+    target.write_text("old")
+    p = subprocess.Popen(
+        [sys.executable, "-c", _WRITER, str(target)], stdout=subprocess.PIPE, text=True,
+        cwd=Path(__file__).resolve().parents[2],
+    )  # fmt: skip
+    assert p.stdout is not None and p.stdout.readline().strip() == "writing"
+    p.send_signal(getattr(signal, sig))
+    code = p.wait(timeout=30)
+    left = [q.name for q in tmp_path.iterdir() if q.name != "out.gml"]
+    assert target.read_text() == "old"  # the old output, untouched
+    if sig == "SIGTERM":
+        assert code == 143 and left == []
+        return
+    assert code == -9 and len(left) == 1 and left[0].startswith(".out.gml.tmp")
+    with atomic_path(target) as tmp:
+        tmp.write_text("new")
+    assert target.read_text() == "new"
+    assert [q.name for q in tmp_path.iterdir()] == ["out.gml"]
