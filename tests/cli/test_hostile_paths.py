@@ -46,6 +46,18 @@ def _snapshot(folder: Path) -> dict[str, bytes]:
     return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
 
 
+def _refused(files: dict[str, Path], args: list[str], status: int) -> str:
+    """Run ``lbl ARGS`` (``{name}`` filled from ``files``); assert the exit status and that no
+    file of the fixture folder was written or changed; return the output."""
+    before = _snapshot(files["dir"])
+    cmd = [a.format(**{k: str(v) for k, v in files.items()}) for a in args]
+    r = CliRunner().invoke(lbl, cmd)
+    assert r.exit_code == status, r.output
+    assert "Traceback" not in r.output
+    assert _snapshot(files["dir"]) == before
+    return r.output
+
+
 def _one_line(output: str) -> str:
     lines = [line for line in output.splitlines() if line.strip()]
     assert len(lines) == 1, output
@@ -84,13 +96,8 @@ def _one_line(output: str) -> str:
 def test_an_output_that_is_an_input_or_another_output_is_refused_up_front(
     files: dict[str, Path], args: list[str], what: str
 ) -> None:
-    before = _snapshot(files["dir"])
-    cmd = [a.format(**{k: str(v) for k, v in files.items()}) for a in args]
-    r = CliRunner().invoke(lbl, cmd)
-    assert r.exit_code == 2, r.output  # a usage mistake
-    line = _one_line(r.output)
+    line = _one_line(_refused(files, args, 2))  # a usage mistake; nothing written or touched
     assert what in line and line.startswith("lbl: error:")
-    assert _snapshot(files["dir"]) == before  # nothing written, nothing touched
 
 
 def test_output_locations_are_checked_before_any_work(
@@ -247,12 +254,7 @@ def test_a_file_name_with_a_newline_stays_on_one_line(tmp_path: Path) -> None:
 def test_option_values_out_of_range_are_usage_errors(
     files: dict[str, Path], args: list[str]
 ) -> None:
-    before = _snapshot(files["dir"])
-    cmd = [a.format(**{k: str(v) for k, v in files.items()}) for a in args]
-    r = CliRunner().invoke(lbl, cmd)
-    assert r.exit_code == 2, r.output
-    assert "Traceback" not in r.output and "Invalid value" in r.output
-    assert _snapshot(files["dir"]) == before
+    assert "Invalid value" in _refused(files, args, 2)
 
 
 @pytest.mark.parametrize(
@@ -271,12 +273,7 @@ def test_option_values_out_of_range_are_usage_errors(
     ],
 )
 def test_usage_mistakes_exit_2_with_one_line(files: dict[str, Path], args: list[str]) -> None:
-    before = _snapshot(files["dir"])
-    cmd = [a.format(**{k: str(v) for k, v in files.items()}) for a in args]
-    r = CliRunner().invoke(lbl, cmd)
-    assert r.exit_code == 2, r.output
-    assert _one_line(r.output).startswith("lbl: error:")
-    assert _snapshot(files["dir"]) == before
+    assert _one_line(_refused(files, args, 2)).startswith("lbl: error:")
 
 
 _WRITER = """
