@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from cli.common import SEED, echo, echo_json, gnss_model_option, is_quiet, load_config
+from cli.common import SEED, check_paths, echo, echo_json, gnss_model_option, is_quiet, load_config
 
 if TYPE_CHECKING:
     from cli.fovopt_engine import Experiment, OnDone
@@ -147,11 +147,10 @@ def fov_opt(
     suffix = output.suffix
     if suffix not in (".json", ".parquet"):
         raise click.BadParameter("the result must end in .json or .parquet", param_hint="-o")
-    parent = output.parent if str(output.parent) else Path(".")
-    if not parent.is_dir():
-        from lbl.errors import FormatError
-
-        raise FormatError("output folder does not exist", where=str(parent))
+    check_paths(
+        inputs={**{f"DRIVE {d}": d for d in drives}, "--map": map_path, "--config": config_path},
+        outputs={"-o": output, "--report": report},
+    )
     grid_spec = parse_grid(grid)
     cfg = load_config(config_path, seed=seed)
     del weather_from_manifest  # the default; --weather overrides it

@@ -91,6 +91,19 @@ def _one_line(output: str) -> str:
         (["compare", "{csv}", "{gpkg}", "-o", "{csv}"], "would overwrite the input MAP_A"),
         (["ingest", "{drive}", "-o", "{drive}"], "would overwrite the input SOURCE"),
         (["noise", "{drive}", "-o", "{dir}"], "would overwrite the input DRIVE"),
+        (
+            [
+                "fov-opt",
+                "{drive}",
+                "--map",
+                "{gpkg}",
+                "-o",
+                "{dir}/r.json",
+                "--report",
+                "{dir}/r.json",
+            ],
+            "same file",
+        ),
     ],
 )
 def test_an_output_that_is_an_input_or_another_output_is_refused_up_front(
