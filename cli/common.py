@@ -128,7 +128,9 @@ class DriveTimeBar:
 
 def sidecars(path: Path) -> list[Path]:
     """The files a writer or reader keeps beside ``path``: a CSV's ``.meta.json``."""
-    return [path.with_name(path.name + ".meta.json")] if path.suffix.lower() == ".csv" else []
+    from formats.gis import sidecar_path
+
+    return [sidecar_path(path)] if path.suffix.lower() == ".csv" else []
 
 
 def check_paths(

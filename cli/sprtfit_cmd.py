@@ -44,13 +44,13 @@ class CycleBar:
 
 
 def _summary(fit: Any, output: Path, prior: Any, fitted: Any) -> dict[str, Any]:
-    from lbl.sprtfit import degenerate_kinds, fitted_rates
+    from lbl.sprtfit import degenerate_keys, degenerate_kinds, fitted_rates
     from reports.sprtfit_report import status
 
     def num(v: float) -> float | None:
         return round(float(v), 6) if math.isfinite(v) else None  # NaN → null
 
-    bad = {line.split(":")[0] for line in degenerate_kinds(fitted)}
+    bad = degenerate_keys(fitted)
     entries = []
     for (sensor, kind), counts in fit.counts.items():
         r = fitted_rates(counts, fit.config)

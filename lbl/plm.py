@@ -983,8 +983,8 @@ class ParticleFilter:
                 t_ns=t_ns,
             )  # fmt: skip
         self._agreement(t_ns, verdict, supported)
-        refute = verdict is not None and verdict.new and not verdict.consistent
-        if refute and verdict is not None and fix is not None and used and supported:
+        inconsistent = verdict is not None and verdict.new and not verdict.consistent
+        if verdict is not None and inconsistent and fix is not None and used and supported:
             # the landmarks must refute it
             verdict = self._unless_alias(
                 verdict, fix, obs, section, best_ll=float(ll.max()), w=w_land, mean=mean_l

@@ -70,7 +70,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -117,6 +117,7 @@ __all__ = [
     "SprtFitConfig",
     "apply_fit",
     "bin_edges",
+    "degenerate_keys",
     "degenerate_kinds",
     "fit_cycles",
     "fit_drive",
@@ -687,13 +688,23 @@ def _fitted_params(old: SprtParams, rates: FittedRates, floor: float) -> SprtPar
 
 
 def degenerate_kinds(config: VehicleConfig) -> list[str]:
-    """The enabled (sensor, kind) whose SPRT rates cannot work, one line each: ln L0 ≤ B (a
-    track is deleted at birth, nothing is ever confirmed) or a hit that lowers the belief
-    even with a zero residual, ln(P_D·γ/2 / β_FA) ≤ 0 (spec §6.4); the constants and, where
-    the config uses them, every per-bin value are checked."""
+    """The enabled (sensor, kind) whose SPRT rates cannot work, one line each
+    (``sensor/KIND: why``): ln L0 ≤ B (a track is deleted at birth, nothing is ever
+    confirmed) or a hit that lowers the belief even with a zero residual,
+    ln(P_D·γ/2 / β_FA) ≤ 0 (spec §6.4); the constants and, where the config uses them, every
+    per-bin value are checked."""
+    return [f"{key}: {why}" for key, why in _degenerate(config)]
+
+
+def degenerate_keys(config: VehicleConfig) -> set[str]:
+    """The ``sensor/KIND`` of :func:`degenerate_kinds`."""
+    return {key for key, _why in _degenerate(config)}
+
+
+def _degenerate(config: VehicleConfig) -> Iterator[tuple[str, str]]:
+    """(``sensor/KIND``, why) of every degenerate rate set (:func:`degenerate_kinds`)."""
     b = config.sprt.threshold_b
     gamma = config.association.gamma
-    out: list[str] = []
     for s in config.sensors:
         if not s.enabled:
             continue
@@ -710,18 +721,23 @@ def degenerate_kinds(config: VehicleConfig) -> list[str]:
                 )
             l0 = min(initial_llr(SprtParams(p_d, nt, fa), config.sprt) for p_d, nt, fa in pairs)
             hit = min(float(hit_increment(0.0, p_d, fa, gamma)) for p_d, _nt, fa in pairs)
-            where = f"{s.name}/{kind.value}"
+            key = f"{s.name}/{kind.value}"
             if l0 <= b:
-                out.append(
-                    f"{where}: ln L0 = ln(β_NT/β_FA) = {l0:.2f} ≤ B = {b:.2f} "
-                    "(every track is deleted at birth)"
+                yield (
+                    key,
+                    (
+                        f"ln L0 = ln(β_NT/β_FA) = {l0:.2f} ≤ B = {b:.2f} "
+                        "(every track is deleted at birth)"
+                    ),
                 )
             if hit <= 0.0:
-                out.append(
-                    f"{where}: a perfect hit changes the belief by ln(P_D·γ/2/β_FA) = {hit:.2f} "
-                    "≤ 0 (no track can be confirmed)"
+                yield (
+                    key,
+                    (
+                        f"a perfect hit changes the belief by ln(P_D·γ/2/β_FA) = {hit:.2f} ≤ 0 "
+                        "(no track can be confirmed)"
+                    ),
                 )
-    return out
 
 
 def apply_fit(

@@ -12,7 +12,7 @@ from matplotlib.backends.backend_pdf import PdfPages
 
 from lbl.config import SprtParams, VehicleConfig
 from lbl.landmarks import Kind
-from lbl.sprtfit import FittedRates, SprtFit, degenerate_kinds, fitted_rates
+from lbl.sprtfit import FittedRates, SprtFit, degenerate_keys, fitted_rates
 from reports.pdf import KIND_COLOURS, new_page, pdf_report, save_page, table_page
 
 #: (attribute, label) of the three rates, in the order of the dissertation's figures.
@@ -46,7 +46,7 @@ def summary_rows(
     truth in view, the prior and the fitted constants side by side (cf. diss. Table 5.1), the
     precision beside P_D and the counts behind them. Without the configs the prior and
     written columns are empty."""
-    bad = {line.split(":")[0] for line in degenerate_kinds(fitted)} if fitted else set()
+    bad = degenerate_keys(fitted) if fitted else set()
     rows: list[list[object]] = []
     for (sensor, kind), counts in fit.counts.items():
         r = fitted_rates(counts, fit.config)
@@ -81,12 +81,10 @@ def summary_rows(
 
 
 def _params(config: VehicleConfig | None, sensor: str, kind: Kind) -> SprtParams | None:
-    if config is None:
+    if config is None or sensor not in config.sensor_names:
         return None
-    for s in config.sensors:
-        if s.name == sensor and kind in s.kinds:
-            return s.kinds[kind].sprt
-    return None
+    kc = config.sensor(sensor).kinds.get(kind)
+    return kc.sprt if kc is not None else None
 
 
 SUMMARY_HEADER = (
