@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import math
 import sys
-from collections.abc import Callable, Collection, Iterable, Iterator, Mapping
+from collections.abc import Callable, Collection, Iterable, Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -62,14 +62,6 @@ def is_quiet() -> bool:
     return bool(root and isinstance(root.obj, dict) and root.obj.get("quiet"))
 
 
-def progress(
-    items: Iterable[T], *, total: float | None = None, desc: str = "", unit: str = "it"
-) -> Iterator[T]:
-    """Wrap an iterable in a progress bar on a terminal (stderr); none when piped or quiet."""
-    show = sys.stderr.isatty() and not is_quiet()
-    yield from tqdm(items, total=total, desc=desc, unit=unit, disable=not show, leave=False)
-
-
 def echo(text: str = "") -> None:
     """Print a summary line unless quiet."""
     if not is_quiet():
@@ -81,49 +73,180 @@ def echo_json(data: Any) -> None:
     click.echo(json.dumps(data, indent=2, sort_keys=True, default=str))
 
 
-def load_config(path: str | None, *, seed: int | None = None, sensors: str | None = None) -> Any:
-    """The vehicle config of ``--config`` (default: the bundled test vehicle), with ``--seed``
-    and ``--sensors`` (comma-separated names to enable; all others disabled) applied."""
+def load_config(
+    path: str | None,
+    *,
+    seed: int | None = None,
+    sensors: str | None = None,
+    drives: Iterable[Path | str] = (),
+) -> Any:
+    """The vehicle config of ``--config``; without one, the config the ``drives`` record
+    (found again by its sha256; an error saying to pass ``--config`` if it is nowhere or they
+    record different ones), else the bundled test vehicle. ``--seed`` and ``--sensors``
+    (comma-separated names to enable; all others disabled) applied."""
     import dataclasses
 
     from formats.vehicle_config import default_vehicle_config, load_vehicle_config
-    from lbl.errors import UsageError
 
-    cfg = load_vehicle_config(path) if path else default_vehicle_config()
+    recorded = None if path else _recorded_config(list(drives))
+    cfg = load_vehicle_config(path) if path else (recorded or default_vehicle_config())
     if seed is not None:
         cfg = dataclasses.replace(cfg, seed=seed)
-    if sensors:
-        wanted = [s.strip() for s in sensors.split(",") if s.strip()]
-        unknown = sorted(set(wanted) - set(cfg.sensor_names))
-        if unknown:
-            raise UsageError(
-                f"--sensors names unknown sensor(s) {unknown}",
-                hint=f"known: {', '.join(cfg.sensor_names)}",
-            )
-        cfg = dataclasses.replace(
-            cfg,
-            sensors=tuple(dataclasses.replace(s, enabled=s.name in wanted) for s in cfg.sensors),
+    return select_sensors(cfg, sensors)
+
+
+def select_sensors(cfg: Any, sensors: str | None) -> Any:
+    """``cfg`` with only the ``--sensors`` (comma-separated names) enabled; unchanged for
+    None. A name the config does not know is a usage error."""
+    import dataclasses
+
+    from lbl.errors import UsageError
+
+    if not sensors:
+        return cfg
+    wanted = [s.strip() for s in sensors.split(",") if s.strip()]
+    unknown = sorted(set(wanted) - set(cfg.sensor_names))
+    if unknown:
+        raise UsageError(
+            f"--sensors names unknown sensor(s) {', '.join(unknown)}",
+            hint=f"known: {', '.join(cfg.sensor_names)}",
         )
+    return dataclasses.replace(
+        cfg, sensors=tuple(dataclasses.replace(s, enabled=s.name in wanted) for s in cfg.sensors)
+    )
+
+
+def _recorded_config(drives: list[Path | str]) -> Any:
+    """The one vehicle config the drives record (None: they record none)."""
+    from formats.drive import recorded_config
+    from lbl.errors import UsageError
+
+    found = [(d, c) for d in drives if (c := recorded_config(d)) is not None]
+    if not found:
+        return None
+    first, cfg = found[0]
+    for d, other in found[1:]:
+        if other.sha256 != cfg.sha256:
+            raise UsageError(
+                f"the drives were recorded with different vehicle configs: {first} with "
+                f"{Path(cfg.source).name}, {d} with {Path(other.source).name}",
+                hint="pass --config FILE",
+            )
+    if not is_quiet():
+        where = first if len(drives) == 1 else f"{len(found)} drives"
+        click.echo(f"vehicle config: {Path(cfg.source).name} (recorded in {where})", err=True)
     return cfg
 
 
-class DriveTimeBar:
-    """A progress bar (tqdm, drive seconds by default) fed with (done, total) callbacks."""
+def kernels_cached() -> bool:
+    """Whether numba has cached machine code of the kernels (``lbl/kernels.py``) that is not
+    older than their source: where numba keeps it (``lbl/__pycache__``, or under
+    ``NUMBA_CACHE_DIR``)."""
+    import os
 
-    def __init__(self, desc: str, unit: str = "s") -> None:
-        show = sys.stderr.isatty() and not is_quiet()
-        self._bar = tqdm(total=None, desc=desc, unit=unit, disable=not show, leave=False)
-        self._last = 0.0
+    import lbl
+
+    src = Path(lbl.__file__).parent / "kernels.py"
+    mtime = src.stat().st_mtime
+    places = [src.parent / "__pycache__"]
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        places.append(Path(os.environ["NUMBA_CACHE_DIR"]))
+    return any(
+        f.stat().st_mtime >= mtime for d in places if d.is_dir() for f in d.rglob("kernels.*.nbi")
+    )
+
+
+def compile_notice() -> None:
+    """One line on stderr before work that compiles the kernels on their first use after an
+    installation (minutes without a word otherwise); nothing once they are cached, or quiet."""
+    if not is_quiet() and not kernels_cached():
+        click.echo(
+            "lbl: first use since the installation: compiling the numba kernels (about 3 "
+            "minutes on 2 cores, once; `lbl warm-up` does it ahead of time)",
+            err=True,
+        )
+
+
+#: ``LBL_PROGRESS``: how progress is shown — ``auto`` (a bar on a terminal, lines in a log),
+#: ``bar``, ``log`` or ``off``.
+PROGRESS_MODES = ("auto", "bar", "log", "off")
+
+
+def progress_mode() -> str:
+    """``bar``, ``log`` or ``off``: ``LBL_PROGRESS`` (default ``auto``: a bar if stderr is a
+    terminal, else lines), ``off`` when quiet."""
+    import os
+
+    mode = os.environ.get("LBL_PROGRESS", "auto").strip().lower()
+    if is_quiet() or mode == "off":
+        return "off"
+    if mode in ("bar", "log"):
+        return mode
+    return "bar" if sys.stderr.isatty() else "log"
+
+
+class ProgressBar:
+    """Progress of long work, fed with ``(done, total)`` callbacks: a bar on a terminal
+    (stderr), a line at every further tenth in a log (stderr redirected: a CI log, ``nohup``),
+    nothing when quiet (:func:`progress_mode`, ``LBL_PROGRESS``). Numbers are shown with
+    ``decimals`` decimals (drive seconds: 1).
+
+    Args:
+        desc: what is being done ("mapping").
+        unit: what ``done`` counts ("s of drive", "messages").
+        decimals: decimals of the counts shown.
+    """
+
+    def __init__(self, desc: str, unit: str = "", *, decimals: int = 0) -> None:
+        self.desc, self.unit, self._decimals = desc, unit, decimals
+        mode = progress_mode()
+        self._quiet, self._tty = mode == "off", mode == "bar"
+        self._bar: Any = None
+        self._tenth = -1
+        self._done = 0.0
 
     def __call__(self, done: float, total: float) -> None:
-        if self._bar.total is None:
-            self._bar.total = round(total, 1)
-        self._bar.update(max(done - self._last, 0.0))
-        self._last = done
+        if self._quiet:
+            return
+        if self._tty:
+            self._update_bar(done, total)
+        elif total > 0:
+            tenth = min(int(10 * done / total), 10)
+            if tenth > self._tenth:
+                self._tenth = tenth
+                d = self._decimals
+                click.echo(
+                    f"{self.desc}: {10 * tenth} % ({done:.{d}f} of {total:.{d}f} {self.unit})",
+                    err=True,
+                )
+        self._done = done
+
+    def _update_bar(self, done: float, total: float) -> None:
+        if self._bar is None:
+            d = self._decimals
+            fmt = f"{{desc}}: {{percentage:3.0f}}%|{{bar}}| {{n:.{d}f}}/{{total:.{d}f}} "
+            fmt += f"{self.unit} [{{elapsed}}<{{remaining}}]"
+            self._bar = tqdm(total=total, desc=self.desc, bar_format=fmt, leave=False)
+        if total != self._bar.total:
+            self._bar.total = total
+        self._bar.update(done - self._done)
+
+    def describe(self, desc: str) -> None:
+        """Change what the bar says is being done (a new stage)."""
+        self.desc = desc
+        if self._bar is not None:
+            self._bar.set_description(desc)
 
     def close(self) -> None:
-        """Remove the bar."""
-        self._bar.close()
+        """Remove the bar (a log keeps its lines)."""
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+
+
+def DriveTimeBar(desc: str) -> ProgressBar:  # noqa: N802 - reads as the class it makes
+    """A :class:`ProgressBar` over seconds of drive."""
+    return ProgressBar(desc, "s of drive", decimals=1)
 
 
 def sidecars(path: Path) -> list[Path]:
@@ -131,6 +254,26 @@ def sidecars(path: Path) -> list[Path]:
     from formats.gis import sidecar_path
 
     return [sidecar_path(path)] if path.suffix.lower() == ".csv" else []
+
+
+def written(*paths: Path | str | None) -> list[str]:
+    """The files a command wrote: ``paths`` that exist, each with its sidecars (a CSV's
+    ``.meta.json``), in order; for the ``"written"`` list of ``--json`` and :func:`echo_written`."""
+    out: list[str] = []
+    for p in paths:
+        if p is None:
+            continue
+        for f in (Path(p), *sidecars(Path(p))):
+            if f.exists() and str(f) not in out:
+                out.append(str(f))
+    return out
+
+
+def echo_written(*paths: Path | str | None) -> None:
+    """Print one line naming every file the command wrote (:func:`written`)."""
+    files = written(*paths)
+    if files:
+        echo("wrote " + ", ".join(files))
 
 
 def check_paths(

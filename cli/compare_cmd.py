@@ -3,13 +3,22 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import click
 import numpy as np
 
-from cli.common import FiniteRange, check_paths, echo, echo_json
+from cli.common import (
+    FiniteRange,
+    ProgressBar,
+    check_paths,
+    compile_notice,
+    echo,
+    echo_json,
+    written,
+)
 from lbl.errors import InputError, LblError, UsageError
 from lbl.landmarks import Kind, LandmarkMap
 
@@ -54,6 +63,42 @@ def parse_sigma(text: str) -> dict[Kind, float]:
             f"--default-sigma {text!r} is not KIND=METRES,…", hint="e.g. PO=0.1,DL=0.1,PL=0.1"
         ) from None
     return out
+
+
+def parse_match_radius(text: str) -> dict[Kind, float]:
+    """``--match-radius``: one number for every kind, or ``KIND=METRES,…``."""
+    try:
+        if "=" not in text:
+            return {k: _positive(float(text)) for k in Kind}
+        out: dict[Kind, float] = {}
+        for item in text.split(","):
+            if item.strip():
+                name, _, value = item.partition("=")
+                out[Kind.parse(name)] = _positive(float(value))
+        return out
+    except ValueError:
+        raise UsageError(
+            f"--match-radius {text!r} is not METRES or KIND=METRES,… (> 0)",
+            hint="e.g. 1.0 or PO=1.0,DL=0.5",
+        ) from None
+
+
+def _positive(v: float) -> float:
+    if not (v > 0 and math.isfinite(v)):
+        raise ValueError(v)
+    return v
+
+
+def _two_maps(maps: tuple[Path, ...], ground_truth: Path | None) -> tuple[Path, Path]:
+    """(A, B) from ``MAPS`` and ``--ground-truth``."""
+    if ground_truth is not None and len(maps) == 1:
+        return ground_truth, maps[0]
+    if ground_truth is None and len(maps) == 2:
+        return maps[0], maps[1]
+    raise UsageError(
+        f"{len(maps)} map(s) given{' with --ground-truth' if ground_truth else ''}",
+        hint="give A B (the reference first), or B --ground-truth A",
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -153,14 +198,30 @@ def write_window_gpkg(result: CompareResult, path: Path) -> None:
 
 
 @click.command("compare")
-@click.argument("map_a", type=click.Path(exists=True, dir_okay=False, path_type=Path))
-@click.argument("map_b", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument(
+    "maps", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False, path_type=Path)
+)
 @click.option(
-    "--trajectory",
+    "--ground-truth",
+    "ground_truth",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="The reference map A (as in sprt-fit); then MAPS is the one map B under test.",
+)
+@click.option(
+    "--drive",
     type=click.Path(exists=True, path_type=Path),
     help="Drive folder (NAME.drive/: its reference, else its GNSS) or pose-track CSV "
     "(t_ns, lat, lon, heading_deg) the windows follow. Default: a path through both maps' "
     "landmarks (see above).",
+)
+@click.option("--trajectory", type=click.Path(exists=True, path_type=Path), hidden=True)
+@click.option(
+    "--match-radius",
+    metavar="METRES|KIND=METRES,…",
+    help="A metric gate instead of the covariances, for maps without them: a pole matches "
+    "within this distance, a dash if its ends are off by this much in the root mean square "
+    "(σ = r / √(2·χ²₂⁻¹(P_G)) replaces every covariance; 1 m is σ 0.233 m at P_G 0.99), a "
+    "solid line if it is this close on average (the PL gate). E.g. 1.0 or PO=1.0,DL=0.5.",
 )
 @click.option(
     "--step",
@@ -235,9 +296,11 @@ def write_window_gpkg(result: CompareResult, path: Path) -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def compare(
     *,
-    map_a: Path,
-    map_b: Path,
+    maps: tuple[Path, ...],
+    ground_truth: Path | None,
+    drive: Path | None,
     trajectory: Path | None,
+    match_radius: str | None,
     step: float,
     radius: float,
     kinds: str,
@@ -252,7 +315,8 @@ def compare(
     report: Path | None,
     as_json: bool,
 ) -> None:
-    """Compare map MAP_B with the reference map MAP_A (spec §9).
+    """Compare a map B with a reference map A (spec §9): MAPS is A B, or B alone with
+    --ground-truth A.
 
     Every STEP metres along the trajectory a circle of RADIUS metres is cut from both maps;
     inside it A's landmarks are matched one-to-one to B's with the distances and gates of the
@@ -264,7 +328,7 @@ def compare(
     Before PL are compared, pieces that continue one another (same subtype, a gap ≤ 3 m, the
     same direction, ≤ 0.1 m sideways) are joined in both maps (--pl-pieces: as stored).
 
-    Without --trajectory the windows follow a path through the landmarks of both maps: their
+    Without --drive the windows follow a path through the landmarks of both maps: their
     anchors are binned into STEP-sized grid cells, the cell means are chained by greedy
     nearest neighbour from the outermost one, and the chain is split wherever a hop exceeds
     2·RADIUS.
@@ -274,21 +338,30 @@ def compare(
 
     \b
     Example:
-      lbl compare ground_truth.osm out/map.gpkg --trajectory out/drive.drive \\
+      lbl compare out/map.gpkg --ground-truth ground_truth.osm --drive out/drive.drive \\
           -o out/compare.csv --report out/compare.pdf
     """
     from formats.maps import read_map
     from lbl.compare import ALL, CompareConfig, compare_maps, reproject_map
     from lbl.config import AssociationConfig, CovarianceMode, PlMergeConfig
 
+    map_a, map_b = _two_maps(maps, ground_truth)
+    trajectory = drive or trajectory
     if output.suffix.lower() not in TABLE_SUFFIXES:
         raise UsageError("the window table is .csv or .parquet", where=str(output))
     if report is not None and report.suffix.lower() != ".pdf":
         raise UsageError("the report is a .pdf", where=str(report))
     check_paths(
-        inputs={"MAP_A": map_a, "MAP_B": map_b, "--trajectory": trajectory},
+        inputs={"MAP_A": map_a, "MAP_B": map_b, "--drive": trajectory},
         outputs={"-o": output, "-o (its .gpkg)": output.with_suffix(".gpkg"), "--report": report},
     )
+    compile_notice()
+    radii = parse_match_radius(match_radius) if match_radius else {}
+    if Kind.PL in radii:
+        source = click.get_current_context().get_parameter_source("pl_gate")
+        if source is not click.core.ParameterSource.DEFAULT:
+            raise UsageError("--match-radius for PL and --pl-gate set the same gate: give one")
+        pl_gate = radii.pop(Kind.PL)
     assoc = dataclasses.replace(
         AssociationConfig(),
         p_g=p_g,
@@ -304,12 +377,17 @@ def compare(
         association=assoc,
         chamfer=chamfer,
         pl_join=PlMergeConfig() if pl_join else None,
+        match_radius_m=radii,
     )
     a = read_map(map_a)
     b = read_map(map_b)
     b = reproject_map(b, a.metadata.lon0_deg, a.metadata.lat0_deg)
     traj = read_trajectory(trajectory, a) if trajectory is not None else None
-    result = compare_maps(a, b, cfg, traj)
+    bar = ProgressBar("compare", "kinds")
+    try:
+        result = compare_maps(a, b, cfg, traj, progress=bar)
+    finally:
+        bar.close()
     gpkg = output.with_suffix(".gpkg")
     write_window_table(result, output)
     write_window_gpkg(result, gpkg)
@@ -332,11 +410,16 @@ def compare(
         "report": str(report) if report else None,
         "trajectory": str(trajectory) if trajectory else None,
         **result.summary(),
+        "written": (files := written(output, gpkg, report)),
     }
     if as_json:
         echo_json(summary)
         return
-    echo(f"compare: {result.n_windows} windows (step {step:g} m, radius {radius:g} m) → {output}")
+    empty = int(result.windows[ALL].empty.sum())
+    echo(
+        f"compare: {result.n_windows} windows (step {step:g} m, radius {radius:g} m) → {output}"
+        f"; window means over the {result.n_windows - empty} with a landmark in either map"
+    )
     for key in [*(k.value for k in cfg.kinds), ALL]:
         c = result.confusion[key]
         w = result.windows[key]
@@ -346,5 +429,6 @@ def compare(
         echo(
             f"  {key:>3}: A {c.n_a}, B {c.n_b}, rp {c.rp}, fp {c.fp}, fn {c.fn} → P "
             f"{c.precision:.2f} R {c.recall:.2f} F1 {c.f1:.2f}; mean window F1 "
-            f"{float(np.mean(w.f1)):.2f}{err}{extra}"
+            f"{w.mean('f1'):.2f}{err}{extra}"
         )
+    echo("wrote " + ", ".join(files))

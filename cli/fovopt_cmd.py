@@ -3,14 +3,23 @@
 from __future__ import annotations
 
 import contextlib
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import click
 
-from cli.common import SEED, check_paths, echo, echo_json, gnss_model_option, is_quiet, load_config
+from cli.common import (
+    SEED,
+    check_paths,
+    compile_notice,
+    echo,
+    echo_json,
+    echo_written,
+    gnss_model_option,
+    load_config,
+    written,
+)
 
 if TYPE_CHECKING:
     from cli.fovopt_engine import Experiment, OnDone
@@ -47,7 +56,7 @@ FRONT_CAMERA = "front_camera"
     "--weather-from-manifest",
     is_flag=True,
     default=True,
-    help="Take each drive's weather category from its manifest (the default).",
+    hidden=True,  # what happens without --weather anyway; kept for old command lines
 )
 @click.option(
     "--weather",
@@ -152,7 +161,8 @@ def fov_opt(
         outputs={"-o": output, "--report": report},
     )
     grid_spec = parse_grid(grid)
-    cfg = load_config(config_path, seed=seed)
+    cfg = load_config(config_path, seed=seed, drives=drives)
+    compile_notice()
     del weather_from_manifest  # the default; --weather overrides it
     weathers = _weathers(weather_list, len(drives))
     exp, inputs = _experiment(
@@ -286,20 +296,13 @@ def _client(scheduler: str | None, workers: int | None) -> Iterator[Any]:
 
 
 def _bar(stage: str) -> OnDone:
-    """A tqdm bar over the runs of one stage (none when quiet or piped)."""
-    from tqdm import tqdm
+    """A :class:`cli.common.ProgressBar` over the runs of one stage."""
+    from cli.common import ProgressBar
 
-    show = sys.stderr.isatty() and not is_quiet()
-    desc = {"grid": "grid runs", "eval": "held-out runs"}[stage]
-    bar = tqdm(total=None, desc=desc, unit="run", disable=not show, leave=False)
+    bar = ProgressBar({"grid": "grid runs", "eval": "held-out runs"}[stage], "runs")
 
     def on_done(done: int, total: int) -> None:
-        if bar.total is None:
-            bar.total = total
-            bar.n = done
-            bar.refresh()
-            return
-        bar.update(done - bar.n)
+        bar(done, total)
         if done >= total:
             bar.close()
 
@@ -344,9 +347,11 @@ def _write_outputs(
 
         write_fovopt_report(result, report, title=f"FOV optimisation ({output.name})")
     if as_json:
-        echo_json(result_document(result, exp, inputs=inputs, config_files=files, runs=False))
+        doc = result_document(result, exp, inputs=inputs, config_files=files, runs=False)
+        echo_json({**doc, "written": written(output, report, *files.values())})
         return
     _print_summary(result, files, output, exp.eval_seeds)
+    echo_written(output, report, *files.values())
 
 
 def _print_summary(

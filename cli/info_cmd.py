@@ -1,4 +1,4 @@
-"""``lbl info``: what is in a map file (and, later, in a drive folder)."""
+"""``lbl info``: what is in a map file or an ingested drive folder."""
 
 from __future__ import annotations
 
@@ -24,15 +24,21 @@ _FORMAT_NAMES = {
 @click.argument("file", type=click.Path(path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON.")
 def info(*, file: Path, as_json: bool) -> None:
-    """Show what FILE holds: a landmark map (.gml .nds .csv .gpkg .geojson .osm).
+    """Show what FILE holds: a landmark map (.gml .nds .csv .gpkg .geojson .osm) or an
+    ingested drive (a NAME.drive folder, `lbl ingest`).
 
     For a map: landmarks by kind and subtype (and by sensor where known), the extent in WGS84
     and in metres around the map origin, the total marking length (the polyline length of all
     DL and PL), the file size per km of marking and per landmark, and the metadata.
 
+    For a drive: its id, weather and vehicle config (name, sha256), the messages per stream,
+    the detections by kind and sensor, the time span, the distance driven, and the size on disk
+    in total and per km. Reading it checks every table.
+
     \b
-    Example:
+    Examples:
       lbl info out/map.nds --json
+      lbl info out/ka-1.drive
     """
     data = describe(file)
     if as_json:

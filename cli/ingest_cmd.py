@@ -3,37 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
-import itertools
-from collections.abc import Iterator
 from pathlib import Path
 
 import click
 
-from cli.common import check_paths, echo, echo_json, load_config, progress
+from cli.common import ProgressBar, check_paths, echo, echo_json, load_config
 from lbl.drive import WEATHER
 from lbl.errors import UsageError
-
-
-class _MessageBar:
-    """Feeds ``(done, total)`` callbacks into :func:`cli.common.progress` (a bar on a terminal,
-    none when piped or quiet)."""
-
-    def __init__(self) -> None:
-        self._bar: Iterator[int] | None = None
-        self._done = 0
-
-    def __call__(self, done: int, total: int) -> None:
-        if self._bar is None:
-            self._bar = iter(progress(itertools.count(), total=total, desc="ingest", unit="msg"))
-        for _ in range(done - self._done):
-            next(self._bar)
-        self._done = max(done, self._done)
-
-    def close(self) -> None:
-        if self._bar is not None:
-            close = getattr(self._bar, "close", None)
-            if close is not None:
-                close()
 
 
 def _topics(items: tuple[str, ...]) -> dict[str, str]:
@@ -126,7 +102,7 @@ def ingest(
         folders=("-o",),
     )
     config = load_config(config_path)
-    bar = _MessageBar()
+    bar = ProgressBar("ingest", "messages")
     try:
         drive, report = run_ingest(
             source,

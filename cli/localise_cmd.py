@@ -17,10 +17,12 @@ from cli.common import (
     DriveTimeBar,
     FiniteRange,
     check_paths,
+    compile_notice,
     echo,
     echo_json,
     gnss_model_option,
     load_config,
+    written,
 )
 
 #: Pose outputs by extension.
@@ -102,7 +104,7 @@ POSE_SUFFIXES = (".csv", ".parquet")
     help="Resample the particles only once the car has moved this far since the last time, "
     "metres (0: at every moving step); steps without landmarks resample regardless. Creeping "
     "at a junction, the same landmarks seen step after step otherwise collapse the cloud onto "
-    "one mode (docs/acceptance.md).",
+    "one mode.",
 )
 @click.option(
     "--map-out",
@@ -165,7 +167,8 @@ def localise(
         outputs={"-o": output, "-o (its .gpkg)": output.with_suffix(".gpkg"),
                  "--map-out": map_out, "--report": report},
     )  # fmt: skip
-    cfg = load_config(config_path, seed=seed, sensors=sensors)
+    cfg = load_config(config_path, seed=seed, sensors=sensors, drives=[drive])
+    compile_notice()
     if particles is not None:
         plm = dataclasses.replace(cfg.plm, f_max=particles, f_min=min(cfg.plm.f_min, particles))
         cfg = dataclasses.replace(cfg, plm=plm)
@@ -228,6 +231,7 @@ def localise(
         "map_out": str(map_out) if map_out else None,
         "integrity": integrity_summary(result),
         "evaluation": evaluation.as_dict() if evaluation is not None else None,
+        "written": written(output, gpkg, map_out, report if evaluation is not None else None),
     }
     if as_json:
         echo_json(summary)
@@ -242,7 +246,8 @@ def localise(
         for line in summary_lines(evaluation):
             echo(line)
     else:
-        echo("no reference in the drive: no evaluation")
+        echo("no reference in the drive: no evaluation (and no report)")
+    echo("wrote " + ", ".join(summary["written"]))
 
 
 def _num(v: float) -> float | None:

@@ -7,7 +7,17 @@ from pathlib import Path
 
 import click
 
-from cli.common import SEED, DriveTimeBar, FiniteRange, check_paths, echo, echo_json, load_config
+from cli.common import (
+    SEED,
+    DriveTimeBar,
+    FiniteRange,
+    check_paths,
+    compile_notice,
+    echo,
+    echo_json,
+    load_config,
+    written,
+)
 
 
 def mml_line(mml: dict[str, dict[str, int]]) -> str:
@@ -60,7 +70,9 @@ def mml_line(mml: dict[str, dict[str, int]]) -> str:
     help="Rate of the track stream, Hz.",
 )
 @click.option("--report", type=click.Path(path_type=Path), help="Write a PDF report.")
-@click.option("--seed", type=SEED, help="Seed recorded in the outputs (default: the config's).")
+# the mapping draws no random numbers: a seed would change nothing. Kept, hidden, for the
+# command lines that pass one; it is recorded in the map's metadata as before.
+@click.option("--seed", type=SEED, hidden=True)
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def map_(
     *,
@@ -101,7 +113,8 @@ def map_(
         inputs={"DRIVE": drive, "--config": config_path},
         outputs={"-o": output, "--tracks": tracks, "--report": report},
     )
-    cfg = load_config(config_path, seed=seed, sensors=sensors)
+    cfg = load_config(config_path, seed=seed, sensors=sensors, drives=[drive])
+    compile_notice()
     data = read_drive(drive)
     bar = DriveTimeBar("mapping")
     with contextlib.ExitStack() as stack:
@@ -137,6 +150,7 @@ def map_(
         "cycles": s.cycles,
         "mml": result.mml,
         "seed": cfg.seed,
+        "written": written(output, tracks, report),
     }
     if as_json:
         echo_json(summary)
@@ -147,3 +161,4 @@ def map_(
     confirmed, deleted = sum(s.confirmed.values()), sum(s.deleted_tentative.values())
     echo(f"tracks: {created} created, {confirmed} confirmed, {deleted} deleted unconfirmed")
     echo(f"map management: {mml_line(result.mml)}")
+    echo("wrote " + ", ".join(summary["written"]))

@@ -17,7 +17,7 @@ from typing import Any
 import click
 import numpy as np
 
-from cli.common import SEED, FiniteRange, check_paths, echo, echo_json, is_quiet
+from cli.common import SEED, FiniteRange, check_paths, echo, echo_json
 from formats.io import json_loads
 from lbl.drive import WEATHER
 from lbl.errors import InputError, UsageError
@@ -179,20 +179,18 @@ def _route(
 
 
 class _Bar:
-    """A tqdm bar in percent fed by the simulator's ``progress(stage, done, total)``."""
+    """A :class:`cli.common.ProgressBar` in percent fed by the simulator's
+    ``progress(stage, done, total)``."""
 
     def __init__(self) -> None:
-        import sys
+        from cli.common import ProgressBar
 
-        from tqdm import tqdm
-
-        show = sys.stderr.isatty() and not is_quiet()
-        self.bar = tqdm(total=100, desc="simulate", unit="%", disable=not show, leave=False)
+        self.bar = ProgressBar("simulate", "%")
 
     def __call__(self, stage: str, done: int, total: int) -> None:
         pct = 5 + int(90 * done / max(total, 1)) if stage.startswith("sensor") else 2
-        self.bar.set_description(stage)
-        self.bar.update(max(0, pct - self.bar.n))
+        self.bar.describe(stage)
+        self.bar(pct, 100)
 
     def close(self) -> None:
         self.bar.close()

@@ -4,39 +4,45 @@ from __future__ import annotations
 
 import logging
 import math
-import sys
 from pathlib import Path
 from typing import Any
 
 import click
-from tqdm import tqdm
 
-from cli.common import check_paths, echo, echo_json, is_quiet, load_config
+from cli.common import (
+    ProgressBar,
+    check_paths,
+    compile_notice,
+    echo,
+    echo_json,
+    echo_written,
+    load_config,
+    select_sensors,
+    written,
+)
 
 log = logging.getLogger("lbl")
 
 
 class CycleBar:
-    """A tqdm bar over sensor cycles of all drives; each drive adds its cycles when it starts."""
+    """A :class:`cli.common.ProgressBar` over the sensor cycles of all drives; each drive adds
+    its cycles when it starts."""
 
     def __init__(self) -> None:
-        show = sys.stderr.isatty() and not is_quiet()
-        self._bar = tqdm(total=0, desc="sprt-fit", unit="cycle", disable=not show, leave=False)
+        self._bar = ProgressBar("sprt-fit", "cycles")
+        self._before = 0  # cycles of the drives before this one
         self._done = 0
         self._total = 0
 
     def start(self, label: str) -> None:
         """A new drive begins."""
-        self._bar.set_postfix_str(label)
-        self._done = 0
-        self._total = 0
+        self._before += self._total
+        self._done = self._total = 0
+        self._bar.describe(f"sprt-fit {label}")
 
     def __call__(self, done: int, total: int) -> None:
-        if total != self._total:
-            self._bar.total = (self._bar.total or 0) + total - self._total
-            self._total = total
-        self._bar.update(done - self._done)
-        self._done = done
+        self._done, self._total = done, total
+        self._bar(self._before + done, self._before + total)
 
     def close(self) -> None:
         """Remove the bar."""
@@ -262,8 +268,9 @@ def sprt_fit(
         },
         outputs={"-o": output, "--report": report},
     )
-    base = load_config(config_path)  # what is written back: --sensors only selects the fit
-    cfg = load_config(config_path, sensors=sensors)
+    base = load_config(config_path, drives=drives)  # written back: --sensors only selects
+    cfg = select_sensors(base, sensors)
+    compile_notice()
     fit_cfg = SprtFitConfig(
         bins=bins,
         horizon=horizon,
@@ -304,7 +311,7 @@ def sprt_fit(
         title = f"SPRT fit of {len(drives)} drive(s)"
         write_sprtfit_report(fit, report, title=title, prior=base, fitted=fitted)
     if as_json:
-        echo_json(_summary(fit, output, base, fitted))
+        echo_json({**_summary(fit, output, base, fitted), "written": written(output, report)})
         return
     _print_table(fit, base, fitted)
     skipped = sum(fit.skipped_cycles.values())
@@ -312,5 +319,4 @@ def sprt_fit(
         echo(f"skipped {skipped} cycles outside the reference's time span")
     mode = "distance-dependent" if fitted.sprt.distance_dependent else "constant"
     echo(f"fitted config: {output} ({mode} rates; per-bin values written for every fit)")
-    if report is not None:
-        echo(f"report: {report}")
+    echo_written(output, report)

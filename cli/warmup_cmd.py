@@ -19,7 +19,7 @@ STEPS = (
     ("simulate", "--map", "{d}/world.gpkg", "--seed", "1", "-o", "{d}/sim"),
     ("ingest", "{d}/sim", "-o", "{d}/warm.drive"),
     ("map", "{d}/warm.drive", "-o", "{d}/map.gpkg"),
-    ("compare", "{d}/world.gpkg", "{d}/map.gpkg", "--trajectory", "{d}/warm.drive",
+    ("compare", "{d}/world.gpkg", "{d}/map.gpkg", "--drive", "{d}/warm.drive",
      "-o", "{d}/windows.csv"),
     ("localise", "{d}/warm.drive", "--map", "{d}/map.gpkg", "-o", "{d}/poses.csv"),
 )  # fmt: skip

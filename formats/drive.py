@@ -176,13 +176,47 @@ def _sources(paths: Iterable[str | Path]) -> list[dict[str, Any]]:
 
 
 def _vehicle(drive: Drive, config: VehicleConfig | None) -> dict[str, str]:
+    """The manifest's record of the vehicle config: file name, name, sha256 and, for a config
+    read from a file, that file's absolute path (``recorded_config`` looks there first)."""
     if config is None:
         return {"file": drive.config_name, "name": "", "sha256": drive.config_sha256}
-    return {
+    out = {
         "file": Path(config.source).name if config.source else drive.config_name,
         "name": config.name,
         "sha256": config.sha256 or drive.config_sha256,
     }
+    if config.source and Path(config.source).is_file() and not _bundled(config.source):
+        out["path"] = str(Path(config.source).resolve())
+    return out
+
+
+def _bundled(source: str) -> bool:
+    """Whether ``source`` is a package-data file (a temporary path of importlib.resources)."""
+    return Path(source).resolve().parent == Path(__file__).resolve().parent / "schemas"
+
+
+def recorded_config(path: Path | str) -> VehicleConfig | None:
+    """The vehicle config the drive at ``path`` (a ``NAME.drive`` dataset or a plain-file
+    folder) records, found again by its sha256 (:func:`recorded_vehicle_config`); None if it
+    records none.
+
+    Raises:
+        ConfigError: it records one that is not to be found.
+        FormatError: a damaged manifest or ``drive.json``.
+    """
+    from formats.plainfiles import drive_meta
+    from formats.vehicle_config import recorded_vehicle_config
+
+    root = Path(path)
+    if (root / MANIFEST).is_file():
+        record = read_manifest(root).get("vehicle_config") or {}
+        if not isinstance(record, dict):
+            return None
+        file, sha, stored = (str(record.get(k, "")) for k in ("file", "sha256", "path"))
+    else:
+        meta = drive_meta(root)
+        file, sha, stored = meta["config_name"], meta["config_sha256"], ""
+    return recorded_vehicle_config(root, file, sha, stored)
 
 
 def _json_extra(extra: Mapping[str, object]) -> dict[str, Any]:

@@ -61,6 +61,7 @@ from lbl.landmarks import Kind, LandmarkTable
 
 __all__ = [
     "TABLES",
+    "drive_meta",
     "is_plainfiles",
     "load_plainfiles",
     "read_plainfiles",
@@ -445,6 +446,14 @@ def _metadata(meta: dict[str, Any], folder: Path) -> dict[str, Any]:
 
 # --------------------------------------------------------------------------------------------
 # Reading
+
+
+def drive_meta(folder: Path | str) -> dict[str, Any]:
+    """The metadata of a plain-file drive folder (its ``drive.json``; defaults without one):
+    ``drive_id``, ``weather``, ``notes``, ``config_name``, ``config_sha256``, ``extra``."""
+    root = Path(folder)
+    meta_path = root / "drive.json"
+    return _metadata(_read_meta(meta_path) if meta_path.is_file() else {}, root)
 
 
 def load_plainfiles(

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
 import importlib.resources
 import itertools
 import math
@@ -57,6 +58,7 @@ __all__ = [
     "FORMAT_VERSION",
     "default_vehicle_config",
     "load_vehicle_config",
+    "recorded_vehicle_config",
     "schema_path",
     "vehicle_config_to_xml",
     "vehicle_schema",
@@ -770,3 +772,44 @@ def bundled_vehicle_config(name: str) -> VehicleConfig:
     resource = importlib.resources.files("formats").joinpath(f"schemas/{name}.xml")
     with importlib.resources.as_file(resource) as path:
         return load_vehicle_config(path)
+
+
+def recorded_vehicle_config(
+    drive: Path | str, file: str, sha256: str, stored_path: str = ""
+) -> VehicleConfig | None:
+    """The vehicle config a drive records (its file name, sha256 and the path it had), found
+    again: at the stored path, beside the drive (its folder's parent, then the folder
+    itself) or among the bundled configs, whichever holds exactly those bytes.
+
+    Args:
+        drive: the drive (a ``NAME.drive`` dataset or a plain-file folder).
+        file: the config's file name as recorded ("" unknown).
+        sha256: the sha256 of its bytes as recorded ("" unknown).
+        stored_path: the path it was read from when the drive was written ("" unknown).
+
+    Returns:
+        The config, or None if the drive records none (no sha256).
+
+    Raises:
+        ConfigError: the recorded config is nowhere to be found (the message says where it
+            was looked for; the hint says to pass ``--config``).
+    """
+    if not sha256:
+        return None
+    for name in BUNDLED_VEHICLES:
+        if hashlib.sha256(bundled_vehicle_text(name)).hexdigest() == sha256:
+            return bundled_vehicle_config(name)
+    root = Path(drive)
+    places = [Path(stored_path)] if stored_path else []
+    if file and Path(file).name == file:  # a bare name: never a path the drive could aim
+        places += [root.parent / file, root / file]
+    for place in places:
+        if place.is_file() and sha256_file(place) == sha256:
+            return load_vehicle_config(place)
+    looked = ", ".join(str(p) for p in places) or "nowhere (no file name recorded)"
+    raise ConfigError(
+        f"the drive was recorded with vehicle config {file or '(unnamed)'} "
+        f"(sha256 {sha256[:12]}…), which is not at {looked} nor bundled",
+        where=str(root),
+        hint="pass --config FILE (the config the drive was recorded with)",
+    )

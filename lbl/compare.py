@@ -41,7 +41,7 @@ Without a trajectory, :func:`landmark_path` builds one through both maps' landma
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -50,7 +50,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from lbl.association import greedy_pairs, optimal_pairs
-from lbl.config import AssociationConfig, PlMergeConfig
+from lbl.config import AssociationConfig, CovarianceMode, PlMergeConfig
 from lbl.distances import (
     CostResult,
     cost_matrix,
@@ -119,6 +119,12 @@ class CompareConfig:
             lanelet, the simulated world every 50 m, a track where an occlusion ended it), and
             the one-to-one global counts would otherwise score the cutting, not the mapping.
         pl_join_rdp_m: RDP tolerance of the joined lines, metres.
+        match_radius_m: a metric gate per kind (PO, DL), metres: every vertex covariance of
+            both maps of that kind is replaced by σ²·I with σ = :func:`match_sigma` of the
+            radius, so that the elliptic gate d² ≤ γ = χ²₂⁻¹(P_G) becomes "a pole within r", "a
+            dash whose ends are off by r in the root mean square". For maps without
+            covariances, where a σ is a stand-in anyway. (The PL gate is metric already:
+            ``association.pl_gate_m``.)
     """
 
     step_m: float = 50.0
@@ -131,6 +137,7 @@ class CompareConfig:
     chamfer: bool = True
     pl_join: PlMergeConfig | None = field(default_factory=PlMergeConfig)
     pl_join_rdp_m: float = 0.02
+    match_radius_m: Mapping[Kind, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not (self.step_m > 0 and self.radius_m > 0):
@@ -143,10 +150,20 @@ class CompareConfig:
             s = self.default_sigma_m.get(k)
             if s is None or not s > 0:
                 raise ConfigError(f"default σ for {k.value} must be > 0, got {s}")
+        for k, r in self.match_radius_m.items():
+            if k is Kind.PL or not (r > 0 and math.isfinite(r)):
+                raise ConfigError(
+                    f"match radius for {k.value} must be a finite length > 0 for PO or DL"
+                    f" (got {r}; the PL gate is association.pl_gate_m)"
+                )
         if not self.chamfer_thresholds_m or min(self.chamfer_thresholds_m) <= 0:
             raise ConfigError("Chamfer thresholds must be > 0")
         if self.chamfer_samples < 2:
             raise ConfigError("Chamfer sampling needs at least 2 points per element")
+
+
+def _json_num(v: float) -> float | None:
+    return None if math.isnan(v) else v
 
 
 def prf(rp: ArrayLike, fp: ArrayLike, fn: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -172,7 +189,10 @@ class WindowMetrics:
     Attributes:
         n_a, n_b: landmarks of A and B in the window.
         rp, fp, fn: matches, B's unmatched, A's unmatched.
-        precision, recall, f1: scores in [0, 1] (0 for empty windows).
+        precision, recall, f1: scores in [0, 1]; NaN in a window where neither map has a
+            landmark (nothing to score: an empty window scored 0 pulled the mean window F1 of
+            a 0.86-F1 map to 0.42), so that window means are over the others. A window with
+            landmarks in one map only scores 0.
     """
 
     n_a: IntArray
@@ -189,7 +209,15 @@ class WindowMetrics:
         """Derive fp, fn and the scores from the counts."""
         fp, fn = n_b - rp, n_a - rp
         p, r, f = prf(rp, fp, fn)
+        empty = (np.asarray(n_a) == 0) & (np.asarray(n_b) == 0)
+        p, r, f = (np.where(empty, np.nan, x) for x in (p, r, f))
         return cls(n_a, n_b, rp, fp, fn, p, r, f)
+
+    def mean(self, name: str) -> float:
+        """The mean of ``precision``, ``recall`` or ``f1`` over the windows with a landmark in
+        either map (NaN if there is none)."""
+        values = getattr(self, name)[~self.empty]
+        return float(np.mean(values)) if values.size else math.nan
 
     @property
     def count_diff(self) -> IntArray:
@@ -306,12 +334,10 @@ class CompareResult:
         cfg = self.config
         win: dict[str, object] = {}
         for key, m in self.windows.items():
-            full = ~m.empty
             win[key] = {
-                "mean_precision": float(np.mean(m.precision)) if len(m) else 0.0,
-                "mean_recall": float(np.mean(m.recall)) if len(m) else 0.0,
-                "mean_f1": float(np.mean(m.f1)) if len(m) else 0.0,
-                "mean_f1_nonempty": float(np.mean(m.f1[full])) if full.any() else 0.0,
+                "mean_precision": _json_num(m.mean("precision")),
+                "mean_recall": _json_num(m.mean("recall")),
+                "mean_f1": _json_num(m.mean("f1")),
                 "empty_windows": int(m.empty.sum()),
                 "mean_count_diff": float(np.mean(m.count_diff)) if len(m) else 0.0,
             }
@@ -331,6 +357,8 @@ class CompareResult:
             "radius_m": cfg.radius_m,
             "kinds": [k.value for k in cfg.kinds],
             "default_sigma_m": {k.value: v for k, v in cfg.default_sigma_m.items()},
+            "match_radius_m": {k.value: v for k, v in cfg.match_radius_m.items()},
+            "pl_gate_m": cfg.association.pl_gate_m,
             "gate": cfg.association.gate.value,
             "p_g": cfg.association.p_g,
             "covariance": cfg.association.covariance.value,
@@ -831,8 +859,28 @@ def chamfer_ap(
 # Entry point
 
 
+def match_sigma(radius_m: float, association: AssociationConfig) -> float:
+    """σ per axis, metres, that makes the elliptic gate a metric one of ``radius_m``: with
+    S = Σ_A + Σ_B = 2σ²·I (innovation) d² = |Δ|² / 2σ² ≤ γ ⇔ |Δ| ≤ σ·√(2γ); with S = Σ_A =
+    σ²·I (track) |Δ| ≤ σ·√γ. γ = χ²₂⁻¹(P_G): 9.21 at P_G = 0.99, so a 1 m radius is
+    σ = 0.233 m (innovation).
+
+    >>> round(match_sigma(1.0, AssociationConfig()), 3)
+    0.233
+    """
+    n = 2.0 if association.covariance is CovarianceMode.INNOVATION else 1.0
+    return radius_m / math.sqrt(n * association.gamma)
+
+
 def _prepared(m: LandmarkMap, kind: Kind, cfg: CompareConfig) -> LandmarkTable:
-    table = fill_missing_cov(m[kind], cfg.default_sigma_m[kind])
+    radius = cfg.match_radius_m.get(kind)
+    if radius is not None:
+        sigma = match_sigma(radius, cfg.association)
+        table = m[kind]
+        cov = np.broadcast_to(sigma**2 * np.eye(2), table.cov.shape).copy()
+        table = table.with_vertices(table.xy, cov)
+    else:
+        table = fill_missing_cov(m[kind], cfg.default_sigma_m[kind])
     if kind is Kind.PL and cfg.pl_join is not None and len(table) > 1:
         from lbl.mapping import merge_polylines  # the MML's merge; mapping imports the TFM
 
@@ -845,6 +893,7 @@ def compare_maps(
     map_b: LandmarkMap,
     config: CompareConfig | None = None,
     trajectory_xy_enu: FloatArray | Sequence[FloatArray] | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> CompareResult:
     """Compare map B with reference map A in windows along a trajectory (spec §9).
 
@@ -854,6 +903,7 @@ def compare_maps(
         config: settings (defaults of spec §15).
         trajectory_xy_enu: (N, 2) positions in travel order in map A's ENU frame, metres, or a
             sequence of such pieces; None → :func:`landmark_path` through both maps.
+        progress: ``progress(done, total)`` after every landmark kind compared.
 
     Returns:
         The :class:`CompareResult`.
@@ -892,7 +942,9 @@ def compare_maps(
     confusion: dict[str, Confusion] = {}
     subtypes: dict[Kind, SubtypeConfusion] = {}
     chamfer: dict[Kind, ChamferAP] = {}
-    for kind in cfg.kinds:
+    for k, kind in enumerate(cfg.kinds):
+        if progress is not None:
+            progress(k, len(cfg.kinds))
         a, b = _prepared(map_a, kind, cfg), _prepared(map_b, kind, cfg)
         kr = _compare_kind(a, b, centres, circles, cfg)
         windows[kind.value] = kr.windows
@@ -905,6 +957,8 @@ def compare_maps(
                 cfg.chamfer_thresholds_m,
                 cfg.chamfer_samples,
             )
+    if progress is not None:
+        progress(len(cfg.kinds), len(cfg.kinds))
     windows[ALL] = WindowMetrics.from_counts(
         sum(windows[k.value].n_a for k in cfg.kinds),  # type: ignore[arg-type]
         sum(windows[k.value].n_b for k in cfg.kinds),  # type: ignore[arg-type]

@@ -75,8 +75,9 @@ def prepare_cycles(detections: Detections, config: VehicleConfig) -> Measurement
     unknown = sorted(set(np.unique(all_s)) - known)
     if unknown:
         raise InputError(
-            f"detections from sensor(s) {unknown} that the vehicle config does not know",
-            hint=f"known: {', '.join(config.sensor_names)}",
+            f"detections from sensor(s) {', '.join(map(str, unknown))} that the vehicle config "
+            f"{config.name or '(unnamed)'} does not know (it has {', '.join(config.sensor_names)})",
+            hint="pass --config FILE: the vehicle config the drive was recorded with",
         )
     enabled = np.isin(all_s, list(index))
     sidx = np.array([index[s] for s in all_s[enabled]], dtype=np.int64)

@@ -239,13 +239,16 @@ def _summary_page(pdf: PdfPages, result: CompareResult) -> None:
                 c.precision,
                 c.recall,
                 c.f1,
-                float(np.mean(w.f1)),
+                w.mean("f1"),
             ]
         )
+    empty = int(result.windows[ALL].empty.sum())
     _table(
         ax1,
         "Confusion: each landmark of the examined area counted once (one matching "
-        "over the whole area; A* / B* = landmarks in some window)",
+        "over the whole area; A* / B* = landmarks in some window). Mean window F1: over the "
+        "windows with a landmark of that kind in either map (of any kind: "
+        f"{result.n_windows - empty} of {result.n_windows})",
         ["kind", "|A*|", "|B*|", "rp", "fp", "fn", "precision", "recall", "F1", "mean window F1"],
         rows,
     )
@@ -269,6 +272,8 @@ def _summary_page(pdf: PdfPages, result: CompareResult) -> None:
             "radius_m",
             "kinds",
             "default_sigma_m",
+            "match_radius_m",
+            "pl_gate_m",
             "gate",
             "p_g",
             "covariance",
@@ -315,13 +320,13 @@ def write_compare_report(
         title: document title.
     """
     with pdf_report(path, title=title, subject="lbl compare") as pdf:
+        _summary_page(pdf, result)  # the answer first: the global figures
         _overview(pdf, result, map_a, map_b, names)
         keys = [*(k.value for k in result.config.kinds), ALL]
         for key in keys:
             _kind_page(pdf, result, key)
         for key in keys:
             _hist_page(pdf, result, key)
-        _summary_page(pdf, result)
         rows = _subtype_rows(result)
         for start in range(0, max(len(rows), 1), 30):
             table_page(

@@ -23,9 +23,9 @@ done
 step "maps of both drives (reference motion), against the seen truth and each other"
 for s in 1 2; do
   "$L" map d$s.drive -o map-$s.gpkg --report map-$s.pdf
-  "$L" compare seen-$s.gpkg map-$s.gpkg --trajectory d$s.drive -o cmp-$s-gt.csv
+  "$L" compare seen-$s.gpkg map-$s.gpkg --drive d$s.drive -o cmp-$s-gt.csv
 done
-"$L" compare map-1.gpkg map-2.gpkg --trajectory d2.drive -o cmp-1-2.csv --report cmp-1-2.pdf
+"$L" compare map-1.gpkg map-2.gpkg --drive d2.drive -o cmp-1-2.csv --report cmp-1-2.pdf
 
 step "drive 2 localised in the map of drive 1 (1000 particles)"
 "$L" localise d2.drive --map map-1.gpkg --particles 1000 --seed 2 -o loc-2.csv --report loc-2.pdf
@@ -38,8 +38,8 @@ step "Karlsruhe, all patches: map of drive 1 vs the ground truth, drive 2 locali
 "$L" simulate --map "$KA" --route all-patches --seed 2 -o ka-2
 "$L" ingest ka-1 -o ka-1.drive && "$L" ingest ka-2 -o ka-2.drive
 "$L" map ka-1.drive -o ka-map-1.gpkg --report ka-map-1.pdf
-"$L" compare ka-seen-1.gpkg ka-map-1.gpkg --trajectory ka-1.drive -o cmp-ka-seen.csv
-"$L" compare "$KA" ka-map-1.gpkg --trajectory ka-1.drive -o cmp-ka-gt.csv --report cmp-ka-gt.pdf
+"$L" compare ka-seen-1.gpkg ka-map-1.gpkg --drive ka-1.drive -o cmp-ka-seen.csv
+"$L" compare "$KA" ka-map-1.gpkg --drive ka-1.drive -o cmp-ka-gt.csv --report cmp-ka-gt.pdf
 "$L" localise ka-2.drive --map ka-map-1.gpkg --particles 1000 --seed 2 -o ka-loc-2.csv \
     --report ka-loc-2.pdf
 "$L" localise ka-2.drive --map ka-map-1.gpkg --particles 1000 --seed 2 --gnss-model none \

@@ -28,9 +28,14 @@ step "the real Karlsruhe Lanelet2 HD map as ground truth (GPKG for QGIS, GML 2.0
 step "a real drive: comma2k19 (GNSS, odometry, reference; no landmarks)"
 "$LBL" ingest fixtures/comma2k19-example-1 -o "$OUT/comma2k19.drive"
 
-step "two simulated drives through the Karlsruhe map (different seeds), ingested"
-"$LBL" simulate --map "$KA" --seed 1 -o "$OUT/ka-1"
-"$LBL" simulate --map "$KA" --seed 2 -o "$OUT/ka-2"
+# The demo route: the map's 190 m two-lane stretch with dashed lane lines between these
+# waypoints, driven three times (lane lines and dashes in view almost all the time). The map's
+# longest route (`--route auto`) mostly has none: 61 % of it without a landmark in view.
+ROUTE="49.005399,8.415368;49.005955,8.412866"
+
+step "two simulated drives along the dashed stretch of the Karlsruhe map (3 laps, seeds 1 and 2), ingested"
+"$LBL" simulate --map "$KA" --route "$ROUTE" --laps 3 --seed 1 -o "$OUT/ka-1"
+"$LBL" simulate --map "$KA" --route "$ROUTE" --laps 3 --seed 2 -o "$OUT/ka-2"
 "$LBL" ingest "$OUT/ka-1" -o "$OUT/ka-1.drive"
 "$LBL" ingest "$OUT/ka-2" -o "$OUT/ka-2.drive"
 
@@ -43,12 +48,15 @@ SPRT_FIT=$!
 
 step "map from the first drive (reference motion), compared with the ground truth"
 "$LBL" map "$OUT/ka-1.drive" -o "$OUT/ka-map.gpkg" --report "$OUT/map-report.pdf"
-"$LBL" compare "$KA" "$OUT/ka-map.gpkg" --trajectory "$OUT/ka-1.drive" \
+"$LBL" compare "$OUT/ka-map.gpkg" --ground-truth "$KA" --drive "$OUT/ka-1.drive" \
     -o "$OUT/compare-windows.csv" --report "$OUT/compare-report.pdf"
 
 step "localise the second drive in that map (GNSS + odometry + landmarks)"
 "$LBL" localise "$OUT/ka-2.drive" --map "$OUT/ka-map.gpkg" -o "$OUT/ka-2-poses.csv" \
     --report "$OUT/localise-report.pdf"
+# the demo's promise, checked: it fails loudly if the localisation does not show the method
+"$LBL" evaluate "$OUT/ka-2-poses.csv" --drive "$OUT/ka-2.drive" --json > "$OUT/ka-2-evaluation.json"
+"$BIN/python" scripts/demo_check.py "$OUT/ka-2-evaluation.json"
 
 step "SPRT rates of every sensor estimated against the ground truth (spec §10)"
 SPRT_STATUS=0

@@ -40,7 +40,7 @@ for s in $RICH; do
     [ "$v" = prior ] || cfg=(--config "$v.xml")
     "$L" -q map "ka-rich-$s.drive" "${cfg[@]}" -o "map-$s-$v.gpkg"
     printf 'seed %s %-12s ' "$s" "$v"
-    "$L" compare "seen-rich-$s.gpkg" "map-$s-$v.gpkg" --trajectory "ka-rich-$s.drive" \
+    "$L" compare "seen-rich-$s.gpkg" "map-$s-$v.gpkg" --drive "ka-rich-$s.drive" \
         -o "cmp-$s-$v.csv" --json | f1
   done
 done

@@ -3,9 +3,16 @@
 Hypothesis runs without its per-example deadline: the first call of a numba kernel
 (``lbl/kernels.py``) compiles it, which takes seconds on a fresh checkout, and Hypothesis would
 report that one slow example as a flaky failure. Every test stays bounded by its example count.
+
+Progress is off (``LBL_PROGRESS=off``) in every test, and in the commands the tests start: the
+tests read what the commands say, not how far they got; ``tests/cli/test_cli_shell.py`` tests
+the progress lines themselves.
 """
+
+import os
 
 from hypothesis import settings
 
 settings.register_profile("lbl", deadline=None)
 settings.load_profile("lbl")
+os.environ["LBL_PROGRESS"] = "off"

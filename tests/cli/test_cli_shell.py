@@ -57,3 +57,33 @@ def test_installed_console_script_runs() -> None:
     exe = shutil.which("lbl") or str(sys.prefix) + "/bin/lbl"
     out = subprocess.run([exe, "--version"], capture_output=True, text=True, check=True)
     assert lbl_pkg.__version__ in out.stdout
+
+
+def test_progress_in_a_log_is_a_line_per_tenth_and_a_bar_rounds_its_numbers(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """[newcomer] Piped into a log, progress is one line at every further tenth (not a bar
+    that vanishes); the numbers are rounded as asked (no 56.400000000000006/83.8)."""
+    from cli.common import ProgressBar
+
+    monkeypatch.setenv("LBL_PROGRESS", "log")
+    bar = ProgressBar("mapping", "s of drive", decimals=1)
+    for k in range(1, 839):
+        bar(k * 0.1, 83.8)
+    bar.close()
+    lines = capsys.readouterr().err.splitlines()
+    assert lines[0] == "mapping: 0 % (0.1 of 83.8 s of drive)"
+    assert lines[-1] == "mapping: 100 % (83.8 of 83.8 s of drive)"
+    assert len(lines) == 11
+    monkeypatch.setenv("LBL_PROGRESS", "bar")
+    bar = ProgressBar("mapping", "s of drive", decimals=1)
+    bar(56.400000000000006, 83.8)
+    text = str(bar._bar)
+    bar.close()
+    assert "56.4/83.8 s of drive" in text and "000000" not in text
+    capsys.readouterr()
+    monkeypatch.setenv("LBL_PROGRESS", "off")
+    bar = ProgressBar("mapping")
+    bar(1, 2)
+    bar.close()
+    assert capsys.readouterr().err == ""

@@ -52,7 +52,7 @@ def n_windows(traj: Path, step: float = 50.0) -> int:
 
 def run(*args: str) -> tuple[int, str]:
     r = CliRunner().invoke(lbl, list(args))
-    return r.exit_code, r.output
+    return r.exit_code, r.stdout if r.exit_code == 0 else r.output
 
 
 def test_compare_writes_table_gpkg_report_and_json(files: dict[str, Path], tmp_path: Path) -> None:
@@ -236,3 +236,48 @@ def test_installed_lbl_runs(files: dict[str, Path], tmp_path: Path) -> None:
     )
     assert r.returncode == 0, r.stderr
     assert out.is_file() and out.with_suffix(".gpkg").is_file()
+
+
+def _two_poles(tmp_path: Path, offset_m: float) -> tuple[Path, Path]:
+    """A one-pole ground truth (no covariance) and a map with the pole ``offset_m`` east."""
+    from lbl.landmarks import Landmark, LandmarkMap, LandmarkTable, MapMetadata
+
+    def one(x: float) -> LandmarkMap:
+        pole = Landmark(Kind.PO, "pole", np.array([[x, 0.0]]))
+        tables = {k: LandmarkTable.empty(k) for k in Kind}
+        tables[Kind.PO] = LandmarkTable.from_landmarks(Kind.PO, [pole])
+        return LandmarkMap(tables, MapMetadata(8.4, 49.0))
+
+    write_map(one(0.0), tmp_path / "gt.geojson")
+    write_map(one(offset_m), tmp_path / "b.geojson")
+    return tmp_path / "gt.geojson", tmp_path / "b.geojson"
+
+
+def test_match_radius_is_a_metric_gate_and_ground_truth_and_drive_name_the_inputs(
+    tmp_path: Path,
+) -> None:
+    """[newcomer] --match-radius 1.0 matches a pole 0.9 m off and not one 1.1 m off (the
+    default σ 0.1 m matches neither); ``B --ground-truth A`` is ``A B``; ``--trajectory`` is
+    still read as ``--drive``."""
+    from cli.compare_cmd import parse_match_radius
+    from lbl.compare import match_sigma
+    from lbl.config import AssociationConfig
+
+    assert match_sigma(1.0, AssociationConfig()) == pytest.approx(1.0 / np.sqrt(2 * 9.21034))
+    assert parse_match_radius("PO=1,DL=0.5") == {Kind.PO: 1.0, Kind.DL: 0.5}
+    for offset, radius, matched in ((0.9, "1.0", 1), (1.1, "1.0", 0), (0.9, None, 0)):
+        gt, b = _two_poles(tmp_path, offset)
+        extra = ["--match-radius", radius] if radius else []
+        code, text = run(
+            "compare", str(b), "--ground-truth", str(gt), "-o", str(tmp_path / "w.csv"),
+            "--no-chamfer", "--json", *extra,
+        )  # fmt: skip
+        assert code == 0, text
+        assert json.loads(text)["global"]["PO"]["rp"] == matched, (offset, radius)
+    code, text = run("compare", str(b), "-o", str(tmp_path / "w.csv"))
+    assert code == 2 and "give A B" in text
+    code, text = run(
+        "compare", str(b), "--ground-truth", str(gt), "-o", str(tmp_path / "w.csv"),
+        "--match-radius", "PL=1", "--pl-gate", "0.5",
+    )  # fmt: skip
+    assert code == 2 and "give one" in text

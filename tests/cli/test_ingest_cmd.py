@@ -33,7 +33,7 @@ def test_ingest_real_comma2k19_drive(tmp_path: Path) -> None:
     out = tmp_path / "comma.drive"
     r = _run("ingest", COMMA, "-o", out)
     assert r.exit_code == 0, r.output
-    lines = r.output.splitlines()
+    lines = r.stdout.splitlines()
     assert lines[0].startswith("drive comma2k19-example-1 (plain, dry): 60.0 s, 1,011 m")
     assert any(line.split()[:2] == ["gnss", "579"] for line in lines)
     assert lines[-1] == f"wrote {out}"
@@ -54,7 +54,7 @@ def test_ingest_json(tmp_path: Path) -> None:
     out = tmp_path / "c.drive"
     r = _run("ingest", COMMA, "-o", out, "--json", "--drive-id", "sf-1", "--weather", "wet")
     assert r.exit_code == 0, r.output
-    data = json.loads(r.output)
+    data = json.loads(r.stdout)
     assert data["output"] == str(out) and data["kind"] == "plain"
     assert data["drive_id"] == "sf-1" and data["weather"] == "wet"
     streams = {s["stream"]: s for s in data["streams"]}
@@ -74,7 +74,7 @@ def test_ingest_bag(tmp_path: Path, kind: str) -> None:
     out = tmp_path / "d.drive"
     r = _run("ingest", bag, "-o", out, "--json")
     assert r.exit_code == 0, r.output
-    data = json.loads(r.output)
+    data = json.loads(r.stdout)
     assert {s["sensor"]: s["cycles"] for s in data["sensors"]} == {"front_camera": 30, "lidar": 30}
     back = read_drive(out)
     assert back.detections.counts_by_kind() == drive.detections.counts_by_kind()
@@ -240,7 +240,7 @@ def test_info_of_a_drive(tmp_path: Path) -> None:
     assert _run("ingest", COMMA, "-o", out).exit_code == 0
     r = _run("info", out, "--json")
     assert r.exit_code == 0, r.output
-    data = json.loads(r.output)
+    data = json.loads(r.stdout)
     assert data["type"] == "drive" and data["drive_id"] == "comma2k19-example-1"
     assert data["streams"] == {"gnss": 579, "egomotion": 4974, "reference": 1200, "detections": 0}
     assert round(data["distance_m"]) == 1011 and data["duration_s"] == pytest.approx(

@@ -114,7 +114,11 @@ def test_parquet_poses_and_evaluate_reads_them(data: dict[str, Path]) -> None:
 
     meta = json.loads(pq.read_schema(out).metadata[b"lbl"])
     assert meta["seed"] == 0
-    code, stdout, _ = _run("evaluate", str(out), "--drive", str(data["drive"]), "--json")
+    # in the map's ENU frame, as localise: the lateral axis of another frame's origin turns by
+    # (distance between the origins) / R, 10⁻⁵ rad here, a few µm on a metre of error
+    code, stdout, _ = _run(
+        "evaluate", str(out), "--drive", str(data["drive"]), "--map", str(data["map"]), "--json"
+    )
     assert code == 0, stdout
     ev = json.loads(stdout)
     assert ev["lbl"]["absolute"]["mean"] == pytest.approx(loc["lbl"]["absolute"]["mean"], abs=1e-6)

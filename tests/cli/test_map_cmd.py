@@ -41,7 +41,7 @@ def test_map_writes_map_tracks_and_report(
     args = ["map", str(drive), "-o", str(out), "--config", str(cfg), "--tracks", str(tracks)]
     r = CliRunner().invoke(lbl, [*args, "--report", str(report), "--json", "--seed", "7"])
     assert r.exit_code == 0, r.output
-    summary = json.loads(r.output)
+    summary = json.loads(r.stdout)
     assert summary["landmarks"] == {"PO": 1, "DL": 1, "PL": 1}
     assert summary["seed"] == 7
     mml = summary["mml"]
@@ -76,3 +76,58 @@ def test_mml_line_chains_the_steps_of_each_kind() -> None:
         "PO 9 → 4 (revisits fused) → 3 (pass check); DL 5 → 5 (revisits fused) → 5 (pass check); "
         "PL 4 → 2 (PL fragments merged)"
     )
+
+
+def _recorded_drive(folder: Path) -> tuple[Path, Path]:
+    """A drive ingested with a config file of its own (``car.xml`` beside it: a sensor the
+    bundled vehicle does not have)."""
+    from formats.vehicle_config import load_vehicle_config
+
+    folder.mkdir(parents=True, exist_ok=True)
+    write_vehicle_config(sc.config(sc.sensor("roof_lidar", [Kind.PO])), folder / "car.xml")
+    cfg = load_vehicle_config(folder / "car.xml")
+    lms = [Landmark(Kind.PO, "pole", np.array([[50.0, 2.0]], dtype=float))]
+    write_drive(sc.Scenario(lms, noise_m=0.02).drive(cfg), folder / "s.drive", config=cfg)
+    return folder / "s.drive", folder / "car.xml"
+
+
+def test_map_takes_the_config_the_drive_records(tmp_path: Path) -> None:
+    """[newcomer] Without --config the drive's own config is used: at the path it was
+    ingested from, else beside the drive, checked by its sha256; else one line saying to
+    pass --config, and nothing written."""
+    drive, car = _recorded_drive(tmp_path / "a")
+    out = tmp_path / "m.geojson"
+    r = CliRunner().invoke(lbl, ["map", str(drive), "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    assert "vehicle config: car.xml (recorded in" in r.output
+    assert read_map(out).counts()["PO"] == 1
+    # moved with its config to another folder: found beside the drive
+    moved = tmp_path / "b"
+    moved.mkdir()
+    drive.rename(moved / "s.drive")
+    car.rename(moved / "car.xml")
+    r = CliRunner().invoke(lbl, ["map", str(moved / "s.drive"), "-o", str(tmp_path / "m2.gml")])
+    assert r.exit_code == 0, r.output
+    # the config changed since: its sha256 no longer matches
+    (moved / "car.xml").write_text(
+        (moved / "car.xml").read_text(encoding="utf-8").replace("roof_lidar", "lidar2"),
+        encoding="utf-8",
+    )
+    r = CliRunner().invoke(lbl, ["map", str(moved / "s.drive"), "-o", str(tmp_path / "m3.gml")])
+    assert r.exit_code == 1 and r.output.count("\n") == 1, r.output
+    assert "car.xml" in r.output and "pass --config" in r.output
+    assert not (tmp_path / "m3.gml").exists()
+
+
+def test_an_unknown_sensor_names_it_plainly_and_says_to_pass_the_config(tmp_path: Path) -> None:
+    """[newcomer] A drive whose config is passed wrongly: the sensor's plain name and the
+    hint to pass the right --config."""
+    from formats.vehicle_config import bundled_vehicle_text
+
+    drive, _car = _recorded_drive(tmp_path / "a")
+    other = tmp_path / "other.xml"
+    other.write_bytes(bundled_vehicle_text("poles-lidar360"))
+    r = CliRunner().invoke(lbl, ["map", str(drive), "-o", str(tmp_path / "m.gml"), "--config",
+                                 str(other)])  # fmt: skip
+    assert r.exit_code == 1 and r.output.count("\n") == 1, r.output
+    assert "sensor(s) roof_lidar that" in r.output and "pass --config" in r.output

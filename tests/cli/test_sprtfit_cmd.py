@@ -64,7 +64,7 @@ def test_fit_writes_a_valid_config_with_the_fitted_rates(
     args += ["--min-events", "0"]  # this short drive has few false events: count them all
     r = CliRunner().invoke(lbl, [*args, "--json", "--bins", "8", "--horizon", "4"])
     assert r.exit_code == 0, r.output
-    summary = json.loads(r.output)
+    summary = json.loads(r.stdout)
     assert summary["drives"] == ["straight-1", "straight-2"]
     assert summary["bins"] == 8 and summary["horizon"] == 4 and summary["distance_dependent"]
     fitted = load_vehicle_config(out)  # validated by the XSD on the way in
@@ -108,7 +108,7 @@ def test_fit_prints_a_table(files: dict[str, Path], tmp_path: Path) -> None:
     assert "P_D prior" in lines[0] and "precision" in lines[0]
     assert sum(line.startswith("lidar") for line in lines) == 3
     assert all(" fitted" in line for line in lines if line.startswith("lidar"))
-    assert "fitted config" in lines[-1]
+    assert "fitted config" in lines[-2] and lines[-1] == f"wrote {out}"
     assert not load_vehicle_config(out).sprt.distance_dependent  # kept from --config
 
 
@@ -125,7 +125,7 @@ def test_sensors_selects_what_is_fitted_not_what_is_written(
     args[args.index("--config") + 1] = str(with_spare)
     r = CliRunner().invoke(lbl, [*args, "--sensors", "lidar", "--json"])
     assert r.exit_code == 0, r.output
-    assert {e["sensor"] for e in json.loads(r.output)["rates"]} == {"lidar"}
+    assert {e["sensor"] for e in json.loads(r.stdout)["rates"]} == {"lidar"}
     fitted = load_vehicle_config(out)
     assert fitted.sensor("lidar").enabled and fitted.sensor("spare").enabled  # as in --config
     assert fitted.sensor("spare").kinds[Kind.PO].sprt == lidar.kinds[Kind.PO].sprt  # not fitted
@@ -154,7 +154,7 @@ def test_too_little_evidence_keeps_the_prior_and_degenerate_fits_are_refused(
     prior = load_vehicle_config(files["config"])
     r = CliRunner().invoke(lbl, [*_args(files, out, "a"), "--min-evidence", "100000", "--json"])
     assert r.exit_code == 0, r.output
-    assert {e["status"] for e in json.loads(r.output)["rates"]} == {"kept (no evidence)"}
+    assert {e["status"] for e in json.loads(r.stdout)["rates"]} == {"kept (no evidence)"}
     for kind in (Kind.PO, Kind.DL, Kind.PL):
         assert load_vehicle_config(out).sensor("lidar").kinds[kind].sprt == (
             prior.sensor("lidar").kinds[kind].sprt
@@ -186,7 +186,7 @@ def test_the_dissertation_definition_writes_the_precision(
     out = tmp_path / "fitted.xml"
     r = CliRunner().invoke(lbl, [*_args(files, out, "a"), "--definition", "dissertation", "--json"])
     assert r.exit_code == 0, r.output
-    summary = json.loads(r.output)
+    summary = json.loads(r.stdout)
     assert summary["definition"] == "dissertation"
     po = next(e for e in summary["rates"] if e["kind"] == "PO")
     assert po["p_d"] == po["precision"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -78,7 +79,7 @@ def test_identical_maps_score_one_in_every_nonempty_window() -> None:
         assert full.any() and w.empty.any()
         for metric in (w.precision, w.recall, w.f1):
             np.testing.assert_array_equal(metric[full], 1.0)
-            np.testing.assert_array_equal(metric[w.empty], 0.0)
+            assert np.isnan(metric[w.empty]).all()  # nothing to score: left out of means
         np.testing.assert_array_equal(w.count_diff, 0)
         c = res.confusion[key]
         assert (c.precision, c.recall, c.f1) == (1.0, 1.0, 1.0)
@@ -88,15 +89,24 @@ def test_identical_maps_score_one_in_every_nonempty_window() -> None:
         assert res.confusion[k.value].n_a == len(m[k])
 
 
-def test_empty_windows_are_zero() -> None:
+def test_empty_windows_have_no_scores_and_stay_out_of_the_means() -> None:
+    """[newcomer] A window with no landmark in either map scores NaN (empty in the CSV) and
+    the window means are over the others: scored 0, they pulled a 0.86-F1 map's mean window F1
+    to 0.42."""
     m = one_kind_map(Kind.PO, [[[0, 0]], [[10, 0]]])
     far = np.array([[1000.0, 0.0], [1200.0, 0.0]])
     res = compare_maps(m, m, CompareConfig(kinds=(Kind.PO,)), far)
     w = res.windows["PO"]
     assert w.empty.all()
-    for arr in (w.precision, w.recall, w.f1, w.rp, w.fp, w.fn, w.count_diff):
+    for arr in (w.rp, w.fp, w.fn, w.count_diff):
         np.testing.assert_array_equal(arr, 0)
+    for score in (w.precision, w.recall, w.f1):
+        assert np.isnan(score).all()
+    assert math.isnan(w.mean("f1"))
     assert res.confusion["PO"].n_a == 0 and res.confusion["PO"].f1 == 0.0
+    near = np.array([[0.0, 0.0], [1000.0, 0.0], [1200.0, 0.0]])
+    w = compare_maps(m, m, CompareConfig(kinds=(Kind.PO,)), near).windows["PO"]
+    assert w.mean("f1") == 1.0 and int(w.empty.sum()) >= 2
 
 
 def test_one_sided_window() -> None:
