@@ -65,6 +65,12 @@ def _origin(text: str | None) -> tuple[float, float] | None:
 )
 @click.option("--drive-id", help="Drive id (default: from the log's metadata, else its name).")
 @click.option("--weather", type=click.Choice(WEATHER), help="Weather tag (default: the log's).")
+@click.option(
+    "--strict",
+    is_flag=True,
+    help="Refuse what is otherwise a warning: detections beyond 1 km of their sensor or more "
+    "than 5 m outside every field of view of the vehicle config (a wrong config or frame?).",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print the ingest report as JSON.")
 def ingest(
     *,
@@ -75,6 +81,7 @@ def ingest(
     reference_origin: str | None,
     drive_id: str | None,
     weather: str | None,
+    strict: bool,
     as_json: bool,
 ) -> None:
     """Read the drive log SOURCE, check it, and write the canonical NAME.drive dataset.
@@ -110,6 +117,7 @@ def ingest(
             topics=_topics(topics) or None,
             reference_origin=_origin(reference_origin),
             progress=bar,
+            strict=strict,
         )
     finally:
         bar.close()

@@ -205,6 +205,7 @@ def ingest(
     topics: Mapping[str, str] | None = None,
     reference_origin: tuple[float, float] | None = None,
     progress: ProgressFn | None = None,
+    strict: bool = False,
 ) -> tuple[Drive, IngestReport]:
     """Read and validate a drive log of any supported kind.
 
@@ -217,6 +218,8 @@ def ingest(
         reference_origin: (lon, lat) of the ENU frame of a reference logged as Odometry.
         progress: ``progress(done, total)`` while reading (messages for bags, tables for
             plain files).
+        strict: the suspicious values :func:`lbl.drive.validate_drive` warns about
+            (detections out of range or outside every field of view) are errors.
 
     Returns:
         The drive (its config name and hash filled from ``config`` where the log names none)
@@ -251,7 +254,9 @@ def ingest(
             config_name=drive.config_name or Path(config.source).name or config.name,
             config_sha256=drive.config_sha256 or config.sha256,
         )
-    for warning in validate_drive(drive, str(path)):
+    for warning in validate_drive(drive, str(path), config):
+        if strict:
+            raise InputError(f"{warning} (--strict)")
         log.warning("%s", warning)
     return drive, _report(path, kind, drive, inputs, sources)
 

@@ -88,6 +88,7 @@ class _Table:
             if self.csv:
                 self.df = pd.read_csv(path, dtype=str, keep_default_na=False, na_filter=False)
             else:
+                self._no_duplicate_columns(pq.read_schema(path).names)
                 self.df = pq.read_table(path).to_pandas()
         except pd.errors.EmptyDataError:
             raise InputError("empty file (not even a header line)", where=str(path)) from None
@@ -95,6 +96,21 @@ class _Table:
             text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             raise InputError(f"cannot read table: {text}", where=str(path)) from None
         self.df.columns = [str(c).strip() for c in self.df.columns]
+        if self.csv:
+            with self.path.open(encoding="utf-8", newline="") as fh:
+                self._no_duplicate_columns(next(csv.reader(fh), []))
+
+    def _no_duplicate_columns(self, header: list[str]) -> None:
+        """A column named twice is refused: which one holds the values? (pandas would rename
+        the second ``lat.1`` and read the first.)"""
+        seen: set[str] = set()
+        for name in (str(c).strip() for c in header):
+            if name in seen:
+                raise InputError(
+                    f"column {name!r} appears more than once in the header",
+                    where=f"{self.path}:1" if self.csv else str(self.path),
+                )
+            seen.add(name)
 
     def __len__(self) -> int:
         return len(self.df)

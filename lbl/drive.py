@@ -517,7 +517,14 @@ MAX_RANGE_M = 1_000.0
 MIN_FIX_INTERVAL_NS = 1_000_000
 
 
-def validate_drive(drive: Drive, where: str) -> list[str]:
+#: A detection this far outside every field of view is counted as outside, metres: sensors
+#: report a little beyond the polygons their FOVs are drawn as (a dash's end, a ghost, a large
+#: error at a fisheye's edge: up to 2.5 m in the simulator's drives); what this check is for —
+#: a wrong config, a wrong frame, garbage — lies far beyond.
+FOV_OUTSIDE_M = 5.0
+
+
+def validate_drive(drive: Drive, where: str, config: VehicleConfig | None = None) -> list[str]:
     """Refuse values no real drive holds; return warnings for the suspicious ones.
 
     Errors (one line, naming the stream and the stamp): a negative GNSS/reference σ or speed,
@@ -525,11 +532,13 @@ def validate_drive(drive: Drive, where: str) -> list[str]:
     :data:`MAX_ALTITUDE_M`, stamps that cannot be nanoseconds (fixes under a millisecond apart
     in the median: microseconds?), GNSS and odometry that do not overlap in time, detection
     covariances that are not symmetric positive semi-definite. Warnings: detections beyond
-    :data:`MAX_RANGE_M` of their sensor.
+    :data:`MAX_RANGE_M` of their sensor, and (with a ``config``) point and line detections
+    more than :data:`FOV_OUTSIDE_M` outside every field of view.
 
     Args:
         drive: the drive as read.
         where: the source, for the messages.
+        config: the vehicle config the drive is checked against (None: no FOV count).
 
     Raises:
         InputError: the first implausible value.
@@ -539,7 +548,39 @@ def validate_drive(drive: Drive, where: str) -> list[str]:
             continue
         _check_track(name, track, where)
     _check_overlap(drive, where)
-    return _check_detections(drive, where)
+    warnings = _check_detections(drive, where)
+    if config is not None:
+        warnings += _outside_fov(drive, where, config)
+    return warnings
+
+
+def _outside_fov(drive: Drive, where: str, config: VehicleConfig) -> list[str]:
+    """Warnings counting, per kind, the detections (PO, DL; PL are clipped lines) none of
+    whose vertices lies in any sensor's field of view grown by :data:`FOV_OUTSIDE_M`: what no
+    sensor of this car can have seen (a wrong config, a wrong frame, garbage). Against the
+    union, not the detection's own sensor: a pole a lidar reports 3 m beside its polygon
+    (noise, a calibration error, a ghost) lies in the fisheye beside it."""
+    import shapely
+
+    seen = shapely.union_all([shapely.Polygon(s.fov_vrf) for s in config.sensors])
+    seen = seen.buffer(FOV_OUTSIDE_M)
+    out: list[str] = []
+    for kind in (Kind.PO, Kind.DL):
+        table = drive.detections.tables.get(kind)
+        if table is None or len(table) == 0:
+            continue
+        inside = shapely.contains_xy(seen, table.xy[:, 0], table.xy[:, 1])
+        per_row = np.zeros(len(table), dtype=np.int64)
+        np.add.at(per_row, table.row_of_vertex, inside.astype(np.int64))
+        outside = np.flatnonzero(per_row == 0)
+        if outside.size:
+            first = int(outside[0])
+            out.append(
+                f"{where}: {outside.size} of {len(table)} {kind.value} detections lie outside "
+                f"every field of view of the vehicle config (by more than {FOV_OUTSIDE_M:g} m; "
+                f"the first: sensor {table.sensor[first]}, stamp {table.timestamp_ns[first]})"
+            )
+    return out
 
 
 def _first(mask: BoolArray) -> int | None:

@@ -89,3 +89,70 @@ def test_a_detection_covariance_that_is_not_positive_semi_definite() -> None:
     with pytest.raises(InputError, match="not symmetric positive semi-definite") as e:
         validate_drive(broken, "d")
     assert "sensor lidar, stamp" in e.value.one_line()
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_a_column_named_twice_is_refused(tmp_path: Path, suffix: str) -> None:
+    """A header naming ``lat`` twice: which one holds the latitude? (pandas would read the
+    first and call the second ``lat.1``.) Refused, naming the file and the header line."""
+    folder = _copy(tmp_path)
+    text = (folder / "gnss.csv").read_text(encoding="utf-8").split("\n", 1)
+    header = text[0].replace(",alt,", ",lat,")
+    (folder / "gnss.csv").write_text(header + "\n" + text[1], encoding="utf-8")
+    if suffix == ".parquet":
+        import pyarrow as pa
+        import pyarrow.csv as pacsv
+        import pyarrow.parquet as pq
+
+        names = header.split(",")
+        table = pacsv.read_csv(
+            folder / "gnss.csv", read_options=pacsv.ReadOptions(column_names=names, skip_rows=1)
+        )
+        pq.write_table(pa.table(table.columns, names=names), folder / "gnss.parquet")
+        (folder / "gnss.csv").unlink()
+    with pytest.raises(InputError) as e:
+        ingest(folder, config=None)
+    line = e.value.one_line()
+    assert "column 'lat' appears more than once" in line and f"gnss{suffix}" in line
+
+
+def test_detections_outside_every_field_of_view_are_counted_and_refused_under_strict(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """[hostile] 4.: what no sensor of the car can have seen (here: poles and dashes 40 m to the
+    side of a car whose sensors look ahead) is a warning naming the count, the first sensor
+    and stamp; ``lbl ingest --strict`` refuses it (exit 1, one line, nothing written)."""
+    import dataclasses
+
+    from click.testing import CliRunner
+
+    from cli.main import lbl
+    from formats.plainfiles import write_plainfiles
+    from formats.vehicle_config import write_vehicle_config
+    from lbl.drive import validate_drive
+    from lbl.landmarks import Kind
+    from tests.formats.drive_testing import make_drive, vehicle_config
+
+    drive = make_drive(np.random.default_rng(3))
+    tables = dict(drive.detections.tables)
+    for kind in (Kind.PO, Kind.DL):
+        t = tables[kind]
+        xy = np.column_stack([np.full(t.xy.shape[0], 12.0), np.zeros(t.xy.shape[0])])
+        xy[t.row_of_vertex == 0] = [12.0, 40.0]  # the first detection: far to the side
+        tables[kind] = t.with_vertices(xy, t.cov)
+    drive = drive.with_(detections=dataclasses.replace(drive.detections, tables=tables))
+    cfg = vehicle_config()
+    warnings = validate_drive(drive, "d", cfg)
+    assert len(warnings) == 2 and all("1 of" in w and "outside every field" in w for w in warnings)
+    assert validate_drive(drive, "d") == []  # without a config: nothing to check against
+    folder = write_plainfiles(drive, tmp_path / "plain")
+    write_vehicle_config(cfg, tmp_path / "car.xml")
+    out = tmp_path / "d.drive"
+    args = ["ingest", str(folder), "-o", str(out), "--config", str(tmp_path / "car.xml")]
+    r = CliRunner().invoke(lbl, [*args, "--strict"])
+    assert r.exit_code == 1 and r.output.count("\n") == 1 and "(--strict)" in r.output, r.output
+    assert not out.exists()
+    with caplog.at_level("WARNING", logger="lbl"):
+        r = CliRunner().invoke(lbl, args)
+    assert r.exit_code == 0 and out.is_dir()
+    assert sum("outside every field of view" in m for m in caplog.messages) == 2
