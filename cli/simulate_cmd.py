@@ -376,8 +376,8 @@ def _drive(
     check_paths(
         inputs={"--map": map_path, "--config": config_path, "--params": params_path,
                 "--route": route_file},
-        outputs={"-o": output, "--seen-map": seen_map},
-        folders=("-o",),
+        outputs={"-o": output, "--seen-map": seen_map, "--bag": bag},
+        folders=("-o", "--bag"),
     )  # fmt: skip
     params = _params(params_path, weather, write_cov)
     config = _config(config_path)

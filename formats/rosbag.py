@@ -972,7 +972,10 @@ def write_ros2_bag(
     m = _Messages(ros1=False)
     plugin = StoragePlugin.SQLITE3 if storage == "sqlite3" else StoragePlugin.MCAP
     with atomic_path(target, directory=True) as tmp:
-        inner = tmp / target.name
+        # rosbags names the storage file after its folder plus the storage's suffix: the
+        # folder's stem, so that out/x.mcap/ holds x.mcap (not x.mcap.mcap)
+        stem = target.stem if target.suffix.lower() in (".db3", ".mcap") else target.name
+        inner = tmp / stem
         writer = Writer2(inner, version=9, storage_plugin=plugin)
         _write(writer, drive, mapping, m)
         for f in inner.iterdir():

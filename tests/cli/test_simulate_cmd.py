@@ -129,6 +129,8 @@ def test_bag_is_read_back_by_ingest(world: Path, tmp_path: Path) -> None:
         str(tmp_path / "d.mcap"),
     )
     plain = read_plainfiles(tmp_path / "d")
+    # a ROS 2 bag folder holding d.mcap (not d.mcap.mcap) and its metadata.yaml
+    assert sorted(f.name for f in (tmp_path / "d.mcap").iterdir()) == ["d.mcap", "metadata.yaml"]
     bag = read_bag(tmp_path / "d.mcap")
     assert np.array_equal(bag.gnss.t_ns, plain.gnss.t_ns)
     assert np.array_equal(bag.egomotion.t_ns, plain.egomotion.t_ns)
