@@ -41,7 +41,7 @@ import pyarrow.parquet as pq
 import shapely
 from numpy.typing import NDArray
 
-from formats.io import atomic_path, json_loads
+from formats.io import atomic_path, json_loads, short_csv_row
 from lbl.config import VehicleConfig
 from lbl.drive import (
     WEATHER,
@@ -99,6 +99,13 @@ class _Table:
         if self.csv:
             with self.path.open(encoding="utf-8", newline="") as fh:
                 self._no_duplicate_columns(next(csv.reader(fh), []))
+            short = short_csv_row(self.path)
+            if short is not None:
+                line, n, of = short
+                raise InputError(
+                    f"a row of {n} fields where the header has {of}: a cut-off file?",
+                    where=f"{self.path}:{line}",
+                )
 
     def _no_duplicate_columns(self, header: list[str]) -> None:
         """A column named twice is refused: which one holds the values? (pandas would rename
@@ -211,6 +218,9 @@ class _Table:
 
 
 def _find(folder: Path, name: str) -> Path | None:
+    for p in (folder / f"{name}.csv", folder / f"{name}.parquet"):
+        if p.exists() and not p.is_file():  # a FIFO would block for ever; a folder is a slip
+            raise InputError("not a regular file", where=str(p))
     found = [p for p in (folder / f"{name}.csv", folder / f"{name}.parquet") if p.is_file()]
     if len(found) > 1:
         raise InputError(
