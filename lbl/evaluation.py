@@ -690,6 +690,8 @@ def _recoveries(
         window = after & (err.t_ns <= tj + 10_000_000_000)
         peak = float(err.absolute[window].max()) if window.any() else math.nan
         rec = convergence_time(err.t_ns, err.absolute, start_ns=int(tj), hold_s=hold_s)
+        if rec is None and bool(np.all(err.absolute[after] < CONVERGED_M)):
+            rec = 0.0  # it never left the bound: the drive ended before 5 s had passed
         out.append(Recovery(int(tj), rec, peak))
     return tuple(out)
 

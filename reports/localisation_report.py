@@ -106,7 +106,8 @@ def _key_figures(ev: Evaluation) -> str:
     s = ev.lbl
     lines = [_verdict(ev), ""]
     if s.converged_ns is not None:
-        lines.append(f"after convergence ({s.convergence_s:.1f} s):")
+        t_c = (s.converged_ns - _t0(ev)) * 1e-9
+        lines.append(f"after convergence (at {t_c:.1f} s):")
         lines.append(f"  mean {s.after.mean:.3f} m, 99.7 % {s.after.q997:.3f} m")
         lines.append(f"  lateral 99.7 % {s.after_lateral.q997:.3f} m, max {s.after.max_abs:.2f} m")
     else:
@@ -130,7 +131,16 @@ def _key_figures(ev: Evaluation) -> str:
             f"≤ {LANE_BOUND_M} m: {100 * i.availability_lane:.1f} %",
         ]
     if s.recoveries:
-        lines.append(f"{len(s.recoveries)} GNSS jumps, longest recovery {_fmt(s.recovery_max_s)} s")
+        n = len(s.recoveries)
+        worst = s.recovery_max_s
+        if worst == 0.0:
+            longest = "none left 0.5 m"
+        elif math.isinf(worst):
+            peak = max(r.peak_m for r in s.recoveries)
+            longest = f"one unsettled at the end (peak {peak:.2f} m)"
+        else:
+            longest = f"longest recovery {worst:.1f} s"
+        lines.append(f"{n} GNSS jump{'s' if n != 1 else ''}, {longest}")
     if s.reconvergence:
         lines.append(
             f"{len(s.reconvergence)} landmark gaps, longest re-convergence "
@@ -157,7 +167,7 @@ def _mark_integrity(ax: Axes, ev: Evaluation, t0: int) -> None:
                 color="k", label="protection level")  # fmt: skip
     if ev.lbl.convergence_s is not None:
         tc = (int(e.t_ns[0]) - t0) * 1e-9 + ev.lbl.convergence_s
-        ax.axvline(tc, color="g", lw=1.0, label=f"converged at {tc:.1f} s")
+        ax.axvline(tc, color="g", lw=1.0, label=f"converged at {tc:.1f} s (pose time)")
 
 
 def _box(ref_enu: FloatArray, pad: float = 20.0) -> tuple[float, float, float, float]:

@@ -131,6 +131,20 @@ def test_gnss_jumps_are_found_and_the_recovery_timed() -> None:
     assert ev.gnss is not None and ev.gnss.absolute.mean > 1.0
 
 
+def test_a_jump_in_the_last_seconds_that_never_left_the_bound_recovered_at_once() -> None:
+    """A GNSS jump 3 s before the end while the localiser stays within 0.5 m: recovery 0 s
+    (not "never recovered" because 5 s of settled error did not fit before the end)."""
+    from lbl.evaluation import _recoveries
+
+    ref = _reference()
+    t = ref.t_ns
+    est = PoseSeries.build("LbL", t, ref.pose_at(t))
+    err = pose_errors(est, ref)
+    near_end = int(t[-1] - 3 * S)
+    (rec,) = _recoveries(err, np.array([near_end]))
+    assert rec.recovery_s == 0.0
+
+
 def test_gnss_jumps_without_a_reference_from_the_odometry() -> None:
     ref = _reference()
     gnss = _gnss_with_jump(ref, 200, 4.0)
