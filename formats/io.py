@@ -12,7 +12,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from lbl.errors import FormatError
+from lbl.errors import FormatError, LblError
 
 #: Characters of the target's name kept in a temporary's name (names stay below 255 bytes).
 _TMP_NAME_CHARS = 60
@@ -44,6 +44,16 @@ def check_output(path: Path | str, *, directory: bool = False) -> Path:
                 where=str(target),
             )
     return target
+
+
+def refuse_special(path: Path, what: str, error: type[LblError] = FormatError) -> None:
+    """Refuse a ``path`` that exists but is no regular file: a folder where ``what`` (a map
+    file, a vehicle config, a table) is expected, or a FIFO, device or socket (a FIFO would
+    block for ever, a device never end). One line, ``error`` (FormatError by default)."""
+    if path.is_dir():
+        raise error(f"is a folder, not {what}", where=str(path))
+    if path.exists() and not path.is_file():
+        raise error(f"not a regular file (a device, FIFO or socket), not {what}", where=str(path))
 
 
 def check_input(path: Path | str) -> Path:

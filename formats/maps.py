@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 import lbl
+from formats.io import refuse_special
 from lbl.errors import FormatError, LblError, UnknownFormatError
 from lbl.frames import LocalFrame
 from lbl.landmarks import Kind, LandmarkMap, LandmarkTable, Level, MapMetadata, polyline_length
@@ -204,10 +205,7 @@ def check_readable(path: Path) -> None:
     """Raise a one-line :class:`FormatError` unless ``path`` is an existing readable file."""
     if not path.exists():
         raise FormatError("no such file", where=str(path))
-    if path.is_dir():
-        raise FormatError("is a folder, not a map file", where=str(path))
-    if not path.is_file():  # a FIFO would block for ever, a device never end
-        raise FormatError("not a regular file (a device, FIFO or socket)", where=str(path))
+    refuse_special(path, "a map file")
     if not os.access(path, os.R_OK):
         raise FormatError("file is not readable", where=str(path))
 

@@ -41,7 +41,7 @@ import pyarrow.parquet as pq
 import shapely
 from numpy.typing import NDArray
 
-from formats.io import atomic_path, json_loads, short_csv_row
+from formats.io import atomic_path, json_loads, refuse_special, short_csv_row
 from lbl.config import VehicleConfig
 from lbl.drive import (
     WEATHER,
@@ -219,8 +219,7 @@ class _Table:
 
 def _find(folder: Path, name: str) -> Path | None:
     for p in (folder / f"{name}.csv", folder / f"{name}.parquet"):
-        if p.exists() and not p.is_file():  # a FIFO would block for ever; a folder is a slip
-            raise InputError("not a regular file", where=str(p))
+        refuse_special(p, f"the {name} table", InputError)
     found = [p for p in (folder / f"{name}.csv", folder / f"{name}.parquet") if p.is_file()]
     if len(found) > 1:
         raise InputError(

@@ -28,7 +28,7 @@ from typing import Any, TypeVar
 import numpy as np
 from lxml import etree
 
-from formats.io import atomic_path, sha256_file
+from formats.io import atomic_path, refuse_special, sha256_file
 from formats.xmlsafe import parse_xml, safe_parser
 from lbl import __version__
 from lbl.config import (
@@ -639,8 +639,7 @@ def load_vehicle_config(path: Path | str) -> VehicleConfig:
             line and element.
     """
     p = Path(path)
-    if p.exists() and not p.is_file():  # a folder; a FIFO would block for ever
-        raise FormatError("not a regular file: no vehicle config", where=str(p))
+    refuse_special(p, "a vehicle config")
     tree = _parse_file(p)
     root = tree.getroot()
     qname = etree.QName(root)
