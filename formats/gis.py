@@ -20,6 +20,7 @@ GeoPackage goes through geopandas/pyogrio (GDAL).
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import json
 import logging
@@ -33,7 +34,7 @@ import pandas as pd
 import shapely
 from numpy.typing import NDArray
 
-from formats.io import atomic_path, json_loads, short_csv_row
+from formats.io import atomic_path, json_loads, sha256_file, short_csv_row
 from formats.maps import (
     COORD_DECIMALS,
     MapBuilder,
@@ -430,11 +431,17 @@ def dumps_csv(lmap: LandmarkMap) -> str:
 
 
 def write_csv(lmap: LandmarkMap, path: Path | str) -> None:
-    """Write a map as CSV plus its metadata sidecar ``NAME.csv.meta.json``, each atomically."""
+    """Write a map as CSV plus its metadata sidecar ``NAME.csv.meta.json``, each atomically.
+
+    Two files cannot be renamed into place as one: the sidecar records the sha256 of the CSV
+    it belongs to (``csv_sha256``), so that a pair a kill left half old, half new is told when
+    read (a warning: a CSV edited by hand is told the same way, and keeps its metadata)."""
     _warn_degenerate(lmap, str(path))
     md = stamp_metadata(lmap.metadata)
     text = dumps_csv(lmap)
-    side = json.dumps({"lbl_metadata": metadata_to_dict(md)}, indent=2, ensure_ascii=False)
+    digest = hashlib.sha256(text.encode("utf-8")).hexdigest()
+    doc = {"lbl_metadata": metadata_to_dict(md), "csv_sha256": digest}
+    side = json.dumps(doc, indent=2, ensure_ascii=False)
     with atomic_path(sidecar_path(path)) as tmp:
         tmp.write_text(side + "\n", encoding="utf-8")
     with atomic_path(path) as tmp:
@@ -492,6 +499,19 @@ def read_csv(path: Path | str) -> LandmarkMap:
     return builder.build(_read_sidecar(p), where=where)
 
 
+def _sidecar_matches(path: Path, doc: dict[str, Any]) -> None:
+    """Warn about a sidecar that records the sha256 of another CSV than ``path``'s: a CSV
+    edited by hand (its metadata is still the map's, mostly), or a write a kill interrupted
+    between the two renames (the metadata of the other version). Its metadata is used."""
+    want = doc.get("csv_sha256")
+    if isinstance(want, str) and want != sha256_file(path):
+        log.warning(
+            "%s: the metadata sidecar was written for another version of this CSV (edited by "
+            "hand, or a write that was interrupted): its metadata is used as it is",
+            sidecar_path(path),
+        )
+
+
 def _infer_column(values: NDArray[Any]) -> list[Any]:
     """Extra CSV columns: integers if every value is one, else numbers, else text."""
     filled = [v for v in values if v != ""]
@@ -516,6 +536,7 @@ def _read_sidecar(path: Path) -> dict[str, Any] | None:
     meta = doc.get("lbl_metadata") if isinstance(doc, dict) else None
     if not isinstance(meta, dict):
         raise FormatError("metadata sidecar has no lbl_metadata object", where=str(side))
+    _sidecar_matches(path, doc)
     return meta
 
 

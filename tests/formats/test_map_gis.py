@@ -371,3 +371,31 @@ def test_zero_length_lines_are_warned_about(
     dl = m[Kind.DL].with_vertices(xy)
     write_geojson(LandmarkMap({**m.tables, Kind.DL: dl}, m.metadata), tmp_path / "z.geojson")
     assert "1 DL landmarks have zero length" in caplog.text
+
+
+def test_a_csv_map_and_a_sidecar_of_another_write_are_told(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """[hostile] 6.: a kill between the two renames of a CSV map leaves a new sidecar beside
+    an old CSV (or the reverse): the sidecar records its CSV's sha256, and a pair that does
+    not belong together is a warning naming the sidecar (a CSV edited by hand is one too, and
+    keeps its metadata)."""
+    from formats.gis import read_csv, write_csv
+    from lbl.landmarks import Kind, Landmark, LandmarkMap, LandmarkTable, MapMetadata
+
+    def one(x: float, notes: str) -> LandmarkMap:
+        pole = Landmark(Kind.PO, "pole", np.array([[x, 0.0]]))
+        tables = {k: LandmarkTable.empty(k) for k in Kind}
+        tables[Kind.PO] = LandmarkTable.from_landmarks(Kind.PO, [pole])
+        return LandmarkMap(tables, MapMetadata(8.4, 49.0, notes=notes))
+
+    write_csv(one(0.0, "old"), tmp_path / "old.csv")
+    write_csv(one(5.0, "new"), tmp_path / "new.csv")
+    with caplog.at_level("WARNING", logger="lbl"):
+        assert read_csv(tmp_path / "new.csv").metadata.notes == "new"
+    assert not caplog.messages
+    (tmp_path / "new.csv.meta.json").replace(tmp_path / "old.csv.meta.json")
+    with caplog.at_level("WARNING", logger="lbl"):
+        read_csv(tmp_path / "old.csv")
+    (msg,) = caplog.messages
+    assert "old.csv.meta.json" in msg and "another version of this CSV" in msg
