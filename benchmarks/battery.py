@@ -20,6 +20,7 @@ Every run's folder (``OUT/TAG/NAME-SEED/``) keeps its inputs and outputs; a run 
     python -m benchmarks battery --seeds 1-10
     python -m benchmarks battery --seeds 11-20 --scenarios a,b --tag check
     python -m benchmarks battery --seeds 1-3 --tag none -- --gnss-model none
+    python -m benchmarks battery --seeds 1-10 --tag new --maps-from default
 """
 
 from __future__ import annotations
@@ -55,8 +56,13 @@ def _run(cmd: list[str], log: Path) -> str:
     return out.stdout
 
 
-def run_one(name: str, seed: int, folder: Path, localise_args: Sequence[str]) -> dict[str, Any]:
-    """Simulate, map and localise one scenario seed; the figures (also in result.json)."""
+def run_one(
+    name: str, seed: int, folder: Path, localise_args: Sequence[str], source: Path | None = None
+) -> dict[str, Any]:
+    """Simulate, map and localise one scenario seed; the figures (also in result.json).
+
+    With ``source`` (the same run's folder of another battery) its scenario and map are
+    localised again instead of being made anew: for a change of the localisation only."""
     result = folder / "result.json"
     if result.is_file():
         cached: dict[str, Any] = json.loads(result.read_text(encoding="utf-8"))
@@ -64,15 +70,19 @@ def run_one(name: str, seed: int, folder: Path, localise_args: Sequence[str]) ->
     folder.mkdir(parents=True, exist_ok=True)
     log = folder / "log.txt"
     log.write_text("", encoding="utf-8")
-    lbl, scn = _lbl(), folder / "scenario"
+    lbl, scn = _lbl(), (source or folder) / "scenario"
     t0 = time.perf_counter()
-    if not (scn / "scenario.json").is_file():
+    if source is not None:
+        if not (source / "map.gpkg").is_file():
+            raise RuntimeError(f"{source}: no map.gpkg to localise in again")
+    elif not (scn / "scenario.json").is_file():
         extra = ["--map", str(KARLSRUHE)] if name == "karlsruhe" else []
         _run([*lbl, "simulate", "--scenario", name, "--seed", str(seed), "-o", str(scn), *extra],
              log)  # fmt: skip
     cfg = ["--config", str(scn / "vehicle.xml")]
-    lmap = folder / "map.gpkg"
-    _run([*lbl, "map", str(scn / "mapping.drive"), *cfg, "-o", str(lmap)], log)
+    lmap = (source or folder) / "map.gpkg"
+    if source is None:
+        _run([*lbl, "map", str(scn / "mapping.drive"), *cfg, "-o", str(lmap)], log)
     text = _run(
         [*lbl, "localise", str(scn / "localisation.drive"), *cfg, "--map", str(lmap),
          "-o", str(folder / "poses.csv"), "--json", *localise_args],
@@ -199,6 +209,11 @@ def main(argv: Sequence[str]) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "battery")
     ap.add_argument("--tag", default="default", help="sub-folder of --out for this set-up")
+    ap.add_argument(
+        "--maps-from",
+        metavar="TAG",
+        help="localise again in the scenarios and maps of the battery TAG (under --out)",
+    )
     args = ap.parse_args(argv)
     names = [get_scenario(s.strip()).name for s in args.scenarios.split(",") if s.strip()]
     jobs = [(n, s) for n in names for s in _seeds(args.seeds)]
@@ -206,7 +221,13 @@ def main(argv: Sequence[str]) -> int:
     results: list[dict[str, Any]] = []
     failed = 0
     with ProcessPoolExecutor(max_workers=max(1, args.workers)) as pool:
-        futures = {pool.submit(run_one, n, s, base / f"{n}-{s}", extra): (n, s) for n, s in jobs}
+        src = (args.out / args.maps_from) if args.maps_from else None
+        futures = {
+            pool.submit(
+                run_one, n, s, base / f"{n}-{s}", extra, src / f"{n}-{s}" if src else None
+            ): (n, s)
+            for n, s in jobs
+        }
         for k, fut in enumerate(as_completed(futures), 1):
             n, s = futures[fut]
             try:

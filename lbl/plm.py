@@ -49,7 +49,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -119,6 +119,12 @@ ALIAS_PROBES = 32
 #: jumps and canyon biases of single-point receivers (metres to 10 m), where the GNSS must
 #: have the say.
 ALIAS_MIN_OFFSET_M = 15.0
+#: At most one check of a fix against the landmarks (:meth:`ParticleFilter._explained_at`)
+#: per this many seconds: a finding holds for ``supported_hold_s`` (2 s), so ten attempts
+#: renew it within the hold, at half the cost of one per fix at 10 Hz (each attempt is three
+#: calls of the sensor model on 64, 32 and 32 poses; at 0.5 s the stale map's worst seeds
+#: stayed unprotected 0.1 % of the time longer).
+DOUBT_CHECK_S = 0.2
 #: Share of recovery particles while the cloud is lost (landmarks contradict it and the fix
 #: disagrees) or the GNSS is trusted over it (an alias the landmarks cannot refute, a lasting
 #: disagreement): the evidence says the cloud may be wrong, so half the particles look around
@@ -875,6 +881,9 @@ class ParticleFilter:
         self.config = config
         self.options = options or PlmOptions()
         self.rng = rng
+        # the probes for aliases draw from a stream of their own: looking never changes the
+        # filter's draws
+        self._probe_rng = rng.spawn(1)[0]
         self.poses: FloatArray = np.zeros((0, 3))
         self.log_weight: FloatArray = np.zeros(0)
         self._gnss_acc: FloatArray = np.zeros(0)  # the GNSS log weights since the resampling
@@ -889,6 +898,8 @@ class ParticleFilter:
         self._agreed = False  # the GNSS agreed with the cloud while landmarks supported it
         self._agree_since: int | None = None  # first of the consistent fixes since the last not
         self._confirmed = False  # the start survived the longest GNSS error run (``_posterior``)
+        self._doubted_t: int | None = None  # last step the fix's place explained them better
+        self._checked_t: int | None = None  # last check of a fix against the landmarks
         self.gnss = self.options.gnss_monitor()
 
     @property
@@ -977,18 +988,20 @@ class ParticleFilter:
             if contradicted:
                 # the cloud is in doubt only if the fix is the better place: at the end of the
                 # map, unmapped landmarks contradict every place alike
-                contradicted = self._explained_at(fix, obs, section, w_land, mean_l)
+                contradicted = self._explained_at(
+                    fix, obs, section, w=w_land, mean=mean_l, cov=cov_l
+                )
             verdict = self.gnss.assess(
                 fix, mean_l[:2], cov_l[:2, :2], supported=supported, contradicted=contradicted,
                 t_ns=t_ns,
             )  # fmt: skip
         self._agreement(t_ns, verdict, supported)
-        inconsistent = verdict is not None and verdict.new and not verdict.consistent
-        if verdict is not None and inconsistent and fix is not None and used and supported:
-            # the landmarks must refute it
-            verdict = self._unless_alias(
-                verdict, fix, obs, section, best_ll=float(ll.max()), w=w_land, mean=mean_l
-            )
+        if verdict is not None and fix is not None and verdict.new and used and supported:
+            verdict = self._against_landmarks(
+                t_ns, verdict, fix, obs, section, best_ll=float(ll.max()), w=w_land,
+                mean=mean_l, cov=cov_l,
+            )  # fmt: skip
+        doubting = self._doubting(t_ns)
         if (
             verdict is not None
             and verdict.trusted
@@ -1016,7 +1029,9 @@ class ParticleFilter:
             w_post = w_prev * np.exp(total - total.max())
             w_post /= w_post.sum()
         w = self._smoothed(ll if used else None, ll_gnss if gnss_used else None)
-        mean, cov, reported, hpl = self._posterior(w_post, trig, supported, verdict, fix)
+        mean, cov, reported, hpl = self._posterior(
+            w_post, trig, supported, verdict, fix, cover=self._ambiguous or doubting
+        )
         ess = _ess_normalised(w_post / w_post.sum())
         n_now = self.poses.shape[0]
         resample = self._resample_if_due(
@@ -1068,6 +1083,8 @@ class ParticleFilter:
         supported: bool,
         verdict: GnssVerdict | None,
         fix: GnssFix | None,
+        *,
+        cover: bool,
     ) -> tuple[FloatArray, FloatArray, FloatArray, float]:
         """(mean (3,), covariance (3, 3), reported covariance (3, 3), HPL m) of the posterior.
 
@@ -1076,7 +1093,8 @@ class ParticleFilter:
         likelihood rejects now — the recovery particles among them — survive in part.
         Without landmarks supporting it the pose is a GNSS (and odometry) solution, whose error
         a multipath run or a wrong start can take anywhere: no protection is claimed. Nor is it
-        before the start is confirmed (:meth:`_confirm`)."""
+        before the start is confirmed (:meth:`_confirm`). While the fix may be right (``cover``:
+        an alias at it, or landmarks that explain it better) the protection covers it too."""
         cfg, opt = self.config, self.options
         wn = w_post / w_post.sum()
         mean = _mean_pose_normalised(self.poses, wn, trig)
@@ -1088,7 +1106,7 @@ class ParticleFilter:
             if supported and self._confirmed
             else math.inf
         )
-        if verdict is not None and fix is not None and (verdict.trusted or self._ambiguous):
+        if verdict is not None and fix is not None and (verdict.trusted or cover):
             # either may be right: the protection covers the fix, and the covariance is the
             # second moment, about the reported mean, of the two places with equal weights
             hpl = max(hpl, verdict.offset_m + HPL_K * fix.sigma_m)
@@ -1165,23 +1183,73 @@ class ParticleFilter:
         fix: GnssFix,
         obs: Observations,
         section: MapSection,
+        *,
         w: FloatArray,
         mean: FloatArray,
+        cov: FloatArray,
     ) -> bool:
-        """Whether :data:`ALIAS_PROBES` particles drawn around the fix as recovery particles
-        would explain the observations better than as many particles of the cloud (weights
-        ``w``, mean pose ``mean``), by :data:`ALIAS_MARGIN` (of the best of each)."""
+        """Whether a place near the fix, outside the region the cloud claims (weights ``w``,
+        mean pose ``mean``, covariance ``cov``; :meth:`_outside`), explains the observations
+        better than the cloud by :data:`ALIAS_MARGIN`.
+
+        Both sides are searched alike: the best of :data:`ALIAS_PROBES` particles of the
+        cloud, and of as many drawn around the fix as recovery particles, each refined twice
+        by half as many draws around the best so far with a quarter of the spread. A place
+        that explains a pole must be found to a decimetre, which a few dozen draws over the
+        fix's σ (1.5 m) rarely are, while lane lines fit anywhere across their lane and lead
+        the search; and an optimised place must be held against an optimised cloud, or a
+        cloud a few centimetres off the observations' best fit (a map's error) loses to any
+        place near the fix that the search tunes to them."""
         if not obs.n or section.empty:
             return False
-        idx = self.rng.choice(self.poses.shape[0], size=ALIAS_PROBES, p=w)
-        probes = np.concatenate(
-            [self.poses[idx], self.sample(fix, ALIAS_PROBES, yaw=float(mean[2]))]
+        rng = self._probe_rng
+        yaw = fix.pose_enu[2] if fix.has_heading else mean[2]
+        at_fix = np.array([fix.pose_enu[0], fix.pose_enu[1], yaw], dtype=np.float64)
+        at_fix = sample_poses(at_fix, fix.sigma_m, fix.heading_sigma_rad, ALIAS_PROBES, rng=rng)
+        idx = rng.choice(self.poses.shape[0], size=ALIAS_PROBES, p=w)
+        sigmas = (0.25 * fix.sigma_m, 0.25 * fix.heading_sigma_rad)
+        (ll_cloud, _), (ll_fix, place) = self._best_near(
+            [self.poses[idx], at_fix], obs, section, sigmas
         )
-        sm = sog_log_likelihood(
-            probes, obs, section, nu=self.config.nu, options=self.options, index=self.index
-        )
-        ll = sm.log_likelihood
-        return float(ll[ALIAS_PROBES:].max()) > float(ll[:ALIAS_PROBES].max()) + ALIAS_MARGIN
+        return ll_fix > ll_cloud + ALIAS_MARGIN and self._outside(place, mean, cov)
+
+    def _best_near(
+        self,
+        starts: Sequence[FloatArray],
+        obs: Observations,
+        section: MapSection,
+        sigmas: tuple[float, float],
+    ) -> list[tuple[float, FloatArray]]:
+        """For every set of ``starts`` (each (P, 3)): (best landmark log-likelihood, its pose
+        (3,)) over the set and two rounds of P/2 draws around its best so far, with the
+        spreads ``sigmas`` (position m, yaw rad) and then a quarter of them
+        (:meth:`_explained_at`). The sets are searched side by side, one sensor-model call per
+        round."""
+        cfg, opt = self.config, self.options
+        sigma, sigma_yaw = sigmas
+        sets = list(starts)
+        best = [(-math.inf, s[0]) for s in sets]
+        for _ in range(3):
+            probes = np.concatenate(sets)
+            sm = sog_log_likelihood(probes, obs, section, nu=cfg.nu, options=opt, index=self.index)
+            ll = np.asarray(sm.log_likelihood)
+            at = 0
+            for i, group in enumerate(sets):
+                k = int(np.argmax(ll[at : at + group.shape[0]]))
+                if float(ll[at + k]) > best[i][0]:
+                    best[i] = (float(ll[at + k]), group[k])
+                at += group.shape[0]
+            n = max(sets[0].shape[0] // 2, 1)
+            sets = [sample_poses(c, sigma, sigma_yaw, n, rng=self._probe_rng) for _, c in best]
+            sigma, sigma_yaw = 0.25 * sigma, 0.25 * sigma_yaw
+        return [(b, np.asarray(c)) for b, c in best]
+
+    def _outside(self, place: FloatArray, mean: FloatArray, cov: FloatArray) -> bool:
+        """Whether ``place`` lies outside the region the cloud claims: its covariance ``cov``
+        and the systematic σ, at the protection level's risk."""
+        nu = np.asarray(place[:2], dtype=np.float64) - mean[:2]
+        s = cov[:2, :2] + self.options.systematic_sigma_m**2 * np.eye(2)
+        return float(nu @ np.linalg.solve(s, nu)) > HPL_K**2
 
     def _agreement(self, t_ns: int, verdict: GnssVerdict | None, supported: bool) -> None:
         """Keep account of the GNSS agreeing with the cloud: ``_agreed`` (a fix within its
@@ -1240,7 +1308,7 @@ class ParticleFilter:
         The landmarks cannot tell either: the protection level covers the fix until one agrees
         with the cloud again. A cloud that has never agreed with the GNSS (a start on the wrong
         dash of a dashed line) has no continuity to speak for it: the fix is admitted."""
-        idx = self.rng.choice(self.poses.shape[0], size=ALIAS_PROBES, p=w)
+        idx = self._probe_rng.choice(self.poses.shape[0], size=ALIAS_PROBES, p=w)
         probes = self.poses[idx]
         nu = np.asarray(fix.pose_enu[:2]) - mean[:2]
         along = np.array([math.cos(mean[2]), math.sin(mean[2])])
@@ -1268,6 +1336,72 @@ class ParticleFilter:
             return verdict
         self._alias = probes[ll >= ll.max() - ALIAS_MARGIN]
         return self.gnss.admit(verdict)
+
+    def _against_landmarks(
+        self,
+        t_ns: int,
+        verdict: GnssVerdict,
+        fix: GnssFix,
+        obs: Observations,
+        section: MapSection,
+        *,
+        best_ll: float,
+        w: FloatArray,
+        mean: FloatArray,
+        cov: FloatArray,
+    ) -> GnssVerdict:
+        """A new fix, against the landmarks that support the cloud (weights ``w``, mean
+        ``mean``, covariance ``cov``, best log-likelihood ``best_ll``): an inconsistent one
+        stands only if they refute an alias at it (:meth:`_unless_alias`), and any that the
+        cloud's region excludes is checked for explaining them better
+        (:meth:`_doubt_unless_explained`). The verdict, admitted or not."""
+        if not verdict.consistent:
+            verdict = self._unless_alias(
+                verdict, fix, obs, section, best_ll=best_ll, w=w, mean=mean
+            )  # fmt: skip
+        if not self._ambiguous:
+            self._doubt_unless_explained(t_ns, fix, obs, section, w=w, mean=mean, cov=cov)
+        return verdict
+
+    def _doubting(self, t_ns: int) -> bool:
+        """Whether the fix's place explained the landmarks better than the cloud within
+        ``supported_hold_s`` (:meth:`_doubt_unless_explained`)."""
+        t = self._doubted_t
+        return t is not None and (t_ns - t) * 1e-9 <= self.options.supported_hold_s
+
+    def _doubt_unless_explained(
+        self,
+        t_ns: int,
+        fix: GnssFix,
+        obs: Observations,
+        section: MapSection,
+        *,
+        w: FloatArray,
+        mean: FloatArray,
+        cov: FloatArray,
+    ) -> None:
+        """Check a new fix against the landmarks, if it lies outside the region the cloud
+        claims (its covariance under this step's landmarks ``cov`` and the systematic σ, at the
+        protection level's risk): if a place near the fix explains the observations better
+        than the cloud (:meth:`_explained_at`), the landmarks themselves say the cloud may sit
+        on a wrong mode — one lane over after a landmark gap, where two observations fitted the
+        neighbouring lane's lines better for a moment and the next ones fit the truth again,
+        while the fixes, 2σ from the cloud, passed the consistency gate. For as long as
+        landmarks count as support (``supported_hold_s``: the search is random and need not
+        find the place at every fix) the protection level then covers the fix and the
+        covariance is the two places' second moment (:meth:`_posterior`).
+
+        It protects; it does not act. Recovery particles seeded at such a place moved the
+        cloud to the true lane within a second on the real Karlsruhe map, but in an urban
+        canyon (a 5 m GNSS bias for two minutes) a dash alias near the biased fix, tuned by the
+        search to the observations, took the cloud 9 m off for a minute: a place near the
+        fix is evidence of a wrong cloud only as strong as the fix is of the truth."""
+        due = self._checked_t is None or (t_ns - self._checked_t) * 1e-9 >= DOUBT_CHECK_S
+        if not due or not self._outside(fix.pose_enu, mean, cov):
+            return
+        self._checked_t = t_ns
+        if self._explained_at(fix, obs, section, w=w, mean=mean, cov=cov):
+            self._doubted_t = t_ns
 
     def _probe(
         self,

@@ -934,3 +934,93 @@ def test_a_start_on_the_wrong_dash_is_left_when_the_fixes_return() -> None:
             moved_at = k
     assert moved_at is not None and moved_at <= 30, moved_at
     assert abs(step.pose_enu[0]) < 0.3
+
+
+def _three_lanes() -> LandmarkMap:
+    """Four solid lane lines along x (lanes 3.7 m wide, centres y = 0, 3.7, 7.4) and two poles,
+    at (10, −3) and (10, 10.7): lines alone cannot tell the lanes apart."""
+    pl = [
+        Landmark(
+            Kind.PL,
+            "solid",
+            np.column_stack([np.linspace(-100.0, 100.0, 21), np.full(21, y)]),
+            np.eye(2)[None].repeat(21, 0) * 0.05**2,
+            level=Level.MAP,
+        )
+        for y in (-1.85, 1.85, 5.55, 9.25)
+    ]
+    po = [
+        Landmark(Kind.PO, "pole", np.array([xy]), np.eye(2)[None] * 0.05**2, level=Level.MAP)
+        for xy in ((10.0, -3.0), (10.0, 10.7))
+    ]
+    tables = {k: LandmarkTable.empty(k, level=Level.MAP) for k in Kind}
+    tables[Kind.PL] = LandmarkTable.from_landmarks(Kind.PL, pl)
+    tables[Kind.PO] = LandmarkTable.from_landmarks(Kind.PO, po)
+    return LandmarkMap(tables, MapMetadata(0.0, 0.0))
+
+
+def _lane_seen(pose_y: float, poles: list[tuple[float, float]]) -> Observations:
+    """The two lines of the lane at ``pose_y`` and the map ``poles``, seen from (0, pose_y)."""
+    pose = np.array([0.0, pose_y, 0.0])
+    lines = [
+        Landmark(
+            Kind.PL,
+            "solid",
+            se2_apply_inverse(pose, np.array([[-5.0, y], [0.0, y], [15.0, y]])),
+            np.eye(2)[None].repeat(3, 0) * 0.05**2,
+            belief=9,
+        )
+        for y in (pose_y - 1.85, pose_y + 1.85)
+    ]
+    seen = [
+        Landmark(
+            Kind.PO,
+            "pole",
+            se2_apply_inverse(pose, np.array([xy])),
+            np.eye(2)[None] * 0.05**2,
+            belief=9,
+        )
+        for xy in poles
+    ]
+    tracks = {k: LandmarkTable.empty(k) for k in Kind}
+    tracks[Kind.PL] = LandmarkTable.from_landmarks(Kind.PL, lines)
+    tracks[Kind.PO] = LandmarkTable.from_landmarks(Kind.PO, seen)
+    return Observations.from_tracks(tracks, min_llr=0.0)
+
+
+def test_a_cloud_one_lane_over_is_not_protected_where_the_landmarks_at_the_fix_explain_better() -> (
+    None
+):
+    """[integrity] A confirmed cloud one lane over (after a landmark gap, as on the real
+    Karlsruhe map: two observations fitted the neighbouring lane better for a moment), the
+    fixes 0.5 m off the truth and 3.2 m off the cloud — 2.1σ, inside the consistency gate, so
+    they are no reason to probe — and the lines, which fit either lane, seen with two poles
+    only the true lane explains: a place near the fix explains the observations better than
+    the cloud. The search for it is random, so it need not succeed at the first fix, but once
+    it has, the protection level covers the truth and the covariance the error for as long as
+    it keeps succeeding; the cloud itself is left where it is (the check protects, it does not
+    act: a canyon's biased fix must not move a cloud)."""
+    lmap = _three_lanes()
+    pf = _filter(lmap, seed=3)
+    wrong = GnssFix(np.array([0.0, 3.7, 0.0]), 1.5, math.radians(1.0))
+    pf.initialise(wrong)
+    t, obs_wrong = 0, _lane_seen(3.7, [(10.0, 10.7)])
+    for _ in range(220):  # on the lane at 3.7 m, the fixes there: confirmed
+        step = pf.update(t, obs_wrong, dataclasses.replace(wrong, stamp_ns=t), speed_mps=5.0)
+        pf.predict(np.zeros(3))
+        t += 100_000_000
+    assert abs(step.pose_enu[1] - 3.7) < 0.2 and step.supported and step.hpl_m < 1.0
+    obs = _lane_seen(0.0, [(10.0, -3.0), (10.0, 10.7)])
+    right = GnssFix(np.array([0.0, 0.5, 0.0]), 1.5, math.radians(1.0))
+    covered, nees = [], []
+    for _ in range(50):
+        step = pf.update(t, obs, dataclasses.replace(right, stamp_ns=t), speed_mps=5.0)
+        pf.predict(np.zeros(3))
+        t += 100_000_000
+        err = step.pose_enu[:2]
+        covered.append(bool(np.hypot(*err) <= step.hpl_m))
+        nees.append(float(err @ np.linalg.solve(step.cov[:2, :2], err)))
+    first = covered.index(True)
+    assert first <= 3 and all(covered[first:]), covered
+    assert max(nees[first:]) < 20.0, nees  # was ~5000: a covariance of centimetres
+    assert abs(step.pose_enu[1] - 3.7) < 0.2  # not moved
