@@ -333,7 +333,10 @@ def test_point_segment_is_the_minimum_along_the_segment(
     ts = np.linspace(0, 1, 2001)[:, None]
     brute = mahalanobis_sq(p - (a + ts * (b - a)), c).min()
     assert float(d2) <= brute + 1e-9
-    assert float(d2) >= brute - 1e-3 * (1 + brute)
+    # the grid misses the exact minimum by at most κ(Δt/2)², κ = (b−a)ᵀC⁻¹(b−a) the
+    # curvature of d²(t) (a fixed tolerance failed for σ 0.06 m across an 8.9 m segment)
+    kappa = float((b - a) @ np.linalg.solve(c, b - a))
+    assert float(d2) >= brute - kappa * (0.5 / 2000) ** 2 - 1e-9 * (1 + brute)
 
 
 def test_point_polyline_on_line_flags() -> None:
