@@ -167,14 +167,10 @@ def compile_notice() -> None:
         )
 
 
-#: ``LBL_PROGRESS``: how progress is shown — ``auto`` (a bar on a terminal, lines in a log),
-#: ``bar``, ``log`` or ``off``.
-PROGRESS_MODES = ("auto", "bar", "log", "off")
-
-
 def progress_mode() -> str:
-    """``bar``, ``log`` or ``off``: ``LBL_PROGRESS`` (default ``auto``: a bar if stderr is a
-    terminal, else lines), ``off`` when quiet."""
+    """How progress is shown — ``bar``, ``log`` or ``off`` — from ``LBL_PROGRESS``: ``auto``
+    (the default, and for any other value: a bar if stderr is a terminal, else lines), ``bar``,
+    ``log`` or ``off``; ``off`` when quiet."""
     import os
 
     mode = os.environ.get("LBL_PROGRESS", "auto").strip().lower()
@@ -269,9 +265,8 @@ def written(*paths: Path | str | None) -> list[str]:
     return out
 
 
-def echo_written(*paths: Path | str | None) -> None:
-    """Print one line naming every file the command wrote (:func:`written`)."""
-    files = written(*paths)
+def echo_written(files: Collection[str]) -> None:
+    """Print one line naming every file the command wrote (``files``: :func:`written`)."""
     if files:
         echo("wrote " + ", ".join(files))
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -17,6 +18,7 @@ from cli.common import (
     compile_notice,
     echo,
     echo_json,
+    echo_written,
     written,
 )
 from lbl.errors import InputError, LblError, UsageError
@@ -46,36 +48,34 @@ def parse_kinds(text: str) -> tuple[Kind, ...]:
     return kinds
 
 
+def _per_kind(text: str, value: Callable[[str], float]) -> dict[Kind, float]:
+    """``KIND=NUMBER,…`` (the kinds named) or one number (every kind), each through ``value``
+    (ValueError for a bad one)."""
+    text = text.strip()
+    if "=" not in text:
+        return {k: value(text) for k in Kind}
+    out: dict[Kind, float] = {}
+    for item in text.split(","):
+        if item.strip():
+            name, _, number = item.partition("=")
+            out[Kind.parse(name)] = value(number)
+    return out
+
+
 def parse_sigma(text: str) -> dict[Kind, float]:
     """``PO=0.1,DL=0.1,PL=0.1`` (or one number for all kinds) → σ per kind, metres."""
-    out = {k: 0.1 for k in Kind}
-    text = text.strip()
     try:
-        if "=" not in text:
-            return {k: float(text) for k in Kind}
-        for item in text.split(","):
-            if not item.strip():
-                continue
-            name, _, value = item.partition("=")
-            out[Kind.parse(name)] = float(value)
+        return {**{k: 0.1 for k in Kind}, **_per_kind(text, float)}
     except ValueError:
         raise UsageError(
             f"--default-sigma {text!r} is not KIND=METRES,…", hint="e.g. PO=0.1,DL=0.1,PL=0.1"
         ) from None
-    return out
 
 
 def parse_match_radius(text: str) -> dict[Kind, float]:
     """``--match-radius``: one number for every kind, or ``KIND=METRES,…``."""
     try:
-        if "=" not in text:
-            return {k: _positive(float(text)) for k in Kind}
-        out: dict[Kind, float] = {}
-        for item in text.split(","):
-            if item.strip():
-                name, _, value = item.partition("=")
-                out[Kind.parse(name)] = _positive(float(value))
-        return out
+        return _per_kind(text, _positive)
     except ValueError:
         raise UsageError(
             f"--match-radius {text!r} is not METRES or KIND=METRES,… (> 0)",
@@ -83,7 +83,8 @@ def parse_match_radius(text: str) -> dict[Kind, float]:
         ) from None
 
 
-def _positive(v: float) -> float:
+def _positive(text: str) -> float:
+    v = float(text)
     if not (v > 0 and math.isfinite(v)):
         raise ValueError(v)
     return v
@@ -431,4 +432,4 @@ def compare(
             f"{c.precision:.2f} R {c.recall:.2f} F1 {c.f1:.2f}; mean window F1 "
             f"{w.mean('f1'):.2f}{err}{extra}"
         )
-    echo("wrote " + ", ".join(files))
+    echo_written(files)

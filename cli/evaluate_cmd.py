@@ -8,7 +8,7 @@ from typing import Any
 import click
 import numpy as np
 
-from cli.common import check_paths, echo, echo_json, echo_written
+from cli.common import check_paths, echo, echo_json, echo_written, written
 
 #: Optional diagnostic columns a pose track may carry (``lbl localise`` writes them).
 DIAGNOSTIC_COLUMNS = ("particles", "ess", "observations")
@@ -117,7 +117,7 @@ def evaluate(
     echo(f"evaluate: {len(ev.lbl.errors)} poses of {poses.name} against {drive.drive_id}")
     for line in summary_lines(ev):
         echo(line)
-    echo_written(report)
+    echo_written(written(report))
 
 
 def read_poses(path: Path) -> tuple[Any, dict[str, np.ndarray]]:

@@ -346,12 +346,13 @@ def _write_outputs(
         from reports.fovopt_report import write_fovopt_report
 
         write_fovopt_report(result, report, title=f"FOV optimisation ({output.name})")
+    wrote = written(output, report, *files.values())
     if as_json:
         doc = result_document(result, exp, inputs=inputs, config_files=files, runs=False)
-        echo_json({**doc, "written": written(output, report, *files.values())})
+        echo_json({**doc, "written": wrote})
         return
     _print_summary(result, files, output, exp.eval_seeds)
-    echo_written(output, report, *files.values())
+    echo_written(wrote)
 
 
 def _print_summary(

@@ -20,6 +20,7 @@ from cli.common import (
     compile_notice,
     echo,
     echo_json,
+    echo_written,
     gnss_model_option,
     load_config,
     written,
@@ -231,7 +232,9 @@ def localise(
         "map_out": str(map_out) if map_out else None,
         "integrity": integrity_summary(result),
         "evaluation": evaluation.as_dict() if evaluation is not None else None,
-        "written": written(output, gpkg, map_out, report if evaluation is not None else None),
+        "written": (
+            files := written(output, gpkg, map_out, report if evaluation is not None else None)
+        ),
     }
     if as_json:
         echo_json(summary)
@@ -247,7 +250,7 @@ def localise(
             echo(line)
     else:
         echo("no reference in the drive: no evaluation (and no report)")
-    echo("wrote " + ", ".join(summary["written"]))
+    echo_written(files)
 
 
 def _num(v: float) -> float | None:

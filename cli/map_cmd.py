@@ -15,6 +15,7 @@ from cli.common import (
     compile_notice,
     echo,
     echo_json,
+    echo_written,
     load_config,
     written,
 )
@@ -150,7 +151,7 @@ def map_(
         "cycles": s.cycles,
         "mml": result.mml,
         "seed": cfg.seed,
-        "written": written(output, tracks, report),
+        "written": (files := written(output, tracks, report)),
     }
     if as_json:
         echo_json(summary)
@@ -161,4 +162,4 @@ def map_(
     confirmed, deleted = sum(s.confirmed.values()), sum(s.deleted_tentative.values())
     echo(f"tracks: {created} created, {confirmed} confirmed, {deleted} deleted unconfirmed")
     echo(f"map management: {mml_line(result.mml)}")
-    echo("wrote " + ", ".join(summary["written"]))
+    echo_written(files)

@@ -319,4 +319,4 @@ def sprt_fit(
         echo(f"skipped {skipped} cycles outside the reference's time span")
     mode = "distance-dependent" if fitted.sprt.distance_dependent else "constant"
     echo(f"fitted config: {output} ({mode} rates; per-bin values written for every fit)")
-    echo_written(output, report)
+    echo_written(written(output, report))

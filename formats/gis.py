@@ -34,7 +34,7 @@ import pandas as pd
 import shapely
 from numpy.typing import NDArray
 
-from formats.io import atomic_path, json_loads, sha256_file, short_csv_row
+from formats.io import atomic_path, json_loads, refuse_cut_csv, sha256_file
 from formats.maps import (
     COORD_DECIMALS,
     MapBuilder,
@@ -467,12 +467,7 @@ def read_csv(path: Path | str) -> LandmarkMap:
             f"not a readable CSV file: {str(exc).splitlines()[0]}", where=where
         ) from None
     df.columns = [str(c).strip() for c in df.columns]
-    short = short_csv_row(p)
-    if short is not None:
-        line, n, of = short
-        raise FormatError(
-            f"a row of {n} fields where the header has {of}: a cut-off file?", where=f"{p}:{line}"
-        )
+    refuse_cut_csv(p)
     lower = {c.lower(): c for c in df.columns}
     wkt_col = next((lower[n] for n in WKT_COLUMNS if n in lower), None)
     missing = [c for c in ("kind", "subtype") if c not in df.columns]

@@ -210,25 +210,25 @@ def json_loads(data: str | bytes) -> Any:
         raise json.JSONDecodeError("nested too deeply", "", 0) from None
 
 
-def short_csv_row(path: Path | str) -> tuple[int, int, int] | None:
-    """The first record of a CSV file with fewer fields than its header, as (line, fields,
-    header fields); None if every record is whole. A file cut off in the middle of a line
-    (a copy that ran out of disk, a download cut short) ends in such a record, and pandas
-    fills its missing fields with nothing: the cut would otherwise pass unnoticed.
-
-    Lines are counted from 1 (the header); a record whose quoted field spans lines is named
-    by its first line.
-    """
+def refuse_cut_csv(path: Path | str, error: type[LblError] = FormatError) -> None:
+    """Refuse a CSV file with a record of fewer fields than its header, naming its line: a
+    file cut off in the middle of a line (a copy that ran out of disk, a download cut short)
+    ends in such a record, and pandas fills its missing fields with nothing, so the cut would
+    otherwise pass unnoticed. Lines count from 1 (the header); a record whose quoted field
+    spans lines is named by its first line."""
     import csv
 
     with Path(path).open(encoding="utf-8", newline="") as fh:
         reader = csv.reader(fh)
         header = next(reader, None)
         if header is None:
-            return None
+            return
         line = reader.line_num
         for row in reader:
             if row and len(row) < len(header):
-                return line + 1, len(row), len(header)
+                raise error(
+                    f"a row of {len(row)} fields where the header has {len(header)}: a "
+                    "cut-off file?",
+                    where=f"{path}:{line + 1}",
+                )
             line = reader.line_num
-    return None

@@ -41,7 +41,7 @@ import pyarrow.parquet as pq
 import shapely
 from numpy.typing import NDArray
 
-from formats.io import atomic_path, json_loads, refuse_special, short_csv_row
+from formats.io import atomic_path, json_loads, refuse_cut_csv, refuse_special
 from lbl.config import VehicleConfig
 from lbl.drive import (
     WEATHER,
@@ -99,13 +99,7 @@ class _Table:
         if self.csv:
             with self.path.open(encoding="utf-8", newline="") as fh:
                 self._no_duplicate_columns(next(csv.reader(fh), []))
-            short = short_csv_row(self.path)
-            if short is not None:
-                line, n, of = short
-                raise InputError(
-                    f"a row of {n} fields where the header has {of}: a cut-off file?",
-                    where=f"{self.path}:{line}",
-                )
+            refuse_cut_csv(self.path, InputError)
 
     def _no_duplicate_columns(self, header: list[str]) -> None:
         """A column named twice is refused: which one holds the values? (pandas would rename

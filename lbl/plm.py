@@ -121,9 +121,10 @@ ALIAS_PROBES = 32
 ALIAS_MIN_OFFSET_M = 15.0
 #: At most one check of a fix against the landmarks (:meth:`ParticleFilter._explained_at`)
 #: per this many seconds: a finding holds for ``supported_hold_s`` (2 s), so ten attempts
-#: renew it within the hold, at half the cost of one per fix at 10 Hz (each attempt is three
-#: calls of the sensor model on 64, 32 and 32 poses; at 0.5 s the stale map's worst seeds
-#: stayed unprotected 0.1 % of the time longer).
+#: renew it within the hold. Each attempt is three calls of the sensor model on 64, 32 and 32
+#: poses; at every fix (10 Hz) they took the 20 km drive's particle filter from 19 to 28 s,
+#: at 0.2 s it ran in 17 s (at 0.5 s the stale map's worst seeds stayed unprotected about
+#: 0.1 % of the time longer).
 DOUBT_CHECK_S = 0.2
 #: Share of recovery particles while the cloud is lost (landmarks contradict it and the fix
 #: disagrees) or the GNSS is trusted over it (an alias the landmarks cannot refute, a lasting
@@ -914,14 +915,19 @@ class ParticleFilter:
         w = np.exp(full - full.max())
         return np.asarray(w / w.sum())
 
-    def sample(self, fix: GnssFix, n: int, yaw: float | None = None) -> FloatArray:
-        """``n`` particles around a GNSS pose (its yaw, or ``yaw`` where it has none)."""
+    def sample(
+        self, fix: GnssFix, n: int, yaw: float | None = None, *, probe: bool = False
+    ) -> FloatArray:
+        """``n`` particles around a GNSS pose (its yaw, or ``yaw`` where it has none); drawn
+        from the probes' own stream, pseudo-random, if ``probe``."""
         center = np.array(fix.pose_enu, dtype=np.float64)
         sigma_yaw = fix.heading_sigma_rad
         if not fix.has_heading:
             if yaw is None:
                 raise LocalisationError("cannot sample particles: no heading known")
             center[2] = yaw
+        if probe:
+            return sample_poses(center, fix.sigma_m, sigma_yaw, n, rng=self._probe_rng)
         return sample_poses(center, fix.sigma_m, sigma_yaw, n, rng=self.rng, halton=self._halton)
 
     def initialise(self, fix: GnssFix) -> None:
@@ -1202,11 +1208,8 @@ class ParticleFilter:
         place near the fix that the search tunes to them."""
         if not obs.n or section.empty:
             return False
-        rng = self._probe_rng
-        yaw = fix.pose_enu[2] if fix.has_heading else mean[2]
-        at_fix = np.array([fix.pose_enu[0], fix.pose_enu[1], yaw], dtype=np.float64)
-        at_fix = sample_poses(at_fix, fix.sigma_m, fix.heading_sigma_rad, ALIAS_PROBES, rng=rng)
-        idx = rng.choice(self.poses.shape[0], size=ALIAS_PROBES, p=w)
+        at_fix = self.sample(fix, ALIAS_PROBES, yaw=float(mean[2]), probe=True)
+        idx = self._probe_rng.choice(self.poses.shape[0], size=ALIAS_PROBES, p=w)
         sigmas = (0.25 * fix.sigma_m, 0.25 * fix.heading_sigma_rad)
         (ll_cloud, _), (ll_fix, place) = self._best_near(
             [self.poses[idx], at_fix], obs, section, sigmas

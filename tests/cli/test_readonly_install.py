@@ -58,9 +58,18 @@ def open_tmp() -> Iterator[Path]:
 def test_a_read_only_install_maps_a_drive(open_tmp: Path) -> None:
     tmp_path = open_tmp
     site = tmp_path / "site"
+    # built from a copy: setuptools builds in the source tree (build/), which stays untouched
+    src = tmp_path / "src"
+    shutil.copytree(
+        ROOT,
+        src,
+        ignore=shutil.ignore_patterns(
+            ".venv", ".git", "out", "build", "*.egg-info", "__pycache__", ".*_cache", ".hypothesis"
+        ),
+    )
     pip = subprocess.run(
         [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
-         "--target", str(site), str(ROOT)],
+         "--target", str(site), str(src)],
         capture_output=True, text=True, check=False,
     )  # fmt: skip
     if pip.returncode != 0:
