@@ -32,7 +32,7 @@ test: $(STAMP) ## install, then run lint, type checks and the test suite
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
-	$(BIN)/pytest -q
+	$(BIN)/pytest -q -n auto --maxprocesses 4
 
 lint: $(STAMP) ## ruff lint and format check
 	$(BIN)/ruff check .

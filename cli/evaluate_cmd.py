@@ -10,11 +10,6 @@ import numpy as np
 
 from cli.common import check_paths, echo, echo_json, echo_written, written
 
-#: Optional diagnostic columns a pose track may carry (``lbl localise`` writes them).
-DIAGNOSTIC_COLUMNS = ("particles", "ess", "observations")
-#: The integrity columns of `lbl localise` (spec §8 **[beyond]**), read when present.
-INTEGRITY_COLUMNS = ("hpl_m", "supported")
-
 
 @click.command("evaluate")
 @click.argument("poses", type=click.Path(exists=True, dir_okay=False, path_type=Path))
@@ -57,6 +52,7 @@ def evaluate(
     """
     from cli.localise_cmd import read_any_drive, summary_lines
     from formats.maps import read_map
+    from formats.posetrack import read_poses
     from formats.vehicle_config import default_vehicle_config
     from lbl.errors import InputError
     from lbl.evaluation import PoseSeries, gnss_series
@@ -118,53 +114,6 @@ def evaluate(
     for line in summary_lines(ev):
         echo(line)
     echo_written(written(report))
-
-
-def read_poses(path: Path) -> tuple[Any, dict[str, np.ndarray]]:
-    """A pose track (CSV or Parquet) and its diagnostic columns, if any."""
-    import pandas as pd
-
-    from formats.posetrack import COV_COLUMNS, REQUIRED, PoseTrack, read_posetrack
-    from lbl.errors import FormatError, InputError
-
-    suffix = path.suffix.lower()
-    if suffix == ".csv":
-        track = read_posetrack(path)
-        header = pd.read_csv(path, nrows=0).columns
-        cols = [c for c in DIAGNOSTIC_COLUMNS + INTEGRITY_COLUMNS if c in header]
-        df = pd.read_csv(path, usecols=cols) if cols else pd.DataFrame()
-    elif suffix == ".parquet":
-        try:
-            df = pd.read_parquet(path)
-        except (OSError, ValueError) as exc:
-            raise FormatError(f"cannot read pose track: {exc}", where=str(path)) from None
-        missing = [c for c in REQUIRED if c not in df.columns]
-        if missing:
-            raise InputError(f"missing column(s) {', '.join(missing)}", where=str(path))
-        cov = np.column_stack(
-            [
-                df[c].to_numpy(float) if c in df.columns else np.full(len(df), np.nan)
-                for c in COV_COLUMNS
-            ]
-        )
-        track = PoseTrack.build(
-            df["t_ns"].to_numpy(np.int64),
-            np.column_stack([df["lon"].to_numpy(float), df["lat"].to_numpy(float)]),
-            df["heading_deg"].to_numpy(float),
-            cov,
-        )
-        if not np.all(np.isfinite(track.lonlat_wgs84)):
-            raise InputError("non-finite lat/lon in the pose track", where=str(path))
-    else:
-        raise InputError(
-            f"unknown pose-track extension {path.suffix!r}",
-            where=str(path),
-            hint="use .csv or .parquet",
-        )
-    extras = {
-        c: df[c].to_numpy(float) for c in DIAGNOSTIC_COLUMNS + INTEGRITY_COLUMNS if c in df.columns
-    }
-    return track, extras
 
 
 def _diagnostics(t_ns: np.ndarray, extras: dict[str, np.ndarray]) -> Any:

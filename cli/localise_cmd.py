@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -150,6 +149,7 @@ def localise(
       lbl localise out/sim-2 --map out/map-1.gpkg -o out/poses-2.csv --report out/loc-2.pdf
     """
     from formats.maps import map_format, write_map
+    from formats.posetrack import write_poses, write_track_gpkg
     from lbl.errors import InputError, UsageError
     from lbl.localisation import localise as run_localise
     from lbl.plm import PlmOptions
@@ -350,92 +350,6 @@ def integrity_summary(result: Any) -> dict[str, Any]:
         "hpl_le_1m_share": float(np.sum(hpl <= 1.0) / n),
         "hpl_le_lane_share": float(np.sum(hpl <= 0.725) / n),
     }
-
-
-def pose_columns(result: Any) -> dict[str, Any]:
-    """The pose-track columns (spec §13.1) plus the filter's diagnostics."""
-    from lbl.frames import yaw_to_bearing
-
-    cov = result.cov
-    ll = result.lonlat_wgs84
-    pl = result.pred_lonlat_wgs84
-    return {
-        "t_ns": result.t_ns,
-        "lat": ll[:, 1],
-        "lon": ll[:, 0],
-        "heading_deg": result.heading_deg,
-        "cov_xx": cov[:, 0, 0],
-        "cov_xy": cov[:, 0, 1],
-        "cov_yy": cov[:, 1, 1],
-        "cov_hh": cov[:, 2, 2] * (180.0 / math.pi) ** 2,
-        "particles": result.particles,
-        "ess": result.ess,
-        "observations": result.observations,
-        "gnss_used": result.gnss_used.astype(np.int8),
-        "gnss_rejected": result.gnss_rejected.astype(np.int8),
-        "hpl_m": result.hpl_m,
-        "supported": result.supported.astype(np.int8),
-        "pred_t_ns": result.pred_t_ns,
-        "pred_lat": pl[:, 1],
-        "pred_lon": pl[:, 0],
-        "pred_heading_deg": yaw_to_bearing(result.pred_pose_enu[:, 2]),
-    }
-
-
-def write_poses(result: Any, path: Path, meta: dict[str, Any]) -> None:
-    """The pose track as CSV (+ ``.csv.meta.json``) or Parquet (metadata in the schema)."""
-    import pandas as pd
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    from formats.io import atomic_path
-
-    df = pd.DataFrame(pose_columns(result))
-    if path.suffix.lower() == ".parquet":
-        table = pa.Table.from_pandas(df, preserve_index=False)
-        table = table.replace_schema_metadata({"lbl": json.dumps(meta, sort_keys=True)})
-        with atomic_path(path) as tmp:
-            pq.write_table(table, tmp)
-        return
-    with atomic_path(path) as tmp:
-        df.to_csv(tmp, index=False, float_format="%.17g")
-    side = path.with_name(path.name + ".meta.json")
-    with atomic_path(side) as tmp:
-        tmp.write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n", encoding="utf-8")
-
-
-def write_track_gpkg(result: Any, path: Path, meta: dict[str, Any]) -> None:
-    """A GeoPackage with the track as one LineString (layer ``track``), every pose as a point
-    with its attributes (layer ``poses``) and the metadata (table ``lbl_metadata``)."""
-    import geopandas as gpd
-    import pandas as pd
-    import pyogrio
-    import shapely
-
-    from formats.io import atomic_path
-    from lbl.errors import FormatError
-
-    ll = result.lonlat_wgs84
-    cols = pose_columns(result)
-    points = gpd.GeoDataFrame(
-        {k: v for k, v in cols.items() if k not in ("lat", "lon")},
-        geometry=shapely.points(ll),
-        crs="EPSG:4326",
-    )
-    line = shapely.linestrings(ll) if ll.shape[0] >= 2 else shapely.points(ll[:1])
-    track = gpd.GeoDataFrame(
-        {"drive": [meta["drive"]], "poses": [len(result)], "seed": [meta["seed"]]},
-        geometry=[line],
-        crs="EPSG:4326",
-    )
-    md = pd.DataFrame({"key": list(meta), "value": [str(v) for v in meta.values()]})
-    with atomic_path(path) as tmp:
-        try:
-            pyogrio.write_dataframe(track, tmp, layer="track", driver="GPKG")
-            pyogrio.write_dataframe(points, tmp, layer="poses", driver="GPKG")
-            pyogrio.write_dataframe(md, tmp, layer="lbl_metadata", driver="GPKG")
-        except (pyogrio.errors.DataSourceError, pyogrio.errors.DataLayerError, OSError) as exc:
-            raise FormatError(f"cannot write the GeoPackage: {exc}", where=str(path)) from None
 
 
 def evaluate_result(result: Any, drive: Any) -> Any:

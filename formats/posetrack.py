@@ -9,15 +9,20 @@ columns are ignored. Errors name the file and the line.
 
 from __future__ import annotations
 
+import hashlib
+import json
+import logging
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
-from formats.io import atomic_path
+from formats.io import atomic_path, json_loads, sha256_file
 from lbl.errors import FormatError, InputError
 from lbl.frames import FloatArray, LocalFrame, yaw_to_bearing
 from lbl.landmarks import IntArray
@@ -26,17 +31,30 @@ from lbl.simulation.route import RoutePath
 
 __all__ = [
     "COV_COLUMNS",
+    "DIAGNOSTIC_COLUMNS",
+    "INTEGRITY_COLUMNS",
     "REQUIRED",
     "ROUTE_EXTRA",
     "PoseTrack",
+    "pose_columns",
+    "pose_sidecar",
+    "read_poses",
     "read_posetrack",
     "read_route_extras",
+    "write_poses",
     "write_posetrack",
     "write_route_csv",
+    "write_track_gpkg",
 ]
+
+log = logging.getLogger(__name__)
 
 REQUIRED = ("t_ns", "lat", "lon", "heading_deg")
 COV_COLUMNS = ("cov_xx", "cov_xy", "cov_yy", "cov_hh")
+#: Optional diagnostic columns a pose track may carry (``lbl localise`` writes them).
+DIAGNOSTIC_COLUMNS = ("particles", "ess", "observations")
+#: The integrity columns of `lbl localise` (spec §8 **[beyond]**), read when present.
+INTEGRITY_COLUMNS = ("hpl_m", "supported")
 _INT = re.compile(r"[+-]?\d+")
 
 
@@ -238,3 +256,171 @@ def read_route_extras(path: Path | str) -> dict[str, FloatArray]:
         return {}
     df = pd.read_csv(p, usecols=wanted)
     return {c: pd.to_numeric(df[c], errors="coerce").to_numpy(dtype=np.float64) for c in wanted}
+
+
+# --- the localiser's output: the pose track with its diagnostics, metadata and GeoPackage ---
+
+
+def pose_columns(result: Any) -> dict[str, Any]:
+    """The pose-track columns (spec §13.1) plus the filter's diagnostics of a
+    :class:`lbl.localisation.LocalisationResult`."""
+    cov = result.cov
+    ll = result.lonlat_wgs84
+    pl = result.pred_lonlat_wgs84
+    return {
+        "t_ns": result.t_ns,
+        "lat": ll[:, 1],
+        "lon": ll[:, 0],
+        "heading_deg": result.heading_deg,
+        "cov_xx": cov[:, 0, 0],
+        "cov_xy": cov[:, 0, 1],
+        "cov_yy": cov[:, 1, 1],
+        "cov_hh": cov[:, 2, 2] * (180.0 / math.pi) ** 2,
+        "particles": result.particles,
+        "ess": result.ess,
+        "observations": result.observations,
+        "gnss_used": result.gnss_used.astype(np.int8),
+        "gnss_rejected": result.gnss_rejected.astype(np.int8),
+        "hpl_m": result.hpl_m,
+        "supported": result.supported.astype(np.int8),
+        "pred_t_ns": result.pred_t_ns,
+        "pred_lat": pl[:, 1],
+        "pred_lon": pl[:, 0],
+        "pred_heading_deg": yaw_to_bearing(result.pred_pose_enu[:, 2]),
+    }
+
+
+def write_poses(result: Any, path: Path, meta: dict[str, Any]) -> None:
+    """The pose track as CSV (+ ``NAME.csv.meta.json``) or Parquet (metadata in the schema),
+    atomically.
+
+    Two files cannot be renamed into place as one: the CSV's sidecar records the sha256 of
+    the CSV it belongs to (``csv_sha256``), so that :func:`read_poses` tells a pair a kill left
+    half old, half new, or a CSV edited since."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    df = pd.DataFrame(pose_columns(result))
+    if path.suffix.lower() == ".parquet":
+        table = pa.Table.from_pandas(df, preserve_index=False)
+        table = table.replace_schema_metadata({"lbl": json.dumps(meta, sort_keys=True)})
+        with atomic_path(path) as tmp:
+            pq.write_table(table, tmp)
+        return
+    text = df.to_csv(index=False, float_format="%.17g")
+    digest = hashlib.sha256(text.encode("utf-8")).hexdigest()
+    side = {**meta, "csv_sha256": digest}
+    with atomic_path(pose_sidecar(path)) as tmp:
+        tmp.write_text(json.dumps(side, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    with atomic_path(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+
+
+def pose_sidecar(path: Path) -> Path:
+    """``NAME.csv.meta.json`` beside a pose-track CSV."""
+    return path.with_name(path.name + ".meta.json")
+
+
+def write_track_gpkg(result: Any, path: Path, meta: dict[str, Any]) -> None:
+    """A GeoPackage with the track as one LineString (layer ``track``), every pose as a point
+    with its attributes (layer ``poses``) and the metadata (table ``lbl_metadata``)."""
+    import geopandas as gpd
+    import pyogrio
+    import shapely
+
+    ll = result.lonlat_wgs84
+    cols = pose_columns(result)
+    points = gpd.GeoDataFrame(
+        {k: v for k, v in cols.items() if k not in ("lat", "lon")},
+        geometry=shapely.points(ll),
+        crs="EPSG:4326",
+    )
+    line = shapely.linestrings(ll) if ll.shape[0] >= 2 else shapely.points(ll[:1])
+    track = gpd.GeoDataFrame(
+        {"drive": [meta["drive"]], "poses": [len(result)], "seed": [meta["seed"]]},
+        geometry=[line],
+        crs="EPSG:4326",
+    )
+    md = pd.DataFrame({"key": list(meta), "value": [str(v) for v in meta.values()]})
+    with atomic_path(path) as tmp:
+        try:
+            pyogrio.write_dataframe(track, tmp, layer="track", driver="GPKG")
+            pyogrio.write_dataframe(points, tmp, layer="poses", driver="GPKG")
+            pyogrio.write_dataframe(md, tmp, layer="lbl_metadata", driver="GPKG")
+        except (pyogrio.errors.DataSourceError, pyogrio.errors.DataLayerError, OSError) as exc:
+            raise FormatError(f"cannot write the GeoPackage: {exc}", where=str(path)) from None
+
+
+def read_poses(path: Path) -> tuple[PoseTrack, dict[str, NDArray[np.float64]]]:
+    """A pose track (CSV or Parquet) and its diagnostic and integrity columns, if any.
+
+    A CSV's sidecar, where there is one, is checked: if it records the sha256 of another CSV
+    (edited since, or a write a kill interrupted between the two renames) a warning names it.
+
+    Raises:
+        InputError: see :func:`read_posetrack`; an unknown extension.
+        FormatError: a file that is not CSV / Parquet, a sidecar that is not JSON.
+    """
+    suffix = path.suffix.lower()
+    if suffix == ".csv":
+        track = read_posetrack(path)
+        _check_pose_sidecar(path)
+        header = pd.read_csv(path, nrows=0).columns
+        cols = [c for c in DIAGNOSTIC_COLUMNS + INTEGRITY_COLUMNS if c in header]
+        df = pd.read_csv(path, usecols=cols) if cols else pd.DataFrame()
+    elif suffix == ".parquet":
+        track, df = _read_parquet_poses(path)
+    else:
+        raise InputError(
+            f"unknown pose-track extension {path.suffix!r}",
+            where=str(path),
+            hint="use .csv or .parquet",
+        )
+    extras = {
+        c: df[c].to_numpy(float) for c in DIAGNOSTIC_COLUMNS + INTEGRITY_COLUMNS if c in df.columns
+    }
+    return track, extras
+
+
+def _read_parquet_poses(path: Path) -> tuple[PoseTrack, pd.DataFrame]:
+    try:
+        df = pd.read_parquet(path)
+    except (OSError, ValueError) as exc:
+        raise FormatError(f"cannot read pose track: {exc}", where=str(path)) from None
+    missing = [c for c in REQUIRED if c not in df.columns]
+    if missing:
+        raise InputError(f"missing column(s) {', '.join(missing)}", where=str(path))
+    cov = np.column_stack(
+        [
+            df[c].to_numpy(float) if c in df.columns else np.full(len(df), np.nan)
+            for c in COV_COLUMNS
+        ]
+    )
+    track = PoseTrack.build(
+        df["t_ns"].to_numpy(np.int64),
+        np.column_stack([df["lon"].to_numpy(float), df["lat"].to_numpy(float)]),
+        df["heading_deg"].to_numpy(float),
+        cov,
+    )
+    if not np.all(np.isfinite(track.lonlat_wgs84)):
+        raise InputError("non-finite lat/lon in the pose track", where=str(path))
+    return track, df
+
+
+def _check_pose_sidecar(path: Path) -> None:
+    """Warn if the sidecar beside a pose CSV was written for another version of it."""
+    side = pose_sidecar(path)
+    if not side.is_file():
+        return
+    try:
+        doc = json_loads(side.read_bytes())
+    except (OSError, ValueError) as exc:
+        text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise FormatError(f"the metadata sidecar is not JSON: {text}", where=str(side)) from None
+    want = doc.get("csv_sha256") if isinstance(doc, dict) else None
+    if isinstance(want, str) and want != sha256_file(path):
+        log.warning(
+            "%s: the metadata sidecar was written for another version of this pose track "
+            "(edited since, or a write that was interrupted)",
+            side,
+        )

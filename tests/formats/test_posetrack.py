@@ -2,12 +2,21 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-from formats.posetrack import PoseTrack, read_posetrack, write_posetrack
+from formats.posetrack import (
+    PoseTrack,
+    pose_sidecar,
+    read_poses,
+    read_posetrack,
+    write_poses,
+    write_posetrack,
+)
 from lbl.errors import FormatError, InputError
 
 
@@ -88,3 +97,60 @@ def test_write_is_atomic(tmp_path: Path) -> None:
     with pytest.raises(FormatError):
         write_posetrack(track(), tmp_path / "missing-folder" / "p.csv")
     assert not list(tmp_path.iterdir())
+
+
+def _result(n: int = 4) -> SimpleNamespace:
+    """The fields of a localisation result that :func:`pose_columns` reads."""
+    ll = np.column_stack([8.4 + 1e-5 * np.arange(n), 49.0 + 1e-5 * np.arange(n)])
+    pose = np.zeros((n, 3))
+    return SimpleNamespace(
+        t_ns=np.arange(n, dtype=np.int64) * 100_000_000,
+        lonlat_wgs84=ll,
+        pred_lonlat_wgs84=ll,
+        pred_pose_enu=pose,
+        pred_t_ns=np.arange(n, dtype=np.int64) * 100_000_000,
+        heading_deg=np.full(n, 90.0),
+        cov=np.tile(np.diag([0.01, 0.02, 1e-4]), (n, 1, 1)),
+        particles=np.full(n, 1000),
+        ess=np.full(n, 500.0),
+        observations=np.full(n, 3),
+        gnss_used=np.ones(n, dtype=bool),
+        gnss_rejected=np.zeros(n, dtype=bool),
+        hpl_m=np.full(n, 0.5),
+        supported=np.ones(n, dtype=bool),
+    )
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_localiser_output_round_trip(tmp_path: Path, suffix: str) -> None:
+    path = tmp_path / f"poses{suffix}"
+    write_poses(_result(), path, {"seed": 7, "drive": "d"})
+    track, extras = read_poses(path)
+    assert len(track) == 4 and np.allclose(track.cov[:, 0], 0.01)
+    assert np.allclose(extras["hpl_m"], 0.5) and np.all(extras["supported"] == 1)
+    if suffix == ".csv":
+        side = json.loads(pose_sidecar(path).read_text())
+        assert side["seed"] == 7 and len(side["csv_sha256"]) == 64
+
+
+def test_a_pose_sidecar_of_another_csv_is_told(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    old, new = tmp_path / "old.csv", tmp_path / "new.csv"
+    write_poses(_result(4), old, {"seed": 1, "drive": "d"})
+    write_poses(_result(5), new, {"seed": 2, "drive": "d"})
+    read_poses(old)
+    assert not caplog.records
+    pose_sidecar(new).replace(pose_sidecar(old))  # a kill between the two renames
+    read_poses(old)
+    msg = caplog.records[-1].getMessage()
+    assert "old.csv.meta.json" in msg and "another version of this pose track" in msg
+
+
+def test_a_pose_sidecar_that_is_not_json_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "p.csv"
+    write_poses(_result(), path, {"seed": 1, "drive": "d"})
+    pose_sidecar(path).write_text("{not json")
+    with pytest.raises(FormatError, match="sidecar is not JSON") as e:
+        read_poses(path)
+    assert "p.csv.meta.json" in str(e.value)
