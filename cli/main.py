@@ -158,3 +158,7 @@ def main() -> None:
     """Console-script entry point."""
     signal.signal(signal.SIGTERM, _terminated)
     lbl(prog_name="lbl")
+
+
+if __name__ == "__main__":  # python -m cli.main, where no console script is installed
+    main()

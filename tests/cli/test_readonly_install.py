@@ -101,7 +101,8 @@ def test_a_read_only_install_maps_a_drive(open_tmp: Path) -> None:
         [sys.executable, "-m", "cli.main", "-v", "map", str(work / "s.drive"), "--config",
          str(work / "vehicle.xml"), "-o", str(work / "m.gpkg")],
         capture_output=True, text=True, check=False, env=env, cwd=work,
-        user=NOBODY if root else None,
+        user=NOBODY if root else None, group=NOBODY if root else None,
+        extra_groups=[] if root else None,
     )  # fmt: skip
     assert r.returncode == 0, r.stderr[-2000:]
     assert "read-only: compiled kernels are cached in" in r.stderr
