@@ -14,5 +14,9 @@ import os
 from hypothesis import settings
 
 settings.register_profile("lbl", deadline=None)
-settings.load_profile("lbl")
+# CI (``.ci/run`` sets LBL_CI=1) draws the same examples on every run: a red CI blocks the
+# landing, so it must not depend on the draw; local runs keep exploring (and remember what
+# failed in .hypothesis/).
+settings.register_profile("ci", deadline=None, derandomize=True, print_blob=True)
+settings.load_profile("ci" if os.environ.get("LBL_CI") else "lbl")
 os.environ["LBL_PROGRESS"] = "off"
