@@ -247,7 +247,7 @@ def DriveTimeBar(desc: str) -> ProgressBar:  # noqa: N802 - reads as the class i
 
 def sidecars(path: Path) -> list[Path]:
     """The files a writer or reader keeps beside ``path``: a CSV's ``.meta.json``."""
-    from formats.gis import sidecar_path
+    from formats.io import sidecar_path
 
     return [sidecar_path(path)] if path.suffix.lower() == ".csv" else []
 

@@ -34,7 +34,7 @@ import pandas as pd
 import shapely
 from numpy.typing import NDArray
 
-from formats.io import atomic_path, json_loads, refuse_cut_csv, sha256_file
+from formats.io import atomic_path, json_loads, refuse_cut_csv, sha256_file, sidecar_path
 from formats.maps import (
     COORD_DECIMALS,
     MapBuilder,
@@ -370,12 +370,6 @@ def _geojson_geometry(geometry: Any, where: str) -> tuple[str | None, NDArray[np
 
 # --------------------------------------------------------------------------------------------
 # CSV
-
-
-def sidecar_path(path: Path | str) -> Path:
-    """The metadata sidecar of a CSV map: ``NAME.csv.meta.json``."""
-    p = Path(path)
-    return p.with_name(p.name + ".meta.json")
 
 
 def _csv_frame(lmap: LandmarkMap) -> pd.DataFrame:

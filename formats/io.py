@@ -169,6 +169,12 @@ def _umask() -> int:
     return mask
 
 
+def sidecar_path(path: Path | str) -> Path:
+    """The metadata sidecar of a CSV (a map or a pose track): ``NAME.csv.meta.json``."""
+    p = Path(path)
+    return p.with_name(p.name + ".meta.json")
+
+
 def sha256_file(path: Path | str, chunk: int = 1 << 20) -> str:
     """Hex sha256 of a file's bytes."""
     h = hashlib.sha256()

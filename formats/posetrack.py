@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
-from formats.io import atomic_path, json_loads, sha256_file
+from formats.io import atomic_path, json_loads, sha256_file, sidecar_path
 from lbl.errors import FormatError, InputError
 from lbl.frames import FloatArray, LocalFrame, yaw_to_bearing
 from lbl.landmarks import IntArray
@@ -37,7 +37,6 @@ __all__ = [
     "ROUTE_EXTRA",
     "PoseTrack",
     "pose_columns",
-    "pose_sidecar",
     "read_poses",
     "read_posetrack",
     "read_route_extras",
@@ -310,15 +309,10 @@ def write_poses(result: Any, path: Path, meta: dict[str, Any]) -> None:
     text = df.to_csv(index=False, float_format="%.17g")
     digest = hashlib.sha256(text.encode("utf-8")).hexdigest()
     side = {**meta, "csv_sha256": digest}
-    with atomic_path(pose_sidecar(path)) as tmp:
+    with atomic_path(sidecar_path(path)) as tmp:
         tmp.write_text(json.dumps(side, indent=2, sort_keys=True) + "\n", encoding="utf-8")
     with atomic_path(path) as tmp:
         tmp.write_text(text, encoding="utf-8")
-
-
-def pose_sidecar(path: Path) -> Path:
-    """``NAME.csv.meta.json`` beside a pose-track CSV."""
-    return path.with_name(path.name + ".meta.json")
 
 
 def write_track_gpkg(result: Any, path: Path, meta: dict[str, Any]) -> None:
@@ -364,7 +358,7 @@ def read_poses(path: Path) -> tuple[PoseTrack, dict[str, NDArray[np.float64]]]:
     suffix = path.suffix.lower()
     if suffix == ".csv":
         track = read_posetrack(path)
-        _check_pose_sidecar(path)
+        _check_sidecar_path(path)
         header = pd.read_csv(path, nrows=0).columns
         cols = [c for c in DIAGNOSTIC_COLUMNS + INTEGRITY_COLUMNS if c in header]
         df = pd.read_csv(path, usecols=cols) if cols else pd.DataFrame()
@@ -407,9 +401,9 @@ def _read_parquet_poses(path: Path) -> tuple[PoseTrack, pd.DataFrame]:
     return track, df
 
 
-def _check_pose_sidecar(path: Path) -> None:
+def _check_sidecar_path(path: Path) -> None:
     """Warn if the sidecar beside a pose CSV was written for another version of it."""
-    side = pose_sidecar(path)
+    side = sidecar_path(path)
     if not side.is_file():
         return
     try:

@@ -18,11 +18,11 @@ from formats.gis import (
     read_csv,
     read_geojson,
     read_gpkg,
-    sidecar_path,
     write_csv,
     write_geojson,
     write_gpkg,
 )
+from formats.io import sidecar_path
 from lbl.errors import FormatError
 from lbl.frames import LocalFrame
 from lbl.landmarks import Kind, LandmarkMap

@@ -9,9 +9,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from formats.io import sidecar_path
 from formats.posetrack import (
     PoseTrack,
-    pose_sidecar,
     read_poses,
     read_posetrack,
     write_poses,
@@ -129,7 +129,7 @@ def test_localiser_output_round_trip(tmp_path: Path, suffix: str) -> None:
     assert len(track) == 4 and np.allclose(track.cov[:, 0], 0.01)
     assert np.allclose(extras["hpl_m"], 0.5) and np.all(extras["supported"] == 1)
     if suffix == ".csv":
-        side = json.loads(pose_sidecar(path).read_text())
+        side = json.loads(sidecar_path(path).read_text())
         assert side["seed"] == 7 and len(side["csv_sha256"]) == 64
 
 
@@ -141,7 +141,7 @@ def test_a_pose_sidecar_of_another_csv_is_told(
     write_poses(_result(5), new, {"seed": 2, "drive": "d"})
     read_poses(old)
     assert not caplog.records
-    pose_sidecar(new).replace(pose_sidecar(old))  # a kill between the two renames
+    sidecar_path(new).replace(sidecar_path(old))  # a kill between the two renames
     read_poses(old)
     msg = caplog.records[-1].getMessage()
     assert "old.csv.meta.json" in msg and "another version of this pose track" in msg
@@ -150,7 +150,7 @@ def test_a_pose_sidecar_of_another_csv_is_told(
 def test_a_pose_sidecar_that_is_not_json_is_refused(tmp_path: Path) -> None:
     path = tmp_path / "p.csv"
     write_poses(_result(), path, {"seed": 1, "drive": "d"})
-    pose_sidecar(path).write_text("{not json")
+    sidecar_path(path).write_text("{not json")
     with pytest.raises(FormatError, match="sidecar is not JSON") as e:
         read_poses(path)
     assert "p.csv.meta.json" in str(e.value)
