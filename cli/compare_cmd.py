@@ -6,7 +6,7 @@ import dataclasses
 import math
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import click
 import numpy as np
@@ -196,6 +196,32 @@ def write_window_gpkg(result: CompareResult, path: Path) -> None:
 
 # --------------------------------------------------------------------------------------------
 # Command
+
+
+def _write_outputs(
+    result: Any,
+    maps: tuple[Any, Any],
+    names: tuple[str, str],
+    paths: tuple[Path, Path, Path | None],
+) -> None:
+    """The window table, its GeoPackage and the report: all or none."""
+    from formats.io import atomic_set
+
+    output, gpkg, report = paths
+    with atomic_set(output, gpkg, report) as (t_table, t_gpkg, t_pdf):
+        assert t_table is not None and t_gpkg is not None
+        write_window_table(result, t_table)
+        write_window_gpkg(result, t_gpkg)
+        if t_pdf is not None:
+            from reports.compare_report import write_compare_report
+
+            write_compare_report(
+                result,
+                *maps,
+                t_pdf,
+                names=names,
+                title=f"lbl compare {names[0]} vs {names[1]}",
+            )
 
 
 @click.command("compare")
@@ -390,19 +416,7 @@ def compare(
     finally:
         bar.close()
     gpkg = output.with_suffix(".gpkg")
-    write_window_table(result, output)
-    write_window_gpkg(result, gpkg)
-    if report is not None:
-        from reports.compare_report import write_compare_report
-
-        write_compare_report(
-            result,
-            a,
-            b,
-            report,
-            names=(map_a.name, map_b.name),
-            title=f"lbl compare {map_a.name} vs {map_b.name}",
-        )
+    _write_outputs(result, (a, b), (map_a.name, map_b.name), (output, gpkg, report))
     summary = {
         "map_a": str(map_a),
         "map_b": str(map_b),

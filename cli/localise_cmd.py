@@ -148,12 +148,10 @@ def localise(
     Example:
       lbl localise out/sim-2 --map out/map-1.gpkg -o out/poses-2.csv --report out/loc-2.pdf
     """
-    from formats.maps import map_format, write_map
-    from formats.posetrack import write_poses, write_track_gpkg
+    from formats.maps import map_format
     from lbl.errors import InputError, UsageError
     from lbl.localisation import localise as run_localise
     from lbl.plm import PlmOptions
-    from reports.localisation_report import write_localisation_report
 
     if output.suffix.lower() not in POSE_SUFFIXES:
         raise UsageError(
@@ -201,21 +199,9 @@ def localise(
     finally:
         bar.close()
     meta = output_metadata(result, data.drive_id, map_path, cfg)
-    write_poses(result, output, meta)
     gpkg = output.with_suffix(".gpkg")
-    write_track_gpkg(result, gpkg, meta)
-    if map_out is not None and result.map is not None:
-        write_map(result.map, map_out)
     evaluation = evaluate_result(result, data) if data.reference is not None else None
-    if report is not None and evaluation is not None:
-        write_localisation_report(
-            evaluation,
-            report,
-            lmap=lmap,
-            diagnostics=diagnostics_of(result),
-            settings=meta,
-            title=data.drive_id,
-        )
+    _write_outputs(result, meta, lmap, evaluation, (output, gpkg, map_out, report))
     summary = {
         "drive": data.drive_id,
         "poses": str(output),
@@ -259,6 +245,39 @@ def _num(v: float) -> float | None:
 
 # --------------------------------------------------------------------------------------------
 # Helpers shared with ``lbl evaluate``
+
+
+def _write_outputs(
+    result: Any,
+    meta: dict[str, Any],
+    lmap: Any,
+    evaluation: Any,
+    paths: tuple[Path, Path, Path | None, Path | None],
+) -> None:
+    """Poses (+ sidecar), their GeoPackage, the built map and the report: all or none."""
+    from formats.io import atomic_set
+    from formats.maps import write_map
+    from formats.posetrack import write_poses, write_track_gpkg
+    from reports.localisation_report import write_localisation_report
+
+    output, gpkg, map_out, report = paths
+    built = map_out if map_out is not None and result.map is not None else None
+    pdf = report if report is not None and evaluation is not None else None
+    with atomic_set(output, gpkg, built, pdf) as (t_poses, t_gpkg, t_map, t_pdf):
+        assert t_poses is not None and t_gpkg is not None
+        write_poses(result, t_poses, meta)
+        write_track_gpkg(result, t_gpkg, meta)
+        if t_map is not None:
+            write_map(result.map, t_map)
+        if t_pdf is not None:
+            write_localisation_report(
+                evaluation,
+                t_pdf,
+                lmap=lmap,
+                diagnostics=diagnostics_of(result),
+                settings=meta,
+                title=meta["drive"],
+            )
 
 
 def read_any_drive(path: Path, cfg: Any) -> Any:

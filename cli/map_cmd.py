@@ -103,6 +103,7 @@ def map_(
       lbl map out/karlsruhe.drive -o out/karlsruhe-map.gpkg --report out/map.pdf
     """
     from formats.drive import read_drive
+    from formats.io import atomic_set
     from formats.maps import map_format, write_map
     from formats.tracks import TrackStreamWriter
     from lbl.mapping import MotionSource, build_map
@@ -134,11 +135,12 @@ def map_(
             )
         finally:
             bar.close()
-    write_map(result.map, output)
-    if report is not None:
-        write_map_report(
-            result, report, thresholds=SprtThresholds.from_config(cfg.sprt), title=data.drive_id
-        )
+    with atomic_set(output, report) as (t_map, t_pdf):
+        assert t_map is not None
+        write_map(result.map, t_map)
+        if t_pdf is not None:
+            thresholds = SprtThresholds.from_config(cfg.sprt)
+            write_map_report(result, t_pdf, thresholds=thresholds, title=data.drive_id)
     s = result.stats
     summary = {
         "drive": data.drive_id,

@@ -255,6 +255,7 @@ def sprt_fit(
     """
     from cli.compare_cmd import parse_sigma
     from formats.drive import read_drive
+    from formats.io import atomic_set
     from formats.maps import read_map
     from formats.vehicle_config import write_vehicle_config
     from lbl.sprtfit import SprtFitConfig, apply_fit, degenerate_kinds, fit_drive, pool
@@ -306,10 +307,12 @@ def sprt_fit(
             "takes it for a detection probability",
             output,
         )
-    write_vehicle_config(fitted, output)
-    if report is not None:
-        title = f"SPRT fit of {len(drives)} drive(s)"
-        write_sprtfit_report(fit, report, title=title, prior=base, fitted=fitted)
+    with atomic_set(output, report) as (t_config, t_pdf):
+        assert t_config is not None
+        write_vehicle_config(fitted, t_config)
+        if t_pdf is not None:
+            title = f"SPRT fit of {len(drives)} drive(s)"
+            write_sprtfit_report(fit, t_pdf, title=title, prior=base, fitted=fitted)
     if as_json:
         echo_json({**_summary(fit, output, base, fitted), "written": written(output, report)})
         return

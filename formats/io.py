@@ -88,6 +88,9 @@ def atomic_path(path: Path | str, *, directory: bool = False) -> Iterator[Path]:
         FormatError: the output location cannot be written (:func:`check_output`).
     """
     target = check_output(path, directory=directory)
+    if _own_temporary(target):  # a writer inside atomic_set: the set renames it
+        yield target
+        return
     parent = target.parent if str(target.parent) else Path(".")
     _sweep(parent, target.name)
     prefix = f".{target.name[:_TMP_NAME_CHARS]}.tmp{os.getpid()}-"
@@ -128,6 +131,44 @@ def atomic_path(path: Path | str, *, directory: bool = False) -> Iterator[Path]:
             tmp.unlink()
         if aside is not None:
             shutil.rmtree(aside, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def atomic_set(*paths: Path | None) -> Iterator[tuple[Path | None, ...]]:
+    """Temporaries for outputs that belong together (poses, their track and report; a map and
+    its report): each writer writes its temporary, and only once every one of them succeeded
+    are they renamed onto their targets, one right after the other — a failing writer (or a
+    kill) leaves every target as it was. ``None`` stands for an output not asked for.
+
+    A CSV's sidecar (``NAME.csv.meta.json``), which its writer puts beside the temporary, goes
+    with it: renamed just before the CSV. Every target is checked before the block runs.
+
+    Raises:
+        FormatError: an output location cannot be written (:func:`check_output`).
+    """
+    with contextlib.ExitStack() as stack:
+        tmps: list[Path | None] = []
+        sides: list[tuple[Path, Path]] = []
+        for p in paths:
+            tmp = None if p is None else stack.enter_context(atomic_path(p))
+            tmps.append(tmp)
+            if p is not None and tmp is not None and Path(p).suffix.lower() == ".csv":
+                sides.append((sidecar_path(tmp), check_output(sidecar_path(p))))
+        try:
+            yield tuple(tmps)
+            for written_side, target_side in sides:  # before any target is renamed
+                if written_side.exists():
+                    os.replace(written_side, target_side)
+        finally:
+            for written_side, _ in sides:
+                with contextlib.suppress(OSError):
+                    written_side.unlink()
+
+
+def _own_temporary(path: Path) -> bool:
+    """Whether ``path`` is a temporary of this process (:func:`atomic_path`'s naming, or a
+    sidecar beside one): written in place, since whoever made it renames it."""
+    return path.name.startswith(".") and f".tmp{os.getpid()}-" in path.name
 
 
 def _sweep(parent: Path, name: str) -> None:

@@ -131,3 +131,26 @@ def test_an_unknown_sensor_names_it_plainly_and_says_to_pass_the_config(tmp_path
                                  str(other)])  # fmt: skip
     assert r.exit_code == 1 and r.output.count("\n") == 1, r.output
     assert "sensor(s) roof_lidar that" in r.output and "pass --config" in r.output
+
+
+def test_a_failing_report_leaves_the_old_map_in_place(
+    drive_and_config: tuple[Path, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The map and its report are one set: a report that cannot be drawn commits neither."""
+    import reports.map_report
+
+    drive, cfg = drive_and_config
+    out, report = tmp_path / "m.csv", tmp_path / "r.pdf"
+    out.write_text("old map\n")
+    (tmp_path / "m.csv.meta.json").write_text("old sidecar\n")
+
+    def broken(*args: object, **kwargs: object) -> None:
+        raise OSError("disk full")
+
+    monkeypatch.setattr(reports.map_report, "write_map_report", broken)
+    args = ["map", str(drive), "-o", str(out), "--config", str(cfg), "--report", str(report)]
+    r = CliRunner().invoke(lbl, args)
+    assert r.exit_code != 0
+    assert out.read_text() == "old map\n"
+    assert (tmp_path / "m.csv.meta.json").read_text() == "old sidecar\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.csv", "m.csv.meta.json"]
