@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import contextlib
+import math
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -33,7 +35,9 @@ def mml_line(mml: dict[str, dict[str, int]]) -> str:
 
 
 @click.command("map")
-@click.argument("drive", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.argument(
+    "drives", nargs=-1, required=True, type=click.Path(exists=True, file_okay=False, path_type=Path)
+)
 @click.option(
     "-o",
     "--output",
@@ -77,7 +81,7 @@ def mml_line(mml: dict[str, dict[str, int]]) -> str:
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def map_(
     *,
-    drive: Path,
+    drives: tuple[Path, ...],
     output: Path,
     config_path: str | None,
     motion: str,
@@ -88,7 +92,8 @@ def map_(
     seed: int | None,
     as_json: bool,
 ) -> None:
-    """Build a landmark map from DRIVE (an ingested NAME.drive folder).
+    """Build a landmark map from DRIVES (ingested NAME.drive folders): one drive, or several
+    of the same roads fused into one map.
 
     Runs the Tracking & Fusion Model (spec §6): every sensor cycle is moved into the vehicle
     frame, associated with the tracks, and the SPRT decides which tracks are real. Confirmed
@@ -98,10 +103,24 @@ def map_(
     joins solid-line fragments and drops short single-sensor lines (settings: <tfm> in the
     vehicle config; docs/tfm.md); the summary line says how many each step kept.
 
+    With several drives each is mapped on its own, then the drive maps are aligned (a rigid
+    offset per drive, fitted robustly to the landmarks it shares with the others), fused
+    (information-weighted, the same gates) and every landmark gets its evidence: in how many
+    drives it was in view and was seen, first and last seen, and a pass-level SPRT belief; a
+    landmark the other drives passed without seeing it is dropped (docs/fleet.md).
+
     \b
-    Example:
+    Examples:
       lbl map out/karlsruhe.drive -o out/karlsruhe-map.gpkg --report out/map.pdf
+      lbl map out/day-*.drive -o out/fleet-map.gpkg --motion gnss
     """
+    if len(drives) > 1:
+        _map_fleet(
+            drives, output, config_path=config_path, motion=motion, sensors=sensors,
+            options=(tracks, report, seed), as_json=as_json,
+        )  # fmt: skip
+        return
+    (drive,) = drives
     from formats.drive import read_drive
     from formats.io import atomic_set
     from formats.maps import map_format, write_map
@@ -165,3 +184,82 @@ def map_(
     echo(f"tracks: {created} created, {confirmed} confirmed, {deleted} deleted unconfirmed")
     echo(f"map management: {mml_line(result.mml)}")
     echo_written(files)
+
+
+def _map_fleet(
+    drives: tuple[Path, ...],
+    output: Path,
+    *,
+    config_path: str | None,
+    motion: str,
+    sensors: str | None,
+    options: tuple[Path | None, Path | None, int | None],
+    as_json: bool,
+) -> None:
+    """``lbl map`` of several drives: one map each, aligned and fused (lbl.fleet)."""
+    from formats.drive import read_drive
+    from formats.maps import map_format, write_map
+    from lbl.errors import UsageError
+    from lbl.fleet import DriveMap, FleetConfig, fuse_drive_maps
+    from lbl.mapping import MotionSource, build_map, frame_for
+
+    tracks, report, seed = options
+    if tracks is not None or report is not None:
+        flag = "--tracks" if tracks is not None else "--report"
+        raise UsageError(f"{flag} is for one drive: map the drives one by one for it")
+    dupes = sorted({str(d) for d in drives if drives.count(d) > 1})
+    if dupes:
+        raise UsageError(f"drive given twice: {dupes[0]}")
+    map_format(output, writing=True)
+    inputs = {f"DRIVE {i + 1}": d for i, d in enumerate(drives)}
+    check_paths(inputs={**inputs, "--config": config_path}, outputs={"-o": output})
+    cfg = load_config(config_path, seed=seed, sensors=sensors, drives=list(drives))
+    compile_notice()
+    frame, drive_maps = None, []
+    for k, path in enumerate(drives):
+        data = read_drive(path)
+        frame = frame or frame_for(data)
+        bar = DriveTimeBar(f"mapping {k + 1}/{len(drives)}")
+        try:
+            result = build_map(data, cfg, source=MotionSource(motion), frame=frame, progress=bar)
+        finally:
+            bar.close()
+        drive_maps.append(DriveMap(data.drive_id, result.map, result.global_motion))
+    fleet = fuse_drive_maps(drive_maps, cfg, FleetConfig.for_motion(MotionSource(motion)))
+    write_map(fleet.map, output)
+    drives_info: list[dict[str, Any]] = [
+        {
+            "drive": m.drive_id,
+            "landmarks": m.map.counts(),
+            "offset_m": [round(float(v), 3) for v in fleet.alignments[i].mean_shift_m],
+            "offset_deg": round(math.degrees(fleet.alignments[i].yaw_rad), 4),
+            "pairs": int(fleet.pairs[i]),
+            "placement_sigma_m": round(float(fleet.placement_sigma_m[i]), 3),
+        }
+        for i, m in enumerate(drive_maps)
+    ]
+    summary = {
+        "drives": drives_info,
+        "map": str(output),
+        "landmarks": fleet.map.counts(),
+        "fusion": fleet.counts,
+        "seed": cfg.seed,
+        "written": (files := written(output)),
+    }
+    if as_json:
+        echo_json(summary)
+        return
+    for d in drives_info:
+        echo(
+            f"drive {d['drive']}: {_counts(d['landmarks'])}; offset {d['offset_m'][0]:+.2f} "
+            f"{d['offset_m'][1]:+.2f} m {d['offset_deg']:+.3f}° from {d['pairs']} pairs, "
+            f"placement σ {d['placement_sigma_m']:.2f} m"
+        )
+    steps = " → ".join(f"{_counts(fleet.counts[s])} ({s})" for s in ("drives", "fused", "kept"))
+    echo(f"fusion: {steps}")
+    echo(f"map: {output} ({_counts(fleet.map.counts())}) from {len(drives)} drives")
+    echo_written(files)
+
+
+def _counts(c: dict[str, int]) -> str:
+    return ", ".join(f"{k} {v}" for k, v in c.items())

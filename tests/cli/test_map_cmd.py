@@ -154,3 +154,45 @@ def test_a_failing_report_leaves_the_old_map_in_place(
     assert out.read_text() == "old map\n"
     assert (tmp_path / "m.csv.meta.json").read_text() == "old sidecar\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.csv", "m.csv.meta.json"]
+
+
+def _two_drives(folder: Path) -> tuple[list[Path], Path]:
+    cfg = sc.config(sc.sensor("lidar", [Kind.PO, Kind.DL]))
+    lms = [
+        Landmark(Kind.PO, "pole", np.array([[30.0 + 12 * i, 3.0 * (-1) ** i]])) for i in range(5)
+    ] + [Landmark(Kind.DL, "dashed", np.array([[25.0 + 9 * i, -1.5], [28.0 + 9 * i, -1.5]]))
+         for i in range(6)]  # fmt: skip
+    drives = []
+    for seed in (1, 2):
+        path = folder / f"s{seed}.drive"
+        write_drive(sc.Scenario(lms, noise_m=0.02, seed=seed).drive(cfg), path, config=cfg)
+        drives.append(path)
+    write_vehicle_config(cfg, folder / "vehicle.xml")
+    return drives, folder / "vehicle.xml"
+
+
+def test_several_drives_are_fused_into_one_map_with_evidence(tmp_path: Path) -> None:
+    drives, cfg = _two_drives(tmp_path)
+    out = tmp_path / "fleet.csv"
+    args = ["map", *map(str, drives), "-o", str(out), "--config", str(cfg), "--json"]
+    r = CliRunner().invoke(lbl, args)
+    assert r.exit_code == 0, r.output
+    summary = json.loads(r.stdout)
+    assert len(summary["drives"]) == 2 and all(d["pairs"] >= 8 for d in summary["drives"])
+    assert summary["fusion"]["drives"]["PO"] == 2 * summary["landmarks"]["PO"] > 0
+    m = read_map(out)
+    po = m[Kind.PO]
+    assert len(po) == 5 and list(po.extra["drives_seen"]) == [2] * 5
+    assert list(po.extra["drives_in_view"]) == [2] * 5
+    assert m.metadata.source.startswith("lbl map of 2 drives")
+
+
+def test_several_drives_refuse_what_is_for_one(tmp_path: Path) -> None:
+    drives, cfg = _two_drives(tmp_path)
+    base = ["map", *map(str, drives), "-o", str(tmp_path / "m.gpkg"), "--config", str(cfg)]
+    r = CliRunner().invoke(lbl, [*base, "--report", str(tmp_path / "r.pdf")])
+    assert r.exit_code == 2 and "--report is for one drive" in r.output
+    twice = ["map", str(drives[0]), str(drives[0]), "-o", str(tmp_path / "m.gpkg")]
+    r = CliRunner().invoke(lbl, twice)
+    assert r.exit_code == 2 and "drive given twice" in r.output
+    assert not (tmp_path / "m.gpkg").exists()

@@ -1,0 +1,507 @@
+"""Maps from many drives ([fleet]): drive maps aligned to one another and fused into one map
+that carries, per landmark, its evidence across the drives (docs/fleet.md).
+
+A map of one drive is placed with that drive's motion: the reference (centimetres) or GNSS
+(metres, slowly varying). Drives of the same roads therefore disagree by a small rigid offset
+each, and more where they were placed by GNSS. The fusion
+
+1. **aligns** the drive maps: every drive's poles and dash midpoints are paired with the nearest
+   landmark of the same kind in the other drives (within ``align_radius_m``), and a rigid motion
+   (rotation about the drive's centroid, translation) is fitted to the pairs by iteratively
+   reweighted least squares with Huber weights, so that a few wrong pairs cannot pull it; every
+   drive moves (n − 1)/n of the way in each of a few rounds, so that the drives together
+   define where the map is. Maps placed by GNSS may add a translation that varies along the
+   drive (``align_window_s``), fitted the same way to the pairs of each window;
+2. adds each drive's **placement σ** (what remains between its landmarks and the others' after
+   the alignment, per axis) to its landmarks' covariances: a landmark of a GNSS-placed drive is
+   known to metres, not to the centimetres of its track, and the fusion must weigh it so;
+3. **fuses** the aligned tables with the map management of one drive (spec §6.3 gates:
+   :func:`lbl.mapping.merge_revisits` for poles and dashes, the fragment merge for solid
+   lines): a landmark's position is the information-weighted mean across the drives;
+4. counts the **evidence** per landmark: the drives in which it was in some sensor's view (FOV
+   visits of the aligned trajectory), the drives whose map has it, the first and last stamp it
+   was seen, and a pass-level belief — the SPRT of spec §6.4 applied to passes: a drive that saw
+   it is a hit, ln(P_pass/β_pass), a drive that had it in view and did not map it a miss,
+   ln((1 − P_pass)/(1 − β_pass)). A landmark whose pass belief falls to the SPRT's deletion
+   threshold B is not in the fused map (a ghost of one drive that the others drove past).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from lbl.config import VehicleConfig
+from lbl.errors import InputError
+from lbl.frames import FloatArray, rotate_cov
+from lbl.landmarks import IntArray, Kind, LandmarkMap, LandmarkTable, Level, MapMetadata
+from lbl.mapping import MotionSource, fov_visits, merge_polylines_grouped, merge_revisits
+from lbl.motion import MotionBuffer
+from lbl.plm import PlmOptions
+from lbl.sprt import SprtThresholds
+
+__all__ = [
+    "EVIDENCE_COLUMNS",
+    "Alignment",
+    "DriveMap",
+    "FleetConfig",
+    "FleetResult",
+    "align_drive_maps",
+    "fuse_drive_maps",
+]
+
+#: The evidence columns of a fused map (``LandmarkTable.extra``; docs/formats.md).
+EVIDENCE_COLUMNS = (
+    "drives_in_view",
+    "drives_seen",
+    "first_seen_ns",
+    "last_seen_ns",
+    "pass_belief",
+)
+
+
+@dataclass(frozen=True)
+class FleetConfig:
+    """Settings of the fusion of drive maps.
+
+    Attributes:
+        pass_p_d: probability that a real landmark in view on a drive is in that drive's map
+            (a drive map's recall: 0.85–0.95 for poles and dashes on the battery's worlds).
+        pass_beta: probability that a false landmark of one drive map is in another drive's
+            map at the same place (a ghost that outlives a drive: rare).
+        align: estimate and remove a rigid offset per drive.
+        align_radius_m: landmarks of two drives closer than this may be one landmark when the
+            offsets are estimated, metres: above a GNSS-placed drive's error (1–3 m), below
+            half the shortest dash period (town dashes 3 m / gap 6 m: 9 m).
+        align_rounds: rounds of estimating every drive's offset against the others.
+        align_window_s: also fit a translation per window of this length along each drive
+            (its knots half a window apart), seconds; 0: one rigid motion per drive. For maps
+            placed by GNSS, whose error wanders over tens of seconds.
+        huber_m: residual beyond which a pair's weight falls off (Huber), metres.
+        min_pairs: fewer pairs than this leave a drive's offset at zero.
+    """
+
+    pass_p_d: float = 0.9
+    pass_beta: float = 0.1
+    align: bool = True
+    align_radius_m: float = 4.0
+    align_rounds: int = 3
+    align_window_s: float = 0.0
+    huber_m: float = 0.3
+    min_pairs: int = 8
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.pass_beta < self.pass_p_d < 1.0:
+            raise InputError(
+                f"fleet: need 0 < pass_beta ({self.pass_beta}) < pass_p_d ({self.pass_p_d}) < 1"
+            )
+        if not (self.align_radius_m > 0 and self.huber_m > 0 and self.align_rounds >= 1):
+            raise InputError("fleet: align_radius_m and huber_m must be > 0, align_rounds ≥ 1")
+
+    @classmethod
+    def for_motion(cls, source: MotionSource) -> FleetConfig:
+        """The defaults for drive maps placed by ``source``: with GNSS, a translation per
+        window of the GNSS error's correlation time (:attr:`lbl.plm.PlmOptions.gnss_tau_s`,
+        within which the error hardly changes); with the reference, one rigid motion."""
+        gnss = source is MotionSource.GNSS
+        return cls(align_window_s=PlmOptions().gnss_tau_s if gnss else 0.0)
+
+    @property
+    def hit(self) -> float:
+        """LLR increment of a drive that mapped the landmark."""
+        return math.log(self.pass_p_d / self.pass_beta)
+
+    @property
+    def miss(self) -> float:
+        """LLR increment of a drive that had it in view and did not map it."""
+        return math.log((1.0 - self.pass_p_d) / (1.0 - self.pass_beta))
+
+
+@dataclass(frozen=True, eq=False)
+class DriveMap:
+    """One drive's map and the trajectory it was placed with, in the fleet's ENU frame.
+
+    Attributes:
+        drive_id: the drive's id.
+        map: its map (ENU of the fleet's frame).
+        trajectory: the global poses that placed it (same frame).
+    """
+
+    drive_id: str
+    map: LandmarkMap
+    trajectory: MotionBuffer
+
+
+@dataclass(frozen=True, eq=False)
+class FleetResult:
+    """A fused map and how it was made.
+
+    Attributes:
+        map: the fused map; every table carries :data:`EVIDENCE_COLUMNS` in ``extra``.
+        alignments: the motion applied to each drive map.
+        pairs: (D,) pairs the drive's offset was fitted to.
+        placement_sigma_m: (D,) per-axis σ added to each drive's landmarks, metres.
+        counts: landmarks per kind: ``"drives"`` (all drive maps together), ``"fused"``,
+            ``"kept"`` (after the pass-level SPRT).
+    """
+
+    map: LandmarkMap
+    alignments: tuple[Alignment, ...]
+    pairs: IntArray
+    placement_sigma_m: FloatArray
+    counts: dict[str, dict[str, int]]
+
+
+# --- alignment -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Alignment:
+    """The motion that brings one drive map onto the others: a rotation ``yaw_rad`` about
+    ``centre`` and a translation that may vary along the drive (linear between ``knots_ns``;
+    one knot: rigid).
+
+    Attributes:
+        centre: (2,) the drive map's landmark centroid, metres ENU.
+        yaw_rad: rotation about ``centre``.
+        knots_ns: (K,) stamps of the translation's knots (drive clock).
+        shift_m: (K, 2) the translation at each knot, metres.
+    """
+
+    centre: FloatArray
+    yaw_rad: float
+    knots_ns: IntArray
+    shift_m: FloatArray
+
+    def apply(self, xy: FloatArray, t_ns: IntArray) -> FloatArray:
+        """(N, 2) points seen at ``t_ns`` (N,) moved."""
+        c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
+        d = xy - self.centre
+        turned = np.column_stack([c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1]])
+        return np.asarray(turned + self.centre + self.shift_at(t_ns), dtype=np.float64)
+
+    def shift_at(self, t_ns: IntArray) -> FloatArray:
+        """(N, 2) the translation at ``t_ns``, metres."""
+        t = np.asarray(t_ns, dtype=np.float64)
+        k = self.knots_ns.astype(np.float64)
+        return np.column_stack([np.interp(t, k, self.shift_m[:, j]) for j in range(2)])
+
+    @property
+    def mean_shift_m(self) -> FloatArray:
+        """(2,) the translation averaged over the knots, metres."""
+        return np.asarray(self.shift_m.mean(axis=0), dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class _Features:
+    """A drive map's alignment features (pole points, dash midpoints) with their stamps."""
+
+    xy: dict[Kind, FloatArray]
+    t_ns: dict[Kind, IntArray]
+
+    @classmethod
+    def of(cls, m: LandmarkMap) -> _Features:
+        kinds = (Kind.PO, Kind.DL)
+        return cls({k: m[k].anchor for k in kinds}, {k: m[k].timestamp_ns for k in kinds})
+
+    def moved(self, a: Alignment) -> dict[Kind, FloatArray]:
+        return {k: a.apply(v, self.t_ns[k]) for k, v in self.xy.items()}
+
+    @property
+    def centroid(self) -> FloatArray:
+        pts = np.concatenate(list(self.xy.values()))
+        return np.asarray(pts.mean(axis=0) if pts.shape[0] else np.zeros(2), dtype=np.float64)
+
+
+def _pairs(
+    mine: dict[Kind, FloatArray],
+    stamps: dict[Kind, IntArray],
+    theirs: dict[Kind, FloatArray],
+    radius: float,
+) -> tuple[FloatArray, FloatArray, IntArray]:
+    """Each of ``mine``'s points with its nearest point of ``theirs`` (same kind) within
+    ``radius``: (P, 2) both ends of every pair and (P,) the stamps of ``mine``'s."""
+    a, b, t = [], [], []
+    for k, pts in mine.items():
+        other = theirs[k]
+        if pts.shape[0] == 0 or other.shape[0] == 0:
+            continue
+        d, j = cKDTree(other).query(pts, distance_upper_bound=radius)
+        ok = np.isfinite(d)
+        a.append(pts[ok])
+        b.append(other[j[ok]])
+        t.append(stamps[k][ok])
+    if not a:
+        return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, dtype=np.int64)
+    return np.concatenate(a), np.concatenate(b), np.concatenate(t)
+
+
+def _huber_weights(r: FloatArray, huber: float) -> FloatArray:
+    return np.asarray(np.where(r <= huber, 1.0, huber / np.maximum(r, 1e-12)), dtype=np.float64)
+
+
+def _rigid_fit(src: FloatArray, dst: FloatArray, centre: FloatArray, huber: float) -> FloatArray:
+    """(dx, dy, dψ) moving ``src`` onto ``dst`` (rotation about ``centre``), robustly:
+    weighted Kabsch with Huber weights, re-weighted a few times."""
+    w = np.ones(src.shape[0])
+    off = np.zeros(3)
+    for _ in range(8):
+        p, q = src - centre, dst - centre
+        pm, qm = np.average(p, axis=0, weights=w), np.average(q, axis=0, weights=w)
+        pc, qc = p - pm, q - qm
+        num = np.sum(w * (pc[:, 0] * qc[:, 1] - pc[:, 1] * qc[:, 0]))
+        den = np.sum(w * (pc[:, 0] * qc[:, 0] + pc[:, 1] * qc[:, 1]))
+        psi = math.atan2(num, den) if den > 0 else 0.0
+        c, s = math.cos(psi), math.sin(psi)
+        t = qm - np.array([c * pm[0] - s * pm[1], s * pm[0] + c * pm[1]])
+        off = np.array([t[0], t[1], psi])
+        moved = np.column_stack([c * p[:, 0] - s * p[:, 1], s * p[:, 0] + c * p[:, 1]]) + t
+        w = _huber_weights(np.hypot(*(moved - q).T), huber)
+    return off
+
+
+def _shift_fit(d: FloatArray, huber: float) -> FloatArray:
+    """(2,) the robust mean of the differences ``d`` (P, 2): Huber, re-weighted."""
+    m = np.median(d, axis=0)
+    for _ in range(8):
+        w = _huber_weights(np.hypot(*(d - m).T), huber)
+        m = np.average(d, axis=0, weights=w)
+    return np.asarray(m, dtype=np.float64)
+
+
+def _others(moved: list[dict[Kind, FloatArray]], i: int) -> dict[Kind, FloatArray]:
+    return {k: np.concatenate([m[k] for j, m in enumerate(moved) if j != i]) for k in moved[i]}
+
+
+def _knots(m: DriveMap, window_s: float) -> IntArray:
+    """Knot stamps every half window over the drive (one knot: no window)."""
+    start, end = m.trajectory.start_ns, m.trajectory.end_ns
+    if window_s <= 0 or end - start <= window_s * 1e9:
+        return np.array([start], dtype=np.int64)
+    return np.arange(start, end + 1, max(round(window_s * 0.5e9), 1), dtype=np.int64)
+
+
+def align_drive_maps(
+    maps: Sequence[DriveMap], config: FleetConfig
+) -> tuple[list[Alignment], IntArray, FloatArray]:
+    """The motions that bring the drive maps onto one another (module docstring, step 1).
+
+    First a rigid motion per drive, then (``align_window_s`` > 0) a translation per window of
+    the drive, the slow part of a GNSS error. Each round fits every drive to each other drive
+    and moves it (n − 1)/n of the way to their mean (weighted by the pairs) — the step that
+    takes n drives of one landmark to their mean — so that the drives together, not the
+    first one, say where the map is.
+
+    Returns:
+        The alignment of every drive, (D,) the pairs it was fitted to, and (D,) the per-axis σ
+        of its aligned pairs (robust, MAD; each pair's difference shared by its two drives),
+        metres.
+    """
+    n = len(maps)
+    feats = [_Features.of(m.map) for m in maps]
+    al = [Alignment(f.centroid, 0.0, np.array([m.trajectory.start_ns]), np.zeros((1, 2)))
+          for f, m in zip(feats, maps, strict=True)]  # fmt: skip
+    pairs = np.zeros(n, dtype=np.int64)
+    if n < 2 or not config.align:
+        return al, pairs, np.zeros(n)
+    for _ in range(config.align_rounds):
+        al, pairs = _rigid_round(feats, al, config)
+    if config.align_window_s > 0:
+        knots = [_knots(m, config.align_window_s) for m in maps]
+        al = [replace(a, knots_ns=k, shift_m=np.repeat(a.shift_m[:1], k.size, axis=0))
+              for a, k in zip(al, knots, strict=True)]  # fmt: skip
+        for _ in range(config.align_rounds):
+            al = _window_round(feats, al, config)
+    return al, pairs, _placement_sigma(feats, al, config)
+
+
+def _rigid_round(
+    feats: list[_Features], al: list[Alignment], config: FleetConfig
+) -> tuple[list[Alignment], IntArray]:
+    """One round of rigid fits: every drive to each other one, moved (n − 1)/n of the way to
+    their weighted mean; and the pairs of every drive."""
+    n = len(feats)
+    moved = [f.moved(a) for f, a in zip(feats, al, strict=True)]
+    new, pairs = [], np.zeros(n, dtype=np.int64)
+    for i, (f, a) in enumerate(zip(feats, al, strict=True)):
+        fits, weights = [], []
+        for j in (j for j in range(n) if j != i):
+            src, dst, _ = _pairs(moved[i], f.t_ns, moved[j], config.align_radius_m)
+            if src.shape[0] >= config.min_pairs:
+                fits.append(_rigid_fit(src, dst, a.centre + a.mean_shift_m, config.huber_m))
+                weights.append(src.shape[0])
+        pairs[i] = sum(weights)
+        d = np.average(fits, axis=0, weights=weights) * (n - 1) / n if fits else np.zeros(3)
+        new.append(replace(a, yaw_rad=a.yaw_rad + d[2], shift_m=a.shift_m + d[:2]))
+    return new, pairs
+
+
+def _window_round(
+    feats: list[_Features], al: list[Alignment], config: FleetConfig
+) -> list[Alignment]:
+    """One round of per-window translations, as :func:`_rigid_round` (the pairs within half
+    a window of each knot)."""
+    n = len(feats)
+    half = config.align_window_s * 0.5e9
+    moved = [f.moved(a) for f, a in zip(feats, al, strict=True)]
+    new = []
+    for i, (f, a) in enumerate(zip(feats, al, strict=True)):
+        corr = np.zeros_like(a.shift_m)
+        wsum = np.zeros(a.knots_ns.size)
+        for j in (j for j in range(n) if j != i):
+            src, dst, t = _pairs(moved[i], f.t_ns, moved[j], config.align_radius_m)
+            near = np.abs(t[None, :] - a.knots_ns[:, None]) <= half  # (K, P)
+            for k in np.flatnonzero(near.sum(axis=1) >= config.min_pairs):
+                w = float(near[k].sum())
+                corr[k] += w * _shift_fit(dst[near[k]] - src[near[k]], config.huber_m)
+                wsum[k] += w
+        ok = wsum > 0
+        corr[ok] /= wsum[ok, None]
+        new.append(replace(a, shift_m=a.shift_m + corr * (n - 1) / n))
+    return new
+
+
+def _placement_sigma(
+    feats: list[_Features], al: list[Alignment], config: FleetConfig
+) -> FloatArray:
+    """(D,) per-axis σ of every drive's aligned pairs with each other drive (MAD about the
+    median, pooled over the other drives), metres; each pair's difference is shared by its two
+    drives (÷ √2). Pairs with each drive on its own: the nearest of all the others' landmarks
+    would be the closest of several errors, not one."""
+    n = len(feats)
+    moved = [f.moved(a) for f, a in zip(feats, al, strict=True)]
+    sigma = np.zeros(n)
+    for i, f in enumerate(feats):
+        diffs = []
+        for j in (j for j in range(n) if j != i):
+            src, dst, _ = _pairs(moved[i], f.t_ns, moved[j], config.align_radius_m)
+            if src.shape[0] >= config.min_pairs:
+                diffs.append(src - dst)
+        if diffs:
+            d = np.concatenate(diffs)
+            mad = np.median(np.abs(d - np.median(d, axis=0)), axis=0)
+            sigma[i] = float(np.mean(1.4826 * mad)) / math.sqrt(2.0)
+    return sigma
+
+
+def _moved_table(t: LandmarkTable, a: Alignment, sigma: float) -> LandmarkTable:
+    """A drive's table after its alignment (each row at its stamp), with its placement σ
+    added to every covariance."""
+    cov = rotate_cov(t.cov, a.yaw_rad) + sigma**2 * np.eye(2)
+    return t.with_vertices(a.apply(t.xy, np.repeat(t.timestamp_ns, t.counts)), cov)
+
+
+def _moved_trajectory(m: MotionBuffer, a: Alignment) -> MotionBuffer:
+    poses = m.poses.copy()
+    poses[:, :2] = a.apply(poses[:, :2], m.t_ns)
+    poses[:, 2] = poses[:, 2] + a.yaw_rad
+    return MotionBuffer(m.t_ns, poses, m.frame)
+
+
+# --- fusion and evidence ---------------------------------------------------------------------
+
+
+def fuse_drive_maps(
+    maps: Sequence[DriveMap],
+    vehicle: VehicleConfig,
+    config: FleetConfig | None = None,
+    *,
+    metadata: MapMetadata | None = None,
+) -> FleetResult:
+    """One map from several drive maps (module docstring).
+
+    Args:
+        maps: the drive maps, each with the trajectory that placed it, all in one ENU frame.
+        vehicle: the sensors (FOVs, observed kinds), the association gate, the MML settings
+            and the SPRT thresholds (the pass-level SPRT deletes at B).
+        config: the fusion's settings.
+        metadata: the fused map's metadata (default: the first map's, with a new source).
+
+    Returns:
+        The fused map with its evidence columns, and the alignment.
+
+    Raises:
+        InputError: no drive map.
+    """
+    cfg = config or FleetConfig()
+    if not maps:
+        raise InputError("fleet: no drive map to fuse")
+    alignments, pairs, sigma = align_drive_maps(maps, cfg)
+    tables: dict[Kind, list[LandmarkTable]] = {k: [] for k in Kind}
+    owner: dict[Kind, list[IntArray]] = {k: [] for k in Kind}
+    for i, m in enumerate(maps):
+        for k in Kind:
+            tables[k].append(_moved_table(m.map[k], alignments[i], sigma[i]))
+            owner[k].append(np.full(len(m.map[k]), i, dtype=np.int64))
+    trajectories = [
+        _moved_trajectory(m.trajectory, a) for m, a in zip(maps, alignments, strict=True)
+    ]
+    thresholds = SprtThresholds.from_config(vehicle.sprt)
+    out: dict[Kind, LandmarkTable] = {}
+    counts: dict[str, dict[str, int]] = {"drives": {}, "fused": {}, "kept": {}}
+    for k in Kind:
+        table = LandmarkTable.concat(tables[k])
+        drive_of = np.concatenate(owner[k])
+        if k is Kind.PL:
+            tfm = vehicle.tfm
+            fused, groups = merge_polylines_grouped(table, tfm.pl_merge, tfm.rdp_tolerance_m)
+        else:
+            fused, groups = merge_revisits(table, vehicle.association)
+        evidence = _evidence(
+            fused, groups, drive_of=drive_of, table=table, trajectories=trajectories,
+            vehicle=vehicle, cfg=cfg,
+        )  # fmt: skip
+        keep = evidence["pass_belief"] > thresholds.delete
+        counts["drives"][k.value] = len(table)
+        counts["fused"][k.value] = len(fused)
+        counts["kept"][k.value] = int(keep.sum())
+        kept = replace(fused, extra=evidence, level=Level.MAP).take(keep)
+        out[k] = kept.with_columns(ids=np.arange(1, len(kept) + 1, dtype=np.int64))
+    meta = metadata or replace(
+        maps[0].map.metadata,
+        source=f"lbl map of {len(maps)} drives: " + ", ".join(m.drive_id for m in maps),
+        created_utc=max(m.map.metadata.created_utc for m in maps),
+    )
+    return FleetResult(LandmarkMap(out, meta), tuple(alignments), pairs, sigma, counts)
+
+
+def _evidence(
+    fused: LandmarkTable,
+    groups: list[IntArray],
+    *,
+    drive_of: IntArray,
+    table: LandmarkTable,
+    trajectories: list[MotionBuffer],
+    vehicle: VehicleConfig,
+    cfg: FleetConfig,
+) -> dict[str, np.ndarray]:
+    """The evidence columns of the fused rows (module docstring, step 4)."""
+    n, d = len(fused), len(trajectories)
+    seen = np.zeros((n, d), dtype=bool)
+    first = np.zeros(n, dtype=np.int64)
+    last = np.zeros(n, dtype=np.int64)
+    for r, g in enumerate(groups):
+        seen[r, drive_of[g]] = True
+        first[r], last[r] = table.timestamp_ns[g].min(), table.timestamp_ns[g].max()
+    fovs = [s.fov_vrf for s in vehicle.enabled_sensors if fused.kind in s.kinds]
+    in_view = seen.copy()
+    if n and fovs:
+        pc = vehicle.tfm.pass_check
+        for j, traj in enumerate(trajectories):
+            v = fov_visits(
+                fused.anchor, traj, fovs, gap_s=pc.visit_gap_s, min_in_fov_s=pc.min_in_fov_s
+            )
+            in_view[:, j] |= v.count() > 0
+    hits = seen.sum(axis=1)
+    misses = (in_view & ~seen).sum(axis=1)
+    return {
+        "drives_in_view": in_view.sum(axis=1).astype(np.int64),
+        "drives_seen": hits.astype(np.int64),
+        "first_seen_ns": first,
+        "last_seen_ns": last,
+        "pass_belief": (hits * cfg.hit + misses * cfg.miss).astype(np.float64),
+    }
