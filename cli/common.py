@@ -271,6 +271,26 @@ def echo_written(files: Collection[str]) -> None:
         echo("wrote " + ", ".join(files))
 
 
+def _checked_outputs(
+    outputs: Mapping[str, Path | str | None], folders: Collection[str]
+) -> list[tuple[str, Path]]:
+    """(option name, resolved path) of every output and its sidecars, each location checked
+    (:func:`formats.io.check_output`): a FIFO or a folder where a sidecar goes is refused
+    up front too, not after the work."""
+    from formats.io import check_output
+
+    outs: list[tuple[str, Path]] = []
+    for name, p in outputs.items():
+        if p is None or str(p) == "-":
+            continue
+        check_output(p, directory=name in folders)
+        for side in sidecars(Path(p)):
+            check_output(side)
+        for q in (Path(p), *sidecars(Path(p))):
+            outs.append((name, q.resolve()))
+    return outs
+
+
 def check_paths(
     *,
     inputs: Mapping[str, Path | str | None],
@@ -295,7 +315,7 @@ def check_paths(
         FormatError: an output location cannot be written, or an input is not a regular file
             or folder.
     """
-    from formats.io import check_input, check_output
+    from formats.io import check_input
     from lbl.errors import UsageError
 
     ins: list[tuple[str, Path]] = []
@@ -305,13 +325,7 @@ def check_paths(
         check_input(p)
         for q in (Path(p), *sidecars(Path(p))):
             ins.append((name, q.resolve()))
-    outs: list[tuple[str, Path]] = []
-    for name, p in outputs.items():
-        if p is None or str(p) == "-":
-            continue
-        check_output(p, directory=name in folders)
-        for q in (Path(p), *sidecars(Path(p))):
-            outs.append((name, q.resolve()))
+    outs = _checked_outputs(outputs, folders)
     for i, (name, out) in enumerate(outs):
         for in_name, inp in ins:
             inside_input = inp in out.parents and out.exists()  # a file of an input folder

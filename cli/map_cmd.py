@@ -123,13 +123,13 @@ def map_(
     (drive,) = drives
     from formats.drive import read_drive
     from formats.io import atomic_set
-    from formats.maps import map_format, write_map
+    from formats.maps import write_map
     from formats.tracks import TrackStreamWriter
     from lbl.mapping import MotionSource, build_map
     from lbl.sprt import SprtThresholds
     from reports.map_report import write_map_report
 
-    map_format(output, writing=True)  # fail on a bad extension before the work
+    _check_map_name(output)
     check_paths(
         inputs={"DRIVE": drive, "--config": config_path},
         outputs={"-o": output, "--tracks": tracks, "--report": report},
@@ -198,7 +198,7 @@ def _map_fleet(
 ) -> None:
     """``lbl map`` of several drives: one map each, aligned and fused (lbl.fleet)."""
     from formats.drive import read_drive
-    from formats.maps import map_format, write_map
+    from formats.maps import write_map
     from lbl.errors import UsageError
     from lbl.fleet import DriveMap, FleetConfig, fuse_drive_maps
     from lbl.mapping import MotionSource, build_map, frame_for
@@ -210,7 +210,7 @@ def _map_fleet(
     dupes = sorted({str(d) for d in drives if drives.count(d) > 1})
     if dupes:
         raise UsageError(f"drive given twice: {dupes[0]}")
-    map_format(output, writing=True)
+    _check_map_name(output)
     inputs = {f"DRIVE {i + 1}": d for i, d in enumerate(drives)}
     check_paths(inputs={**inputs, "--config": config_path}, outputs={"-o": output})
     cfg = load_config(config_path, seed=seed, sensors=sensors, drives=list(drives))
@@ -259,6 +259,20 @@ def _map_fleet(
     echo(f"fusion: {steps}")
     echo(f"map: {output} ({_counts(fleet.map.counts())}) from {len(drives)} drives")
     echo_written(files)
+
+
+def _check_map_name(output: Path) -> None:
+    """A map file name with a known extension, before the work (``-`` is no file here)."""
+    from formats.maps import map_format
+    from lbl.errors import UsageError
+
+    if str(output) == "-":
+        raise UsageError(
+            "lbl map writes a file, not standard output",
+            hint="give -o a name ending in .gml .nds .csv .gpkg or .geojson; "
+            "`lbl convert MAP - --to geojson` prints a map",
+        )
+    map_format(output, writing=True)
 
 
 def _counts(c: dict[str, int]) -> str:

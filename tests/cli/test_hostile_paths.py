@@ -150,6 +150,19 @@ def test_a_fifo_is_never_replaced_nor_read(files: dict[str, Path], tmp_path: Pat
         assert p.returncode == 1 and "not a regular file" in _one_line(p.stderr), args
 
 
+def test_a_csv_sidecar_that_is_a_fifo_is_refused_before_the_work(tmp_path: Path) -> None:
+    """check_paths, which every command calls before its work, looks at the sidecar too (a
+    localisation used to run to its end before the sidecar's FIFO was found)."""
+    from cli.common import check_paths
+
+    side = tmp_path / "out.csv.meta.json"
+    os.mkfifo(side)
+    with pytest.raises(FormatError, match="not a regular file") as e:
+        check_paths(inputs={}, outputs={"-o": tmp_path / "out.csv"})
+    assert "out.csv.meta.json" in str(e.value)
+    assert stat.S_ISFIFO(os.stat(side).st_mode)
+
+
 def test_a_folder_output_is_replaced_by_rename_aside(tmp_path: Path) -> None:
     """The old folder stays whole until the new one is in place; if putting the new one in
     fails, the old one is back."""

@@ -196,3 +196,10 @@ def test_several_drives_refuse_what_is_for_one(tmp_path: Path) -> None:
     r = CliRunner().invoke(lbl, twice)
     assert r.exit_code == 2 and "drive given twice" in r.output
     assert not (tmp_path / "m.gpkg").exists()
+
+
+def test_standard_output_is_no_map_file(drive_and_config: tuple[Path, Path]) -> None:
+    drive, _ = drive_and_config
+    r = CliRunner().invoke(lbl, ["map", str(drive), "-o", "-"])
+    assert r.exit_code == 2 and "writes a file, not standard output" in r.output
+    assert "lbl convert MAP - --to geojson" in r.output  # the command that prints a map
