@@ -291,11 +291,30 @@ def _checked_outputs(
     return outs
 
 
+#: The file type every output option of this name takes (``check_paths``' default).
+OUTPUT_SUFFIXES: dict[str, tuple[str, ...]] = {"--report": (".pdf",), "--tracks": (".parquet",)}
+
+
+def check_suffix(name: str, path: Path | str | None, suffixes: Collection[str]) -> None:
+    """A usage error unless ``path`` (option ``name``) ends in one of ``suffixes``."""
+    from lbl.errors import UsageError
+
+    if path is None or str(path) == "-":
+        return
+    if Path(path).suffix.lower() not in suffixes:
+        got = Path(path).suffix or "no extension"
+        raise UsageError(
+            f"{name} {path}: {got} is not a {'/'.join(s.lstrip('.') for s in suffixes)} name",
+            hint=f"name it …{'/'.join(suffixes)}",
+        )
+
+
 def check_paths(
     *,
     inputs: Mapping[str, Path | str | None],
     outputs: Mapping[str, Path | str | None],
     folders: Collection[str] = (),
+    suffixes: Mapping[str, Collection[str]] | None = None,
 ) -> None:
     """Refuse, before any work, outputs that would destroy an input or one another.
 
@@ -309,6 +328,8 @@ def check_paths(
         inputs: option name (as the user typed it: ``"DRIVE"``, ``"--map"``) → path.
         outputs: option name → path; None entries (options not given) are skipped.
         folders: the output names that are folders (``ingest -o X.drive``).
+        suffixes: option name → the extensions its file must have (besides
+            :data:`OUTPUT_SUFFIXES`: a report is a PDF, a track stream Parquet).
 
     Raises:
         UsageError: an output collides with an input or another output (exit status 2).
@@ -338,3 +359,7 @@ def check_paths(
         for other, out2 in outs[:i]:
             if out == out2 and other != name:
                 raise UsageError(f"{name} and {other} are the same file ({out})")
+    for name, p in outputs.items():  # after the collisions: those say more
+        wanted = {**OUTPUT_SUFFIXES, **(suffixes or {})}.get(name)
+        if wanted:
+            check_suffix(name, p, wanted)

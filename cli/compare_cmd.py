@@ -65,10 +65,11 @@ def _per_kind(text: str, value: Callable[[str], float]) -> dict[Kind, float]:
 def parse_sigma(text: str) -> dict[Kind, float]:
     """``PO=0.1,DL=0.1,PL=0.1`` (or one number for all kinds) → σ per kind, metres."""
     try:
-        return {**{k: 0.1 for k in Kind}, **_per_kind(text, float)}
+        return {**{k: 0.1 for k in Kind}, **_per_kind(text, _positive)}
     except ValueError:
         raise UsageError(
-            f"--default-sigma {text!r} is not KIND=METRES,…", hint="e.g. PO=0.1,DL=0.1,PL=0.1"
+            f"--default-sigma {text!r} is not METRES or KIND=METRES,… (finite, > 0)",
+            hint="e.g. PO=0.1,DL=0.1,PL=0.1",
         ) from None
 
 

@@ -73,6 +73,9 @@ def show(file: Path | None, output: Path | None) -> None:
     to start a configuration of your own. Cameras whose height follows their mounting get the
     height written out; static limits without a maximum stay open.
     """
+    from cli.common import check_paths
+
+    check_paths(inputs={"FILE": file}, outputs={"-o": output}, suffixes={"-o": (".xml",)})
     cfg = load_vehicle_config(file) if file is not None else default_vehicle_config()
     cfg = _explicit(cfg)
     if output is None:

@@ -13,12 +13,18 @@ from lbl.errors import UsageError
 
 
 def _topics(items: tuple[str, ...]) -> dict[str, str]:
+    from formats.rosbag import STREAMS
+
     out: dict[str, str] = {}
     for item in items:
         stream, sep, topic = item.partition("=")
         if not sep or not stream.strip() or not topic.strip():
             raise UsageError(f"--topic {item!r} is not STREAM=TOPIC", hint="e.g. gnss=/ublox/fix")
         key = stream.strip()
+        if key not in STREAMS:
+            raise UsageError(
+                f"--topic {item!r}: unknown stream {key!r}", hint=f"streams: {', '.join(STREAMS)}"
+            )
         # several --topic landmarks=… add patterns; other streams take the last one
         value = topic.strip()
         out[key] = f"{out[key]},{value}" if key == "landmarks" and key in out else value

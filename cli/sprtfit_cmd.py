@@ -268,6 +268,7 @@ def sprt_fit(
             "--config": config_path,
         },
         outputs={"-o": output, "--report": report},
+        suffixes={"-o": (".xml",)},
     )
     base = load_config(config_path, drives=drives)  # written back: --sensors only selects
     cfg = select_sensors(base, sensors)

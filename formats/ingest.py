@@ -26,7 +26,7 @@ from formats import drive as drive_format
 from formats import plainfiles, rosbag
 from lbl.config import VehicleConfig
 from lbl.drive import Drive, StreamInput, check_sensor_kinds, gaps, validate_drive
-from lbl.errors import InputError
+from lbl.errors import InputError, UsageError
 from lbl.landmarks import LandmarkTable
 
 log = logging.getLogger("lbl")
@@ -232,7 +232,7 @@ def ingest(
     path = Path(source)
     kind = source_kind(path)
     if topics and kind not in ("ros1", "ros2"):
-        raise InputError("topic mappings apply to bags only", where=str(path))
+        raise UsageError("--topic: topic mappings apply to bags only", where=str(path))
     if kind in ("ros1", "ros2"):
         drive, inputs = rosbag.load_bag(
             path,

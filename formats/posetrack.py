@@ -23,7 +23,7 @@ import pandas as pd
 from numpy.typing import NDArray
 
 from formats.io import atomic_path, json_loads, sha256_file, sidecar_path
-from lbl.errors import FormatError, InputError
+from lbl.errors import FormatError, InputError, UsageError
 from lbl.frames import FloatArray, LocalFrame, yaw_to_bearing
 from lbl.landmarks import IntArray
 from lbl.markings import arc_length
@@ -365,7 +365,7 @@ def read_poses(path: Path) -> tuple[PoseTrack, dict[str, NDArray[np.float64]]]:
     elif suffix == ".parquet":
         track, df = _read_parquet_poses(path)
     else:
-        raise InputError(
+        raise UsageError(
             f"unknown pose-track extension {path.suffix!r}",
             where=str(path),
             hint="use .csv or .parquet",

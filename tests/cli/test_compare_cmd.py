@@ -170,7 +170,8 @@ def test_drive_trajectory(files: dict[str, Path], tmp_path: Path) -> None:
         (["-o", "w.csv", "--kinds", "PO,XX"], "unknown landmark kind 'XX'", 2),
         (["-o", "w.csv", "--kinds", "PO,PO"], "names a kind twice", 2),
         (["-o", "w.csv", "--default-sigma", "PO=abc"], "--default-sigma", 2),
-        (["-o", "w.csv", "--default-sigma", "PO=0"], "default σ for PO must be > 0", 1),
+        (["-o", "w.csv", "--default-sigma", "PO=0"], "--default-sigma 'PO=0'", 2),
+        (["-o", "w.csv", "--default-sigma", "PO=nan"], "(finite, > 0)", 2),
     ],
 )
 def test_bad_options_are_one_line_errors(

@@ -340,3 +340,27 @@ def test_an_interrupted_write_leaves_no_temporary_behind(tmp_path: Path, sig: st
         tmp.write_text("new")
     assert target.read_text() == "new"
     assert [q.name for q in tmp_path.iterdir()] == ["out.gml"]
+
+
+@pytest.mark.parametrize(
+    ("args", "expect"),
+    [
+        (["map", "{drive}", "--config", "{config}", "-o", "{out}/m.gpkg", "--report",
+          "{out}/r.txt"], "--report"),
+        (["map", "{drive}", "--config", "{config}", "-o", "{out}/m.gpkg", "--tracks",
+          "{out}/t.txt"], "--tracks"),
+        (["sprt-fit", "{drive}", "--ground-truth", "{gpkg}", "--config", "{config}", "-o",
+          "{out}/f.txt"], "-o"),
+        (["config", "show", "-o", "{out}/c.txt"], "-o"),
+        (["evaluate", "{out}/p.txt", "--drive", "{drive}"], "unknown pose-track extension"),
+    ],
+)  # fmt: skip
+def test_an_output_of_the_wrong_type_is_a_usage_error(
+    files: dict[str, Path], tmp_path: Path, args: list[str], expect: str
+) -> None:
+    (tmp_path / "p.txt").write_text("t_ns,lat,lon,heading_deg\n")
+    argv = [a.format(out=tmp_path, **{k: str(v) for k, v in files.items()}) for a in args]
+    r = CliRunner().invoke(lbl, argv)
+    assert r.exit_code == 2, r.output
+    assert expect in _one_line(r.output)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["p.txt"]  # nothing written

@@ -193,7 +193,8 @@ def test_bad_input_one_line_exit_1(tmp_path: Path, bad: Callable[[Path], tuple[P
     ("args", "expect", "status"),
     [
         (["--topic", "gnss"], "--topic 'gnss' is not STREAM=TOPIC", 2),
-        (["--topic", "gps=/x"], "topic mappings apply to bags only", 1),
+        (["--topic", "gps=/x"], "unknown stream 'gps'", 2),
+        (["--topic", "gnss=/x"], "topic mappings apply to bags only", 2),
         (["--reference-origin", "8.4"], "is not LON,LAT", 2),
     ],
 )
