@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
 
 from cli.common import check_paths, is_quiet
 from formats.maps import READ_FORMATS, STDOUT, WRITE_FORMATS
-from lbl.errors import UsageError
+from lbl.errors import LblError, UsageError
 
 
 @click.command("convert")
@@ -44,6 +46,16 @@ def convert(*, src: str, dst: str, to_fmt: str | None, from_fmt: str | None) -> 
             "OUT '-' is standard output and needs a format", hint="give --to gml, geojson or csv"
         )
     out_fmt = map_format(dst, to_fmt, writing=True)  # fail before reading a large input
+    if to_fmt is not None and dst != STDOUT:
+        try:
+            named = map_format(dst)
+        except LblError:
+            named = None  # no map extension: --to alone says what it is
+        if named is not None and named != out_fmt:
+            raise UsageError(
+                f"OUT {dst} is named .{named} but --to {out_fmt} would write {out_fmt} into it",
+                hint=f"name it …{Path(dst).stem}.{out_fmt} or drop --to",
+            )
     check_paths(inputs={"IN": src}, outputs={"OUT": None if dst == STDOUT else dst})
     lmap = read_map(src, fmt=from_fmt)
     write_map(lmap, dst, fmt=out_fmt)

@@ -363,7 +363,7 @@ def _drive(
     drive_id: str | None,
 ) -> None:
     from formats.io import sha256_file
-    from formats.maps import read_map
+    from formats.maps import map_format, read_map
     from formats.plainfiles import write_plainfiles
     from lbl.simulation.drive import simulate as run
 
@@ -372,6 +372,8 @@ def _drive(
         storage = {".db3": "sqlite3", ".mcap": "mcap"}.get(bag.suffix.lower())
         if storage is None:
             raise UsageError("--bag must end in .db3 or .mcap", where=str(bag))
+    if seen_map is not None:
+        map_format(seen_map, writing=True)  # before the drive is simulated
     route_file = Path(route) if Path(route).exists() else None
     check_paths(
         inputs={"--map": map_path, "--config": config_path, "--params": params_path,
@@ -550,11 +552,15 @@ def world_cmd(output: Path, length_km: float | None, seed: int, params_path: Pat
     Example:
       lbl simulate world -o out/world.gpkg --length-km 20 --seed 1
     """
-    from formats.maps import write_map
+    from formats.io import atomic_set
+    from formats.maps import map_format, write_map
     from formats.posetrack import write_route_csv
     from lbl.frames import LocalFrame
     from lbl.simulation.world import generate_world
 
+    map_format(output, writing=True)
+    csv = route_csv_for(output)
+    check_paths(inputs={"--params": params_path}, outputs={"-o": output, "route": csv})
     params = _params(params_path, None, False)
     wp = params.world if length_km is None else replace(params.world, length_km=length_km)
     world = generate_world(
@@ -562,10 +568,11 @@ def world_cmd(output: Path, length_km: float | None, seed: int, params_path: Pat
     )
     meta = replace(world.map.metadata, seed=seed)
     lmap = replace(world.map, metadata=meta)
-    write_map(lmap, output)
     frame = LocalFrame(meta.lon0_deg, meta.lat0_deg)
-    csv = route_csv_for(output)
-    write_route_csv(world.route, frame, csv, params.t0_ns)
+    with atomic_set(output, csv) as (t_map, t_csv):  # the world and its route: both or none
+        assert t_map is not None and t_csv is not None
+        write_map(lmap, t_map)
+        write_route_csv(world.route, frame, t_csv, params.t0_ns)
     km = world.route.length_m / 1000.0
     counts = lmap.counts()
     echo(

@@ -22,12 +22,20 @@ def check_output(path: Path | str, *, directory: bool = False) -> Path:
     """Refuse an output location that cannot be written safely, before any work is done.
 
     Raises:
-        FormatError: the parent is missing or not a folder; the output exists and is a folder
+        FormatError: the name is longer than the file system takes (255 bytes, usually); the
+            parent is missing or not a folder; the output exists and is a folder
             (for a file output), a file (for a folder output), or neither a regular file nor a
             folder (a device, a FIFO, a socket: an atomic rename would replace it).
     """
     target = Path(path)
     parent = target.parent if str(target.parent) else Path(".")
+    longest = os.pathconf(parent, "PC_NAME_MAX") if parent.is_dir() else 255
+    if len(os.fsencode(target.name)) > longest:
+        raise FormatError(
+            f"file name of {len(os.fsencode(target.name))} bytes: the file system takes at "
+            f"most {longest}",
+            where=str(target)[:80] + "…",
+        )
     if not parent.exists():
         raise FormatError("output folder does not exist", where=str(parent))
     if not parent.is_dir():

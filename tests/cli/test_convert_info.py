@@ -210,3 +210,12 @@ def test_shell_pipeline_with_the_installed_lbl(tmp_path: Path, gml: Path) -> Non
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "17"
     assert "converted 17 landmarks" in proc.stderr
+
+
+def test_to_a_format_the_name_contradicts_is_refused(tmp_path: Path, gml: Path) -> None:
+    out = tmp_path / "x.gml"
+    r = CliRunner().invoke(lbl, ["convert", str(gml), str(out), "--to", "nds"])
+    assert r.exit_code == 2 and "named .gml but --to nds" in r.output
+    assert not out.exists()
+    r = CliRunner().invoke(lbl, ["convert", str(gml), str(tmp_path / "x.map"), "--to", "nds"])
+    assert r.exit_code == 0, r.output  # no map extension: --to says what it is

@@ -364,3 +364,13 @@ def test_an_output_of_the_wrong_type_is_a_usage_error(
     assert r.exit_code == 2, r.output
     assert expect in _one_line(r.output)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["p.txt"]  # nothing written
+
+
+@pytest.mark.parametrize("name", ["a" * 250 + ".geojson", "b" * 246 + ".csv"])
+def test_a_name_the_file_system_cannot_take_is_one_line_up_front(
+    files: dict[str, Path], tmp_path: Path, name: str
+) -> None:
+    """(the second: the CSV fits, its .meta.json sidecar does not)"""
+    r = CliRunner().invoke(lbl, ["convert", str(files["gpkg"]), str(tmp_path / name)])
+    assert r.exit_code == 1 and "the file system takes at most" in _one_line(r.output)
+    assert list(tmp_path.iterdir()) == []

@@ -263,3 +263,13 @@ def test_a_bad_scenario_is_one_line(tmp_path: Path, args: list[str], message: st
 def test_the_karlsruhe_scenario_asks_for_its_map(tmp_path: Path) -> None:
     r = CliRunner().invoke(lbl, ["simulate", "--scenario", "karlsruhe", "-o", str(tmp_path / "k")])
     assert r.exit_code == 2 and "pass --map" in r.output
+
+
+def test_world_and_route_are_checked_first_and_written_together(tmp_path: Path) -> None:
+    import os
+
+    os.mkfifo(tmp_path / "w.route.csv")
+    r = CliRunner().invoke(lbl, ["simulate", "world", "-o", str(tmp_path / "w.gpkg"),
+                                 "--length-km", "0.3"])  # fmt: skip
+    assert r.exit_code == 1 and "w.route.csv" in r.output and "not a regular file" in r.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["w.route.csv"]  # no world either
