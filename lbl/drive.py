@@ -531,7 +531,9 @@ def validate_drive(drive: Drive, where: str, config: VehicleConfig | None = None
     a speed beyond :data:`MAX_SPEED_MPS`, a heading outside ±360°, an altitude beyond
     :data:`MAX_ALTITUDE_M`, stamps that cannot be nanoseconds (fixes under a millisecond apart
     in the median: microseconds?), GNSS and odometry that do not overlap in time, detection
-    covariances that are not symmetric positive semi-definite. Warnings: detections beyond
+    covariances that are not symmetric positive semi-definite, negative detection lengths,
+    widths, diameters or heights. Warnings: a reference that does not overlap the GNSS in
+    time, detections beyond
     :data:`MAX_RANGE_M` of their sensor, and (with a ``config``) point and line detections
     more than :data:`FOV_OUTSIDE_M` outside every field of view.
 
@@ -548,7 +550,7 @@ def validate_drive(drive: Drive, where: str, config: VehicleConfig | None = None
             continue
         _check_track(name, track, where)
     _check_overlap(drive, where)
-    warnings = _check_detections(drive, where)
+    warnings = _check_detections(drive, where) + _reference_overlap(drive, where)
     if config is not None:
         warnings += _outside_fov(drive, where, config)
     return warnings
@@ -626,6 +628,21 @@ def _check_overlap(drive: Drive, where: str) -> None:
         )
 
 
+def _reference_overlap(drive: Drive, where: str) -> list[str]:
+    """A warning when the reference and the GNSS do not overlap in time: a drive may be
+    mapped with its reference alone, but no localisation of it can be evaluated."""
+    ref, g = drive.reference, drive.gnss.t_ns
+    if ref is None or len(ref) == 0 or g.size == 0:
+        return []
+    r = ref.t_ns
+    if r[-1] < g[0] or g[-1] < r[0]:
+        return [
+            f"{where}: the reference ({r[0]}–{r[-1]} ns) and the GNSS ({g[0]}–{g[-1]} ns) do "
+            "not overlap in time: a localisation of this drive cannot be evaluated against it"
+        ]
+    return []
+
+
 def _check_detections(drive: Drive, where: str) -> list[str]:
     warnings: list[str] = []
     for kind, table in drive.detections.tables.items():
@@ -648,6 +665,15 @@ def _check_detections(drive: Drive, where: str) -> list[str]:
                 where=f"{where}: detections, sensor {table.sensor[row]}, stamp "
                 f"{table.timestamp_ns[row]}",
             )
+        for column in ("length", "width", "diameter", "height"):
+            values = getattr(table, column)
+            row_bad = _first(values < 0)
+            if row_bad is not None:
+                raise InputError(
+                    f"{kind.value} detection {column} {float(values[row_bad])!r} is negative",
+                    where=f"{where}: detections, sensor {table.sensor[row_bad]}, stamp "
+                    f"{table.timestamp_ns[row_bad]}",
+                )
         far = np.hypot(table.xy[:, 0], table.xy[:, 1]) > MAX_RANGE_M
         if far.any():
             warnings.append(

@@ -156,3 +156,37 @@ def test_detections_outside_every_field_of_view_are_counted_and_refused_under_st
         r = CliRunner().invoke(lbl, args)
     assert r.exit_code == 0 and out.is_dir()
     assert sum("outside every field of view" in m for m in caplog.messages) == 2
+
+
+def test_a_negative_detection_length_is_refused() -> None:
+    import dataclasses
+
+    from lbl.drive import validate_drive
+    from lbl.landmarks import Kind, Landmark
+    from tests.lbl import tfm_scenarios as sc
+
+    cfg = sc.config(sc.sensor("lidar", [Kind.DL]))
+    dash = Landmark(Kind.DL, "dashed", np.array([[20.0, 2.0], [23.0, 2.0]]))
+    drive = sc.Scenario([dash]).drive(cfg)
+    table = drive.detections.tables[Kind.DL]
+    length = table.length.copy()
+    length[2] = -3.0
+    tables = {**drive.detections.tables, Kind.DL: dataclasses.replace(table, length=length)}
+    broken = drive.with_(detections=dataclasses.replace(drive.detections, tables=tables))
+    with pytest.raises(InputError, match=r"DL detection length -3\.0 is negative") as e:
+        validate_drive(broken, "d")
+    assert f"stamp {table.timestamp_ns[2]}" in e.value.one_line()
+
+
+def test_a_reference_that_does_not_overlap_the_gnss_is_told(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    folder = _copy(tmp_path)
+    ref = pd.read_csv(folder / "reference.csv")
+    ref["t_ns"] = ref["t_ns"] + 3600 * 10**9  # an hour later
+    ref.to_csv(folder / "reference.csv", index=False)
+    ingest(folder, config=None)
+    msgs = [r.getMessage() for r in caplog.records]
+    assert any("do not overlap in time" in m and "cannot be evaluated" in m for m in msgs)
+    with pytest.raises(InputError, match="--strict"):
+        ingest(folder, config=None, strict=True)
