@@ -334,6 +334,18 @@ class _Rows:
     extra: dict[str, list[object]] = field(default_factory=dict)
 
 
+def _check_attributes(
+    where: str, *, id: int, timestamp_ns: int, sizes: Mapping[str, float]
+) -> None:
+    """A landmark's id and stamp within int64, its sizes ≥ 0 (NaN: unknown), or one line."""
+    for field_name, number in (("id", id), ("timestamp_ns", timestamp_ns)):
+        if not _INT64_MIN <= int(number) <= _INT64_MAX:
+            raise FormatError(f"{field_name} {number} beyond the 64-bit range", where=where)
+    for field_name, size in sizes.items():
+        if float(size) < 0 or math.isinf(float(size)):
+            raise FormatError(f"{field_name} {float(size)!r} is not a size", where=where)
+
+
 class MapBuilder:
     """Collects landmarks read in WGS84 and builds a :class:`LandmarkMap` in ENU.
 
@@ -379,11 +391,13 @@ class MapBuilder:
 
         Raises:
             FormatError: the wrong number of vertices for the kind, non-finite or out-of-range
-                coordinates, or a covariance that does not match the vertices.
+                coordinates, a covariance that does not match the vertices, a negative or
+                infinite length, width, diameter or height (NaN: unknown).
         """
-        for field_name, number in (("id", id), ("timestamp_ns", timestamp_ns)):
-            if not _INT64_MIN <= int(number) <= _INT64_MAX:
-                raise FormatError(f"{field_name} {number} beyond the 64-bit range", where=where)
+        _check_attributes(
+            where, id=id, timestamp_ns=timestamp_ns,
+            sizes={"length": length, "width": width, "diameter": diameter, "height": height},
+        )  # fmt: skip
         ll = np.asarray(lonlat_wgs84, dtype=np.float64).reshape(-1, 2)
         n = ll.shape[0]
         hi = kind.max_points

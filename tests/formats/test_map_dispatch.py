@@ -184,3 +184,21 @@ def test_map_info_of_an_empty_map(tmp_path: Path) -> None:
     assert info["landmarks"] == 0 and info["bytes_per_km"] is None
     assert info["extent_wgs84"] is None
     assert np.isfinite(info["file_size_bytes"])
+
+
+@pytest.mark.parametrize("fmt", ["csv", "geojson", "gml"])
+def test_a_negative_size_in_a_map_file_is_refused(tmp_path: Path, fmt: str) -> None:
+    dash = Landmark(Kind.DL, "dashed", np.array([[10.0, 2.0], [13.0, 2.0]]), length=3.0)
+    lmap = LandmarkMap(
+        {Kind.DL: LandmarkTable.from_landmarks(Kind.DL, [dash], level=Level.MAP)},
+        MapMetadata(8.4, 49.0),
+    )
+    path = tmp_path / f"m.{fmt}"
+    write_map(lmap, path)
+    text = path.read_text(encoding="utf-8")
+    broken = text.replace("3.0", "-3.0", 1) if fmt != "gml" else text.replace(">3.0<", ">-3.0<")
+    assert broken != text
+    path.write_text(broken, encoding="utf-8")
+    with pytest.raises(FormatError, match=r"length -3\.0 is not a size") as e:
+        read_map(path)
+    assert str(path) in e.value.one_line()
