@@ -716,6 +716,8 @@ def load_bag(
         with AnyReader(_bag_paths(p), default_typestore=lbl_typestore()) as reader:
             chosen = _select(reader, mapping, bag)
             _stream(reader, chosen, col, progress)
+    except RecursionError:  # a metadata.yaml nested 100 000 deep (the YAML parser recurses)
+        raise InputError("cannot read bag: its metadata is nested too deeply", where=bag) from None
     except _read_errors() as exc:
         raise InputError(f"cannot read bag: {exc}", where=bag) from None
     return _assemble(col, chosen, p, config, reference_origin)

@@ -446,3 +446,12 @@ def test_reference_as_enu_odometry(tmp_path: Path) -> None:
     xy = LocalFrame(8.4, 49.0).to_enu(ref.lonlat_wgs84)
     assert np.allclose(xy, np.column_stack([2.0 * np.arange(8), np.ones(8)]), atol=1e-6)
     assert np.allclose(ref.heading_deg, 90.0 - math.degrees(0.1))
+
+
+def test_metadata_nested_too_deeply_is_one_line(tmp_path: Path) -> None:
+    bag = tmp_path / "deep"
+    bag.mkdir()
+    (bag / "metadata.yaml").write_text("a: " + "[" * 5_000 + "]" * 5_000 + "\n")
+    with pytest.raises(InputError, match="nested too deeply") as e:
+        ingest(bag, config=None)
+    assert str(bag) in e.value.one_line()
