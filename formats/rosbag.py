@@ -29,6 +29,7 @@ from __future__ import annotations
 import array
 import fnmatch
 import json
+import logging
 import math
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -81,6 +82,8 @@ ODOMETRY = "nav_msgs/msg/Odometry"
 STRING = "std_msgs/msg/String"
 LANDMARK = "lbl_msgs/msg/Landmark"
 LANDMARK_ARRAY = "lbl_msgs/msg/LandmarkArray"
+
+log = logging.getLogger(__name__)
 
 DEFAULT_TOPICS: Mapping[str, str] = {
     "gnss": "/gnss/fix",
@@ -336,6 +339,11 @@ def _select(reader: AnyReader, topics: Mapping[str, str], bag: str) -> dict[str,
             names = [t for t in available if any(fnmatch.fnmatchcase(t, p) for p in patterns)]
         else:
             names = [name] if name in available else []
+        if not names and name != DEFAULT_TOPICS[stream]:  # asked for (--topic), not there
+            log.warning(
+                "%s: no topic matches --topic %s=%s: the drive has no %s stream (topics in the "
+                "bag: %s)", bag, stream, name, stream, ", ".join(sorted(available)) or "none",
+            )  # fmt: skip
         for t in names:
             msgtype = available[t].msgtype or ""
             if msgtype not in _TYPES[stream]:

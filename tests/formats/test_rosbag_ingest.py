@@ -455,3 +455,16 @@ def test_metadata_nested_too_deeply_is_one_line(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="nested too deeply") as e:
         ingest(bag, config=None)
     assert str(bag) in e.value.one_line()
+
+
+def test_a_topic_asked_for_that_is_not_in_the_bag_is_told(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    path = _write(_drive(), tmp_path, "ros1")
+    back, _ = load_bag(path, config=vehicle_config(), topics={"landmarks": "/nomatch/*"})
+    assert len(back.detections) == 0
+    msgs = [r.getMessage() for r in caplog.records]
+    assert any("no topic matches --topic landmarks=/nomatch/*" in m for m in msgs), msgs
+    caplog.clear()
+    load_bag(path, config=vehicle_config())  # the defaults: nothing to say
+    assert not [r for r in caplog.records if "no topic matches" in r.getMessage()]
