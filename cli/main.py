@@ -30,12 +30,21 @@ def _printable(text: str) -> str:
     return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
+def usage_line(exc: click.UsageError) -> str:
+    """Click's usage error as one line: the command, click's message, where help is."""
+    path = exc.ctx.command_path if exc.ctx is not None else "lbl"
+    return _printable(f"{path}: {exc.format_message()} (see {path} --help)")
+
+
 class LblGroup(click.Group):
     """A click group that turns :class:`LblError` into one line and exit status 1."""
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
+        except click.UsageError as exc:  # a bad option value, a missing argument: one line too
+            click.echo(f"lbl: error: {usage_line(exc)}", err=True)
+            ctx.exit(exc.exit_code)
         except LblError as exc:
             click.echo(f"lbl: error: {_printable(exc.one_line())}", err=True)
             ctx.exit(exc.exit_code)
@@ -157,7 +166,18 @@ def _terminated(signum: int, _frame: object) -> None:
 def main() -> None:
     """Console-script entry point."""
     signal.signal(signal.SIGTERM, _terminated)
-    lbl(prog_name="lbl")
+    try:
+        rc = lbl.main(prog_name="lbl", standalone_mode=False)  # an exit code from ctx.exit
+    except click.UsageError as exc:  # before any command: an unknown command, a bad -v
+        click.echo(f"lbl: error: {usage_line(exc)}", err=True)
+        sys.exit(exc.exit_code)
+    except click.ClickException as exc:
+        click.echo(f"lbl: error: {_printable(exc.format_message())}", err=True)
+        sys.exit(exc.exit_code)
+    except click.Abort:
+        click.echo("lbl: interrupted", err=True)
+        sys.exit(130)
+    sys.exit(rc if isinstance(rc, int) else 0)
 
 
 if __name__ == "__main__":  # python -m cli.main, where no console script is installed

@@ -374,3 +374,17 @@ def test_a_name_the_file_system_cannot_take_is_one_line_up_front(
     r = CliRunner().invoke(lbl, ["convert", str(files["gpkg"]), str(tmp_path / name)])
     assert r.exit_code == 1 and "the file system takes at most" in _one_line(r.output)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_click_usage_errors_are_one_line_too(files: dict[str, Path]) -> None:
+    r = CliRunner().invoke(lbl, ["localise", str(files["drive"]), "--particles", "1e11"])
+    assert r.exit_code == 2
+    line = _one_line(r.output)
+    assert line.startswith("lbl: error: ") and "Invalid value for '--particles'" in line
+    assert "localise --help" in line
+    exe = Path(sys.executable).with_name("lbl")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "cli.main"]
+    for args in (["nosuch"], ["map"], ["simulate", "--seed", "-1", "-o", "x"]):
+        p = subprocess.run([*cmd, *args], capture_output=True, text=True, check=False)
+        assert p.returncode == 2, (args, p.stderr)
+        assert _one_line(p.stderr).startswith("lbl: error: "), (args, p.stderr)
