@@ -34,7 +34,14 @@ import pandas as pd
 import shapely
 from numpy.typing import NDArray
 
-from formats.io import atomic_path, json_loads, refuse_cut_csv, sha256_file, sidecar_path
+from formats.io import (
+    atomic_path,
+    csv_problem,
+    json_loads,
+    refuse_cut_csv,
+    sha256_file,
+    sidecar_path,
+)
 from formats.maps import (
     COORD_DECIMALS,
     MapBuilder,
@@ -457,9 +464,8 @@ def read_csv(path: Path | str) -> LandmarkMap:
     except pd.errors.EmptyDataError:
         raise FormatError("empty file, not a CSV map", where=where) from None
     except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as exc:
-        raise FormatError(
-            f"not a readable CSV file: {str(exc).splitlines()[0]}", where=where
-        ) from None
+        text, at = csv_problem(exc, p)
+        raise FormatError(f"not a readable CSV file: {text}", where=at) from None
     df.columns = [str(c).strip() for c in df.columns]
     refuse_cut_csv(p)
     lower = {c.lower(): c for c in df.columns}

@@ -6,6 +6,7 @@ import contextlib
 import hashlib
 import json
 import os
+import re
 import shutil
 import tempfile
 from collections.abc import Iterator
@@ -216,6 +217,18 @@ def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+def csv_problem(exc: BaseException, path: Path | str) -> tuple[str, str]:
+    """(message, where) for an error of pandas' CSV parser: its "Error tokenizing data. C
+    error: Expected 3 fields in line 5, saw 4" as "line 5 has 4 fields, the header 3" at
+    ``path:5``; any other error's first line at ``path``."""
+    text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    m = re.search(r"Expected (\d+) fields in line (\d+), saw (\d+)", text)
+    if m:
+        want, line, got = m.groups()
+        return f"line {line} has {got} fields, the header {want}", f"{path}:{line}"
+    return text, str(path)
 
 
 def sidecar_path(path: Path | str) -> Path:

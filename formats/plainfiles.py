@@ -41,7 +41,7 @@ import pyarrow.parquet as pq
 import shapely
 from numpy.typing import NDArray
 
-from formats.io import atomic_path, json_loads, refuse_cut_csv, refuse_special
+from formats.io import atomic_path, csv_problem, json_loads, refuse_cut_csv, refuse_special
 from lbl.config import VehicleConfig
 from lbl.drive import (
     WEATHER,
@@ -93,8 +93,8 @@ class _Table:
         except pd.errors.EmptyDataError:
             raise InputError("empty file (not even a header line)", where=str(path)) from None
         except (pd.errors.ParserError, UnicodeDecodeError, OSError, pa.ArrowException) as exc:
-            text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise InputError(f"cannot read table: {text}", where=str(path)) from None
+            text, where = csv_problem(exc, path)
+            raise InputError(f"cannot read table: {text}", where=where) from None
         self.df.columns = [str(c).strip() for c in self.df.columns]
         if self.csv:
             with self.path.open(encoding="utf-8", newline="") as fh:

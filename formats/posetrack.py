@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
-from formats.io import atomic_path, json_loads, sha256_file, sidecar_path
+from formats.io import atomic_path, csv_problem, json_loads, sha256_file, sidecar_path
 from lbl.errors import FormatError, InputError, UsageError
 from lbl.frames import FloatArray, LocalFrame, yaw_to_bearing
 from lbl.landmarks import IntArray
@@ -134,8 +134,8 @@ def _frame(p: Path) -> pd.DataFrame:
     except pd.errors.EmptyDataError:
         raise InputError("empty file (not even a header line)", where=str(p)) from None
     except (pd.errors.ParserError, UnicodeDecodeError, OSError) as exc:
-        text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise FormatError(f"cannot read pose track: {text}", where=str(p)) from None
+        text, where = csv_problem(exc, p)
+        raise FormatError(f"cannot read pose track: {text}", where=where) from None
     df.columns = [str(c).strip() for c in df.columns]
     missing = [c for c in REQUIRED if c not in df.columns]
     if missing:

@@ -726,8 +726,9 @@ def load_bag(
             _stream(reader, chosen, col, progress)
     except RecursionError:  # a metadata.yaml nested 100 000 deep (the YAML parser recurses)
         raise InputError("cannot read bag: its metadata is nested too deeply", where=bag) from None
-    except _read_errors() as exc:
-        raise InputError(f"cannot read bag: {exc}", where=bag) from None
+    except _read_errors() as exc:  # a YAML parser's message spans lines: its first is enough
+        text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputError(f"cannot read bag: {text}", where=bag) from None
     return _assemble(col, chosen, p, config, reference_origin)
 
 

@@ -154,3 +154,11 @@ def test_a_pose_sidecar_that_is_not_json_is_refused(tmp_path: Path) -> None:
     with pytest.raises(FormatError, match="sidecar is not JSON") as e:
         read_poses(path)
     assert "p.csv.meta.json" in str(e.value)
+
+
+def test_a_row_with_too_many_fields_names_its_line(tmp_path: Path) -> None:
+    path = tmp_path / "p.csv"
+    path.write_text("t_ns,lat,lon,heading_deg\n1,49,8,0\n2,49,8,0,5\n")
+    with pytest.raises(FormatError, match="line 3 has 5 fields, the header 4") as e:
+        read_posetrack(path)
+    assert f"{path}:3" in e.value.one_line()
