@@ -207,9 +207,10 @@ def _map_fleet(
     if tracks is not None or report is not None:
         flag = "--tracks" if tracks is not None else "--report"
         raise UsageError(f"{flag} is for one drive: map the drives one by one for it")
-    dupes = sorted({str(d) for d in drives if drives.count(d) > 1})
+    real = [d.resolve() for d in drives]  # ../x, ./x/ and a symlink to x are all x
+    dupes = [d for d, r in zip(drives, real, strict=True) if real.count(r) > 1]
     if dupes:
-        raise UsageError(f"drive given twice: {dupes[0]}")
+        raise UsageError(f"drive given twice: {dupes[0]} ({real[drives.index(dupes[0])]})")
     _check_map_name(output)
     inputs = {f"DRIVE {i + 1}": d for i, d in enumerate(drives)}
     check_paths(inputs={**inputs, "--config": config_path}, outputs={"-o": output})

@@ -261,6 +261,7 @@ def sprt_fit(
     from lbl.sprtfit import SprtFitConfig, apply_fit, degenerate_kinds, fit_drive, pool
     from reports.sprtfit_report import write_sprtfit_report
 
+    sigma = parse_sigma(default_sigma)  # a usage error before anything is read
     check_paths(
         inputs={
             **{f"DRIVE {p}": p for p in drives},
@@ -276,7 +277,7 @@ def sprt_fit(
     fit_cfg = SprtFitConfig(
         bins=bins,
         horizon=horizon,
-        default_sigma_m=parse_sigma(default_sigma),
+        default_sigma_m=sigma,
         definition=definition,
         min_evidence=min_evidence,
         min_events=min_events,

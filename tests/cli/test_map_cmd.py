@@ -192,9 +192,13 @@ def test_several_drives_refuse_what_is_for_one(tmp_path: Path) -> None:
     base = ["map", *map(str, drives), "-o", str(tmp_path / "m.gpkg"), "--config", str(cfg)]
     r = CliRunner().invoke(lbl, [*base, "--report", str(tmp_path / "r.pdf")])
     assert r.exit_code == 2 and "--report is for one drive" in r.output
-    twice = ["map", str(drives[0]), str(drives[0]), "-o", str(tmp_path / "m.gpkg")]
-    r = CliRunner().invoke(lbl, twice)
-    assert r.exit_code == 2 and "drive given twice" in r.output
+    (tmp_path / "link.drive").symlink_to(drives[0])
+    other = tmp_path / "sub"
+    other.mkdir()
+    for second in (drives[0], other / ".." / drives[0].name, tmp_path / "link.drive"):
+        twice = ["map", str(drives[0]), str(second), "-o", str(tmp_path / "m.gpkg")]
+        r = CliRunner().invoke(lbl, twice)
+        assert r.exit_code == 2 and "drive given twice" in r.output, second
     assert not (tmp_path / "m.gpkg").exists()
 
 
