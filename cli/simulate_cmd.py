@@ -20,7 +20,7 @@ import numpy as np
 from cli.common import SEED, FiniteRange, check_paths, echo, echo_json
 from formats.io import json_loads
 from lbl.drive import WEATHER
-from lbl.errors import InputError, UsageError
+from lbl.errors import InputError, LblError, UsageError
 
 _WAYPOINTS = re.compile(
     r"^\s*-?\d+(\.\d+)?\s*,\s*-?\d+(\.\d+)?(\s*;\s*-?\d+(\.\d+)?\s*,\s*-?\d+(\.\d+)?)+\s*;?\s*$"
@@ -372,8 +372,11 @@ def _drive(
         storage = {".db3": "sqlite3", ".mcap": "mcap"}.get(bag.suffix.lower())
         if storage is None:
             raise UsageError("--bag must end in .db3 or .mcap", where=str(bag))
-    if seen_map is not None:
-        map_format(seen_map, writing=True)  # before the drive is simulated
+    if seen_map is not None:  # before the drive is simulated
+        try:
+            map_format(seen_map, writing=True)
+        except LblError as exc:
+            raise UsageError(f"--seen-map: {exc.message}", where=exc.where, hint=exc.hint) from None
     route_file = Path(route) if Path(route).exists() else None
     check_paths(
         inputs={"--map": map_path, "--config": config_path, "--params": params_path,
