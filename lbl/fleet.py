@@ -17,7 +17,8 @@ each, and more where they were placed by GNSS. The fusion
    known to metres, not to the centimetres of its track, and the fusion must weigh it so;
 3. **fuses** the aligned tables with the map management of one drive (spec §6.3 gates:
    :func:`lbl.mapping.merge_revisits` for poles and dashes, the fragment merge for solid
-   lines): a landmark's position is the information-weighted mean across the drives;
+   lines), as a balanced tree of pairwise fusions: a landmark's position is the
+   information-weighted mean across the drives;
 4. counts the **evidence** per landmark: the drives in which it was in some sensor's view (FOV
    visits of the aligned trajectory), the drives whose map has it, the first and last stamp it
    was seen, and a pass-level belief — the SPRT of spec §6.4 applied to passes: a drive that saw
@@ -33,6 +34,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from lbl.config import VehicleConfig
@@ -217,37 +219,88 @@ class _Features:
         return np.asarray(pts.mean(axis=0) if pts.shape[0] else np.zeros(2), dtype=np.float64)
 
 
-def _pairs(
-    mine: dict[Kind, FloatArray],
-    stamps: dict[Kind, IntArray],
-    theirs: dict[Kind, FloatArray],
-    radius: float,
-) -> tuple[FloatArray, FloatArray, IntArray]:
-    """Each of ``mine``'s points with its nearest point of ``theirs`` (same kind) within
-    ``radius``: (P, 2) both ends of every pair and (P,) the stamps of ``mine``'s."""
-    a, b, t = [], [], []
-    for k, pts in mine.items():
-        other = theirs[k]
-        if pts.shape[0] == 0 or other.shape[0] == 0:
+@dataclass(frozen=True)
+class _Pairs:
+    """A drive's landmarks paired with the nearest landmark of the same kind of every other
+    drive within the radius (each other drive at most once per landmark).
+
+    Attributes:
+        src: (P, 2) the drive's landmark of each pair; ``t_ns`` (P,) its stamp.
+        dst: (P, 2) the other drive's landmark.
+        row: (P,) which of the drive's landmarks (an index into its own list).
+    """
+
+    src: FloatArray
+    dst: FloatArray
+    t_ns: IntArray
+    row: IntArray
+
+    def targets(self) -> tuple[FloatArray, FloatArray, IntArray, FloatArray]:
+        """Per paired landmark: its position, the mean of the other drives' (the others'
+        consensus), its stamp and how many drives that mean rests on."""
+        rows, inv, count = np.unique(self.row, return_inverse=True, return_counts=True)
+        mean = np.column_stack([np.bincount(inv, weights=self.dst[:, j]) for j in range(2)])
+        first = np.zeros(rows.size, dtype=np.int64)
+        first[inv[::-1]] = np.arange(inv.size)[::-1]
+        return self.src[first], mean / count[:, None], self.t_ns[first], count.astype(float)
+
+
+def _all_pairs(
+    moved: list[dict[Kind, FloatArray]], feats: list[_Features], radius: float
+) -> list[_Pairs]:
+    """:class:`_Pairs` of every drive, from one k-d tree per kind over all drives' landmarks:
+    linear in the drives, where fitting every pair of drives would grow with their square."""
+    n = len(moved)
+    parts: list[list[tuple[FloatArray, FloatArray, IntArray, IntArray]]] = [[] for _ in range(n)]
+    offset = np.zeros(n, dtype=np.int64)
+    for kind in feats[0].xy:
+        pts = [m[kind] for m in moved]
+        sizes = np.array([p.shape[0] for p in pts])
+        if sizes.sum() == 0:
             continue
-        d, j = cKDTree(other).query(pts, distance_upper_bound=radius)
-        ok = np.isfinite(d)
-        a.append(pts[ok])
-        b.append(other[j[ok]])
-        t.append(stamps[k][ok])
-    if not a:
-        return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, dtype=np.int64)
-    return np.concatenate(a), np.concatenate(b), np.concatenate(t)
+        allpts = np.concatenate(pts)
+        label = np.repeat(np.arange(n), sizes)
+        tree = cKDTree(allpts)
+        k = int(min(allpts.shape[0], 2 * n + 4))
+        for i in range(n):
+            if sizes[i] == 0:
+                continue
+            d, j = tree.query(pts[i], k=k, distance_upper_bound=radius)
+            d, j = d.reshape(sizes[i], k), j.reshape(sizes[i], k)
+            ok = np.isfinite(d)
+            lab = np.where(ok, label[np.minimum(j, allpts.shape[0] - 1)], i)
+            r, c = np.nonzero(ok & (lab != i))
+            key = r * n + lab[r, c]  # the nearest of each other drive: the first of its key
+            _, first = np.unique(key, return_index=True)
+            r, c = r[first], c[first]
+            parts[i].append((pts[i][r], allpts[j[r, c]], feats[i].t_ns[kind][r], r + offset[i]))
+            offset[i] += sizes[i]
+    out = []
+    for pi in parts:
+        if not pi:
+            out.append(_Pairs(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, np.int64),
+                              np.zeros(0, np.int64)))  # fmt: skip
+            continue
+        src, dst, t, row = (np.concatenate(x) for x in zip(*pi, strict=True))
+        out.append(_Pairs(src, dst, t, row))
+    return out
 
 
 def _huber_weights(r: FloatArray, huber: float) -> FloatArray:
     return np.asarray(np.where(r <= huber, 1.0, huber / np.maximum(r, 1e-12)), dtype=np.float64)
 
 
-def _rigid_fit(src: FloatArray, dst: FloatArray, centre: FloatArray, huber: float) -> FloatArray:
+def _rigid_fit(
+    src: FloatArray,
+    dst: FloatArray,
+    centre: FloatArray,
+    huber: float,
+    weights: FloatArray | None = None,
+) -> FloatArray:
     """(dx, dy, dψ) moving ``src`` onto ``dst`` (rotation about ``centre``), robustly:
-    weighted Kabsch with Huber weights, re-weighted a few times."""
-    w = np.ones(src.shape[0])
+    weighted Kabsch with Huber weights (times ``weights``), re-weighted a few times."""
+    base = np.ones(src.shape[0]) if weights is None else weights
+    w = base.copy()
     off = np.zeros(3)
     for _ in range(8):
         p, q = src - centre, dst - centre
@@ -260,21 +313,19 @@ def _rigid_fit(src: FloatArray, dst: FloatArray, centre: FloatArray, huber: floa
         t = qm - np.array([c * pm[0] - s * pm[1], s * pm[0] + c * pm[1]])
         off = np.array([t[0], t[1], psi])
         moved = np.column_stack([c * p[:, 0] - s * p[:, 1], s * p[:, 0] + c * p[:, 1]]) + t
-        w = _huber_weights(np.hypot(*(moved - q).T), huber)
+        w = base * _huber_weights(np.hypot(*(moved - q).T), huber)
     return off
 
 
-def _shift_fit(d: FloatArray, huber: float) -> FloatArray:
-    """(2,) the robust mean of the differences ``d`` (P, 2): Huber, re-weighted."""
+def _shift_fit(d: FloatArray, huber: float, weights: FloatArray | None = None) -> FloatArray:
+    """(2,) the robust mean of the differences ``d`` (P, 2): Huber (times ``weights``),
+    re-weighted."""
+    base = np.ones(d.shape[0]) if weights is None else weights
     m = np.median(d, axis=0)
     for _ in range(8):
-        w = _huber_weights(np.hypot(*(d - m).T), huber)
+        w = base * _huber_weights(np.hypot(*(d - m).T), huber)
         m = np.average(d, axis=0, weights=w)
     return np.asarray(m, dtype=np.float64)
-
-
-def _others(moved: list[dict[Kind, FloatArray]], i: int) -> dict[Kind, FloatArray]:
-    return {k: np.concatenate([m[k] for j, m in enumerate(moved) if j != i]) for k in moved[i]}
 
 
 def _knots(m: DriveMap, window_s: float) -> IntArray:
@@ -322,20 +373,20 @@ def align_drive_maps(
 def _rigid_round(
     feats: list[_Features], al: list[Alignment], config: FleetConfig
 ) -> tuple[list[Alignment], IntArray]:
-    """One round of rigid fits: every drive to each other one, moved (n − 1)/n of the way to
-    their weighted mean; and the pairs of every drive."""
+    """One round of rigid fits: every drive to the mean of the other drives' landmarks paired
+    with its own (weighted by how many drives each mean rests on), moved (n − 1)/n of the way;
+    and the pairs of every drive."""
     n = len(feats)
     moved = [f.moved(a) for f, a in zip(feats, al, strict=True)]
-    new, pairs = [], np.zeros(n, dtype=np.int64)
-    for i, (f, a) in enumerate(zip(feats, al, strict=True)):
-        fits, weights = [], []
-        for j in (j for j in range(n) if j != i):
-            src, dst, _ = _pairs(moved[i], f.t_ns, moved[j], config.align_radius_m)
-            if src.shape[0] >= config.min_pairs:
-                fits.append(_rigid_fit(src, dst, a.centre + a.mean_shift_m, config.huber_m))
-                weights.append(src.shape[0])
-        pairs[i] = sum(weights)
-        d = np.average(fits, axis=0, weights=weights) * (n - 1) / n if fits else np.zeros(3)
+    found = _all_pairs(moved, feats, config.align_radius_m)
+    new, pairs = [], np.array([p.row.size for p in found], dtype=np.int64)
+    for a, p in zip(al, found, strict=True):
+        src, target, _, count = p.targets()
+        if src.shape[0] < config.min_pairs:
+            new.append(a)
+            continue
+        d = _rigid_fit(src, target, a.centre + a.mean_shift_m, config.huber_m, count)
+        d *= (n - 1) / n
         new.append(replace(a, yaw_rad=a.yaw_rad + d[2], shift_m=a.shift_m + d[:2]))
     return new, pairs
 
@@ -343,24 +394,19 @@ def _rigid_round(
 def _window_round(
     feats: list[_Features], al: list[Alignment], config: FleetConfig
 ) -> list[Alignment]:
-    """One round of per-window translations, as :func:`_rigid_round` (the pairs within half
-    a window of each knot)."""
+    """One round of per-window translations, as :func:`_rigid_round` (the paired landmarks
+    within half a window of each knot)."""
     n = len(feats)
     half = config.align_window_s * 0.5e9
     moved = [f.moved(a) for f, a in zip(feats, al, strict=True)]
     new = []
-    for i, (f, a) in enumerate(zip(feats, al, strict=True)):
+    for a, p in zip(al, _all_pairs(moved, feats, config.align_radius_m), strict=True):
+        src, target, t, count = p.targets()
         corr = np.zeros_like(a.shift_m)
-        wsum = np.zeros(a.knots_ns.size)
-        for j in (j for j in range(n) if j != i):
-            src, dst, t = _pairs(moved[i], f.t_ns, moved[j], config.align_radius_m)
-            near = np.abs(t[None, :] - a.knots_ns[:, None]) <= half  # (K, P)
-            for k in np.flatnonzero(near.sum(axis=1) >= config.min_pairs):
-                w = float(near[k].sum())
-                corr[k] += w * _shift_fit(dst[near[k]] - src[near[k]], config.huber_m)
-                wsum[k] += w
-        ok = wsum > 0
-        corr[ok] /= wsum[ok, None]
+        near = np.abs(t[None, :] - a.knots_ns[:, None]) <= half  # (K, P)
+        for k in np.flatnonzero(near.sum(axis=1) >= config.min_pairs):
+            m = near[k]
+            corr[k] = _shift_fit(target[m] - src[m], config.huber_m, count[m])
         new.append(replace(a, shift_m=a.shift_m + corr * (n - 1) / n))
     return new
 
@@ -368,21 +414,15 @@ def _window_round(
 def _placement_sigma(
     feats: list[_Features], al: list[Alignment], config: FleetConfig
 ) -> FloatArray:
-    """(D,) per-axis σ of every drive's aligned pairs with each other drive (MAD about the
-    median, pooled over the other drives), metres; each pair's difference is shared by its two
-    drives (÷ √2). Pairs with each drive on its own: the nearest of all the others' landmarks
-    would be the closest of several errors, not one."""
-    n = len(feats)
+    """(D,) per-axis σ of every drive's aligned pairs with the other drives (MAD about the
+    median, each other drive's nearest landmark on its own — the nearest of all of them would
+    be the closest of several errors, not one), metres; each pair's difference is shared by its
+    two drives (÷ √2)."""
     moved = [f.moved(a) for f, a in zip(feats, al, strict=True)]
-    sigma = np.zeros(n)
-    for i, f in enumerate(feats):
-        diffs = []
-        for j in (j for j in range(n) if j != i):
-            src, dst, _ = _pairs(moved[i], f.t_ns, moved[j], config.align_radius_m)
-            if src.shape[0] >= config.min_pairs:
-                diffs.append(src - dst)
-        if diffs:
-            d = np.concatenate(diffs)
+    sigma = np.zeros(len(feats))
+    for i, p in enumerate(_all_pairs(moved, feats, config.align_radius_m)):
+        if p.row.size >= config.min_pairs:
+            d = p.src - p.dst
             mad = np.median(np.abs(d - np.median(d, axis=0)), axis=0)
             sigma[i] = float(np.mean(1.4826 * mad)) / math.sqrt(2.0)
     return sigma
@@ -431,12 +471,6 @@ def fuse_drive_maps(
     if not maps:
         raise InputError("fleet: no drive map to fuse")
     alignments, pairs, sigma = align_drive_maps(maps, cfg)
-    tables: dict[Kind, list[LandmarkTable]] = {k: [] for k in Kind}
-    owner: dict[Kind, list[IntArray]] = {k: [] for k in Kind}
-    for i, m in enumerate(maps):
-        for k in Kind:
-            tables[k].append(_moved_table(m.map[k], alignments[i], sigma[i]))
-            owner[k].append(np.full(len(m.map[k]), i, dtype=np.int64))
     trajectories = [
         _moved_trajectory(m.trajectory, a) for m, a in zip(maps, alignments, strict=True)
     ]
@@ -444,22 +478,17 @@ def fuse_drive_maps(
     out: dict[Kind, LandmarkTable] = {}
     counts: dict[str, dict[str, int]] = {"drives": {}, "fused": {}, "kept": {}}
     for k in Kind:
-        table = LandmarkTable.concat(tables[k])
-        drive_of = np.concatenate(owner[k])
-        if k is Kind.PL:
-            tfm = vehicle.tfm
-            fused, groups = merge_polylines_grouped(table, tfm.pl_merge, tfm.rdp_tolerance_m)
-        else:
-            fused, groups = merge_revisits(table, vehicle.association)
-        evidence = _evidence(
-            fused, groups, drive_of=drive_of, table=table, trajectories=trajectories,
-            vehicle=vehicle, cfg=cfg,
-        )  # fmt: skip
+        leaves = [
+            _Fused.leaf(_moved_table(m.map[k], alignments[i], sigma[i]), i, len(maps))
+            for i, m in enumerate(maps)
+        ]
+        fused = _fuse_tree(leaves, vehicle)
+        evidence = _evidence(fused, trajectories=trajectories, vehicle=vehicle, cfg=cfg)
         keep = evidence["pass_belief"] > thresholds.delete
-        counts["drives"][k.value] = len(table)
-        counts["fused"][k.value] = len(fused)
+        counts["drives"][k.value] = sum(len(m.map[k]) for m in maps)
+        counts["fused"][k.value] = len(fused.table)
         counts["kept"][k.value] = int(keep.sum())
-        kept = replace(fused, extra=evidence, level=Level.MAP).take(keep)
+        kept = replace(fused.table, extra=evidence, level=Level.MAP).take(keep)
         out[k] = kept.with_columns(ids=np.arange(1, len(kept) + 1, dtype=np.int64))
     meta = metadata or replace(
         maps[0].map.metadata,
@@ -469,31 +498,74 @@ def fuse_drive_maps(
     return FleetResult(LandmarkMap(out, meta), tuple(alignments), pairs, sigma, counts)
 
 
+@dataclass(frozen=True, eq=False)
+class _Fused:
+    """Landmarks of one kind fused from some of the drives, with what each row rests on.
+
+    Attributes:
+        table: the landmarks.
+        seen: (N, D) which drives' maps each row fuses.
+        first_ns, last_ns: (N,) the first and last stamp among them.
+    """
+
+    table: LandmarkTable
+    seen: NDArray[np.bool_]
+    first_ns: IntArray
+    last_ns: IntArray
+
+    @classmethod
+    def leaf(cls, table: LandmarkTable, drive: int, drives: int) -> _Fused:
+        seen = np.zeros((len(table), drives), dtype=bool)
+        seen[:, drive] = True
+        return cls(table, seen, table.timestamp_ns.copy(), table.timestamp_ns.copy())
+
+
+def _fuse_tree(nodes: list[_Fused], vehicle: VehicleConfig) -> _Fused:
+    """The drive maps fused as a balanced tree of pairwise fusions: each fusion meets a
+    landmark at most twice (once from each side), where fusing all drives at once would pair
+    every copy with every other one. Information-weighted means compose, so the tree gives the
+    batch result up to the order of ties."""
+    while len(nodes) > 1:
+        nodes = [
+            _fuse_two(nodes[i], nodes[i + 1], vehicle) if i + 1 < len(nodes) else nodes[i]
+            for i in range(0, len(nodes), 2)
+        ]
+    return nodes[0]
+
+
+def _fuse_two(a: _Fused, b: _Fused, vehicle: VehicleConfig) -> _Fused:
+    table = LandmarkTable.concat([a.table, b.table])
+    if table.kind is Kind.PL:
+        tfm = vehicle.tfm
+        fused, groups = merge_polylines_grouped(table, tfm.pl_merge, tfm.rdp_tolerance_m)
+    else:
+        fused, groups = merge_revisits(table, vehicle.association)
+    seen = np.concatenate([a.seen, b.seen])
+    first, last = np.concatenate([a.first_ns, b.first_ns]), np.concatenate([a.last_ns, b.last_ns])
+    return _Fused(
+        fused,
+        np.array([seen[g].any(axis=0) for g in groups], dtype=bool).reshape(-1, seen.shape[1]),
+        np.array([first[g].min() for g in groups], dtype=np.int64),
+        np.array([last[g].max() for g in groups], dtype=np.int64),
+    )
+
+
 def _evidence(
-    fused: LandmarkTable,
-    groups: list[IntArray],
+    fused: _Fused,
     *,
-    drive_of: IntArray,
-    table: LandmarkTable,
     trajectories: list[MotionBuffer],
     vehicle: VehicleConfig,
     cfg: FleetConfig,
 ) -> dict[str, np.ndarray]:
     """The evidence columns of the fused rows (module docstring, step 4)."""
-    n, d = len(fused), len(trajectories)
-    seen = np.zeros((n, d), dtype=bool)
-    first = np.zeros(n, dtype=np.int64)
-    last = np.zeros(n, dtype=np.int64)
-    for r, g in enumerate(groups):
-        seen[r, drive_of[g]] = True
-        first[r], last[r] = table.timestamp_ns[g].min(), table.timestamp_ns[g].max()
-    fovs = [s.fov_vrf for s in vehicle.enabled_sensors if fused.kind in s.kinds]
+    table, seen = fused.table, fused.seen
+    fovs = [s.fov_vrf for s in vehicle.enabled_sensors if table.kind in s.kinds]
     in_view = seen.copy()
-    if n and fovs:
+    if len(table) and fovs:
         pc = vehicle.tfm.pass_check
         for j, traj in enumerate(trajectories):
             v = fov_visits(
-                fused.anchor, traj, fovs, gap_s=pc.visit_gap_s, min_in_fov_s=pc.min_in_fov_s
+                table.anchor, traj, fovs, gap_s=pc.visit_gap_s, min_in_fov_s=pc.min_in_fov_s
             )
             in_view[:, j] |= v.count() > 0
     hits = seen.sum(axis=1)
@@ -501,7 +573,7 @@ def _evidence(
     return {
         "drives_in_view": in_view.sum(axis=1).astype(np.int64),
         "drives_seen": hits.astype(np.int64),
-        "first_seen_ns": first,
-        "last_seen_ns": last,
+        "first_seen_ns": fused.first_ns,
+        "last_seen_ns": fused.last_ns,
         "pass_belief": (hits * cfg.hit + misses * cfg.miss).astype(np.float64),
     }
