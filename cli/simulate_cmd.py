@@ -9,6 +9,7 @@ the drive, so that the common case reads as one command.
 from __future__ import annotations
 
 import json
+import math
 import re
 from dataclasses import replace
 from pathlib import Path
@@ -493,6 +494,34 @@ def _scenario(
         echo(f"  {what}: {output / file}")
 
 
+def _parse_changes(text: str) -> Any:
+    """``removed=R,added=A,moved=M[,moved_m=D]`` → :class:`MapChanges` (the others 0)."""
+    from lbl.simulation.scenarios import MapChanges
+
+    values: dict[str, float] = {}
+    for item in (t for t in text.split(",") if t.strip()):
+        name, _, number = item.partition("=")
+        name = name.strip()
+        try:
+            v = float(number)
+        except ValueError:
+            v = math.nan
+        if name not in ("removed", "added", "moved", "moved_m") or not math.isfinite(v):
+            raise UsageError(
+                f"--changes {text!r}: {item!r} is not removed=, added=, moved= or moved_m=NUMBER",
+                hint="e.g. removed=0.05,added=0.05,moved=0.02,moved_m=1",
+            )
+        values[name] = v
+    shift = values.pop("moved_m", None)
+    kw: dict[str, Any] = {k: values.get(k, 0.0) for k in ("removed", "added", "moved")}
+    if shift is not None:
+        kw["moved_m"] = (shift, shift)
+    try:
+        return MapChanges(**kw)
+    except LblError as exc:
+        raise UsageError(f"--changes: {exc.message}") from None
+
+
 def _write_changes(changes: list[Any], path: Path) -> None:
     rows = ["change,kind,row,x_m,y_m,dx_m,dy_m"]
     rows += [
@@ -541,7 +570,21 @@ def params_cmd() -> None:
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
     help="JSON of simulation parameters; its `world` group shapes the road.",
 )
-def world_cmd(output: Path, length_km: float | None, seed: int, params_path: Path | None) -> None:
+@click.option(
+    "--changes",
+    "changes_text",
+    metavar="removed=R,added=A,moved=M[,moved_m=D]",
+    help="Also write a later version of the world: shares of the landmarks removed, added "
+    "(shifted copies of poles and dashes) and moved by D metres (default 1–2 m), as "
+    "NAME.later.EXT with its route, and the true changes as NAME.changes.csv.",
+)
+def world_cmd(
+    output: Path,
+    length_km: float | None,
+    seed: int,
+    params_path: Path | None,
+    changes_text: str | None,
+) -> None:
     """Generate a procedural German road (rural, towns, villages) as a landmark map.
 
     Markings by the German rules (dashes 6 m / 12 m outside towns, 3 m / 6 m inside, solid
@@ -551,19 +594,30 @@ def world_cmd(output: Path, length_km: float | None, seed: int, params_path: Pat
     lane half width and opposite-lane offset), which `lbl simulate --map NAME…` drives by
     default.
 
+    With --changes, a second version of the world as it is later — some landmarks gone, some
+    new, some moved — beside it, for scoring map updates (`lbl map` of drives through each).
+
     \b
-    Example:
+    Examples:
       lbl simulate world -o out/world.gpkg --length-km 20 --seed 1
+      lbl simulate world -o out/w.gpkg --changes removed=0.05,added=0.05,moved=0.02,moved_m=1
     """
     from formats.io import atomic_set
     from formats.maps import map_format, write_map
     from formats.posetrack import write_route_csv
     from lbl.frames import LocalFrame
+    from lbl.simulation.scenarios import changed_map
     from lbl.simulation.world import generate_world
 
     map_format(output, writing=True)
     csv = route_csv_for(output)
-    check_paths(inputs={"--params": params_path}, outputs={"-o": output, "route": csv})
+    changes = _parse_changes(changes_text) if changes_text is not None else None
+    later = output.with_name(f"{output.stem}.later{output.suffix}")
+    log_csv = output.with_name(f"{output.stem}.changes.csv")
+    outputs = {"-o": output, "route": csv}
+    if changes is not None:
+        outputs |= {"later": later, "later route": route_csv_for(later), "changes": log_csv}
+    check_paths(inputs={"--params": params_path}, outputs=outputs)
     params = _params(params_path, None, False)
     wp = params.world if length_km is None else replace(params.world, length_km=length_km)
     world = generate_world(
@@ -572,10 +626,21 @@ def world_cmd(output: Path, length_km: float | None, seed: int, params_path: Pat
     meta = replace(world.map.metadata, seed=seed)
     lmap = replace(world.map, metadata=meta)
     frame = LocalFrame(meta.lon0_deg, meta.lat0_deg)
-    with atomic_set(output, csv) as (t_map, t_csv):  # the world and its route: both or none
+    later_map, log = None, list[Any]()
+    if changes is not None:  # a generator of its own: the world is the same with or without
+        later_map, log = changed_map(lmap, changes, np.random.default_rng([seed, 1]))
+    paths = (output, csv, *((later, route_csv_for(later), log_csv) if later_map else ()))
+    with atomic_set(*paths) as tmps:  # the world(s), route(s) and changes: all or none
+        t_map, t_csv, *t_later = tmps
         assert t_map is not None and t_csv is not None
         write_map(lmap, t_map)
         write_route_csv(world.route, frame, t_csv, params.t0_ns)
+        if later_map is not None:
+            t_lmap, t_lcsv, t_log = t_later
+            assert t_lmap is not None and t_lcsv is not None and t_log is not None
+            write_map(later_map, t_lmap)
+            write_route_csv(world.route, frame, t_lcsv, params.t0_ns)
+            _write_changes(log, t_log)
     km = world.route.length_m / 1000.0
     counts = lmap.counts()
     echo(
@@ -588,6 +653,12 @@ def world_cmd(output: Path, length_km: float | None, seed: int, params_path: Pat
         zones[str(kind)] = zones.get(str(kind), 0.0) + (b - a) / 1000.0
     echo("  zones: " + ", ".join(f"{k} {v:.1f} km" for k, v in zones.items()))
     echo(f"  route: {csv}")
+    if later_map is not None:
+        n = {c: sum(1 for x in log if x.change == c) for c in ("removed", "added", "moved")}
+        echo(
+            f"  later: {later} ({len(later_map)} landmarks: {n['removed']} removed, "
+            f"{n['added']} added, {n['moved']} moved; changes: {log_csv})"
+        )
 
 
 __all__ = ["route_csv_for", "simulate"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import shutil
 import subprocess
 import sys
@@ -273,3 +274,27 @@ def test_world_and_route_are_checked_first_and_written_together(tmp_path: Path) 
                                  "--length-km", "0.3"])  # fmt: skip
     assert r.exit_code == 1 and "w.route.csv" in r.output and "not a regular file" in r.output
     assert sorted(p.name for p in tmp_path.iterdir()) == ["w.route.csv"]  # no world either
+
+
+def test_world_changes_write_a_later_world_its_route_and_the_true_changes(tmp_path: Path) -> None:
+    base = ["simulate", "world", "--length-km", "0.5", "--seed", "3"]
+    r = CliRunner().invoke(lbl, [*base, "-o", str(tmp_path / "plain.gpkg")])
+    assert r.exit_code == 0, r.output
+    spec = "removed=0.05,added=0.05,moved=0.02,moved_m=1"
+    r = CliRunner().invoke(lbl, [*base, "-o", str(tmp_path / "w.gpkg"), "--changes", spec])
+    assert r.exit_code == 0, r.output
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == ["plain.gpkg", "plain.route.csv", "w.changes.csv", "w.gpkg", "w.later.gpkg",
+                     "w.later.route.csv", "w.route.csv"]  # fmt: skip
+    # the world itself does not depend on --changes
+    assert read_map(tmp_path / "w.gpkg").counts() == read_map(tmp_path / "plain.gpkg").counts()
+    assert (tmp_path / "w.route.csv").read_bytes() == (tmp_path / "w.later.route.csv").read_bytes()
+    rows = (tmp_path / "w.changes.csv").read_text().splitlines()
+    assert rows[0] == "change,kind,row,x_m,y_m,dx_m,dy_m"
+    kinds = [row.split(",")[0] for row in rows[1:]]
+    world, later = read_map(tmp_path / "w.gpkg"), read_map(tmp_path / "w.later.gpkg")
+    assert len(later) == len(world) - kinds.count("removed") + kinds.count("added")
+    moved = [row.split(",") for row in rows[1:] if row.startswith("moved")]
+    assert moved and all(abs(math.hypot(float(r[5]), float(r[6])) - 1.0) < 1e-3 for r in moved)
+    r = CliRunner().invoke(lbl, [*base, "-o", str(tmp_path / "x.gpkg"), "--changes", "gone=1"])
+    assert r.exit_code == 2 and "--changes" in r.output
