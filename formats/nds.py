@@ -10,13 +10,16 @@ its reference implementation.
 
 Quantisation (version 1): coordinates 1 NDS unit; belief 1/256; length, width, diameter, height
 1 mm; covariances as σx, σy in 0.1 mm and ρ in 1/1000 (the 2×2 matrix is symmetrised, ρ
-clipped to [−1, 1]). Ids, timestamps, subtypes and sensors are exact. Unknown properties
-(``LandmarkTable.extra``) are not stored.
+clipped to [−1, 1]). Ids, timestamps, subtypes and sensors are exact. The evidence of a map
+fused from several drives ([fleet]: ``lbl.landmarks.EVIDENCE_COLUMNS``) goes into a table of its
+own, ``evidence``, keyed by kind and id; other properties (``LandmarkTable.extra``) are not
+stored.
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import logging
 import math
@@ -39,7 +42,7 @@ from formats.maps import (
     table_lonlat,
 )
 from lbl.errors import FormatError
-from lbl.landmarks import Kind, LandmarkMap, LandmarkTable
+from lbl.landmarks import EVIDENCE_COLUMNS, Kind, LandmarkMap, LandmarkTable
 
 log = logging.getLogger("lbl")
 
@@ -77,6 +80,11 @@ _SCHEMA = """
 PRAGMA page_size = 1024;
 CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE tiles (tile_id INTEGER PRIMARY KEY, level INTEGER NOT NULL, blob BLOB NOT NULL);
+"""
+_EVIDENCE_SCHEMA = """
+CREATE TABLE evidence (kind INTEGER NOT NULL, id INTEGER NOT NULL, drives_in_view INTEGER,
+    drives_seen INTEGER, first_seen_ns INTEGER, last_seen_ns INTEGER, pass_belief REAL,
+    PRIMARY KEY (kind, id)) WITHOUT ROWID;
 """
 
 IntArray = NDArray[np.int64]
@@ -412,7 +420,9 @@ def write_nds(lmap: LandmarkMap, path: Path | str, *, level: int = TILE_LEVEL) -
         raise FormatError(f"NDS tile level must be 1…15, not {level}", where=str(path))
     md = stamp_metadata(lmap.metadata)
     tiles, subtypes, sensors = encode_tiles(lmap, level, where=str(path))
-    dropped = sorted({name for t in lmap.tables.values() for name in t.extra})
+    evidence = _evidence_rows(lmap, str(path))
+    kept = set(EVIDENCE_COLUMNS) if evidence else set()
+    dropped = sorted({name for t in lmap.tables.values() for name in t.extra} - kept)
     if dropped:
         log.warning("%s: the NDS-like format does not keep properties %s", path, dropped)
     meta = {
@@ -434,6 +444,9 @@ def write_nds(lmap: LandmarkMap, path: Path | str, *, level: int = TILE_LEVEL) -
                     "INSERT INTO tiles (tile_id, level, blob) VALUES (?, ?, ?)",
                     ((tid, level, blob) for tid, blob in sorted(tiles.items())),
                 )
+                if evidence:
+                    con.executescript(_EVIDENCE_SCHEMA)
+                    con.executemany("INSERT INTO evidence VALUES (?, ?, ?, ?, ?, ?, ?)", evidence)
                 con.commit()
         except sqlite3.Error as exc:
             raise FormatError(f"cannot write the SQLite file: {exc}", where=str(path)) from None
@@ -489,7 +502,61 @@ def read_nds(path: Path | str) -> LandmarkMap:
             where=where,
         )
     tables = {k: t.take(np.argsort(t.ids, kind="stable")) for k, t in lmap.tables.items()}
+    with contextlib.closing(sqlite3.connect(uri, uri=True)) as con:
+        tables = _with_evidence(con, tables, where)
     return LandmarkMap(tables=tables, metadata=lmap.metadata)
+
+
+def _evidence_rows(lmap: LandmarkMap, where: str) -> list[tuple[Any, ...]]:
+    """The rows of the ``evidence`` table: every landmark of the kinds whose table carries all
+    of :data:`EVIDENCE_COLUMNS` (none if a kind's ids are not unique: keyed by id)."""
+    rows: list[tuple[Any, ...]] = []
+    for kind, t in lmap.tables.items():
+        if not len(t) or not set(EVIDENCE_COLUMNS) <= set(t.extra):
+            continue
+        if np.unique(t.ids).size != len(t):
+            log.warning("%s: %s ids are not unique: its evidence is not kept", where, kind.value)
+            continue
+        cols = [np.asarray(t.extra[c]) for c in EVIDENCE_COLUMNS]
+        for i in range(len(t)):
+            ints = [int(cols[j][i]) for j in range(4)]
+            belief = float(cols[4][i])
+            rows.append((KIND_CODES[kind], int(t.ids[i]), *ints, belief))
+    return rows
+
+
+def _with_evidence(
+    con: sqlite3.Connection, tables: dict[Kind, LandmarkTable], where: str
+) -> dict[Kind, LandmarkTable]:
+    """``tables`` with the ``evidence`` table's columns, where the file has one."""
+    try:
+        found = con.execute(
+            "SELECT name FROM sqlite_master WHERE type = 'table' AND name = 'evidence'"
+        ).fetchone()
+        rows = con.execute("SELECT * FROM evidence").fetchall() if found else []
+    except sqlite3.Error as exc:
+        raise FormatError(f"cannot read the evidence table: {exc}", where=where) from None
+    by_key: dict[tuple[int, int], tuple[Any, ...]] = {}
+    for r in rows:
+        if len(r) != 7 or not all(isinstance(v, int) for v in r[:6]):
+            raise FormatError(f"evidence row {r!r} is not 6 integers and a number", where=where)
+        if not isinstance(r[6], (int, float)):
+            raise FormatError(f"evidence row {r!r}: pass_belief is not a number", where=where)
+        by_key[(r[0], r[1])] = r[2:]
+    out = dict(tables)
+    for kind, t in tables.items():
+        code = KIND_CODES[kind]
+        got = [by_key.get((code, int(i))) for i in t.ids]
+        if not len(t) or all(g is None for g in got):
+            continue
+        fill = (-1, -1, 0, 0, math.nan)
+        vals = [g if g is not None else fill for g in got]
+        extra = dict(t.extra)
+        for j, name in enumerate(EVIDENCE_COLUMNS):
+            dtype = np.float64 if name == "pass_belief" else np.int64
+            extra[name] = np.array([v[j] for v in vals], dtype=dtype)
+        out[kind] = dataclasses.replace(t, extra=extra)
+    return out
 
 
 def _read_meta(con: sqlite3.Connection, where: str) -> dict[str, Any]:

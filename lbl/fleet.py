@@ -40,7 +40,15 @@ from scipy.spatial import cKDTree
 from lbl.config import VehicleConfig
 from lbl.errors import InputError
 from lbl.frames import FloatArray, rotate_cov
-from lbl.landmarks import IntArray, Kind, LandmarkMap, LandmarkTable, Level, MapMetadata
+from lbl.landmarks import (
+    EVIDENCE_COLUMNS,
+    IntArray,
+    Kind,
+    LandmarkMap,
+    LandmarkTable,
+    Level,
+    MapMetadata,
+)
 from lbl.mapping import MotionSource, fov_visits, merge_polylines_grouped, merge_revisits
 from lbl.motion import MotionBuffer
 from lbl.plm import PlmOptions
@@ -55,15 +63,6 @@ __all__ = [
     "align_drive_maps",
     "fuse_drive_maps",
 ]
-
-#: The evidence columns of a fused map (``LandmarkTable.extra``; docs/formats.md).
-EVIDENCE_COLUMNS = (
-    "drives_in_view",
-    "drives_seen",
-    "first_seen_ns",
-    "last_seen_ns",
-    "pass_belief",
-)
 
 
 @dataclass(frozen=True)

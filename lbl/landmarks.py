@@ -403,6 +403,17 @@ class MapMetadata:
     notes: str = ""
 
 
+#: The evidence columns of a map fused from several drives (``LandmarkTable.extra``;
+#: :mod:`lbl.fleet`, docs/fleet.md).
+EVIDENCE_COLUMNS = (
+    "drives_in_view",
+    "drives_seen",
+    "first_seen_ns",
+    "last_seen_ns",
+    "pass_belief",
+)
+
+
 @dataclass(frozen=True, eq=False)
 class LandmarkMap:
     """A level-3 landmark map: one table per kind in the ENU frame of ``metadata``'s origin.

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -142,3 +143,23 @@ def test_config_and_inputs_are_checked() -> None:
         FleetConfig(pass_p_d=0.5, pass_beta=0.6)
     with pytest.raises(InputError, match="no drive map"):
         fuse_drive_maps([], CFG)
+
+
+@pytest.mark.parametrize("suffix", [".nds", ".gpkg", ".geojson", ".csv", ".gml"])
+def test_the_evidence_survives_every_map_format(tmp_path: Path, suffix: str) -> None:
+    from formats.maps import read_map, write_map
+
+    rng = np.random.default_rng(5)
+    poles, dashes = _world(rng)
+    res = fuse_drive_maps([_drive_map(poles, dashes, rng=rng, t0=i) for i in range(3)], CFG)
+    path = tmp_path / f"fleet{suffix}"
+    write_map(res.map, path)
+    back = read_map(path)
+    for kind in (Kind.PO, Kind.DL):
+        a, b = res.map[kind], back[kind]
+        assert len(a) == len(b) > 0
+        order = np.argsort(b.ids)
+        for name in EVIDENCE_COLUMNS:
+            want = np.asarray(a.extra[name], dtype=float)
+            got = np.asarray(b.extra[name], dtype=float)[order]
+            assert np.allclose(got, want, rtol=1e-12, atol=1e-9), (kind, name)
