@@ -148,6 +148,9 @@ def _register() -> None:
     from cli import sprtfit_cmd
 
     lbl.add_command(sprtfit_cmd.sprt_fit)
+    from cli import update_cmd
+
+    lbl.add_command(update_cmd.update)
     from cli import warmup_cmd
 
     lbl.add_command(warmup_cmd.warm_up)

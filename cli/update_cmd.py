@@ -1,0 +1,136 @@
+"""``lbl update``: a map brought up to date by new drives (docs/fleet.md)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import click
+
+from cli.common import (
+    DriveTimeBar,
+    check_paths,
+    compile_notice,
+    echo,
+    echo_json,
+    echo_written,
+    load_config,
+    written,
+)
+
+
+@click.command("update")
+@click.argument(
+    "map_path", metavar="MAP", type=click.Path(exists=True, dir_okay=False, path_type=Path)
+)
+@click.argument(
+    "drives", nargs=-1, required=True, type=click.Path(exists=True, file_okay=False, path_type=Path)
+)
+@click.option(
+    "-o",
+    "--output",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="The updated map (.gml .nds .csv .gpkg .geojson).",
+)
+@click.option(
+    "--changes",
+    "changes_path",
+    type=click.Path(path_type=Path),
+    help="Also write every landmark's change (kept, removed, added, moved) as GeoJSON points.",
+)
+@click.option(
+    "--config",
+    "config_path",
+    type=click.Path(exists=True, dir_okay=False),
+    help="Vehicle config XML (default: the one the drives record, else the bundled one).",
+)
+@click.option(
+    "--motion",
+    type=click.Choice(["reference", "gnss"]),
+    default="reference",
+    show_default=True,
+    help="What placed the new drives' maps: the reference, or ego-motion with GNSS.",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+def update(
+    *,
+    map_path: Path,
+    drives: tuple[Path, ...],
+    output: Path,
+    changes_path: Path | None,
+    config_path: str | None,
+    motion: str,
+    as_json: bool,
+) -> None:
+    """Update MAP with DRIVES (ingested NAME.drive folders) of the same roads.
+
+    Each drive is mapped, aligned to MAP (which stays the frame) and fused with the others and
+    with MAP. A landmark seen again keeps its id and its evidence grows; one the drives passed
+    without seeing it three times in a row is removed (a change detector over the passes); one
+    only the new drives have is added once three drives confirm it; a removed and an added one
+    within 3 m are one that moved (it keeps its id). docs/fleet.md has the rules.
+
+    \b
+    Example:
+      lbl update out/map.gpkg out/later-*.drive -o out/map-new.gpkg --changes out/changes.geojson
+    """
+    from formats.changes import write_changes_geojson
+    from formats.drive import read_drive
+    from formats.io import atomic_set
+    from formats.maps import map_format, read_map, write_map
+    from lbl.errors import UsageError
+    from lbl.fleet import DriveMap, FleetConfig
+    from lbl.frames import LocalFrame
+    from lbl.map_update import UpdateConfig, update_map
+    from lbl.mapping import MotionSource, build_map
+
+    map_format(output, writing=True)
+    real = [d.resolve() for d in drives]
+    if len(set(real)) != len(real):
+        raise UsageError("a drive is given twice")
+    inputs = {"MAP": map_path, **{f"DRIVE {i + 1}": d for i, d in enumerate(drives)}}
+    check_paths(
+        inputs={**inputs, "--config": config_path},
+        outputs={"-o": output, "--changes": changes_path},
+        suffixes={"--changes": (".geojson", ".json")},
+    )
+    cfg = load_config(config_path, drives=list(drives))
+    old = read_map(map_path)
+    frame = LocalFrame(old.metadata.lon0_deg, old.metadata.lat0_deg)
+    compile_notice()
+    maps = []
+    for k, path in enumerate(drives):
+        data = read_drive(path)
+        bar = DriveTimeBar(f"mapping {k + 1}/{len(drives)}")
+        try:
+            res = build_map(data, cfg, source=MotionSource(motion), frame=frame, progress=bar)
+        finally:
+            bar.close()
+        maps.append(DriveMap(data.drive_id, res.map, res.global_motion))
+    result = update_map(
+        old, maps, cfg, UpdateConfig(fleet=FleetConfig.for_motion(MotionSource(motion)))
+    )
+    with atomic_set(output, changes_path) as (t_map, t_changes):
+        assert t_map is not None
+        write_map(result.map, t_map)
+        if t_changes is not None:
+            write_changes_geojson(result.changes, frame, t_changes)
+    counts = result.counts()
+    summary: dict[str, Any] = {
+        "map": str(output),
+        "landmarks": result.map.counts(),
+        "changes": counts,
+        "drives": [m.drive_id for m in maps],
+        "written": (files := written(output, changes_path)),
+    }
+    if as_json:
+        echo_json(summary)
+        return
+    echo(
+        f"update: {map_path} with {len(maps)} drive(s): {counts['kept']} kept, "
+        f"{counts['removed']} removed, {counts['added']} added, {counts['moved']} moved"
+    )
+    lm = result.map.counts()
+    echo(f"map: {output} ({', '.join(f'{k} {v}' for k, v in lm.items())})")
+    echo_written(files)
