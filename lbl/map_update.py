@@ -11,9 +11,11 @@ which does not move), the new drive maps are fused among themselves (the tree of
   cap so that a long history can still fall);
 * **removed** — a landmark of the map that the new drives passed without seeing it: a change,
   so not the SPRT's "is it real" (a long history would outvote any number of misses) but a
-  change detector, Page's CUSUM over the same pass increments — a miss adds
-  ln((1 − β_pass)/(1 − P_pass)), a hit subtracts ln(P_pass/β_pass), the sum never falls below
-  0 — removed once it reaches −B (4.6: three misses in a row with the defaults);
+  change detector, Page's CUSUM over the passes with the landmark's own pass rate p (its
+  history, seen / in view, with P_pass as a prior of two passes, and never above P_pass) — a
+  miss adds ln((1 − β_pass)/(1 − p)), a hit subtracts ln(p/β_pass), the sum never falls below
+  0 — removed once it reaches −B (4.6: three misses in a row for a landmark every pass mapped,
+  seven for one mapped on a pass of three);
 * **added** — in the new drives only, once its pass belief reaches the SPRT's confirmation
   threshold A (three drives of three; a new id above the map's);
 * **moved** — a removed landmark and an added one of the same kind and subtype within
@@ -51,6 +53,9 @@ from lbl.motion import MotionBuffer
 from lbl.sprt import SprtThresholds
 
 __all__ = ["CHANGE_KINDS", "MapChangeRecord", "UpdateConfig", "UpdateResult", "update_map"]
+
+#: Weight, in passes, of ``P_pass`` as the prior of a landmark's own pass rate.
+PRIOR_PASSES = 2.0
 
 #: The change of every landmark an update reports.
 CHANGE_KINDS = ("kept", "removed", "added", "moved")
@@ -346,8 +351,17 @@ def _judge(
     has = old_of >= 0
     belief = np.where(has, hist["pass_belief"][prior], 0.0)
     score = np.where(has, hist["change_score"][prior], 0.0)
+    # each landmark's own pass rate from its history, P_pass the prior of weight PRIOR_PASSES:
+    # one at the edge of the sensors' reach, mapped on one pass of three, is not gone after
+    # three misses; one mapped on every pass is
+    seen_before = np.where(has, hist["drives_seen"][prior], 0)
+    view_before = np.maximum(np.where(has, hist["drives_in_view"][prior], 0), seen_before)
+    rate = (seen_before + PRIOR_PASSES * fc.pass_p_d) / (view_before + PRIOR_PASSES)
+    rate = np.clip(rate, fc.pass_beta + 1e-3, fc.pass_p_d)  # never surer than P_pass
+    gone_if_missed = np.log((1.0 - fc.pass_beta) / (1.0 - rate))
+    there_if_seen = np.log(rate / fc.pass_beta)
     for j in order:
-        step = np.where(seen[:, j], -fc.hit, np.where(view[:, j], -fc.miss, 0.0))
+        step = np.where(seen[:, j], -there_if_seen, np.where(view[:, j], gone_if_missed, 0.0))
         score = np.maximum(0.0, score + step)
     hits, misses = seen.sum(axis=1), (view & ~seen).sum(axis=1)
     belief = np.minimum(belief + hits * fc.hit + misses * fc.miss, cap)
