@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -197,11 +198,10 @@ def _map_fleet(
     as_json: bool,
 ) -> None:
     """``lbl map`` of several drives: one map each, aligned and fused (lbl.fleet)."""
-    from formats.drive import read_drive
     from formats.maps import write_map
     from lbl.errors import UsageError
-    from lbl.fleet import DriveMap, FleetConfig, fuse_drive_maps
-    from lbl.mapping import MotionSource, build_map, frame_for
+    from lbl.fleet import FleetConfig, fuse_drive_maps
+    from lbl.mapping import MotionSource
 
     tracks, report, seed = options
     if tracks is not None or report is not None:
@@ -216,16 +216,7 @@ def _map_fleet(
     check_paths(inputs={**inputs, "--config": config_path}, outputs={"-o": output})
     cfg = load_config(config_path, seed=seed, sensors=sensors, drives=list(drives))
     compile_notice()
-    frame, drive_maps = None, []
-    for k, path in enumerate(drives):
-        data = read_drive(path)
-        frame = frame or frame_for(data)
-        bar = DriveTimeBar(f"mapping {k + 1}/{len(drives)}")
-        try:
-            result = build_map(data, cfg, source=MotionSource(motion), frame=frame, progress=bar)
-        finally:
-            bar.close()
-        drive_maps.append(DriveMap(data.drive_id, result.map, result.global_motion))
+    drive_maps = map_each(drives, cfg, motion, frame=None)
     fleet = fuse_drive_maps(drive_maps, cfg, FleetConfig.for_motion(MotionSource(motion)))
     write_map(fleet.map, output)
     drives_info: list[dict[str, Any]] = [
@@ -260,6 +251,26 @@ def _map_fleet(
     echo(f"fusion: {steps}")
     echo(f"map: {output} ({_counts(fleet.map.counts())}) from {len(drives)} drives")
     echo_written(files)
+
+
+def map_each(drives: Sequence[Path], cfg: Any, motion: str, *, frame: Any) -> list[Any]:
+    """Every drive mapped on its own (a progress bar each) in one ENU frame (``None``: the
+    first drive's): the :class:`lbl.fleet.DriveMap` of each, for a fusion or an update."""
+    from formats.drive import read_drive
+    from lbl.fleet import DriveMap
+    from lbl.mapping import MotionSource, build_map, frame_for
+
+    out = []
+    for k, path in enumerate(drives):
+        data = read_drive(path)
+        frame = frame or frame_for(data)
+        bar = DriveTimeBar(f"mapping {k + 1}/{len(drives)}")
+        try:
+            result = build_map(data, cfg, source=MotionSource(motion), frame=frame, progress=bar)
+        finally:
+            bar.close()
+        out.append(DriveMap(data.drive_id, result.map, result.global_motion))
+    return out
 
 
 def _check_map_name(output: Path) -> None:

@@ -8,7 +8,6 @@ from typing import Any
 import click
 
 from cli.common import (
-    DriveTimeBar,
     check_paths,
     compile_notice,
     echo,
@@ -75,15 +74,15 @@ def update(
     Example:
       lbl update out/map.gpkg out/later-*.drive -o out/map-new.gpkg --changes out/changes.geojson
     """
+    from cli.map_cmd import map_each
     from formats.changes import write_changes_geojson
-    from formats.drive import read_drive
     from formats.io import atomic_set
     from formats.maps import map_format, read_map, write_map
     from lbl.errors import UsageError
-    from lbl.fleet import DriveMap, FleetConfig
+    from lbl.fleet import FleetConfig
     from lbl.frames import LocalFrame
     from lbl.map_update import UpdateConfig, update_map
-    from lbl.mapping import MotionSource, build_map
+    from lbl.mapping import MotionSource
 
     map_format(output, writing=True)
     real = [d.resolve() for d in drives]
@@ -99,15 +98,7 @@ def update(
     old = read_map(map_path)
     frame = LocalFrame(old.metadata.lon0_deg, old.metadata.lat0_deg)
     compile_notice()
-    maps = []
-    for k, path in enumerate(drives):
-        data = read_drive(path)
-        bar = DriveTimeBar(f"mapping {k + 1}/{len(drives)}")
-        try:
-            res = build_map(data, cfg, source=MotionSource(motion), frame=frame, progress=bar)
-        finally:
-            bar.close()
-        maps.append(DriveMap(data.drive_id, res.map, res.global_motion))
+    maps = map_each(drives, cfg, motion, frame=frame)
     result = update_map(
         old, maps, cfg, UpdateConfig(fleet=FleetConfig.for_motion(MotionSource(motion)))
     )
