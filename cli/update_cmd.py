@@ -51,6 +51,9 @@ from cli.common import (
     show_default=True,
     help="What placed the new drives' maps: the reference, or ego-motion with GNSS.",
 )
+@click.option(
+    "--report", type=click.Path(path_type=Path), help="Write a PDF of the changes on the route."
+)
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def update(
     *,
@@ -60,6 +63,7 @@ def update(
     changes_path: Path | None,
     config_path: str | None,
     motion: str,
+    report: Path | None,
     as_json: bool,
 ) -> None:
     """Update MAP with DRIVES (ingested NAME.drive folders) of the same roads.
@@ -72,7 +76,8 @@ def update(
 
     \b
     Example:
-      lbl update out/map.gpkg out/later-*.drive -o out/map-new.gpkg --changes out/changes.geojson
+      lbl update out/map.gpkg out/later-*.drive -o out/map-new.gpkg \
+          --changes out/changes.geojson --report out/update.pdf
     """
     from cli.map_cmd import map_each
     from formats.changes import write_changes_geojson
@@ -91,7 +96,7 @@ def update(
     inputs = {"MAP": map_path, **{f"DRIVE {i + 1}": d for i, d in enumerate(drives)}}
     check_paths(
         inputs={**inputs, "--config": config_path},
-        outputs={"-o": output, "--changes": changes_path},
+        outputs={"-o": output, "--changes": changes_path, "--report": report},
         suffixes={"--changes": (".geojson", ".json")},
     )
     cfg = load_config(config_path, drives=list(drives))
@@ -102,18 +107,22 @@ def update(
     result = update_map(
         old, maps, cfg, UpdateConfig(fleet=FleetConfig.for_motion(MotionSource(motion)))
     )
-    with atomic_set(output, changes_path) as (t_map, t_changes):
+    with atomic_set(output, changes_path, report) as (t_map, t_changes, t_pdf):
         assert t_map is not None
         write_map(result.map, t_map)
         if t_changes is not None:
             write_changes_geojson(result.changes, frame, t_changes)
+        if t_pdf is not None:
+            from reports.update_report import write_update_report
+
+            write_update_report(result, t_pdf, title=f"lbl update {map_path.name}")
     counts = result.counts()
     summary: dict[str, Any] = {
         "map": str(output),
         "landmarks": result.map.counts(),
         "changes": counts,
         "drives": [m.drive_id for m in maps],
-        "written": (files := written(output, changes_path)),
+        "written": (files := written(output, changes_path, report)),
     }
     if as_json:
         echo_json(summary)

@@ -114,11 +114,13 @@ class UpdateResult:
             ``change_score``).
         changes: every landmark of the map before and every added one.
         alignments: the motion applied to each new drive map.
+        trajectories: the new drives' poses after it (ENU of the map), for a report.
     """
 
     map: LandmarkMap
     changes: tuple[MapChangeRecord, ...]
     alignments: tuple[Alignment, ...]
+    trajectories: tuple[MotionBuffer, ...] = ()
 
     def counts(self) -> dict[str, int]:
         """How many landmarks had each change."""
@@ -243,7 +245,9 @@ def update_map(
         + ", ".join(d.drive_id for d in drives),
         created_utc=max([lmap.metadata.created_utc, *(d.map.metadata.created_utc for d in drives)]),
     )
-    return UpdateResult(LandmarkMap(tables, meta), tuple(changes), tuple(alignments))
+    return UpdateResult(
+        LandmarkMap(tables, meta), tuple(changes), tuple(alignments), tuple(trajectories)
+    )
 
 
 def _in_view(

@@ -38,13 +38,14 @@ def test_update_finds_the_pole_gone_and_the_new_one(tmp_path: Path) -> None:
     m0 = tmp_path / "m0.gpkg"
     r = CliRunner().invoke(lbl, ["map", str(old), "--config", str(cfg), "-o", str(m0)])
     assert r.exit_code == 0, r.output
-    m1, changes = tmp_path / "m1.gpkg", tmp_path / "changes.geojson"
+    m1, changes, pdf = tmp_path / "m1.gpkg", tmp_path / "changes.geojson", tmp_path / "u.pdf"
     args = ["update", str(m0), *map(str, new), "--config", str(cfg), "-o", str(m1),
-            "--changes", str(changes), "--json"]  # fmt: skip
+            "--changes", str(changes), "--report", str(pdf), "--json"]  # fmt: skip
     r = CliRunner().invoke(lbl, args)
     assert r.exit_code == 0, r.output
     summary = json.loads(r.stdout)
     assert summary["changes"] == {"kept": 4, "removed": 1, "added": 1, "moved": 0}
+    assert pdf.read_bytes()[:4] == b"%PDF" and str(pdf) in summary["written"]
     before, after = read_map(m0)[Kind.PO], read_map(m1)[Kind.PO]
     assert len(after) == 5 and set(before.ids) - set(after.ids) != set()
     assert len(set(before.ids) & set(after.ids)) == 4  # the kept poles keep their ids
