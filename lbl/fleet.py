@@ -396,18 +396,31 @@ def _window_round(
     """One round of per-window translations, as :func:`_rigid_round` (the paired landmarks
     within half a window of each knot)."""
     n = len(feats)
-    half = config.align_window_s * 0.5e9
     moved = [f.moved(a) for f, a in zip(feats, al, strict=True)]
     new = []
     for a, p in zip(al, _all_pairs(moved, feats, config.align_radius_m), strict=True):
         src, target, t, count = p.targets()
-        corr = np.zeros_like(a.shift_m)
-        near = np.abs(t[None, :] - a.knots_ns[:, None]) <= half  # (K, P)
-        for k in np.flatnonzero(near.sum(axis=1) >= config.min_pairs):
-            m = near[k]
-            corr[k] = _shift_fit(target[m] - src[m], config.huber_m, count[m])
+        corr = _knot_shifts(a, target - src, t, config, count)
         new.append(replace(a, shift_m=a.shift_m + corr * (n - 1) / n))
     return new
+
+
+def _knot_shifts(
+    a: Alignment,
+    diff: FloatArray,
+    t_ns: IntArray,
+    config: FleetConfig,
+    weights: FloatArray | None = None,
+) -> FloatArray:
+    """(K, 2) the robust mean of the pairs' differences ``diff`` (P, 2; stamps ``t_ns``)
+    within half a window of each of ``a``'s knots (0 where fewer than ``min_pairs``)."""
+    corr = np.zeros_like(a.shift_m)
+    near = np.abs(t_ns[None, :] - a.knots_ns[:, None]) <= config.align_window_s * 0.5e9  # (K, P)
+    for k in np.flatnonzero(near.sum(axis=1) >= config.min_pairs):
+        m = near[k]
+        w = None if weights is None else weights[m]
+        corr[k] = _shift_fit(diff[m], config.huber_m, w)
+    return corr
 
 
 def _placement_sigma(
@@ -421,10 +434,15 @@ def _placement_sigma(
     sigma = np.zeros(len(feats))
     for i, p in enumerate(_all_pairs(moved, feats, config.align_radius_m)):
         if p.row.size >= config.min_pairs:
-            d = p.src - p.dst
-            mad = np.median(np.abs(d - np.median(d, axis=0)), axis=0)
-            sigma[i] = float(np.mean(1.4826 * mad)) / math.sqrt(2.0)
+            sigma[i] = _mad_sigma(p.src - p.dst) / math.sqrt(2.0)
     return sigma
+
+
+def _mad_sigma(diff: FloatArray) -> float:
+    """The per-axis σ of differences (P, 2), robustly: 1.4826 × the median absolute deviation
+    about the median, averaged over the two axes, metres."""
+    mad = np.median(np.abs(diff - np.median(diff, axis=0)), axis=0)
+    return float(np.mean(1.4826 * mad))
 
 
 def _moved_table(t: LandmarkTable, a: Alignment, sigma: float) -> LandmarkTable:
@@ -534,19 +552,49 @@ def _fuse_tree(nodes: list[_Fused], vehicle: VehicleConfig) -> _Fused:
 
 def _fuse_two(a: _Fused, b: _Fused, vehicle: VehicleConfig) -> _Fused:
     table = LandmarkTable.concat([a.table, b.table])
+    seen = np.concatenate([a.seen, b.seen])
+    first, last = np.concatenate([a.first_ns, b.first_ns]), np.concatenate([a.last_ns, b.last_ns])
+    return _fuse_rows(table, seen, first, last, vehicle)[0]
+
+
+def _fuse_rows(
+    table: LandmarkTable,
+    seen: NDArray[np.bool_],
+    first: IntArray,
+    last: IntArray,
+    vehicle: VehicleConfig,
+) -> tuple[_Fused, list[IntArray]]:
+    """The rows of ``table`` (each with the drives it rests on and its first and last stamp)
+    fused with the map management's gates (PO, DL: revisits; PL: the fragment merge), and for
+    each fused row the input rows in it."""
     if table.kind is Kind.PL:
         tfm = vehicle.tfm
         fused, groups = merge_polylines_grouped(table, tfm.pl_merge, tfm.rdp_tolerance_m)
     else:
         fused, groups = merge_revisits(table, vehicle.association)
-    seen = np.concatenate([a.seen, b.seen])
-    first, last = np.concatenate([a.first_ns, b.first_ns]), np.concatenate([a.last_ns, b.last_ns])
-    return _Fused(
+    out = _Fused(
         fused,
         np.array([seen[g].any(axis=0) for g in groups], dtype=bool).reshape(-1, seen.shape[1]),
         np.array([first[g].min() for g in groups], dtype=np.int64),
         np.array([last[g].max() for g in groups], dtype=np.int64),
     )
+    return out, groups
+
+
+def _in_view(
+    table: LandmarkTable, trajectories: Sequence[MotionBuffer], vehicle: VehicleConfig
+) -> NDArray[np.bool_]:
+    """(N, D) whether each landmark was inside some sensor's FOV (≥ ``min_in_fov_s``, the pass
+    check's rule) on each drive."""
+    out = np.zeros((len(table), len(trajectories)), dtype=bool)
+    fovs = [s.fov_vrf for s in vehicle.enabled_sensors if table.kind in s.kinds]
+    if not len(table) or not fovs:
+        return out
+    pc = vehicle.tfm.pass_check
+    for j, traj in enumerate(trajectories):
+        v = fov_visits(table.anchor, traj, fovs, gap_s=pc.visit_gap_s, min_in_fov_s=pc.min_in_fov_s)
+        out[:, j] = v.count() > 0
+    return out
 
 
 def _evidence(
@@ -557,16 +605,8 @@ def _evidence(
     cfg: FleetConfig,
 ) -> dict[str, np.ndarray]:
     """The evidence columns of the fused rows (module docstring, step 4)."""
-    table, seen = fused.table, fused.seen
-    fovs = [s.fov_vrf for s in vehicle.enabled_sensors if table.kind in s.kinds]
-    in_view = seen.copy()
-    if len(table) and fovs:
-        pc = vehicle.tfm.pass_check
-        for j, traj in enumerate(trajectories):
-            v = fov_visits(
-                table.anchor, traj, fovs, gap_s=pc.visit_gap_s, min_in_fov_s=pc.min_in_fov_s
-            )
-            in_view[:, j] |= v.count() > 0
+    seen = fused.seen
+    in_view = _in_view(fused.table, trajectories, vehicle) | seen
     hits = seen.sum(axis=1)
     misses = (in_view & ~seen).sum(axis=1)
     return {

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -38,17 +39,19 @@ from lbl.fleet import (
     DriveMap,
     FleetConfig,
     _Features,
+    _fuse_rows,
     _fuse_tree,
     _Fused,
+    _in_view,
+    _knot_shifts,
     _knots,
+    _mad_sigma,
     _moved_table,
     _moved_trajectory,
     _rigid_fit,
-    _shift_fit,
 )
 from lbl.frames import FloatArray
 from lbl.landmarks import Kind, LandmarkMap, LandmarkTable, Level
-from lbl.mapping import fov_visits, merge_polylines_grouped, merge_revisits
 from lbl.motion import MotionBuffer
 from lbl.sprt import SprtThresholds
 
@@ -157,43 +160,27 @@ def _align_to(ref: _Features, drive: DriveMap, config: FleetConfig) -> tuple[Ali
     if config.align_window_s > 0:
         k = _knots(drive, config.align_window_s)
         a = replace(a, knots_ns=k, shift_m=np.repeat(a.shift_m[:1], k.size, axis=0))
-        half = config.align_window_s * 0.5e9
         for _ in range(config.align_rounds):
             src, dst, t = pairs(a)
-            corr = np.zeros_like(a.shift_m)
-            near = np.abs(t[None, :] - a.knots_ns[:, None]) <= half
-            for i in np.flatnonzero(near.sum(axis=1) >= config.min_pairs):
-                corr[i] = _shift_fit(dst[near[i]] - src[near[i]], config.huber_m)
-            a = replace(a, shift_m=a.shift_m + corr)
+            a = replace(a, shift_m=a.shift_m + _knot_shifts(a, dst - src, t, config))
     src, dst, _t = pairs(a)
-    if src.shape[0] < config.min_pairs:
-        return a, 0.0
-    diff = src - dst
-    mad = np.median(np.abs(diff - np.median(diff, axis=0)), axis=0)
-    return a, float(np.mean(1.4826 * mad))
+    return a, (_mad_sigma(src - dst) if src.shape[0] >= config.min_pairs else 0.0)
 
 
 def _history(old: LandmarkTable, cfg: FleetConfig) -> dict[str, np.ndarray]:
     """The map's own evidence (a map of one drive: seen once, in view once)."""
-    n = len(old)
-    ex = old.extra
-
-    def col(name: str, default: float, dtype: type) -> np.ndarray:
-        if name in ex:
-            return np.asarray(ex[name], dtype=dtype)
-        return np.full(n, default, dtype=dtype)
-
+    n, ex = len(old), old.extra
+    defaults: dict[str, tuple[Any, type]] = {
+        "drives_in_view": (1, np.int64),
+        "drives_seen": (1, np.int64),
+        "first_seen_ns": (old.timestamp_ns, np.int64),
+        "last_seen_ns": (old.timestamp_ns, np.int64),
+        "pass_belief": (cfg.hit, np.float64),
+        "change_score": (0.0, np.float64),
+    }
     return {
-        "drives_in_view": col("drives_in_view", 1, np.int64),
-        "drives_seen": col("drives_seen", 1, np.int64),
-        "first_seen_ns": col("first_seen_ns", 0, np.int64)
-        if "first_seen_ns" in ex
-        else old.timestamp_ns.copy(),
-        "last_seen_ns": col("last_seen_ns", 0, np.int64)
-        if "last_seen_ns" in ex
-        else old.timestamp_ns.copy(),
-        "pass_belief": col("pass_belief", cfg.hit, np.float64),
-        "change_score": col("change_score", 0.0, np.float64),
+        name: np.array(np.broadcast_to(ex.get(name, default), (n,)), dtype=dtype)
+        for name, (default, dtype) in defaults.items()
     }
 
 
@@ -248,21 +235,6 @@ def update_map(
     return UpdateResult(
         LandmarkMap(tables, meta), tuple(changes), tuple(alignments), tuple(trajectories)
     )
-
-
-def _in_view(
-    table: LandmarkTable, trajectories: list[MotionBuffer], vehicle: VehicleConfig
-) -> np.ndarray:
-    """(N, D) whether each landmark was in some sensor's view on each new drive."""
-    out = np.zeros((len(table), len(trajectories)), dtype=bool)
-    fovs = [s.fov_vrf for s in vehicle.enabled_sensors if table.kind in s.kinds]
-    if not len(table) or not fovs:
-        return out
-    pc = vehicle.tfm.pass_check
-    for j, traj in enumerate(trajectories):
-        v = fov_visits(table.anchor, traj, fovs, gap_s=pc.visit_gap_s, min_in_fov_s=pc.min_in_fov_s)
-        out[:, j] = v.count() > 0
-    return out
 
 
 def _update_kind(
@@ -320,20 +292,12 @@ def _match(
     """The map's landmarks fused with the new drives' under the map management's gates, and
     (N,) the map row each fused row holds (−1: only new drives')."""
     n_old, d = len(old), new.seen.shape[1]
-    table = LandmarkTable.concat([old, new.table])
-    if table.kind is Kind.PL:
-        tfm = vehicle.tfm
-        fused, groups = merge_polylines_grouped(table, tfm.pl_merge, tfm.rdp_tolerance_m)
-    else:
-        fused, groups = merge_revisits(table, vehicle.association)
-    seen_rows = np.concatenate([np.zeros((n_old, d), dtype=bool), new.seen])
-    first = np.concatenate([hist["first_seen_ns"], new.first_ns])
-    last = np.concatenate([hist["last_seen_ns"], new.last_ns])
-    both = _Fused(
-        fused,
-        np.array([seen_rows[g].any(axis=0) for g in groups], dtype=bool).reshape(-1, d),
-        np.array([first[g].min() for g in groups], dtype=np.int64),
-        np.array([last[g].max() for g in groups], dtype=np.int64),
+    both, groups = _fuse_rows(
+        LandmarkTable.concat([old, new.table]),
+        np.concatenate([np.zeros((n_old, d), dtype=bool), new.seen]),
+        np.concatenate([hist["first_seen_ns"], new.first_ns]),
+        np.concatenate([hist["last_seen_ns"], new.last_ns]),
+        vehicle,
     )
     old_of = np.array([int(g[0]) if g[0] < n_old else -1 for g in groups], dtype=np.int64)
     return both, old_of
