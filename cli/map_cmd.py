@@ -130,7 +130,7 @@ def map_(
     from lbl.sprt import SprtThresholds
     from reports.map_report import write_map_report
 
-    _check_map_name(output)
+    check_map_name(output)
     check_paths(
         inputs={"DRIVE": drive, "--config": config_path},
         outputs={"-o": output, "--tracks": tracks, "--report": report},
@@ -207,11 +207,8 @@ def _map_fleet(
     if tracks is not None or report is not None:
         flag = "--tracks" if tracks is not None else "--report"
         raise UsageError(f"{flag} is for one drive: map the drives one by one for it")
-    real = [d.resolve() for d in drives]  # ../x, ./x/ and a symlink to x are all x
-    dupes = [d for d, r in zip(drives, real, strict=True) if real.count(r) > 1]
-    if dupes:
-        raise UsageError(f"drive given twice: {dupes[0]} ({real[drives.index(dupes[0])]})")
-    _check_map_name(output)
+    refuse_repeated(drives)
+    check_map_name(output)
     inputs = {f"DRIVE {i + 1}": d for i, d in enumerate(drives)}
     check_paths(inputs={**inputs, "--config": config_path}, outputs={"-o": output})
     cfg = load_config(config_path, seed=seed, sensors=sensors, drives=list(drives))
@@ -273,14 +270,25 @@ def map_each(drives: Sequence[Path], cfg: Any, motion: str, *, frame: Any) -> li
     return out
 
 
-def _check_map_name(output: Path) -> None:
+def refuse_repeated(drives: Sequence[Path]) -> None:
+    """A usage error for a drive given twice, however spelled (../x, ./x/ and a symlink to x
+    are all x)."""
+    from lbl.errors import UsageError
+
+    real = [d.resolve() for d in drives]
+    dupes = [d for d, r in zip(drives, real, strict=True) if real.count(r) > 1]
+    if dupes:
+        raise UsageError(f"drive given twice: {dupes[0]} ({real[drives.index(dupes[0])]})")
+
+
+def check_map_name(output: Path, command: str = "lbl map") -> None:
     """A map file name with a known extension, before the work (``-`` is no file here)."""
     from formats.maps import map_format
     from lbl.errors import UsageError
 
     if str(output) == "-":
         raise UsageError(
-            "lbl map writes a file, not standard output",
+            f"{command} writes a file, not standard output",
             hint="give -o a name ending in .gml .nds .csv .gpkg or .geojson; "
             "`lbl convert MAP - --to geojson` prints a map",
         )

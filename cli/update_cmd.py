@@ -79,20 +79,17 @@ def update(
       lbl update out/map.gpkg out/later-*.drive -o out/map-new.gpkg \
           --changes out/changes.geojson --report out/update.pdf
     """
-    from cli.map_cmd import map_each
+    from cli.map_cmd import check_map_name, map_each, refuse_repeated
     from formats.changes import write_changes_geojson
     from formats.io import atomic_set
-    from formats.maps import map_format, read_map, write_map
-    from lbl.errors import UsageError
+    from formats.maps import read_map, write_map
     from lbl.fleet import FleetConfig
     from lbl.frames import LocalFrame
     from lbl.map_update import UpdateConfig, update_map
     from lbl.mapping import MotionSource
 
-    map_format(output, writing=True)
-    real = [d.resolve() for d in drives]
-    if len(set(real)) != len(real):
-        raise UsageError("a drive is given twice")
+    check_map_name(output, command="lbl update")
+    refuse_repeated(drives)
     inputs = {"MAP": map_path, **{f"DRIVE {i + 1}": d for i, d in enumerate(drives)}}
     check_paths(
         inputs={**inputs, "--config": config_path},
