@@ -20,7 +20,6 @@ GeoPackage goes through geopandas/pyogrio (GDAL).
 
 from __future__ import annotations
 
-import hashlib
 import itertools
 import json
 import logging
@@ -39,8 +38,9 @@ from formats.io import (
     csv_problem,
     json_loads,
     refuse_cut_csv,
-    sha256_file,
+    sidecar_is_stale,
     sidecar_path,
+    write_csv_with_sidecar,
 )
 from formats.maps import (
     COORD_DECIMALS,
@@ -439,14 +439,7 @@ def write_csv(lmap: LandmarkMap, path: Path | str) -> None:
     read (a warning: a CSV edited by hand is told the same way, and keeps its metadata)."""
     _warn_degenerate(lmap, str(path))
     md = stamp_metadata(lmap.metadata)
-    text = dumps_csv(lmap)
-    digest = hashlib.sha256(text.encode("utf-8")).hexdigest()
-    doc = {"lbl_metadata": metadata_to_dict(md), "csv_sha256": digest}
-    side = json.dumps(doc, indent=2, ensure_ascii=False)
-    with atomic_path(sidecar_path(path)) as tmp:
-        tmp.write_text(side + "\n", encoding="utf-8")
-    with atomic_path(path) as tmp:
-        tmp.write_text(text, encoding="utf-8")
+    write_csv_with_sidecar(path, dumps_csv(lmap), {"lbl_metadata": metadata_to_dict(md)})
 
 
 def read_csv(path: Path | str) -> LandmarkMap:
@@ -498,8 +491,7 @@ def _sidecar_matches(path: Path, doc: dict[str, Any]) -> None:
     """Warn about a sidecar that records the sha256 of another CSV than ``path``'s: a CSV
     edited by hand (its metadata is still the map's, mostly), or a write a kill interrupted
     between the two renames (the metadata of the other version). Its metadata is used."""
-    want = doc.get("csv_sha256")
-    if isinstance(want, str) and want != sha256_file(path):
+    if sidecar_is_stale(path, doc):
         log.warning(
             "%s: the metadata sidecar was written for another version of this CSV (edited by "
             "hand, or a write that was interrupted): its metadata is used as it is",

@@ -237,6 +237,35 @@ def sidecar_path(path: Path | str) -> Path:
     return p.with_name(p.name + ".meta.json")
 
 
+def write_csv_with_sidecar(
+    path: Path | str,
+    text: str,
+    doc: dict[str, Any],
+    *,
+    sort_keys: bool = False,
+    ensure_ascii: bool = False,
+) -> None:
+    """A CSV and its sidecar ``NAME.csv.meta.json`` (``doc`` plus ``csv_sha256``, the CSV's
+    sha256), each atomically, the sidecar first. Two files cannot be renamed into place as one:
+    the hash lets a reader tell a pair a kill left half old, half new, or a CSV edited since
+    (:func:`sidecar_is_stale`)."""
+    digest = hashlib.sha256(text.encode("utf-8")).hexdigest()
+    side = json.dumps(
+        {**doc, "csv_sha256": digest}, indent=2, ensure_ascii=ensure_ascii, sort_keys=sort_keys
+    )
+    with atomic_path(sidecar_path(path)) as tmp:
+        tmp.write_text(side + "\n", encoding="utf-8")
+    with atomic_path(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+
+
+def sidecar_is_stale(path: Path | str, doc: Any) -> bool:
+    """Whether a sidecar's ``doc`` records the sha256 of another CSV than ``path``'s (one
+    without a ``csv_sha256`` is taken as it is)."""
+    want = doc.get("csv_sha256") if isinstance(doc, dict) else None
+    return isinstance(want, str) and want != sha256_file(path)
+
+
 def sha256_file(path: Path | str, chunk: int = 1 << 20) -> str:
     """Hex sha256 of a file's bytes."""
     h = hashlib.sha256()

@@ -9,7 +9,6 @@ columns are ignored. Errors name the file and the line.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import math
@@ -22,7 +21,14 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
-from formats.io import atomic_path, csv_problem, json_loads, sha256_file, sidecar_path
+from formats.io import (
+    atomic_path,
+    csv_problem,
+    json_loads,
+    sidecar_is_stale,
+    sidecar_path,
+    write_csv_with_sidecar,
+)
 from lbl.errors import FormatError, InputError, UsageError
 from lbl.frames import FloatArray, LocalFrame, yaw_to_bearing
 from lbl.landmarks import IntArray
@@ -307,12 +313,7 @@ def write_poses(result: Any, path: Path, meta: dict[str, Any]) -> None:
             pq.write_table(table, tmp)
         return
     text = df.to_csv(index=False, float_format="%.17g")
-    digest = hashlib.sha256(text.encode("utf-8")).hexdigest()
-    side = {**meta, "csv_sha256": digest}
-    with atomic_path(sidecar_path(path)) as tmp:
-        tmp.write_text(json.dumps(side, indent=2, sort_keys=True) + "\n", encoding="utf-8")
-    with atomic_path(path) as tmp:
-        tmp.write_text(text, encoding="utf-8")
+    write_csv_with_sidecar(path, text, meta, sort_keys=True, ensure_ascii=True)
 
 
 def write_track_gpkg(result: Any, path: Path, meta: dict[str, Any]) -> None:
@@ -358,7 +359,7 @@ def read_poses(path: Path) -> tuple[PoseTrack, dict[str, NDArray[np.float64]]]:
     suffix = path.suffix.lower()
     if suffix == ".csv":
         track = read_posetrack(path)
-        _check_sidecar_path(path)
+        _check_pose_sidecar(path)
         header = pd.read_csv(path, nrows=0).columns
         cols = [c for c in DIAGNOSTIC_COLUMNS + INTEGRITY_COLUMNS if c in header]
         df = pd.read_csv(path, usecols=cols) if cols else pd.DataFrame()
@@ -401,7 +402,7 @@ def _read_parquet_poses(path: Path) -> tuple[PoseTrack, pd.DataFrame]:
     return track, df
 
 
-def _check_sidecar_path(path: Path) -> None:
+def _check_pose_sidecar(path: Path) -> None:
     """Warn if the sidecar beside a pose CSV was written for another version of it."""
     side = sidecar_path(path)
     if not side.is_file():
@@ -411,8 +412,7 @@ def _check_sidecar_path(path: Path) -> None:
     except (OSError, ValueError) as exc:
         text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise FormatError(f"the metadata sidecar is not JSON: {text}", where=str(side)) from None
-    want = doc.get("csv_sha256") if isinstance(doc, dict) else None
-    if isinstance(want, str) and want != sha256_file(path):
+    if sidecar_is_stale(path, doc):
         log.warning(
             "%s: the metadata sidecar was written for another version of this pose track "
             "(edited since, or a write that was interrupted)",
