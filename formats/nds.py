@@ -495,6 +495,7 @@ def read_nds(path: Path | str) -> LandmarkMap:
                 builder=builder,
                 where=tile_where,
             )
+        evidence = _read_evidence(con, where)
     lmap = builder.build(metadata, where=where)
     if lmap.counts() != counts:
         raise FormatError(
@@ -502,9 +503,7 @@ def read_nds(path: Path | str) -> LandmarkMap:
             where=where,
         )
     tables = {k: t.take(np.argsort(t.ids, kind="stable")) for k, t in lmap.tables.items()}
-    with contextlib.closing(sqlite3.connect(uri, uri=True)) as con:
-        tables = _with_evidence(con, tables, where)
-    return LandmarkMap(tables=tables, metadata=lmap.metadata)
+    return LandmarkMap(tables=_with_evidence(tables, evidence), metadata=lmap.metadata)
 
 
 def _evidence_rows(lmap: LandmarkMap, where: str) -> list[tuple[Any, ...]]:
@@ -525,10 +524,8 @@ def _evidence_rows(lmap: LandmarkMap, where: str) -> list[tuple[Any, ...]]:
     return rows
 
 
-def _with_evidence(
-    con: sqlite3.Connection, tables: dict[Kind, LandmarkTable], where: str
-) -> dict[Kind, LandmarkTable]:
-    """``tables`` with the ``evidence`` table's columns, where the file has one."""
+def _read_evidence(con: sqlite3.Connection, where: str) -> dict[tuple[int, int], tuple[Any, ...]]:
+    """The ``evidence`` table, where the file has one: (kind code, id) → its five values."""
     try:
         found = con.execute(
             "SELECT name FROM sqlite_master WHERE type = 'table' AND name = 'evidence'"
@@ -543,6 +540,13 @@ def _with_evidence(
         if not isinstance(r[6], (int, float)):
             raise FormatError(f"evidence row {r!r}: pass_belief is not a number", where=where)
         by_key[(r[0], r[1])] = r[2:]
+    return by_key
+
+
+def _with_evidence(
+    tables: dict[Kind, LandmarkTable], by_key: dict[tuple[int, int], tuple[Any, ...]]
+) -> dict[Kind, LandmarkTable]:
+    """``tables`` with the evidence columns of the rows ``by_key`` names (none: unchanged)."""
     out = dict(tables)
     for kind, t in tables.items():
         code = KIND_CODES[kind]
