@@ -89,11 +89,10 @@ def run_one(
         log,
     )  # fmt: skip
     summary = json.loads(text)
-    meta = json.loads((scn / "scenario.json").read_text(encoding="utf-8"))
     out = {
         "scenario": name,
         "seed": seed,
-        "landmarks_throughout": meta["landmarks_throughout"],
+        "landmarks_throughout": _throughout(name),
         "wall_s": round(time.perf_counter() - t0, 1),
         "real_time_factor": summary["real_time_factor"],
         "evaluation": summary["evaluation"],
@@ -104,6 +103,14 @@ def run_one(
 
 # --------------------------------------------------------------------------------------------
 # The table
+
+
+def _throughout(name: str) -> bool:
+    """Whether the scenario has landmarks along the whole drive (else it is scored on the
+    supported outputs)."""
+    from lbl.simulation.scenarios import get_scenario
+
+    return get_scenario(name).landmarks_throughout
 
 
 def _get(d: Any, *path: str) -> float:
@@ -159,7 +166,8 @@ def table(results: list[dict[str, Any]]) -> list[str]:
     for r in results:
         by.setdefault(r["scenario"], []).append(r)
     for throughout in (True, False):
-        groups = {k: v for k, v in by.items() if v[0]["landmarks_throughout"] == throughout}
+        # the scenario's present definition, not the one a cached run was made under
+        groups = {k: v for k, v in by.items() if _throughout(k) == throughout}
         if not groups:
             continue
         cols = figures(throughout)

@@ -198,9 +198,11 @@ SCENARIOS: dict[str, Scenario] = {
         Scenario(
             "karlsruhe",
             "h",
-            "the real Karlsruhe Lanelet2 map (--map), every patch driven",
+            "the real Karlsruhe Lanelet2 map (--map), every patch driven; the patches are "
+            "joined by unmapped roads (about a fifth of the drive without landmarks)",
             world=None,
             route="all-patches",
+            landmarks_throughout=False,
         ),
     )
 }
