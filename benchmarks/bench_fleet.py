@@ -6,12 +6,21 @@ Each drive map is the road's map (``tests/lbl/synthetic_compare_maps.road_map``:
 offset of 0.5 m and 0.05° per drive, and one drive's ghost pole in ten; every drive drives the
 centre line. Only the fusion is timed (the drives' own TFMs are ``bench_map``'s); the peak
 memory is the whole process's.
+
+Then ``lbl map DRIVE…`` as a whole, serially and on a local Dask cluster of 2 worker processes
+(:mod:`cli.fleet_engine`): 6 simulated 10 km drives of one world (the bundled vehicle, reference
+motion), mapped and fused; the wall times' ratio (the cluster's start and its workers' loading
+of the compiled kernels included) and whether both maps are the same to the byte. Set
+``LBL_BENCH_FLEET_DASK=0`` to skip it.
 """
 
 from __future__ import annotations
 
+import os
 import resource
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -69,4 +78,44 @@ def run() -> list[str]:
         )
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # kB on Linux
     lines.append(f"peak memory of the process: {peak:.0f} MB")
+    if os.environ.get("LBL_BENCH_FLEET_DASK", "1") != "0":
+        lines += _dask_vs_serial(drives=6, km=10.0)
     return lines
+
+
+def _dask_vs_serial(*, drives: int, km: float) -> list[str]:
+    """Wall time of ``lbl map`` of ``drives`` drives with ``--workers 0`` and ``--workers 2``,
+    each a process of its own as a user runs it (start, imports, compiled kernels' loading and
+    the cluster's start included)."""
+    import subprocess
+    import sys
+
+    from formats.drive import write_drive
+    from formats.vehicle_config import default_vehicle_config
+    from lbl.simulation import SimParams, WorldParams, generate_world, simulate
+
+    vehicle = default_vehicle_config()
+    world = generate_world(WorldParams(length_km=km), np.random.default_rng(3))
+    exe = Path(sys.executable).with_name("lbl")
+    lbl = [str(exe)] if exe.exists() else [sys.executable, "-m", "cli.main"]
+    with tempfile.TemporaryDirectory(prefix="lbl-bench-fleet-") as tmp:
+        folder = Path(tmp)
+        paths = []
+        for k in range(drives):
+            sim = simulate(world.map, world.route, vehicle, SimParams(), np.random.default_rng(k))
+            paths.append(str(folder / f"d{k}.drive"))
+            write_drive(sim.drive, paths[-1], config=vehicle)
+        times, outs = {}, {}
+        for workers in ("0", "2"):
+            out = folder / f"m{workers}.gpkg"
+            cmd = [*lbl, "-q", "map", *paths, "-o", str(out), "--workers", workers]
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True)
+            times[workers] = time.perf_counter() - t0
+            outs[workers] = out.read_bytes()
+    same = outs["0"] == outs["2"]
+    return [
+        f"lbl map of {drives} drives of {km:g} km: --workers 0 {times['0']:.1f} s, --workers 2 "
+        f"{times['2']:.1f} s: {times['0'] / times['2']:.2f}× (each a process of its own, the "
+        f"cluster's start included); the same map to the byte: {'yes' if same else 'NO'}"
+    ]

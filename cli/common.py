@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import sys
-from collections.abc import Callable, Collection, Iterable, Mapping
+from collections.abc import Callable, Collection, Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -363,3 +364,38 @@ def check_paths(
         wanted = {**OUTPUT_SUFFIXES, **(suffixes or {})}.get(name)
         if wanted:
             check_suffix(name, p, wanted)
+
+
+def dask_options(f: F) -> F:
+    """``--scheduler`` and ``--workers``: where the tasks of ``lbl fov-opt``, ``lbl map DRIVE…``
+    and ``lbl update`` run (:func:`dask_client_for`)."""
+    f = click.option(
+        "--workers",
+        type=click.IntRange(min=0),
+        help="Local worker processes (default: the cores; 0 = serial, no Dask); with "
+        "--scheduler, wait for that many workers.",
+    )(f)
+    return click.option(
+        "--scheduler",
+        help="Address of a running Dask scheduler (tcp://host:8786); default: a local cluster.",
+    )(f)
+
+
+@contextlib.contextmanager
+def dask_client_for(
+    scheduler: str | None, workers: int | None, *, tasks: int | None = None
+) -> Iterator[Any]:
+    """The client of :func:`dask_options`: None (run serially here) for ``--workers 0`` without
+    a scheduler or for a single task; else a :class:`cli.fovopt_engine.LazyClient`, started only
+    when a task has to run, with no more local workers than tasks."""
+    if not scheduler and (workers == 0 or (tasks is not None and tasks <= 1)):
+        yield None
+        return
+    from cli.fovopt_engine import LazyClient
+
+    if not scheduler and tasks is not None:
+        import os
+
+        workers = min(workers or os.cpu_count() or 1, tasks)
+    with LazyClient(scheduler, workers) as client:
+        yield client

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
-from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -13,6 +11,8 @@ from cli.common import (
     SEED,
     check_paths,
     compile_notice,
+    dask_client_for,
+    dask_options,
     echo,
     echo_json,
     echo_written,
@@ -91,16 +91,7 @@ FRONT_CAMERA = "front_camera"
     help="Seeds per held-out drive: every FOV is run with each (the same seeds for every FOV) "
     "and the table averages μ over them, so it compares FOVs rather than one run's luck.",
 )
-@click.option(
-    "--scheduler",
-    help="Address of a running Dask scheduler (tcp://host:8786); default: a local cluster.",
-)
-@click.option(
-    "--workers",
-    type=click.IntRange(min=0),
-    help="Local worker processes (default: the cores; 0 = serial, no Dask); with --scheduler, "
-    "wait for that many workers.",
-)
+@dask_options
 @click.option("--seed", type=SEED, help="Seed of every run (default: the config's).")
 @click.option(
     "--camera", default=FRONT_CAMERA, show_default=True, help="The sensor whose FOV is optimised."
@@ -178,7 +169,7 @@ def fov_opt(
     n_done = len(checkpoint.records)
     if n_done:
         echo(f"resuming: {n_done} run(s) in {checkpoint.path}")
-    with _client(scheduler, workers) as client:
+    with dask_client_for(scheduler, workers) as client:
         result, records = run_experiment(exp, checkpoint, client=client, progress=_bar)
     _write_outputs(
         result, exp, records, cfg, inputs=inputs, output=output, report=report, as_json=as_json
@@ -282,17 +273,6 @@ def _experiment(
         },
     }
     return exp, provenance
-
-
-@contextlib.contextmanager
-def _client(scheduler: str | None, workers: int | None) -> Iterator[Any]:
-    if workers == 0 and not scheduler:
-        yield None
-        return
-    from cli.fovopt_engine import LazyClient
-
-    with LazyClient(scheduler, workers) as client:
-        yield client
 
 
 def _bar(stage: str) -> OnDone:

@@ -514,13 +514,17 @@ def _on_dask(
 
 
 #: Environment of local worker processes: one thread each and no BLAS/OpenMP thread pools, so
-#: N workers use N cores, not N × the BLAS threads (set before the worker starts).
+#: N workers use N cores, not N × the BLAS threads (set before the worker starts); and no
+#: statistical profiler, which samples the task's stack every 10 ms under the GIL and made a
+#: TFM task 1.3× slower than the same work in a plain process (a 3 km drive: 3.2 s against
+#: 2.4 s; 2.5 s without it).
 WORKER_ENV = {
     "OMP_NUM_THREADS": "1",
     "MKL_NUM_THREADS": "1",
     "OPENBLAS_NUM_THREADS": "1",
     "NUMEXPR_NUM_THREADS": "1",
     "VECLIB_MAXIMUM_THREADS": "1",
+    "DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED": "False",
 }
 
 

@@ -14,11 +14,15 @@ from cli.common import (
     SEED,
     DriveTimeBar,
     FiniteRange,
+    ProgressBar,
     check_paths,
     compile_notice,
+    dask_client_for,
+    dask_options,
     echo,
     echo_json,
     echo_written,
+    is_quiet,
     load_config,
     written,
 )
@@ -79,6 +83,7 @@ def mml_line(mml: dict[str, dict[str, int]]) -> str:
 # the mapping draws no random numbers: a seed would change nothing. Kept, hidden, for the
 # command lines that pass one; it is recorded in the map's metadata as before.
 @click.option("--seed", type=SEED, hidden=True)
+@dask_options
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def map_(
     *,
@@ -91,6 +96,8 @@ def map_(
     tracks_rate: float,
     report: Path | None,
     seed: int | None,
+    scheduler: str | None,
+    workers: int | None,
     as_json: bool,
 ) -> None:
     """Build a landmark map from DRIVES (ingested NAME.drive folders): one drive, or several
@@ -108,7 +115,11 @@ def map_(
     offset per drive, fitted robustly to the landmarks it shares with the others), fused
     (information-weighted, the same gates) and every landmark gets its evidence: in how many
     drives it was in view and was seen, first and last seen, and a pass-level SPRT belief; a
-    landmark the other drives passed without seeing it is dropped (docs/fleet.md).
+    landmark the other drives passed without seeing it is dropped (docs/fleet.md). The drives
+    are mapped as Dask tasks, side by side (--workers, --scheduler; the same map, to the bit,
+    as --workers 0), and the fusion runs as a tree of pairwise tasks; every drive map is kept in
+    MAP.drive-maps/ until MAP is written, so that an interrupted run resumes from the drives
+    already mapped.
 
     \b
     Examples:
@@ -118,7 +129,7 @@ def map_(
     if len(drives) > 1:
         _map_fleet(
             drives, output, config_path=config_path, motion=motion, sensors=sensors,
-            options=(tracks, report, seed), as_json=as_json,
+            options=(tracks, report, seed), dask=(scheduler, workers), as_json=as_json,
         )  # fmt: skip
         return
     (drive,) = drives
@@ -195,9 +206,12 @@ def _map_fleet(
     motion: str,
     sensors: str | None,
     options: tuple[Path | None, Path | None, int | None],
+    dask: tuple[str | None, int | None],
     as_json: bool,
 ) -> None:
     """``lbl map`` of several drives: one map each, aligned and fused (lbl.fleet)."""
+    from cli.fleet_engine import dask_reduce
+    from formats.drivemaps import drive_maps_dir, remove_drive_maps
     from formats.maps import write_map
     from lbl.errors import UsageError
     from lbl.fleet import FleetConfig, fuse_drive_maps
@@ -213,9 +227,15 @@ def _map_fleet(
     check_paths(inputs={**inputs, "--config": config_path}, outputs={"-o": output})
     cfg = load_config(config_path, seed=seed, sensors=sensors, drives=list(drives))
     compile_notice()
-    drive_maps = map_each(drives, cfg, motion, frame=None)
-    fleet = fuse_drive_maps(drive_maps, cfg, FleetConfig.for_motion(MotionSource(motion)))
+    scheduler, workers = dask
+    with dask_client_for(scheduler, workers, tasks=len(drives)) as client:
+        drive_maps = map_each(drives, cfg, motion, frame=None, output=output, client=client)
+        fleet = fuse_drive_maps(
+            drive_maps, cfg, FleetConfig.for_motion(MotionSource(motion)),
+            reduce=dask_reduce(client) if client is not None else None,
+        )  # fmt: skip
     write_map(fleet.map, output)
+    remove_drive_maps(drive_maps_dir(output))
     drives_info: list[dict[str, Any]] = [
         {
             "drive": m.drive_id,
@@ -250,24 +270,53 @@ def _map_fleet(
     echo_written(files)
 
 
-def map_each(drives: Sequence[Path], cfg: Any, motion: str, *, frame: Any) -> list[Any]:
-    """Every drive mapped on its own (a progress bar each) in one ENU frame (``None``: the
-    first drive's): the :class:`lbl.fleet.DriveMap` of each, for a fusion or an update."""
-    from formats.drive import read_drive
-    from lbl.fleet import DriveMap
-    from lbl.mapping import MotionSource, build_map, frame_for
+def map_each(
+    drives: Sequence[Path],
+    cfg: Any,
+    motion: str,
+    *,
+    frame: Any,
+    output: Path,
+    client: Any | None,
+) -> list[Any]:
+    """Every drive mapped on its own in one ENU frame (``None``: the first drive's): the
+    :class:`lbl.fleet.DriveMap` of each, for a fusion or an update. Serially with a progress bar
+    per drive (``client`` None) or as Dask tasks with a bar over the drives; each drive map is
+    kept beside ``output`` until the result is written, so that a run interrupted resumes from
+    the drives already mapped (:mod:`cli.fleet_engine`)."""
+    from cli.fleet_engine import FleetContext, map_drive, map_drives
+    from formats.drivemaps import drive_maps_dir
 
-    out = []
-    for k, path in enumerate(drives):
-        data = read_drive(path)
-        frame = frame or frame_for(data)
-        bar = DriveTimeBar(f"mapping {k + 1}/{len(drives)}")
+    if frame is None:
+        from formats.drive import read_drive
+        from lbl.mapping import frame_for
+
+        frame = frame_for(read_drive(drives[0]))
+    ctx = FleetContext(cfg, motion, frame)
+    folder = drive_maps_dir(output)
+    bar = ProgressBar("mapping drives", "drives") if client is not None else None
+
+    def on_done(done: int, total: int) -> None:
+        if done and not started and not is_quiet():
+            click.echo(f"resuming: {done} of {total} drives mapped already ({folder})", err=True)
+        started.append(True)
+        if bar is not None:
+            bar(done, total)
+
+    def with_bar(task: Any, ctx: Any) -> Any:
+        drive_bar = DriveTimeBar(f"mapping {task.index + 1}/{len(drives)}")
         try:
-            result = build_map(data, cfg, source=MotionSource(motion), frame=frame, progress=bar)
+            return map_drive(task, ctx, progress=drive_bar)
         finally:
+            drive_bar.close()
+
+    started: list[bool] = []
+    try:
+        return map_drives(drives, ctx, cache_dir=folder, client=client, on_done=on_done,
+                          run_one=map_drive if client is not None else with_bar)  # fmt: skip
+    finally:
+        if bar is not None:
             bar.close()
-        out.append(DriveMap(data.drive_id, result.map, result.global_motion))
-    return out
 
 
 def refuse_repeated(drives: Sequence[Path]) -> None:

@@ -10,6 +10,8 @@ import click
 from cli.common import (
     check_paths,
     compile_notice,
+    dask_client_for,
+    dask_options,
     echo,
     echo_json,
     echo_written,
@@ -54,6 +56,7 @@ from cli.common import (
 @click.option(
     "--report", type=click.Path(path_type=Path), help="Write a PDF of the changes on the route."
 )
+@dask_options
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def update(
     *,
@@ -64,6 +67,8 @@ def update(
     config_path: str | None,
     motion: str,
     report: Path | None,
+    scheduler: str | None,
+    workers: int | None,
     as_json: bool,
 ) -> None:
     """Update MAP with DRIVES (ingested NAME.drive folders) of the same roads.
@@ -72,7 +77,9 @@ def update(
     with MAP. A landmark seen again keeps its id and its evidence grows; one the drives passed
     without seeing it three times in a row is removed (a change detector over the passes); one
     only the new drives have is added once three drives confirm it; a removed and an added one
-    within 3 m are one that moved (it keeps its id). docs/fleet.md has the rules.
+    within 3 m are one that moved (it keeps its id). docs/fleet.md has the rules. The drives
+    are mapped as Dask tasks (--workers, --scheduler; as in lbl map DRIVE…), each drive map
+    kept in NEW_MAP.drive-maps/ until NEW_MAP is written: an interrupted run resumes there.
 
     \b
     Example:
@@ -81,6 +88,7 @@ def update(
     """
     from cli.map_cmd import check_map_name, map_each, refuse_repeated
     from formats.changes import write_changes_geojson
+    from formats.drivemaps import drive_maps_dir, remove_drive_maps
     from formats.io import atomic_set
     from formats.maps import read_map, write_map
     from lbl.fleet import FleetConfig
@@ -100,7 +108,8 @@ def update(
     old = read_map(map_path)
     frame = LocalFrame(old.metadata.lon0_deg, old.metadata.lat0_deg)
     compile_notice()
-    maps = map_each(drives, cfg, motion, frame=frame)
+    with dask_client_for(scheduler, workers, tasks=len(drives)) as client:
+        maps = map_each(drives, cfg, motion, frame=frame, output=output, client=client)
     result = update_map(
         old, maps, cfg, UpdateConfig(fleet=FleetConfig.for_motion(MotionSource(motion)))
     )
@@ -113,6 +122,7 @@ def update(
             from reports.update_report import write_update_report
 
             write_update_report(result, t_pdf, title=f"lbl update {map_path.name}")
+    remove_drive_maps(drive_maps_dir(output))
     counts = result.counts()
     summary: dict[str, Any] = {
         "map": str(output),

@@ -30,7 +30,7 @@ each, and more where they were placed by GNSS. The fusion
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -60,8 +60,13 @@ __all__ = [
     "DriveMap",
     "FleetConfig",
     "FleetResult",
+    "FusedRows",
+    "Reduce",
     "align_drive_maps",
     "fuse_drive_maps",
+    "fuse_pair",
+    "fuse_tree",
+    "fuse_trees",
 ]
 
 
@@ -468,6 +473,7 @@ def fuse_drive_maps(
     config: FleetConfig | None = None,
     *,
     metadata: MapMetadata | None = None,
+    reduce: Reduce | None = None,
 ) -> FleetResult:
     """One map from several drive maps (module docstring).
 
@@ -477,6 +483,10 @@ def fuse_drive_maps(
             and the SPRT thresholds (the pass-level SPRT deletes at B).
         config: the fusion's settings.
         metadata: the fused map's metadata (default: the first map's, with a new source).
+        reduce: what fuses the aligned drive tables of every kind into one each
+            (:func:`fuse_trees`, the default, here; a task scheduler may run the same pairwise
+            fusions elsewhere — ``lbl map --workers`` on Dask — as long as it pairs them
+            alike: the result is then the same to the bit).
 
     Returns:
         The fused map with its evidence columns, and the alignment.
@@ -494,12 +504,15 @@ def fuse_drive_maps(
     thresholds = SprtThresholds.from_config(vehicle.sprt)
     out: dict[Kind, LandmarkTable] = {}
     counts: dict[str, dict[str, int]] = {"drives": {}, "fused": {}, "kept": {}}
-    for k in Kind:
-        leaves = [
-            _Fused.leaf(_moved_table(m.map[k], alignments[i], sigma[i]), i, len(maps))
+    leaves = [
+        [
+            FusedRows.leaf(_moved_table(m.map[k], alignments[i], sigma[i]), i, len(maps))
             for i, m in enumerate(maps)
         ]
-        fused = _fuse_tree(leaves, vehicle)
+        for k in Kind
+    ]
+    roots = (reduce or fuse_trees)(leaves, vehicle)
+    for k, fused in zip(Kind, roots, strict=True):
         evidence = _evidence(fused, trajectories=trajectories, vehicle=vehicle, cfg=cfg)
         keep = evidence["pass_belief"] > thresholds.delete
         counts["drives"][k.value] = sum(len(m.map[k]) for m in maps)
@@ -516,7 +529,7 @@ def fuse_drive_maps(
 
 
 @dataclass(frozen=True, eq=False)
-class _Fused:
+class FusedRows:
     """Landmarks of one kind fused from some of the drives, with what each row rests on.
 
     Attributes:
@@ -531,26 +544,37 @@ class _Fused:
     last_ns: IntArray
 
     @classmethod
-    def leaf(cls, table: LandmarkTable, drive: int, drives: int) -> _Fused:
+    def leaf(cls, table: LandmarkTable, drive: int, drives: int) -> FusedRows:
         seen = np.zeros((len(table), drives), dtype=bool)
         seen[:, drive] = True
         return cls(table, seen, table.timestamp_ns.copy(), table.timestamp_ns.copy())
 
 
-def _fuse_tree(nodes: list[_Fused], vehicle: VehicleConfig) -> _Fused:
+#: Fuses the leaves of every kind (a list per kind) into one root per kind (:func:`fuse_trees`).
+Reduce = Callable[[list[list[FusedRows]], VehicleConfig], list[FusedRows]]
+
+
+def fuse_trees(leaves: list[list[FusedRows]], vehicle: VehicleConfig) -> list[FusedRows]:
+    """The root of :func:`fuse_tree` for the leaves of every kind, in this process."""
+    return [fuse_tree(nodes, vehicle) for nodes in leaves]
+
+
+def fuse_tree(nodes: list[FusedRows], vehicle: VehicleConfig) -> FusedRows:
     """The drive maps fused as a balanced tree of pairwise fusions: each fusion meets a
     landmark at most twice (once from each side), where fusing all drives at once would pair
     every copy with every other one. Information-weighted means compose, so the tree gives the
     batch result up to the order of ties."""
     while len(nodes) > 1:
         nodes = [
-            _fuse_two(nodes[i], nodes[i + 1], vehicle) if i + 1 < len(nodes) else nodes[i]
+            fuse_pair(nodes[i], nodes[i + 1], vehicle) if i + 1 < len(nodes) else nodes[i]
             for i in range(0, len(nodes), 2)
         ]
     return nodes[0]
 
 
-def _fuse_two(a: _Fused, b: _Fused, vehicle: VehicleConfig) -> _Fused:
+def fuse_pair(a: FusedRows, b: FusedRows, vehicle: VehicleConfig) -> FusedRows:
+    """One pairwise fusion of the tree: the rows of ``a`` and ``b`` under the gates of one
+    drive's map management (module docstring, 3.)."""
     table = LandmarkTable.concat([a.table, b.table])
     seen = np.concatenate([a.seen, b.seen])
     first, last = np.concatenate([a.first_ns, b.first_ns]), np.concatenate([a.last_ns, b.last_ns])
@@ -563,7 +587,7 @@ def _fuse_rows(
     first: IntArray,
     last: IntArray,
     vehicle: VehicleConfig,
-) -> tuple[_Fused, list[IntArray]]:
+) -> tuple[FusedRows, list[IntArray]]:
     """The rows of ``table`` (each with the drives it rests on and its first and last stamp)
     fused with the map management's gates (PO, DL: revisits; PL: the fragment merge), and for
     each fused row the input rows in it."""
@@ -572,7 +596,7 @@ def _fuse_rows(
         fused, groups = merge_polylines_grouped(table, tfm.pl_merge, tfm.rdp_tolerance_m)
     else:
         fused, groups = merge_revisits(table, vehicle.association)
-    out = _Fused(
+    out = FusedRows(
         fused,
         np.array([seen[g].any(axis=0) for g in groups], dtype=bool).reshape(-1, seen.shape[1]),
         np.array([first[g].min() for g in groups], dtype=np.int64),
@@ -598,7 +622,7 @@ def _in_view(
 
 
 def _evidence(
-    fused: _Fused,
+    fused: FusedRows,
     *,
     trajectories: list[MotionBuffer],
     vehicle: VehicleConfig,

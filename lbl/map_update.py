@@ -38,10 +38,9 @@ from lbl.fleet import (
     Alignment,
     DriveMap,
     FleetConfig,
+    FusedRows,
     _Features,
     _fuse_rows,
-    _fuse_tree,
-    _Fused,
     _in_view,
     _knot_shifts,
     _knots,
@@ -49,6 +48,7 @@ from lbl.fleet import (
     _moved_table,
     _moved_trajectory,
     _rigid_fit,
+    fuse_tree,
 )
 from lbl.frames import FloatArray
 from lbl.landmarks import Kind, LandmarkMap, LandmarkTable, Level
@@ -218,9 +218,9 @@ def update_map(
     tables: dict[Kind, LandmarkTable] = {}
     changes: list[MapChangeRecord] = []
     for kind in Kind:
-        leaves = [_Fused.leaf(_moved_table(d.map[kind], a, sigma), i, len(drives))
+        leaves = [FusedRows.leaf(_moved_table(d.map[kind], a, sigma), i, len(drives))
                   for i, (d, (a, sigma)) in enumerate(zip(drives, fits, strict=True))]  # fmt: skip
-        new = _fuse_tree(leaves, vehicle)
+        new = fuse_tree(leaves, vehicle)
         table, recs = _update_kind(
             lmap[kind], new, trajectories=trajectories, vehicle=vehicle, cfg=cfg, thr=thr
         )
@@ -239,7 +239,7 @@ def update_map(
 
 def _update_kind(
     old: LandmarkTable,
-    new: _Fused,
+    new: FusedRows,
     *,
     trajectories: list[MotionBuffer],
     vehicle: VehicleConfig,
@@ -287,8 +287,8 @@ def _update_kind(
 
 
 def _match(
-    old: LandmarkTable, new: _Fused, hist: dict[str, np.ndarray], vehicle: VehicleConfig
-) -> tuple[_Fused, np.ndarray]:
+    old: LandmarkTable, new: FusedRows, hist: dict[str, np.ndarray], vehicle: VehicleConfig
+) -> tuple[FusedRows, np.ndarray]:
     """The map's landmarks fused with the new drives' under the map management's gates, and
     (N,) the map row each fused row holds (−1: only new drives')."""
     n_old, d = len(old), new.seen.shape[1]

@@ -175,6 +175,7 @@ def test_several_drives_are_fused_into_one_map_with_evidence(tmp_path: Path) -> 
     drives, cfg = _two_drives(tmp_path)
     out = tmp_path / "fleet.csv"
     args = ["map", *map(str, drives), "-o", str(out), "--config", str(cfg), "--json"]
+    args += ["--workers", "0"]
     r = CliRunner().invoke(lbl, args)
     assert r.exit_code == 0, r.output
     summary = json.loads(r.stdout)
