@@ -285,7 +285,10 @@ def map_each(
     kept beside ``output`` until the result is written, so that a run interrupted resumes from
     the drives already mapped (:mod:`cli.fleet_engine`)."""
     from cli.fleet_engine import FleetContext, map_drive, map_drives
-    from formats.drivemaps import drive_maps_dir
+    from formats.drivemaps import drive_maps_dir, prepare_drive_maps_dir
+
+    folder = drive_maps_dir(output)
+    prepare_drive_maps_dir(folder)
 
     if frame is None:
         from formats.drive import read_drive
@@ -293,7 +296,6 @@ def map_each(
 
         frame = frame_for(read_drive(drives[0]))
     ctx = FleetContext(cfg, motion, frame)
-    folder = drive_maps_dir(output)
     bar = ProgressBar("mapping drives", "drives") if client is not None else None
 
     def on_done(done: int, total: int) -> None:

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from formats.io import atomic_path
-from lbl.errors import LblError
+from lbl.errors import FormatError, LblError
 from lbl.fleet import DriveMap
 from lbl.landmarks import Kind, LandmarkMap, LandmarkTable, Level, MapMetadata
 from lbl.motion import MotionBuffer
@@ -29,6 +29,7 @@ from lbl.motion import MotionBuffer
 __all__ = [
     "drive_map_path",
     "drive_maps_dir",
+    "prepare_drive_maps_dir",
     "read_drive_map",
     "remove_drive_maps",
     "write_drive_map",
@@ -46,6 +47,23 @@ _COLUMNS = (
 def drive_maps_dir(output: Path) -> Path:
     """The folder of the drive maps of the run that writes ``output``."""
     return output.with_name(output.name + ".drive-maps")
+
+
+def prepare_drive_maps_dir(folder: Path) -> None:
+    """Make the folder of the drive maps before the work (a file of that name, or a folder that
+    cannot be made, is a one-line error then, not after the first drive).
+
+    Raises:
+        FormatError: the folder cannot be made.
+    """
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise FormatError(
+            f"cannot keep the drive maps there: {exc.strerror or exc}",
+            where=str(folder),
+            hint="remove or rename what is in the way; the folder is made next to the map",
+        ) from None
 
 
 def drive_map_path(folder: Path, index: int, drive_id: str) -> Path:
@@ -76,7 +94,7 @@ def write_drive_map(path: Path, drive_map: DriveMap, key: str) -> None:
     arrays["trajectory.t_ns"] = drive_map.trajectory.t_ns
     arrays["trajectory.poses"] = drive_map.trajectory.poses
     arrays["head"] = np.array(json.dumps(head))
-    path.parent.mkdir(parents=True, exist_ok=True)
+    prepare_drive_maps_dir(path.parent)
     with atomic_path(path) as tmp, tmp.open("wb") as fh:
         np.savez(fh, allow_pickle=False, **arrays)
 

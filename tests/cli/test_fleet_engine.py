@@ -156,3 +156,16 @@ def test_an_interrupted_lbl_map_resumes_from_the_drives_mapped(
     assert r.exit_code == 0, r.output
     assert "resuming: 1 of 2 drives mapped already" in r.stderr
     assert out.exists() and not drive_maps_dir(out).exists()
+
+
+def test_a_file_where_the_drive_maps_go_is_a_one_line_error_before_the_work(
+    drives: tuple[list[Path], Path], tmp_path: Path
+) -> None:
+    paths, config = drives
+    out = tmp_path / "m.gpkg"
+    drive_maps_dir(out).write_text("in the way\n")
+    args = ["map", *map(str, paths[:2]), "--config", str(config), "-o", str(out), "--workers", "0"]
+    r = CliRunner().invoke(lbl, args)
+    assert r.exit_code == 1 and "Traceback" not in r.output
+    assert "m.gpkg.drive-maps: cannot keep the drive maps there" in r.output
+    assert not out.exists()
