@@ -120,9 +120,9 @@ def read_drive_map(path: Path, key: str) -> DriveMap | None:
                     kind=kind, **cols, level=Level(info["level"]), extra=extra
                 )
             motion = MotionBuffer(z["trajectory.t_ns"], z["trajectory.poses"], head["frame"])
-    except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile, LblError):
+            lmap = LandmarkMap(tables, MapMetadata(**head["metadata"]))
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, zipfile.BadZipFile, LblError):
         return None
-    lmap = LandmarkMap(tables, MapMetadata(**head["metadata"]))
     return DriveMap(str(head["drive_id"]), lmap, motion)
 
 

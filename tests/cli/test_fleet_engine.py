@@ -80,6 +80,12 @@ def test_a_drive_map_round_trips_to_the_bit_and_only_under_its_key(
     assert back is not None
     _same(dm, back)
     assert read_drive_map(f, "another key") is None
+    with np.load(f) as z:  # the right key, a head that is not what it should be
+        arrays = {k: z[k] for k in z.files}
+    for head in ('["a list"]', json.dumps({**json.loads(str(arrays["head"])), "metadata": 1})):
+        bad = tmp_path / "bad.npz"
+        np.savez(bad, **{**arrays, "head": np.array(head)})
+        assert read_drive_map(bad, "k1") is None
     f.write_bytes(f.read_bytes()[:100])  # a truncated file is made again, not an error
     assert read_drive_map(f, "k1") is None
     assert read_drive_map(tmp_path / "none.npz", "k1") is None
