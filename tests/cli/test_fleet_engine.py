@@ -12,32 +12,20 @@ from click.testing import CliRunner
 from cli.fleet_engine import DriveTask, FleetContext, dask_reduce, map_drive, map_drives
 from cli.fovopt_engine import dask_client
 from cli.main import lbl
-from formats.drive import read_drive, write_drive
+from formats.drive import read_drive
 from formats.drivemaps import drive_map_path, drive_maps_dir, read_drive_map, write_drive_map
 from formats.maps import write_map
-from formats.vehicle_config import load_vehicle_config, write_vehicle_config
+from formats.vehicle_config import load_vehicle_config
 from lbl.fleet import DriveMap, FleetConfig, fuse_drive_maps
-from lbl.landmarks import Kind, Landmark
+from lbl.landmarks import Kind
 from lbl.mapping import frame_for
-from tests.lbl import tfm_scenarios as sc
+from tests.cli.test_map_cmd import road_drives
 
 
 @pytest.fixture(scope="module")
 def drives(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[Path], Path]:
     """Three drives of one road (poles, dashes), different noise draws."""
-    folder = tmp_path_factory.mktemp("fleet")
-    cfg = sc.config(sc.sensor("lidar", [Kind.PO, Kind.DL]))
-    lms = [
-        Landmark(Kind.PO, "pole", np.array([[30.0 + 12 * i, 3.0 * (-1) ** i]])) for i in range(5)
-    ] + [Landmark(Kind.DL, "dashed", np.array([[25.0 + 9 * i, -1.5], [28.0 + 9 * i, -1.5]]))
-         for i in range(6)]  # fmt: skip
-    out = []
-    for seed in (1, 2, 3):
-        path = folder / f"s{seed}.drive"
-        write_drive(sc.Scenario(lms, noise_m=0.02, seed=seed).drive(cfg), path, config=cfg)
-        out.append(path)
-    write_vehicle_config(cfg, folder / "vehicle.xml")
-    return out, folder / "vehicle.xml"
+    return road_drives(tmp_path_factory.mktemp("fleet"), seeds=(1, 2, 3))
 
 
 def _ctx(drives: list[Path], config: Path) -> FleetContext:

@@ -156,14 +156,15 @@ def test_a_failing_report_leaves_the_old_map_in_place(
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.csv", "m.csv.meta.json"]
 
 
-def _two_drives(folder: Path) -> tuple[list[Path], Path]:
+def road_drives(folder: Path, seeds: tuple[int, ...] = (1, 2)) -> tuple[list[Path], Path]:
+    """Drives of one road (5 poles, 6 dashes), one per noise seed, and their vehicle config."""
     cfg = sc.config(sc.sensor("lidar", [Kind.PO, Kind.DL]))
     lms = [
         Landmark(Kind.PO, "pole", np.array([[30.0 + 12 * i, 3.0 * (-1) ** i]])) for i in range(5)
     ] + [Landmark(Kind.DL, "dashed", np.array([[25.0 + 9 * i, -1.5], [28.0 + 9 * i, -1.5]]))
          for i in range(6)]  # fmt: skip
     drives = []
-    for seed in (1, 2):
+    for seed in seeds:
         path = folder / f"s{seed}.drive"
         write_drive(sc.Scenario(lms, noise_m=0.02, seed=seed).drive(cfg), path, config=cfg)
         drives.append(path)
@@ -172,7 +173,7 @@ def _two_drives(folder: Path) -> tuple[list[Path], Path]:
 
 
 def test_several_drives_are_fused_into_one_map_with_evidence(tmp_path: Path) -> None:
-    drives, cfg = _two_drives(tmp_path)
+    drives, cfg = road_drives(tmp_path)
     out = tmp_path / "fleet.csv"
     args = ["map", *map(str, drives), "-o", str(out), "--config", str(cfg), "--json"]
     args += ["--workers", "0"]
@@ -189,7 +190,7 @@ def test_several_drives_are_fused_into_one_map_with_evidence(tmp_path: Path) -> 
 
 
 def test_several_drives_refuse_what_is_for_one(tmp_path: Path) -> None:
-    drives, cfg = _two_drives(tmp_path)
+    drives, cfg = road_drives(tmp_path)
     base = ["map", *map(str, drives), "-o", str(tmp_path / "m.gpkg"), "--config", str(cfg)]
     r = CliRunner().invoke(lbl, [*base, "--report", str(tmp_path / "r.pdf")])
     assert r.exit_code == 2 and "--report is for one drive" in r.output
