@@ -63,6 +63,7 @@ __all__ = [
     "FusedRows",
     "Reduce",
     "align_drive_maps",
+    "consensus_sigma",
     "fuse_drive_maps",
     "fuse_pair",
     "fuse_tree",
@@ -443,6 +444,20 @@ def _placement_sigma(
     return sigma
 
 
+def consensus_sigma(alignments: Sequence[Alignment]) -> float:
+    """The per-axis σ of where the drives together put the map, metres: the alignment takes
+    every drive to the mean of all, so what is left of their placement errors is that mean's,
+    common to every landmark of the fused map and in none of the per-drive covariances —
+    the spread of the drives' shifts (each a drive's error against the mean, over its knots)
+    over √n. GNSS-placed drives of 1.5 m leave twenty of them 0.2–0.3 m off together; drives
+    placed by the reference, centimetres. One drive: 0 (its own covariances say it)."""
+    n = len(alignments)
+    if n < 2:
+        return 0.0
+    var = float(np.mean([np.mean(np.square(a.shift_m)) for a in alignments]))
+    return math.sqrt(var / n)
+
+
 def _mad_sigma(diff: FloatArray) -> float:
     """The per-axis σ of differences (P, 2), robustly: 1.4826 × the median absolute deviation
     about the median, averaged over the two axes, metres."""
@@ -512,13 +527,15 @@ def fuse_drive_maps(
         for k in Kind
     ]
     roots = (reduce or fuse_trees)(leaves, vehicle)
+    common = consensus_sigma(alignments) ** 2 * np.eye(2)
     for k, fused in zip(Kind, roots, strict=True):
         evidence = _evidence(fused, trajectories=trajectories, vehicle=vehicle, cfg=cfg)
         keep = evidence["pass_belief"] > thresholds.delete
         counts["drives"][k.value] = sum(len(m.map[k]) for m in maps)
         counts["fused"][k.value] = len(fused.table)
         counts["kept"][k.value] = int(keep.sum())
-        kept = replace(fused.table, extra=evidence, level=Level.MAP).take(keep)
+        table = fused.table.with_vertices(fused.table.xy, fused.table.cov + common)
+        kept = replace(table, extra=evidence, level=Level.MAP).take(keep)
         out[k] = kept.with_columns(ids=np.arange(1, len(kept) + 1, dtype=np.int64))
     meta = metadata or replace(
         maps[0].map.metadata,

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from lbl.errors import InputError
-from lbl.fleet import EVIDENCE_COLUMNS, DriveMap, FleetConfig, fuse_drive_maps
+from lbl.fleet import EVIDENCE_COLUMNS, DriveMap, FleetConfig, consensus_sigma, fuse_drive_maps
 from lbl.frames import FloatArray
 from lbl.landmarks import Kind, Landmark, LandmarkMap, LandmarkTable, Level, MapMetadata
 from lbl.motion import MotionBuffer
@@ -92,6 +92,28 @@ def test_the_offsets_between_drives_are_found_and_removed() -> None:
     for t in res.map.tables.values():
         if len(t):
             assert set(EVIDENCE_COLUMNS) <= set(t.extra)
+
+
+def test_the_fused_covariance_carries_where_the_drives_together_put_the_map() -> None:
+    """Drives placed with metre errors: their mean, the fused map, is off by about σ/√n for
+    every landmark at once; the covariances say so (the per-drive ones cannot)."""
+    rng = np.random.default_rng(4)
+    poles, dashes = _world(rng)
+    offsets = rng.normal(0.0, 1.0, (8, 2))
+    maps = [_drive_map(poles, dashes, rng=rng, shift=(dx, dy, 0.0)) for dx, dy in offsets]
+    res = fuse_drive_maps(maps, CFG)
+    spread = offsets - offsets.mean(axis=0)  # each drive against the mean of all
+    expected = math.sqrt(float(np.mean(np.square(spread))) / len(maps))
+    common = consensus_sigma(res.alignments)
+    assert common == pytest.approx(expected, rel=0.05)
+    assert consensus_sigma(res.alignments[:1]) == 0.0
+    po = res.map[Kind.PO]
+    sd = np.sqrt(po.cov[:, 0, 0])
+    assert np.all(sd >= common) and np.all(sd < common + 0.03)
+    # the map is where the drives say on average: off the truth by their mean error, as one
+    near = poles[np.argmin(np.linalg.norm(po.anchor[:, None] - poles[None], axis=2), axis=1)]
+    err = po.anchor - near
+    assert np.all(np.abs(err.mean(axis=0) - offsets.mean(axis=0)) < 0.05)
 
 
 def test_a_few_wrong_landmarks_do_not_pull_the_alignment() -> None:
