@@ -19,7 +19,10 @@ which does not move), the new drive maps are fused among themselves (the tree of
 * **added** — in the new drives only, once its pass belief reaches the SPRT's confirmation
   threshold A (three drives of three; a new id above the map's);
 * **moved** — a removed landmark and an added one of the same kind and subtype within
-  ``move_radius_m``: one landmark, moved; it keeps its id and takes the new position.
+  ``move_radius_m``: one landmark, moved; it keeps its id and takes the new position. So is a
+  landmark of the map that the new drives had in view and never saw, with an added one that
+  near: it moved before its misses made a removal (one mapped on one pass of three needs
+  seven), and is not left standing beside its new place.
 """
 
 from __future__ import annotations
@@ -255,7 +258,10 @@ def _update_kind(
     is_old = old_of >= 0
     removed = is_old & (score >= -thr.delete)
     added = ~is_old & (belief >= thr.confirm)
-    moved = _moves(both.table, np.flatnonzero(removed), np.flatnonzero(added), cfg)
+    # a landmark of the map that no new drive saw though some had it in view may have moved
+    # before its misses add up to a removal: a new one confirmed near it is that one, moved
+    unseen = is_old & ~both.seen.any(axis=1) & view.any(axis=1)
+    moved = _moves(both.table, np.flatnonzero(removed | unseen), np.flatnonzero(added), cfg)
     change = np.where(is_old, "kept", "candidate").astype(object)
     change[added], change[removed] = "added", "removed"
     keep = (is_old & ~removed) | added
@@ -264,6 +270,7 @@ def _update_kind(
     old_anchor[is_old] = old.anchor[old_of[is_old]]
     for r_old, r_new in moved:  # the old id and history, the new place and sightings
         change[r_new], change[r_old] = "moved", "moved-from"
+        keep[r_old] = False  # removed already, or one that was still believed there
         ids[r_new], old_anchor[r_new] = ids[r_old], old_anchor[r_old]
         belief[r_new], score[r_new] = max(belief[r_new], belief[r_old]), 0.0
         old_of[r_new] = old_of[r_old]

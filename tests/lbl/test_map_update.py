@@ -52,6 +52,28 @@ def test_removed_added_and_moved_are_found_and_the_rest_keep_their_ids() -> None
     assert all(r.change_score >= 4.6 for r in by["removed"])
 
 
+def test_a_landmark_that_moved_before_its_misses_make_a_removal_is_moved() -> None:
+    """A pole the first drives mapped once in three (its pass rate: seven misses to a removal)
+    moves by a metre: the three later drives see it only at its new place, and confirm it
+    there. One pole moved, not a new one beside an old one that is still believed."""
+    rng = np.random.default_rng(9)
+    poles, dashes = _world(rng)
+    rare = np.ones(len(poles), dtype=bool)
+    rare[5] = False
+    old = fuse_drive_maps(
+        [_drive_map(poles if i == 0 else poles[rare], dashes, rng=rng, t0=i) for i in range(3)],
+        CFG,
+    ).map
+    later = poles.copy()
+    later[5] += [1.0, 0.0]
+    res = update_map(old, [_drive_map(later, dashes, rng=rng, t0=100 + i) for i in range(3)], CFG)
+    moved = [r for r in res.changes if r.change == "moved"]
+    assert res.counts()["added"] == 0 and res.counts()["removed"] == 0
+    assert len(moved) == 1 and abs(moved[0].old_x_m - poles[5, 0]) < 0.2
+    assert abs(moved[0].x_m - later[5, 0]) < 0.2
+    assert len(res.map[Kind.PO]) == len(poles)  # no second pole beside the old one
+
+
 def test_one_drive_that_misses_a_landmark_does_not_remove_it() -> None:
     """A single miss (a parked car, a wet road) is not a change: three in a row are."""
     old, world, dashes, rng, _ = _changed_world(8)
