@@ -37,7 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from lbl.config import VehicleConfig
+from lbl.config import SensorConfig, VehicleConfig
 from lbl.errors import InputError
 from lbl.frames import FloatArray, rotate_cov
 from lbl.landmarks import (
@@ -52,7 +52,7 @@ from lbl.landmarks import (
 from lbl.mapping import MotionSource, fov_visits, merge_polylines_grouped, merge_revisits
 from lbl.motion import MotionBuffer
 from lbl.plm import PlmOptions
-from lbl.sprt import SprtThresholds
+from lbl.sprt import SprtThresholds, hit_increment, initial_llr
 
 __all__ = [
     "EVIDENCE_COLUMNS",
@@ -63,6 +63,7 @@ __all__ = [
     "FusedRows",
     "Reduce",
     "align_drive_maps",
+    "confirm_time_s",
     "consensus_sigma",
     "fuse_drive_maps",
     "fuse_pair",
@@ -625,17 +626,46 @@ def _fuse_rows(
 def _in_view(
     table: LandmarkTable, trajectories: Sequence[MotionBuffer], vehicle: VehicleConfig
 ) -> NDArray[np.bool_]:
-    """(N, D) whether each landmark was inside some sensor's FOV (≥ ``min_in_fov_s``, the pass
-    check's rule) on each drive."""
+    """(N, D) whether each landmark was in view on each drive: inside a sensor's FOV that
+    observes its kind for at least the time that sensor needs to map it
+    (:func:`confirm_time_s`). A pass that short cannot have mapped it, and its not mapping it
+    is no miss; the front and rear fisheyes' 6 m deep views hold a marking 0.4 s at 50 km/h,
+    so a fixed second (the single drive's pass check) counted no pass of theirs at all, and a
+    ghost line of one drive stayed for ever."""
     out = np.zeros((len(table), len(trajectories)), dtype=bool)
-    fovs = [s.fov_vrf for s in vehicle.enabled_sensors if table.kind in s.kinds]
-    if not len(table) or not fovs:
+    sensors = [s for s in vehicle.enabled_sensors if table.kind in s.kinds]
+    if not len(table) or not sensors:
         return out
-    pc = vehicle.tfm.pass_check
-    for j, traj in enumerate(trajectories):
-        v = fov_visits(table.anchor, traj, fovs, gap_s=pc.visit_gap_s, min_in_fov_s=pc.min_in_fov_s)
-        out[:, j] = v.count() > 0
+    gap = vehicle.tfm.pass_check.visit_gap_s
+    for sensor in sensors:
+        need = confirm_time_s(sensor, table.kind, vehicle)
+        if not math.isfinite(need):
+            continue
+        step = min(VIEW_STEP_S, need)
+        for j, traj in enumerate(trajectories):
+            # a visit of k samples lasts (k − 1)·step: k samples, k·step ≥ need
+            v = fov_visits(table.anchor, traj, [sensor.fov_vrf], step_s=step, gap_s=gap,
+                           min_in_fov_s=max(need - step, 0.0))  # fmt: skip
+            out[:, j] |= v.count() > 0
     return out
+
+
+#: Sampling interval of the trajectories for :func:`_in_view`, seconds (at most).
+VIEW_STEP_S = 0.2
+
+
+def confirm_time_s(sensor: SensorConfig, kind: Kind, vehicle: VehicleConfig) -> float:
+    """The shortest time in ``sensor``'s FOV in which it confirms a landmark of ``kind``,
+    seconds: the hits from ln L0 to the confirmation threshold A at the best likelihood (a
+    residual of 0), at the sensor's cycle rate, over its P_D. Infinite if a hit adds nothing.
+    """
+    p = sensor.kinds[kind].sprt
+    hit = float(hit_increment(0.0, p.p_d, p.beta_fa, vehicle.association.gamma))
+    if hit <= 0.0:
+        return math.inf
+    rise = SprtThresholds.from_config(vehicle.sprt).confirm - initial_llr(p, vehicle.sprt)
+    hits = max(1, math.ceil(rise / hit))
+    return hits / (sensor.rate_hz * p.p_d)
 
 
 def _evidence(

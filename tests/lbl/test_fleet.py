@@ -9,7 +9,14 @@ import numpy as np
 import pytest
 
 from lbl.errors import InputError
-from lbl.fleet import EVIDENCE_COLUMNS, DriveMap, FleetConfig, consensus_sigma, fuse_drive_maps
+from lbl.fleet import (
+    EVIDENCE_COLUMNS,
+    DriveMap,
+    FleetConfig,
+    confirm_time_s,
+    consensus_sigma,
+    fuse_drive_maps,
+)
 from lbl.frames import FloatArray
 from lbl.landmarks import Kind, Landmark, LandmarkMap, LandmarkTable, Level, MapMetadata
 from lbl.motion import MotionBuffer
@@ -145,6 +152,23 @@ def test_evidence_counts_and_the_pass_belief_drops_a_ghost() -> None:
     assert np.all(np.asarray(po.extra["first_seen_ns"]) <= np.asarray(po.extra["last_seen_ns"]))
     assert res.counts["fused"]["PO"] == len(poles) + 1 and res.counts["kept"]["PO"] == len(poles)
     assert list(po.ids) == list(range(1, len(po) + 1))
+
+
+def test_a_view_shorter_than_a_second_counts_as_a_pass_if_the_sensor_can_confirm_in_it() -> None:
+    """A 6 m deep camera view at 10 m/s holds a landmark 0.6 s: long enough for a 30 Hz
+    sensor to confirm it, so four drives passing a ghost of the fifth are four misses."""
+    cam = sc.config(sc.sensor("cam", [Kind.PO, Kind.DL], fov=[[4, -8], [10, -8], [10, 8], [4, 8]]))
+    sensor = cam.enabled_sensors[0]
+    need = confirm_time_s(sensor, Kind.PO, cam)
+    assert 0.0 < need < 0.6
+    assert need == pytest.approx(2 / (sensor.rate_hz * sensor.kinds[Kind.PO].sprt.p_d), rel=0.6)
+    rng = np.random.default_rng(3)
+    poles, dashes = _world(rng)
+    ghost = np.array([[200.0, 6.0]])
+    maps = [_drive_map(poles, dashes, rng=rng, extra_poles=ghost if i == 0 else None, t0=i)
+            for i in range(5)]  # fmt: skip
+    po = fuse_drive_maps(maps, cam).map[Kind.PO]
+    assert len(po) == len(poles) and np.all(po.extra["drives_in_view"] == 5)
 
 
 def test_a_landmark_only_one_drive_came_by_is_kept() -> None:
