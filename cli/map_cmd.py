@@ -287,15 +287,14 @@ def map_each(
     from cli.fleet_engine import FleetContext, map_drive, map_drives
     from formats.drivemaps import drive_maps_dir, prepare_drive_maps_dir
 
-    folder = drive_maps_dir(output)
-    prepare_drive_maps_dir(folder)
-
     if frame is None:
         from formats.drive import read_drive
         from lbl.mapping import frame_for
 
         frame = frame_for(read_drive(drives[0]))
     ctx = FleetContext(cfg, motion, frame)
+    folder = drive_maps_dir(output)
+    prepare_drive_maps_dir(folder)
     bar = ProgressBar("mapping drives", "drives") if client is not None else None
 
     def on_done(done: int, total: int) -> None:
@@ -319,6 +318,8 @@ def map_each(
     finally:
         if bar is not None:
             bar.close()
+        with contextlib.suppress(OSError):  # nothing kept: no folder left behind
+            folder.rmdir()
 
 
 def refuse_repeated(drives: Sequence[Path]) -> None:

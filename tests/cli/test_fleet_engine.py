@@ -163,3 +163,12 @@ def test_a_file_where_the_drive_maps_go_is_a_one_line_error_before_the_work(
     assert r.exit_code == 1 and "Traceback" not in r.output
     assert "m.gpkg.drive-maps: cannot keep the drive maps there" in r.output
     assert not out.exists()
+    drive_maps_dir(out).unlink()
+    r = CliRunner().invoke(lbl, [*args[:-1], "-1"])  # a usage error: nothing made, nothing left
+    assert r.exit_code == 2 and not drive_maps_dir(out).exists()
+    broken = tmp_path / "broken.drive"
+    broken.mkdir()
+    (broken / "manifest.json").write_text("{}\n")
+    r = CliRunner().invoke(lbl, ["map", str(broken), *map(str, paths[:1]), "-o", str(out),
+                                 "--workers", "0"])  # fmt: skip
+    assert r.exit_code != 0 and not drive_maps_dir(out).exists()  # failed before any drive map
