@@ -18,9 +18,11 @@ each, and more where they were placed by GNSS. The fusion
 3. **fuses** the aligned tables with the map management of one drive (spec §6.3 gates:
    :func:`lbl.mapping.merge_revisits` for poles and dashes, the fragment merge for solid
    lines), as a balanced tree of pairwise fusions: a landmark's position is the
-   information-weighted mean across the drives;
+   information-weighted mean across the drives, and its covariance gets the **consensus σ**
+   (:func:`consensus_sigma`), the error of the drives' mean that all landmarks share;
 4. counts the **evidence** per landmark: the drives in which it was in some sensor's view (FOV
-   visits of the aligned trajectory), the drives whose map has it, the first and last stamp it
+   visits of the aligned trajectory, for as long as the sensor needs to confirm it:
+   :func:`confirm_time_s`), the drives whose map has it, the first and last stamp it
    was seen, and a pass-level belief — the SPRT of spec §6.4 applied to passes: a drive that saw
    it is a hit, ln(P_pass/β_pass), a drive that had it in view and did not map it a miss,
    ln((1 − P_pass)/(1 − β_pass)). A landmark whose pass belief falls to the SPRT's deletion
