@@ -287,11 +287,11 @@ def map_each(
     from cli.fleet_engine import FleetContext, map_drive, map_drives
     from formats.drivemaps import drive_maps_dir, prepare_drive_maps_dir
 
-    if frame is None:
-        from formats.drive import read_drive
-        from lbl.mapping import frame_for
+    if frame is None:  # the first drive's, as lbl.mapping.frame_for
+        from formats.drive import read_placement_track
+        from lbl.frames import LocalFrame
 
-        frame = frame_for(read_drive(drives[0]))
+        frame = LocalFrame.around(read_placement_track(drives[0]).lonlat_wgs84)
     ctx = FleetContext(cfg, motion, frame)
     folder = drive_maps_dir(output)
     prepare_drive_maps_dir(folder)

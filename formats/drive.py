@@ -20,8 +20,9 @@ layout for other tools.
 
 from __future__ import annotations
 
+import contextlib
 import json
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -57,6 +58,7 @@ __all__ = [
     "is_drive_dataset",
     "read_drive",
     "read_manifest",
+    "read_placement_track",
     "write_drive",
 ]
 
@@ -495,6 +497,21 @@ def _read_detections(reader: _Reader, manifest: Mapping[str, Any]) -> Detections
     return Detections(tables, _np(cycles, "t_ns", np.int64), _strings(cycles, "sensor"))
 
 
+@contextlib.contextmanager
+def _reading(where: str) -> Iterator[None]:
+    """Anything that goes wrong reading the file at ``where`` is one FormatError naming it."""
+    try:
+        yield
+    except FormatError as exc:
+        if exc.where:
+            raise
+        raise FormatError(exc.message, where=where, hint=exc.hint) from None
+    except LblError as exc:
+        raise FormatError(f"damaged dataset: {exc.one_line()}", where=where) from None
+    except (TypeError, ValueError, AttributeError, KeyError, pa.ArrowException) as exc:
+        raise FormatError(f"damaged dataset: {exc}", where=where) from None
+
+
 def read_drive(path: Path | str) -> Drive:
     """Read a canonical drive dataset.
 
@@ -511,19 +528,17 @@ def read_drive(path: Path | str) -> Drive:
     root = Path(path)
     manifest = read_manifest(root)
     reader = _Reader(root, manifest)
-    current = reader.where(MANIFEST)
-    try:
-        current = reader.where("gnss.parquet")
+    with _reading(reader.where("gnss.parquet")):
         gnss = _read_track(reader, "gnss.parquet")
-        current = reader.where("egomotion.parquet")
+    with _reading(reader.where("egomotion.parquet")):
         ego = _read_ego(reader)
-        reference = None
-        if reader.has("reference.parquet"):
-            current = reader.where("reference.parquet")
+    reference = None
+    if reader.has("reference.parquet"):
+        with _reading(reader.where("reference.parquet")):
             reference = _read_track(reader, "reference.parquet")
-        current = reader.where("detections.parquet")
+    with _reading(reader.where("detections.parquet")):
         detections = _read_detections(reader, manifest)
-        current = reader.where(MANIFEST)
+    with _reading(reader.where(MANIFEST)):
         vehicle = manifest.get("vehicle_config") or {}
         extra = manifest.get("extra") or {}
         return Drive(
@@ -538,14 +553,25 @@ def read_drive(path: Path | str) -> Drive:
             extra=dict(extra),
             config_sha256=str(vehicle.get("sha256", "")),
         )
-    except FormatError as exc:
-        if exc.where:
-            raise
-        raise FormatError(exc.message, where=current, hint=exc.hint) from None
-    except LblError as exc:
-        raise FormatError(f"damaged dataset: {exc.one_line()}", where=current) from None
-    except (TypeError, ValueError, AttributeError, KeyError, pa.ArrowException) as exc:
-        raise FormatError(f"damaged dataset: {exc}", where=current) from None
+
+
+def read_placement_track(path: Path | str) -> GnssTrack:
+    """The track that places a drive on the earth — its reference if it has a non-empty one,
+    else its GNSS, as :func:`lbl.mapping.frame_for` takes — reading only that file (a fleet's
+    ENU frame is its first drive's, which the drive's own task reads whole).
+
+    Raises:
+        FormatError: as :func:`read_drive`.
+    """
+    root = Path(path)
+    reader = _Reader(root, read_manifest(root))
+    if reader.has("reference.parquet"):
+        with _reading(reader.where("reference.parquet")):
+            reference = _read_track(reader, "reference.parquet")
+        if len(reference):
+            return reference
+    with _reading(reader.where("gnss.parquet")):
+        return _read_track(reader, "gnss.parquet")
 
 
 def describe_drive(path: Path | str) -> dict[str, Any]:

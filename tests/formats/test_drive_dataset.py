@@ -196,3 +196,26 @@ def test_ingest_of_a_dataset_rechecks_the_sensors(tmp_path: Path) -> None:
         ingest(path, config=lidar_only)
     text = exc.value.one_line()
     assert "cycles.parquet: row 2, stamp" in text and "unknown sensor frame 'front_camera'" in text
+
+
+def test_the_placement_track_is_the_one_the_frame_is_centred_on(tmp_path: Path) -> None:
+    """read_placement_track gives frame_for's track, reading only that file."""
+    from dataclasses import replace
+
+    from formats.drive import read_placement_track
+    from lbl.frames import LocalFrame
+    from lbl.mapping import frame_for
+
+    with_ref = write_drive(_drive(), tmp_path / "r.drive")
+    without = write_drive(replace(_drive(), reference=None), tmp_path / "g.drive")
+    for path in (with_ref, without):
+        frame = LocalFrame.around(read_placement_track(path).lonlat_wgs84)
+        expected = frame_for(read_drive(path))
+        assert (frame.lon0_deg, frame.lat0_deg) == (expected.lon0_deg, expected.lat0_deg)
+    before = read_placement_track(with_ref).lonlat_wgs84
+    (with_ref / "detections.parquet").unlink()  # not read: the frame needs the track only
+    assert np.array_equal(read_placement_track(with_ref).lonlat_wgs84, before)
+    (with_ref / "reference.parquet").write_bytes(b"PAR1garbagePAR1")
+    with pytest.raises(FormatError) as exc:
+        read_placement_track(with_ref)
+    assert "reference.parquet: damaged file" in _one_line(exc)
