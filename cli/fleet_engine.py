@@ -12,10 +12,11 @@ run, a run on any number of workers and a resumed run write the same map, to the
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import uuid
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -142,7 +143,7 @@ def map_drives(
     return [out[i] for i in range(len(tasks))]
 
 
-def _indexed(task: DriveTask, ctx: FleetContext, run_one: Callable[..., DriveMap]) -> Any:
+def _indexed(task: DriveTask, ctx: FleetContext, *, run_one: Callable[..., DriveMap]) -> Any:
     return task.index, run_one(task, ctx)
 
 
@@ -151,24 +152,12 @@ def _on_dask(
     ctx: FleetContext,
     client: Any,
     run_one: Callable[[DriveTask, FleetContext], DriveMap],
-) -> Any:
+) -> Iterator[tuple[int, DriveMap]]:
     """Submit every drive task; yield (index, drive map) in completion order."""
-    from distributed import as_completed
+    from cli.fovopt_engine import submit_all
 
-    shared = client.scatter(ctx, broadcast=True, hash=False)
-    token = uuid.uuid4().hex[:8]
-    futures = [
-        client.submit(_indexed, t, shared, run_one, key=f"fleet-{token}-drive-{t.index}",
-                      pure=False)
-        for t in tasks
-    ]  # fmt: skip
-    try:
-        for fut in as_completed(futures):  # type: ignore[no-untyped-call]
-            index, dm = fut.result()
-            fut.release()
-            yield index, dm
-    finally:
-        client.cancel(futures)
+    fn = functools.partial(_indexed, run_one=run_one)
+    yield from submit_all(client, fn, tasks, ctx, key=lambda t: f"fleet-drive-{t.index}")
 
 
 def dask_reduce(client: Any) -> Reduce:

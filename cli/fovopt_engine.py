@@ -89,6 +89,7 @@ __all__ = [
     "run_header",
     "run_tasks",
     "score_of",
+    "submit_all",
     "write_result",
 ]
 
@@ -490,21 +491,33 @@ def _serial(tasks: Sequence[Task], ctx: RunContext, task_fn: TaskFn) -> Iterator
 def _on_dask(
     tasks: Sequence[Task], ctx: RunContext, client: Any, task_fn: TaskFn
 ) -> Iterator[dict[str, Any]]:
-    """Submit every task; yield the records in completion order (dask ``as_completed``)."""
+    """Submit every task; yield the records in completion order."""
+    yield from submit_all(client, task_fn, tasks, ctx, key=lambda t: f"fovopt-{t.key}")
+
+
+def submit_all(
+    client: Any,
+    fn: Callable[[Any, Any], Any],
+    tasks: Sequence[Any],
+    shared: Any,
+    *,
+    key: Callable[[Any], str],
+) -> Iterator[Any]:
+    """``fn(task, shared)`` for every task on Dask — ``shared`` sent to every worker once —
+    yielded in completion order (dask ``as_completed``); what is left is cancelled when the
+    caller stops (an error, Ctrl-C). ``key`` names a task (a run token is added)."""
     from distributed import as_completed
 
     if not tasks:
         return
-    shared = client.scatter(ctx, broadcast=True, hash=False)
+    sent = client.scatter(shared, broadcast=True, hash=False)
     token = uuid.uuid4().hex[:8]
-    futures = [
-        client.submit(task_fn, t, shared, key=f"fovopt-{token}-{t.key}", pure=False) for t in tasks
-    ]
+    futures = [client.submit(fn, t, sent, key=f"{key(t)}-{token}", pure=False) for t in tasks]
     try:
         for fut in as_completed(futures):  # type: ignore[no-untyped-call]
-            rec = fut.result()
+            result = fut.result()
             fut.release()
-            yield rec
+            yield result
     finally:
         client.cancel(futures)
 
