@@ -73,6 +73,7 @@ def _summary(fit: Any, output: Path, prior: Any, fitted: Any) -> dict[str, Any]:
                 "precision": num(r.precision),
                 "beta_nt": num(r.beta_nt),
                 "beta_fa": num(r.beta_fa),
+                "beta_fa_share": num(r.beta_fa_share),
                 "prior": {"p_d": old.p_d, "beta_nt": old.beta_nt, "beta_fa": old.beta_fa},
                 "cycles": counts.cycles,
                 "bin_edges_m": [round(float(e), 6) for e in s.edges_m],
@@ -100,6 +101,8 @@ def _summary(fit: Any, output: Path, prior: Any, fitted: Any) -> dict[str, Any]:
                         "fa_cycles",
                         "redetections",
                         "redetections_false",
+                        "fr_cycles",
+                        "false_detections",
                     )
                 },
             }
@@ -110,6 +113,7 @@ def _summary(fit: Any, output: Path, prior: Any, fitted: Any) -> dict[str, Any]:
         "bins": fit.config.bins,
         "horizon": fit.config.horizon,
         "definition": fit.config.definition,
+        "beta_fa_definition": fit.config.beta_fa_counting,
         "min_evidence": fit.config.min_evidence,
         "min_events": fit.config.min_events,
         "distance_dependent": fitted.sprt.distance_dependent,
@@ -121,7 +125,7 @@ def _summary(fit: Any, output: Path, prior: Any, fitted: Any) -> dict[str, Any]:
 
 #: The columns of the printed table (the report has all of them).
 _TABLE = ("sensor", "kind", "status", "cycles in view", "P_D prior", "P_D fit", "precision",
-          "β_NT prior", "β_NT fit", "β_FA prior", "β_FA fit")  # fmt: skip
+          "β_NT prior", "β_NT fit", "β_FA prior", "β_FA fit", "β_FA share")  # fmt: skip
 
 
 def _print_table(fit: Any, prior: Any, fitted: Any) -> None:
@@ -194,6 +198,15 @@ def _print_table(fit: Any, prior: Any, fitted: Any) -> None:
     "real, rp/(rp+fp) (diss. §4.4.1, to compare with its Table 5.1; not for mapping).",
 )
 @click.option(
+    "--beta-fa",
+    "beta_fa",
+    type=click.Choice(["repeat", "share"]),
+    help="What β_FA is: repeat = share of false detections that repeat an earlier one (the "
+    "probability that a false track is hit again, what the SPRT's hit term divides by); "
+    "share = share of re-detections that are false (spec §10; always reported beside). "
+    "Default: repeat, or share with --definition dissertation.",
+)
+@click.option(
     "--min-evidence",
     type=click.IntRange(min=0),
     default=200,
@@ -229,6 +242,7 @@ def sprt_fit(
     default_sigma: str,
     sensors: str | None,
     definition: str,
+    beta_fa: str | None,
     min_evidence: int,
     min_events: int,
     allow_degenerate: bool,
@@ -241,7 +255,9 @@ def sprt_fit(
     reference pose and matched with the detections (spec §10). Per sensor, kind and distance
     bin (Euclidean distance from the sensor's mounting point): P_D = share of the truth
     landmarks in view that were detected (the precision rp/(rp+fp) beside it), β_NT = share
-    of new detections that are real, β_FA = share of re-detections that are false. Several
+    of new detections that are real, β_FA = share of false detections that are
+    re-detections (how often a false track is hit again; spec §10's share of re-detections
+    that are false is reported beside it, --beta-fa share writes it). Several
     drives pool their counts. A kind with too little truth in view keeps the values of
     --config, and so does a β resting on too few events; a fit that could never confirm a
     track is refused. Writes a copy of the vehicle
@@ -279,6 +295,7 @@ def sprt_fit(
         horizon=horizon,
         default_sigma_m=sigma,
         definition=definition,
+        beta_fa=beta_fa,
         min_evidence=min_evidence,
         min_events=min_events,
     )

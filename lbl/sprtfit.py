@@ -37,7 +37,13 @@ in view) — the probability that a landmark in view is detected, which the SPRT
 ln(P_D·g/β_FA) and miss term ln(1 − P_D·P_G) both mean (spec §6.4, §10 deviation) — beside the
 precision rp/(rp + fp) over all detections (the dissertation's P_D, diss. §4.4.1, used instead
 with ``definition="dissertation"``), β_NT,τ = rp/(rp + fp) over the new detections and β_FA,τ =
-(false re-detections)/(all re-detections) (spec §10 deviation). Per bin each rate is the mean
+(false re-detections)/(false detections): the share of false detections that repeat an
+earlier one, i.e. the probability that a false track is hit again — what the hit term's
+denominator is, the H0 counterpart of P_D [deviation from spec §10, whose β_FA,τ = (false
+re-detections)/(all re-detections) is reported beside it and used with ``beta_fa="share"``
+or the dissertation's definition: that share is P(false | re-detection), which is small
+wherever real landmarks are re-detected often, whatever false tracks do; in the hit term
+it made one re-detection confirm a track, and ghosts with it]. Per bin each rate is the mean
 over the cycles that had data for it (bins without data are skipped, never counted as 0); each
 constant is the mean over the bins that have a value (diss. eq. 4.69). The counts behind every
 value are kept, one row per (drive, cycle, bin) with a detection or truth in view
@@ -51,7 +57,8 @@ Evidence: a kind with fewer than ``min_evidence`` cycles with truth in view keep
 config's values (a sensor that never saw a pole cannot say how well it detects poles, and its
 clutter alone would make β_NT → 0: no pole could ever be confirmed); a bin with fewer is left
 out of P_D's constant and spline and keeps the prior's value. β_NT and β_FA are shares of
-events (real or false new detections, false or real re-detections); one resting on fewer than
+events (real or false new detections; false detections repeated or not — or, by spec §10,
+false or real re-detections); one resting on fewer than
 ``min_events`` of either outcome — in all, or in a bin — keeps the prior's value too. A
 fitted config in which a kind could never confirm a track (ln L0 ≤ B, or a hit that lowers
 the belief) is refused (:func:`degenerate_kinds`).
@@ -135,6 +142,10 @@ Progress = Callable[[int, int], None]
 CHUNK_CYCLES = 2048
 #: What P_D means (:class:`SprtFitConfig`).
 DEFINITIONS = ("detection", "dissertation")
+#: What β_FA is: ``repeat`` the share of false detections that are re-detections — the
+#: probability that a false track is hit again, the H0 side of the hit term; ``share`` the
+#: share of re-detections that are false (spec §10's counting).
+BETA_FA_DEFINITIONS = ("repeat", "share")
 
 
 def _default_sigma() -> dict[Kind, float]:
@@ -158,6 +169,9 @@ class SprtFitConfig:
             landmark in view is detected, as the SPRT's hit and miss terms use it;
             ``dissertation`` the share of detections that are real, rp/(rp + fp) (diss.
             §4.4.1), for comparison with the dissertation's Table 5.1.
+        beta_fa: what β_FA is (:data:`BETA_FA_DEFINITIONS`); None: ``repeat`` with the
+            ``detection`` definition of P_D, ``share`` with the dissertation's (its counting
+            in full). See :attr:`beta_fa_counting`.
         min_evidence: a kind (and a bin) needs this many cycles with truth in view for its
             rates to count; a kind with fewer keeps the prior config's values.
         min_events: a β (a share of new or of repeated detections) needs this many events
@@ -174,6 +188,7 @@ class SprtFitConfig:
     rate_floor: float = 1e-3
     smoothing: float | None = None
     definition: str = "detection"
+    beta_fa: str | None = None
     min_evidence: int = 200
     min_events: int = 10
 
@@ -200,11 +215,24 @@ class SprtFitConfig:
                 f"sprt-fit: P_D definition {self.definition!r} is unknown",
                 hint=f"use one of {', '.join(DEFINITIONS)}",
             )
+        if self.beta_fa is not None and self.beta_fa not in BETA_FA_DEFINITIONS:
+            raise ConfigError(
+                f"sprt-fit: β_FA definition {self.beta_fa!r} is unknown",
+                hint=f"use one of {', '.join(BETA_FA_DEFINITIONS)}",
+            )
         if self.min_evidence < 0 or self.min_events < 0:
             raise ConfigError(
                 f"sprt-fit: min_evidence = {self.min_evidence} and min_events = "
                 f"{self.min_events} must be ≥ 0"
             )
+
+    @property
+    def beta_fa_counting(self) -> str:
+        """The β_FA definition in force: :attr:`beta_fa`, or the one that goes with
+        :attr:`definition`."""
+        if self.beta_fa is not None:
+            return self.beta_fa
+        return "share" if self.definition == "dissertation" else "repeat"
 
 
 def bin_edges(fov_vrf: FloatArray, bins: int, origin_vrf: FloatArray | None = None) -> FloatArray:
@@ -301,7 +329,10 @@ class BinSummary:
     ``*_cycles`` count the cycles that had data for a rate in the bin, ``*_sum`` the sum of
     their per-cycle ratios; the rate of a bin is their quotient (NaN without data). ``pd_*``
     are those of the detection probability (cycles with truth in view), ``prec_*`` of the
-    precision (cycles with detections).
+    precision (cycles with detections), ``fa_*`` of β_FA as the share of re-detections that
+    are false (cycles with re-detections), ``fr_*`` of β_FA as the share of false detections
+    that are re-detections (cycles with false detections); the β's count only cycles with a
+    complete history.
     """
 
     edges_m: FloatArray
@@ -321,6 +352,9 @@ class BinSummary:
     fa_sum: FloatArray
     redetections: IntArray
     redetections_false: IntArray
+    fr_cycles: IntArray
+    fr_sum: FloatArray
+    false_detections: IntArray
 
     @property
     def centres_m(self) -> FloatArray:
@@ -350,9 +384,15 @@ class BinSummary:
         return self._mean(self.nt_sum, self.nt_cycles)
 
     @property
-    def beta_fa(self) -> FloatArray:
-        """(I,) β_FA per bin: mean over cycles of false/all among re-detections."""
+    def beta_fa_share(self) -> FloatArray:
+        """(I,) β_FA per bin by spec §10: mean over cycles of false/all among re-detections."""
         return self._mean(self.fa_sum, self.fa_cycles)
+
+    @property
+    def beta_fa_repeat(self) -> FloatArray:
+        """(I,) β_FA per bin as the hit term's H0 probability: mean over cycles of the share
+        of false detections that are re-detections (that a false track was hit again)."""
+        return self._mean(self.fr_sum, self.fr_cycles)
 
 
 def _ratio_sums(
@@ -378,6 +418,8 @@ def summarise(cells: CycleBinCounts, edges_m: FloatArray) -> BinSummary:
     prec_c, prec_s = _ratio_sums(cells.real, cells.detections, b, n, every)
     nt_c, nt_s = _ratio_sums(cells.new_real, cells.new, b, n, cells.history)
     fa_c, fa_s = _ratio_sums(cells.redetections_false, cells.redetections, b, n, cells.history)
+    false = cells.detections - cells.real
+    fr_c, fr_s = _ratio_sums(cells.redetections_false, false, b, n, cells.history)
 
     def total(a: IntArray, use: BoolArray = every) -> IntArray:
         return np.bincount(b[use], weights=a[use], minlength=n).astype(np.int64)
@@ -401,6 +443,9 @@ def summarise(cells: CycleBinCounts, edges_m: FloatArray) -> BinSummary:
         fa_sum=fa_s,
         redetections=total(cells.redetections, h),
         redetections_false=total(cells.redetections_false, h),
+        fr_cycles=fr_c,
+        fr_sum=fr_s,
+        false_detections=total(false, h),
     )
 
 
@@ -450,10 +495,13 @@ class FittedRates:
 
     Attributes:
         definition: what ``p_d`` is (:attr:`SprtFitConfig.definition`).
+        beta_fa_definition: what ``beta_fa`` is (:attr:`SprtFitConfig.beta_fa_counting`).
         p_d, beta_nt, beta_fa: constants = mean over the bins (eq. 4.69) with evidence (P_D:
             truth in view; the βs: events), or over all bins with data if none has enough
             (NaN: no data, or a β not identified).
         precision: the same constant of rp/(rp + fp), reported beside P_D.
+        beta_fa_share: the same constant of spec §10's β_FA (false share of the
+            re-detections), reported beside β_FA (NaN: not identified).
         truth_cycles: cycles with a truth landmark in view (all bins).
         centres_m: (I,) bin centres, metres.
         p_d_bins, beta_nt_bins, beta_fa_bins, precision_bins: (I,) raw per-bin values (NaN:
@@ -470,10 +518,12 @@ class FittedRates:
     """
 
     definition: str
+    beta_fa_definition: str
     p_d: float
     beta_nt: float
     beta_fa: float
     precision: float
+    beta_fa_share: float
     truth_cycles: int
     centres_m: FloatArray
     p_d_bins: FloatArray
@@ -544,7 +594,10 @@ def fitted_rates(counts: SensorKindCounts, fit: SprtFitConfig | None = None) -> 
     s = counts.summary()
     c = s.centres_m
     pd = s.precision if fit.definition == "dissertation" else s.p_d
-    nt, fa = s.beta_nt, s.beta_fa
+    repeat = fit.beta_fa_counting == "repeat"
+    nt = s.beta_nt
+    fa, fa_cycles = (s.beta_fa_repeat, s.fr_cycles) if repeat else (s.beta_fa_share, s.fa_cycles)
+    fa_outcomes = s.false_detections if repeat else s.redetections
     evident = s.pd_cycles >= fit.min_evidence  # min_evidence 0: every bin
     use = evident if evident.any() else np.ones(c.size, dtype=bool)
     cells = counts.cells
@@ -554,9 +607,11 @@ def fitted_rates(counts: SensorKindCounts, fit: SprtFitConfig | None = None) -> 
     # a β's evidence is its own events (its bins are those of the detections, which for
     # polylines are not those of the truth instances): bins with enough of both outcomes
     nt_bins = _identified(s.new_real, s.new, m)
-    fa_bins = _identified(s.redetections_false, s.redetections, m)
+    fa_bins = _identified(s.redetections_false, fa_outcomes, m)
     nt_ok = bool(_identified(s.new_real.sum(), s.new.sum(), m))
-    fa_ok = bool(_identified(s.redetections_false.sum(), s.redetections.sum(), m))
+    fa_ok = bool(_identified(s.redetections_false.sum(), fa_outcomes.sum(), m))
+    share_bins = _identified(s.redetections_false, s.redetections, m)
+    share_ok = bool(_identified(s.redetections_false.sum(), s.redetections.sum(), m))
 
     def spline(values: FloatArray, cycles: IntArray, bins: BoolArray, ok: bool) -> FloatArray:
         if not ok:
@@ -570,10 +625,12 @@ def fitted_rates(counts: SensorKindCounts, fit: SprtFitConfig | None = None) -> 
     pd_cycles = s.prec_cycles if fit.definition == "dissertation" else s.pd_cycles
     return FittedRates(
         definition=fit.definition,
+        beta_fa_definition=fit.beta_fa_counting,
         p_d=_bin_mean(pd[use]),
         beta_nt=const(nt, nt_bins, nt_ok),
         beta_fa=const(fa, fa_bins, fa_ok),
         precision=_bin_mean(s.precision[use]),
+        beta_fa_share=const(s.beta_fa_share, share_bins, share_ok),
         truth_cycles=int(truth_cycles),
         centres_m=c,
         p_d_bins=pd,
@@ -588,7 +645,7 @@ def fitted_rates(counts: SensorKindCounts, fit: SprtFitConfig | None = None) -> 
         },
         p_d_spline=spline(pd, pd_cycles, evident, True),
         beta_nt_spline=spline(nt, s.nt_cycles, nt_bins, nt_ok),
-        beta_fa_spline=spline(fa, s.fa_cycles, fa_bins, fa_ok),
+        beta_fa_spline=spline(fa, fa_cycles, fa_bins, fa_ok),
         unidentified=tuple(n for n, ok in (("beta_nt", nt_ok), ("beta_fa", fa_ok)) if not ok),
         kept=bool(truth_cycles < fit.min_evidence),
         summary=s,
@@ -596,9 +653,10 @@ def fitted_rates(counts: SensorKindCounts, fit: SprtFitConfig | None = None) -> 
 
 
 def _identified(k: IntArray | int, n: IntArray | int, m: int) -> BoolArray:
-    """Whether a share k/n rests on at least ``m`` events of either outcome (k and n − k)."""
+    """Whether a share k/n rests on at least ``m`` events of either outcome (k and n − k), and
+    on one event at least (a share of nothing says nothing, whatever ``m``)."""
     kk, nn = np.asarray(k), np.asarray(n)
-    return np.asarray(np.minimum(kk, nn - kk) >= m, dtype=np.bool_)
+    return np.asarray((np.minimum(kk, nn - kk) >= m) & (nn > 0), dtype=np.bool_)
 
 
 # --------------------------------------------------------------------------------------------

@@ -67,6 +67,7 @@ def summary_rows(
                 _fmt(r.beta_nt),
                 _fmt(old.beta_fa if old else np.nan),
                 _fmt(r.beta_fa),
+                _fmt(r.beta_fa_share),
                 int(s.truth.sum()),
                 int(s.truth_detected.sum()),
                 int(s.detections.sum()),
@@ -75,6 +76,7 @@ def summary_rows(
                 int(s.new_real.sum()),
                 int(s.redetections.sum()),
                 int(s.redetections_false.sum()),
+                int(s.false_detections.sum()),
             ]
         )
     return rows
@@ -100,6 +102,7 @@ SUMMARY_HEADER = (
     "β_NT fit",
     "β_FA prior",
     "β_FA fit",
+    "β_FA share",
     "truth",
     "detected",
     "detections",
@@ -108,6 +111,7 @@ SUMMARY_HEADER = (
     "new real",
     "re-det.",
     "re-det. false",
+    "false det.",
 )
 
 
@@ -136,19 +140,43 @@ def write_sprtfit_report(
             if cfg.definition == "detection"
             else ("P_D = rp/(rp + fp) (the dissertation's counting)")
         )
+        fa = (
+            "β_FA = share of the false detections that re-detect an earlier one (how often a "
+            "false track is hit again)"
+            if cfg.beta_fa_counting == "repeat"
+            else "β_FA = share of the re-detections that are false (spec §10)"
+        )
+        rows = summary_rows(fit, prior, fitted)
+        cut = SUMMARY_HEADER.index("truth")  # the rates on one page, their counts on the next
         table_page(
             pdf,
             f"{title}: SPRT parameters (cf. diss. Table 5.1)",
-            SUMMARY_HEADER,
-            summary_rows(fit, prior, fitted),
+            SUMMARY_HEADER[:cut],
+            [r[:cut] for r in rows],
             note=(
                 f"Drives: {drives}. {cfg.bins} distance bins (from each sensor's mounting "
-                f"point), horizon k = {cfg.horizon}. {what}; precision = rp/(rp + fp). "
+                f"point), horizon k = {cfg.horizon}. {what}; precision = rp/(rp + fp). {fa}; "
+                "β_FA share = false / all re-detections (spec §10), for comparison. "
                 f"cycles in view: cycles with a truth landmark in the sensor's view; kinds with "
                 f"fewer than {cfg.min_evidence} keep the prior ('kept (no evidence)'), and so "
-                f"does a β resting on fewer than {cfg.min_events} real or false events. truth / "
-                "detected: truth landmarks in view over all cycles, and how many a detection "
-                "matched. P_D written: the value in the written config."
+                f"does a β resting on fewer than {cfg.min_events} real or false events "
+                "(the counts are on the next page). P_D written: the value in the written "
+                "config."
+            ),
+        )
+        table_page(
+            pdf,
+            f"{title}: the counts behind the rates",
+            SUMMARY_HEADER[:2] + SUMMARY_HEADER[cut:],
+            [r[:2] + r[cut:] for r in rows],
+            note=(
+                "Over all cycles (β_NT and β_FA: the cycles with k − 1 earlier ones). truth / "
+                "detected: truth landmarks in view, of which a detection matched (P_D). "
+                "detections / real: all detections, of which matched the truth (precision). "
+                "new / new real: detections matching none of the previous k − 1 cycles' (β_NT). "
+                "re-det. / re-det. false / false det.: re-detections, of which false, and all "
+                "false detections (β_FA = re-det. false / false det.; the spec's share = "
+                "re-det. false / re-det.)."
             ),
         )
         sensors = list(dict.fromkeys(name for name, _ in fit.counts))
@@ -227,6 +255,7 @@ def _counts_page(pdf: PdfPages, sensor: str, rates: dict[Kind, FittedRates]) -> 
         "cycles",
         "re-det.",
         "false",
+        "false det.",
     ]
     rows: list[list[object]] = []
     for kind, r in rates.items():
@@ -249,9 +278,10 @@ def _counts_page(pdf: PdfPages, sensor: str, rates: dict[Kind, FittedRates]) -> 
                     int(s.new[i]),
                     int(s.new_real[i]),
                     _fmt(r.beta_fa_bins[i]),
-                    int(s.fa_cycles[i]),
+                    int(s.fr_cycles[i] if r.beta_fa_definition == "repeat" else s.fa_cycles[i]),
                     int(s.redetections[i]),
                     int(s.redetections_false[i]),
+                    int(s.false_detections[i]),
                 ]
             )
     # long tables go over several pages

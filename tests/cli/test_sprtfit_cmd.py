@@ -76,14 +76,19 @@ def test_fit_writes_a_valid_config_with_the_fitted_rates(
         sprt = fitted.sensor("lidar").kinds[kind].sprt
         assert sprt.p_d == pytest.approx(e["p_d"], abs=1e-6)
         assert sprt.beta_nt == pytest.approx(e["beta_nt"], abs=1e-6)
-        assert sprt.beta_fa == pytest.approx(max(e["beta_fa"], 1e-3), abs=1e-6)
+        if kind is Kind.PL:  # no clutter: no false track to be hit again, the prior stays
+            assert e["beta_fa"] is None and sprt.beta_fa == e["prior"]["beta_fa"]
+            assert e["beta_fa_share"] == 0.0 and e["status"] == "fitted, prior β_FA"
+        else:
+            assert sprt.beta_fa == pytest.approx(max(e["beta_fa"], 1e-3), abs=1e-6)
+            assert e["status"] == "fitted"
         assert len(sprt.distance_bins_m) == 9 and len(sprt.p_d_bins) == 8
         ev = np.array(e["evident"])
         np.testing.assert_allclose(
             np.array(sprt.p_d_bins)[ev], np.clip(e["spline"]["p_d"], 1e-3, 1)[ev], atol=1e-6
         )
         assert sum(e["counts"]["detections"]) > 100 and e["truth_cycles"] >= 200
-        assert e["status"] == "fitted" and e["prior"]["p_d"] == 0.8
+        assert e["prior"]["p_d"] == 0.8
     # P_D is the detection probability the simulator was given (0.8, 0.7, 0.9); PO and DL have
     # clutter, so their precision is below 1, PL has none
     for name, want in (("PO", 0.8), ("DL", 0.7), ("PL", 0.9)):
@@ -91,6 +96,7 @@ def test_fit_writes_a_valid_config_with_the_fitted_rates(
     assert entries[("lidar", "PO")]["precision"] < 0.99
     assert entries[("lidar", "PL")]["precision"] == 1.0
     assert summary["definition"] == "detection" and summary["degenerate"] == []
+    assert summary["beta_fa_definition"] == "repeat"
     assert report.read_bytes()[:4] == b"%PDF"
     # the fitted config drives the mapping
     m = tmp_path / "map.geojson"

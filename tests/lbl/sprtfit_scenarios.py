@@ -236,10 +236,12 @@ class Expected:
     precision: FloatArray
     beta_nt: FloatArray
     beta_fa: FloatArray
+    beta_fa_share: FloatArray
     se_p_d: FloatArray
     se_precision: FloatArray
     se_beta_nt: FloatArray
     se_beta_fa: FloatArray
+    se_beta_fa_share: FloatArray
 
 
 #: Documented clutter shapes (lbl.simulation.clutter): DL dashes 0.5–4 m long, heading σ 15°.
@@ -302,6 +304,21 @@ def _ratio_moments(
         np.einsum("nrf,rf->n", joint, g * g),
         data,
     )
+
+
+def _thinning_moments(
+    mu_part: FloatArray, mu_rest: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """For F = A + B with A ~ Poisson(mu_part), B ~ Poisson(mu_rest) independent: E[g; F>0],
+    E[g²; F>0], P(F>0) with g = A/F (given F = n, A is binomial(n, mu_part / mu))."""
+    mu = mu_part + mu_rest
+    with np.errstate(invalid="ignore", divide="ignore"):
+        q = np.where(mu > 0, mu_part / mu, 0.0)
+    n = np.arange(1, 40)
+    pn = stats.poisson.pmf(n[None, :], mu[:, None])
+    data = 1.0 - np.exp(-mu)
+    e2 = np.sum(pn * (q[:, None] * (1 - q[:, None]) / n[None, :] + q[:, None] ** 2), axis=1)
+    return q * data, e2, data
 
 
 def _estimate(
@@ -452,17 +469,20 @@ def expected_rates(
     g_all, g_new, g_rep = _ghost_means(rate_hz, speed_mps, horizon, params, kind=kind, edges=edges)
     hist = np.repeat(np.arange(c) >= horizon - 1, n_bins)
     out = [_detection_probability(p, well, x, edges)]
+    cell_bin = np.tile(np.arange(n_bins), c)
     for p_real, mu, false_share, use in (
         (p, lam + g_all, False, np.ones(c * n_bins, dtype=bool)),
         (p * miss_before, lam + g_new, False, hist),
         (p * (1.0 - miss_before), g_rep, True, hist),
     ):
         pad = _padded(p_real, x, sigma, edges)
-        cell_bin = np.tile(np.arange(n_bins), c)
         e1, e2, d = _ratio_moments(pad, np.tile(mu, c), false_share=false_share)
         out.append(_estimate(e1[use], e2[use], d[use], cell_bin[use], n_bins))
-    (pd, se_pd), (prec, se_prec), (nt, se_nt), (fa, se_fa) = out
-    return Expected(pd, prec, nt, fa, se_pd, se_prec, se_nt, se_fa)
+    # β_FA: of the false detections (clutter and ghosts, new or repeated), the repeated share
+    e1, e2, d = _thinning_moments(np.tile(g_rep, c), np.tile(lam + g_new, c))
+    (pd, se_pd), (prec, se_prec), (nt, se_nt), (share, se_share) = out
+    fa, se_fa = _estimate(e1[hist], e2[hist], d[hist], cell_bin[hist], n_bins)
+    return Expected(pd, prec, nt, fa, share, se_pd, se_prec, se_nt, se_fa, se_share)
 
 
 def _detection_probability(
@@ -508,7 +528,8 @@ def batch_se(
 
     Args:
         cells: the fit's counts per (drive, cycle, bin).
-        rate: ``p_d``, ``precision``, ``beta_nt`` or ``beta_fa``.
+        rate: ``p_d``, ``precision``, ``beta_nt``, ``beta_fa`` (the repeated share of the
+            false detections) or ``beta_fa_share`` (the false share of the re-detections).
         n_bins: number of bins.
         block: cycles per batch.
     """
@@ -518,6 +539,8 @@ def batch_se(
         num, den, use = cells.real, cells.detections, np.ones(len(cells), dtype=bool)
     elif rate == "beta_nt":
         num, den, use = cells.new_real, cells.new, cells.history
+    elif rate == "beta_fa":
+        num, den, use = cells.redetections_false, cells.detections - cells.real, cells.history
     else:
         num, den, use = cells.redetections_false, cells.redetections, cells.history
     ok = use & (den > 0)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -89,7 +90,12 @@ def test_empty_bins_are_skipped_not_counted_as_zero() -> None:
     assert r.p_d == pytest.approx(0.625)
     assert r.summary.prec_cycles.tolist() == [2, 0, 1] and r.summary.pd_cycles.tolist() == [2, 0, 1]
     assert r.summary.detections.tolist() == [4, 0, 4] and r.summary.truth.tolist() == [6, 0, 2]
-    assert math.isnan(r.beta_fa) and np.isnan(r.beta_fa_bins).all()  # no re-detection at all
+    # β_FA: false detections were there, none repeated (0 per bin), but not one event of a
+    # repeat: not identified; by spec §10's share there is no re-detection to count at all
+    np.testing.assert_array_equal(r.beta_fa_bins, [0.0, np.nan, 0.0])
+    assert math.isnan(r.beta_fa) and r.unidentified == ("beta_nt", "beta_fa")
+    s = fitted_rates(counts, SprtFitConfig(min_evidence=0, beta_fa="share"))
+    assert np.isnan(s.beta_fa_bins).all() and math.isnan(s.beta_fa_share)
     # the empty bin gets the spline's value between its neighbours
     assert 0.5 <= r.p_d_spline[1] <= 0.75
     # the dissertation's counting: P_D is the precision
@@ -325,17 +331,20 @@ def test_fitted_rates_equal_the_simulated_ones(noisy_drive: Simulated, kind: Kin
     n_bins = r.centres_m.size
     use = r.evident
     assert use.sum() >= 6, r.summary.pd_cycles
-    for rate in RATES:
-        got, exp = getattr(r, f"{rate}_bins"), getattr(want, rate)
+    share = fitted_rates(counts, dataclasses.replace(fit.config, beta_fa="share"))
+    for rate in (*RATES, "beta_fa_share"):
+        of, attr = (share, "beta_fa") if rate == "beta_fa_share" else (r, rate)
+        got, exp = getattr(of, f"{attr}_bins"), getattr(want, rate)
         se_b, se_c = ss.batch_se(counts.cells, rate, n_bins)
         se_model = np.nan_to_num(getattr(want, f"se_{rate}"))
         se = np.maximum(se_b, se_model)
         ok = use & np.isfinite(exp)
         assert np.all(np.abs(got - exp)[ok] <= 0.01 + 4.5 * se[ok]), (rate, got, exp, se)
         # the constant: the mean over the bins the fit uses for it (the βs: those with events)
-        sel = r.fitted_bins.get(rate, use) & np.isfinite(exp) & np.isfinite(got)
+        sel = of.fitted_bins.get(attr, use) & np.isfinite(exp) & np.isfinite(got)
         se_const = max(se_c, float(np.sqrt(np.sum(se_model[sel] ** 2))) / sel.sum())
-        assert abs(getattr(r, rate) - exp[sel].mean()) <= 0.005 + 3.5 * se_const, rate
+        assert abs(getattr(of, attr) - exp[sel].mean()) <= 0.005 + 3.5 * se_const, rate
+    assert r.beta_fa_share == pytest.approx(share.beta_fa)  # reported beside either way
     # P_D is the configured detection probability times the range curve, clutter aside
     assert r.p_d_bins[use][0] > r.p_d_bins[use][-1] + 0.1
     # the rates really differ from bin to bin (what distance-dependent parameters are for)
@@ -346,8 +355,10 @@ def test_fitted_rates_equal_the_simulated_ones(noisy_drive: Simulated, kind: Kin
 
 def test_perfect_sensor_gives_p_d_1_and_beta_fa_0() -> None:
     """A sensor without noise or clutter: P_D and the precision are 1, every re-detection is
-    real. β_FA = 0 rests on no false event at all, so by default it keeps the prior (it is
-    not identified); counted regardless (``min_events=0``) it is written as the floor."""
+    real. How often a false track is hit again cannot be seen without a false detection: β_FA
+    keeps the prior. Spec §10's share (0: no re-detection is false) rests on no false event,
+    so by default it keeps the prior too; counted regardless (``min_events=0``) it is written
+    as the floor."""
     rates = {k: ss.Rates(1.0) for k in Kind}
     params = ss.sim_params(rates, noise_scale=0.0)
     res, truth, cfg = ss.run(600.0, SPEED, params, 3, tuple(Kind))
@@ -357,15 +368,24 @@ def test_perfect_sensor_gives_p_d_1_and_beta_fa_0() -> None:
         s = r.summary
         assert s.detections.sum() > 500 and s.truth.sum() > 500
         assert r.p_d == 1.0 and r.precision == 1.0, kind
-        assert np.all(r.p_d_bins[r.evident] == 1.0) and np.all(r.beta_fa_bins[r.evident] == 0.0)
-        assert s.redetections.sum() > 0 and "beta_fa" in r.unidentified
-        assert math.isnan(r.beta_fa)
+        assert np.all(r.p_d_bins[r.evident] == 1.0) and np.isnan(r.beta_fa_bins).all()
+        assert s.redetections.sum() > 0 and s.false_detections.sum() == 0
+        assert "beta_fa" in r.unidentified and math.isnan(r.beta_fa)
+        share = fitted_rates(fit.counts[("lidar", kind)], SprtFitConfig(beta_fa="share"))
+        assert np.all(share.beta_fa_bins[r.evident] == 0.0) and math.isnan(share.beta_fa)
     prior = cfg.sensors[0].kinds[Kind.PO].sprt
-    sprt = apply_fit(cfg, fit).sensors[0].kinds[Kind.PO].sprt
-    assert sprt.p_d == 1.0 and sprt.beta_fa == prior.beta_fa
-    counted = dataclasses.replace(fit, config=dataclasses.replace(fit.config, min_events=0))
+    for counting in ("repeat", "share"):
+        sprt = apply_fit(cfg, _with(fit, beta_fa=counting)).sensors[0].kinds[Kind.PO].sprt
+        assert sprt.p_d == 1.0 and sprt.beta_fa == prior.beta_fa
+    counted = _with(fit, min_events=0)
     sprt = apply_fit(cfg, counted).sensors[0].kinds[Kind.PO].sprt
+    assert sprt.beta_fa == prior.beta_fa  # no false detection: still nothing to count
+    sprt = apply_fit(cfg, _with(fit, min_events=0, beta_fa="share")).sensors[0].kinds[Kind.PO].sprt
     assert sprt.p_d == 1.0 and sprt.beta_fa == fit.config.rate_floor  # rates lie in (0, 1]
+
+
+def _with(fit: SprtFit, **settings: Any) -> SprtFit:
+    return dataclasses.replace(fit, config=dataclasses.replace(fit.config, **settings))
 
 
 def test_polyline_pieces_are_new_when_the_line_was_missed_k_minus_1_times() -> None:
@@ -376,7 +396,8 @@ def test_polyline_pieces_are_new_when_the_line_was_missed_k_minus_1_times() -> N
     fit = fit_drive(res.drive, truth, cfg, SprtFitConfig(horizon=k, min_events=0))
     r = fitted_rates(fit.counts[("lidar", Kind.PL)], fit.config)
     s = r.summary
-    assert r.precision == 1.0 and r.beta_fa == 0.0 and r.beta_nt == 1.0  # no false detection
+    assert r.precision == 1.0 and r.beta_fa_share == 0.0 and r.beta_nt == 1.0  # no false one
+    assert math.isnan(r.beta_fa)  # and so no false track to be hit again
     assert abs(r.p_d - p) < 0.03
     # The solid line is always in view. A piece is new iff the line was missed in every one of
     # the previous k − 1 cycles whose detection, moved into the current VRF, still reaches the
@@ -436,11 +457,12 @@ def test_pooling_two_drives_equals_fitting_their_concatenated_counts() -> None:
         np.testing.assert_array_equal(getattr(cp.cells, f.name), getattr(concat, f.name))
     s1, s2, sp = c1.summary(), c2.summary(), cp.summary()
     with np.errstate(invalid="ignore"):  # bins without data: NaN on both sides
-        for a, n in (("pd", "pd"), ("prec", "prec"), ("fa", "fa")):
+        for a in ("pd", "prec", "fa", "fr"):
             want = (getattr(s1, f"{a}_sum") + getattr(s2, f"{a}_sum")) / (
-                getattr(s1, f"{n}_cycles") + getattr(s2, f"{n}_cycles")
+                getattr(s1, f"{a}_cycles") + getattr(s2, f"{a}_cycles")
             )
-            name = {"pd": "p_d", "prec": "precision", "fa": "beta_fa"}[a]
+            name = {"pd": "p_d", "prec": "precision", "fa": "beta_fa_share"}.get(a)
+            name = name or "beta_fa_repeat"
             np.testing.assert_allclose(getattr(sp, name), want)
     # the pool weights cycles, not drives: not the mean of the two drives' values
     pd1, pd2, pdp = (fitted_rates(c, pooled.config).p_d for c in (c1, c2, cp))
@@ -520,9 +542,12 @@ def test_the_fit_recovers_the_simulated_detection_probability_of_every_sensor(
 
 
 def test_a_beta_resting_on_few_events_keeps_the_prior() -> None:
-    """β_FA from 2 false among 300 re-detections is not identified (min_events = 10): the
-    prior stays, in the constant and in every bin; β_NT with enough of both is fitted."""
+    """β_FA from 2 false among 300 re-detections (and 2 repeated among 202 false detections) is
+    not identified (min_events = 10): the prior stays, in the constant and in every bin; β_NT
+    with enough of both is fitted."""
     n = 300
+    new_real = (np.arange(n) % 3 == 0).astype(np.int64)  # 100 real, 200 false
+    again_false = (np.arange(n) < 2).astype(np.int64)
     cells = CycleBinCounts(
         drive=np.zeros(n, dtype=np.int64),
         cycle=np.arange(n, dtype=np.int64),
@@ -530,12 +555,12 @@ def test_a_beta_resting_on_few_events_keeps_the_prior() -> None:
         truth=np.ones(n, dtype=np.int64),
         truth_detected=np.ones(n, dtype=np.int64),
         detections=np.full(n, 2, dtype=np.int64),
-        real=np.ones(n, dtype=np.int64) + (np.arange(n) < 2),
+        real=new_real + 1 - again_false,
         history=np.ones(n, dtype=bool),
         new=np.ones(n, dtype=np.int64),
-        new_real=(np.arange(n) % 3 == 0).astype(np.int64),  # 100 real, 200 false
+        new_real=new_real,
         redetections=np.ones(n, dtype=np.int64),
-        redetections_false=(np.arange(n) < 2).astype(np.int64),
+        redetections_false=again_false,
     )
     counts = SensorKindCounts("lidar", Kind.PO, np.array([0.0, 20.0]), n, cells)
     r = fitted_rates(counts)
@@ -546,7 +571,11 @@ def test_a_beta_resting_on_few_events_keeps_the_prior() -> None:
     out = _fitted_params_for(fit, prior)
     assert out.beta_fa == 0.25 and out.beta_fa_bins == (0.25,)
     assert out.beta_nt == pytest.approx(1 / 3, abs=0.01)
-    assert fitted_rates(counts, SprtFitConfig(min_events=2)).beta_fa == pytest.approx(2 / n)
+    two = SprtFitConfig(min_events=2, beta_fa="share")
+    assert fitted_rates(counts, two).beta_fa == pytest.approx(2 / n)
+    # repeated among the false: cycle 0 1/1, cycle 1 1/2, 199 more cycles 0/1
+    two = dataclasses.replace(two, beta_fa="repeat")
+    assert fitted_rates(counts, two).beta_fa == pytest.approx(1.5 / 201)
 
 
 def _fitted_params_for(fit: SprtFit, prior: SprtParams) -> SprtParams:

@@ -36,8 +36,9 @@ def test_report_has_the_table_curves_and_counts(fit: SprtFit, tmp_path: Path) ->
     out = tmp_path / "sprt.pdf"
     write_sprtfit_report(fit, out, title="test")
     assert out.read_bytes()[:4] == b"%PDF"
-    # table + per sensor one page of curves and ≥ 1 page of counts (2 kinds × 10 bins)
-    assert _pages(out) == 3
+    # the rates' table and their counts' + per sensor one page of curves and ≥ 1 page of
+    # counts per bin (2 kinds × 10 bins)
+    assert _pages(out) == 4
     assert not list(tmp_path.glob(".*tmp*"))  # written atomically
 
 
@@ -56,6 +57,7 @@ def test_summary_rows_hold_the_constants_and_their_counts(fit: SprtFit) -> None:
         assert int(str(cells["cycles in view"])) >= 200
         assert int(str(cells["new"])) + int(str(cells["re-det."])) <= int(s.detections.sum())
         assert cells["re-det. false"] == int(s.redetections_false.sum())
+        assert cells["false det."] == int(s.false_detections.sum()) >= cells["re-det. false"]
         assert 0.0 < float(str(cells["P_D fit"])) < 1.0, key
         assert cells["P_D prior"] == "0.800" and cells["P_D written"] == cells["P_D fit"]
         assert float(str(cells["precision"])) < 1.0  # clutter
@@ -82,4 +84,4 @@ def test_report_copes_with_rates_without_data(tmp_path: Path) -> None:
     assert rows[0][col["P_D prior"]] == "–"  # no config given
     out = tmp_path / "r.pdf"
     write_sprtfit_report(fit, out)
-    assert _pages(out) == 3
+    assert _pages(out) == 4
