@@ -199,6 +199,29 @@ def test_the_dissertation_definition_writes_the_precision(
     assert load_vehicle_config(out).sensor("lidar").kinds[Kind.PO].sprt.p_d == pytest.approx(
         po["precision"], abs=1e-6
     )
+    # and β_FA by the dissertation's (spec §10's) counting with it: the share of re-detections
+    assert summary["beta_fa_definition"] == "share"
+    assert all(e["beta_fa"] == e["beta_fa_share"] for e in summary["rates"])
+
+
+@pytest.mark.parametrize("choice", ["share", "repeat"])
+def test_beta_fa_chooses_what_is_written(
+    files: dict[str, Path], tmp_path: Path, choice: str
+) -> None:
+    out = tmp_path / "fitted.xml"
+    args = [*_args(files, out, "a"), "--beta-fa", choice, "--min-events", "0", "--json"]
+    r = CliRunner().invoke(lbl, args)
+    assert r.exit_code == 0, r.output
+    summary = json.loads(r.stdout)
+    assert summary["beta_fa_definition"] == choice
+    po = next(e for e in summary["rates"] if e["kind"] == "PO")
+    c = po["counts"]
+    # clutter repeated now and then: both shares have events, and they are not the same
+    assert sum(c["redetections_false"]) > 0 and sum(c["false_detections"]) > 0
+    assert po["beta_fa_share"] is not None and po["beta_fa"] is not None
+    assert (po["beta_fa"] == po["beta_fa_share"]) == (choice == "share")
+    written = load_vehicle_config(out).sensor("lidar").kinds[Kind.PO].sprt.beta_fa
+    assert written == pytest.approx(max(po["beta_fa"], 1e-3), abs=1e-6)
 
 
 def test_installed_command_runs(files: dict[str, Path], tmp_path: Path) -> None:
