@@ -220,7 +220,7 @@ def _print_table(fit: Any, prior: Any, fitted: Any) -> None:
     default=10,
     show_default=True,
     help="Events of either outcome (real and false) β_NT or β_FA needs to be fitted; with "
-    "fewer it keeps the value of --config (e.g. 2 false among 400 re-detections).",
+    "fewer it keeps the value of --config (e.g. 2 repeats among 400 false detections).",
 )
 @click.option(
     "--allow-degenerate",

@@ -174,10 +174,10 @@ class SprtFitConfig:
             in full). See :attr:`beta_fa_counting`.
         min_evidence: a kind (and a bin) needs this many cycles with truth in view for its
             rates to count; a kind with fewer keeps the prior config's values.
-        min_events: a β (a share of new or of repeated detections) needs this many events
-            of either outcome, real and false, else it keeps the prior's value: a share of
-            2 false among 400 re-detections says little more than "small", and written as
-            β_FA = 0.005 it makes one re-detection confirm a track (the usual rule for a
+        min_events: a β (a share of the new, the false or the repeated detections) needs
+            this many events of either outcome, else it keeps the prior's value: a share of
+            2 repeats among 400 false detections says little more than "small", and written
+            as β_FA = 0.005 it makes one re-detection confirm a track (the usual rule for a
             binomial share: n·p ≥ 10 and n·(1 − p) ≥ 10).
     """
 
