@@ -123,6 +123,11 @@ def _render_map(d: Mapping[str, Any]) -> list[str]:
     for key in ("source", "config_hash", "seed", "notes"):
         if md.get(key) not in (None, ""):
             lines.append(f"{key:<10} {md[key]}")
+    if md.get("registration_sigma_m"):
+        lines.append(
+            f"placed     to {md['registration_sigma_m']:.3f} m per axis as a whole "
+            "(registration σ, added to every pose localised in it)"
+        )
     return lines
 
 

@@ -531,7 +531,7 @@ def _read_sidecar(path: Path) -> dict[str, Any] | None:
 # GeoPackage
 
 
-_META_FLOATS = ("lon0_deg", "lat0_deg")
+_META_FLOATS = ("lon0_deg", "lat0_deg", "registration_sigma_m")
 
 
 def _gpkg_frame(kind: Kind, table: LandmarkTable, lonlat: NDArray[Any]) -> Any:

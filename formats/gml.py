@@ -190,6 +190,8 @@ def _metadata(parent: etree._Element, md: MapMetadata) -> None:
     if md.seed is not None:
         _text(el, "seed", str(md.seed))
     _text(el, "notes", md.notes)
+    if md.registration_sigma_m:
+        _text(el, "registrationSigma", xsd_double(md.registration_sigma_m))
 
 
 # --------------------------------------------------------------------------------------------
@@ -323,7 +325,7 @@ def parse_coordinates(el: etree._Element, *, where: str) -> np.ndarray[Any, Any]
 
 def _read_metadata(el: etree._Element) -> dict[str, Any]:
     values = {etree.QName(c).localname: (c.text or "") for c in el.iterchildren(etree.Element)}
-    seed = values.get("seed")
+    seed, reg = values.get("seed"), values.get("registrationSigma")
     return {
         "lon0_deg": float(values["originLon"]),
         "lat0_deg": float(values["originLat"]),
@@ -333,4 +335,5 @@ def _read_metadata(el: etree._Element) -> dict[str, Any]:
         "config_hash": values.get("configHash", ""),
         "seed": None if seed is None else int(seed),
         "notes": values.get("notes", ""),
+        **({} if reg is None else {"registration_sigma_m": float(reg)}),
     }

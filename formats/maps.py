@@ -253,8 +253,12 @@ def stamp_metadata(metadata: MapMetadata) -> MapMetadata:
 
 
 def metadata_to_dict(metadata: MapMetadata) -> dict[str, Any]:
-    """The metadata as a JSON-ready dict (the field names of :class:`MapMetadata`)."""
-    return asdict(metadata)
+    """The metadata as a JSON-ready dict (the field names of :class:`MapMetadata`; a
+    registration σ of 0, every map's but a fused one's, is left out)."""
+    out = asdict(metadata)
+    if not out["registration_sigma_m"]:
+        del out["registration_sigma_m"]
+    return out
 
 
 _STR_FIELDS = ("source", "created_utc", "lbl_version", "config_hash", "notes")
@@ -293,7 +297,13 @@ def metadata_from_dict(
     seed = data.get("seed")
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
         raise FormatError(f"map metadata seed must be an integer, not {seed!r}", where=where)
-    return MapMetadata(lon0_deg=origin[0], lat0_deg=origin[1], seed=seed, **texts)
+    reg = data.get("registration_sigma_m")
+    reg_m = 0.0 if reg is None else _meta_float(reg, "registration_sigma_m", where)
+    if reg_m < 0.0:
+        raise FormatError(f"map metadata registration_sigma_m = {reg_m} is negative", where=where)
+    return MapMetadata(
+        lon0_deg=origin[0], lat0_deg=origin[1], seed=seed, registration_sigma_m=reg_m, **texts
+    )
 
 
 def _meta_float(value: Any, name: str, where: str) -> float:
@@ -536,7 +546,8 @@ def map_info(path: Path | str, *, fmt: str | None = None) -> dict[str, Any]:
         if kind is not Kind.PO:
             marking_m += length_m
         for s in table.sensor[table.sensor != ""]:
-            by_sensor[str(s)] = by_sensor.get(str(s), 0) + 1
+            key = "+".join(sorted(set(str(s).split("+"))))  # a fused union, in any order
+            by_sensor[key] = by_sensor.get(key, 0) + 1
     n = len(lmap)
     info: dict[str, Any] = {
         "file": str(p),

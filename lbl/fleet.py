@@ -530,7 +530,8 @@ def fuse_drive_maps(
         for k in Kind
     ]
     roots = (reduce or fuse_trees)(leaves, vehicle)
-    common = consensus_sigma(alignments) ** 2 * np.eye(2)
+    shared = consensus_sigma(alignments)
+    common = shared**2 * np.eye(2)
     for k, fused in zip(Kind, roots, strict=True):
         evidence = _evidence(fused, trajectories=trajectories, vehicle=vehicle, cfg=cfg)
         keep = evidence["pass_belief"] > thresholds.delete
@@ -545,6 +546,7 @@ def fuse_drive_maps(
         source=f"lbl map of {len(maps)} drives: " + ", ".join(m.drive_id for m in maps),
         created_utc=max(m.map.metadata.created_utc for m in maps),
     )
+    meta = replace(meta, registration_sigma_m=shared)
     return FleetResult(LandmarkMap(out, meta), tuple(alignments), pairs, sigma, counts)
 
 

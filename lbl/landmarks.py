@@ -391,7 +391,16 @@ class LandmarkTable:
 
 @dataclass(frozen=True)
 class MapMetadata:
-    """What every map file carries (spec §13): origin, source, creation time, versions."""
+    """What every map file carries (spec §13): origin, source, creation time, versions, and
+    how well the map as a whole is placed.
+
+    ``registration_sigma_m`` is the per-axis σ, metres, of the error that all its landmarks
+    share with respect to WGS84 and that no landmark's own covariance can show, because it is
+    common to them: 0 for a map placed by a reference (its share is in the localiser's
+    systematic σ already); for a map fused from GNSS-placed drives, the error of the drives'
+    mean (:func:`lbl.fleet.consensus_sigma`). The localiser adds it to the systematic σ of
+    every pose it reports in the map (:attr:`lbl.plm.PlmOptions.systematic_sigma_m`).
+    """
 
     lon0_deg: float
     lat0_deg: float
@@ -401,6 +410,7 @@ class MapMetadata:
     config_hash: str = ""
     seed: int | None = None
     notes: str = ""
+    registration_sigma_m: float = 0.0
 
 
 #: The evidence columns of a map fused from several drives (``LandmarkTable.extra``;

@@ -533,6 +533,24 @@ def _ego_buffer(
     return corrected_egomotion(raw, scale), scale
 
 
+def with_map_registration(opt: PlmOptions, lmap: LandmarkMap) -> PlmOptions:
+    """The options with the map's registration σ (:class:`lbl.landmarks.MapMetadata`: the
+    error all its landmarks share, e.g. a map fused from GNSS-placed drives) added to the
+    systematic σ of every reported pose: no particle can see an error the whole map shares,
+    so the covariance and the protection level must carry it.
+
+    >>> from lbl.landmarks import MapMetadata
+    >>> fused = LandmarkMap({}, MapMetadata(8.4, 49.0, registration_sigma_m=0.12))
+    >>> opt = with_map_registration(PlmOptions(systematic_sigma_m=0.05), fused)
+    >>> round(opt.systematic_sigma_m, 3)
+    0.13
+    """
+    reg = lmap.metadata.registration_sigma_m
+    if not reg:
+        return opt
+    return replace(opt, systematic_sigma_m=math.hypot(opt.systematic_sigma_m, reg))
+
+
 def map_near_drive(lmap: LandmarkMap, drive: Drive) -> LandmarkMap:
     """The map in its own frame, or re-projected into a frame at the drive's GNSS track when
     its origin lies more than :data:`FAR_ORIGIN_M` away (the map's landmarks near the drive are
@@ -674,6 +692,7 @@ class _Replay:
         rng: np.random.Generator,
         opt: PlmOptions,
     ) -> None:
+        opt = with_map_registration(opt, lmap)
         self.drive, self.config, self.opt = drive, config, opt
         _check_inputs(drive, drive.egomotion)
         lmap = map_near_drive(lmap, drive)

@@ -7,6 +7,7 @@ import shutil
 import sqlite3
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -14,6 +15,7 @@ from click.testing import CliRunner
 
 from cli.main import lbl
 from formats.maps import read_map, write_map
+from lbl.landmarks import LandmarkMap
 from tests.formats.random_map_samples import assert_maps_equal, random_map
 from tests.formats.test_map_gml import BOMB
 
@@ -152,6 +154,16 @@ def test_info_human_and_json(tmp_path: Path, gml: Path) -> None:
     assert data["type"] == "map" and data["format"] == "nds" and data["landmarks"] == 17
     assert data["by_kind"]["PL"]["count"] == 4
     assert data["file_size_bytes"] == nds.stat().st_size
+    assert "placed" not in _run("info", str(nds))[1]  # a map without a registration σ
+
+
+def test_info_tells_how_well_a_fused_map_is_placed(tmp_path: Path, gml: Path) -> None:
+    m = read_map(gml)
+    fused = tmp_path / "fused.gpkg"
+    write_map(LandmarkMap(m.tables, replace(m.metadata, registration_sigma_m=0.2261)), fused)
+    code, out, err = _run("info", str(fused))
+    assert code == 0, err
+    assert "placed     to 0.226 m per axis as a whole" in out
 
 
 def test_info_dispatches_drive_folders(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

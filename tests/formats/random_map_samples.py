@@ -224,5 +224,6 @@ def _assert_metadata(got: MapMetadata, want: MapMetadata) -> None:
         want.seed,
         want.notes,
     )
+    assert got.registration_sigma_m == want.registration_sigma_m
     assert got.lbl_version == lbl.__version__
     assert ISO_UTC.match(got.created_utc), got.created_utc

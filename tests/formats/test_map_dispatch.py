@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import sys
 import types
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +18,7 @@ from formats.maps import (
     WRITE_FORMATS,
     map_format,
     map_info,
+    metadata_to_dict,
     read_map,
     write_map,
 )
@@ -49,6 +51,31 @@ def test_every_format_round_trips_through_the_dispatch(tmp_path: Path, fmt: str)
     got = read_map(path)
     assert_maps_equal(got, m, xy_tol_m=TOL.get(fmt, 1e-3), quantised=fmt == "nds")
     assert got.metadata.lbl_version and ISO_UTC.match(got.metadata.created_utc)
+
+
+@pytest.mark.parametrize("fmt", WRITE_FORMATS)
+def test_a_fused_maps_registration_sigma_round_trips(tmp_path: Path, fmt: str) -> None:
+    """The σ a fused map's landmarks share (lbl.fleet) goes through every format; a map
+    without one (0) writes nothing of it, so its files stay as they were."""
+    m = random_map(3, (2, 2, 2))
+    fused = LandmarkMap(m.tables, replace(m.metadata, registration_sigma_m=0.137))
+    write_map(fused, tmp_path / f"f{SUFFIX[fmt]}")
+    assert read_map(tmp_path / f"f{SUFFIX[fmt]}").metadata.registration_sigma_m == 0.137
+    write_map(m, tmp_path / f"m{SUFFIX[fmt]}")
+    assert read_map(tmp_path / f"m{SUFFIX[fmt]}").metadata.registration_sigma_m == 0.0
+    assert "registration_sigma_m" not in metadata_to_dict(m.metadata)
+
+
+@pytest.mark.parametrize("value", [-0.1, "0.2", float("nan")])
+def test_a_bad_registration_sigma_is_one_line(tmp_path: Path, value: object) -> None:
+    path = tmp_path / "m.geojson"
+    write_map(random_map(3, (1, 1, 1)), path)
+    doc = json.loads(path.read_text(encoding="utf-8"))
+    doc["lbl_metadata"]["registration_sigma_m"] = value
+    path.write_text(json.dumps(doc), encoding="utf-8")
+    with pytest.raises(FormatError) as info:
+        read_map(path)
+    assert "registration_sigma_m" in str(info.value) and "\n" not in str(info.value)
 
 
 def test_unknown_extension_lists_the_known_ones(tmp_path: Path) -> None:
@@ -147,6 +174,9 @@ def test_map_info_figures(tmp_path: Path) -> None:
         Landmark(Kind.DL, "dashed", np.array([[0.0, 0.0], [3.0, 4.0]]), id=2, sensor="lidar"),
         Landmark(Kind.DL, "stop", np.array([[10.0, 0.0], [10.0, 2.0]]), id=3),
         Landmark(Kind.PL, "solid", np.array([[0.0, 5.0], [100.0, 5.0], [100.0, 105.0]]), id=4),
+        # a fused map's union of sensors comes in the order the drives had them
+        Landmark(Kind.PO, "sign", np.array([[9.0, 1.0]]), id=5, sensor="lidar+fisheye_left"),
+        Landmark(Kind.PO, "sign", np.array([[9.0, 9.0]]), id=6, sensor="fisheye_left+lidar"),
     ]
     tables = {
         k: LandmarkTable.from_landmarks(k, [x for x in lms if x.kind is k], level=Level.MAP)
@@ -156,19 +186,19 @@ def test_map_info_figures(tmp_path: Path) -> None:
     path = tmp_path / "m.geojson"
     write_map(m, path)
     info = map_info(path)
-    assert info["format"] == "geojson" and info["landmarks"] == 4
+    assert info["format"] == "geojson" and info["landmarks"] == 6
     assert info["by_kind"]["DL"] == {
         "count": 2,
         "subtypes": {"dashed": 1, "stop": 1},
         "length_m": 7.0,
     }
     assert info["by_kind"]["PL"]["length_m"] == pytest.approx(200.0, abs=1e-3)
-    assert info["by_sensor"] == {"lidar": 2}
+    assert info["by_sensor"] == {"fisheye_left+lidar": 2, "lidar": 2}
     assert info["marking_length_m"] == pytest.approx(207.0, abs=1e-3)
     size = path.stat().st_size
     assert info["file_size_bytes"] == size
     assert info["bytes_per_km"] == pytest.approx(size / 0.207, rel=1e-4)
-    assert info["bytes_per_landmark"] == pytest.approx(size / 4, abs=0.05)
+    assert info["bytes_per_landmark"] == pytest.approx(size / 6, abs=0.05)
     assert info["extent_enu_m"]["width"] == pytest.approx(100.0, abs=1e-3)
     assert info["extent_enu_m"]["height"] == pytest.approx(105.0, abs=1e-3)
     ll = info["extent_wgs84"]

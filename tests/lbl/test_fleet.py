@@ -117,6 +117,8 @@ def test_the_fused_covariance_carries_where_the_drives_together_put_the_map() ->
     po = res.map[Kind.PO]
     sd = np.sqrt(po.cov[:, 0, 0])
     assert np.all(sd >= common) and np.all(sd < common + 0.03)
+    # and the map says it as a whole, for the localiser's systematic σ
+    assert res.map.metadata.registration_sigma_m == common
     # the map is where the drives say on average: off the truth by their mean error, as one
     near = poles[np.argmin(np.linalg.norm(po.anchor[:, None] - poles[None], axis=2), axis=1)]
     err = po.anchor - near

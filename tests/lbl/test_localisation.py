@@ -150,6 +150,24 @@ def test_equal_seeds_give_identical_output(cfg: VehicleConfig, world: ls.World) 
     assert not np.array_equal(a.pose_enu, c.pose_enu)
 
 
+def test_a_maps_registration_sigma_is_in_every_reported_covariance(
+    cfg: VehicleConfig, world: ls.World
+) -> None:
+    """A map whose landmarks share an error (fused from GNSS-placed drives) moves every pose
+    by it, where no particle can see it: the same drive, same draws, reports it on top."""
+    spec = ls.DriveSpec(seed=4, duration_s=4.0, sensors=("lidar",))
+    sd = ls.make_drive(world, cfg, spec)
+    gt = world.ground_truth_map()
+    fused = LandmarkMap(gt.tables, replace(gt.metadata, registration_sigma_m=0.3))
+    a = localise(sd.drive, gt, cfg, rng=np.random.default_rng(7))
+    b = localise(sd.drive, fused, cfg, rng=np.random.default_rng(7))
+    assert np.array_equal(a.pose_enu, b.pose_enu)  # the estimate is the same
+    added = b.cov[:, :2, :2] - a.cov[:, :2, :2]
+    np.testing.assert_allclose(added, np.broadcast_to(0.09 * np.eye(2), added.shape), atol=1e-9)
+    assert b.options.systematic_sigma_m == pytest.approx(math.hypot(0.05, 0.3))
+    assert np.all(b.hpl_m[np.isfinite(a.hpl_m)] > a.hpl_m[np.isfinite(a.hpl_m)])
+
+
 def test_outputs_are_consistent(cfg: VehicleConfig, world: ls.World) -> None:
     spec = ls.DriveSpec(seed=5, duration_s=5.0, sensors=("lidar",))
     sd = ls.make_drive(world, cfg, spec)
