@@ -45,7 +45,8 @@ or the dissertation's definition: that share is P(false | re-detection), which i
 wherever real landmarks are re-detected often, whatever false tracks do; in the hit term
 it made one re-detection confirm a track, and ghosts with it]. Per bin each rate is the mean
 over the cycles that had data for it (bins without data are skipped, never counted as 0); each
-constant is the mean over the bins that have a value (diss. eq. 4.69). The counts behind every
+constant is the mean over the bins that have a value and the evidence below (diss. eq. 4.69),
+or — where the kind has evidence but no bin alone has — the mean over all its cycles. The counts behind every
 value are kept, one row per (drive, cycle, bin) with a detection or truth in view
 (:class:`CycleBinCounts`); several drives pool by concatenating those rows, so that a pooled
 bin value is the mean over the cycles of all drives. For P_D a polyline in view counts once
@@ -497,8 +498,8 @@ class FittedRates:
         definition: what ``p_d`` is (:attr:`SprtFitConfig.definition`).
         beta_fa_definition: what ``beta_fa`` is (:attr:`SprtFitConfig.beta_fa_counting`).
         p_d, beta_nt, beta_fa: constants = mean over the bins (eq. 4.69) with evidence (P_D:
-            truth in view; the βs: events), or over all bins with data if none has enough
-            (NaN: no data, or a β not identified).
+            truth in view; the βs: events), or over all the cycles with data if no bin has
+            enough (NaN: no data, or a β not identified).
         precision: the same constant of rp/(rp + fp), reported beside P_D.
         beta_fa_share: the same constant of spec §10's β_FA (false share of the
             re-detections), reported beside β_FA (NaN: not identified).
@@ -593,13 +594,19 @@ def fitted_rates(counts: SensorKindCounts, fit: SprtFitConfig | None = None) -> 
     fit = fit or SprtFitConfig()
     s = counts.summary()
     c = s.centres_m
-    pd = s.precision if fit.definition == "dissertation" else s.p_d
+    diss = fit.definition == "dissertation"
+    pd, pd_sum, pd_cycles = (
+        (s.precision, s.prec_sum, s.prec_cycles) if diss else (s.p_d, s.pd_sum, s.pd_cycles)
+    )
     repeat = fit.beta_fa_counting == "repeat"
     nt = s.beta_nt
-    fa, fa_cycles = (s.beta_fa_repeat, s.fr_cycles) if repeat else (s.beta_fa_share, s.fa_cycles)
+    fa, fa_sum, fa_cycles = (
+        (s.beta_fa_repeat, s.fr_sum, s.fr_cycles)
+        if repeat
+        else (s.beta_fa_share, s.fa_sum, s.fa_cycles)
+    )
     fa_outcomes = s.false_detections if repeat else s.redetections
     evident = s.pd_cycles >= fit.min_evidence  # min_evidence 0: every bin
-    use = evident if evident.any() else np.ones(c.size, dtype=bool)
     cells = counts.cells
     seen = cells.truth > 0
     truth_cycles = np.unique(cells.drive[seen] * (1 << 32) + cells.cycle[seen]).size
@@ -619,18 +626,17 @@ def fitted_rates(counts: SensorKindCounts, fit: SprtFitConfig | None = None) -> 
         w = np.where(bins, cycles, 0).astype(np.float64)
         return smooth_over_distance(c, values, w, fit.smoothing)
 
-    def const(values: FloatArray, bins: BoolArray, ok: bool) -> float:
-        return _bin_mean(values[bins] if bins.any() else values) if ok else math.nan
+    def const(rate: tuple[FloatArray, FloatArray, IntArray], bins: BoolArray, ok: bool) -> float:
+        return _constant(*rate, bins) if ok else math.nan
 
-    pd_cycles = s.prec_cycles if fit.definition == "dissertation" else s.pd_cycles
     return FittedRates(
         definition=fit.definition,
         beta_fa_definition=fit.beta_fa_counting,
-        p_d=_bin_mean(pd[use]),
-        beta_nt=const(nt, nt_bins, nt_ok),
-        beta_fa=const(fa, fa_bins, fa_ok),
-        precision=_bin_mean(s.precision[use]),
-        beta_fa_share=const(s.beta_fa_share, share_bins, share_ok),
+        p_d=_constant(pd, pd_sum, pd_cycles, evident),
+        beta_nt=const((nt, s.nt_sum, s.nt_cycles), nt_bins, nt_ok),
+        beta_fa=const((fa, fa_sum, fa_cycles), fa_bins, fa_ok),
+        precision=_constant(s.precision, s.prec_sum, s.prec_cycles, evident),
+        beta_fa_share=const((s.beta_fa_share, s.fa_sum, s.fa_cycles), share_bins, share_ok),
         truth_cycles=int(truth_cycles),
         centres_m=c,
         p_d_bins=pd,
@@ -650,6 +656,17 @@ def fitted_rates(counts: SensorKindCounts, fit: SprtFitConfig | None = None) -> 
         kept=bool(truth_cycles < fit.min_evidence),
         summary=s,
     )
+
+
+def _constant(values: FloatArray, sums: FloatArray, cycles: IntArray, bins: BoolArray) -> float:
+    """A rate's constant: the mean over the bins with evidence (eq. 4.69: every distance
+    counts alike); with none, the mean over all the cycles that had data (no bin's value is
+    then worth more than another's cycles, and a bin of 28 cycles must not weigh as much as
+    one of 94), NaN without any."""
+    if bins.any():
+        return _bin_mean(values[bins])
+    n = int(cycles.sum())
+    return float(sums.sum() / n) if n else math.nan
 
 
 def _identified(k: IntArray | int, n: IntArray | int, m: int) -> BoolArray:

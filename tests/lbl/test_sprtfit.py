@@ -142,6 +142,23 @@ def test_evidence_rules_keep_the_prior_where_truth_was_rarely_in_view() -> None:
     assert apply_fit(cfg, fit).sensors[0].kinds[Kind.PO].sprt == prior
 
 
+def test_a_kind_with_evidence_but_no_evident_bin_takes_the_mean_over_its_cycles() -> None:
+    """210 cycles with truth in view (enough for the kind) but no bin with 200: the constant is
+    the mean over the cycles, not over the bins, where a 20-cycle bin would weigh as much as
+    one of 190."""
+    edges = np.array([0.0, 10.0, 20.0])
+    bins = [0] * 190 + [1] * 20
+    seen = [1] * 190 + [0] * 20
+    cells = _cells(bins, real=seen, det=[1] * 210, truth=[1] * 210, seen=seen)
+    r = fitted_rates(SensorKindCounts("lidar", Kind.PO, edges, 210, cells))
+    assert not r.kept and not r.evident.any()
+    np.testing.assert_allclose(r.p_d_bins, [1.0, 0.0])
+    assert r.p_d == pytest.approx(190 / 210) and r.precision == pytest.approx(190 / 210)
+    # with a bin of evidence, eq. 4.69: the mean over the bins that have it
+    r = fitted_rates(SensorKindCounts("lidar", Kind.PO, edges, 210, cells), ANY_EVIDENCE)
+    assert r.evident.all() and r.p_d == pytest.approx(0.5)
+
+
 def test_a_degenerate_fit_is_refused_unless_allowed() -> None:
     """A kind whose fitted rates can never confirm a track is refused, naming it."""
     edges = np.array([0.0, 20.0])
