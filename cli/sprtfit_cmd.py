@@ -219,8 +219,9 @@ def _print_table(fit: Any, prior: Any, fitted: Any) -> None:
     type=click.IntRange(min=0),
     default=10,
     show_default=True,
-    help="Events of either outcome (real and false) β_NT or β_FA needs to be fitted; with "
-    "fewer it keeps the value of --config (e.g. 2 repeats among 400 false detections).",
+    help="Events of either outcome β_NT (new detections real or false) or β_FA (false "
+    "detections repeated or not) needs to be fitted; with fewer it keeps the value of "
+    "--config (e.g. 2 repeats among 400 false detections).",
 )
 @click.option(
     "--allow-degenerate",

@@ -32,7 +32,15 @@ import lbl
 from formats.io import refuse_special
 from lbl.errors import FormatError, LblError, UnknownFormatError
 from lbl.frames import LocalFrame
-from lbl.landmarks import Kind, LandmarkMap, LandmarkTable, Level, MapMetadata, polyline_length
+from lbl.landmarks import (
+    MAX_REGISTRATION_SIGMA_M,
+    Kind,
+    LandmarkMap,
+    LandmarkTable,
+    Level,
+    MapMetadata,
+    polyline_length,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -299,8 +307,12 @@ def metadata_from_dict(
         raise FormatError(f"map metadata seed must be an integer, not {seed!r}", where=where)
     reg = data.get("registration_sigma_m")
     reg_m = 0.0 if reg is None else _meta_float(reg, "registration_sigma_m", where)
-    if reg_m < 0.0:
-        raise FormatError(f"map metadata registration_sigma_m = {reg_m} is negative", where=where)
+    if not 0.0 <= reg_m <= MAX_REGISTRATION_SIGMA_M:
+        raise FormatError(
+            f"map metadata registration_sigma_m = {reg_m} m is not in "
+            f"[0, {MAX_REGISTRATION_SIGMA_M:g}]",
+            where=where,
+        )
     return MapMetadata(
         lon0_deg=origin[0], lat0_deg=origin[1], seed=seed, registration_sigma_m=reg_m, **texts
     )

@@ -93,7 +93,10 @@ class SprtParams:
             (the SPRT's hit term ln(P_D·g/β_FA) and miss term ln(1 − P_D·P_G), spec §6.4).
         p_g: gate probability P_G (the gate's χ² mass).
         beta_nt: share of new detections that are real, β_NT (ln L0 = ln(β_NT/β_FA)).
-        beta_fa: share of repeated detections that are false, β_FA.
+        beta_fa: β_FA, the probability that a false track is hit again (the hit term's H0
+            side; ``lbl sprt-fit`` counts it as the share of false detections that repeat an
+            earlier one; spec §10's share of re-detections that are false with
+            ``--beta-fa share``).
         distance_bins_m: optional (I + 1,) bin edges for distance-dependent rates: Euclidean
             distance from the sensor's mounting point, metres.
         p_d_bins, beta_nt_bins, beta_fa_bins: optional (I,) per-bin values (spec §10 beyond).

@@ -451,13 +451,14 @@ def consensus_sigma(alignments: Sequence[Alignment]) -> float:
     """The per-axis σ of where the drives together put the map, metres: the alignment takes
     every drive to the mean of all, so what is left of their placement errors is that mean's,
     common to every landmark of the fused map and in none of the per-drive covariances —
-    the spread of the drives' shifts (each a drive's error against the mean, over its knots)
-    over √n. GNSS-placed drives of 1.5 m leave twenty of them 0.2–0.3 m off together; drives
-    placed by the reference, centimetres. One drive: 0 (its own covariances say it)."""
+    the spread of the drives' shifts (each a drive's error against the mean, over its knots;
+    n − 1 degrees of freedom, as the mean is estimated from them) over √n. GNSS-placed drives
+    of 1.5 m leave twenty of them 0.2–0.3 m off together; drives placed by the reference,
+    millimetres. One drive: 0 (its own covariances say it)."""
     n = len(alignments)
     if n < 2:
         return 0.0
-    var = float(np.mean([np.mean(np.square(a.shift_m)) for a in alignments]))
+    var = float(np.mean([np.mean(np.square(a.shift_m)) for a in alignments])) * n / (n - 1)
     return math.sqrt(var / n)
 
 

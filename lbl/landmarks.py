@@ -16,7 +16,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from lbl.errors import LblError
+from lbl.errors import LblError, MapError
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -395,11 +395,14 @@ class MapMetadata:
     how well the map as a whole is placed.
 
     ``registration_sigma_m`` is the per-axis σ, metres, of the error that all its landmarks
-    share with respect to WGS84 and that no landmark's own covariance can show, because it is
-    common to them: 0 for a map placed by a reference (its share is in the localiser's
-    systematic σ already); for a map fused from GNSS-placed drives, the error of the drives'
-    mean (:func:`lbl.fleet.consensus_sigma`). The localiser adds it to the systematic σ of
-    every pose it reports in the map (:attr:`lbl.plm.PlmOptions.systematic_sigma_m`).
+    share with respect to WGS84: for a map fused from several drives the error of the drives'
+    mean (:func:`lbl.fleet.consensus_sigma`: 0.2–0.3 m for twenty GNSS-placed drives,
+    millimetres for reference-placed ones), which its landmarks' covariances also hold (they
+    are marginals); 0 for a map of one drive (placed by a reference, its error is in the
+    localiser's systematic σ already; placed by GNSS, it varies along the drive and is in the
+    landmarks' own covariances — not claimed here). The localiser takes it out of the
+    landmarks' covariances and adds it to the systematic σ of every pose it reports
+    (:func:`lbl.localisation.own_covariances`, :func:`lbl.localisation.with_map_registration`).
     """
 
     lon0_deg: float
@@ -411,6 +414,18 @@ class MapMetadata:
     seed: int | None = None
     notes: str = ""
     registration_sigma_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        r = self.registration_sigma_m
+        if not 0.0 <= r <= MAX_REGISTRATION_SIGMA_M:  # NaN fails too
+            raise MapError(
+                f"map registration σ {r} m must lie in [0, {MAX_REGISTRATION_SIGMA_M:g}] m"
+            )
+
+
+#: Largest registration σ a map may claim, metres: a map placed worse than that is no map to
+#: localise in (and its square must stay finite in every covariance).
+MAX_REGISTRATION_SIGMA_M = 1000.0
 
 
 #: The evidence columns of a map fused from several drives (``LandmarkTable.extra``;

@@ -37,22 +37,24 @@ in view) — the probability that a landmark in view is detected, which the SPRT
 ln(P_D·g/β_FA) and miss term ln(1 − P_D·P_G) both mean (spec §6.4, §10 deviation) — beside the
 precision rp/(rp + fp) over all detections (the dissertation's P_D, diss. §4.4.1, used instead
 with ``definition="dissertation"``), β_NT,τ = rp/(rp + fp) over the new detections and β_FA,τ =
-(false re-detections)/(false detections): the share of false detections that repeat an
-earlier one, i.e. the probability that a false track is hit again — what the hit term's
-denominator is, the H0 counterpart of P_D [deviation from spec §10, whose β_FA,τ = (false
-re-detections)/(all re-detections) is reported beside it and used with ``beta_fa="share"``
-or the dissertation's definition: that share is P(false | re-detection), which is small
-wherever real landmarks are re-detected often, whatever false tracks do; in the hit term
-it made one re-detection confirm a track, and ghosts with it]. Per bin each rate is the mean
-over the cycles that had data for it (bins without data are skipped, never counted as 0); each
-constant is the mean over the bins that have a value and the evidence below (diss. eq. 4.69),
-or — where the kind has evidence but no bin alone has — the mean over all its cycles. The counts behind every
-value are kept, one row per (drive, cycle, bin) with a detection or truth in view
+(false re-detections)/(false detections): the share of false detections that repeat an earlier
+one, the estimate of the probability that a false track is hit again — what the hit term's
+denominator is, the H0 counterpart of P_D (counted over detections: it also depends on the
+roads' mix of transient clutter and persistent ghosts) [deviation from spec §10, whose β_FA,τ =
+(false re-detections)/(all re-detections) is reported beside it and used with
+``beta_fa="share"`` or the dissertation's definition: that share is P(false | re-detection),
+which is small wherever real landmarks are re-detected often, whatever false tracks do; in the
+hit term it made one re-detection confirm a track, and ghosts with it]. Per bin each rate is
+the mean over the cycles that had data for it (bins without data are skipped, never counted as
+0); each constant is the mean over the bins that have a value and the evidence below (diss. eq.
+4.69), or — where the kind has evidence but no bin alone has — the mean over all its (cycle,
+bin) cells with data, each bin then weighing by its cycles. The counts behind every value are
+kept, one row per (drive, cycle, bin) with a detection or truth in view
 (:class:`CycleBinCounts`); several drives pool by concatenating those rows, so that a pooled
-bin value is the mean over the cycles of all drives. For P_D a polyline in view counts once
-per cycle, in the bin of the mean of its vertices in view, detected if any of its pieces was
-matched: the SPRT hits or misses a polyline track as a whole (its pieces would make the
-borders of the FOV and of the bins look like misses).
+bin value is the mean over the cycles of all drives. For P_D a polyline in view counts once per
+cycle, in the bin of the mean of its vertices in view, detected if any of its pieces was
+matched: the SPRT hits or misses a polyline track as a whole (its pieces would make the borders
+of the FOV and of the bins look like misses).
 
 Evidence: a kind with fewer than ``min_evidence`` cycles with truth in view keeps the prior
 config's values (a sensor that never saw a pole cannot say how well it detects poles, and its
@@ -498,8 +500,8 @@ class FittedRates:
         definition: what ``p_d`` is (:attr:`SprtFitConfig.definition`).
         beta_fa_definition: what ``beta_fa`` is (:attr:`SprtFitConfig.beta_fa_counting`).
         p_d, beta_nt, beta_fa: constants = mean over the bins (eq. 4.69) with evidence (P_D:
-            truth in view; the βs: events), or over all the cycles with data if no bin has
-            enough (NaN: no data, or a β not identified).
+            truth in view; the βs: events), or over all the (cycle, bin) cells with data if
+            no bin has enough (NaN: no data, or a β not identified).
         precision: the same constant of rp/(rp + fp), reported beside P_D.
         beta_fa_share: the same constant of spec §10's β_FA (false share of the
             re-detections), reported beside β_FA (NaN: not identified).
@@ -660,9 +662,9 @@ def fitted_rates(counts: SensorKindCounts, fit: SprtFitConfig | None = None) -> 
 
 def _constant(values: FloatArray, sums: FloatArray, cycles: IntArray, bins: BoolArray) -> float:
     """A rate's constant: the mean over the bins with evidence (eq. 4.69: every distance
-    counts alike); with none, the mean over all the cycles that had data (no bin's value is
-    then worth more than another's cycles, and a bin of 28 cycles must not weigh as much as
-    one of 94), NaN without any."""
+    counts alike); with none, the mean over all the (cycle, bin) cells that had data — each
+    bin weighing by its cycles, since no bin's value is worth more than its cycles and a bin
+    of 28 must not weigh as much as one of 94 — NaN without any."""
     if bins.any():
         return _bin_mean(values[bins])
     n = int(cycles.sum())
@@ -727,8 +729,10 @@ def _clipped(value: float, floor: float) -> float:
 def _fitted_params(old: SprtParams, rates: FittedRates, floor: float) -> SprtParams:
     """New SPRT parameters: the fitted constants where there was data, the spline at the bin
     centres as per-bin values in the bins with evidence and the old values in the others
-    (:func:`lbl.sprt.rate_at` of the old parameters at the bin centre); a kind without
-    evidence keeps its old parameters altogether."""
+    (:func:`lbl.sprt.rate_at` of the old parameters at the bin centre); a rate fitted as a
+    whole with no bin of evidence of its own (the kind's events spread thin over the bins)
+    has its constant in every bin, so that distance-dependent rates say what the constant
+    says; a kind without evidence keeps its old parameters altogether."""
     if rates.kept:
         return old
 
@@ -739,17 +743,17 @@ def _fitted_params(old: SprtParams, rates: FittedRates, floor: float) -> SprtPar
         spline = getattr(rates, f"{name}_spline")
         prior = rate_at(old_bins, old.distance_bins_m, old_const, rates.centres_m)
         ok = rates.fitted_bins[name] & np.isfinite(spline)
+        flat = const(getattr(rates, name), math.nan)
+        if not ok.any() and math.isfinite(flat):
+            return (flat,) * prior.size
         return tuple(float(v) for v in np.where(ok, np.clip(spline, floor, 1.0), prior))
 
-    if not rates.evident.any():  # no bin to fit: the old per-bin values stay as they are
-        edges, bins = old.distance_bins_m, (old.p_d_bins, old.beta_nt_bins, old.beta_fa_bins)
-    else:
-        edges = tuple(float(e) for e in rates.summary.edges_m)
-        bins = (
-            per_bin("p_d", old.p_d_bins, old.p_d),
-            per_bin("beta_nt", old.beta_nt_bins, old.beta_nt),
-            per_bin("beta_fa", old.beta_fa_bins, old.beta_fa),
-        )
+    edges = tuple(float(e) for e in rates.summary.edges_m)
+    bins = (
+        per_bin("p_d", old.p_d_bins, old.p_d),
+        per_bin("beta_nt", old.beta_nt_bins, old.beta_nt),
+        per_bin("beta_fa", old.beta_fa_bins, old.beta_fa),
+    )
     return SprtParams(
         p_d=const(rates.p_d, old.p_d),
         beta_nt=const(rates.beta_nt, old.beta_nt),

@@ -22,7 +22,7 @@ from formats.maps import (
     read_map,
     write_map,
 )
-from lbl.errors import FormatError
+from lbl.errors import FormatError, MapError
 from lbl.landmarks import Kind, Landmark, LandmarkMap, LandmarkTable, Level, MapMetadata
 from tests.formats.random_map_samples import ISO_UTC, assert_maps_equal, random_map
 
@@ -66,7 +66,7 @@ def test_a_fused_maps_registration_sigma_round_trips(tmp_path: Path, fmt: str) -
     assert "registration_sigma_m" not in metadata_to_dict(m.metadata)
 
 
-@pytest.mark.parametrize("value", [-0.1, "0.2", float("nan")])
+@pytest.mark.parametrize("value", [-0.1, "0.2", float("nan"), 1e308])
 def test_a_bad_registration_sigma_is_one_line(tmp_path: Path, value: object) -> None:
     path = tmp_path / "m.geojson"
     write_map(random_map(3, (1, 1, 1)), path)
@@ -76,6 +76,25 @@ def test_a_bad_registration_sigma_is_one_line(tmp_path: Path, value: object) -> 
     with pytest.raises(FormatError) as info:
         read_map(path)
     assert "registration_sigma_m" in str(info.value) and "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("text", ["NaN", "-0.5", "INF", "2e3", "abc"])
+def test_a_bad_registration_sigma_in_gml_is_one_line(tmp_path: Path, text: str) -> None:
+    m = random_map(3, (1, 1, 1))
+    path = tmp_path / "m.gml"
+    write_map(LandmarkMap(m.tables, replace(m.metadata, registration_sigma_m=0.5)), path)
+    raw, tag = path.read_text(encoding="utf-8"), "<lbl:registrationSigma>{}</lbl:registrationSigma>"
+    assert raw.count(tag.format("0.5")) == 1
+    path.write_text(raw.replace(tag.format("0.5"), tag.format(text)), encoding="utf-8")
+    with pytest.raises(FormatError) as info:
+        read_map(path)
+    assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("value", [-1e-9, float("nan"), float("inf"), 1001.0])
+def test_metadata_refuses_a_registration_sigma_no_reader_would_take(value: float) -> None:
+    with pytest.raises(MapError):
+        MapMetadata(8.4, 49.0, registration_sigma_m=value)
 
 
 def test_unknown_extension_lists_the_known_ones(tmp_path: Path) -> None:

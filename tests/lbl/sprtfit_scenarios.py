@@ -314,7 +314,9 @@ def _thinning_moments(
     mu = mu_part + mu_rest
     with np.errstate(invalid="ignore", divide="ignore"):
         q = np.where(mu > 0, mu_part / mu, 0.0)
-    n = np.arange(1, 40)
+    n = np.arange(
+        1, max(40, int(np.max(mu, initial=0.0) + 10 * np.sqrt(np.max(mu, initial=0.0))) + 10)
+    )
     pn = stats.poisson.pmf(n[None, :], mu[:, None])
     data = 1.0 - np.exp(-mu)
     e2 = np.sum(pn * (q[:, None] * (1 - q[:, None]) / n[None, :] + q[:, None] ** 2), axis=1)

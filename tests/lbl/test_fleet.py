@@ -110,7 +110,8 @@ def test_the_fused_covariance_carries_where_the_drives_together_put_the_map() ->
     maps = [_drive_map(poles, dashes, rng=rng, shift=(dx, dy, 0.0)) for dx, dy in offsets]
     res = fuse_drive_maps(maps, CFG)
     spread = offsets - offsets.mean(axis=0)  # each drive against the mean of all
-    expected = math.sqrt(float(np.mean(np.square(spread))) / len(maps))
+    n = len(maps)  # the spread about the mean of n: n − 1 degrees of freedom
+    expected = math.sqrt(float(np.sum(np.square(spread))) / 2 / (n - 1) / n)
     common = consensus_sigma(res.alignments)
     assert common == pytest.approx(expected, rel=0.05)
     assert consensus_sigma(res.alignments[:1]) == 0.0

@@ -150,10 +150,18 @@ def test_a_kind_with_evidence_but_no_evident_bin_takes_the_mean_over_its_cycles(
     bins = [0] * 190 + [1] * 20
     seen = [1] * 190 + [0] * 20
     cells = _cells(bins, real=seen, det=[1] * 210, truth=[1] * 210, seen=seen)
-    r = fitted_rates(SensorKindCounts("lidar", Kind.PO, edges, 210, cells))
+    counts = SensorKindCounts("lidar", Kind.PO, edges, 210, cells)
+    r = fitted_rates(counts)
     assert not r.kept and not r.evident.any()
     np.testing.assert_allclose(r.p_d_bins, [1.0, 0.0])
     assert r.p_d == pytest.approx(190 / 210) and r.precision == pytest.approx(190 / 210)
+    # written per bin too: the constant in every bin (no bin says more), not the prior's
+    prior = SprtParams(p_d=0.6, beta_nt=0.5, beta_fa=0.2)
+    out = _fitted_params_for(
+        SprtFit(SprtFitConfig(bins=2), ("d",), {("lidar", Kind.PO): counts}, {}), prior
+    )
+    assert out.p_d == pytest.approx(190 / 210) and out.p_d_bins == pytest.approx((out.p_d,) * 2)
+    assert out.beta_fa_bins == (0.2, 0.2)  # β_FA not fitted (no false detection): the prior
     # with a bin of evidence, eq. 4.69: the mean over the bins that have it
     r = fitted_rates(SensorKindCounts("lidar", Kind.PO, edges, 210, cells), ANY_EVIDENCE)
     assert r.evident.all() and r.p_d == pytest.approx(0.5)
