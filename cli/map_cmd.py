@@ -252,6 +252,7 @@ def _map_fleet(
         "map": str(output),
         "landmarks": fleet.map.counts(),
         "fusion": fleet.counts,
+        "registration_sigma_m": round(fleet.map.metadata.registration_sigma_m, 4),
         "seed": cfg.seed,
         "written": (files := written(output)),
     }
@@ -266,7 +267,10 @@ def _map_fleet(
         )
     steps = " → ".join(f"{_counts(fleet.counts[s])} ({s})" for s in ("drives", "fused", "kept"))
     echo(f"fusion: {steps}")
-    echo(f"map: {output} ({_counts(fleet.map.counts())}) from {len(drives)} drives")
+    echo(
+        f"map: {output} ({_counts(fleet.map.counts())}) from {len(drives)} drives, placed to "
+        f"{fleet.map.metadata.registration_sigma_m:.3f} m per axis as a whole (their mean's σ)"
+    )
     echo_written(files)
 
 

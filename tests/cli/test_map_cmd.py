@@ -187,6 +187,11 @@ def test_several_drives_are_fused_into_one_map_with_evidence(tmp_path: Path) -> 
     assert len(po) == 5 and list(po.extra["drives_seen"]) == [2] * 5
     assert list(po.extra["drives_in_view"]) == [2] * 5
     assert m.metadata.source.startswith("lbl map of 2 drives")
+    # the σ the drives' mean shares, in the file (the CSV's sidecar) and in the summary
+    assert 0 < m.metadata.registration_sigma_m < 0.05  # two reference-placed drives: mm–cm
+    assert m.metadata.registration_sigma_m == pytest.approx(
+        summary["registration_sigma_m"], abs=1e-4
+    )
 
 
 def test_several_drives_refuse_what_is_for_one(tmp_path: Path) -> None:
