@@ -881,6 +881,9 @@ def _prepared(m: LandmarkMap, kind: Kind, cfg: CompareConfig) -> LandmarkTable:
         table = table.with_vertices(table.xy, cov)
     else:
         table = fill_missing_cov(m[kind], cfg.default_sigma_m[kind])
+        reg = m.metadata.registration_sigma_m
+        if reg:  # the error all its landmarks share, in none of their covariances
+            table = table.with_vertices(table.xy, table.cov + reg**2 * np.eye(2))
     if kind is Kind.PL and cfg.pl_join is not None and len(table) > 1:
         from lbl.mapping import merge_polylines  # the MML's merge; mapping imports the TFM
 

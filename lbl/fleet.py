@@ -18,8 +18,11 @@ each, and more where they were placed by GNSS. The fusion
 3. **fuses** the aligned tables with the map management of one drive (spec §6.3 gates:
    :func:`lbl.mapping.merge_revisits` for poles and dashes, the fragment merge for solid
    lines), as a balanced tree of pairwise fusions: a landmark's position is the
-   information-weighted mean across the drives, and its covariance gets the **consensus σ**
-   (:func:`consensus_sigma`), the error of the drives' mean that all landmarks share;
+   information-weighted mean across the drives; the **consensus σ** (:func:`consensus_sigma`),
+   the error of the drives' mean that all landmarks share, is the map's
+   ``registration_sigma_m`` (:class:`lbl.landmarks.MapMetadata`), not part of any landmark's
+   covariance: the landmarks hold their errors against one another, the metadata the one
+   they share (the localiser adds it to its systematic σ, the comparison to both maps' gates);
 4. counts the **evidence** per landmark: the drives in which it was in some sensor's view (FOV
    visits of the aligned trajectory, for as long as the sensor needs to confirm it:
    :func:`confirm_time_s`), the drives whose map has it, the first and last stamp it
@@ -450,7 +453,8 @@ def _placement_sigma(
 def consensus_sigma(alignments: Sequence[Alignment]) -> float:
     """The per-axis σ of where the drives together put the map, metres: the alignment takes
     every drive to the mean of all, so what is left of their placement errors is that mean's,
-    common to every landmark of the fused map and in none of the per-drive covariances —
+    common to every landmark of the fused map and in none of the per-drive covariances (the
+    fused map's ``registration_sigma_m``) —
     the spread of the drives' shifts (each a drive's error against the mean, over its knots;
     n − 1 degrees of freedom, as the mean is estimated from them) over √n. GNSS-placed drives
     of 1.5 m leave twenty of them 0.2–0.3 m off together; drives placed by the reference,
@@ -532,15 +536,13 @@ def fuse_drive_maps(
     ]
     roots = (reduce or fuse_trees)(leaves, vehicle)
     shared = consensus_sigma(alignments)
-    common = shared**2 * np.eye(2)
     for k, fused in zip(Kind, roots, strict=True):
         evidence = _evidence(fused, trajectories=trajectories, vehicle=vehicle, cfg=cfg)
         keep = evidence["pass_belief"] > thresholds.delete
         counts["drives"][k.value] = sum(len(m.map[k]) for m in maps)
         counts["fused"][k.value] = len(fused.table)
         counts["kept"][k.value] = int(keep.sum())
-        table = fused.table.with_vertices(fused.table.xy, fused.table.cov + common)
-        kept = replace(table, extra=evidence, level=Level.MAP).take(keep)
+        kept = replace(fused.table, extra=evidence, level=Level.MAP).take(keep)
         out[k] = kept.with_columns(ids=np.arange(1, len(kept) + 1, dtype=np.int64))
     meta = metadata or replace(
         maps[0].map.metadata,

@@ -394,15 +394,16 @@ class MapMetadata:
     """What every map file carries (spec §13): origin, source, creation time, versions, and
     how well the map as a whole is placed.
 
-    ``registration_sigma_m`` is the per-axis σ, metres, of the error that all its landmarks
-    share with respect to WGS84: for a map fused from several drives the error of the drives'
-    mean (:func:`lbl.fleet.consensus_sigma`: 0.2–0.3 m for twenty GNSS-placed drives,
-    millimetres for reference-placed ones), which its landmarks' covariances also hold (they
-    are marginals); 0 for a map of one drive (placed by a reference, its error is in the
-    localiser's systematic σ already; placed by GNSS, it varies along the drive and is in the
-    landmarks' own covariances — not claimed here). The localiser takes it out of the
-    landmarks' covariances and adds it to the systematic σ of every pose it reports
-    (:func:`lbl.localisation.own_covariances`, :func:`lbl.localisation.with_map_registration`).
+    ``registration_sigma_m`` is the per-axis σ, metres, of the error that the map's
+    landmarks share with respect to WGS84 — all of them, or all those near one another — and
+    that their covariances, which describe their errors against one another, leave out: for
+    a map fused from several drives the error of the drives' mean
+    (:func:`lbl.fleet.consensus_sigma`: 0.2–0.3 m for twenty GNSS-placed drives, millimetres
+    for reference-placed ones); for a map of one drive placed by GNSS the receiver's σ (its
+    error wanders along the drive, and every landmark in view at once shares it); 0 for a
+    map placed by a reference (its share is in the localiser's systematic σ already). The
+    localiser adds it to the systematic σ of every pose it reports
+    (:func:`lbl.localisation.with_map_registration`), the comparison to both maps' gates.
     """
 
     lon0_deg: float

@@ -551,28 +551,6 @@ def with_map_registration(opt: PlmOptions, lmap: LandmarkMap) -> PlmOptions:
     return replace(opt, systematic_sigma_m=math.hypot(opt.systematic_sigma_m, reg))
 
 
-def own_covariances(lmap: LandmarkMap) -> LandmarkMap:
-    """The map with its registration σ² taken out of every landmark's covariance again.
-
-    A fused map's covariances are marginals: each landmark's own error plus the one all of
-    them share (:func:`lbl.fleet.fuse_drive_maps`), as a user of one landmark needs them. The
-    particles weigh the landmarks against one another, where the shared part moves them all
-    alike and is no error of any one of them; it goes into the reported pose's systematic σ
-    instead (:func:`with_map_registration`). Counting it in both made the poses in a map of
-    twenty GNSS-placed drives twice too cautious. A vertex whose covariance is not that large
-    (a map edited by hand) keeps it.
-    """
-    reg = lmap.metadata.registration_sigma_m
-    if not reg:
-        return lmap
-    tables = {}
-    for kind, t in lmap.tables.items():
-        own = t.cov - reg**2 * np.eye(2)
-        ok = (own[:, 0, 0] > 0) & (own[:, 0, 0] * own[:, 1, 1] - own[:, 0, 1] ** 2 > 0)
-        tables[kind] = t.with_vertices(t.xy, np.where(ok[:, None, None], own, t.cov))
-    return LandmarkMap(tables, lmap.metadata)
-
-
 def map_near_drive(lmap: LandmarkMap, drive: Drive) -> LandmarkMap:
     """The map in its own frame, or re-projected into a frame at the drive's GNSS track when
     its origin lies more than :data:`FAR_ORIGIN_M` away (the map's landmarks near the drive are
@@ -717,7 +695,7 @@ class _Replay:
         opt = with_map_registration(opt, lmap)
         self.drive, self.config, self.opt = drive, config, opt
         _check_inputs(drive, drive.egomotion)
-        lmap = own_covariances(map_near_drive(lmap, drive))
+        lmap = map_near_drive(lmap, drive)
         self.frame = LocalFrame(lmap.metadata.lon0_deg, lmap.metadata.lat0_deg)
         raw_ego = egomotion_buffer(drive.egomotion)
         self.gnss = _prepare_gnss(drive, self.frame, raw_ego, config, opt)

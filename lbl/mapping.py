@@ -170,6 +170,17 @@ def motion_buffers(
 TrackCallback = Callable[[int, dict[Kind, LandmarkTable]], None]
 
 
+def gnss_sigma(gnss: GnssTrack) -> float:
+    """The per-axis σ of a drive's fixes, metres: the median the receiver reported, or the
+    localiser's σ of a fix that reports none (:attr:`lbl.plm.PlmOptions.gnss_sigma_m`). A map
+    placed by those fixes is off by their error where it was made — the error every landmark
+    in view at once shares (its ``registration_sigma_m``)."""
+    from lbl.plm import PlmOptions  # the one default, where the localiser keeps it
+
+    s = gnss.sigma_m[np.isfinite(gnss.sigma_m) & (gnss.sigma_m > 0)]
+    return float(np.median(s)) if s.size else PlmOptions().gnss_sigma_m
+
+
 def build_map(
     drive: Drive,
     config: VehicleConfig,
@@ -219,6 +230,7 @@ def build_map(
         lbl_version=__version__,
         config_hash=config.sha256,
         seed=config.seed,
+        registration_sigma_m=gnss_sigma(drive.gnss) if source is MotionSource.GNSS else 0.0,
     )
     return MappingResult(
         map=LandmarkMap(tables, meta),

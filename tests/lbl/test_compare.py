@@ -89,6 +89,23 @@ def test_identical_maps_score_one_in_every_nonempty_window() -> None:
         assert res.confusion[k.value].n_a == len(m[k])
 
 
+def test_a_maps_registration_sigma_widens_its_gates() -> None:
+    """A map that says it is placed to 1 m as a whole (a fused or GNSS-placed one): its
+    landmarks, all 1.5 m off together, are the truth's; without that σ they match nothing."""
+    truth, path = road_map(np.random.default_rng(3), 600.0)
+    shifted = LandmarkMap(
+        {k: t.with_vertices(t.xy + np.array([1.5, 0.0])) for k, t in truth.tables.items()},
+        truth.metadata,
+    )
+    cfg = CompareConfig(chamfer=False)
+    assert compare_maps(truth, shifted, cfg, path).confusion["PO"].rp == 0
+    placed = LandmarkMap(
+        shifted.tables, dataclasses.replace(truth.metadata, registration_sigma_m=1.0)
+    )
+    c = compare_maps(truth, placed, cfg, path).confusion["PO"]
+    assert c.rp == c.n_a == len(truth[Kind.PO]) > 0
+
+
 def test_empty_windows_have_no_scores_and_stay_out_of_the_means() -> None:
     """[newcomer] A window with no landmark in either map scores NaN (empty in the CSV) and
     the window means are over the others: scored 0, they pulled a 0.86-F1 map's mean window F1

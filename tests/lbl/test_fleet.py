@@ -101,9 +101,10 @@ def test_the_offsets_between_drives_are_found_and_removed() -> None:
             assert set(EVIDENCE_COLUMNS) <= set(t.extra)
 
 
-def test_the_fused_covariance_carries_where_the_drives_together_put_the_map() -> None:
+def test_the_fused_map_says_where_the_drives_together_put_it() -> None:
     """Drives placed with metre errors: their mean, the fused map, is off by about σ/√n for
-    every landmark at once; the covariances say so (the per-drive ones cannot)."""
+    every landmark at once; the map's registration σ says so (the per-drive covariances
+    cannot), and the landmarks' covariances keep their errors against one another."""
     rng = np.random.default_rng(4)
     poles, dashes = _world(rng)
     offsets = rng.normal(0.0, 1.0, (8, 2))
@@ -117,8 +118,7 @@ def test_the_fused_covariance_carries_where_the_drives_together_put_the_map() ->
     assert consensus_sigma(res.alignments[:1]) == 0.0
     po = res.map[Kind.PO]
     sd = np.sqrt(po.cov[:, 0, 0])
-    assert np.all(sd >= common) and np.all(sd < common + 0.03)
-    # and the map says it as a whole, for the localiser's systematic σ
+    assert np.all(sd < 0.03) and common > 0.2
     assert res.map.metadata.registration_sigma_m == common
     # the map is where the drives say on average: off the truth by their mean error, as one
     near = poles[np.argmin(np.linalg.norm(po.anchor[:, None] - poles[None], axis=2), axis=1)]

@@ -13,7 +13,7 @@ from lbl.config import VehicleConfig
 from lbl.drive import Detections, Drive, EgoMotion, GnssTrack
 from lbl.errors import LocalisationError
 from lbl.frames import bearing_to_yaw, se2_compose, wrap_angle
-from lbl.landmarks import Kind, Landmark, LandmarkMap, LandmarkTable, MapMetadata
+from lbl.landmarks import Kind, LandmarkMap, MapMetadata
 from lbl.localisation import (
     LocalisationResult,
     YawDrift,
@@ -23,7 +23,6 @@ from lbl.localisation import (
     gnss_headings,
     localise,
     odometry_scale,
-    own_covariances,
 )
 from lbl.mapping import egomotion_buffer
 from lbl.motion import MotionBuffer
@@ -167,22 +166,6 @@ def test_a_maps_registration_sigma_is_in_every_reported_covariance(
     np.testing.assert_allclose(added, np.broadcast_to(0.09 * np.eye(2), added.shape), atol=1e-9)
     assert b.options.systematic_sigma_m == pytest.approx(math.hypot(0.05, 0.3))
     assert np.all(b.hpl_m[np.isfinite(a.hpl_m)] > a.hpl_m[np.isfinite(a.hpl_m)])
-
-
-def test_the_shared_sigma_leaves_the_landmarks_covariances_for_the_sensor_model() -> None:
-    own = np.array([[[0.01, 0.002], [0.002, 0.02]], [[0.001, 0.0], [0.0, 0.001]]])
-    reg = 0.1  # σ² 0.01: more than the second vertex's (a map edited by hand): it keeps its own
-    cov = own + reg**2 * np.eye(2)
-    cov[1] = own[1]
-    t = LandmarkTable.from_landmarks(
-        Kind.DL, [Landmark(Kind.DL, "dashed", np.array([[0.0, 0.0], [3.0, 0.0]]), cov=cov)]
-    )
-    fused = LandmarkMap({Kind.DL: t}, MapMetadata(8.4, 49.0, registration_sigma_m=reg))
-    got = own_covariances(fused)[Kind.DL].cov
-    np.testing.assert_allclose(got[0], own[0], atol=1e-15)
-    np.testing.assert_array_equal(got[1], own[1])
-    plain = LandmarkMap({Kind.DL: t}, MapMetadata(8.4, 49.0))
-    assert own_covariances(plain) is plain
 
 
 def test_outputs_are_consistent(cfg: VehicleConfig, world: ls.World) -> None:

@@ -512,3 +512,25 @@ def test_a_short_line_confirmed_on_one_of_three_passes_is_not_written() -> None:
     short = dataclasses.replace(cfg.tfm.pass_check, pl_max_length_m=0.0)
     off = dataclasses.replace(cfg, tfm=dataclasses.replace(cfg.tfm, pass_check=short))
     assert sorted(manage_map(placed, traj, off)[0][Kind.PL].ids.tolist()) == [1, 2, 4]
+
+
+def test_a_map_placed_by_gnss_says_how_well_it_is_placed() -> None:
+    """The fixes' error is the error every landmark in view at once shares: a GNSS-placed
+    map carries the receiver's σ (the median reported, else the localiser's default), a
+    reference-placed one none."""
+    from lbl.drive import GnssTrack
+    from lbl.mapping import MotionSource, build_map, gnss_sigma
+    from lbl.plm import PlmOptions
+    from tests.lbl import tfm_scenarios as sc
+
+    cfg = sc.config(sc.sensor("lidar", [Kind.PO]))
+    poles = [Landmark(Kind.PO, "pole", np.array([[20.0 + 10 * i, 3.0]])) for i in range(3)]
+    drive = sc.Scenario(poles, duration=4.0).drive(cfg)
+    by_gnss = build_map(drive, cfg, source=MotionSource.GNSS, frame=sc.FRAME).map
+    assert by_gnss.metadata.registration_sigma_m == PlmOptions().gnss_sigma_m  # none reported
+    assert build_map(drive, cfg, frame=sc.FRAME).map.metadata.registration_sigma_m == 0.0
+    g = drive.gnss
+    reported = GnssTrack.build(
+        g.t_ns, g.lonlat_wgs84, sigma_m=np.where(np.arange(len(g.t_ns)) % 3, 0.8, np.nan)
+    )
+    assert gnss_sigma(reported) == 0.8
