@@ -693,6 +693,7 @@ class _Replay:
         opt: PlmOptions,
     ) -> None:
         opt = with_map_registration(opt, lmap)
+        self.registration_sigma_m = lmap.metadata.registration_sigma_m
         self.drive, self.config, self.opt = drive, config, opt
         _check_inputs(drive, drive.egomotion)
         lmap = map_near_drive(lmap, drive)
@@ -818,6 +819,8 @@ class _Replay:
             lbl_version=__version__,
             config_hash=self.config.sha256,
             seed=self.config.seed,
+            # placed by poses in the map, it is off as the map is
+            registration_sigma_m=self.registration_sigma_m,
         )
         return LandmarkMap(place_tracks(finished, self.ego, global_), meta)
 

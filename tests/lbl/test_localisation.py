@@ -160,12 +160,14 @@ def test_a_maps_registration_sigma_is_in_every_reported_covariance(
     gt = world.ground_truth_map()
     fused = LandmarkMap(gt.tables, replace(gt.metadata, registration_sigma_m=0.3))
     a = localise(sd.drive, gt, cfg, rng=np.random.default_rng(7))
-    b = localise(sd.drive, fused, cfg, rng=np.random.default_rng(7))
+    b = localise(sd.drive, fused, cfg, rng=np.random.default_rng(7), build_map=True)
     assert np.array_equal(a.pose_enu, b.pose_enu)  # the estimate is the same
     added = b.cov[:, :2, :2] - a.cov[:, :2, :2]
     np.testing.assert_allclose(added, np.broadcast_to(0.09 * np.eye(2), added.shape), atol=1e-9)
     assert b.options.systematic_sigma_m == pytest.approx(math.hypot(0.05, 0.3))
     assert np.all(b.hpl_m[np.isfinite(a.hpl_m)] > a.hpl_m[np.isfinite(a.hpl_m)])
+    # a map built on the way, placed by those poses, is off as the map is
+    assert b.map is not None and b.map.metadata.registration_sigma_m == 0.3
 
 
 def test_outputs_are_consistent(cfg: VehicleConfig, world: ls.World) -> None:
@@ -328,7 +330,7 @@ def test_the_map_built_on_the_way_holds_the_landmarks(cfg: VehicleConfig, world:
     assert len(built) >= 2
     d = np.min(np.hypot(*(built.xy[:, None, :] - truth[None, :, :]).transpose(2, 0, 1)), axis=1)
     assert np.median(d) < 0.2
-    assert res.map.metadata.seed == cfg.seed
+    assert res.map.metadata.seed == cfg.seed and res.map.metadata.registration_sigma_m == 0.0
     assert "PLM" in res.map.metadata.source
 
 
