@@ -30,17 +30,9 @@ from numpy.typing import ArrayLike, NDArray
 
 import lbl
 from formats.io import refuse_special
-from lbl.errors import FormatError, LblError, UnknownFormatError
+from lbl.errors import FormatError, LblError, MapError, UnknownFormatError
 from lbl.frames import LocalFrame
-from lbl.landmarks import (
-    MAX_REGISTRATION_SIGMA_M,
-    Kind,
-    LandmarkMap,
-    LandmarkTable,
-    Level,
-    MapMetadata,
-    polyline_length,
-)
+from lbl.landmarks import Kind, LandmarkMap, LandmarkTable, Level, MapMetadata, polyline_length
 
 FloatArray = NDArray[np.float64]
 
@@ -262,7 +254,8 @@ def stamp_metadata(metadata: MapMetadata) -> MapMetadata:
 
 def metadata_to_dict(metadata: MapMetadata) -> dict[str, Any]:
     """The metadata as a JSON-ready dict (the field names of :class:`MapMetadata`; a
-    registration σ of 0, every map's but a fused one's, is left out)."""
+    registration σ of 0 — a map placed by a reference — is left out, so such files stay as
+    they were)."""
     out = asdict(metadata)
     if not out["registration_sigma_m"]:
         del out["registration_sigma_m"]
@@ -307,15 +300,12 @@ def metadata_from_dict(
         raise FormatError(f"map metadata seed must be an integer, not {seed!r}", where=where)
     reg = data.get("registration_sigma_m")
     reg_m = 0.0 if reg is None else _meta_float(reg, "registration_sigma_m", where)
-    if not 0.0 <= reg_m <= MAX_REGISTRATION_SIGMA_M:
-        raise FormatError(
-            f"map metadata registration_sigma_m = {reg_m} m is not in "
-            f"[0, {MAX_REGISTRATION_SIGMA_M:g}]",
-            where=where,
+    try:
+        return MapMetadata(
+            lon0_deg=origin[0], lat0_deg=origin[1], seed=seed, registration_sigma_m=reg_m, **texts
         )
-    return MapMetadata(
-        lon0_deg=origin[0], lat0_deg=origin[1], seed=seed, registration_sigma_m=reg_m, **texts
-    )
+    except MapError as exc:  # the record's own check (the registration σ's range)
+        raise FormatError(exc.message, where=where) from None
 
 
 def _meta_float(value: Any, name: str, where: str) -> float:

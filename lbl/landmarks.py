@@ -420,7 +420,8 @@ class MapMetadata:
         r = self.registration_sigma_m
         if not 0.0 <= r <= MAX_REGISTRATION_SIGMA_M:  # NaN fails too
             raise MapError(
-                f"map registration σ {r} m must lie in [0, {MAX_REGISTRATION_SIGMA_M:g}] m"
+                f"map metadata registration_sigma_m = {r} m is not in "
+                f"[0, {MAX_REGISTRATION_SIGMA_M:g}]"
             )
 
 

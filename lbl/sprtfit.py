@@ -397,6 +397,14 @@ class BinSummary:
         of false detections that are re-detections (that a false track was hit again)."""
         return self._mean(self.fr_sum, self.fr_cycles)
 
+    def beta_fa_counted(self, counting: str) -> tuple[FloatArray, FloatArray, IntArray, IntArray]:
+        """β_FA by ``counting`` (:data:`BETA_FA_DEFINITIONS`): (I,) per-bin values, the sums
+        and cycles behind them, and the events its share is of (false detections or
+        re-detections; the false repeats are the other outcome's complement)."""
+        if counting == "repeat":
+            return self.beta_fa_repeat, self.fr_sum, self.fr_cycles, self.false_detections
+        return self.beta_fa_share, self.fa_sum, self.fa_cycles, self.redetections
+
 
 def _ratio_sums(
     num: IntArray, den: IntArray, b: IntArray, bins: int, use: BoolArray
@@ -600,14 +608,9 @@ def fitted_rates(counts: SensorKindCounts, fit: SprtFitConfig | None = None) -> 
     pd, pd_sum, pd_cycles = (
         (s.precision, s.prec_sum, s.prec_cycles) if diss else (s.p_d, s.pd_sum, s.pd_cycles)
     )
-    repeat = fit.beta_fa_counting == "repeat"
     nt = s.beta_nt
-    fa, fa_sum, fa_cycles = (
-        (s.beta_fa_repeat, s.fr_sum, s.fr_cycles)
-        if repeat
-        else (s.beta_fa_share, s.fa_sum, s.fa_cycles)
-    )
-    fa_outcomes = s.false_detections if repeat else s.redetections
+    fa, fa_sum, fa_cycles, fa_outcomes = s.beta_fa_counted(fit.beta_fa_counting)
+    share, share_sum, share_cycles, share_outcomes = s.beta_fa_counted("share")
     evident = s.pd_cycles >= fit.min_evidence  # min_evidence 0: every bin
     cells = counts.cells
     seen = cells.truth > 0
@@ -615,12 +618,9 @@ def fitted_rates(counts: SensorKindCounts, fit: SprtFitConfig | None = None) -> 
     m = fit.min_events
     # a β's evidence is its own events (its bins are those of the detections, which for
     # polylines are not those of the truth instances): bins with enough of both outcomes
-    nt_bins = _identified(s.new_real, s.new, m)
-    fa_bins = _identified(s.redetections_false, fa_outcomes, m)
-    nt_ok = bool(_identified(s.new_real.sum(), s.new.sum(), m))
-    fa_ok = bool(_identified(s.redetections_false.sum(), fa_outcomes.sum(), m))
-    share_bins = _identified(s.redetections_false, s.redetections, m)
-    share_ok = bool(_identified(s.redetections_false.sum(), s.redetections.sum(), m))
+    nt_bins, nt_ok = _identified(s.new_real, s.new, m)
+    fa_bins, fa_ok = _identified(s.redetections_false, fa_outcomes, m)
+    share_bins, share_ok = _identified(s.redetections_false, share_outcomes, m)
 
     def spline(values: FloatArray, cycles: IntArray, bins: BoolArray, ok: bool) -> FloatArray:
         if not ok:
@@ -638,7 +638,7 @@ def fitted_rates(counts: SensorKindCounts, fit: SprtFitConfig | None = None) -> 
         beta_nt=const((nt, s.nt_sum, s.nt_cycles), nt_bins, nt_ok),
         beta_fa=const((fa, fa_sum, fa_cycles), fa_bins, fa_ok),
         precision=_constant(s.precision, s.prec_sum, s.prec_cycles, evident),
-        beta_fa_share=const((s.beta_fa_share, s.fa_sum, s.fa_cycles), share_bins, share_ok),
+        beta_fa_share=const((share, share_sum, share_cycles), share_bins, share_ok),
         truth_cycles=int(truth_cycles),
         centres_m=c,
         p_d_bins=pd,
@@ -671,11 +671,15 @@ def _constant(values: FloatArray, sums: FloatArray, cycles: IntArray, bins: Bool
     return float(sums.sum() / n) if n else math.nan
 
 
-def _identified(k: IntArray | int, n: IntArray | int, m: int) -> BoolArray:
-    """Whether a share k/n rests on at least ``m`` events of either outcome (k and n − k), and
-    on one event at least (a share of nothing says nothing, whatever ``m``)."""
-    kk, nn = np.asarray(k), np.asarray(n)
-    return np.asarray((np.minimum(kk, nn - kk) >= m) & (nn > 0), dtype=np.bool_)
+def _identified(k: IntArray, n: IntArray, m: int) -> tuple[BoolArray, bool]:
+    """Whether a share k/n (per bin) rests on at least ``m`` events of either outcome (k and
+    n − k), and on one event at least (a share of nothing says nothing, whatever ``m``): (I,)
+    per bin, and over all bins together."""
+
+    def enough(kk: IntArray, nn: IntArray) -> BoolArray:
+        return np.asarray((np.minimum(kk, nn - kk) >= m) & (nn > 0), dtype=np.bool_)
+
+    return enough(k, n), bool(enough(np.asarray(k.sum()), np.asarray(n.sum())))
 
 
 # --------------------------------------------------------------------------------------------

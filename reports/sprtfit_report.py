@@ -260,6 +260,7 @@ def _counts_page(pdf: PdfPages, sensor: str, rates: dict[Kind, FittedRates]) -> 
     rows: list[list[object]] = []
     for kind, r in rates.items():
         s = r.summary
+        fa_cycles = s.beta_fa_counted(r.beta_fa_definition)[2]
         for i in range(r.centres_m.size):
             rows.append(
                 [
@@ -278,7 +279,7 @@ def _counts_page(pdf: PdfPages, sensor: str, rates: dict[Kind, FittedRates]) -> 
                     int(s.new[i]),
                     int(s.new_real[i]),
                     _fmt(r.beta_fa_bins[i]),
-                    int(s.fr_cycles[i] if r.beta_fa_definition == "repeat" else s.fa_cycles[i]),
+                    int(fa_cycles[i]),
                     int(s.redetections[i]),
                     int(s.redetections_false[i]),
                     int(s.false_detections[i]),
