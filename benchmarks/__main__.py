@@ -4,7 +4,8 @@ Each ``benchmarks/bench_*.py`` defines ``run() -> list[str]`` returning report l
 figures are ratios measured within one run, since the machines are shared and noisy.
 ``python -m benchmarks NAME …`` runs only the named modules (``formats``, ``compare``, …);
 ``python -m benchmarks battery …`` runs the localisation battery (:mod:`benchmarks.battery`,
-not part of ``make bench``: it takes an hour).
+not part of ``make bench``: it takes an hour); ``python -m benchmarks foreign …`` localises
+drives that lbl's simulator did not write (:mod:`benchmarks.foreign`, ~10 minutes).
 """
 
 from __future__ import annotations
@@ -22,6 +23,10 @@ def main(argv: list[str]) -> int:
         from benchmarks.battery import main as battery
 
         return battery(argv[1:])
+    if argv[:1] == ["foreign"]:
+        from benchmarks.foreign import main as foreign
+
+        return foreign(argv[1:])
     names = sorted(
         m.name[len("bench_") :]
         for m in pkgutil.iter_modules(benchmarks.__path__)

@@ -69,12 +69,27 @@ BoolArray = NDArray[np.bool_]
 SCALE_LIMITS = (0.8, 1.25)
 #: The speed scale needs this much driven distance in its window, metres.
 SCALE_MIN_DISTANCE_M = 20.0
+#: Without reported speeds the scale is taken from chords between fixes (:func:`_chord_scale`),
+#: over a window this many times longer: a 15 m chord's ratio has ~2 % of noise from a
+#: single-point receiver's error (its change over the chord's 1–2 s, ~0.3 m), the window of a
+#: Doppler speed ~0.1 %; four times the window halves the scale's error (±1 % at 10 m/s).
+CHORD_WINDOW_FACTOR = 4.0
 #: Intervals between GNSS fixes longer than this (outages) do not enter the speed scale, at
 #: least, seconds (a slower receiver: 2.5 of its median intervals).
 MAX_SCALE_GAP_S = 1.0
+#: The sharpest a car turns: 1 / its smallest turning radius (4 m at the rear axle), 1/m.
+MAX_CURVATURE_PER_M = 0.25
 #: Course over ground: chord length and longest time span, metres and seconds.
 COG_CHORD_M = 15.0
 COG_MAX_SPAN_S = 10.0
+#: … and the median that makes it robust: over the chords of the last this many metres driven
+#: (at most this many seconds), once they span the least distance. The chord's angle to the
+#: odometry changes only as slowly as the gyro drifts, but a multipath jump turns the chords
+#: across its two edges (3 m across a 15 m chord: 11°) for 15 m of driving each: within 90 m
+#: of chords spanning 60 m at least, they are a minority.
+COG_MEDIAN_M = 90.0
+COG_MEDIAN_MIN_M = 60.0
+COG_MEDIAN_MAX_S = 30.0
 #: GNSS latency estimate: window length and largest lag, seconds; the share of the zero-lag
 #: alignment residual a lag must remove to be believed; fixes per window and their least
 #: spread (Σ squared distance from their mean, m²) for the window to count.
@@ -99,6 +114,30 @@ YAW_DRIFT_MIN_EXPLAINED = 2.0
 #: the drive: a tangent plane thousands of kilometres away distorts (and past ~10,000 km folds)
 #: the drive's coordinates, metres.
 FAR_ORIGIN_M = 50_000.0
+
+
+def _trailing_median_angle(
+    t_ns: NDArray[np.int64], path_m: FloatArray, angle: FloatArray, valid: BoolArray
+) -> FloatArray:
+    """(N,) the median of the valid angles (radians) over the last :data:`COG_MEDIAN_M` of the
+    path (``path_m``, metres driven at every stamp; at most :data:`COG_MEDIAN_MAX_S`), taken
+    around each stamp's own angle (angles wrap); NaN where the valid ones span less than
+    :data:`COG_MEDIAN_MIN_M`."""
+    out = np.full(angle.shape[0], np.nan)
+    idx = np.flatnonzero(valid)
+    if idx.size == 0:
+        return out
+    tv, pv, av = t_ns[idx], path_m[idx], angle[idx]
+    lo = np.maximum(
+        np.searchsorted(pv, path_m - COG_MEDIAN_M, side="left"),
+        np.searchsorted(tv, t_ns - int(COG_MEDIAN_MAX_S * 1e9), side="left"),
+    )
+    hi = np.searchsorted(tv, t_ns, side="right")
+    for i in idx:
+        a, b = int(lo[i]), int(hi[i])
+        if b > a and pv[b - 1] - pv[a] >= COG_MEDIAN_MIN_M:
+            out[i] = angle[i] + float(np.median(wrap_angle(av[a:b] - angle[i])))
+    return np.asarray(wrap_angle(out), dtype=np.float64)
 
 
 # --------------------------------------------------------------------------------------------
@@ -143,13 +182,20 @@ def odometry_scale(
         return out
     t = gnss.t_ns
     dt = np.diff(t) * 1e-9
+    if max_gap_s is None:
+        max_gap_s = max(MAX_SCALE_GAP_S, 2.5 * float(np.median(dt)))
+    if np.isfinite(gnss.speed_mps[1:]).mean() < 0.5:
+        window = CHORD_WINDOW_FACTOR * window_s
+        held = _chord_scale(
+            ego, t, gnss_xy_enu, window_s=window, min_speed_mps=min_speed_mps, max_gap_s=max_gap_s
+        )
+        at = np.searchsorted(t, ego.t_ns, side="right") - 1
+        return np.asarray(np.where(at >= 0, held[np.clip(at, 0, n - 1)], 1.0), dtype=np.float64)
     odo = np.diff(ego.path_length(t))
     speed = gnss.speed_mps[1:]
     has_speed = np.isfinite(speed)
     g = np.where(has_speed, speed * dt, np.hypot(*np.diff(gnss_xy_enu, axis=0).T))
     moving = (odo / np.maximum(dt, 1e-9) > min_speed_mps) & np.isfinite(g)
-    if max_gap_s is None:
-        max_gap_s = max(MAX_SCALE_GAP_S, 2.5 * float(np.median(dt)))
     moving &= (dt > 0) & (dt <= max_gap_s)
     cg = np.concatenate([[0.0], np.cumsum(np.where(moving, g, 0.0))])
     co = np.concatenate([[0.0], np.cumsum(np.where(moving, odo, 0.0))])
@@ -170,6 +216,61 @@ def odometry_scale(
     at = np.searchsorted(t, ego.t_ns, side="right") - 1
     out = np.where(at >= 0, held[np.clip(at, 0, n - 1)], 1.0)
     return np.asarray(out, dtype=np.float64)
+
+
+def _chord_scale(
+    ego: MotionBuffer,
+    t_ns: NDArray[np.int64],
+    gnss_xy_enu: FloatArray,
+    *,
+    window_s: float,
+    min_speed_mps: float,
+    max_gap_s: float,
+) -> FloatArray:
+    """:func:`odometry_scale` from fixes that report no speed: (N,) the factor at every fix.
+
+    The distance between consecutive fixes overstates the distance driven by the fixes' noise
+    (a 10 Hz fix 1 m from the next with 0.1 m of white noise per axis adds 1 %, the lateral
+    noise never cancels; at 2 m/s 5 %): the chord between fixes :data:`COG_CHORD_M` of
+    odometry apart is compared with the odometry's chord between the same stamps instead
+    (like with like, so a bend shortens both alike), and each window takes the median of the
+    chords' ratios, weighted by length, so that the chords across a multipath jump's edges
+    do not count. Computed once a second and held between.
+    """
+    n = t_ns.shape[0]
+    path = ego.path_length(t_ns)
+    odo_xy = ego.pose_at(t_ns)[:, :2]
+    j = np.minimum(np.searchsorted(path, path + COG_CHORD_M, side="left"), n - 1)
+    span_s = (t_ns[j] - t_ns) * 1e-9
+    gaps = np.concatenate([[0], np.cumsum(np.diff(t_ns) * 1e-9 > max_gap_s)])
+    o = np.hypot(*(odo_xy[j] - odo_xy).T)
+    g = np.hypot(*(gnss_xy_enu[j] - gnss_xy_enu).T)
+    ok = (j > np.arange(n)) & (span_s <= COG_MAX_SPAN_S) & (gaps[j] == gaps)
+    ok &= (path[j] - path) > min_speed_mps * np.maximum(span_s, 1e-9)
+    ok &= (o >= 0.5 * COG_CHORD_M) & np.isfinite(g)
+    ends, ratio, weight = t_ns[j][ok], g[ok] / np.where(ok, o, 1.0)[ok], o[ok]
+    order = np.argsort(ends, kind="stable")
+    ends, ratio, weight = ends[order], ratio[order], weight[order]
+    window_ns = int(window_s * 1e9)
+    held, value = np.ones(n), math.nan
+    first_full = t_ns[0] + window_ns
+    next_ns = t_ns[0]
+    for i in range(n):
+        if t_ns[i] >= next_ns:
+            hi_ns = max(int(t_ns[i]), int(first_full))
+            a = int(np.searchsorted(ends, hi_ns - window_ns, side="left"))
+            b = int(np.searchsorted(ends, hi_ns, side="right"))
+            if b > a and float(weight[a:b].sum()) >= SCALE_MIN_DISTANCE_M:
+                value = float(np.clip(_weighted_median(ratio[a:b], weight[a:b]), *SCALE_LIMITS))
+            next_ns = int(t_ns[i]) + 1_000_000_000
+        held[i] = value if math.isfinite(value) else 1.0
+    return held
+
+
+def _weighted_median(values: FloatArray, weights: FloatArray) -> float:
+    order = np.argsort(values, kind="stable")
+    cum = np.cumsum(weights[order])
+    return float(values[order][int(np.searchsorted(cum, 0.5 * cum[-1]))])
 
 
 @dataclass(frozen=True)
@@ -306,6 +407,42 @@ def _alignment_residuals(
     return np.asarray(np.maximum(resid, 0.0), dtype=np.float64)
 
 
+def turns_within_reach(ego: MotionBuffer, standstill_mps: float) -> MotionBuffer:
+    """The odometry with every heading change a car cannot make taken out.
+
+    A car turns only as it rolls: between two stamps its heading changes by at most the
+    distance driven over its smallest turning radius (:data:`MAX_CURVATURE_PER_M`), and not at
+    all while it stands (driven slower than ``standstill_mps``; at 0.1 m/s a car turns 1.4 °/s
+    at most). What a gyro integrates beyond that is its bias and noise: a bias of 0.15 °/s
+    turns a car that waits 20 s at a crossing by 3°, and a cloud turned 3° explains no pole
+    20 m ahead when it drives on (the zero-angular-rate update of inertial navigation). The
+    displacements after a corrected stamp are turned with the heading, so the car still drives
+    straight ahead in its own frame.
+
+    >>> t = np.arange(4) * 1_000_000_000
+    >>> still = MotionBuffer(t, np.array([[0, 0, 0], [0, 0, 0.01], [0, 0, 0.02], [1, 0, 0.02]]))
+    >>> turns_within_reach(still, 0.1).poses[:, 2].round(3).tolist()
+    [0.0, 0.0, 0.0, 0.0]
+    """
+    p = ego.poses
+    if p.shape[0] < 2:
+        return ego
+    d = np.diff(p[:, :2], axis=0)
+    dpsi = wrap_angle(np.diff(p[:, 2]))
+    ds = np.hypot(d[:, 0], d[:, 1])
+    dt = np.diff(ego.t_ns) * 1e-9
+    reach = np.where(ds < standstill_mps * dt, 0.0, MAX_CURVATURE_PER_M * ds)
+    fixed = np.clip(dpsi, -reach, reach)
+    if np.array_equal(fixed, dpsi):
+        return ego
+    corr = np.concatenate([[0.0], np.cumsum(fixed - dpsi)])
+    c, s = np.cos(corr[:-1]), np.sin(corr[:-1])
+    d = np.column_stack([c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1]])
+    xy = p[0, :2] + np.concatenate([[[0.0, 0.0]], np.cumsum(d, axis=0)])
+    yaw = p[:, 2] + corr
+    return MotionBuffer(ego.t_ns.copy(), np.column_stack([xy, yaw]), frame=ego.frame)
+
+
 def corrected_egomotion(ego: MotionBuffer, scale: FloatArray) -> MotionBuffer:
     """The odometry with every position increment multiplied by ``scale`` (M,) at its end."""
     d = np.diff(ego.poses[:, :2], axis=0) * scale[1:, None]
@@ -319,13 +456,16 @@ def gnss_headings(
     """ENU yaw of every fix: the GNSS heading where it has one, else the course over ground.
 
     The course over ground at fix i is the direction of the chord from the latest fix j at
-    least :data:`COG_CHORD_M` back along the GNSS path (within :data:`COG_MAX_SPAN_S`), turned
-    by the odometry's heading change between the chord's direction and fix i.
+    least :data:`COG_CHORD_M` of odometry back (within :data:`COG_MAX_SPAN_S`; the fixes' own
+    path grows with their noise while the car stands), turned by the odometry's heading change
+    between the chord's direction and fix i — the chord's angle to the odometry's chord taken
+    as the median over the last chords (:data:`COG_MEDIAN_M`), so that the chords across a
+    multipath jump's edges do not turn it.
 
     Args:
         gnss: the fixes.
         xy_enu: (N, 2) fixes in ENU, metres.
-        ego: odometry poses (for the heading change).
+        ego: odometry poses (the path driven and the heading change).
 
     Returns:
         ``(yaw, from_course)``: (N,) yaw in radians (NaN where neither is known) and (N,) bool,
@@ -335,7 +475,7 @@ def gnss_headings(
     missing = ~np.isfinite(yaw)
     if not missing.any() or len(gnss) < 2:
         return yaw, np.zeros(len(gnss), dtype=bool)
-    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy_enu, axis=0).T))])
+    s = ego.path_length(gnss.t_ns)
     j = np.searchsorted(s, s - COG_CHORD_M, side="right") - 1
     ok = (j >= 0) & (s - s[np.maximum(j, 0)] >= COG_CHORD_M)
     j = np.maximum(j, 0)
@@ -346,6 +486,8 @@ def gnss_headings(
     chord_o = po[:, :2] - pj[:, :2]
     ok &= np.hypot(*chord_o.T) >= 0.5 * COG_CHORD_M
     offset = np.arctan2(chord_g[:, 1], chord_g[:, 0]) - np.arctan2(chord_o[:, 1], chord_o[:, 0])
+    offset = _trailing_median_angle(gnss.t_ns, s, wrap_angle(offset), ok)
+    ok &= np.isfinite(offset)
     cog = wrap_angle(po[:, 2] + offset)
     use = missing & ok
     out = np.where(use, cog, yaw)
@@ -527,6 +669,7 @@ def _prepare_gnss(
 def _ego_buffer(
     drive: Drive, raw: MotionBuffer, gnss: _Gnss, opt: PlmOptions
 ) -> tuple[MotionBuffer, FloatArray]:
+    raw = turns_within_reach(raw, opt.standstill_mps)
     if not opt.speed_correction:
         return raw, np.ones(raw.t_ns.shape[0])
     scale = odometry_scale(raw, drive.gnss, gnss.xy, window_s=opt.speed_window_s)

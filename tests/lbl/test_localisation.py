@@ -23,6 +23,7 @@ from lbl.localisation import (
     gnss_headings,
     localise,
     odometry_scale,
+    turns_within_reach,
 )
 from lbl.mapping import egomotion_buffer
 from lbl.motion import MotionBuffer
@@ -353,6 +354,87 @@ def test_odometry_scale_from_gnss_speed() -> None:
     assert odometry_scale(ego, no_speed, xy, window_s=30.0)[-1] == pytest.approx(1 / 0.99, rel=2e-3)
 
 
+def _noisy_fixes(
+    seed: int, v: float, n_s: float, white_m: float
+) -> tuple[MotionBuffer, np.ndarray]:
+    """A car driving a 200 m circle at v m/s for n_s s, odometry 1.5 % slow (100 Hz), and
+    10 Hz fixes with white noise of ``white_m`` per axis: (odometry, (N, 3) t_ns, x, y)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0, int(n_s * 1e9), 10_000_000)
+    ang = v * t * 1e-9 / 200.0
+    x, y = 200.0 * np.sin(ang), 200.0 * (1 - np.cos(ang))
+    ego = MotionBuffer(t, np.column_stack([0.985 * x, 0.985 * y, ang]))
+    tg = t[::10]
+    xy = np.column_stack([x[::10], y[::10]]) + rng.normal(0.0, white_m, (tg.size, 2))
+    return ego, np.column_stack([tg, xy])
+
+
+def test_odometry_scale_without_gnss_speed_is_not_inflated_by_the_fixes_noise() -> None:
+    # summed 1 m steps between 10 Hz fixes with 0.15 m of noise overstate the distance by ~2 %
+    # (the lateral noise never cancels): the chords of 15 m do not
+    for v in (4.0, 12.0):
+        ego, fixes = _noisy_fixes(3, v, 240.0, 0.15)
+        tg, xy = fixes[:, 0].astype(np.int64), fixes[:, 1:]
+        gnss = GnssTrack.build(tg, ls.FRAME.to_wgs84(xy))
+        scale = odometry_scale(ego, gnss, xy, window_s=30.0)
+        assert np.abs(scale[ego.t_ns > 120e9] - 1 / 0.985).max() < 0.005, v
+        naive = np.hypot(*np.diff(xy, axis=0).T).sum() / np.diff(ego.path_length(tg)).sum()
+        assert naive - 1 / 0.985 > 0.01  # what the summed steps would have said
+
+
+def test_odometry_scale_without_gnss_speed_ignores_a_multipath_jump() -> None:
+    ego, fixes = _noisy_fixes(4, 10.0, 240.0, 0.05)
+    tg, xy = fixes[:, 0].astype(np.int64), fixes[:, 1:].copy()
+    ts = tg * 1e-9
+    xy[(ts > 100) & (ts < 106)] += (3.0, -4.0)  # a 5 m jump for 6 s
+    gnss = GnssTrack.build(tg, ls.FRAME.to_wgs84(xy))
+    scale = odometry_scale(ego, gnss, xy, window_s=30.0)
+    assert np.abs(scale[ego.t_ns > 60e9] - 1 / 0.985).max() < 0.005
+
+
+def test_course_over_ground_ignores_a_multipath_jump(cfg: VehicleConfig) -> None:
+    # a 4 m sideways jump turns the 15 m chords across its edges by ~15°; the median of the
+    # chords' angle to the odometry over 10 s does not follow them
+    spec = ls.DriveSpec(seed=8, gnss_heading=False, sensors=("lidar",))
+    sd = ls.make_drive(ls.make_world(600.0, seed=5), cfg, spec)
+    g = sd.drive.gnss
+    truth = sd.truth.pose_at(g.t_ns)
+    ts = (g.t_ns - g.t_ns[0]) * 1e-9
+    jump = (ts > 20.0) & (ts < 26.0)
+    xy = truth[:, :2].copy()
+    xy[jump] += 4.0 * np.column_stack([-np.sin(truth[jump, 2]), np.cos(truth[jump, 2])])
+    g = GnssTrack.build(g.t_ns, ls.FRAME.to_wgs84(xy))
+    yaw, cog = gnss_headings(g, xy, egomotion_buffer(sd.drive.egomotion))
+    ok = np.isfinite(yaw) & cog
+    assert ok[ts > 10.0].mean() > 0.9
+    assert np.degrees(np.abs(wrap_angle(yaw[ok] - truth[ok, 2]))).max() < 3.0
+
+
+def test_a_standing_car_does_not_turn_with_its_gyro_bias() -> None:
+    # 10 s standing with a gyro bias of 0.15 °/s, then 10 s straight ahead at 10 m/s
+    t = np.arange(0, 20_000_000_000, 10_000_000)
+    ts = t * 1e-9
+    bias = math.radians(0.15)
+    yaw = 1.0 + bias * ts
+    v = np.where(ts < 10.0, 0.0, 10.0)
+    step = np.column_stack([v * np.cos(yaw), v * np.sin(yaw)]) * 0.01
+    xy = np.concatenate([[[0.0, 0.0]], np.cumsum(step[:-1], axis=0)])
+    ego = turns_within_reach(MotionBuffer(t, np.column_stack([xy, yaw])), 0.1)
+    # the standing second turned nothing; the drive after it turns with the gyro again
+    assert ego.poses[999, 2] == pytest.approx(1.0)
+    assert ego.poses[-1, 2] - ego.poses[1000, 2] == pytest.approx(bias * 10.0, rel=1e-3)
+    # and in the car's own frame it still drives straight ahead: its first 10 m after the
+    # stop go forward (had the displacements kept the raw heading, 1.5° to the left: 0.26 m)
+    dx, dy, _ = ego.relative(int(t[1000]), int(t[1100]))
+    assert dx == pytest.approx(9.99, abs=0.02) and abs(dy) < 0.03
+    # a turning car keeps its turn (10 m radius at 10 m/s is within reach)
+    turn = MotionBuffer(t, np.column_stack([np.zeros((t.size, 2)), 0.0 * ts]))
+    assert turns_within_reach(turn, 0.1).poses[-1, 2] == 0.0
+    arc = np.column_stack([10 * np.sin(ts), 10 * (1 - np.cos(ts)), ts])
+    kept = turns_within_reach(MotionBuffer(t, arc), 0.1)
+    assert np.allclose(kept.poses, arc)
+
+
 def test_odometry_scale_ignores_gnss_outages() -> None:
     # the car speeds up from 4 to 13 m/s during a 9 s GNSS outage; the odometry is exact
     t = np.arange(0, 60_000_000_000, 10_000_000)
@@ -378,10 +460,12 @@ def test_gnss_without_heading_gets_the_course_over_ground(
     sd = ls.make_drive(world, cfg, spec)
     g = sd.drive.gnss
     xy = ls.FRAME.to_enu(g.lonlat_wgs84)
-    yaw, cog = gnss_headings(g, xy, egomotion_buffer(sd.drive.egomotion))
+    ego = egomotion_buffer(sd.drive.egomotion)
+    yaw, cog = gnss_headings(g, xy, ego)
     truth = sd.truth.pose_at(g.t_ns)[:, 2]
     ok = np.isfinite(yaw)
-    assert cog[ok].all() and ok.mean() > 0.8
+    # a course once a chord and the median's least span have been driven (75 m)
+    assert cog[ok].all() and ok[ego.path_length(g.t_ns) > 80.0].all() and ok.mean() > 0.3
     assert np.degrees(np.abs(wrap_angle(yaw[ok] - truth[ok]))).max() < 6.0
     # with a heading the heading is used as it is
     spec2 = replace(spec, gnss_heading=True)
