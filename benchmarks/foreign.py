@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 from pyproj import Transformer
 
-from benchmarks.battery import _fmt, _lbl, _run, figures
+from benchmarks.battery import _fmt, _get, _lbl, _run, figures
 
 ROOT = Path(__file__).resolve().parents[1]
 VEHICLE = ROOT / "fixtures" / "vehicle" / "poles-lidar360.xml"
@@ -280,28 +280,24 @@ def _csv(path: Path, header: str, rows: Any, fmt: str) -> None:
             fh.write(fmt.format(*row) + "\n")
 
 
-def table(results: list[tuple[int, dict[str, Any]]]) -> list[str]:
-    """Markdown lines: every seed's figures after convergence, then the median and the worst."""
-    cols = figures(True)
-    lines = ["| seed | " + " | ".join(c[0] for c in cols) + " | GNSS 99.7% |",
-             "|---" * (len(cols) + 2) + "|"]  # fmt: skip
-
-    def gnss(r: dict[str, Any]) -> float:
-        return float(r["evaluation"]["gnss"]["absolute"]["q997"])
-
+def table(results: list[tuple[int, dict[str, Any]]], *, throughout: bool = True) -> list[str]:
+    """Markdown lines: every seed's figures after convergence (on the supported poses unless
+    the map covers every street: ``throughout``), then the median and the worst."""
+    cols = figures(throughout)
+    if throughout:  # the gap scenarios' columns have it already
+        cols.append(
+            ("GNSS 99.7%", lambda r: _get(r["evaluation"], "gnss", "absolute", "q997"), True)
+        )
+    lines = ["| seed | " + " | ".join(c[0] for c in cols) + " |", "|---" * (len(cols) + 1) + "|"]
     runs = [{"seed": seed, "evaluation": ev} for seed, ev in results]
     for r in runs:
-        cells = [_fmt(get(r)) for _label, get, _worse in cols]
-        lines.append(f"| {r['seed']} | " + " | ".join(cells) + f" | {_fmt(gnss(r))} |")
+        lines.append(f"| {r['seed']} | " + " | ".join(_fmt(get(r)) for _l, get, _w in cols) + " |")
     cells = []
     for _label, get, larger_worse in cols:
         vals = [v for v in (get(r) for r in runs) if not math.isnan(v)]
         worst = (max(vals) if larger_worse else min(vals)) if vals else math.nan
         cells.append(f"{_fmt(statistics.median(vals)) if vals else '–'} / {_fmt(worst)}")
-    g = [gnss(r) for r in runs]
-    lines.append("| median / worst | " + " | ".join(cells) +
-                 f" | {_fmt(statistics.median(g))} / {_fmt(max(g))} |")  # fmt: skip
-    return lines
+    return [*lines, "| median / worst | " + " | ".join(cells) + " |"]
 
 
 def main(argv: list[str]) -> int:
@@ -348,7 +344,7 @@ def main(argv: list[str]) -> int:
         (folder / "result.json").write_text(json.dumps(ev, indent=1) + "\n", encoding="utf-8")
         print(f"seed {seed}: mean {ev['lbl']['after_convergence']['absolute']['mean']:.3f} m",
               file=sys.stderr, flush=True)  # fmt: skip
-    print("\n".join(table(rows)))
+    print("\n".join(table(rows, throughout=args.map_streets == 0)))
     return 0
 
 

@@ -47,7 +47,7 @@ from lbl.frames import (
 from lbl.landmarks import IntArray, Kind, LandmarkMap, MapMetadata, TrackArrays
 from lbl.mapindex import MapIndex
 from lbl.mapping import egomotion_buffer, place_tracks
-from lbl.motion import MotionBuffer
+from lbl.motion import MotionBuffer, turns_within_reach
 from lbl.plm import GnssFix, Observations, ParticleFilter, PlmOptions, PlmStep
 from lbl.sml import prepare_cycles
 from lbl.sprt import SprtThresholds
@@ -74,11 +74,12 @@ SCALE_MIN_DISTANCE_M = 20.0
 #: single-point receiver's error (its change over the chord's 1–2 s, ~0.3 m), the window of a
 #: Doppler speed ~0.1 %; four times the window halves the scale's error (±1 % at 10 m/s).
 CHORD_WINDOW_FACTOR = 4.0
+#: … and counts once its chords end over this much driving: ~7 independent 15 m chords with
+#: 2–3 % of noise each give the scale to ~1 %, metres.
+CHORD_SCALE_MIN_SPAN_M = 100.0
 #: Intervals between GNSS fixes longer than this (outages) do not enter the speed scale, at
 #: least, seconds (a slower receiver: 2.5 of its median intervals).
 MAX_SCALE_GAP_S = 1.0
-#: The sharpest a car turns: 1 / its smallest turning radius (4 m at the rear axle), 1/m.
-MAX_CURVATURE_PER_M = 0.25
 #: Course over ground: chord length and longest time span, metres and seconds.
 COG_CHORD_M = 15.0
 COG_MAX_SPAN_S = 10.0
@@ -86,10 +87,14 @@ COG_MAX_SPAN_S = 10.0
 #: (at most this many seconds), once they span the least distance. The chord's angle to the
 #: odometry changes only as slowly as the gyro drifts, but a multipath jump turns the chords
 #: across its two edges (3 m across a 15 m chord: 11°) for 15 m of driving each: within 90 m
-#: of chords spanning 60 m at least, they are a minority.
+#: of chords they are a minority. 60 s and 45 m give a course down to 0.75 m/s on average (in
+#: stop-and-go traffic; the odometry the angle is taken to does not turn while the car stands).
 COG_MEDIAN_M = 90.0
-COG_MEDIAN_MIN_M = 60.0
-COG_MEDIAN_MAX_S = 30.0
+COG_MEDIAN_MIN_M = 45.0
+COG_MEDIAN_MAX_S = 60.0
+#: The median is taken afresh at most this often and held between, seconds (the angle drifts
+#: with the gyro's bias: a tenth of a degree a second at most).
+COG_MEDIAN_EVERY_S = 0.5
 #: GNSS latency estimate: window length and largest lag, seconds; the share of the zero-lag
 #: alignment residual a lag must remove to be believed; fixes per window and their least
 #: spread (Σ squared distance from their mean, m²) for the window to count.
@@ -133,10 +138,14 @@ def _trailing_median_angle(
         np.searchsorted(tv, t_ns - int(COG_MEDIAN_MAX_S * 1e9), side="left"),
     )
     hi = np.searchsorted(tv, t_ns, side="right")
+    every_ns, last_ns, last = int(COG_MEDIAN_EVERY_S * 1e9), None, math.nan
     for i in idx:
-        a, b = int(lo[i]), int(hi[i])
-        if b > a and pv[b - 1] - pv[a] >= COG_MEDIAN_MIN_M:
-            out[i] = angle[i] + float(np.median(wrap_angle(av[a:b] - angle[i])))
+        if last_ns is None or t_ns[i] - last_ns >= every_ns:
+            a, b = int(lo[i]), int(hi[i])
+            last_ns, last = int(t_ns[i]), math.nan
+            if b > a and pv[b - 1] - pv[a] >= COG_MEDIAN_MIN_M:
+                last = angle[i] + float(np.median(wrap_angle(av[a:b] - angle[i])))
+        out[i] = last
     return np.asarray(wrap_angle(out), dtype=np.float64)
 
 
@@ -162,7 +171,10 @@ def odometry_scale(
     gap nor the chord across it is the distance driven while the car sped up, slowed down or
     turned. The factor is causal once the first ``window_s`` have passed; before, every stamp
     takes the factor of that first window (a look-ahead of at most ``window_s`` at the start
-    of a drive, where a trailing window would still hold the odometry's raw speed).
+    of a drive, where a trailing window would still hold the odometry's raw speed). When fewer
+    than half the fixes report a speed, the distance between consecutive fixes is not used:
+    :func:`_chord_scale` compares 15 m chords over a window :data:`CHORD_WINDOW_FACTOR` times
+    longer (and so looks that much further ahead at the start).
 
     Args:
         ego: the raw odometry poses.
@@ -230,12 +242,14 @@ def _chord_scale(
     """:func:`odometry_scale` from fixes that report no speed: (N,) the factor at every fix.
 
     The distance between consecutive fixes overstates the distance driven by the fixes' noise
-    (a 10 Hz fix 1 m from the next with 0.1 m of white noise per axis adds 1 %, the lateral
-    noise never cancels; at 2 m/s 5 %): the chord between fixes :data:`COG_CHORD_M` of
+    (10 Hz fixes 1 m apart with 0.1 m of white noise per axis: +1 %, the lateral noise never
+    cancels; 0.2 m apart, at 2 m/s: +20 %): the chord between fixes :data:`COG_CHORD_M` of
     odometry apart is compared with the odometry's chord between the same stamps instead
     (like with like, so a bend shortens both alike), and each window takes the median of the
     chords' ratios, weighted by length, so that the chords across a multipath jump's edges
-    do not count. Computed once a second and held between.
+    do not count. A window counts once its chords end over :data:`CHORD_SCALE_MIN_SPAN_M` of
+    driving at least (the chords overlap: their lengths do not add up to the distance driven);
+    computed once a second and held between, and held while the car stands or the GNSS is out.
     """
     n = t_ns.shape[0]
     path = ego.path_length(t_ns)
@@ -246,11 +260,13 @@ def _chord_scale(
     o = np.hypot(*(odo_xy[j] - odo_xy).T)
     g = np.hypot(*(gnss_xy_enu[j] - gnss_xy_enu).T)
     ok = (j > np.arange(n)) & (span_s <= COG_MAX_SPAN_S) & (gaps[j] == gaps)
+    ok &= ego.covers(t_ns) & ego.covers(t_ns[j])
     ok &= (path[j] - path) > min_speed_mps * np.maximum(span_s, 1e-9)
     ok &= (o >= 0.5 * COG_CHORD_M) & np.isfinite(g)
     ends, ratio, weight = t_ns[j][ok], g[ok] / np.where(ok, o, 1.0)[ok], o[ok]
+    end_path = path[j][ok]
     order = np.argsort(ends, kind="stable")
-    ends, ratio, weight = ends[order], ratio[order], weight[order]
+    ends, ratio, weight, end_path = ends[order], ratio[order], weight[order], end_path[order]
     window_ns = int(window_s * 1e9)
     held, value = np.ones(n), math.nan
     first_full = t_ns[0] + window_ns
@@ -260,7 +276,7 @@ def _chord_scale(
             hi_ns = max(int(t_ns[i]), int(first_full))
             a = int(np.searchsorted(ends, hi_ns - window_ns, side="left"))
             b = int(np.searchsorted(ends, hi_ns, side="right"))
-            if b > a and float(weight[a:b].sum()) >= SCALE_MIN_DISTANCE_M:
+            if b > a and float(end_path[b - 1] - end_path[a]) >= CHORD_SCALE_MIN_SPAN_M:
                 value = float(np.clip(_weighted_median(ratio[a:b], weight[a:b]), *SCALE_LIMITS))
             next_ns = int(t_ns[i]) + 1_000_000_000
         held[i] = value if math.isfinite(value) else 1.0
@@ -407,42 +423,6 @@ def _alignment_residuals(
     return np.asarray(np.maximum(resid, 0.0), dtype=np.float64)
 
 
-def turns_within_reach(ego: MotionBuffer, standstill_mps: float) -> MotionBuffer:
-    """The odometry with every heading change a car cannot make taken out.
-
-    A car turns only as it rolls: between two stamps its heading changes by at most the
-    distance driven over its smallest turning radius (:data:`MAX_CURVATURE_PER_M`), and not at
-    all while it stands (driven slower than ``standstill_mps``; at 0.1 m/s a car turns 1.4 °/s
-    at most). What a gyro integrates beyond that is its bias and noise: a bias of 0.15 °/s
-    turns a car that waits 20 s at a crossing by 3°, and a cloud turned 3° explains no pole
-    20 m ahead when it drives on (the zero-angular-rate update of inertial navigation). The
-    displacements after a corrected stamp are turned with the heading, so the car still drives
-    straight ahead in its own frame.
-
-    >>> t = np.arange(4) * 1_000_000_000
-    >>> still = MotionBuffer(t, np.array([[0, 0, 0], [0, 0, 0.01], [0, 0, 0.02], [1, 0, 0.02]]))
-    >>> turns_within_reach(still, 0.1).poses[:, 2].round(3).tolist()
-    [0.0, 0.0, 0.0, 0.0]
-    """
-    p = ego.poses
-    if p.shape[0] < 2:
-        return ego
-    d = np.diff(p[:, :2], axis=0)
-    dpsi = wrap_angle(np.diff(p[:, 2]))
-    ds = np.hypot(d[:, 0], d[:, 1])
-    dt = np.diff(ego.t_ns) * 1e-9
-    reach = np.where(ds < standstill_mps * dt, 0.0, MAX_CURVATURE_PER_M * ds)
-    fixed = np.clip(dpsi, -reach, reach)
-    if np.array_equal(fixed, dpsi):
-        return ego
-    corr = np.concatenate([[0.0], np.cumsum(fixed - dpsi)])
-    c, s = np.cos(corr[:-1]), np.sin(corr[:-1])
-    d = np.column_stack([c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1]])
-    xy = p[0, :2] + np.concatenate([[[0.0, 0.0]], np.cumsum(d, axis=0)])
-    yaw = p[:, 2] + corr
-    return MotionBuffer(ego.t_ns.copy(), np.column_stack([xy, yaw]), frame=ego.frame)
-
-
 def corrected_egomotion(ego: MotionBuffer, scale: FloatArray) -> MotionBuffer:
     """The odometry with every position increment multiplied by ``scale`` (M,) at its end."""
     d = np.diff(ego.poses[:, :2], axis=0) * scale[1:, None]
@@ -485,6 +465,7 @@ def gnss_headings(
     pj = ego.pose_at(gnss.t_ns[j])
     chord_o = po[:, :2] - pj[:, :2]
     ok &= np.hypot(*chord_o.T) >= 0.5 * COG_CHORD_M
+    ok &= np.isfinite(chord_g).all(axis=1) & ego.covers(gnss.t_ns) & ego.covers(gnss.t_ns[j])
     offset = np.arctan2(chord_g[:, 1], chord_g[:, 0]) - np.arctan2(chord_o[:, 1], chord_o[:, 0])
     offset = _trailing_median_angle(gnss.t_ns, s, wrap_angle(offset), ok)
     ok &= np.isfinite(offset)
@@ -669,7 +650,6 @@ def _prepare_gnss(
 def _ego_buffer(
     drive: Drive, raw: MotionBuffer, gnss: _Gnss, opt: PlmOptions
 ) -> tuple[MotionBuffer, FloatArray]:
-    raw = turns_within_reach(raw, opt.standstill_mps)
     if not opt.speed_correction:
         return raw, np.ones(raw.t_ns.shape[0])
     scale = odometry_scale(raw, drive.gnss, gnss.xy, window_s=opt.speed_window_s)
@@ -841,7 +821,7 @@ class _Replay:
         _check_inputs(drive, drive.egomotion)
         lmap = map_near_drive(lmap, drive)
         self.frame = LocalFrame(lmap.metadata.lon0_deg, lmap.metadata.lat0_deg)
-        raw_ego = egomotion_buffer(drive.egomotion)
+        raw_ego = turns_within_reach(egomotion_buffer(drive.egomotion), opt.standstill_mps)
         self.gnss = _prepare_gnss(drive, self.frame, raw_ego, config, opt)
         self.ego, self.scale = _ego_buffer(drive, raw_ego, self.gnss, opt)
         latency = opt.gnss_latency_s

@@ -72,6 +72,7 @@ from lbl.gnss import (
 )
 from lbl.landmarks import IntArray, Kind, LandmarkTable, TrackArrays
 from lbl.mapindex import MapIndex, MapSection
+from lbl.motion import STANDSTILL_MPS
 
 BoolArray = NDArray[np.bool_]
 
@@ -210,7 +211,7 @@ class PlmOptions:
     gnss_heading_floor_deg: float = 1.0
     covariance: CovarianceMode = CovarianceMode.INNOVATION
     cutoff_ratio: float = 1e-2
-    standstill_mps: float = 0.1
+    standstill_mps: float = STANDSTILL_MPS
     resample_min_m: float = 2.0
     resample_ess: float = 0.5
     regularise: bool = True

@@ -23,10 +23,9 @@ from lbl.localisation import (
     gnss_headings,
     localise,
     odometry_scale,
-    turns_within_reach,
 )
 from lbl.mapping import egomotion_buffer
-from lbl.motion import MotionBuffer
+from lbl.motion import MotionBuffer, turns_within_reach
 from lbl.plm import PlmOptions
 from tests.lbl import localise_scenarios as ls
 
@@ -392,9 +391,34 @@ def test_odometry_scale_without_gnss_speed_ignores_a_multipath_jump() -> None:
     assert np.abs(scale[ego.t_ns > 60e9] - 1 / 0.985).max() < 0.005
 
 
+def test_odometry_scale_without_gnss_speed_holds_through_a_long_stop() -> None:
+    # 100 s driving, 200 s standing (longer than the window), 20 s driving: the scale held
+    # through and after the stop is the driven one's, not that of the first chords after it
+    rng = np.random.default_rng(5)
+    t = np.arange(0, 320_000_000_000, 10_000_000)
+    ts = t * 1e-9
+    v = np.where((ts < 100.0) | (ts > 300.0), 10.0, 0.0)
+    x = np.concatenate([[0.0], np.cumsum(v[:-1] * 0.01)])
+    ego = MotionBuffer(t, np.column_stack([0.985 * x, np.zeros_like(x), np.zeros_like(x)]))
+    tg = t[::10]
+    xy = np.column_stack([x[::10], np.zeros(tg.size)]) + rng.normal(0.0, 0.3, (tg.size, 2))
+    scale = odometry_scale(ego, GnssTrack.build(tg, ls.FRAME.to_wgs84(xy)), xy, window_s=30.0)
+    assert np.abs(scale[ts > 60.0] - 1 / 0.985).max() < 0.01
+
+
+def test_course_over_ground_in_slow_traffic(cfg: VehicleConfig) -> None:
+    spec = ls.DriveSpec(seed=8, gnss_heading=False, sensors=("lidar",), speed_mps=1.8)
+    sd = ls.make_drive(ls.make_world(200.0, seed=5), cfg, spec)
+    g = sd.drive.gnss
+    ego = egomotion_buffer(sd.drive.egomotion)
+    yaw, _ = gnss_headings(g, ls.FRAME.to_enu(g.lonlat_wgs84), ego)
+    late = ego.path_length(g.t_ns) > 65.0
+    assert np.isfinite(yaw[late]).mean() > 0.95
+
+
 def test_course_over_ground_ignores_a_multipath_jump(cfg: VehicleConfig) -> None:
     # a 4 m sideways jump turns the 15 m chords across its edges by ~15°; the median of the
-    # chords' angle to the odometry over 10 s does not follow them
+    # chords' angle to the odometry over the last 90 m does not follow them
     spec = ls.DriveSpec(seed=8, gnss_heading=False, sensors=("lidar",))
     sd = ls.make_drive(ls.make_world(600.0, seed=5), cfg, spec)
     g = sd.drive.gnss
@@ -420,8 +444,9 @@ def test_a_standing_car_does_not_turn_with_its_gyro_bias() -> None:
     step = np.column_stack([v * np.cos(yaw), v * np.sin(yaw)]) * 0.01
     xy = np.concatenate([[[0.0, 0.0]], np.cumsum(step[:-1], axis=0)])
     ego = turns_within_reach(MotionBuffer(t, np.column_stack([xy, yaw])), 0.1)
-    # the standing second turned nothing; the drive after it turns with the gyro again
-    assert ego.poses[999, 2] == pytest.approx(1.0)
+    # the standing ten seconds turned nothing (but for the last 0.1 s, which the 0.2 s window
+    # of the speed counts as moving); the drive after them turns with the gyro again
+    assert ego.poses[999, 2] == pytest.approx(1.0, abs=bias * 0.11)
     assert ego.poses[-1, 2] - ego.poses[1000, 2] == pytest.approx(bias * 10.0, rel=1e-3)
     # and in the car's own frame it still drives straight ahead: its first 10 m after the
     # stop go forward (had the displacements kept the raw heading, 1.5° to the left: 0.26 m)
