@@ -46,9 +46,15 @@ Spec §7 uses GNSS for the first sampling, the map section and the recovery part
    bias (an urban canyon), and the trust is withdrawn (:meth:`GnssMonitor.distrust`).
    Trusted fixes weigh with the budget that refilled while they disagreed, without spending it:
    they choose between the modes of the cloud, which no single fix can do for the next ones.
-6. **The heading.** A receiver's heading (Doppler course or two antennas; not a course over
-   ground computed from the fixes, which shares their errors) is a measurement of its own,
-   independent of the position's multipath. A new one weighs each particle's yaw with the
+6. **The heading.** A receiver's heading (Doppler course or two antennas) is a measurement of
+   its own, independent of the position's multipath. A course over ground (fixes without a
+   heading: :func:`lbl.localisation.gnss_headings`, the median angle of 15 m chords to the
+   odometry over the last 90 m) weighs too, with the correlation time of that median — the
+   time the car takes to drive 90 m, at most a minute: it shares the fixes' errors only through
+   their change over a chord, not their level, which the position term weighs; without it a
+   car that starts off the map holds its gyro's bias (0.15 °/s: 5° after half a minute) and
+   drives a metre a second sideways while its cloud, sure of its heading, rejects the fixes.
+   A new one weighs each particle's yaw with the
    same heavy-tailed form, if the car moves faster than ``heading_min_speed_mps`` (a course is
    undefined at standstill) and it passes a χ²₁ gate against the cloud's yaw spread and its
    own σ. Its errors are correlated for about a second (``heading_tau_s``, the receiver's
@@ -107,9 +113,10 @@ class GnssFix:
         heading_sigma_rad: σ of the yaw, radians.
         stamp_ns: the receiver's stamp of the fix (None: unknown, every step's fix counts as a
             new one). The monitor takes a fix in once, however many steps it is the latest.
-        heading_measured: the yaw is the receiver's (Doppler course or antennas), not a course
-            over ground computed from the fixes' positions: only such a yaw weighs (6. in the
-            module docstring).
+        heading_measured: the yaw may weigh (6. in the module docstring): the receiver's
+            (Doppler course or antennas), or a course over ground with its ``heading_tau_s``.
+        heading_tau_s: the correlation time of this yaw's error, seconds (None: the
+            receiver's, :attr:`GnssMonitor.heading_tau_s`).
     """
 
     pose_enu: FloatArray
@@ -117,6 +124,7 @@ class GnssFix:
     heading_sigma_rad: float
     stamp_ns: int | None = None
     heading_measured: bool = False
+    heading_tau_s: float | None = None
 
     @property
     def has_heading(self) -> bool:
@@ -323,8 +331,9 @@ class GnssMonitor:
         d = math.remainder(float(fix.pose_enu[2]) - mean_yaw, math.tau)
         if d * d / (var + var_yaw) > _chi2_gate(self.gate_prob, 1):
             return None
+        tau = self.heading_tau_s if fix.heading_tau_s is None else fix.heading_tau_s
         _, sigma = _budgeted(
-            self.heading_budget, var, dt, tau_s=self.heading_tau_s,
+            self.heading_budget, var, dt, tau_s=tau,
             cloud_var=max(var_yaw, 1e-12), scale=self.sigma_scale,
         )  # fmt: skip
         self.heading_budget = 0.0  # a heading that weighs spends the budget

@@ -589,7 +589,8 @@ class _Gnss:
     sigma: FloatArray
     yaw_sigma: FloatArray
     latency_ns: int = 0
-    measured: BoolArray | None = None  # (N,) the yaw is the receiver's (None: none is)
+    measured: BoolArray | None = None  # (N,) the yaw may weigh (None: none may)
+    yaw_tau_s: FloatArray | None = None  # (N,) its error's correlation time (NaN: receiver's)
 
     def fix_at(self, t_clock: int, tau: int, ego: MotionBuffer, max_age_ns: int) -> GnssFix | None:
         i = int(np.searchsorted(self.t_ns, t_clock, side="right")) - 1
@@ -603,9 +604,11 @@ class _Gnss:
         else:  # no heading: move the position along the odometry's direction is unknown
             moved = (x, y, math.nan)
         measured = self.measured is not None and bool(self.measured[i]) and math.isfinite(yaw)
+        yaw_tau = math.nan if self.yaw_tau_s is None else float(self.yaw_tau_s[i])
         return GnssFix(
             np.array(moved), float(self.sigma[i]), float(self.yaw_sigma[i]), stamp_ns=stamp,
             heading_measured=measured,
+            heading_tau_s=yaw_tau if math.isfinite(yaw_tau) else None,
         )  # fmt: skip
 
 
@@ -643,8 +646,13 @@ def _prepare_gnss(
         math.radians(opt.cog_heading_sigma_deg),
         receiver_heading_sigma(g.speed_mps, opt.gnss_heading_floor_deg, opt),
     )
-    measured = np.isfinite(yaw) & ~from_cog
-    return _Gnss(g.t_ns, xy, yaw, np.asarray(sigma, dtype=np.float64), ysig, measured=measured)
+    # a course weighs with the correlation time of its median: the time 90 m take to drive
+    speed = np.maximum(ego.speed_at(g.t_ns), COG_MEDIAN_M / COG_MEDIAN_MAX_S)
+    tau = np.where(from_cog, np.minimum(COG_MEDIAN_M / speed, COG_MEDIAN_MAX_S), np.nan)
+    return _Gnss(
+        g.t_ns, xy, yaw, np.asarray(sigma, dtype=np.float64), ysig,
+        measured=np.isfinite(yaw), yaw_tau_s=tau,
+    )  # fmt: skip
 
 
 def _ego_buffer(
@@ -840,6 +848,7 @@ class _Replay:
         self.preds: list[tuple[int, FloatArray]] = []
         self.tfm_s = self.plm_s = 0.0
         self._tau_prev: int | None = None
+        self._moving_ns = 0  # time driven (not standing) since the start, nanoseconds
 
     def clock(self, rate_hz: float) -> IntArray:
         """The clock ticks t (stamps at which the car computes a pose)."""
@@ -873,14 +882,18 @@ class _Replay:
         else:
             assert self._tau_prev is not None
             delta = self.ego.relative(self._tau_prev, tau)
-            if self.yaw_drift is not None and speed >= self.opt.standstill_mps:
-                delta[2] += self.yaw_drift.rate * (tau - self._tau_prev) * 1e-9
+            if speed >= self.opt.standstill_mps:
+                self._moving_ns += tau - self._tau_prev
+                if self.yaw_drift is not None:
+                    delta[2] += self.yaw_drift.rate * (tau - self._tau_prev) * 1e-9
             self.pf.predict(delta, moving=speed >= self.opt.standstill_mps)
         step = self.pf.update(tau, obs, fix, speed)
         if self.yaw_drift is not None and step.explained >= YAW_DRIFT_MIN_EXPLAINED:
             yaw_odo = self.ego.pose_of(tau)[2]
             if math.sqrt(step.cov[2, 2]) < math.radians(0.5):
-                self.yaw_drift.add(tau, float(step.pose_enu[2]), yaw_odo)
+                # on the clock of moving time: the odometry does not turn while the car stands
+                # (:func:`lbl.motion.turns_within_reach`), so its drift is per second driven
+                self.yaw_drift.add(self._moving_ns, float(step.pose_enu[2]), yaw_odo)
         self._tau_prev = tau
         self.steps.append(step)
         i = max(int(np.searchsorted(self.ego.t_ns, t, side="right")) - 1, 0)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -118,6 +119,22 @@ def _heading_fix(yaw_deg: float, stamp_s: float, *, measured: bool = True) -> Gn
     pose = np.array([0.0, 0.0, math.radians(yaw_deg)])
     return GnssFix(pose, 1.5, math.radians(2.0), stamp_ns=round(stamp_s * 1e9),
                    heading_measured=measured)  # fmt: skip
+
+
+def test_a_course_over_ground_weighs_with_its_own_correlation_time() -> None:
+    # a course's error lasts as long as its median's 90 m take to drive (9 s at 10 m/s): 0.1 s
+    # after the last it has dt/(2τ) = 1/180 of one course's information, not the 1/20 of a
+    # receiver's heading (τ 1 s)
+    var = math.radians(1.0) ** 2
+    mon = GnssMonitor(heading_tau_s=1.0)
+    mon.start(_heading_fix(0.0, 0.0))
+    course = replace(_heading_fix(1.0, 0.1), heading_tau_s=9.0)
+    sig = mon.assess_heading(course, 0.0, var, speed_mps=10.0, t_ns=0)
+    assert sig == pytest.approx(math.radians(2.0) * math.sqrt(180.0))
+    receiver = GnssMonitor(heading_tau_s=1.0)
+    receiver.start(_heading_fix(0.0, 0.0))
+    sig1 = receiver.assess_heading(_heading_fix(1.0, 0.1), 0.0, var, speed_mps=10.0, t_ns=0)
+    assert sig1 == pytest.approx(math.radians(2.0) * math.sqrt(20.0))
 
 
 def test_a_receiver_heading_weighs_with_its_share_and_only_when_it_should() -> None:
