@@ -47,7 +47,7 @@ from lbl.frames import (
 from lbl.landmarks import IntArray, Kind, LandmarkMap, MapMetadata, TrackArrays
 from lbl.mapindex import MapIndex
 from lbl.mapping import egomotion_buffer, place_tracks
-from lbl.motion import MotionBuffer, turns_within_reach
+from lbl.motion import MotionBuffer, without_standstill_turns
 from lbl.plm import GnssFix, Observations, ParticleFilter, PlmOptions, PlmStep
 from lbl.sml import prepare_cycles
 from lbl.sprt import SprtThresholds
@@ -829,7 +829,7 @@ class _Replay:
         _check_inputs(drive, drive.egomotion)
         lmap = map_near_drive(lmap, drive)
         self.frame = LocalFrame(lmap.metadata.lon0_deg, lmap.metadata.lat0_deg)
-        raw_ego = turns_within_reach(egomotion_buffer(drive.egomotion), opt.standstill_mps)
+        raw_ego = without_standstill_turns(egomotion_buffer(drive.egomotion), opt.standstill_mps)
         self.gnss = _prepare_gnss(drive, self.frame, raw_ego, config, opt)
         self.ego, self.scale = _ego_buffer(drive, raw_ego, self.gnss, opt)
         latency = opt.gnss_latency_s
@@ -892,7 +892,7 @@ class _Replay:
             yaw_odo = self.ego.pose_of(tau)[2]
             if math.sqrt(step.cov[2, 2]) < math.radians(0.5):
                 # on the clock of moving time: the odometry does not turn while the car stands
-                # (:func:`lbl.motion.turns_within_reach`), so its drift is per second driven
+                # (:func:`lbl.motion.without_standstill_turns`), so its drift is per second driven
                 self.yaw_drift.add(self._moving_ns, float(step.pose_enu[2]), yaw_odo)
         self._tau_prev = tau
         self.steps.append(step)

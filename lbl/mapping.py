@@ -52,7 +52,7 @@ from lbl.landmarks import (
     MapMetadata,
     polyline_length,
 )
-from lbl.motion import MotionBuffer, turns_within_reach
+from lbl.motion import MotionBuffer, without_standstill_turns
 from lbl.sml import prepare_cycles
 from lbl.tfm import FinishedTrack, LlrHistory, TfmStats, TrackingModel
 
@@ -164,7 +164,7 @@ def motion_buffers(
             )
         ref = pose_track_buffer(drive.reference, frame, "reference")
         return ref, ref
-    tracking = turns_within_reach(egomotion_buffer(drive.egomotion))
+    tracking = without_standstill_turns(egomotion_buffer(drive.egomotion))
     return tracking, pose_track_buffer(drive.gnss, frame, "gnss")
 
 

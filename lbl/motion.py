@@ -130,32 +130,31 @@ class MotionBuffer:
         return float((s_hi - s_lo) / (max(hi - lo, 1.0) * 1e-9))
 
 
-#: The sharpest a car turns: 1 / its smallest turning radius (4 m at the rear axle), 1/m.
-MAX_CURVATURE_PER_M = 0.25
 #: Slower than this a car stands (the particle filter's default standstill speed), m/s …
 STANDSTILL_MPS = 0.1
 #: … over a centred window of this many nanoseconds at least (two odometry intervals at least).
 STANDSTILL_WINDOW_NS = 200_000_000
 
 
-def turns_within_reach(ego: MotionBuffer, standstill_mps: float = STANDSTILL_MPS) -> MotionBuffer:
-    """The odometry with every heading change a car cannot make taken out.
+def without_standstill_turns(
+    ego: MotionBuffer, standstill_mps: float = STANDSTILL_MPS
+) -> MotionBuffer:
+    """The odometry without the heading changes of a car that stands.
 
-    A car turns only as it rolls: between two stamps its heading changes by at most the
-    distance driven over its smallest turning radius (:data:`MAX_CURVATURE_PER_M`), and not at
-    all while it stands (slower than ``standstill_mps`` over :data:`STANDSTILL_WINDOW_NS`; at
-    0.1 m/s a car turns 1.4 °/s at most). What a gyro integrates beyond that is its bias and
-    noise: a bias of 0.15 °/s turns a car that waits 20 s at a crossing by 3°, and a cloud
-    turned 3° explains no pole 20 m ahead when it drives on (the zero-angular-rate update of
-    inertial navigation). The
-    displacements after a corrected stamp are turned with the heading, so the car still drives
-    straight ahead in its own frame.
+    A car turns only as it rolls: while it stands (slower than ``standstill_mps`` over
+    :data:`STANDSTILL_WINDOW_NS`) what a gyro integrates is its bias and noise — a bias of
+    0.15 °/s turns a car that waits 20 s at a crossing by 3°, and a cloud turned 3° explains no
+    pole 20 m ahead when it drives on. This is the zero-angular-rate update of inertial
+    navigation. The displacements after a corrected stamp are turned with the heading, so the
+    car still drives straight ahead in its own frame. (A bound on the heading change per metre
+    while moving, a car's smallest turning radius, would be right for a car but not for every
+    log: lbl's own simulator turns its cars on the spot at the end of a lap.)
 
     A car standing for half a second at 10 Hz while its gyro turns it by 0.01 rad a stamp:
 
     >>> t = np.arange(6) * 100_000_000
     >>> still = MotionBuffer(t, np.column_stack([np.zeros((6, 2)), 0.01 * np.arange(6)]))
-    >>> turns_within_reach(still, 0.1).poses[:, 2].round(3).tolist()
+    >>> without_standstill_turns(still, 0.1).poses[:, 2].round(3).tolist()
     [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
     """
     p = ego.poses
@@ -163,14 +162,11 @@ def turns_within_reach(ego: MotionBuffer, standstill_mps: float = STANDSTILL_MPS
         return ego
     d = np.diff(p[:, :2], axis=0)
     dpsi = wrap_angle(np.diff(p[:, 2]))
-    ds = np.hypot(d[:, 0], d[:, 1])
-    dt = np.diff(ego.t_ns) * 1e-9
     # the speed over a few stamps: positions held at a lower rate than the heading, or rounded,
     # do not make a moving car stand still between them
     window_ns = max(STANDSTILL_WINDOW_NS, int(2 * np.median(np.diff(ego.t_ns))))
     v = ego.speed_at(ego.t_ns[:-1] + np.diff(ego.t_ns) // 2, window_ns)
-    reach = np.where(v < standstill_mps, 0.0, MAX_CURVATURE_PER_M * np.maximum(ds, v * dt))
-    fixed = np.clip(dpsi, -reach, reach)
+    fixed = np.where(v < standstill_mps, 0.0, dpsi)
     if np.array_equal(fixed, dpsi):
         return ego
     corr = np.concatenate([[0.0], np.cumsum(fixed - dpsi)])

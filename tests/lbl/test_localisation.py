@@ -25,7 +25,7 @@ from lbl.localisation import (
     odometry_scale,
 )
 from lbl.mapping import egomotion_buffer
-from lbl.motion import MotionBuffer, turns_within_reach
+from lbl.motion import MotionBuffer, without_standstill_turns
 from lbl.plm import PlmOptions
 from tests.lbl import localise_scenarios as ls
 
@@ -443,7 +443,7 @@ def test_a_standing_car_does_not_turn_with_its_gyro_bias() -> None:
     v = np.where(ts < 10.0, 0.0, 10.0)
     step = np.column_stack([v * np.cos(yaw), v * np.sin(yaw)]) * 0.01
     xy = np.concatenate([[[0.0, 0.0]], np.cumsum(step[:-1], axis=0)])
-    ego = turns_within_reach(MotionBuffer(t, np.column_stack([xy, yaw])), 0.1)
+    ego = without_standstill_turns(MotionBuffer(t, np.column_stack([xy, yaw])), 0.1)
     # the standing ten seconds turned nothing (but for the last 0.1 s, which the 0.2 s window
     # of the speed counts as moving); the drive after them turns with the gyro again
     assert ego.poses[999, 2] == pytest.approx(1.0, abs=bias * 0.11)
@@ -454,10 +454,14 @@ def test_a_standing_car_does_not_turn_with_its_gyro_bias() -> None:
     assert dx == pytest.approx(9.99, abs=0.02) and abs(dy) < 0.03
     # a turning car keeps its turn (10 m radius at 10 m/s is within reach)
     turn = MotionBuffer(t, np.column_stack([np.zeros((t.size, 2)), 0.0 * ts]))
-    assert turns_within_reach(turn, 0.1).poses[-1, 2] == 0.0
+    assert without_standstill_turns(turn, 0.1).poses[-1, 2] == 0.0
     arc = np.column_stack([10 * np.sin(ts), 10 * (1 - np.cos(ts)), ts])
-    kept = turns_within_reach(MotionBuffer(t, arc), 0.1)
+    kept = without_standstill_turns(MotionBuffer(t, arc), 0.1)
     assert np.allclose(kept.poses, arc)
+    # and so does a car that turns almost on the spot at 0.3 m/s, as lbl's simulator does at
+    # the end of a lap (0.28 rad in 3 mm)
+    spot = np.column_stack([0.3 * ts, np.zeros_like(ts), 0.5 * ts])
+    assert np.allclose(without_standstill_turns(MotionBuffer(t, spot), 0.1).poses, spot)
 
 
 def test_odometry_scale_ignores_gnss_outages() -> None:
