@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 from pyproj import Transformer
 
-from benchmarks.battery import _fmt, _get, _lbl, _run, figures
+from benchmarks.battery import _fmt, _get, _lbl, _run, _seeds, figures
 
 ROOT = Path(__file__).resolve().parents[1]
 VEHICLE = ROOT / "fixtures" / "vehicle" / "poles-lidar360.xml"
@@ -301,18 +301,21 @@ def table(results: list[tuple[int, dict[str, Any]]], *, throughout: bool = True)
 
 
 def main(argv: list[str]) -> int:
-    """``python -m benchmarks foreign [--seeds A-B] [--out DIR] [-- lbl localise options]``."""
-    ap = argparse.ArgumentParser(prog="python -m benchmarks foreign")
-    ap.add_argument("--seeds", default="1-10")
+    """``python -m benchmarks foreign [options] [-- extra lbl localise options]``."""
+    argv = list(argv)
+    extra: list[str] = []
+    if "--" in argv:
+        i = argv.index("--")
+        argv, extra = argv[:i], argv[i + 1 :]
+    ap = argparse.ArgumentParser(prog="python -m benchmarks foreign", description=__doc__)
+    ap.add_argument("--seeds", default="1-10", help="e.g. 1-10 or 11-20 or 1,4,7")
     ap.add_argument("--out", type=Path, default=Path("/tmp/lbl-foreign"))
     ap.add_argument("--world-seed", type=int, default=7)
     ap.add_argument(
         "--map-streets", type=int, default=0, help="map a walk of this many streets (0: all)"
     )
-    args, extra = ap.parse_known_args(argv)
-    extra = [e for e in extra if e != "--"]
-    lo, _, hi = args.seeds.partition("-")
-    seeds = range(int(lo), int(hi or lo) + 1)
+    args = ap.parse_args(argv)
+    seeds = _seeds(args.seeds)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     log = out / "log.txt"

@@ -263,7 +263,7 @@ def _chord_scale(
     ok &= ego.covers(t_ns) & ego.covers(t_ns[j])
     ok &= (path[j] - path) > min_speed_mps * np.maximum(span_s, 1e-9)
     ok &= (o >= 0.5 * COG_CHORD_M) & np.isfinite(g)
-    ends, ratio, weight = t_ns[j][ok], g[ok] / np.where(ok, o, 1.0)[ok], o[ok]
+    ends, ratio, weight = t_ns[j][ok], g[ok] / o[ok], o[ok]  # ok: o ≥ half a chord
     end_path = path[j][ok]
     order = np.argsort(ends, kind="stable")
     ends, ratio, weight, end_path = ends[order], ratio[order], weight[order], end_path[order]
@@ -829,12 +829,12 @@ class _Replay:
         _check_inputs(drive, drive.egomotion)
         lmap = map_near_drive(lmap, drive)
         self.frame = LocalFrame(lmap.metadata.lon0_deg, lmap.metadata.lat0_deg)
-        raw_ego = without_standstill_turns(egomotion_buffer(drive.egomotion), opt.standstill_mps)
-        self.gnss = _prepare_gnss(drive, self.frame, raw_ego, config, opt)
-        self.ego, self.scale = _ego_buffer(drive, raw_ego, self.gnss, opt)
+        odometry = without_standstill_turns(egomotion_buffer(drive.egomotion), opt.standstill_mps)
+        self.gnss = _prepare_gnss(drive, self.frame, odometry, config, opt)
+        self.ego, self.scale = _ego_buffer(drive, odometry, self.gnss, opt)
         latency = opt.gnss_latency_s
         if latency is None:
-            latency = estimate_gnss_latency(raw_ego, self.gnss.t_ns, self.gnss.xy).latency_s
+            latency = estimate_gnss_latency(odometry, self.gnss.t_ns, self.gnss.xy).latency_s
         self.gnss_latency_s = latency
         self.gnss.latency_ns = round(latency * 1e9)
         self.tfm = TrackingModel(config, prepare_cycles(drive.detections, config), self.ego)
@@ -882,11 +882,12 @@ class _Replay:
         else:
             assert self._tau_prev is not None
             delta = self.ego.relative(self._tau_prev, tau)
-            if speed >= self.opt.standstill_mps:
+            moving = speed >= self.opt.standstill_mps
+            if moving:
                 self._moving_ns += tau - self._tau_prev
                 if self.yaw_drift is not None:
                     delta[2] += self.yaw_drift.rate * (tau - self._tau_prev) * 1e-9
-            self.pf.predict(delta, moving=speed >= self.opt.standstill_mps)
+            self.pf.predict(delta, moving=moving)
         step = self.pf.update(tau, obs, fix, speed)
         if self.yaw_drift is not None and step.explained >= YAW_DRIFT_MIN_EXPLAINED:
             yaw_odo = self.ego.pose_of(tau)[2]
