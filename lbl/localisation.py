@@ -47,8 +47,21 @@ from lbl.frames import (
 from lbl.landmarks import IntArray, Kind, LandmarkMap, MapMetadata, TrackArrays
 from lbl.mapindex import MapIndex
 from lbl.mapping import egomotion_buffer, place_tracks
-from lbl.motion import MotionBuffer, without_standstill_turns
-from lbl.plm import GnssFix, Observations, ParticleFilter, PlmOptions, PlmStep
+from lbl.motion import (
+    MotionBuffer,
+    moving_time_s,
+    without_standstill_turns,
+    without_yaw_rate_bias,
+    yaw_rate_bias,
+)
+from lbl.plm import (
+    HEADING_MIN_SPEED_MPS,
+    GnssFix,
+    Observations,
+    ParticleFilter,
+    PlmOptions,
+    PlmStep,
+)
 from lbl.sml import prepare_cycles
 from lbl.sprt import SprtThresholds
 from lbl.tfm import TfmStats, TrackingModel
@@ -456,23 +469,58 @@ def gnss_headings(
     if not missing.any() or len(gnss) < 2:
         return yaw, np.zeros(len(gnss), dtype=bool)
     s = ego.path_length(gnss.t_ns)
+    offset, ok = _chord_offsets(gnss, xy_enu, ego)
+    offset = _trailing_median_angle(gnss.t_ns, s, offset, ok)
+    ok &= np.isfinite(offset)
+    cog = wrap_angle(ego.pose_at(gnss.t_ns)[:, 2] + offset)
+    use = missing & ok
+    out = np.where(use, cog, yaw)
+    return np.asarray(out, dtype=np.float64), np.asarray(use, dtype=bool)
+
+
+def _chord_offsets(
+    gnss: GnssTrack, xy_enu: FloatArray, ego: MotionBuffer
+) -> tuple[FloatArray, BoolArray]:
+    """(N,) the angle of every fix's chord (:func:`gnss_headings`) to the odometry's chord over
+    the same stamps, radians, and (N,) where it is known."""
+    s = ego.path_length(gnss.t_ns)
     j = np.searchsorted(s, s - COG_CHORD_M, side="right") - 1
     ok = (j >= 0) & (s - s[np.maximum(j, 0)] >= COG_CHORD_M)
     j = np.maximum(j, 0)
     ok &= (gnss.t_ns - gnss.t_ns[j]) <= int(COG_MAX_SPAN_S * 1e9)
     chord_g = xy_enu - xy_enu[j]
-    po = ego.pose_at(gnss.t_ns)
-    pj = ego.pose_at(gnss.t_ns[j])
-    chord_o = po[:, :2] - pj[:, :2]
+    chord_o = ego.pose_at(gnss.t_ns)[:, :2] - ego.pose_at(gnss.t_ns[j])[:, :2]
     ok &= np.hypot(*chord_o.T) >= 0.5 * COG_CHORD_M
     ok &= np.isfinite(chord_g).all(axis=1) & ego.covers(gnss.t_ns) & ego.covers(gnss.t_ns[j])
     offset = np.arctan2(chord_g[:, 1], chord_g[:, 0]) - np.arctan2(chord_o[:, 1], chord_o[:, 0])
-    offset = _trailing_median_angle(gnss.t_ns, s, wrap_angle(offset), ok)
-    ok &= np.isfinite(offset)
-    cog = wrap_angle(po[:, 2] + offset)
-    use = missing & ok
-    out = np.where(use, cog, yaw)
-    return np.asarray(out, dtype=np.float64), np.asarray(use, dtype=bool)
+    return np.asarray(wrap_angle(offset), dtype=np.float64), np.asarray(ok, dtype=bool)
+
+
+def without_gyro_bias(
+    ego: MotionBuffer, gnss: GnssTrack, xy_enu: FloatArray, standstill_mps: float
+) -> MotionBuffer:
+    """The odometry with the yaw-rate bias of its gyro taken out, estimated from the GNSS
+    (:func:`lbl.motion.yaw_rate_bias`): the angle of the receiver's heading (where it reports
+    one, at :data:`lbl.plm.HEADING_MIN_SPEED_MPS` or faster) or of the fixes' chords to the
+    odometry's heading, over minutes of driving.
+
+    The particle filter learns a drift of its own from the landmarks (:class:`YawDrift`), but
+    the tracker that feeds it cannot: it keeps its tracks in the odometry's frame, and a frame
+    that turns 0.15 °/s turns a pole fused over the seconds it is in view by as much about the
+    car — the landmarks then hold the cloud's heading a tenth of a degree off, and in a turn
+    by more; off the map nothing learns the drift at all. ``ego`` itself is returned when no
+    estimate holds (a short drive, no GNSS).
+    """
+    if len(gnss) < 2:
+        return ego
+    moving = moving_time_s(ego, standstill_mps)
+    offset, ok = _chord_offsets(gnss, xy_enu, ego)
+    rx = np.asarray(bearing_to_yaw(gnss.heading_deg), dtype=np.float64)
+    fast = np.isfinite(rx) & (ego.speed_at(gnss.t_ns) >= HEADING_MIN_SPEED_MPS)
+    offset = np.where(fast, wrap_angle(rx - ego.pose_at(gnss.t_ns)[:, 2]), offset)
+    ok = (fast | ok) & ego.covers(gnss.t_ns)
+    at_s, bias = yaw_rate_bias(np.interp(gnss.t_ns, ego.t_ns, moving), offset, ok)
+    return without_yaw_rate_bias(ego, moving, at_s, bias)
 
 
 # --------------------------------------------------------------------------------------------
@@ -830,6 +878,9 @@ class _Replay:
         lmap = map_near_drive(lmap, drive)
         self.frame = LocalFrame(lmap.metadata.lon0_deg, lmap.metadata.lat0_deg)
         odometry = without_standstill_turns(egomotion_buffer(drive.egomotion), opt.standstill_mps)
+        if opt.gyro_bias:
+            xy = self.frame.to_enu(drive.gnss.lonlat_wgs84)
+            odometry = without_gyro_bias(odometry, drive.gnss, xy, opt.standstill_mps)
         self.gnss = _prepare_gnss(drive, self.frame, odometry, config, opt)
         self.ego, self.scale = _ego_buffer(drive, odometry, self.gnss, opt)
         latency = opt.gnss_latency_s

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy import stats
 
 from lbl.errors import InputError
 from lbl.frames import FloatArray, se2_interpolate, wrap_angle, wrap_angle_scalar
@@ -160,18 +161,144 @@ def without_standstill_turns(
     p = ego.poses
     if p.shape[0] < 2:
         return ego
-    d = np.diff(p[:, :2], axis=0)
     dpsi = wrap_angle(np.diff(p[:, 2]))
-    # the speed over a few stamps: positions held at a lower rate than the heading, or rounded,
-    # do not make a moving car stand still between them
-    window_ns = max(STANDSTILL_WINDOW_NS, int(2 * np.median(np.diff(ego.t_ns))))
-    v = ego.speed_at(ego.t_ns[:-1] + np.diff(ego.t_ns) // 2, window_ns)
-    fixed = np.where(v < standstill_mps, 0.0, dpsi)
+    fixed = np.where(_step_speed(ego) < standstill_mps, 0.0, dpsi)
     if np.array_equal(fixed, dpsi):
         return ego
-    corr = np.concatenate([[0.0], np.cumsum(fixed - dpsi)])
+    return turned(ego, np.concatenate([[0.0], np.cumsum(fixed - dpsi)]))
+
+
+def _step_speed(ego: MotionBuffer) -> FloatArray:
+    """(M − 1,) the speed of every step of the odometry, m/s: over a few stamps, so that
+    positions held at a lower rate than the heading, or rounded, do not make a moving car stand
+    still between them."""
+    window_ns = max(STANDSTILL_WINDOW_NS, int(2 * np.median(np.diff(ego.t_ns))))
+    return ego.speed_at(ego.t_ns[:-1] + np.diff(ego.t_ns) // 2, window_ns)
+
+
+def moving_time_s(ego: MotionBuffer, standstill_mps: float = STANDSTILL_MPS) -> FloatArray:
+    """(M,) the time driven up to every stamp, seconds: the steps where the car stands (as
+    :func:`without_standstill_turns` tells it) do not count."""
+    if ego.t_ns.shape[0] < 2:
+        return np.zeros(ego.t_ns.shape[0])
+    dt = np.diff(ego.t_ns) * 1e-9
+    moving = _step_speed(ego) >= standstill_mps
+    return np.concatenate([[0.0], np.cumsum(np.where(moving, dt, 0.0))])
+
+
+def turned(ego: MotionBuffer, corr_rad: ArrayLike) -> MotionBuffer:
+    """The odometry with ``corr_rad`` (M,) added to its heading at every stamp and each
+    displacement turned by the correction at its start: the car drives the same steps in its
+    own frame, along the corrected heading.
+
+    >>> t = np.arange(3) * 100_000_000
+    >>> straight = MotionBuffer(t, np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0]]))
+    >>> turned(straight, [0.0, math.pi / 2, math.pi / 2]).poses.round(3).tolist()
+    [[0.0, 0.0, 0.0], [1.0, 0.0, 1.571], [1.0, 1.0, 1.571]]
+    """
+    p = ego.poses
+    corr = np.asarray(corr_rad, dtype=np.float64)
+    d = np.diff(p[:, :2], axis=0)
     c, s = np.cos(corr[:-1]), np.sin(corr[:-1])
     d = np.column_stack([c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1]])
     xy = p[0, :2] + np.concatenate([[[0.0, 0.0]], np.cumsum(d, axis=0)])
-    yaw = p[:, 2] + corr
-    return MotionBuffer(ego.t_ns.copy(), np.column_stack([xy, yaw]), frame=ego.frame)
+    return MotionBuffer(ego.t_ns.copy(), np.column_stack([xy, p[:, 2] + corr]), frame=ego.frame)
+
+
+#: The yaw-rate bias of the odometry (:func:`yaw_rate_bias`) is the slope of the angle between
+#: the GNSS's direction of travel and the odometry's over this much driving, seconds: a chord's
+#: angle carries degrees of noise from a single-point receiver (its error's change over the
+#: chord), independent every few seconds — over 300 s the slope is good to ~0.005 °/s, while a
+#: gyro's bias wanders by a few thousandths of a degree per second over minutes.
+YAW_BIAS_WINDOW_S = 300.0
+#: … estimated every this many seconds driven (and interpolated between), from the medians of
+#: bins this long (seconds driven), where the window spans this much at least.
+YAW_BIAS_EVERY_S = 10.0
+YAW_BIAS_BIN_S = 2.0
+YAW_BIAS_MIN_SPAN_S = 120.0
+#: An estimate counts only if its 95 % interval is this narrow (half width, degrees per second):
+#: the residual bias of a calibrated gyro, which the particle filter's own drift estimate
+#: learns from the landmarks (:class:`lbl.localisation.YawDrift`); a wider one would add more
+#: error than it takes away.
+YAW_BIAS_MAX_HALF_WIDTH_DPS = 0.03
+#: Larger estimates are not believed, degrees per second (an uncalibrated MEMS gyro: < 0.5 °/s).
+YAW_BIAS_MAX_DPS = 1.0
+
+
+def yaw_rate_bias(
+    moving_s: ArrayLike, offset_rad: ArrayLike, valid: ArrayLike
+) -> tuple[FloatArray, FloatArray]:
+    """The odometry's yaw-rate bias over a drive, from the angle between an independent
+    direction of travel (GNSS chords or a receiver's heading) and the odometry's.
+
+    That angle changes only as the odometry's heading drifts: its slope over time driven is
+    minus the gyro's bias. Per window of :data:`YAW_BIAS_WINDOW_S` around every estimate
+    (shifted to lie inside the drive at its ends), the angles are reduced to the medians of
+    :data:`YAW_BIAS_BIN_S` bins and the slope is their Theil–Sen line's, robust to the chords
+    across a multipath jump's edges and to reversing (up to 29 % of the bins). Estimates whose
+    95 % interval is wider than :data:`YAW_BIAS_MAX_HALF_WIDTH_DPS`, or larger than
+    :data:`YAW_BIAS_MAX_DPS`, do not count; between and beyond the others the nearest holds.
+
+    Args:
+        moving_s: (N,) time driven at each angle, seconds, non-decreasing.
+        offset_rad: (N,) the angle, independent direction minus odometry direction, radians.
+        valid: (N,) which angles are known.
+
+    Returns:
+        ``(at_s, bias_rps)``: (K,) times driven of the estimates and (K,) the bias there,
+        rad/s (the odometry turns by that much too fast); K = 0 without any estimate.
+    """
+    m = np.asarray(moving_s, dtype=np.float64)
+    ok = np.asarray(valid, dtype=bool) & np.isfinite(np.asarray(offset_rad, dtype=np.float64))
+    m, a = m[ok], np.asarray(offset_rad, dtype=np.float64)[ok]
+    empty = (np.zeros(0), np.zeros(0))
+    if m.size < 2 or m[-1] - m[0] < YAW_BIAS_MIN_SPAN_S:
+        return empty
+    x, y = _bin_medians(m, a)
+    half = 0.5 * YAW_BIAS_WINDOW_S
+    centres = np.arange(x[0], x[-1] + YAW_BIAS_EVERY_S, YAW_BIAS_EVERY_S)
+    at, bias = [], []
+    for c in centres.tolist():
+        lo = min(max(c - half, x[0]), max(x[-1] - YAW_BIAS_WINDOW_S, x[0]))
+        i = int(np.searchsorted(x, lo, side="left"))
+        j = int(np.searchsorted(x, lo + YAW_BIAS_WINDOW_S, side="right"))
+        if j - i < 3 or x[j - 1] - x[i] < YAW_BIAS_MIN_SPAN_S:
+            continue
+        slope, _, low, high = stats.theilslopes(y[i:j], x[i:j], alpha=0.95)
+        narrow = 0.5 * (high - low) <= math.radians(YAW_BIAS_MAX_HALF_WIDTH_DPS)
+        if narrow and abs(slope) <= math.radians(YAW_BIAS_MAX_DPS):
+            at.append(c)
+            bias.append(-slope)
+    if not at:
+        return empty
+    return np.array(at), np.array(bias)
+
+
+def _bin_medians(m: FloatArray, a: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """(B,) bin centres and (B,) the median angle of every :data:`YAW_BIAS_BIN_S` bin of time
+    driven that holds angles, unwrapped along the bins (angles wrap; one bin's are within
+    degrees of each other but for outliers, which the median ignores)."""
+    b = np.floor((m - m[0]) / YAW_BIAS_BIN_S).astype(np.int64)
+    starts = np.flatnonzero(np.concatenate([[True], np.diff(b) > 0]))
+    ends = np.append(starts[1:], b.size)
+    med = np.array(
+        [
+            a[s] + float(np.median(wrap_angle(a[s:e] - a[s])))
+            for s, e in zip(starts, ends, strict=True)
+        ]
+    )
+    centres = m[0] + (b[starts] + 0.5) * YAW_BIAS_BIN_S
+    return centres, np.asarray(np.unwrap(med), dtype=np.float64)
+
+
+def without_yaw_rate_bias(
+    ego: MotionBuffer, moving: FloatArray, at_s: FloatArray, bias_rps: FloatArray
+) -> MotionBuffer:
+    """The odometry with a yaw-rate bias taken out: the heading turned back by the bias
+    integrated over the time driven (``moving`` (M,), seconds, at the buffer's stamps; the bias
+    interpolated between the estimates ``at_s``, the nearest held beyond them)."""
+    if at_s.size == 0 or ego.t_ns.shape[0] < 2:
+        return ego
+    mid = 0.5 * (moving[1:] + moving[:-1])
+    step = np.interp(mid, at_s, bias_rps) * np.diff(moving)
+    return turned(ego, -np.concatenate([[0.0], np.cumsum(step)]))

@@ -195,6 +195,9 @@ class PlmOptions:
         yaw_drift: correct the odometry's heading drift, learnt while landmarks fix the heading
             (:class:`lbl.localisation.YawDrift`).
         yaw_drift_window_s: time constant of that estimate, seconds.
+        gyro_bias: take the odometry's yaw-rate bias, estimated from the GNSS's direction of
+            travel over minutes, out of the odometry before the tracker and the particle filter
+            use it (:func:`lbl.localisation.without_gyro_bias`).
     """
 
     gnss_sigma_m: float = 1.5
@@ -225,6 +228,7 @@ class PlmOptions:
     supported_hold_s: float = 2.0
     yaw_drift: bool = True
     yaw_drift_window_s: float = 60.0
+    gyro_bias: bool = True
 
     def __post_init__(self) -> None:
         positive = (

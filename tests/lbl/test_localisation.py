@@ -23,9 +23,10 @@ from lbl.localisation import (
     gnss_headings,
     localise,
     odometry_scale,
+    without_gyro_bias,
 )
 from lbl.mapping import egomotion_buffer
-from lbl.motion import MotionBuffer, without_standstill_turns
+from lbl.motion import MotionBuffer, without_standstill_turns, yaw_rate_bias
 from lbl.plm import PlmOptions
 from tests.lbl import localise_scenarios as ls
 
@@ -462,6 +463,80 @@ def test_a_standing_car_does_not_turn_with_its_gyro_bias() -> None:
     # the end of a lap (0.28 rad in 3 mm)
     spot = np.column_stack([0.3 * ts, np.zeros_like(ts), 0.5 * ts])
     assert np.allclose(without_standstill_turns(MotionBuffer(t, spot), 0.1).poses, spot)
+
+
+def _biased_odometry(
+    seed: int, bias_dps: float, *, duration_s: float = 900.0, heading: bool = False
+) -> tuple[MotionBuffer, GnssTrack, np.ndarray, np.ndarray]:
+    """A drive of winding roads at 10 m/s with 30 s stops every 4 minutes, odometry whose gyro
+    turns ``bias_dps`` too fast, and 10 Hz fixes of a single-point receiver (1.5 m
+    Gauss–Markov, τ 30 s, a 6 m multipath jump every 50 s for 5 s; ``heading``: with a receiver
+    heading of 1° noise). Returns (odometry, fixes, their ENU positions, the true yaw at the
+    odometry's stamps)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0, int(duration_s * 1e9), 20_000_000)
+    ts = t * 1e-9
+    v = np.where((ts % 240.0) > 210.0, 0.0, 10.0)
+    w = np.where(v > 0, 0.08 * np.sin(2 * np.pi * ts / 45.0) + 0.05 * np.sin(ts / 7.0), 0.0)
+    yaw = np.concatenate([[0.0], np.cumsum(w[:-1] * 0.02)])
+    xy = np.concatenate(
+        [[[0.0, 0.0]], np.cumsum((v * [np.cos(yaw), np.sin(yaw)]).T[:-1] * 0.02, 0)]
+    )
+    moving = np.concatenate([[0.0], np.cumsum((v[:-1] > 0) * 0.02)])
+    yaw_o = yaw + math.radians(bias_dps) * moving
+    xy_o = np.concatenate(
+        [[[0.0, 0.0]], np.cumsum((v * [np.cos(yaw_o), np.sin(yaw_o)]).T[:-1] * 0.02, 0)]
+    )
+    ego = MotionBuffer(t, np.column_stack([xy_o, yaw_o]))
+    k = np.arange(0, t.size, 5)
+    e = np.zeros((k.size, 2))
+    phi = math.exp(-0.1 / 30.0)
+    for i in range(1, k.size):
+        e[i] = phi * e[i - 1] + rng.normal(0.0, 1.5 * math.sqrt(1 - phi * phi), 2)
+    jump = (ts[k] % 50.0) > 45.0
+    e[jump] += [6.0, -3.0]
+    gxy = xy[k] + e
+    hdg = None
+    if heading:
+        hdg = np.degrees(np.pi / 2 - yaw[k] + rng.normal(0.0, math.radians(1.0), k.size)) % 360
+    g = GnssTrack.build(t[k], ls.FRAME.to_wgs84(gxy), heading_deg=hdg)
+    return ego, g, gxy, yaw
+
+
+@pytest.mark.parametrize("heading", [False, True])
+def test_the_gyro_bias_is_taken_out_of_the_odometry(heading: bool) -> None:
+    # a gyro 0.15 °/s too fast turns the odometry by 118° in the 13 minutes driven of a quarter
+    # hour; the fixes' chords (or the receiver's heading) against the odometry give it back,
+    # through the multipath jumps, and the stops (when a gyro turns nothing) do not count
+    ego, g, gxy, yaw = _biased_odometry(3, 0.15, heading=heading)
+    drift = np.degrees(ego.poses[:, 2] - yaw)
+    assert drift[-1] - drift[0] > 110.0
+    fixed = without_gyro_bias(ego, g, gxy, 0.1)
+    left = np.degrees(fixed.poses[:, 2] - yaw)
+    assert np.abs(left - left[0]).max() < 1.0
+    minute = 60 * 50  # odometry stamps
+    assert np.abs(left[minute:] - left[:-minute]).max() < 0.3  # 0.005 °/s
+    # the displacements turned with the heading: the car still drives straight ahead
+    dx, dy, _ = fixed.relative(int(ego.t_ns[1000]), int(ego.t_ns[1001]))
+    assert math.hypot(dx, dy) == pytest.approx(0.2, rel=1e-9) and abs(dy) < 0.2 * 0.1
+
+
+def test_no_gyro_bias_is_taken_from_too_short_or_too_noisy_a_drive() -> None:
+    ego, g, gxy, _ = _biased_odometry(4, 0.15, duration_s=100.0)
+    assert without_gyro_bias(ego, g, gxy, 0.1) is ego
+    # one angle every 2 s with 30° of noise gives no estimate within ±0.03 °/s: none is made
+    rng = np.random.default_rng(1)
+    m = np.arange(0.0, 600.0, 2.0)
+    at_s, _ = yaw_rate_bias(m, rng.normal(0.0, math.radians(30.0), m.size), np.ones(m.size, bool))
+    assert at_s.size == 0
+    m = np.arange(0.0, 600.0, 0.1)
+    # a quarter of the angles wrong by anything, the rest exact: the slope is the rest's
+    a = -math.radians(0.2) * m
+    bad = rng.random(m.size) < 0.25
+    a[bad] = rng.uniform(-np.pi, np.pi, bad.sum())
+    at_s, bias = yaw_rate_bias(m, wrap_angle(a), np.ones(m.size, bool))
+    assert at_s.size > 50
+    assert np.degrees(bias) == pytest.approx(np.full(at_s.size, 0.2), abs=0.005)
 
 
 def test_odometry_scale_ignores_gnss_outages() -> None:
