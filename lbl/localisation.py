@@ -504,6 +504,11 @@ def without_gyro_bias(
     one, at :data:`lbl.plm.HEADING_MIN_SPEED_MPS` or faster) or of the fixes' chords to the
     odometry's heading, over minutes of driving.
 
+    One source for the whole drive — the receiver's headings if half the fixes have one, else
+    the chords — since a receiver's heading may stand at an angle of its own to the chords (a
+    mounting error of a dual antenna; the chords' latency in bends), which a switch between them
+    would turn into a step.
+
     The particle filter learns a drift of its own from the landmarks (:class:`YawDrift`), but
     the tracker that feeds it cannot: it keeps its tracks in the odometry's frame, and a frame
     that turns 0.15 °/s turns a pole fused over the seconds it is in view by as much about the
@@ -514,13 +519,27 @@ def without_gyro_bias(
     if len(gnss) < 2:
         return ego
     moving = moving_time_s(ego, standstill_mps)
-    offset, ok = _chord_offsets(gnss, xy_enu, ego)
     rx = np.asarray(bearing_to_yaw(gnss.heading_deg), dtype=np.float64)
-    fast = np.isfinite(rx) & (ego.speed_at(gnss.t_ns) >= HEADING_MIN_SPEED_MPS)
-    offset = np.where(fast, wrap_angle(rx - ego.pose_at(gnss.t_ns)[:, 2]), offset)
-    ok = (fast | ok) & ego.covers(gnss.t_ns)
+    if np.isfinite(rx).mean() >= 0.5:  # one source for the drive: their offsets may differ
+        # a receiver's heading is its velocity's direction: while reversing it is the yaw's
+        # opposite (the chords, of the fixes and of the odometry alike, turn together)
+        ok = np.isfinite(rx) & (ego.speed_at(gnss.t_ns) >= HEADING_MIN_SPEED_MPS)
+        ok &= _forward(ego, gnss.t_ns)
+        offset = wrap_angle(rx - ego.pose_at(gnss.t_ns)[:, 2])
+    else:
+        offset, ok = _chord_offsets(gnss, xy_enu, ego)
+    ok &= ego.covers(gnss.t_ns)
     at_s, bias = yaw_rate_bias(np.interp(gnss.t_ns, ego.t_ns, moving), offset, ok)
     return without_yaw_rate_bias(ego, moving, at_s, bias)
+
+
+def _forward(ego: MotionBuffer, t_ns: IntArray) -> BoolArray:
+    """(N,) whether the odometry drives forwards at the stamps (its displacement over 0.2 s
+    around each, in the car's frame at the start, points ahead)."""
+    half = 100_000_000
+    a, b = ego.pose_at(t_ns - half), ego.pose_at(t_ns + half)
+    d = b[:, :2] - a[:, :2]
+    return np.asarray(np.cos(a[:, 2]) * d[:, 0] + np.sin(a[:, 2]) * d[:, 1] > 0.0)
 
 
 # --------------------------------------------------------------------------------------------

@@ -216,6 +216,8 @@ YAW_BIAS_WINDOW_S = 300.0
 YAW_BIAS_EVERY_S = 10.0
 YAW_BIAS_BIN_S = 2.0
 YAW_BIAS_MIN_SPAN_S = 120.0
+#: A bin's angles are taken about the median of this many bins before it (unwrapped).
+YAW_BIAS_REF_BINS = 5
 #: An estimate counts only if its 95 % interval is this narrow (half width, degrees per second):
 #: the residual bias of a calibrated gyro, which the particle filter's own drift estimate
 #: learns from the landmarks (:class:`lbl.localisation.YawDrift`); a wider one would add more
@@ -235,7 +237,7 @@ def yaw_rate_bias(
     minus the gyro's bias. Per window of :data:`YAW_BIAS_WINDOW_S` around every estimate
     (shifted to lie inside the drive at its ends), the angles are reduced to the medians of
     :data:`YAW_BIAS_BIN_S` bins and the slope is their Theil–Sen line's, robust to the chords
-    across a multipath jump's edges and to reversing (up to 29 % of the bins). Estimates whose
+    across a multipath jump's edges (up to 29 % of the bins). Estimates whose
     95 % interval is wider than :data:`YAW_BIAS_MAX_HALF_WIDTH_DPS`, or larger than
     :data:`YAW_BIAS_MAX_DPS`, do not count; between and beyond the others the nearest holds.
 
@@ -277,18 +279,19 @@ def yaw_rate_bias(
 def _bin_medians(m: FloatArray, a: FloatArray) -> tuple[FloatArray, FloatArray]:
     """(B,) bin centres and (B,) the median angle of every :data:`YAW_BIAS_BIN_S` bin of time
     driven that holds angles, unwrapped along the bins (angles wrap; one bin's are within
-    degrees of each other but for outliers, which the median ignores)."""
+    degrees of each other but for outliers, which the median ignores; whole bins of outliers
+    do not move the reference of the next)."""
     b = np.floor((m - m[0]) / YAW_BIAS_BIN_S).astype(np.int64)
     starts = np.flatnonzero(np.concatenate([[True], np.diff(b) > 0]))
     ends = np.append(starts[1:], b.size)
-    med = np.array(
-        [
-            a[s] + float(np.median(wrap_angle(a[s:e] - a[s])))
-            for s, e in zip(starts, ends, strict=True)
-        ]
-    )
+    med: list[float] = []
+    for s, e in zip(starts.tolist(), ends.tolist(), strict=True):
+        # taken about the median of the last bins, unwrapped: about one angle of the bin's own,
+        # an outlier splits the others across ±π and their median with them
+        ref = float(np.median(med[-YAW_BIAS_REF_BINS:])) if med else float(a[s])
+        med.append(ref + float(np.median(wrap_angle(a[s:e] - ref))))
     centres = m[0] + (b[starts] + 0.5) * YAW_BIAS_BIN_S
-    return centres, np.asarray(np.unwrap(med), dtype=np.float64)
+    return centres, np.array(med)
 
 
 def without_yaw_rate_bias(

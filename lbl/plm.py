@@ -901,7 +901,9 @@ class ParticleFilter:
         self._contradicted_since: int | None = None  # first step of observations contradicting it
         self._alias: FloatArray | None = None  # poses of an alias found at the fix, to seed
         self._ambiguous = False  # landmarks cannot refute the inconsistent fixes (an alias)
-        self._agreed = False  # the GNSS agreed with the cloud while landmarks supported it
+        # how far the cloud may have moved unseen since the GNSS last agreed with it while
+        # landmarks supported it (inf: never), metres: HPL_K σ of its widest spread since
+        self._reach_m = math.inf
         self._agree_since: int | None = None  # first of the consistent fixes since the last not
         self._confirmed = False  # the start survived the longest GNSS error run (``_posterior``)
         self._doubted_t: int | None = None  # last step the fix's place explained them better
@@ -1006,7 +1008,7 @@ class ParticleFilter:
                 fix, mean_l[:2], cov_l[:2, :2], supported=supported, contradicted=contradicted,
                 t_ns=t_ns,
             )  # fmt: skip
-        self._agreement(t_ns, verdict, supported)
+        self._agreement(t_ns, verdict, supported, None if fix is None else cov_l)
         if verdict is not None and fix is not None and verdict.new and used and supported:
             verdict = self._against_landmarks(
                 t_ns, verdict, fix, obs, section, best_ll=float(ll.max()), w=w_land,
@@ -1017,12 +1019,12 @@ class ParticleFilter:
             verdict is not None
             and verdict.trusted
             and supported
-            and (self._agreed or not self._ambiguous)
+            and (self._carried(verdict) or not self._ambiguous)
         ):
             # the landmarks support the cloud and either refute every alias at the fixes or
-            # have carried it, without a break, since the GNSS last agreed with it (the car
-            # cannot jump): the GNSS has a lasting bias (an urban canyon), however long it
-            # disagrees, and is not trusted
+            # have carried it since the GNSS last agreed with it, to a fix beyond where it
+            # could have moved unseen since (the car cannot jump): the GNSS has a lasting bias
+            # (an urban canyon), however long it disagrees, and is not trusted
             verdict = self.gnss.distrust(verdict)
         gnss_used = verdict is not None and verdict.weighs and opt.gnss_model == "robust"
         ll_gnss = np.zeros(self.poses.shape[0])
@@ -1259,17 +1261,34 @@ class ParticleFilter:
         s = cov[:2, :2] + self.options.systematic_sigma_m**2 * np.eye(2)
         return float(nu @ np.linalg.solve(s, nu)) > HPL_K**2
 
-    def _agreement(self, t_ns: int, verdict: GnssVerdict | None, supported: bool) -> None:
-        """Keep account of the GNSS agreeing with the cloud: ``_agreed`` (a fix within its
-        95 % region of a supported cloud, not just inside the wide gate; a stretch without
-        support breaks it), the end of an ambiguity, the start's confirmation."""
-        self._agreed = self._agreed and supported
+    def _agreement(
+        self, t_ns: int, verdict: GnssVerdict | None, supported: bool, cov: FloatArray | None
+    ) -> None:
+        """Keep account of the GNSS agreeing with the cloud (covariance ``cov`` under this
+        step's landmarks; None without a fix): the reach (a fix within its 95 % region of a
+        supported cloud, not just inside the wide gate, sets it to the cloud's spread; it grows
+        with the widest spread since), the end of an ambiguity, the start's confirmation."""
+        reach = math.inf
+        if cov is not None:
+            var = float(largest_eigenvalue(cov[:2, :2])) + self.options.systematic_sigma_m**2
+            reach = HPL_K * math.sqrt(max(var, 0.0))
+            self._reach_m = max(self._reach_m, reach)
         if verdict is None or not verdict.new:
             return
         self._confirm(t_ns, verdict.consistent)
         if verdict.consistent:
             self._ambiguous = False
-            self._agreed = self._agreed or (supported and verdict.d2 <= AGREE_D2)
+            if supported and verdict.d2 <= AGREE_D2:
+                self._reach_m = reach
+
+    def _carried(self, verdict: GnssVerdict) -> bool:
+        """Whether the cloud's continuity speaks against the fix: the GNSS agreed with the
+        supported cloud, and the fix lies beyond where the cloud may have moved unseen since —
+        the car cannot jump. A stretch without landmarks no longer breaks the continuity as
+        such (it did: a multipath run of 7 m during 5 s with one pole in view took a cloud of
+        0.4 m onto an alias at the fix, 7 m off, foreign check seed 22), only the cloud's
+        spread growing to reach the fix."""
+        return verdict.offset_m > self._reach_m
 
     def _confirm(self, t_ns: int, consistent: bool) -> None:
         """Confirm the start once the fixes have agreed with the cloud for ``gnss_run_max_s``.
@@ -1339,7 +1358,7 @@ class ParticleFilter:
         if float(ll.max()) < best_ll - ALIAS_MARGIN:
             return verdict
         self._ambiguous = True
-        near = verdict.offset_m < ALIAS_MIN_OFFSET_M and self._agreed
+        near = verdict.offset_m < ALIAS_MIN_OFFSET_M and self._carried(verdict)
         if near or not verdict.rejected:
             return verdict
         self._alias = probes[ll >= ll.max() - ALIAS_MARGIN]

@@ -468,21 +468,23 @@ def test_a_standing_car_does_not_turn_with_its_gyro_bias() -> None:
 def _biased_odometry(
     seed: int, bias_dps: float, *, duration_s: float = 900.0, heading: bool = False
 ) -> tuple[MotionBuffer, GnssTrack, np.ndarray, np.ndarray]:
-    """A drive of winding roads at 10 m/s with 30 s stops every 4 minutes, odometry whose gyro
-    turns ``bias_dps`` too fast, and 10 Hz fixes of a single-point receiver (1.5 m
-    Gauss–Markov, τ 30 s, a 6 m multipath jump every 50 s for 5 s; ``heading``: with a receiver
-    heading of 1° noise). Returns (odometry, fixes, their ENU positions, the true yaw at the
-    odometry's stamps)."""
+    """A drive of winding roads at 10 m/s with 30 s stops every 4 minutes and a 10 s reverse
+    at 3 m/s after each, starting 170° from the odometry's x axis, odometry whose gyro turns
+    ``bias_dps`` too fast, and 10 Hz fixes of a single-point receiver (1.5 m Gauss–Markov, τ
+    30 s, a 6 m multipath jump every 50 s for 5 s; ``heading``: with a receiver heading, the
+    direction of its velocity, of 1° noise). Returns (odometry, fixes, their ENU positions, the
+    true yaw at the odometry's stamps, in the odometry's frame)."""
     rng = np.random.default_rng(seed)
     t = np.arange(0, int(duration_s * 1e9), 20_000_000)
     ts = t * 1e-9
-    v = np.where((ts % 240.0) > 210.0, 0.0, 10.0)
+    phase = ts % 240.0
+    v = np.where(phase > 210.0, 0.0, np.where((phase > 200.0) & (ts > 240.0), -3.0, 10.0))
     w = np.where(v > 0, 0.08 * np.sin(2 * np.pi * ts / 45.0) + 0.05 * np.sin(ts / 7.0), 0.0)
     yaw = np.concatenate([[0.0], np.cumsum(w[:-1] * 0.02)])
     xy = np.concatenate(
         [[[0.0, 0.0]], np.cumsum((v * [np.cos(yaw), np.sin(yaw)]).T[:-1] * 0.02, 0)]
     )
-    moving = np.concatenate([[0.0], np.cumsum((v[:-1] > 0) * 0.02)])
+    moving = np.concatenate([[0.0], np.cumsum((v[:-1] != 0) * 0.02)])
     yaw_o = yaw + math.radians(bias_dps) * moving
     xy_o = np.concatenate(
         [[[0.0, 0.0]], np.cumsum((v * [np.cos(yaw_o), np.sin(yaw_o)]).T[:-1] * 0.02, 0)]
@@ -495,10 +497,14 @@ def _biased_odometry(
         e[i] = phi * e[i - 1] + rng.normal(0.0, 1.5 * math.sqrt(1 - phi * phi), 2)
     jump = (ts[k] % 50.0) > 45.0
     e[jump] += [6.0, -3.0]
-    gxy = xy[k] + e
+    # the world: the odometry's frame turned by 170°
+    turn = math.radians(170.0)
+    c, s_ = math.cos(turn), math.sin(turn)
+    gxy = (xy[k] + e) @ np.array([[c, s_], [-s_, c]])
     hdg = None
     if heading:
-        hdg = np.degrees(np.pi / 2 - yaw[k] + rng.normal(0.0, math.radians(1.0), k.size)) % 360
+        course = yaw[k] + turn + np.where(v[k] < 0, np.pi, 0.0)
+        hdg = np.degrees(np.pi / 2 - course + rng.normal(0.0, math.radians(1.0), k.size)) % 360
     g = GnssTrack.build(t[k], ls.FRAME.to_wgs84(gxy), heading_deg=hdg)
     return ego, g, gxy, yaw
 

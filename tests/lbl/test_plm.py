@@ -936,6 +936,39 @@ def test_a_start_on_the_wrong_dash_is_left_when_the_fixes_return() -> None:
     assert abs(step.pose_enu[0]) < 0.3
 
 
+def test_a_multipath_run_after_a_short_gap_does_not_take_the_cloud_to_an_alias() -> None:
+    """[integrity] A cloud converged on a dashed road, with the fixes agreeing, drives 3 s
+    without observations (its spread grows by centimetres), then sees the dashes again while a
+    multipath run puts the fixes 9 m ahead — one dash period, where the dashes fit as well. The
+    car cannot jump: the continuity the cloud had before the gap still holds (the fix lies far
+    beyond where the cloud could have moved unseen), and the cloud stays (foreign check seed
+    22: a 7 m run after 5 s with one pole in view took it onto the alias)."""
+    rng = np.random.default_rng(5)
+    lmap = _dashed_road()
+    truth = np.zeros(3)
+    obs = _dashes_seen(lmap, truth, rng)
+    pf = _filter(lmap)
+    good = GnssFix(truth, 1.5, math.radians(1.0))
+    pf.initialise(good)
+    t = 0
+    for _ in range(250):  # 25 s: converged and the start confirmed (the longest GNSS run)
+        step = pf.update(t, obs, dataclasses.replace(good, stamp_ns=t), speed_mps=5.0)
+        t += 100_000_000
+    assert step.supported and abs(step.pose_enu[0]) < 0.3 and math.isfinite(step.hpl_m)
+    for _ in range(30):  # 3 s, nothing in view
+        step = pf.update(
+            t, Observations.empty(), dataclasses.replace(good, stamp_ns=t), speed_mps=5.0
+        )
+        pf.predict(np.zeros(3))
+        t += 100_000_000
+    assert not step.supported
+    ahead = GnssFix(np.array([9.0, 0.0, 0.0]), 1.5, math.radians(1.0))
+    for _ in range(100):  # 10 s of the run, the dashes in view again
+        step = pf.update(t, obs, dataclasses.replace(ahead, stamp_ns=t), speed_mps=5.0)
+        t += 100_000_000
+        assert abs(step.pose_enu[0]) < 0.3
+
+
 def _three_lanes() -> LandmarkMap:
     """Four solid lane lines along x (lanes 3.7 m wide, centres y = 0, 3.7, 7.4) and two poles,
     at (10, −3) and (10, 10.7): lines alone cannot tell the lanes apart."""
