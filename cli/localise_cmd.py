@@ -96,6 +96,14 @@ POSE_SUFFIXES = (".csv", ".parquet")
 )
 @gnss_model_option
 @click.option(
+    "--gyro-bias/--no-gyro-bias",
+    default=True,
+    show_default=True,
+    help="Estimate the odometry's yaw-rate bias from the GNSS's direction of travel (over "
+    "minutes of driving) and take it out before tracking and localising; the tracker keeps its "
+    "tracks in the odometry's frame, and a biased gyro turns them about the car.",
+)
+@click.option(
     "--resample-min",
     "resample_min_m",
     type=FiniteRange(min=0.0, max=1000.0),
@@ -132,6 +140,7 @@ def localise(
     gnss_tau_s: float,
     gnss_model: str,
     resample_min_m: float,
+    gyro_bias: bool,
     map_out: Path | None,
     report: Path | None,
     as_json: bool,
@@ -194,6 +203,7 @@ def localise(
                 gnss_tau_s=gnss_tau_s,
                 gnss_model=gnss_model,
                 resample_min_m=resample_min_m,
+                gyro_bias=gyro_bias,
             ),
         )
     finally:
@@ -212,6 +222,7 @@ def localise(
         "rate_hz": result.rate_hz,
         "gnss_latency_s": result.gnss_latency_s,
         "gnss_latency_auto": result.gnss_latency_auto,
+        "gyro_bias_dps": _num(result.gyro_bias_dps, 4),
         "drive_s": round(result.duration_s, 3),
         "wall_s": {k: round(v, 3) for k, v in result.timing_s.items()},
         "real_time_factor": _num(result.real_time_factor),
@@ -231,6 +242,11 @@ def localise(
     )
     if result.gnss_latency_auto and result.gnss_latency_s > 0:
         echo(f"GNSS latency {result.gnss_latency_s:.2f} s, found from the drive and compensated")
+    if math.isfinite(result.gyro_bias_dps):
+        echo(
+            f"odometry yaw-rate bias {result.gyro_bias_dps:+.3f} °/s (median), found from the "
+            "GNSS and taken out"
+        )
     if evaluation is not None:
         for line in summary_lines(evaluation):
             echo(line)
@@ -239,8 +255,8 @@ def localise(
     echo_written(files)
 
 
-def _num(v: float) -> float | None:
-    return round(v, 3) if math.isfinite(v) else None
+def _num(v: float, digits: int = 3) -> float | None:
+    return round(v, digits) if math.isfinite(v) else None
 
 
 # --------------------------------------------------------------------------------------------
@@ -338,6 +354,8 @@ def output_metadata(result: Any, drive_id: str, map_path: Path | None, cfg: Any)
         "rate_hz": result.rate_hz,
         "gnss_latency_s": result.gnss_latency_s,
         "gnss_latency_auto": result.gnss_latency_auto,
+        "gyro_bias": opt.gyro_bias,
+        "gyro_bias_dps": _num(result.gyro_bias_dps, 4),
         "gnss_sigma_scale": opt.gnss_sigma_scale,
         "gnss_model": opt.gnss_model,
         "gnss_tau_s": opt.gnss_tau_s,

@@ -498,7 +498,7 @@ def _chord_offsets(
 
 def without_gyro_bias(
     ego: MotionBuffer, gnss: GnssTrack, xy_enu: FloatArray, standstill_mps: float
-) -> MotionBuffer:
+) -> tuple[MotionBuffer, float]:
     """The odometry with the yaw-rate bias of its gyro taken out, estimated from the GNSS
     (:func:`lbl.motion.yaw_rate_bias`): the angle of the receiver's heading (where it reports
     one, at :data:`lbl.plm.HEADING_MIN_SPEED_MPS` or faster) or of the fixes' chords to the
@@ -513,11 +513,14 @@ def without_gyro_bias(
     the tracker that feeds it cannot: it keeps its tracks in the odometry's frame, and a frame
     that turns 0.15 °/s turns a pole fused over the seconds it is in view by as much about the
     car — the landmarks then hold the cloud's heading a tenth of a degree off, and in a turn
-    by more; off the map nothing learns the drift at all. ``ego`` itself is returned when no
-    estimate holds (a short drive, no GNSS).
+    by more; off the map nothing learns the drift at all.
+
+    Returns:
+        The odometry without the bias (``ego`` itself when no estimate holds: a short drive, no
+        GNSS), and the median of the estimates, degrees per second (NaN: none).
     """
     if len(gnss) < 2:
-        return ego
+        return ego, math.nan
     moving = moving_time_s(ego, standstill_mps)
     rx = np.asarray(bearing_to_yaw(gnss.heading_deg), dtype=np.float64)
     if np.isfinite(rx).mean() >= 0.5:  # one source for the drive: their offsets may differ
@@ -530,7 +533,8 @@ def without_gyro_bias(
         offset, ok = _chord_offsets(gnss, xy_enu, ego)
     ok &= ego.covers(gnss.t_ns)
     at_s, bias = yaw_rate_bias(np.interp(gnss.t_ns, ego.t_ns, moving), offset, ok)
-    return without_yaw_rate_bias(ego, moving, at_s, bias)
+    median = math.degrees(float(np.median(bias))) if bias.size else math.nan
+    return without_yaw_rate_bias(ego, moving, at_s, bias), median
 
 
 def _forward(ego: MotionBuffer, t_ns: IntArray) -> BoolArray:
@@ -572,6 +576,8 @@ class LocalisationResult:
         speed_scale: (M,) odometry speed factor at every ego-motion stamp.
         rate_hz: the output rate.
         gnss_latency_s: the GNSS latency compensated, seconds.
+        gyro_bias_dps: the odometry's yaw-rate bias found from the GNSS and taken out, the
+            median over the drive, degrees per second (NaN: none; :func:`without_gyro_bias`).
         options: the PLM settings the drive was localised with.
         hpl_m: (K,) horizontal protection level of each output, metres.
         supported: (K,) whether landmarks supported the output (within 2 s).
@@ -598,6 +604,7 @@ class LocalisationResult:
     speed_scale: FloatArray = field(default_factory=lambda: np.ones(0))
     rate_hz: float = 10.0
     gnss_latency_s: float = 0.0
+    gyro_bias_dps: float = math.nan
     options: PlmOptions = field(default_factory=PlmOptions)
     gnss_rejected: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     hpl_m: FloatArray = field(default_factory=lambda: np.zeros(0))
@@ -897,9 +904,12 @@ class _Replay:
         lmap = map_near_drive(lmap, drive)
         self.frame = LocalFrame(lmap.metadata.lon0_deg, lmap.metadata.lat0_deg)
         odometry = without_standstill_turns(egomotion_buffer(drive.egomotion), opt.standstill_mps)
+        self.gyro_bias_dps = math.nan
         if opt.gyro_bias:
             xy = self.frame.to_enu(drive.gnss.lonlat_wgs84)
-            odometry = without_gyro_bias(odometry, drive.gnss, xy, opt.standstill_mps)
+            odometry, self.gyro_bias_dps = without_gyro_bias(
+                odometry, drive.gnss, xy, opt.standstill_mps
+            )
         self.gnss = _prepare_gnss(drive, self.frame, odometry, config, opt)
         self.ego, self.scale = _ego_buffer(drive, odometry, self.gnss, opt)
         latency = opt.gnss_latency_s
@@ -1004,6 +1014,7 @@ class _Replay:
             speed_scale=self.scale,
             rate_hz=rate_hz,
             gnss_latency_s=self.gnss_latency_s,
+            gyro_bias_dps=self.gyro_bias_dps,
             options=self.opt,
             gnss_rejected=np.array([s.gnss_rejected for s in steps], dtype=bool),
             hpl_m=np.array([s.hpl_m for s in steps]),

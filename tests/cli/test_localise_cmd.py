@@ -188,16 +188,20 @@ def test_comma2k19_without_landmarks_gives_gnss_plus_odometry(tmp_path: Path) ->
     assert (tmp_path / "c.pdf").stat().st_size > 10_000
     meta = json.loads((tmp_path / "comma.csv.meta.json").read_text())
     assert meta["gnss_latency_auto"] is True and 0.05 <= meta["gnss_latency_s"] <= 0.2
+    # a minute of driving is too short to tell a gyro's bias from the GNSS: none is taken out
+    assert meta["gyro_bias"] is True and meta["gyro_bias_dps"] is None
     # told there is none, the output lags with the fixes: about as good as raw GNSS
     code, stdout, _ = _run(
-        "localise", str(drive), "-o", str(tmp_path / "c0.csv"), "--gnss-latency", "0", "--json"
-    )
+        "localise", str(drive), "-o", str(tmp_path / "c0.csv"), "--gnss-latency", "0", "--json",
+        "--no-gyro-bias",
+    )  # fmt: skip
     assert code == 0, stdout
     ev0 = json.loads(stdout)["evaluation"]
     assert ev0["lbl"]["absolute"]["mean"] < 1.1 * ev0["gnss"]["absolute"]["mean"]
     assert ev0["lbl"]["absolute"]["std"] < 1.2 * ev0["gnss"]["absolute"]["std"]
     meta = json.loads((tmp_path / "c0.csv.meta.json").read_text())
     assert meta["gnss_latency_auto"] is False and meta["gnss_latency_s"] == 0.0
+    assert meta["gyro_bias"] is False
     code, _, err = _run(
         "localise", str(drive), "-o", str(tmp_path / "c1.csv"), "--gnss-latency", "soon"
     )

@@ -517,7 +517,8 @@ def test_the_gyro_bias_is_taken_out_of_the_odometry(heading: bool) -> None:
     ego, g, gxy, yaw = _biased_odometry(3, 0.15, heading=heading)
     drift = np.degrees(ego.poses[:, 2] - yaw)
     assert drift[-1] - drift[0] > 110.0
-    fixed = without_gyro_bias(ego, g, gxy, 0.1)
+    fixed, bias_dps = without_gyro_bias(ego, g, gxy, 0.1)
+    assert bias_dps == pytest.approx(0.15, abs=0.005)
     left = np.degrees(fixed.poses[:, 2] - yaw)
     assert np.abs(left - left[0]).max() < 1.0
     minute = 60 * 50  # odometry stamps
@@ -529,7 +530,8 @@ def test_the_gyro_bias_is_taken_out_of_the_odometry(heading: bool) -> None:
 
 def test_no_gyro_bias_is_taken_from_too_short_or_too_noisy_a_drive() -> None:
     ego, g, gxy, _ = _biased_odometry(4, 0.15, duration_s=100.0)
-    assert without_gyro_bias(ego, g, gxy, 0.1) is ego
+    fixed, bias_dps = without_gyro_bias(ego, g, gxy, 0.1)
+    assert fixed is ego and math.isnan(bias_dps)
     # one angle every 2 s with 30° of noise gives no estimate within ±0.03 °/s: none is made
     rng = np.random.default_rng(1)
     m = np.arange(0.0, 600.0, 2.0)
