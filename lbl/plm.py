@@ -1494,15 +1494,30 @@ class ParticleFilter:
         return w, max(float(w @ ll) - b * log_nu, 0.0) / -log_nu
 
     def _kernel_jitter(self, w: FloatArray, n: int) -> FloatArray:
-        """(n, 3) draws of the regularised particle filter's kernel: N(0, h² Σ), Σ the cloud's
-        weighted covariance under ``w`` (x, y, ψ), h = (4 / ((d + 2) n))^(1/(d + 4)) the
-        Gaussian kernel's optimal bandwidth for d = 3 (Musso, Oudjane & Le Gland 2001)."""
+        """(n, 3) draws of the regularised particle filter's kernel: N(0, h² Σ + M^(−2/d) S),
+        Σ the cloud's weighted covariance under ``w`` (x, y, ψ), h = (4 / ((d + 2) n))^(1/(d + 4))
+        the Gaussian kernel's optimal bandwidth for d = 3 (Musso, Oudjane & Le Gland 2001), and
+        S the unweighted covariance of the M particles the weights were drawn over: roughening
+        by the particle set's resolution (Gordon, Salmond & Smith 1993; M points spread over S
+        lie about √S · M^(−1/d) apart). While the cloud tracks, S is Σ and the term a few per
+        cent of the kernel; when landmarks come back after a gap and the likelihood is much
+        narrower than the cloud, the weights fall on the one or two particles nearest the truth
+        — 0.3–0.5 m and 0.9° from it out of a cloud of 2 m — Σ of those is nothing, and without
+        the term the cloud stayed there, sure of itself, for seconds (foreign drives leaving the
+        map, seed 17: error above the protection level 0.5 % of the time)."""
         wn = w / w.sum()
-        mean = _mean_pose_normalised(self.poses, wn, _yaw_trig(self.poses))
+        trig = _yaw_trig(self.poses)
+        mean = _mean_pose_normalised(self.poses, wn, trig)
         sigma = _covariance_normalised(self.poses, wn, mean)
+        m = self.poses.shape[0]
+        uniform = np.full(m, 1.0 / m)
+        spread = _covariance_normalised(
+            self.poses, uniform, _mean_pose_normalised(self.poses, uniform, trig)
+        )
         h2 = (4.0 / (5.0 * n)) ** (2.0 / 7.0)
-        lam, vec = np.linalg.eigh(0.5 * (sigma + sigma.T))
-        root = vec * np.sqrt(np.maximum(lam, 0.0) * h2)
+        kernel = h2 * sigma + m ** (-2.0 / 3.0) * spread
+        lam, vec = np.linalg.eigh(0.5 * (kernel + kernel.T))
+        root = vec * np.sqrt(np.maximum(lam, 0.0))
         return np.asarray(self.rng.standard_normal((n, 3)) @ root.T, dtype=np.float64)
 
     def _resample(
