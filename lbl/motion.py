@@ -147,9 +147,13 @@ def without_standstill_turns(
     0.15 °/s turns a car that waits 20 s at a crossing by 3°, and a cloud turned 3° explains no
     pole 20 m ahead when it drives on. This is the zero-angular-rate update of inertial
     navigation. The displacements after a corrected stamp are turned with the heading, so the
-    car still drives straight ahead in its own frame. (A bound on the heading change per metre
-    while moving, a car's smallest turning radius, would be right for a car but not for every
-    log: lbl's own simulator turns its cars on the spot at the end of a lap.)
+    car still drives straight ahead in its own frame. A turn faster than the largest gyro bias
+    believed (:data:`YAW_BIAS_MAX_DPS`, over the same window) is kept: a log's car may turn on
+    the spot — lbl's own simulator turns its cars at zero speed at the ends of the Karlsruhe
+    routes (26° in half a second), and held, the cloud drove on 58° wrong. (A bound on the
+    heading change per metre while moving, a car's smallest turning radius, would be right for
+    a car but not for every log: lbl's own simulator turns its cars on the spot at the end of a
+    lap.)
 
     A car standing for half a second at 10 Hz while its gyro turns it by 0.01 rad a stamp:
 
@@ -162,18 +166,31 @@ def without_standstill_turns(
     if p.shape[0] < 2:
         return ego
     dpsi = wrap_angle(np.diff(p[:, 2]))
-    fixed = np.where(_step_speed(ego) < standstill_mps, 0.0, dpsi)
+    # what a standing car's gyro integrates is its bias and noise: a turn faster than any bias
+    # is believed (a log's car may turn on the spot: lbl's simulator does at a route's end)
+    window_ns = _standstill_window_ns(ego)
+    yaw = p[0, 2] + np.concatenate([[0.0], np.cumsum(dpsi)])
+    mid = (ego.t_ns[:-1] + np.diff(ego.t_ns) // 2).astype(np.float64)
+    t = ego.t_ns.astype(np.float64)
+    lo, hi = np.maximum(mid - window_ns / 2, t[0]), np.minimum(mid + window_ns / 2, t[-1])
+    rate = (np.interp(hi, t, yaw) - np.interp(lo, t, yaw)) / (np.maximum(hi - lo, 1.0) * 1e-9)
+    still = (_step_speed(ego) < standstill_mps) & (np.abs(rate) <= math.radians(YAW_BIAS_MAX_DPS))
+    fixed = np.where(still, 0.0, dpsi)
     if np.array_equal(fixed, dpsi):
         return ego
     return turned(ego, np.concatenate([[0.0], np.cumsum(fixed - dpsi)]))
+
+
+def _standstill_window_ns(ego: MotionBuffer) -> int:
+    """The window of the standstill test: :data:`STANDSTILL_WINDOW_NS`, two intervals at least."""
+    return max(STANDSTILL_WINDOW_NS, int(2 * np.median(np.diff(ego.t_ns))))
 
 
 def _step_speed(ego: MotionBuffer) -> FloatArray:
     """(M − 1,) the speed of every step of the odometry, m/s: over a few stamps, so that
     positions held at a lower rate than the heading, or rounded, do not make a moving car stand
     still between them."""
-    window_ns = max(STANDSTILL_WINDOW_NS, int(2 * np.median(np.diff(ego.t_ns))))
-    return ego.speed_at(ego.t_ns[:-1] + np.diff(ego.t_ns) // 2, window_ns)
+    return ego.speed_at(ego.t_ns[:-1] + np.diff(ego.t_ns) // 2, _standstill_window_ns(ego))
 
 
 def moving_time_s(ego: MotionBuffer, standstill_mps: float = STANDSTILL_MPS) -> FloatArray:

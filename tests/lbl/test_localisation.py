@@ -463,6 +463,12 @@ def test_a_standing_car_does_not_turn_with_its_gyro_bias() -> None:
     # the end of a lap (0.28 rad in 3 mm)
     spot = np.column_stack([0.3 * ts, np.zeros_like(ts), 0.5 * ts])
     assert np.allclose(without_standstill_turns(MotionBuffer(t, spot), 0.1).poses, spot)
+    # and one that turns at zero speed faster than any gyro bias (lbl's simulator does at the
+    # end of a Karlsruhe route: 26° in half a second), while one at 0.5 °/s is held
+    for rate_dps, kept_deg in ((50.0, 1000.0), (0.5, 0.0)):
+        pivot = np.column_stack([np.zeros((t.size, 2)), math.radians(rate_dps) * ts])
+        out = without_standstill_turns(MotionBuffer(t, pivot), 0.1).poses[:, 2]
+        assert math.degrees(out[-1] - out[0]) == pytest.approx(kept_deg, abs=1.0)
 
 
 def _biased_odometry(
