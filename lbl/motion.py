@@ -155,12 +155,16 @@ def without_standstill_turns(
     a car but not for every log: lbl's own simulator turns its cars on the spot at the end of a
     lap.)
 
-    A car standing for half a second at 10 Hz while its gyro turns it by 0.01 rad a stamp:
+    A car standing for half a second at 10 Hz while its gyro turns it by 0.001 rad a stamp
+    (0.6 °/s: a bias) is held; one turning 0.1 rad a stamp (57 °/s: on the spot) is not:
 
     >>> t = np.arange(6) * 100_000_000
-    >>> still = MotionBuffer(t, np.column_stack([np.zeros((6, 2)), 0.01 * np.arange(6)]))
-    >>> without_standstill_turns(still, 0.1).poses[:, 2].round(3).tolist()
+    >>> still = MotionBuffer(t, np.column_stack([np.zeros((6, 2)), 0.001 * np.arange(6)]))
+    >>> without_standstill_turns(still, 0.1).poses[:, 2].round(4).tolist()
     [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    >>> pivot = MotionBuffer(t, np.column_stack([np.zeros((6, 2)), 0.1 * np.arange(6)]))
+    >>> without_standstill_turns(pivot, 0.1).poses[:, 2].round(3).tolist()
+    [0.0, 0.1, 0.2, 0.3, 0.4, 0.5]
     """
     p = ego.poses
     if p.shape[0] < 2:
