@@ -202,17 +202,25 @@ def _seeds(text: str) -> list[int]:
     return out
 
 
+def _parser(prog: str, description: str | None, argv: Sequence[str]) -> tuple[
+    argparse.ArgumentParser, list[str], list[str]
+]:  # fmt: skip
+    """A runner's parser with ``--seeds``, its own arguments (before ``--``) and the extra
+    ``lbl localise`` options (after it)."""
+    own, extra = list(argv), []
+    if "--" in own:
+        i = own.index("--")
+        own, extra = own[:i], own[i + 1 :]
+    ap = argparse.ArgumentParser(prog=prog, description=description)
+    ap.add_argument("--seeds", default="1-10", help="e.g. 1-10 or 11-20 or 1,4,7")
+    return ap, own, extra
+
+
 def main(argv: Sequence[str]) -> int:
     """``python -m benchmarks battery [options] [-- extra lbl localise options]``."""
     from lbl.simulation.scenarios import SCENARIOS, get_scenario
 
-    argv = list(argv)
-    extra: list[str] = []
-    if "--" in argv:
-        i = argv.index("--")
-        argv, extra = argv[:i], argv[i + 1 :]
-    ap = argparse.ArgumentParser(prog="python -m benchmarks battery", description=__doc__)
-    ap.add_argument("--seeds", default="1-10", help="e.g. 1-10 or 11-20 or 1,4,7")
+    ap, argv, extra = _parser("python -m benchmarks battery", __doc__, argv)
     ap.add_argument("--scenarios", default=",".join(SCENARIOS), help="names or letters")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "battery")

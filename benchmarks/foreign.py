@@ -26,7 +26,6 @@ What it models, and where it differs from lbl's own simulator on purpose:
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import statistics
@@ -38,7 +37,7 @@ from typing import Any
 import numpy as np
 from pyproj import Transformer
 
-from benchmarks.battery import _fmt, _get, _lbl, _run, _seeds, figures
+from benchmarks.battery import _fmt, _get, _lbl, _parser, _run, _seeds, figures
 
 ROOT = Path(__file__).resolve().parents[1]
 VEHICLE = ROOT / "fixtures" / "vehicle" / "poles-lidar360.xml"
@@ -302,13 +301,7 @@ def table(results: list[tuple[int, dict[str, Any]]], *, throughout: bool = True)
 
 def main(argv: list[str]) -> int:
     """``python -m benchmarks foreign [options] [-- extra lbl localise options]``."""
-    argv = list(argv)
-    extra: list[str] = []
-    if "--" in argv:
-        i = argv.index("--")
-        argv, extra = argv[:i], argv[i + 1 :]
-    ap = argparse.ArgumentParser(prog="python -m benchmarks foreign", description=__doc__)
-    ap.add_argument("--seeds", default="1-10", help="e.g. 1-10 or 11-20 or 1,4,7")
+    ap, argv, extra = _parser("python -m benchmarks foreign", __doc__, argv)
     ap.add_argument("--out", type=Path, default=Path("/tmp/lbl-foreign"))
     ap.add_argument("--world-seed", type=int, default=7)
     ap.add_argument(

@@ -707,12 +707,11 @@ def receiver_heading_sigma(speed_mps: FloatArray, floor_deg: float, opt: PlmOpti
 
 
 def _prepare_gnss(
-    drive: Drive, frame: LocalFrame, ego: MotionBuffer, config: VehicleConfig, opt: PlmOptions
+    drive: Drive, xy: FloatArray, ego: MotionBuffer, config: VehicleConfig, opt: PlmOptions
 ) -> _Gnss:
     g = drive.gnss
     if len(g) == 0:
         raise LocalisationError(f"drive {drive.drive_id!r} has no GNSS fixes: nothing to start")
-    xy = frame.to_enu(g.lonlat_wgs84)
     yaw, from_cog = gnss_headings(g, xy, ego)
     sigma = np.where(np.isfinite(g.sigma_m) & (g.sigma_m > 0), g.sigma_m, opt.gnss_sigma_m)
     ysig = np.where(
@@ -904,13 +903,13 @@ class _Replay:
         lmap = map_near_drive(lmap, drive)
         self.frame = LocalFrame(lmap.metadata.lon0_deg, lmap.metadata.lat0_deg)
         odometry = without_standstill_turns(egomotion_buffer(drive.egomotion), opt.standstill_mps)
+        xy = self.frame.to_enu(drive.gnss.lonlat_wgs84)  # the fixes, once
         self.gyro_bias_dps = math.nan
         if opt.gyro_bias:
-            xy = self.frame.to_enu(drive.gnss.lonlat_wgs84)
             odometry, self.gyro_bias_dps = without_gyro_bias(
                 odometry, drive.gnss, xy, opt.standstill_mps
             )
-        self.gnss = _prepare_gnss(drive, self.frame, odometry, config, opt)
+        self.gnss = _prepare_gnss(drive, xy, odometry, config, opt)
         self.ego, self.scale = _ego_buffer(drive, odometry, self.gnss, opt)
         latency = opt.gnss_latency_s
         if latency is None:

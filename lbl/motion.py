@@ -19,6 +19,18 @@ from lbl.frames import FloatArray, se2_interpolate, wrap_angle, wrap_angle_scala
 from lbl.landmarks import IntArray
 
 
+def _centred_rate(
+    t_ns: FloatArray, cumulative: FloatArray, at_ns: FloatArray, window_ns: int
+) -> FloatArray:
+    """(K,) the change per second of a quantity ``cumulative`` (N,) given at the stamps
+    ``t_ns`` (N,), over a window of ``window_ns`` centred on each of ``at_ns`` (K,) and cut to
+    the stamps' span, linearly interpolated."""
+    half = window_ns / 2.0
+    lo, hi = np.maximum(at_ns - half, t_ns[0]), np.minimum(at_ns + half, t_ns[-1])
+    change = np.interp(hi, t_ns, cumulative) - np.interp(lo, t_ns, cumulative)
+    return np.asarray(change / (np.maximum(hi - lo, 1.0) * 1e-9), dtype=np.float64)
+
+
 @dataclass(frozen=True, eq=False)
 class MotionBuffer:
     """Poses at stamps, interpolated on demand.
@@ -108,12 +120,7 @@ class MotionBuffer:
 
     def speed_at(self, t_ns: ArrayLike, window_ns: int = 200_000_000) -> FloatArray:
         """Speed (m/s) at stamps from the path length over a centred window."""
-        t = np.asarray(t_ns, dtype=np.float64)
-        half = window_ns / 2.0
-        lo, hi = np.maximum(t - half, self._t[0]), np.minimum(t + half, self._t[-1])
-        ds = self.path_length(hi) - self.path_length(lo)
-        dt = np.maximum(hi - lo, 1.0) * 1e-9
-        return np.asarray(ds / dt, dtype=np.float64)
+        return _centred_rate(self._t, self._s, np.asarray(t_ns, dtype=np.float64), window_ns)
 
     def speed_of(self, t_ns: float, window_ns: int = 200_000_000) -> float:
         """:meth:`speed_at` of one stamp, in plain floats (the same result bit for bit).
@@ -172,29 +179,24 @@ def without_standstill_turns(
     dpsi = wrap_angle(np.diff(p[:, 2]))
     # what a standing car's gyro integrates is its bias and noise: a turn faster than any bias
     # is believed (a log's car may turn on the spot: lbl's simulator does at a route's end)
-    window_ns = _standstill_window_ns(ego)
+    mid, window_ns = _steps(ego)
     yaw = p[0, 2] + np.concatenate([[0.0], np.cumsum(dpsi)])
-    mid = (ego.t_ns[:-1] + np.diff(ego.t_ns) // 2).astype(np.float64)
-    t = ego.t_ns.astype(np.float64)
-    lo, hi = np.maximum(mid - window_ns / 2, t[0]), np.minimum(mid + window_ns / 2, t[-1])
-    rate = (np.interp(hi, t, yaw) - np.interp(lo, t, yaw)) / (np.maximum(hi - lo, 1.0) * 1e-9)
-    still = (_step_speed(ego) < standstill_mps) & (np.abs(rate) <= math.radians(YAW_BIAS_MAX_DPS))
+    rate = _centred_rate(ego.t_ns.astype(np.float64), yaw, mid, window_ns)
+    speed = ego.speed_at(mid, window_ns)
+    still = (speed < standstill_mps) & (np.abs(rate) <= math.radians(YAW_BIAS_MAX_DPS))
     fixed = np.where(still, 0.0, dpsi)
     if np.array_equal(fixed, dpsi):
         return ego
     return turned(ego, np.concatenate([[0.0], np.cumsum(fixed - dpsi)]))
 
 
-def _standstill_window_ns(ego: MotionBuffer) -> int:
-    """The window of the standstill test: :data:`STANDSTILL_WINDOW_NS`, two intervals at least."""
-    return max(STANDSTILL_WINDOW_NS, int(2 * np.median(np.diff(ego.t_ns))))
-
-
-def _step_speed(ego: MotionBuffer) -> FloatArray:
-    """(M − 1,) the speed of every step of the odometry, m/s: over a few stamps, so that
-    positions held at a lower rate than the heading, or rounded, do not make a moving car stand
-    still between them."""
-    return ego.speed_at(ego.t_ns[:-1] + np.diff(ego.t_ns) // 2, _standstill_window_ns(ego))
+def _steps(ego: MotionBuffer) -> tuple[FloatArray, int]:
+    """(M − 1,) the middle of every step of the odometry, nanoseconds, and the window of the
+    standstill test around it (:data:`STANDSTILL_WINDOW_NS`, two intervals at least): speeds
+    over a few stamps, so that positions held at a lower rate than the heading, or rounded, do
+    not make a moving car stand still between them."""
+    mid = (ego.t_ns[:-1] + np.diff(ego.t_ns) // 2).astype(np.float64)
+    return mid, max(STANDSTILL_WINDOW_NS, int(2 * np.median(np.diff(ego.t_ns))))
 
 
 def moving_time_s(ego: MotionBuffer, standstill_mps: float = STANDSTILL_MPS) -> FloatArray:
@@ -203,7 +205,7 @@ def moving_time_s(ego: MotionBuffer, standstill_mps: float = STANDSTILL_MPS) -> 
     if ego.t_ns.shape[0] < 2:
         return np.zeros(ego.t_ns.shape[0])
     dt = np.diff(ego.t_ns) * 1e-9
-    moving = _step_speed(ego) >= standstill_mps
+    moving = ego.speed_at(*_steps(ego)) >= standstill_mps
     return np.concatenate([[0.0], np.cumsum(np.where(moving, dt, 0.0))])
 
 
